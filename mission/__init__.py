@@ -1,0 +1,1 @@
+"""The ``uvc`` application: command line, mission config, runner, console, journal."""

@@ -1,0 +1,15 @@
+"""Exit codes of the ``uvc`` command (documented in the README; keep them in step)."""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+
+class ExitCode(IntEnum):
+    OK = 0  #: success; a mission ran to completion
+    INTERNAL = 1  #: a bug: an unexpected exception (one line on stderr, details in the log)
+    USAGE = 2  #: bad command line (argparse)
+    INPUT = 3  #: bad input file, field or value (map, room, zone, mission config)
+    PLANNING = 4  #: planning failed (infeasible LP, nothing visible, nothing reachable)
+    DRIVER = 5  #: a driver could not be opened or failed
+    INTERRUPTED = 130  #: stopped by SIGINT before finishing (lamp off, motors stopped)

@@ -1,0 +1,1 @@
+"""py_trees mission trees built on ``drivers`` and ``planning``."""
