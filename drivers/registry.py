@@ -1,0 +1,146 @@
+"""Driver registry: ``"role.kind" -> "module:Class"``, imported lazily.
+
+Roles are ``drive``, ``lamp``, ``safety``, ``battery`` and ``beacon``; a mission's TOML
+selects a backend per role with ``kind``. Third-party backends register under the
+entry-point group ``uvc.drivers`` with the name ``"role.kind"`` and the value
+``"module:Class"``; a plugin that fails to load fails start-up loudly. Each backend
+class provides ``from_config(name, settings, context)``, validating its settings
+(unknown key or bad value -> :class:`DriverConfigError`, one line).
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Any
+
+from drivers.base import Driver
+from drivers.clock import Clock
+from drivers.errors import DriverConfigError
+
+log = logging.getLogger(__name__)
+
+ROLES: tuple[str, ...] = ("drive", "lamp", "safety", "battery", "beacon")
+ENTRY_POINT_GROUP = "uvc.drivers"
+
+#: Built-in backends. Modules are imported only when a backend is asked for.
+BUILTIN: dict[str, str] = {
+    "lamp.numato": "drivers.numato:NumatoLamp",
+    "safety.numato": "drivers.numato:NumatoSafety",
+    "beacon.numato": "drivers.numato:NumatoBeacon",
+    "lamp.lcus": "drivers.lcus:LcusLamp",
+    "drive.roboteq": "drivers.roboteq:RoboteqDrive",
+    "battery.roboteq": "drivers.roboteq:RoboteqBattery",
+    "drive.odrive-can": "drivers.odrive:ODriveDrive",
+    "battery.odrive-can": "drivers.odrive:ODriveBattery",
+    "drive.sim": "drivers.sim:SimDrive",
+    "lamp.sim": "drivers.sim:SimLamp",
+    "safety.sim": "drivers.sim:SimSafety",
+    "battery.sim": "drivers.sim:SimBattery",
+    "beacon.sim": "drivers.sim:SimBeacon",
+}
+
+
+@dataclass
+class DriverContext:
+    """What every backend may need besides its own settings."""
+
+    clock: Clock
+    #: The config file the settings came from (for one-line errors).
+    config_file: str | None = None
+    #: Folder for persisted driver state (lamp hours).
+    state_dir: Path | None = None
+    #: Shared objects for backends that need them, e.g. ``{"sim_world": SimWorld}``.
+    shared: dict[str, Any] = field(default_factory=dict)
+
+
+def available() -> dict[str, str]:
+    """Every known ``"role.kind" -> "module:Class"``, built-ins and entry points."""
+    table = dict(BUILTIN)
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        table[ep.name] = ep.value
+    return table
+
+
+def resolve(role: str, kind: str, *, config_file: str | None = None) -> type[Driver]:
+    """The backend class for ``role`` and ``kind``; import errors fail loudly."""
+    field_name = f"drivers.{role}.kind"
+    if role not in ROLES:
+        raise DriverConfigError(
+            f"unknown driver role (expected one of {', '.join(ROLES)})", file=config_file, field=f"drivers.{role}"
+        )
+    table = available()
+    key = f"{role}.{kind}"
+    target = table.get(key)
+    if target is None:
+        kinds = sorted(k.split(".", 1)[1] for k in table if k.startswith(role + "."))
+        raise DriverConfigError(
+            f"unknown {role} driver (known: {', '.join(kinds)})", file=config_file, field=field_name, value=kind
+        )
+    module_name, _, class_name = target.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+        cls = getattr(module, class_name)
+    except (ImportError, AttributeError) as err:
+        raise DriverConfigError(
+            f"driver {target} failed to load: {type(err).__name__}: {err}", file=config_file, field=field_name, value=kind
+        ) from err
+    if not (isinstance(cls, type) and issubclass(cls, Driver)):
+        raise DriverConfigError(f"{target} is not a Driver class", file=config_file, field=field_name, value=kind)
+    return cls
+
+
+def create(role: str, settings: Mapping[str, Any], context: DriverContext) -> Driver:
+    """Build (but do not open) the driver configured by ``settings`` for ``role``."""
+    if "kind" not in settings:
+        raise DriverConfigError("missing 'kind'", file=context.config_file, field=f"drivers.{role}")
+    kind = settings["kind"]
+    if not isinstance(kind, str):
+        raise DriverConfigError("must be a string", file=context.config_file, field=f"drivers.{role}.kind", value=kind)
+    cls = resolve(role, kind, config_file=context.config_file)
+    rest = {k: v for k, v in settings.items() if k != "kind"}
+    factory = getattr(cls, "from_config", None)
+    if factory is None:
+        raise DriverConfigError(f"{cls.__name__} has no from_config", file=context.config_file, field=f"drivers.{role}.kind", value=kind)
+    return factory(role, rest, context)
+
+
+class SettingsReader:
+    """Helper for ``from_config``: typed, validated reads; unknown keys rejected."""
+
+    def __init__(self, role: str, settings: Mapping[str, Any], context: DriverContext) -> None:
+        self.role = role
+        self.settings = dict(settings)
+        self.context = context
+        self._used: set[str] = set()
+
+    def _err(self, key: str, value: Any, reason: str) -> DriverConfigError:
+        return DriverConfigError(reason, file=self.context.config_file, field=f"drivers.{self.role}.{key}", value=value)
+
+    def get(self, key: str, kind: type | tuple[type, ...], default: Any = ..., *, check: Any = None, what: str = "") -> Any:
+        self._used.add(key)
+        if key not in self.settings:
+            if default is ...:
+                raise DriverConfigError("missing", file=self.context.config_file, field=f"drivers.{self.role}.{key}")
+            return default
+        value = self.settings[key]
+        kinds = kind if isinstance(kind, tuple) else (kind,)
+        if isinstance(value, bool) and bool not in kinds:
+            raise self._err(key, value, f"must be {what or ' or '.join(k.__name__ for k in kinds)}")
+        if float in kinds and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, kinds):
+            raise self._err(key, value, f"must be {what or ' or '.join(k.__name__ for k in kinds)}")
+        if check is not None and not check(value):
+            raise self._err(key, value, f"must be {what}" if what else "invalid value")
+        return value
+
+    def finish(self) -> None:
+        """Reject keys nobody asked for (a typo must not be ignored)."""
+        unknown = sorted(set(self.settings) - self._used)
+        if unknown:
+            raise self._err(unknown[0], self.settings[unknown[0]], "unknown setting")
