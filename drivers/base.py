@@ -12,6 +12,10 @@ Health: a driver is ``FAULT`` when its device has been silent for more than
 device reports a fault; ``DISCONNECTED`` when its port or bus is gone.
 
 All time comes from the injected :class:`drivers.clock.Clock`.
+
+Thread safety: template methods hold the driver's I/O lock, so the control loop and
+the lamp watchdog thread can share a driver; the safety commands (``Lamp.off``,
+``DriveBase.stop``, ``close``) wait at most ``SAFETY_LOCK_WAIT_S`` for it.
 """
 
 from __future__ import annotations
@@ -19,6 +23,9 @@ from __future__ import annotations
 import enum
 import logging
 import math
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from types import TracebackType
@@ -31,6 +38,10 @@ log = logging.getLogger(__name__)
 
 #: A driver silent for more than this many of its periods is faulted.
 SILENT_PERIODS = 3
+
+#: Safety commands (lamp off, motors stop) wait at most this long for a driver's I/O
+#: lock held by another thread (e.g. a hung read) before they go ahead regardless.
+SAFETY_LOCK_WAIT_S = 0.02
 
 
 class Health(enum.Enum):
@@ -75,6 +86,24 @@ class Driver(ABC):
         self._opened_at_s: float | None = None
         self._fault: str | None = None
         self._disconnected: str | None = None
+        #: Serialises device I/O between the control loop and the safety watchdog.
+        self._io_lock = threading.RLock()
+
+    @contextmanager
+    def _io(self, *, safety: bool = False) -> Iterator[None]:
+        """Hold the I/O lock; a safety command does not wait behind a hung operation."""
+        if safety:
+            got = self._io_lock.acquire(timeout=SAFETY_LOCK_WAIT_S)
+            if not got:
+                log.warning("%s: I/O busy; sending the safety command regardless", self.name)
+            try:
+                yield
+            finally:
+                if got:
+                    self._io_lock.release()
+        else:
+            with self._io_lock:
+                yield
 
     # -- lifecycle --------------------------------------------------------------
     def open(self) -> None:
@@ -83,7 +112,8 @@ class Driver(ABC):
             return
         self._closed = False
         try:
-            self._open()
+            with self._io():
+                self._open()
         except DriverError:
             raise
         except OSError as err:
@@ -101,7 +131,8 @@ class Driver(ABC):
             return
         self._closed = True
         try:
-            self._close()
+            with self._io(safety=True):
+                self._close()
         except Exception:  # closing a gone device must not mask the original problem
             log.warning("%s: error while closing", self.name, exc_info=True)
         log.info("%s (%s) closed", self.name, self.kind)
@@ -129,7 +160,8 @@ class Driver(ABC):
         if not self.is_open:
             return
         try:
-            self._poll()
+            with self._io():
+                self._poll()
         except DriverDisconnected as err:
             self._disconnected = str(err)
             log.warning("%s: %s", self.name, err)
@@ -212,7 +244,8 @@ class Lamp(Driver):
         """Switch the lamp on. Raises :class:`DriverError` if the command failed."""
         if not self.is_open:
             raise DriverError(f"{self.name}: lamp on requested while the driver is not open")
-        self._on()
+        with self._io():
+            self._on()
         if self._commanded is not LampState.ON:
             self._on_since_s = self.clock.now()
         self._commanded = LampState.ON
@@ -226,7 +259,8 @@ class Lamp(Driver):
         self._on_since_s = None
         if not self.is_open:
             return
-        self._off()
+        with self._io(safety=True):
+            self._off()
         log.info("%s: lamp OFF commanded", self.name)
 
     def commanded(self) -> LampState:
@@ -337,7 +371,8 @@ class DriveBase(Driver):
         limit = self.max_wheel_speed_mps
         left = max(-limit, min(limit, float(left_mps)))
         right = max(-limit, min(limit, float(right_mps)))
-        self._set_wheels(left, right)
+        with self._io():
+            self._set_wheels(left, right)
         self._cmd_left_mps, self._cmd_right_mps = left, right
 
     def set_body_velocity(self, v_mps: float, w_radps: float) -> None:
@@ -355,7 +390,8 @@ class DriveBase(Driver):
         """Command zero speed. Safe to call at any time, open or not."""
         self._cmd_left_mps = self._cmd_right_mps = 0.0
         if self.is_open:
-            self._stop()
+            with self._io(safety=True):
+                self._stop()
 
     def commanded_wheels(self) -> tuple[float, float]:
         return (self._cmd_left_mps, self._cmd_right_mps)
@@ -406,7 +442,8 @@ class Beacon(Driver):
 
     def set(self, on: bool) -> None:
         if self.is_open:
-            self._set(bool(on))
+            with self._io():
+                self._set(bool(on))
 
     @abstractmethod
     def _set(self, on: bool) -> None: ...
