@@ -1,0 +1,209 @@
+"""The run journal: an append-only JSON-lines log plus an atomically replaced state file.
+
+``RUN_DIR/journal.jsonl``: one JSON object per line, ``seq`` numbered, each event of
+the run with its cause. Durable events (lamp switching, interruptions, stops done or
+skipped, phase changes) are flushed and ``fsync``'d before the call returns;
+dwell credits are batched and made durable at least every ``checkpoint_s`` of mission
+time and at every durable event.
+
+``RUN_DIR/state.json``: the full :class:`~trees.progress.MissionProgress` plus
+``clean`` (false while a run is going) and ``seq`` (the last journal line it
+includes). It is written to a temporary file, fsync'd, and renamed over the old one,
+so it is always complete. After a crash, :func:`recover` loads it and replays the
+journal lines after its ``seq``; credits carry the stop's running total, so a replay
+never counts a second twice. A torn last line (the crash hit mid-write) is dropped and
+reported.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from trees.progress import MissionProgress, StopProgress, StopStatus
+
+log = logging.getLogger(__name__)
+
+JOURNAL = "journal.jsonl"
+STATE = "state.json"
+
+
+class JournalError(Exception):
+    """The run directory's journal or state cannot be read or written."""
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_json_atomic(path: Path, doc: dict[str, Any]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("w", encoding="utf-8") as fh:
+        json.dump(doc, fh, indent=1)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+class Journal:
+    """Implements :class:`trees.progress.ProgressSink` on a run directory."""
+
+    def __init__(self, run_dir: Path, *, seq: int = 0) -> None:
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.path = self.run_dir / JOURNAL
+        self.state_path = self.run_dir / STATE
+        self.seq = seq
+        self._fh: IO[str] | None = self.path.open("a", encoding="utf-8")
+        self._dirty = False
+        self.progress: MissionProgress | None = None
+        self.clean = False
+        self.fsyncs = 0
+
+    def attach(self, progress: MissionProgress) -> None:
+        """Journal this progress from now on; writes the state file at once, so a run
+        that has started always leaves one behind."""
+        self.progress = progress
+        progress.sink = self
+        self.write_state()
+
+    # -- ProgressSink ------------------------------------------------------------
+    def record(self, event: str, fields: dict[str, Any], *, durable: bool) -> None:
+        if self._fh is None:
+            raise JournalError(f"{self.path}: journal is closed")
+        self.seq += 1
+        line = {"seq": self.seq, "wall": round(time.time(), 3), "event": event, **fields}
+        self._fh.write(json.dumps(line, separators=(",", ":")) + "\n")
+        self._dirty = True
+        if durable:
+            self.sync()
+
+    def sync(self) -> None:
+        """Make everything recorded so far durable: journal fsync, then state file."""
+        if self._fh is None:
+            return
+        if self._dirty:
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self.fsyncs += 1
+            self._dirty = False
+        if self.progress is not None:
+            self.write_state()
+
+    def write_state(self) -> None:
+        assert self.progress is not None
+        doc = self.progress.to_json()
+        doc["clean"] = self.clean
+        doc["seq"] = self.seq
+        write_json_atomic(self.state_path, doc)
+
+    def close(self, *, clean: bool) -> None:
+        """Sync and close; ``clean`` marks the run as ended properly."""
+        if self._fh is None:
+            return
+        self.clean = clean
+        self.record("journal_closed", {"clean": clean}, durable=True)
+        self._fh.close()
+        self._fh = None
+
+
+@dataclass(frozen=True)
+class Recovered:
+    progress: MissionProgress
+    clean: bool
+    seq: int
+    replayed: int
+    torn_line: bool
+
+
+def read_state(run_dir: Path) -> dict[str, Any] | None:
+    path = Path(run_dir) / STATE
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None
+    except (OSError, json.JSONDecodeError) as err:
+        raise JournalError(f"{path}: unreadable state file: {err}") from err
+
+
+def recover(run_dir: Path) -> Recovered | None:
+    """The progress of the last run in ``run_dir`` (None when there was none)."""
+    state = read_state(run_dir)
+    if state is None:
+        return None
+    progress = MissionProgress.from_json(state)
+    seq = int(state.get("seq", 0))
+    clean = bool(state.get("clean", False))
+    replayed = 0
+    torn = False
+    path = Path(run_dir) / JOURNAL
+    if path.exists():
+        lines = path.read_text(encoding="utf-8").split("\n")
+        for n, text in enumerate(lines):
+            if not text.strip():
+                continue
+            try:
+                line = json.loads(text)
+            except json.JSONDecodeError:
+                if n >= len(lines) - 2:  # the last written line, cut by the crash
+                    torn = True
+                    log.warning("%s: dropped a torn last line (crash during a write)", path)
+                    continue
+                raise JournalError(f"{path}: line {n + 1} is not JSON") from None
+            if int(line.get("seq", 0)) <= seq:
+                continue
+            _apply(progress, line)
+            seq = int(line["seq"])
+            replayed += 1
+            clean = bool(line.get("clean", False)) if line.get("event") == "journal_closed" else False
+    return Recovered(progress=progress, clean=clean, seq=seq, replayed=replayed, torn_line=torn)
+
+
+def _apply(progress: MissionProgress, line: dict[str, Any]) -> None:
+    """Replay one journal line onto a progress record (idempotent)."""
+    event = line.get("event")
+    stop = line.get("stop")
+    if event == "credit" and stop is not None:
+        s = progress.stops[stop]
+        s.delivered_s = max(s.delivered_s, float(line["delivered_s"]))
+        if s.status is StopStatus.PENDING:
+            s.status = StopStatus.ACTIVE
+    elif event == "stop_done" and stop is not None:
+        s = progress.stops[stop]
+        s.delivered_s = max(s.delivered_s, float(line["delivered_s"]))
+        s.status = StopStatus.DONE
+    elif event == "stop_skipped" and stop is not None:
+        s = progress.stops[stop]
+        s.status = StopStatus.SKIPPED
+        s.reason = str(line.get("reason", ""))
+    elif event == "checkpoint":
+        state = line.get("state")
+        if isinstance(state, dict):
+            fresh = MissionProgress.from_json(state)
+            for mine, theirs in zip(progress.stops, fresh.stops):
+                mine.delivered_s = max(mine.delivered_s, theirs.delivered_s)
+            progress.lamp_on_s = max(progress.lamp_on_s, fresh.lamp_on_s)
+            progress.lamp_on_driving_s = max(progress.lamp_on_driving_s, fresh.lamp_on_driving_s)
+    elif event == "compensation_planned":
+        if not progress.compensation_done:
+            progress.stops.extend(StopProgress.from_json(d) for d in line.get("stops", []))
+            progress.compensation_done = True
+    elif event == "finished":
+        progress.outcome = line.get("outcome")
+    elif event == "phase":
+        progress.phase = str(line.get("phase", progress.phase))

@@ -1,0 +1,237 @@
+"""Mission progress: what has been delivered, stop by stop, and every event with its cause.
+
+:class:`MissionProgress` is the one record of a run's dose accounting. Behaviours change
+it only through its methods, and every change is passed to a :class:`ProgressSink`
+(the run journal), so a crash loses nothing that was recorded and a resume continues
+from it. Delivered dwell is recorded as the stop's *running total* (not an increment),
+so replaying a journal can never count a second twice.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+log = logging.getLogger(__name__)
+
+
+class StopStatus(str, enum.Enum):
+    PENDING = "pending"
+    ACTIVE = "active"  # robot at the stop, dwell in progress (possibly paused)
+    DONE = "done"
+    SKIPPED = "skipped"  # unreachable after the recovery attempts
+
+
+@dataclass
+class StopProgress:
+    index: int  # index into the plan's waypoints
+    x_m: float
+    y_m: float
+    planned_s: float
+    delivered_s: float = 0.0
+    status: StopStatus = StopStatus.PENDING
+    attempts: int = 0
+    reason: str = ""
+    compensation: bool = False  # added by the compensation pass
+
+    @property
+    def remaining_s(self) -> float:
+        return max(0.0, self.planned_s - self.delivered_s)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "index": self.index,
+            "x": self.x_m,
+            "y": self.y_m,
+            "planned_s": self.planned_s,
+            "delivered_s": self.delivered_s,
+            "status": self.status.value,
+            "attempts": self.attempts,
+            "reason": self.reason,
+            "compensation": self.compensation,
+        }
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> "StopProgress":
+        return cls(
+            index=int(d["index"]),
+            x_m=float(d["x"]),
+            y_m=float(d["y"]),
+            planned_s=float(d["planned_s"]),
+            delivered_s=float(d["delivered_s"]),
+            status=StopStatus(d["status"]),
+            attempts=int(d.get("attempts", 0)),
+            reason=str(d.get("reason", "")),
+            compensation=bool(d.get("compensation", False)),
+        )
+
+
+class ProgressSink(Protocol):
+    """Receives every change (the journal). ``durable`` asks for an fsync now."""
+
+    def record(self, event: str, fields: dict[str, Any], *, durable: bool) -> None: ...
+
+
+class NullSink:
+    def record(self, event: str, fields: dict[str, Any], *, durable: bool) -> None:
+        return None
+
+
+@dataclass
+class Interruption:
+    cause: str
+    start_s: float
+    end_s: float | None = None
+    stop: int | None = None  # the visit position being dwelt at, if any
+
+    def to_json(self) -> dict[str, Any]:
+        return {"cause": self.cause, "start_s": self.start_s, "end_s": self.end_s, "stop": self.stop}
+
+
+@dataclass
+class MissionProgress:
+    run_id: str
+    plan_hash: str
+    stops: list[StopProgress]
+    sink: ProgressSink = field(default_factory=NullSink)
+    lamp_on_s: float = 0.0
+    lamp_on_driving_s: float = 0.0
+    warmup_s_total: float = 0.0
+    interruptions: list[Interruption] = field(default_factory=list)
+    phase: str = "start"
+    outcome: str | None = None
+    compensation_done: bool = False
+    resumed: int = 0
+
+    # -- queries -----------------------------------------------------------------
+    def next_stop(self) -> int | None:
+        """Visit position of the first stop still owed dose (None when none is)."""
+        for pos, stop in enumerate(self.stops):
+            if stop.status in (StopStatus.PENDING, StopStatus.ACTIVE):
+                return pos
+        return None
+
+    @property
+    def delivered_total_s(self) -> float:
+        return sum(s.delivered_s for s in self.stops)
+
+    @property
+    def planned_total_s(self) -> float:
+        return sum(s.planned_s for s in self.stops)
+
+    def open_interruption(self) -> Interruption | None:
+        if self.interruptions and self.interruptions[-1].end_s is None:
+            return self.interruptions[-1]
+        return None
+
+    # -- changes (each one journalled) -------------------------------------------
+    def event(self, event: str, *, durable: bool = True, **fields: Any) -> None:
+        self.sink.record(event, fields, durable=durable)
+
+    def set_phase(self, phase: str, now_s: float) -> None:
+        if phase != self.phase:
+            self.phase = phase
+            self.event("phase", t_s=now_s, phase=phase)
+
+    def credit(self, pos: int, dwell_s: float, now_s: float, *, durable: bool = False) -> float:
+        """Credit ``dwell_s`` seconds of confirmed lamp-on at visit position ``pos``;
+        returns the seconds actually credited (never beyond the planned dwell)."""
+        stop = self.stops[pos]
+        take = min(max(0.0, dwell_s), stop.remaining_s)
+        if take <= 0:
+            return 0.0
+        stop.delivered_s += take
+        stop.status = StopStatus.ACTIVE
+        self.event("credit", durable=durable, t_s=now_s, stop=pos, delivered_s=stop.delivered_s)
+        return take
+
+    def finish_stop(self, pos: int, now_s: float) -> None:
+        stop = self.stops[pos]
+        stop.status = StopStatus.DONE
+        self.event("stop_done", t_s=now_s, stop=pos, delivered_s=stop.delivered_s)
+
+    def skip_stop(self, pos: int, now_s: float, reason: str) -> None:
+        stop = self.stops[pos]
+        stop.status = StopStatus.SKIPPED
+        stop.reason = reason
+        self.event("stop_skipped", t_s=now_s, stop=pos, reason=reason, delivered_s=stop.delivered_s)
+
+    def attempt(self, pos: int, now_s: float, reason: str) -> int:
+        stop = self.stops[pos]
+        stop.attempts += 1
+        self.event("nav_attempt_failed", t_s=now_s, stop=pos, attempt=stop.attempts, reason=reason)
+        return stop.attempts
+
+    def add_lamp_time(self, on_s: float, *, driving: bool, warming: bool) -> None:
+        self.lamp_on_s += on_s
+        if driving:
+            self.lamp_on_driving_s += on_s
+        if warming:
+            self.warmup_s_total += on_s
+
+    def interrupt(self, cause: str, now_s: float, stop: int | None) -> None:
+        current = self.open_interruption()
+        if current is not None:
+            return
+        self.interruptions.append(Interruption(cause, now_s, None, stop))
+        self.event("interrupted", t_s=now_s, cause=cause, stop=stop)
+
+    def clear_interruption(self, now_s: float) -> None:
+        current = self.open_interruption()
+        if current is not None:
+            current.end_s = now_s
+            self.event("interruption_cleared", t_s=now_s, cause=current.cause)
+
+    def add_compensation_stops(self, stops: list[StopProgress], now_s: float) -> None:
+        self.stops.extend(stops)
+        self.compensation_done = True
+        self.event(
+            "compensation_planned",
+            t_s=now_s,
+            stops=[s.to_json() for s in stops],
+        )
+
+    def finish(self, outcome: str, now_s: float) -> None:
+        self.outcome = outcome
+        self.event("finished", t_s=now_s, outcome=outcome)
+
+    def checkpoint(self, now_s: float) -> None:
+        self.event("checkpoint", t_s=now_s, state=self.to_json())
+
+    # -- persistence -------------------------------------------------------------
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "run_id": self.run_id,
+            "plan_hash": self.plan_hash,
+            "stops": [s.to_json() for s in self.stops],
+            "lamp_on_s": self.lamp_on_s,
+            "lamp_on_driving_s": self.lamp_on_driving_s,
+            "warmup_s_total": self.warmup_s_total,
+            "interruptions": [i.to_json() for i in self.interruptions],
+            "phase": self.phase,
+            "outcome": self.outcome,
+            "compensation_done": self.compensation_done,
+            "resumed": self.resumed,
+        }
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any], sink: ProgressSink | None = None) -> "MissionProgress":
+        progress = cls(
+            run_id=str(d["run_id"]),
+            plan_hash=str(d["plan_hash"]),
+            stops=[StopProgress.from_json(s) for s in d["stops"]],
+            sink=sink or NullSink(),
+            lamp_on_s=float(d.get("lamp_on_s", 0.0)),
+            lamp_on_driving_s=float(d.get("lamp_on_driving_s", 0.0)),
+            warmup_s_total=float(d.get("warmup_s_total", 0.0)),
+            interruptions=[
+                Interruption(i["cause"], i["start_s"], i.get("end_s"), i.get("stop")) for i in d.get("interruptions", [])
+            ],
+            phase=str(d.get("phase", "start")),
+            outcome=d.get("outcome"),
+            compensation_done=bool(d.get("compensation_done", False)),
+            resumed=int(d.get("resumed", 0)),
+        )
+        return progress
