@@ -32,7 +32,7 @@ from types import TracebackType
 from typing import Any, ClassVar
 
 from drivers.clock import Clock
-from drivers.errors import DriverDisconnected, DriverError
+from drivers.errors import DriverDisconnected, DriverError, DriverTimeout
 
 log = logging.getLogger(__name__)
 
@@ -165,6 +165,9 @@ class Driver(ABC):
         except DriverDisconnected as err:
             self._disconnected = str(err)
             log.warning("%s: %s", self.name, err)
+        except DriverTimeout as err:
+            # No answer this period: silence is judged by health() over SILENT_PERIODS.
+            log.debug("%s: %s", self.name, err)
         except DriverError as err:
             self._fault = str(err)
             log.warning("%s: %s", self.name, err)
@@ -282,6 +285,13 @@ class Lamp(Driver):
         if self._on_since_s is not None:
             extra = (self.clock.now() - self._on_since_s) / 3600.0
         return self._lamp_hours + extra
+
+    def _forget_on(self) -> None:
+        """The device lost its state (reconnect, power loss): the lamp is no longer
+        commanded on. Lamp hours up to now are kept."""
+        self._accumulate()
+        self._commanded = LampState.OFF
+        self._on_since_s = None
 
     def _accumulate(self) -> None:
         if self._on_since_s is not None:
