@@ -12,4 +12,8 @@ class ExitCode(IntEnum):
     INPUT = 3  #: bad input file, field or value (map, room, zone, mission config)
     PLANNING = 4  #: planning failed (infeasible LP, nothing visible, nothing reachable)
     DRIVER = 5  #: a driver could not be opened or failed
+    PARTIAL = 10  #: a mission ended with stops skipped or dose short of the plan
+    ABORTED = 11  #: a mission aborted: for safety (hazard held too long, lamp fault), by the operator, preflight
+    REFUSED = 12  #: a mission refused to start: unclean previous run, outside its time window, no confirmation possible
+    BUSY = 75  #: another run of this mission holds its lock (EX_TEMPFAIL: try later)
     INTERRUPTED = 130  #: stopped by SIGINT before finishing (lamp off, motors stopped)
