@@ -163,14 +163,16 @@ class Driver(ABC):
             with self._io():
                 self._poll()
         except DriverDisconnected as err:
+            if self._disconnected != str(err):
+                log.warning("%s: %s", self.name, err)
             self._disconnected = str(err)
-            log.warning("%s: %s", self.name, err)
         except DriverTimeout as err:
             # No answer this period: silence is judged by health() over SILENT_PERIODS.
             log.debug("%s: %s", self.name, err)
         except DriverError as err:
+            if self._fault != str(err):
+                log.warning("%s: %s", self.name, err)
             self._fault = str(err)
-            log.warning("%s: %s", self.name, err)
 
     def health(self) -> HealthReport:
         now = self.clock.now()
