@@ -16,6 +16,9 @@ from typing import Any, Protocol
 
 log = logging.getLogger(__name__)
 
+#: A dwell within this much of its end is complete (float sums of tick intervals).
+DWELL_EPS_S = 1e-9
+
 
 class StopStatus(str, enum.Enum):
     PENDING = "pending"
@@ -139,10 +142,15 @@ class MissionProgress:
         """Credit ``dwell_s`` seconds of confirmed lamp-on at visit position ``pos``;
         returns the seconds actually credited (never beyond the planned dwell)."""
         stop = self.stops[pos]
-        take = min(max(0.0, dwell_s), stop.remaining_s)
+        remaining = stop.remaining_s
+        take = min(max(0.0, dwell_s), remaining)
         if take <= 0:
             return 0.0
-        stop.delivered_s += take
+        if take >= remaining - DWELL_EPS_S:
+            take = remaining
+            stop.delivered_s = stop.planned_s  # exact: no float residue at the end of a dwell
+        else:
+            stop.delivered_s += take
         stop.status = StopStatus.ACTIVE
         self.event("credit", durable=durable, t_s=now_s, stop=pos, delivered_s=stop.delivered_s)
         return take
@@ -196,6 +204,7 @@ class MissionProgress:
     def finish(self, outcome: str, now_s: float) -> None:
         self.outcome = outcome
         self.event("finished", t_s=now_s, outcome=outcome)
+        self.set_phase("finished", now_s)
 
     def checkpoint(self, now_s: float) -> None:
         self.event("checkpoint", t_s=now_s, state=self.to_json())

@@ -1,0 +1,193 @@
+"""Guards: the higher-priority branches of the root Selector (memory=False).
+
+Each guard is a Sequence[condition, action]: the condition reads the blackboard and
+fails when the guard does not apply, so the Selector falls through to the mission.
+When a guard applies, the Selector pre-empts the mission branch (its running
+behaviours' ``terminate`` switches the lamp off and stops the motors) and the
+guard's action holds the robot safe.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import py_trees
+from py_trees.common import Access, Status
+
+from drivers.base import NavState
+from trees.context import MissionContext
+from trees.lamp import LampInterlock
+
+log = logging.getLogger(__name__)
+
+
+class BlackboardFlag(py_trees.behaviour.Behaviour):
+    """SUCCESS when a blackboard key is truthy (a non-empty list, True), else FAILURE."""
+
+    def __init__(self, key: str, name: str) -> None:
+        super().__init__(name)
+        self.key = key
+        self.bb = self.attach_blackboard_client(name=name)
+        self.bb.register_key(key=key, access=Access.READ)
+
+    def update(self) -> Status:
+        value = self.bb.get(self.key)
+        self.feedback_message = str(value) if value else "no"
+        return Status.SUCCESS if value else Status.FAILURE
+
+
+class HoldSafe(py_trees.behaviour.Behaviour):
+    """Lamp off, motors stopped, arming withdrawn; RUNNING while the hazard lasts.
+
+    Records the interruption (with its cause) on the mission progress; after
+    ``max_hold_s`` of continuous hazard the mission is aborted for safety.
+
+    Blackboard: ``hazards`` [r].
+    """
+
+    def __init__(self, ctx: MissionContext, interlock: LampInterlock, *, max_hold_s: float = math.inf,
+                 name: str = "Hold safe") -> None:
+        super().__init__(name)
+        self.ctx = ctx
+        self.interlock = interlock
+        self.max_hold_s = max_hold_s
+        self.bb = self.attach_blackboard_client(name=name)
+        self.bb.register_key(key="hazards", access=Access.READ)
+        self.bb.register_key(key="abort", access=Access.READ)
+        self._since_s = 0.0
+
+    def initialise(self) -> None:
+        self._since_s = self.ctx.clock.now()
+        self.ctx.drivers.safe_state()
+        self.interlock.disarm("hazard")
+        if self.ctx.progress.phase not in ("start", "finished"):
+            self.ctx.progress.interrupt("; ".join(self.bb.hazards), self._since_s, self.ctx.at_stop)
+
+    def update(self) -> Status:
+        self.ctx.drivers.safe_state()
+        now = self.ctx.clock.now()
+        self.feedback_message = "; ".join(self.bb.hazards)
+        # Never FAILURE: falling through to the mission under a hazard is not an option.
+        # Ending the run sets the outcome; the runner stops the loop on it.
+        if self.bb.abort:
+            # An abort under a hazard ends the run where the robot stands (lamp off).
+            if self.ctx.progress.outcome is None:
+                self.ctx.progress.finish("aborted by operator", now)
+            return Status.RUNNING
+        if now - self._since_s > self.max_hold_s:
+            reason = f"hazard did not clear within {self.max_hold_s:.0f} s: {self.feedback_message}"
+            if self.ctx.progress.outcome is None:
+                self.ctx.note(f"abort: {reason}")
+                self.ctx.progress.finish(f"aborted for safety: {reason}", now)
+            return Status.RUNNING
+        self.ctx.wakeups.at(self._since_s + self.max_hold_s + 1e-6)
+        return Status.RUNNING
+
+    def terminate(self, new_status: Status) -> None:
+        self.ctx.progress.clear_interruption(self.ctx.clock.now())
+
+
+class GoToDock(py_trees.behaviour.Behaviour):
+    """Lamp off, then drive to the dock (or the start pose) and end the mission with
+    ``outcome``. Used by the battery-low guard and by abort."""
+
+    def __init__(self, ctx: MissionContext, outcome: str, name: str) -> None:
+        super().__init__(name)
+        self.ctx = ctx
+        self.outcome = outcome
+        self._driving = False
+
+    def initialise(self) -> None:
+        self.ctx.drivers.lamp.off()
+        self._driving = False
+        self.ctx.progress.set_phase("dock", self.ctx.clock.now())
+        target = self.ctx.dock_xy or self.ctx.start_xy
+        nav = self.ctx.navigator
+        if target is None or nav is None or self.ctx.path_to is None:
+            return
+        pose = self.ctx.drivers.drive.odometry()
+        path = self.ctx.path_to((pose.x_m, pose.y_m), target)
+        if path is None:
+            self.ctx.note("no path to the dock; stopping here")
+            return
+        nav.start(path)
+        self._driving = True
+        self.ctx.driving = True
+        self.ctx.at_stop = None
+        self.ctx.note(f"{self.name}: returning to {'dock' if self.ctx.dock_xy else 'start'}")
+
+    def update(self) -> Status:
+        self.ctx.drivers.lamp.off()
+        if self._driving and self.ctx.navigator is not None:
+            status = self.ctx.navigator.update()
+            if status.state is NavState.RUNNING:
+                self.feedback_message = f"{status.remaining_m:.1f} m to go"
+                return Status.RUNNING
+            if status.state is NavState.FAILED:
+                self.ctx.note(f"return failed: {status.reason}")
+        self._driving = False
+        self.ctx.driving = False
+        self.ctx.drivers.drive.stop()
+        if self.ctx.progress.outcome is None:
+            self.ctx.progress.finish(self.outcome, self.ctx.clock.now())
+        return Status.SUCCESS
+
+    def terminate(self, new_status: Status) -> None:
+        if self._driving and self.ctx.navigator is not None and new_status is not Status.SUCCESS:
+            self.ctx.navigator.cancel()
+        self._driving = False
+        self.ctx.driving = False
+
+
+class Idle(py_trees.behaviour.Behaviour):
+    """The last resort: lamp off, motors stopped, RUNNING. Marks an ended mission that
+    failed without an outcome as aborted."""
+
+    def __init__(self, ctx: MissionContext, name: str = "Idle") -> None:
+        super().__init__(name)
+        self.ctx = ctx
+
+    def update(self) -> Status:
+        self.ctx.drivers.safe_state()
+        if self.ctx.progress.outcome is None:
+            self.ctx.progress.finish("aborted: the mission failed", self.ctx.clock.now())
+        self.feedback_message = self.ctx.progress.outcome or "idle"
+        return Status.RUNNING
+
+
+def safety_guard(ctx: MissionContext, interlock: LampInterlock, *, max_hold_s: float) -> py_trees.behaviour.Behaviour:
+    return py_trees.composites.Sequence(
+        "Safety guard",
+        memory=False,
+        children=[BlackboardFlag("hazards", "Hazard?"), HoldSafe(ctx, interlock, max_hold_s=max_hold_s)],
+    )
+
+
+def finished_guard(ctx: MissionContext) -> py_trees.behaviour.Behaviour:
+    """Once the mission has its outcome nothing starts again (a tick after the end
+    must not re-arm and light the lamp): lamp off, stopped, idle."""
+    return py_trees.composites.Sequence(
+        "Finished guard",
+        memory=False,
+        children=[BlackboardFlag("finished", "Finished?"), Idle(ctx, name="Finished: idle")],
+    )
+
+
+def battery_guard(ctx: MissionContext) -> py_trees.behaviour.Behaviour:
+    return py_trees.composites.Sequence(
+        "Battery guard",
+        memory=False,
+        children=[
+            BlackboardFlag("battery_low", "Battery low?"),
+            GoToDock(ctx, "partial: battery low, returned to dock", "Battery low: lamp off, dock"),
+        ],
+    )
+
+
+def abort_guard(ctx: MissionContext) -> py_trees.behaviour.Behaviour:
+    return py_trees.composites.Sequence(
+        "Abort guard",
+        memory=False,
+        children=[BlackboardFlag("abort", "Abort?"), GoToDock(ctx, "aborted by operator", "Abort: lamp off, return")],
+    )

@@ -1,0 +1,446 @@
+"""The tour: for each stop still owed dose, navigate there (with bounded recovery) and
+dwell; then a compensation pass for what skipped stops left under-dosed.
+
+Progress lives in :class:`~trees.progress.MissionProgress`, not in the tree's memory:
+after any pre-emption (a hazard) the tour picks up at the first stop still owed dose,
+with its remaining dwell exact.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import logging
+import math
+from typing import Any
+
+import numpy as np
+import py_trees
+from py_trees.common import Status
+
+from drivers.base import NavState
+from trees.context import MissionContext, MissionPlan
+from trees.progress import DWELL_EPS_S, StopProgress, StopStatus
+from trees.sensors import lamp_confirmed_on
+
+log = logging.getLogger(__name__)
+
+#: Back off this far along the reverse of the way in before a re-approach.
+BACK_OFF_M = 0.3
+
+
+def _pose_xy(ctx: MissionContext) -> tuple[float, float]:
+    pose = ctx.drivers.drive.odometry()
+    return (pose.x_m, pose.y_m)
+
+
+class Navigate(py_trees.behaviour.Behaviour):
+    """Drive to the next stop owed dose; recovery: back off and re-approach, then an
+    alternative approach pose, ``nav_retries`` attempts in all; then skip the stop.
+
+    SUCCESS when at the stop or when the stop was skipped (the tour goes on).
+    """
+
+    def __init__(self, ctx: MissionContext, name: str = "Navigate") -> None:
+        super().__init__(name)
+        self.ctx = ctx
+        self.pos: int | None = None
+        self._target: tuple[float, float] | None = None
+        self._backing_off = False
+        self._started = False
+
+    def initialise(self) -> None:
+        self.pos = self.ctx.progress.next_stop()
+        self._backing_off = False
+        self._started = False
+        if self.pos is None:
+            return
+        self.ctx.progress.set_phase("navigate", self.ctx.clock.now())
+        stop = self.ctx.progress.stops[self.pos]
+        self._target = (stop.x_m, stop.y_m)
+        if self._at_target():
+            return
+        self._go(self._target)
+
+    def _at_target(self) -> bool:
+        assert self._target is not None
+        x, y = _pose_xy(self.ctx)
+        return math.hypot(x - self._target[0], y - self._target[1]) <= self.ctx.arrival_tolerance_m
+
+    def _go(self, goal: tuple[float, float], *, path: np.ndarray | None = None) -> bool:
+        nav = self.ctx.navigator
+        if nav is None or self.ctx.path_to is None:
+            return False
+        if path is None:
+            path = self.ctx.path_to(_pose_xy(self.ctx), goal)
+        if path is None:
+            return False
+        nav.start(path)
+        self._started = True
+        self.ctx.driving = True
+        self.ctx.at_stop = None
+        return True
+
+    def update(self) -> Status:
+        ctx = self.ctx
+        if self.pos is None:
+            return Status.SUCCESS
+        now = ctx.clock.now()
+        if ctx.operator.take_skip():
+            return self._skip(now, "skipped by operator")
+        if not self._started:
+            if self._at_target():
+                return self._arrived()
+            return self._failed(now, "no path to the stop")
+        assert ctx.navigator is not None
+        status = ctx.navigator.update()
+        if status.state is NavState.RUNNING:
+            self.feedback_message = f"stop {self.pos}: {status.remaining_m:.1f} m to go"
+            return Status.RUNNING
+        ctx.driving = False
+        if status.state is NavState.SUCCEEDED:
+            if self._backing_off:
+                self._backing_off = False
+                assert self._target is not None
+                if not self._go(self._target):
+                    return self._failed(now, "no path to the stop after backing off")
+                return Status.RUNNING
+            if self._at_target():
+                return self._arrived()
+            return self._failed(now, "navigator finished away from the stop")
+        return self._failed(now, status.reason or "navigation failed")
+
+    def _arrived(self) -> Status:
+        self.ctx.driving = False
+        self.ctx.at_stop = self.pos
+        self.feedback_message = f"at stop {self.pos}"
+        return Status.SUCCESS
+
+    def _failed(self, now: float, reason: str) -> Status:
+        assert self.pos is not None and self._target is not None
+        attempts = self.ctx.progress.attempt(self.pos, now, reason)
+        self.ctx.note(f"stop {self.pos}: {reason} (attempt {attempts})")
+        if attempts > self.ctx.nav_retries:
+            return self._skip(now, f"unreachable after {attempts} attempts: {reason}")
+        if attempts == self.ctx.nav_retries and self.ctx.nav_retries > 0:
+            # last try: an alternative approach pose beside the stop
+            alt = self._alternative_pose()
+            if alt is not None and self._go(alt):
+                return Status.RUNNING
+        back = self._back_off_point()
+        if back is not None and self._go(back, path=np.array([_pose_xy(self.ctx), back])):
+            self._backing_off = True
+            return Status.RUNNING
+        if self._go(self._target):
+            return Status.RUNNING
+        return self._skip(now, f"unreachable: {reason}")
+
+    def _back_off_point(self) -> tuple[float, float] | None:
+        pose = self.ctx.drivers.drive.odometry()
+        x = pose.x_m - BACK_OFF_M * math.cos(pose.yaw_rad)
+        y = pose.y_m - BACK_OFF_M * math.sin(pose.yaw_rad)
+        if self.ctx.path_to is None or self.ctx.path_to(_pose_xy(self.ctx), (x, y)) is None:
+            return None
+        return (x, y)
+
+    def _alternative_pose(self) -> tuple[float, float] | None:
+        """A point within the arrival tolerance of the stop, on the far side from the robot."""
+        assert self._target is not None and self.ctx.path_to is not None
+        x, y = _pose_xy(self.ctx)
+        tx, ty = self._target
+        heading = math.atan2(ty - y, tx - x)
+        r = 0.9 * self.ctx.arrival_tolerance_m
+        for turn in (0.0, math.pi / 2, -math.pi / 2):
+            cand = (tx + r * math.cos(heading + turn), ty + r * math.sin(heading + turn))
+            if self.ctx.path_to((x, y), cand) is not None:
+                return cand
+        return None
+
+    def _skip(self, now: float, reason: str) -> Status:
+        assert self.pos is not None
+        self.ctx.progress.skip_stop(self.pos, now, reason)
+        self.ctx.note(f"stop {self.pos} skipped: {reason}")
+        self.ctx.drivers.drive.stop()
+        return Status.SUCCESS
+
+    def terminate(self, new_status: Status) -> None:
+        if self._started and new_status is not Status.SUCCESS and self.ctx.navigator is not None:
+            self.ctx.navigator.cancel()
+        self.ctx.driving = False
+        self._started = False
+
+
+class Dwell(py_trees.behaviour.Behaviour):
+    """Count the stop's remaining dwell down while the lamp is confirmed on at it.
+
+    Dwell is credited for an interval only when the lamp was confirmed on and the
+    robot at the stop at its start; an interval cut short by a hazard (the sensors
+    behaviour switched the lamp off in this tick, so ``terminate`` is called) is
+    credited up to that instant. Remaining time is therefore exact across any number
+    of interruptions.
+    """
+
+    def __init__(self, ctx: MissionContext, name: str = "Dwell") -> None:
+        super().__init__(name)
+        self.ctx = ctx
+        self.pos: int | None = None
+        self._last_s: float | None = None
+        self._lit = False
+
+    def initialise(self) -> None:
+        self.pos = self.ctx.progress.next_stop()
+        self._last_s = self.ctx.clock.now()
+        self._lit = self._ok()
+        if self.pos is not None and self.ctx.at_stop == self.pos:
+            self.ctx.progress.set_phase("dwell", self._last_s)
+
+    def _ok(self) -> bool:
+        return self.pos is not None and self.ctx.at_stop == self.pos and lamp_confirmed_on(self.ctx) \
+            and not self.ctx.warming
+
+    def _credit_to(self, now: float) -> None:
+        # Nothing is credited for an interval in which the lamp was switched off
+        # behind the tree's back (when is not known): conservative.
+        if self.ctx.lamp_lost is not None:
+            self._lit = False
+        if self.pos is not None and self._lit and self._last_s is not None and now > self._last_s:
+            durable = False
+            self.ctx.progress.credit(self.pos, now - self._last_s, now, durable=durable)
+        self._last_s = now
+
+    def update(self) -> Status:
+        ctx = self.ctx
+        if self.pos is None:
+            return Status.SUCCESS
+        stop = ctx.progress.stops[self.pos]
+        if stop.status is StopStatus.SKIPPED or ctx.at_stop != self.pos:
+            return Status.SUCCESS  # skipped, or drifted off: the tour re-navigates
+        now = ctx.clock.now()
+        self._credit_to(now)
+        if ctx.operator.take_skip():
+            ctx.progress.skip_stop(self.pos, now, "skipped by operator")
+            ctx.note(f"stop {self.pos} skipped by the operator after {stop.delivered_s:.0f} s")
+            self._lit = False
+            return Status.SUCCESS
+        self._lit = self._ok()
+        if stop.remaining_s <= DWELL_EPS_S:
+            ctx.progress.finish_stop(self.pos, now)
+            ctx.note(f"stop {self.pos} done: {stop.delivered_s:.0f} s")
+            return Status.SUCCESS
+        if self._lit:
+            ctx.wakeups.at(now + stop.remaining_s)
+            self.feedback_message = f"stop {self.pos}: {stop.remaining_s:.0f} s left"
+        else:
+            self.feedback_message = f"stop {self.pos}: paused ({ctx.drivers.lamp.state().value})"
+        return Status.RUNNING
+
+    def terminate(self, new_status: Status) -> None:
+        if new_status is Status.INVALID:
+            self._credit_to(self.ctx.clock.now())  # pre-empted: credit up to the lamp-off
+        self._lit = False
+
+
+class ForEachStop(py_trees.decorators.Decorator):
+    """Run the visit subtree once per stop still owed dose; SUCCESS when none is."""
+
+    def __init__(self, ctx: MissionContext, child: py_trees.behaviour.Behaviour, name: str = "For each stop") -> None:
+        super().__init__(name=name, child=child)
+        self.ctx = ctx
+
+    def tick(self):  # type: ignore[no-untyped-def]
+        # One visit per stop still owed dose; when a visit ends, the next one (or the
+        # end of the tour) starts in this same tick, so the lamp is not left on at a
+        # finished stop until the next tick. Bounded: every finished visit leaves the
+        # stop done or skipped.
+        if self.status != Status.RUNNING:
+            self.initialise()
+        for _ in range(len(self.ctx.progress.stops) + 1):
+            if self.ctx.progress.next_stop() is None:
+                if self.decorated.status == Status.RUNNING:
+                    self.decorated.stop(Status.INVALID)
+                self.stop(Status.SUCCESS)
+                self.status = Status.SUCCESS
+                yield self
+                return
+            yield from self.decorated.tick()
+            if self.decorated.status is not Status.SUCCESS:
+                break
+        new_status = self.update()
+        if new_status != Status.RUNNING:
+            self.stop(new_status)
+        self.status = new_status
+        yield self
+
+    def update(self) -> Status:
+        if self.decorated.status is Status.FAILURE:
+            return Status.FAILURE
+        pos = self.ctx.progress.next_stop()
+        self.feedback_message = "all stops visited" if pos is None else f"next stop {pos}"
+        return Status.RUNNING
+
+
+def visit_stops(ctx: MissionContext, name: str = "Tour") -> py_trees.behaviour.Behaviour:
+    visit = py_trees.composites.Sequence("Visit", memory=True, children=[Navigate(ctx), Dwell(ctx)])
+    return ForEachStop(ctx, visit, name=name)
+
+
+class Compensate(py_trees.behaviour.Behaviour):
+    """After the tour: when stops were skipped, re-solve the dose over the stops that
+    were reached, with the dose already delivered as credit, and append the extra
+    dwell as new stops. Runs the solver in a worker thread (ticks do not block)."""
+
+    def __init__(self, ctx: MissionContext, name: str = "Compensation plan") -> None:
+        super().__init__(name)
+        self.ctx = ctx
+        self._pool: concurrent.futures.ThreadPoolExecutor | None = None
+        self._future: concurrent.futures.Future[Any] | None = None
+
+    def initialise(self) -> None:
+        progress = self.ctx.progress
+        skipped = [s for s in progress.stops if s.status is StopStatus.SKIPPED]
+        if progress.compensation_done or not skipped or self.ctx.compensate is None or self.ctx.plan is None:
+            self._future = None
+            return
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="compensate")
+        self._future = self._pool.submit(self.ctx.compensate, progress, self.ctx.plan)
+        progress.set_phase("compensation", self.ctx.clock.now())
+        self.ctx.note(f"compensation: re-planning for {len(skipped)} skipped stop(s)")
+
+    def update(self) -> Status:
+        progress = self.ctx.progress
+        if self._future is None:
+            if not progress.compensation_done and any(s.status is StopStatus.SKIPPED for s in progress.stops):
+                progress.compensation_done = True
+            return Status.SUCCESS
+        if not self._future.done():
+            self.feedback_message = "solving"
+            return Status.RUNNING
+        now = self.ctx.clock.now()
+        try:
+            extra = self._future.result()
+        except Exception as err:  # a planning failure leaves the area under-dosed, reported
+            log.exception("compensation failed")
+            self.ctx.note(f"compensation failed: {err}")
+            progress.event("compensation_failed", t_s=now, reason=str(err))
+            extra = []
+        base = len(progress.stops)
+        stops = [
+            StopProgress(index=base + i, x_m=float(x), y_m=float(y), planned_s=float(t), compensation=True)
+            for i, (x, y, t) in enumerate(extra)
+            if t > 0
+        ]
+        progress.add_compensation_stops(stops, now)
+        self.ctx.note(f"compensation: {len(stops)} extra stop(s), {sum(s.planned_s for s in stops):.0f} s")
+        self._future = None
+        return Status.SUCCESS
+
+    def terminate(self, new_status: Status) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+
+class LoadPlan(py_trees.behaviour.Behaviour):
+    """Load the map and plan (or the cached / saved plan) in a worker thread, once."""
+
+    def __init__(self, ctx: MissionContext, name: str = "Load map and plan") -> None:
+        super().__init__(name)
+        self.ctx = ctx
+        self._pool: concurrent.futures.ThreadPoolExecutor | None = None
+        self._future: concurrent.futures.Future[MissionPlan] | None = None
+
+    def initialise(self) -> None:
+        if self.ctx.plan is not None or self.ctx.make_plan is None or self._future is not None:
+            return
+        self.ctx.progress.set_phase("plan", self.ctx.clock.now())
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="plan")
+        self._future = self._pool.submit(self.ctx.make_plan)
+
+    def update(self) -> Status:
+        if self.ctx.plan is not None:
+            return Status.SUCCESS
+        if self._future is None:
+            self.feedback_message = "no planner"
+            self.ctx.progress.finish("aborted: no plan", self.ctx.clock.now())
+            return Status.FAILURE
+        if not self._future.done():
+            self.feedback_message = "planning"
+            return Status.RUNNING
+        try:
+            self.ctx.plan = self._future.result()
+        except Exception as err:
+            self.feedback_message = f"planning failed: {err}"
+            self.ctx.note(self.feedback_message)
+            self.ctx.progress.finish(f"aborted: planning failed: {err}", self.ctx.clock.now())
+            return Status.FAILURE
+        finally:
+            self._future = None
+        return Status.SUCCESS
+
+    def terminate(self, new_status: Status) -> None:
+        if new_status is not Status.INVALID and self._pool is not None:
+            self._pool.shutdown(wait=False)
+            self._pool = None
+
+
+class ReturnHome(py_trees.behaviour.Behaviour):
+    """Drive to the dock (or back to the start) with the lamp off; failure is noted,
+    not fatal."""
+
+    def __init__(self, ctx: MissionContext, name: str = "Return") -> None:
+        super().__init__(name)
+        self.ctx = ctx
+        self._driving = False
+
+    def initialise(self) -> None:
+        self._driving = False
+        self.ctx.progress.set_phase("return", self.ctx.clock.now())
+        target = self.ctx.dock_xy or self.ctx.start_xy
+        if target is None or self.ctx.navigator is None or self.ctx.path_to is None:
+            return
+        path = self.ctx.path_to(_pose_xy(self.ctx), target)
+        if path is None:
+            self.ctx.note("no path home; staying here")
+            return
+        self.ctx.navigator.start(path)
+        self._driving = True
+        self.ctx.driving = True
+        self.ctx.at_stop = None
+
+    def update(self) -> Status:
+        if not self._driving or self.ctx.navigator is None:
+            return Status.SUCCESS
+        status = self.ctx.navigator.update()
+        if status.state is NavState.RUNNING:
+            self.feedback_message = f"{status.remaining_m:.1f} m to go"
+            return Status.RUNNING
+        if status.state is NavState.FAILED:
+            self.ctx.note(f"return failed: {status.reason}")
+        self._driving = False
+        self.ctx.driving = False
+        return Status.SUCCESS
+
+    def terminate(self, new_status: Status) -> None:
+        if self._driving and new_status is not Status.SUCCESS and self.ctx.navigator is not None:
+            self.ctx.navigator.cancel()
+        self._driving = False
+        self.ctx.driving = False
+
+
+class Report(py_trees.behaviour.Behaviour):
+    """Set the outcome (complete, or partial when stops were skipped) and hand the
+    progress to the mission layer's report writer."""
+
+    def __init__(self, ctx: MissionContext, name: str = "Report") -> None:
+        super().__init__(name)
+        self.ctx = ctx
+
+    def update(self) -> Status:
+        progress = self.ctx.progress
+        if progress.outcome is None:
+            skipped = [s for s in progress.stops if s.status is StopStatus.SKIPPED]
+            outcome = "complete" if not skipped else f"partial: {len(skipped)} stop(s) skipped"
+            progress.finish(outcome, self.ctx.clock.now())
+        if self.ctx.on_finished is not None:
+            self.ctx.on_finished(progress)
+        self.feedback_message = progress.outcome or ""
+        return Status.SUCCESS
