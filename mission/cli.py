@@ -20,7 +20,15 @@ from planning.errors import InputError, PlanningError
 log = logging.getLogger("uvc")
 
 #: Modules that add subcommands, in the order ``uvc --help`` lists them.
-SUBCOMMAND_MODULES: tuple[str, ...] = ("mission.cmd_map",)
+SUBCOMMAND_MODULES: tuple[str, ...] = (
+    "mission.cmd_map",
+    "mission.cmd_plan",
+    "mission.cmd_run",
+    "mission.cmd_console",
+    "mission.cmd_tree",
+    "mission.cmd_drivers",
+    "mission.cmd_schedule",
+)
 
 
 class CliError(Exception):
