@@ -454,6 +454,12 @@ class SimWorld:
         with self._lock:
             self._integrate(self.clock.now())
 
+    def next_event_s(self) -> float | None:
+        """Clock time of the next scheduled world event (scripted event, a timed link
+        or block change), or None. A dry run lands a tick exactly there."""
+        with self._lock:
+            return self._heap[0][0] if self._heap else None
+
     def _integrate(self, t_end: float) -> None:
         self._fire_due()
         while self._t < t_end:

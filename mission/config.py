@@ -119,6 +119,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "battery_wh": Key(_NUM, 600.0, _positive, "a positive number"),
         "power_w": Key(_NUM, 80.0, _non_negative, "a non-negative number"),
         "watchdog_periods": Key(_NUM, 3.0, _positive, "a positive number"),
+        "max_hold_s": Key(_NUM, 3600.0, _positive, "a positive number"),
     },
     "start": {"pose": Key(list, ..., what="[x, y, yaw]")},
     "dock": {"pose": Key(list, None, what="[x, y, yaw]")},
@@ -126,15 +127,15 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "not_before": Key(str, None, what="HH:MM"),
         "not_after": Key(str, None, what="HH:MM"),
     },
-    "sim": {
-        "scenario": Key(str, None, what="a scenario TOML path"),
-        "odometry_noise": Key(_NUM, 0.0, _non_negative, "a non-negative number"),
-        "seed": Key(int, 0),
-    },
 }
 
 #: Sections that may be left out entirely.
-OPTIONAL_SECTIONS = {"mission", "planner", "robot", "lamp", "safety", "dock", "schedule", "sim", "drivers"}
+OPTIONAL_SECTIONS = {"mission", "planner", "robot", "lamp", "safety", "dock", "schedule", "drivers"}
+#: Tables passed on as they are, validated by their consumers with one-line errors:
+#: ``[drivers.ROLE]`` by the driver registry, ``[sim]`` (the dry-run world, see
+#: ``drivers.sim.SimWorld.from_settings``) and ``[navigator]``
+#: (``drivers.navigator.PursuitSettings.from_mapping``).
+PASS_THROUGH = ("drivers", "sim", "navigator")
 
 
 @dataclass(frozen=True)
@@ -145,6 +146,8 @@ class MissionConfig:
     path: Path
     sections: dict[str, dict[str, Any]]
     drivers: dict[str, dict[str, Any]] = field(default_factory=dict)
+    sim: dict[str, Any] = field(default_factory=dict)
+    navigator: dict[str, Any] = field(default_factory=dict)
 
     def __getitem__(self, section: str) -> dict[str, Any]:
         return self.sections[section]
@@ -180,9 +183,9 @@ def load_config(path: str | Path) -> MissionConfig:
 def parse_config(doc: Mapping[str, Any], file: Path) -> MissionConfig:
     base = file.parent
     for section in doc:
-        if section not in SCHEMA and section != "drivers":
+        if section not in SCHEMA and section not in PASS_THROUGH:
             raise ConfigError(
-                f"unknown section (expected one of {', '.join(sorted([*SCHEMA, 'drivers']))})",
+                f"unknown section (expected one of {', '.join(sorted([*SCHEMA, *PASS_THROUGH]))})",
                 file=file, field=f"[{section}]",
             )
     sections: dict[str, dict[str, Any]] = {}
@@ -214,7 +217,7 @@ def parse_config(doc: Mapping[str, Any], file: Path) -> MissionConfig:
     _check_schedule(sections, file)
     mission = sections["mission"]
     mission["run_dir"] = str((base / mission["run_dir"].format(name=mission["name"])).resolve())
-    for section, key in (("planner", "plan"), ("sim", "scenario")):
+    for section, key in (("planner", "plan"),):
         if sections[section][key] is not None:
             sections[section][key] = str(_existing(base, sections[section][key], file, f"{section}.{key}"))
     if sections["safety"]["battery_low_fraction"] > sections["safety"]["battery_reserve_fraction"]:
@@ -229,7 +232,16 @@ def parse_config(doc: Mapping[str, Any], file: Path) -> MissionConfig:
     for role, table in drivers.items():
         if not isinstance(table, dict):
             raise ConfigError("must be a table", file=file, field=f"drivers.{role}", value=table)
-    return MissionConfig(path=file, sections=sections, drivers={k: dict(v) for k, v in drivers.items()})
+    tables: dict[str, dict[str, Any]] = {}
+    for name in ("sim", "navigator"):
+        table = doc.get(name, {})
+        if not isinstance(table, dict):
+            raise ConfigError("must be a table", file=file, field=name, value=table)
+        tables[name] = dict(table)
+    return MissionConfig(
+        path=file, sections=sections, drivers={k: dict(v) for k, v in drivers.items()},
+        sim=tables["sim"], navigator=tables["navigator"],
+    )
 
 
 def _check(value: Any, spec: Key, file: Path, name: str) -> Any:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,9 +52,9 @@ def _fsync_dir(folder: Path) -> None:
 
 
 def write_json_atomic(path: Path, doc: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
     with tmp.open("w", encoding="utf-8") as fh:
-        json.dump(doc, fh, indent=1)
+        fh.write(json.dumps(doc))
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
@@ -61,7 +62,15 @@ def write_json_atomic(path: Path, doc: dict[str, Any]) -> None:
 
 
 class Journal:
-    """Implements :class:`trees.progress.ProgressSink` on a run directory."""
+    """Implements :class:`trees.progress.ProgressSink` on a run directory.
+
+    Every event is written and flushed to the operating system before ``record``
+    returns, so a crash of this process (even SIGKILL) loses nothing recorded. The
+    ``fsync`` calls that protect against power loss, and the state-file rewrite, run
+    on a writer thread: a slow disk (seen here: 0.5 s per fsync under load) must not
+    stall the control loop and trip the lamp watchdog. ``sync(wait=True)`` and
+    ``close`` wait for the writer.
+    """
 
     def __init__(self, run_dir: Path, *, seq: int = 0) -> None:
         self.run_dir = Path(run_dir)
@@ -70,56 +79,101 @@ class Journal:
         self.state_path = self.run_dir / STATE
         self.seq = seq
         self._fh: IO[str] | None = self.path.open("a", encoding="utf-8")
-        self._dirty = False
         self.progress: MissionProgress | None = None
         self.clean = False
         self.fsyncs = 0
+        #: The loop and the watchdog thread both record events.
+        self._lock = threading.RLock()
+        self._pending: dict[str, Any] | None = None  # latest state doc waiting for the writer
+        self._wake = threading.Condition(threading.Lock())
+        self._idle = threading.Event()
+        self._idle.set()
+        self._closing = False
+        self._error: BaseException | None = None
+        self._writer = threading.Thread(target=self._write_loop, name="journal-writer", daemon=True)
+        self._writer.start()
 
     def attach(self, progress: MissionProgress) -> None:
         """Journal this progress from now on; writes the state file at once, so a run
         that has started always leaves one behind."""
         self.progress = progress
         progress.sink = self
-        self.write_state()
+        self.sync(wait=True)
 
     # -- ProgressSink ------------------------------------------------------------
     def record(self, event: str, fields: dict[str, Any], *, durable: bool) -> None:
-        if self._fh is None:
-            raise JournalError(f"{self.path}: journal is closed")
-        self.seq += 1
-        line = {"seq": self.seq, "wall": round(time.time(), 3), "event": event, **fields}
-        self._fh.write(json.dumps(line, separators=(",", ":")) + "\n")
-        self._dirty = True
-        if durable:
-            self.sync()
-
-    def sync(self) -> None:
-        """Make everything recorded so far durable: journal fsync, then state file."""
-        if self._fh is None:
-            return
-        if self._dirty:
+        with self._lock:
+            if self._fh is None:
+                raise JournalError(f"{self.path}: journal is closed")
+            self.seq += 1
+            line = {"seq": self.seq, "wall": round(time.time(), 3), "event": event, **fields}
+            self._fh.write(json.dumps(line, separators=(",", ":")) + "\n")
             self._fh.flush()
-            os.fsync(self._fh.fileno())
-            self.fsyncs += 1
-            self._dirty = False
-        if self.progress is not None:
-            self.write_state()
+            if durable:
+                self.sync()
+
+    def sync(self, *, wait: bool = False) -> None:
+        """Make everything recorded so far durable (journal fsync, then the state file),
+        on the writer thread; ``wait`` blocks until it is done."""
+        with self._lock:
+            if self._fh is None:
+                return
+            self._fh.flush()
+            doc = self.progress.to_json() if self.progress is not None else None
+            if doc is not None:
+                doc["clean"] = self.clean
+                doc["seq"] = self.seq
+            with self._wake:
+                self._pending = doc if doc is not None else {}
+                self._idle.clear()
+                self._wake.notify()
+        if wait:
+            self._idle.wait()
+            if self._error is not None:
+                raise JournalError(f"{self.path}: {self._error}") from self._error
+
+    def _write_loop(self) -> None:
+        while True:
+            with self._wake:
+                while self._pending is None and not self._closing:
+                    self._wake.wait()
+                doc, self._pending = self._pending, None
+                if doc is None and self._closing:
+                    self._idle.set()
+                    return
+            try:
+                fh = self._fh
+                if fh is not None and not fh.closed:
+                    os.fsync(fh.fileno())
+                    self.fsyncs += 1
+                if doc:
+                    write_json_atomic(self.state_path, doc)
+            except (OSError, ValueError) as err:  # reported on the next waiting sync / close
+                self._error = err
+                log.error("journal writer: %s", err)
+            with self._wake:
+                if self._pending is None:
+                    self._idle.set()
 
     def write_state(self) -> None:
-        assert self.progress is not None
-        doc = self.progress.to_json()
-        doc["clean"] = self.clean
-        doc["seq"] = self.seq
-        write_json_atomic(self.state_path, doc)
+        self.sync(wait=True)
 
     def close(self, *, clean: bool) -> None:
-        """Sync and close; ``clean`` marks the run as ended properly."""
-        if self._fh is None:
-            return
-        self.clean = clean
-        self.record("journal_closed", {"clean": clean}, durable=True)
-        self._fh.close()
-        self._fh = None
+        """Record the end, make everything durable, stop the writer, close the file."""
+        with self._lock:
+            if self._fh is None:
+                return
+            self.clean = clean
+            self.record("journal_closed", {"clean": clean}, durable=False)
+        self.sync(wait=True)
+        with self._wake:
+            self._closing = True
+            self._wake.notify()
+        self._writer.join(timeout=30.0)
+        with self._lock:
+            if self._fh is not None:
+                self._fh.close()
+                self._fh = None
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ def test_state_file_written_atomically_and_complete(tmp_path: Path) -> None:
     progress = make_progress()
     journal.attach(progress)
     progress.credit(0, 40.0, 1.0, durable=True)
+    journal.sync(wait=True)  # durable events are fsync'd by the writer thread
     state = json.loads((tmp_path / "state.json").read_text())
     assert state["stops"][0]["delivered_s"] == 40.0
     assert state["clean"] is False
@@ -39,10 +40,11 @@ def test_recover_replays_credits_after_the_state_file(tmp_path: Path) -> None:
     journal = Journal(tmp_path)
     progress = make_progress()
     journal.attach(progress)
-    progress.credit(0, 30.0, 1.0, durable=True)  # state.json now has 30
+    progress.credit(0, 30.0, 1.0, durable=True)
+    journal.sync(wait=True)  # state.json now has 30
     progress.credit(0, 20.0, 2.0, durable=False)  # journal only
     progress.credit(0, 10.0, 3.0, durable=False)
-    journal._fh.flush()  # what the OS has even if we crash now (no fsync)
+    # every line is flushed to the OS as it is recorded: a crash now loses none of it
     rec = recover(tmp_path)
     assert rec is not None
     assert rec.progress.stops[0].delivered_s == pytest.approx(60.0)
@@ -102,7 +104,7 @@ def test_skips_done_and_compensation_replay(tmp_path: Path) -> None:
     progress.skip_stop(1, 2.0, "blocked")
     progress.add_compensation_stops([StopProgress(index=2, x_m=5.0, y_m=5.0, planned_s=42.0, compensation=True)], 3.0)
     # simulate a crash before any later state write: drop state.json back to the first write
-    journal._fh.flush()
+    journal.sync(wait=True)
     state = json.loads((tmp_path / "state.json").read_text())
     state["stops"] = [s for s in state["stops"] if not s["compensation"]]
     state["compensation_done"] = False
@@ -126,7 +128,6 @@ def test_recovered_dose_equals_recorded_dose(tmp_path_factory: pytest.TempPathFa
     journal.attach(progress)
     for pos, dt, durable in credits:
         progress.credit(pos, dt, 0.0, durable=durable)
-    journal._fh.flush()
     rec = recover(folder)
     assert rec is not None
     for mine, theirs in zip(progress.stops, rec.progress.stops):

@@ -107,13 +107,19 @@ class MissionProgress:
     outcome: str | None = None
     compensation_done: bool = False
     resumed: int = 0
+    #: Stops before this position are done or skipped (statuses only move forward:
+    #: pending -> active -> done / skipped), so the search starts here.
+    _cursor: int = field(default=0, repr=False, compare=False)
 
     # -- queries -----------------------------------------------------------------
     def next_stop(self) -> int | None:
         """Visit position of the first stop still owed dose (None when none is)."""
-        for pos, stop in enumerate(self.stops):
-            if stop.status in (StopStatus.PENDING, StopStatus.ACTIVE):
+        stops = self.stops
+        for pos in range(self._cursor, len(stops)):
+            if stops[pos].status in (StopStatus.PENDING, StopStatus.ACTIVE):
+                self._cursor = pos
                 return pos
+        self._cursor = len(stops)
         return None
 
     @property

@@ -85,6 +85,7 @@ def run_until_done(
     tick_period_s: float,
     dry_run: bool,
     max_step_s: float = 5.0,
+    drive_step_s: float | None = None,
     speed: float | None = None,
     advance: Callable[[float], None] | None = None,
     next_event_s: Callable[[], float | None] | None = None,
@@ -96,7 +97,8 @@ def run_until_done(
 
     Dry run (``clock`` a SimClock): the clock jumps to the earliest of the next
     wake-up any behaviour asked for, the next scripted event, ``max_step_s`` ahead,
-    and - while the robot drives - one tick period; ``advance(dt)`` moves the clock
+    and - while the robot drives - ``drive_step_s`` (default one tick period; a sim
+    navigator that places the robot along its path can take longer steps); ``advance(dt)`` moves the clock
     and the sim world (default ``clock.sleep``).
     ``speed`` (dry run only) paces the loop to that many sim seconds per wall
     second instead of as fast as possible. Real time: one tick per period.
@@ -122,7 +124,7 @@ def run_until_done(
                 if ev is not None and ev > now:
                     horizon = min(horizon, ev)
             if ctx.driving:  # the navigator needs its control period
-                horizon = min(horizon, now + tick_period_s)
+                horizon = min(horizon, now + (drive_step_s or tick_period_s))
             dt = max(horizon - now, 1e-6)
             if advance is not None:
                 advance(dt)

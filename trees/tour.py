@@ -61,9 +61,11 @@ class Navigate(py_trees.behaviour.Behaviour):
             return
         self._go(self._target)
 
-    def _at_target(self) -> bool:
+    def _at_target(self, pose: tuple[float, float] | None = None) -> bool:
+        """Within the arrival tolerance; ``pose`` (the navigator's own, fresher than the
+        drive's last polled odometry) by default the drive's odometry."""
         assert self._target is not None
-        x, y = _pose_xy(self.ctx)
+        x, y = pose if pose is not None else _pose_xy(self.ctx)
         return math.hypot(x - self._target[0], y - self._target[1]) <= self.ctx.arrival_tolerance_m
 
     def _go(self, goal: tuple[float, float], *, path: np.ndarray | None = None) -> bool:
@@ -104,7 +106,7 @@ class Navigate(py_trees.behaviour.Behaviour):
                 if not self._go(self._target):
                     return self._failed(now, "no path to the stop after backing off")
                 return Status.RUNNING
-            if self._at_target():
+            if self._at_target((status.pose.x_m, status.pose.y_m)):
                 return self._arrived()
             return self._failed(now, "navigator finished away from the stop")
         return self._failed(now, status.reason or "navigation failed")

@@ -1,0 +1,789 @@
+"""Running a mission: config -> room and plan -> drivers -> tree -> loop -> journal, report.
+
+:class:`Mission` does the work in the calling thread (headless runs, cron);
+:class:`ThreadedMission` runs the same loop in a thread and publishes
+:class:`~mission.snapshot.MissionSnapshot` s for the console.
+
+Order of start-up (each step can refuse with a one-line reason and an exit code):
+
+1. the run directory's lock (another run of this mission: ``BUSY``);
+2. the time window (``REFUSED``);
+3. the previous run: after an unclean end, a new start is refused unless ``resume``
+   (continue it) or ``ack_unclean`` (start afresh); a resumed run keeps the lamp off
+   until an operator confirms, or the unattended resume policy allows it;
+4. room and plan (a saved plan is used only when its hash matches the inputs);
+5. drivers (sim in a dry run), the tree, the watchdog, signal handlers.
+
+Every way out of :meth:`Mission.run` (outcome, exception, SIGINT / SIGTERM) goes
+through :meth:`Mission.shutdown`: the tree is interrupted (lamp off in the
+behaviours' ``terminate``), the drivers forced safe, the journal closed.
+"""
+
+from __future__ import annotations
+
+import atexit
+import datetime as _dt
+import logging
+import math
+import os
+import re
+import signal
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import py_trees
+import shapely
+from shapely.ops import nearest_points
+
+from drivers.base import Battery, Beacon, DriveBase, Lamp, LampState, Navigator, SafetyInputs
+from drivers.clock import Clock, MonotonicClock, SimClock
+from drivers.registry import DriverContext, create
+from drivers.scenario import load_scenario
+from mission.config import ConfigError, MissionConfig
+from mission.exitcodes import ExitCode
+from mission.journal import Journal, recover
+from mission.report import write_report
+from mission.snapshot import DriverHealthView, MissionSnapshot, MissionStatic, StopView
+from planning.dose import PlanSettings
+from planning.errors import InputError
+from planning.geodesic import GeodesicGraph
+from planning.lamp import LampModel
+from planning.pipeline import LoadedRoom, PlanRequest, RoomSpec, load_room, make_plan, plan_hash
+from planning.planfile import read_plan, write_plan
+from planning.route import MotionLimits
+from trees.build import create_root
+from trees.context import Drivers, MissionContext, MissionPlan, Operator, SafetyPolicy
+from trees.progress import MissionProgress, StopProgress, StopStatus
+from trees.runtime import LoopStats, MissionTicker, run_until_done
+from trees.watchdog import LampWatchdog
+
+log = logging.getLogger(__name__)
+
+#: In a dry run the sim robot's footprint is this much smaller than the planning
+#: radius: planned legs graze the reachable region's edge.
+SIM_FOOTPRINT_MARGIN_M = 0.05
+#: Dry-run step while driving with the sim navigator (mission seconds).
+DRY_RUN_DRIVE_STEP_S = 0.5
+#: A pose this close outside the reachable region is joined to it by a straight step.
+SNAP_TO_REGION_M = 0.15
+
+
+class RunRefused(Exception):
+    """The mission must not start now (busy, outside its window, unclean previous run)."""
+
+    def __init__(self, message: str, code: ExitCode) -> None:
+        super().__init__(" ".join(message.split()))
+        self.code = code
+
+
+@dataclass
+class RunOptions:
+    dry_run: bool = False
+    headless: bool = False
+    resume: bool = False
+    ack_unclean: bool = False
+    run_dir: Path | None = None
+    speed: float | None = None
+    scenario: Path | None = None
+    #: Local time for the time-window check (tests); None = now.
+    now: _dt.datetime | None = None
+    #: Stop a dry run after this much mission time (guards against a loop that never ends).
+    max_sim_s: float = 30 * 24 * 3600.0
+
+
+@dataclass
+class RunResult:
+    outcome: str
+    code: ExitCode
+    run_dir: Path
+    report: dict[str, Any] | None = None
+    stats: LoopStats | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+def exit_code_for(outcome: str | None) -> ExitCode:
+    if outcome is None or outcome.startswith("interrupted"):
+        return ExitCode.INTERRUPTED
+    if outcome == "complete":
+        return ExitCode.OK
+    if outcome.startswith("partial"):
+        return ExitCode.PARTIAL
+    return ExitCode.ABORTED
+
+
+# ---------------------------------------------------------------------------- plan
+def lamp_model(cfg: MissionConfig) -> LampModel:
+    lamp = cfg["lamp"]
+    return LampModel(
+        power_w=lamp["power_w"],
+        height_m=lamp["height_m"],
+        dose_j_m2=lamp["dose_j_m2"],
+        shadow_radius_m=lamp["shadow_radius_m"],
+        robot_radius_m=cfg["robot"]["radius_m"],
+    )
+
+
+def plan_request(cfg: MissionConfig) -> PlanRequest:
+    room = cfg["room"]
+    robot = cfg["robot"]
+    planner = cfg["planner"]
+    source = room["map"] or room["polygon"]
+    spec = RoomSpec(
+        source=Path(source),
+        seed_xy=None if room["seed"] is None else (room["seed"][0], room["seed"][1]),
+        zone_path=None if room["zone"] is None else Path(room["zone"]),
+        closing_radius_m=room["closing_m"],
+        tolerance_m=room["tolerance_m"],
+        simplify=room["simplify"],
+        min_area_m2=room["min_area_m2"],
+        avoid_unknown=room["avoid_unknown"],
+        robot_radius_m=robot["radius_m"],
+    )
+    settings = PlanSettings(
+        method=planner["method"],
+        eps_m=planner["eps_m"],
+        room_eps_m=planner["room_eps_m"],
+        lamp=lamp_model(cfg),
+        walls=planner["walls"],
+    )
+    start = cfg["start"]["pose"]
+    limits = MotionLimits(
+        max_speed_mps=robot["max_speed_mps"],
+        max_accel_mps2=robot["max_accel_mps2"],
+        max_turn_rate_radps=robot["max_turn_rate_radps"],
+    )
+    return PlanRequest(
+        room=spec, settings=settings, start_xy=(start[0], start[1]), limits=limits,
+        audit_spacing_m=planner["audit_spacing_m"],
+    )
+
+
+@dataclass
+class PreparedPlan:
+    mission_plan: MissionPlan
+    planned_coverage_pct: float | None
+    region: shapely.Geometry
+    source: str  # "saved", "cache" or "planned"
+
+
+def prepare_plan(cfg: MissionConfig, run_dir: Path, *, log_note: Callable[[str], None] = log.info) -> PreparedPlan:
+    request = plan_request(cfg)
+    loaded = load_room(request.room)
+    start = request.start_xy
+    assert start is not None
+    digest = plan_hash(request, loaded.polygon, start)
+    saved_path = cfg["planner"]["plan"]
+    cache = run_dir / "plan" / "plan.json"
+    source = "planned"
+    saved = None
+    if saved_path is not None:
+        saved = read_plan(Path(saved_path))
+        if saved.plan_hash != digest:
+            raise ConfigError(
+                f"was made for other inputs (plan hash {saved.plan_hash}, these inputs give {digest});"
+                " re-plan with `uvc plan` or remove planner.plan",
+                file=cfg.path, field="planner.plan", value=saved_path,
+            )
+        source = "saved"
+    elif cache.exists():
+        try:
+            candidate = read_plan(cache)
+        except InputError as err:
+            log.warning("ignoring an unreadable cached plan: %s", err)
+        else:
+            if candidate.plan_hash == digest:
+                saved, source = candidate, "cache"
+    if saved is None:
+        log_note(f"planning {Path(request.room.source).name} ({request.settings.method}, "
+                 f"eps {request.settings.eps_m} m, room cells {request.settings.room_eps_m} m)")
+        result = make_plan(request, loaded=loaded)
+        write_plan(cache.parent, result)
+        saved = read_plan(cache)
+    order = saved.order
+    stops = saved.stops_xy[order] if len(order) else saved.stops_xy
+    dwell = saved.dwell_s[order] if len(order) else saved.dwell_s
+    plan = MissionPlan(
+        plan_hash=saved.plan_hash,
+        stops_xy=stops,
+        dwell_s=dwell,
+        legs=saved.legs,
+        room=saved.room,
+        reachable=saved.reachable,
+        extra={"travel_s": float(saved.summary.get("travel_s") or 0.0), "summary": saved.summary},
+    )
+    coverage = saved.summary.get("audited_coverage_pct")
+    claimed = saved.summary.get("coverage_pct")
+    planned = min(v for v in (coverage, claimed) if v is not None) if (coverage or claimed) is not None else None
+    return PreparedPlan(plan, planned, saved.reachable, source)
+
+
+# ------------------------------------------------------------------------ drivers
+def build_drivers(cfg: MissionConfig, clock: Clock, run_dir: Path, *, dry_run: bool,
+                  room: shapely.Polygon, scenario: Path | None) -> tuple[Drivers, Any]:
+    """The drivers (not opened) and, in a dry run, the sim world."""
+    if dry_run:
+        from drivers.sim import SimWorld, sim_drivers
+
+        assert isinstance(clock, SimClock)
+        settings = dict(cfg.sim)
+        pose = cfg["start"]["pose"]
+        settings.setdefault("start_x_m", pose[0])
+        settings.setdefault("start_y_m", pose[1])
+        settings.setdefault("start_yaw_rad", pose[2])
+        settings.setdefault("robot_radius_m", max(0.05, cfg["robot"]["radius_m"] - SIM_FOOTPRINT_MARGIN_M))
+        settings.setdefault("battery_capacity_wh", cfg["safety"]["battery_wh"])
+        scen = load_scenario(scenario) if scenario is not None else None
+        world = SimWorld.from_settings(clock, room, settings, file=str(cfg.path), scenario=scen)
+        d = sim_drivers(world)
+        drivers = Drivers(drive=d["drive"], lamp=d["lamp"], safety=d["safety"], battery=d["battery"], beacon=d["beacon"])
+        return drivers, world
+    context = DriverContext(clock=clock, config_file=str(cfg.path), state_dir=run_dir)
+    built: dict[str, Any] = {}
+    for role in ("drive", "lamp", "safety"):
+        if role not in cfg.drivers:
+            raise ConfigError("missing driver table (or run with --dry-run)", file=cfg.path, field=f"[drivers.{role}]")
+    for role, table in cfg.drivers.items():
+        built[role] = create(role, table, context)
+    kinds = {"drive": DriveBase, "lamp": Lamp, "safety": SafetyInputs, "battery": Battery, "beacon": Beacon}
+    for role, driver in built.items():
+        if not isinstance(driver, kinds[role]):
+            raise ConfigError(f"{type(driver).__name__} is not a {kinds[role].__name__}", file=cfg.path,
+                              field=f"drivers.{role}.kind", value=cfg.drivers[role].get("kind"))
+    drivers = Drivers(drive=built["drive"], lamp=built["lamp"], safety=built["safety"],
+                      battery=built.get("battery"), beacon=built.get("beacon"))
+    return drivers, None
+
+
+def make_path_to(region: shapely.Geometry) -> Callable[[tuple[float, float], tuple[float, float]], np.ndarray | None]:
+    graph = GeodesicGraph(region)
+    prepared = region.buffer(0)
+
+    def snap(p: tuple[float, float]) -> tuple[tuple[float, float], bool]:
+        point = shapely.Point(p)
+        if prepared.buffer(1e-6).covers(point):
+            return p, False
+        if prepared.distance(point) > SNAP_TO_REGION_M:
+            return p, False
+        q = nearest_points(prepared, point)[0]
+        # step a hair inside
+        return (float(q.x), float(q.y)), True
+
+    def path_to(a: tuple[float, float], b: tuple[float, float]) -> np.ndarray | None:
+        a2, snapped = snap(a)
+        b2, _ = snap(b)
+        dist = graph.distances(np.array([a2, b2], dtype=np.float64))
+        if not math.isfinite(float(dist[0, 1])):
+            return None
+        path = graph.path(0, 1)
+        if snapped:
+            path = np.vstack([np.asarray(a, dtype=np.float64)[None], path])
+        return path
+
+    return path_to
+
+
+# ------------------------------------------------------------------------ mission
+class Mission:
+    """One run of a mission config (see the module docstring)."""
+
+    def __init__(self, cfg: MissionConfig, options: RunOptions, *, operator: Operator | None = None) -> None:
+        self.cfg = cfg
+        self.options = options
+        self.run_dir = Path(options.run_dir) if options.run_dir is not None else cfg.run_dir
+        unattended = cfg["safety"]["unattended"] if options.headless else False
+        self.operator = operator or Operator(unattended=unattended)
+        self.clock: Clock = SimClock() if options.dry_run else MonotonicClock()
+        self.notes: list[str] = []
+        self.lock: Any = None
+        self.journal: Journal | None = None
+        self.ticker: MissionTicker | None = None
+        self.watchdog: LampWatchdog | None = None
+        self.ctx: MissionContext | None = None
+        self.world: Any = None
+        self.prepared: PreparedPlan | None = None
+        self._stop = threading.Event()
+        self._shutdown_done = False
+        self._stats: LoopStats | None = None
+        self._wall0 = time.monotonic()
+        self._sim0 = 0.0
+        self.report: dict[str, Any] | None = None
+        self.on_tick: Callable[[], None] | None = None
+
+    # -- start-up ---------------------------------------------------------------
+    def note(self, text: str) -> None:
+        self.notes.append(text)
+        if self.ctx is not None:
+            self.ctx.note(text)
+        else:
+            log.info(text)
+
+    def _take_lock(self) -> None:
+        from mission.runlock import RunBusy, RunLock
+
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        lock = RunLock(self.run_dir)
+        try:
+            lock.acquire()
+        except RunBusy as err:
+            raise RunRefused(str(err), ExitCode.BUSY) from err
+        self.lock = lock
+
+    def _check_window(self) -> None:
+        from mission.window import TimeWindow
+
+        window = TimeWindow.from_config(self.cfg["schedule"])
+        now = self.options.now or _dt.datetime.now()
+        if not window.allows(now):
+            raise RunRefused(window.explain(now), ExitCode.REFUSED)
+
+    def _progress(self, plan: MissionPlan) -> MissionProgress:
+        rec = recover(self.run_dir)
+        unclean = rec is not None and not rec.clean
+        if self.options.resume:
+            if rec is None or rec.clean or rec.progress.outcome is not None:
+                raise RunRefused(f"{self.run_dir}: nothing to resume (no interrupted run)", ExitCode.REFUSED)
+            if rec.progress.plan_hash != plan.plan_hash:
+                raise RunRefused(
+                    f"{self.run_dir}: the interrupted run used plan {rec.progress.plan_hash}, the inputs now give"
+                    f" {plan.plan_hash}; start afresh with --ack-unclean", ExitCode.REFUSED)
+            if self.options.headless and not (
+                self.cfg["safety"]["unattended"] and self.cfg["safety"]["unattended_resume"] == "resume"
+            ):
+                raise RunRefused(
+                    "resuming an interrupted run unattended needs safety.unattended = true and"
+                    " safety.unattended_resume = \"resume\"; resume from the console instead", ExitCode.REFUSED)
+            progress = rec.progress
+            progress.resumed += 1
+            for stop in progress.stops:
+                if stop.status is StopStatus.ACTIVE:
+                    stop.status = StopStatus.PENDING
+            owed = sum(s.remaining_s for s in progress.stops if s.status is StopStatus.PENDING)
+            self.note(f"resuming run {progress.run_id}: {owed:.0f} s of dwell still owed; lamp off until confirmed")
+            return progress
+        if unclean and not self.options.ack_unclean:
+            assert rec is not None
+            raise RunRefused(
+                f"{self.run_dir}: the previous run {rec.progress.run_id} ended uncleanly"
+                f" ({rec.progress.delivered_total_s:.0f} s of {rec.progress.planned_total_s:.0f} s delivered);"
+                " continue it with --resume or start afresh with --ack-unclean", ExitCode.REFUSED)
+        if rec is not None:
+            self._archive(rec.progress.run_id)
+        run_id = _dt.datetime.now().strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:6]
+        stops = [
+            StopProgress(index=k, x_m=float(x), y_m=float(y), planned_s=float(t))
+            for k, ((x, y), t) in enumerate(zip(plan.stops_xy, plan.dwell_s))
+        ]
+        return MissionProgress(run_id=run_id, plan_hash=plan.plan_hash, stops=stops)
+
+    def _archive(self, run_id: str) -> None:
+        """Move the previous run's files to history/RUN_ID/ (nothing is deleted)."""
+        dest = self.run_dir / "history" / run_id
+        dest.mkdir(parents=True, exist_ok=True)
+        for name in ("journal.jsonl", "state.json", "report.json", "dose.png"):
+            src = self.run_dir / name
+            if src.exists():
+                os.replace(src, dest / name)
+
+    def prepare(self) -> None:
+        """Everything before the first tick (lock, window, recovery, plan, drivers, tree)."""
+        self._take_lock()
+        try:
+            if self.options.headless:
+                self._check_window()
+            if self.options.headless and not self.cfg["safety"]["unattended"]:
+                raise RunRefused(
+                    "a headless run needs safety.unattended = true (nobody is there to confirm the room is clear)",
+                    ExitCode.REFUSED)
+            self.prepared = prepare_plan(self.cfg, self.run_dir, log_note=self.note)
+            plan = self.prepared.mission_plan
+            progress = self._progress(plan)
+            self.journal = Journal(self.run_dir)
+            self.journal.attach(progress)
+            progress.event("run_started", t_s=self.clock.now(), dry_run=self.options.dry_run,
+                           resumed=progress.resumed, plan_source=self.prepared.source, pid=os.getpid())
+            self._build(plan, progress)
+        except BaseException:
+            self._release()
+            raise
+
+    def _build(self, plan: MissionPlan, progress: MissionProgress) -> None:
+        cfg = self.cfg
+        assert plan.room is not None
+        drivers, world = build_drivers(cfg, self.clock, self.run_dir, dry_run=self.options.dry_run,
+                                       room=plan.room, scenario=self.options.scenario)
+        self.world = world
+        safety = cfg["safety"]
+        lamp = cfg["lamp"]
+        policy = SafetyPolicy(
+            clear_time_s=safety["clear_time_s"],
+            countdown_s=safety["countdown_s"],
+            warmup_s=lamp["warmup_s"],
+            max_continuous_on_s=lamp["max_continuous_on_s"],
+            cooldown_s=lamp["cooldown_s"],
+            unattended=self.operator.unattended,
+            credit_unconfirmed=lamp["credit_unconfirmed"],
+            battery_low_fraction=safety["battery_low_fraction"],
+            battery_reserve_fraction=safety["battery_reserve_fraction"],
+            battery_wh=safety["battery_wh"],
+            power_w=safety["power_w"],
+            hours_limit=lamp["hours_limit"],
+        )
+        navigator: Navigator
+        if world is not None:
+            from drivers.navigator import SimNavigator
+
+            navigator = SimNavigator(world, speed_mps=cfg["robot"]["max_speed_mps"],
+                                     turn_rate_radps=cfg["robot"]["max_turn_rate_radps"])
+            world.set_stops(plan.stops_xy)
+        else:
+            from drivers.navigator import DiffDriveNavigator, PursuitSettings
+
+            navigator = DiffDriveNavigator(drivers.drive, self.clock,
+                                           PursuitSettings.from_mapping(cfg.navigator, file=str(cfg.path)))
+        start = cfg["start"]["pose"]
+        dock = cfg["dock"]["pose"]
+        tick_period = 1.0 / cfg["mission"]["tick_hz"]
+        ctx = MissionContext(
+            clock=self.clock,
+            drivers=drivers,
+            policy=policy,
+            progress=progress,
+            operator=self.operator,
+            plan=plan,
+            navigator=navigator,
+            path_to=make_path_to(plan.reachable),
+            compensate=_compensator(cfg, plan),
+            on_finished=self._on_finished,
+            dock_xy=None if dock is None else (dock[0], dock[1]),
+            start_xy=(start[0], start[1]),
+            arrival_tolerance_m=cfg["robot"]["arrival_tolerance_m"],
+            nav_retries=cfg["robot"]["nav_retries"],
+            tick_period_s=tick_period,
+        )
+        self.ctx = ctx
+        root = create_root(ctx, max_hold_s=safety["max_hold_s"])
+        self.watchdog = LampWatchdog(drivers, tick_period, periods=safety["watchdog_periods"],
+                                     on_trip=self._on_watchdog)
+        self.ticker = MissionTicker(root, ctx, watchdog=self.watchdog)
+
+    # -- the loop ---------------------------------------------------------------
+    def _on_watchdog(self, stalled_s: float) -> None:
+        if self.ctx is not None:
+            self.ctx.progress.event("watchdog", t_s=self.clock.now(), stalled_s=stalled_s)
+
+    def _on_finished(self, progress: MissionProgress) -> None:
+        # the report is written after the loop, with the final times
+        return None
+
+    def _install_signals(self) -> list[tuple[int, Any]]:
+        if threading.current_thread() is not threading.main_thread():
+            return []
+        old = []
+
+        def handler(signum: int, frame: Any) -> None:
+            if self.ctx is not None:
+                self.ctx.drivers.safe_state()  # at once, before the loop notices
+            self._stop.set()
+            self._signal = signum
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old.append((sig, signal.signal(sig, handler)))
+        return old
+
+    def request_stop(self) -> None:
+        """Ask the loop to end (lamp off first); safe from any thread."""
+        if self.ctx is not None:
+            self.ctx.drivers.safe_state()
+        self._stop.set()
+
+    def _next_event_s(self) -> float | None:
+        world = self.world
+        if world is None:
+            return None
+        times = []
+        t = world.next_event_s()
+        if t is not None:
+            times.append(t)
+        ctx = self.ctx
+        assert ctx is not None
+        pos = ctx.progress.next_stop()
+        if pos is not None and ctx.at_stop == pos:
+            delivered = ctx.progress.stops[pos].delivered_s
+            for event in world.pending():
+                trig = event.trigger
+                if trig.at_stop == pos and trig.after_dwell_s is not None and trig.after_dwell_s > delivered:
+                    times.append(ctx.clock.now() + trig.after_dwell_s - delivered)
+        return min(times) if times else None
+
+    def _after_tick(self) -> None:
+        ctx = self.ctx
+        assert ctx is not None and self.ticker is not None and self.journal is not None
+        if self.world is not None:
+            pos = ctx.progress.next_stop()
+            phase = ctx.progress.phase
+            fired = len(self.world.fired)
+            self.world.notify(
+                stop_index=pos,
+                dwell_elapsed_s=None if pos is None else ctx.progress.stops[pos].delivered_s,
+                phase=phase,
+            )
+            if len(self.world.fired) != fired:
+                ctx.wakeups.at(ctx.clock.now() + 1e-6)  # tick at once: the hazard is seen now
+        # Credits are made durable every checkpoint_s of mission time (and at every
+        # durable event); a dry run, hours per second, syncs at most 4 times a wall second.
+        now = ctx.clock.now()
+        wall = time.monotonic()
+        if now - self._last_sync >= self.cfg["mission"]["checkpoint_s"] and wall - self._last_sync_wall >= 0.25:
+            self.journal.sync()
+            self._last_sync = now
+            self._last_sync_wall = wall
+        if self.on_tick is not None:
+            self.on_tick()
+
+    def run(self) -> RunResult:
+        """Prepare (if not yet), run to the end, shut down, report. Blocking."""
+        if self.ticker is None:
+            self.prepare()
+        assert self.ticker is not None and self.ctx is not None
+        old_signals = self._install_signals()
+        atexit.register(self.shutdown)
+        ctx = self.ctx
+        self._sim0 = self.clock.now()
+        self._wall0 = time.monotonic()
+        self._last_sync = self._sim0
+        self._last_sync_wall = self._wall0
+        error: BaseException | None = None
+        try:
+            for d in ctx.drivers.all():
+                d.open()
+            ctx.drivers.safe_state()
+            self.watchdog.start() if self.watchdog is not None else None
+            advance = self.world.step if self.world is not None else None
+            max_step_s = self.cfg["mission"]["dry_run_max_step_s"]
+            if self.options.speed is not None:
+                # paced for a person watching: a command takes effect within 0.1 s of wall time
+                max_step_s = min(max_step_s, max(ctx.tick_period_s, 0.1 * self.options.speed))
+            self._stats = run_until_done(
+                self.ticker, self.clock,
+                tick_period_s=ctx.tick_period_s,
+                dry_run=self.options.dry_run,
+                max_step_s=max_step_s,
+                # the sim navigator places the robot along its path (collisions checked
+                # every 5 cm whatever the step), so driving needs no 20 Hz control steps
+                drive_step_s=DRY_RUN_DRIVE_STEP_S if self.world is not None else None,
+                speed=self.options.speed,
+                advance=advance,
+                next_event_s=self._next_event_s,
+                on_tick=self._after_tick,
+                should_stop=self._stop.is_set,
+                max_sim_s=self.options.max_sim_s,
+            )
+        except BaseException as err:
+            error = err
+            raise
+        finally:
+            for sig, prev in old_signals:
+                signal.signal(sig, prev)
+            self.shutdown(error=error)
+        outcome = ctx.progress.outcome or "interrupted"
+        code = exit_code_for(ctx.progress.outcome)
+        return RunResult(outcome=self.report["outcome"] if self.report else outcome,
+                         code=exit_code_for(self.report["outcome"]) if self.report else code,
+                         run_dir=self.run_dir, report=self.report, stats=self._stats, notes=self.notes)
+
+    def shutdown(self, error: BaseException | None = None) -> None:
+        """Lamp off, motors stopped, tree interrupted, journal closed, report written. Idempotent."""
+        if self._shutdown_done:
+            return
+        self._shutdown_done = True
+        ctx = self.ctx
+        try:
+            if self.ticker is not None:
+                self.ticker.shutdown()
+            elif ctx is not None:
+                ctx.drivers.safe_state()
+        finally:
+            if self.watchdog is not None:
+                self.watchdog.stop()
+            if ctx is not None:
+                if ctx.drivers.lamp.state() is LampState.ON:
+                    log.error("the lamp still reads ON after shutdown")
+                lamp_hours = ctx.drivers.lamp.lamp_hours
+                for d in ctx.drivers.all():
+                    d.close()
+                ctx.progress.event("run_ended", t_s=self.clock.now(), lamp_hours=lamp_hours,
+                                   error=None if error is None else f"{type(error).__name__}: {error}")
+                if ctx.progress.outcome is not None and error is None:
+                    self._write_report()
+            if self.journal is not None:
+                clean = ctx is not None and ctx.progress.outcome is not None and error is None
+                self.journal.close(clean=clean)
+            self._release()
+
+    def _write_report(self) -> None:
+        ctx = self.ctx
+        assert ctx is not None and self.prepared is not None
+        plan = self.prepared.mission_plan
+        try:
+            self.report = write_report(
+                self.run_dir, ctx.progress, room=plan.room, lamp=lamp_model(self.cfg),
+                planned_coverage_pct=self.prepared.planned_coverage_pct,
+                sim_time_s=self.clock.now() - self._sim0,
+                wall_time_s=time.monotonic() - self._wall0,
+                audit_spacing_m=self.cfg["planner"]["audit_spacing_m"],
+                extra={"dry_run": self.options.dry_run, "plan_source": self.prepared.source,
+                       "ticks": None if self.ticker is None else self.ticker.ticks},
+            )
+        except Exception:
+            log.exception("could not write the report")
+
+    def _release(self) -> None:
+        if self.lock is not None:
+            self.lock.release()
+            self.lock = None
+
+    # -- for user interfaces ------------------------------------------------------
+    def static(self) -> MissionStatic:
+        assert self.prepared is not None
+        plan = self.prepared.mission_plan
+        room = plan.room
+        rings = tuple(tuple((float(x), float(y)) for x, y in ring.coords) for ring in [room.exterior, *room.interiors])
+        legs = tuple(tuple((float(x), float(y)) for x, y in leg) for leg in plan.legs)
+        return MissionStatic(name=self.cfg.name, room_rings=rings, legs=legs, dry_run=self.options.dry_run,
+                             run_dir=str(self.run_dir))
+
+    def snapshot(self, seq: int) -> MissionSnapshot:
+        ctx = self.ctx
+        assert ctx is not None and self.ticker is not None
+        reading = ctx.drivers.safety.read()
+        battery = ctx.drivers.battery.read() if ctx.drivers.battery is not None else None
+        pose = ctx.drivers.drive.odometry()
+        tip = self.ticker.tree.tip()
+        return MissionSnapshot(
+            t_s=ctx.clock.now() - self._sim0,
+            wall_s=time.monotonic() - self._wall0,
+            seq=seq,
+            phase=tip.name if tip is not None else "",
+            outcome=ctx.progress.outcome,
+            lamp_commanded=ctx.drivers.lamp.commanded().value,
+            lamp_state=ctx.drivers.lamp.state().value,
+            hazards=tuple(_bb_get("hazards") or ()),
+            door_closed=reading.door_closed,
+            motion=reading.motion,
+            estop_pressed=reading.estop_pressed,
+            battery_fraction=None if battery is None else battery.fraction,
+            battery_volts=None if battery is None else battery.volts,
+            drivers=tuple(DriverHealthView(h.name, h.kind, h.state.value, h.reason)
+                          for h in (d.health() for d in ctx.drivers.all())),
+            pose_xy_yaw=(pose.x_m, pose.y_m, pose.yaw_rad),
+            stops=tuple(StopView(s.x_m, s.y_m, s.planned_s, s.delivered_s, s.status.value) for s in ctx.progress.stops),
+            current_stop=ctx.progress.next_stop(),
+            awaiting_confirmation=ctx.operator.awaiting_confirmation,
+            paused=ctx.operator.paused,
+            tree_text=_ANSI.sub("", py_trees.display.unicode_tree(self.ticker.tree.root, show_status=True)),
+            events=tuple(ctx.events[-50:]),
+        )
+
+
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def _bb_get(key: str) -> Any:
+    try:
+        return py_trees.blackboard.Blackboard.get(f"/{key}")
+    except KeyError:
+        return None
+
+
+def _compensator(cfg: MissionConfig, plan: MissionPlan) -> Callable[[MissionProgress, MissionPlan], list[tuple[float, float, float]]] | None:
+    try:
+        from planning.compensate import compensation_stops
+    except ImportError:
+        return None
+    lamp = lamp_model(cfg)
+    planner = cfg["planner"]
+
+    def compensate(progress: MissionProgress, plan: MissionPlan) -> list[tuple[float, float, float]]:
+        reached = [s for s in progress.stops if s.status is StopStatus.DONE]
+        skipped = [s for s in progress.stops if s.status is StopStatus.SKIPPED]
+        return compensation_stops(
+            plan.room,
+            reached_xy=np.array([[s.x_m, s.y_m] for s in reached]).reshape(-1, 2),
+            delivered_s=np.array([s.delivered_s for s in progress.stops if s.status is not StopStatus.PENDING]),
+            delivered_xy=np.array([[s.x_m, s.y_m] for s in progress.stops if s.status is not StopStatus.PENDING]).reshape(-1, 2),
+            skipped_xy=np.array([[s.x_m, s.y_m] for s in skipped]).reshape(-1, 2),
+            lamp=lamp,
+            room_eps_m=planner["room_eps_m"],
+        )
+
+    return compensate
+
+
+# ------------------------------------------------------------------ the console's
+class ThreadedMission:
+    """A :class:`Mission` run in its own thread, publishing snapshots (for the console).
+
+    Implements :class:`mission.snapshot.MissionController`.
+    """
+
+    def __init__(self, mission: Mission, *, publish_hz: float = 10.0) -> None:
+        self.mission = mission
+        if mission.ticker is None:
+            mission.prepare()
+        self.static = mission.static()
+        self._latest: MissionSnapshot | None = None
+        self._seq = 0
+        self._period = 1.0 / publish_hz
+        self._last_pub = -math.inf
+        self._thread: threading.Thread | None = None
+        self.result: RunResult | None = None
+        self.error: BaseException | None = None
+        mission.on_tick = self._publish
+
+    def _publish(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_pub < self._period:
+            return
+        self._last_pub = now
+        self._seq += 1
+        self._latest = self.mission.snapshot(self._seq)
+
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+
+        def body() -> None:
+            try:
+                self.result = self.mission.run()
+            except BaseException as err:  # the UI shows it; the lamp is already off
+                self.error = err
+                log.exception("mission loop failed")
+            finally:
+                try:
+                    self._publish(force=True)
+                except Exception:
+                    pass
+
+        self._thread = threading.Thread(target=body, name="mission-loop", daemon=True)
+        self._thread.start()
+
+    def latest(self) -> MissionSnapshot | None:
+        return self._latest
+
+    def send(self, command: str) -> None:
+        self.mission.operator.send(command)
+
+    def shutdown(self) -> None:
+        self.mission.request_stop()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=10.0)
+        self.mission.shutdown()
+
+    def finished(self) -> bool:
+        return self._thread is not None and not self._thread.is_alive()

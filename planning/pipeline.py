@@ -1,0 +1,270 @@
+"""From a map or room file to an audited plan with a route: the one pipeline that
+``uvc map``, ``uvc plan`` and the mission runner share.
+
+1. Room: a map_server YAML is loaded and its room extracted (seed / zone / largest
+   region); a GeoJSON polygon is used as given.
+2. Reachable region: the room eroded by the robot radius (clear of occupied cells).
+   Stops are planned only in the component the robot can drive to (the one holding
+   the start; the largest without a start); other components are reported.
+3. Dose plan (:mod:`planning.dose`), stops with zero dwell dropped.
+4. Route (:mod:`planning.route`) from the start through the stops.
+5. Independent audit (:mod:`planning.audit`) of the plan's dose.
+
+``plan_hash`` identifies a plan by its inputs (room geometry, parameters, start): a
+saved plan with the same hash is the same plan.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import shapely
+
+from planning.audit import AuditResult, audit_dose
+from planning.dose import DosePlan, PlanSettings, plan_dose
+from planning.errors import GeometryError, InputError
+from planning.extract import Reachable, Room, extract_room, reachable_region, room_from_polygon
+from planning.grid import OccupancyGrid
+from planning.maploader import DEFAULT_MAX_PIXELS, load_map, load_room_geojson
+from planning.route import MotionLimits, Route, plan_route
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[str, float], None]
+
+#: Stops with less dwell than this are dropped from a plan (LP round-off).
+MIN_DWELL_S = 1e-6
+
+
+@dataclass(frozen=True)
+class RoomSpec:
+    """Where the room comes from and how it is extracted."""
+
+    source: Path
+    seed_xy: tuple[float, float] | None = None
+    zone_path: Path | None = None
+    closing_radius_m: float = 0.1
+    tolerance_m: float = 0.1
+    simplify: str = "rectilinear"
+    min_area_m2: float = 0.1
+    avoid_unknown: bool = False
+    robot_radius_m: float = 0.4
+    max_pixels: int = DEFAULT_MAX_PIXELS
+
+
+@dataclass(frozen=True)
+class LoadedRoom:
+    room: Room
+    reachable: Reachable
+    grid: OccupancyGrid | None
+
+    @property
+    def polygon(self) -> shapely.Polygon:
+        return self.room.polygon
+
+
+def is_geojson(path: Path) -> bool:
+    return path.suffix.lower() in (".geojson", ".json")
+
+
+def load_room(spec: RoomSpec) -> LoadedRoom:
+    source = Path(spec.source)
+    if is_geojson(source):
+        if spec.zone_path is not None:
+            raise InputError("a zone applies to maps, not to a room polygon", field="--zone", value=str(spec.zone_path))
+        polygon = load_room_geojson(source, seed_xy=spec.seed_xy)
+        room = room_from_polygon(polygon, source=str(source))
+        grid = None
+    else:
+        grid = load_map(source, max_pixels=spec.max_pixels)
+        zone = None
+        if spec.zone_path is not None:
+            zone = load_room_geojson(spec.zone_path)
+        room = extract_room(
+            grid,
+            seed_xy=spec.seed_xy,
+            zone=zone,
+            zone_file=None if spec.zone_path is None else str(spec.zone_path),
+            closing_radius_m=spec.closing_radius_m,
+            min_area_m2=spec.min_area_m2,
+            simplify=spec.simplify,
+            tolerance_m=spec.tolerance_m,
+        )
+    reachable = reachable_region(
+        room.polygon, grid, robot_radius_m=spec.robot_radius_m, avoid_unknown=spec.avoid_unknown
+    )
+    return LoadedRoom(room=room, reachable=reachable, grid=grid)
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    room: RoomSpec
+    settings: PlanSettings = field(default_factory=PlanSettings)
+    start_xy: tuple[float, float] | None = None
+    end_xy: tuple[float, float] | None = None
+    closed: bool = False
+    limits: MotionLimits = field(default_factory=MotionLimits)
+    audit_spacing_m: float = 0.02
+    audit: bool = True
+    route: bool = True
+
+
+@dataclass(frozen=True, eq=False)
+class PlanResult:
+    request: PlanRequest
+    loaded: LoadedRoom
+    region: shapely.Polygon  # the reachable component stops are planned in
+    other_components: list[shapely.Polygon]  # reachable parts the robot cannot drive to
+    start_xy: tuple[float, float]
+    start_is_default: bool
+    dose: DosePlan
+    stops_xy: np.ndarray  # stops with positive dwell (plan order, not visiting order)
+    dwell_s: np.ndarray
+    route: Route | None
+    audit: AuditResult | None
+    plan_hash: str
+    timings_s: dict[str, float]
+
+    @property
+    def total_dwell_s(self) -> float:
+        return float(self.dwell_s.sum())
+
+    @property
+    def visiting_order(self) -> list[int]:
+        return list(range(len(self.stops_xy))) if self.route is None else list(self.route.order)
+
+
+def _component_for(reachable: Reachable, start_xy: tuple[float, float] | None) -> tuple[shapely.Polygon, bool]:
+    """The reachable component holding the start (or the largest); and whether the start
+    is a default."""
+    if start_xy is None:
+        return reachable.components[0], True
+    point = shapely.Point(start_xy)
+    for comp in reachable.components:
+        if comp.buffer(1e-6).covers(point):
+            return comp, False
+    near = min(reachable.components, key=lambda c: c.distance(point))
+    raise InputError(
+        f"is not in the reachable region (the nearest reachable point is {near.distance(point):.2f} m away)",
+        field="start",
+        value=list(start_xy),
+    )
+
+
+def plan_hash(request: PlanRequest, room: shapely.Polygon, start_xy: tuple[float, float]) -> str:
+    """A digest of everything the plan depends on."""
+    h = hashlib.sha256()
+    h.update(shapely.to_wkb(shapely.set_precision(room, 1e-6), output_dimension=2))
+    params = {
+        "settings": {k: (asdict(v) if hasattr(v, "__dataclass_fields__") else v) for k, v in asdict(request.settings).items()},
+        "robot_radius_m": request.room.robot_radius_m,
+        "avoid_unknown": request.room.avoid_unknown,
+        "start": [round(start_xy[0], 6), round(start_xy[1], 6)],
+        "end": None if request.end_xy is None else [round(v, 6) for v in request.end_xy],
+        "closed": request.closed,
+        "limits": asdict(request.limits),
+        "route": request.route,
+    }
+    h.update(json.dumps(params, sort_keys=True, default=str).encode())
+    return h.hexdigest()[:16]
+
+
+def make_plan(request: PlanRequest, *, progress: Progress | None = None,
+              loaded: LoadedRoom | None = None) -> PlanResult:
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    if loaded is None:
+        if progress is not None:
+            progress("room", 0.0)
+        loaded = load_room(request.room)
+        if progress is not None:
+            progress("room", 1.0)
+    timings["room_s"] = time.perf_counter() - t0
+    region, start_default = _component_for(loaded.reachable, request.start_xy)
+    others = [c for c in loaded.reachable.components if c is not region]
+    start_xy = request.start_xy
+    if start_xy is None:
+        p = region.representative_point()
+        start_xy = (float(p.x), float(p.y))
+    digest = plan_hash(request, loaded.polygon, start_xy)
+
+    t1 = time.perf_counter()
+    dose = plan_dose(loaded.polygon, region, request.settings, progress=progress)
+    timings["dose_s"] = time.perf_counter() - t1
+    keep = np.asarray(dose.dwell_s) > MIN_DWELL_S
+    stops = np.asarray(dose.stops_xy, dtype=np.float64)[keep]
+    dwell = np.asarray(dose.dwell_s, dtype=np.float64)[keep]
+    if dose.is_bound:
+        timings["total_s"] = time.perf_counter() - t0
+        return PlanResult(request, loaded, region, others, start_xy, start_default, dose, stops, dwell,
+                          None, None, digest, timings)
+    if len(stops) == 0:
+        raise GeometryError("the plan has no stop with positive dwell (nothing to dose)")
+
+    route = None
+    if request.route:
+        t2 = time.perf_counter()
+        if progress is not None:
+            progress("route", 0.0)
+        route = plan_route(region, stops, start_xy, end_xy=request.end_xy, closed=request.closed,
+                           limits=request.limits)
+        timings["route_s"] = time.perf_counter() - t2
+        if progress is not None:
+            progress("route", 1.0)
+
+    audit = None
+    if request.audit:
+        t3 = time.perf_counter()
+        if progress is not None:
+            progress("audit", 0.0)
+        audit = audit_dose(loaded.polygon, stops, dwell, request.settings.lamp, spacing_m=request.audit_spacing_m)
+        timings["audit_s"] = time.perf_counter() - t3
+        if progress is not None:
+            progress("audit", 1.0)
+    timings["total_s"] = time.perf_counter() - t0
+    return PlanResult(request, loaded, region, others, start_xy, start_default, dose, stops, dwell,
+                      route, audit, digest, timings)
+
+
+def summary(result: PlanResult) -> dict[str, Any]:
+    """The ``summary`` object of plan.json."""
+    d = result.dose
+    out: dict[str, Any] = {
+        "method": d.method,
+        "eps_m": d.eps_m,
+        "room_eps_m": d.room_eps_m,
+        "dwell_s": result.total_dwell_s if not d.is_bound else d.total_dwell_s,
+        "stops": int(len(result.stops_xy)),
+        "coverage_pct": d.claimed_coverage_pct,
+        "audited_coverage_pct": None if result.audit is None else result.audit.coverage_pct,
+        "audit_min_dose_ratio": None if result.audit is None else result.audit.min_ratio,
+        "audit_spacing_m": None if result.audit is None else result.audit.spacing_m,
+        "unreachable_pct": d.unseen_pct,
+        "lower_bound_s": d.lower_bound_s,
+        "is_bound": d.is_bound,
+        "solve_s": d.solve_s,
+        "room_area_m2": float(result.loaded.polygon.area),
+        "reachable_area_m2": float(result.region.area),
+    }
+    if result.route is not None:
+        out["travel_s"] = result.route.travel_s
+        out["route_length_m"] = result.route.length_m
+        out["mission_s"] = result.total_dwell_s + result.route.travel_s
+    if result.other_components:
+        out["unreachable_components_m2"] = [float(c.area) for c in result.other_components]
+    return out
+
+
+def finite_or_none(value: float | None) -> float | None:
+    if value is None or not math.isfinite(value):
+        return None
+    return float(value)
