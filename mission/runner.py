@@ -512,6 +512,12 @@ class Mission:
             times.append(t)
         ctx = self.ctx
         assert ctx is not None
+        from drivers.sim import LinkState
+
+        if any(world.link(role) is not LinkState.OK for role in ("drive", "lamp", "safety", "battery", "beacon")):
+            # a device is silent or gone: step at the control period, as a robot would
+            # poll, so its fault shows after the same 3 periods
+            times.append(ctx.clock.now() + ctx.tick_period_s)
         pos = ctx.progress.next_stop()
         if pos is not None and ctx.at_stop == pos:
             delivered = ctx.progress.stops[pos].delivered_s
