@@ -50,6 +50,7 @@ from mission.exitcodes import ExitCode
 from mission.journal import Journal, recover
 from mission.report import write_report
 from mission.snapshot import DriverHealthView, MissionSnapshot, MissionStatic, StopView
+from planning.compensate import compensation_stops
 from planning.dose import PlanSettings
 from planning.errors import InputError
 from planning.geodesic import GeodesicGraph
@@ -260,11 +261,29 @@ def build_drivers(cfg: MissionConfig, clock: Clock, run_dir: Path, *, dry_run: b
     return drivers, None
 
 
-def make_path_to(region: shapely.Geometry) -> Callable[[tuple[float, float], tuple[float, float]], np.ndarray | None]:
-    graph = GeodesicGraph(region)
-    prepared = region.buffer(0)
+def make_path_to(
+    region: shapely.Geometry, avoid: Callable[[], list[tuple[float, float, float]]] | None = None
+) -> Callable[[tuple[float, float], tuple[float, float]], np.ndarray | None]:
+    """Geodesic paths in ``region``; ``avoid()`` lists discs met blocked on the way
+    (the graph is rebuilt, once per new set, on the region without them)."""
+    graphs: dict[tuple[tuple[float, float, float], ...], tuple[GeodesicGraph, shapely.Geometry]] = {}
 
-    def snap(p: tuple[float, float]) -> tuple[tuple[float, float], bool]:
+    def graph_for(a: tuple[float, float]) -> tuple[GeodesicGraph, shapely.Geometry]:
+        # a disc holding the robot itself cannot be avoided: leave it out
+        discs = tuple(
+            d for d in (avoid() if avoid is not None else ()) if math.hypot(a[0] - d[0], a[1] - d[1]) > d[2]
+        )
+        if discs not in graphs:
+            area = region
+            if discs:
+                holes = shapely.union_all([shapely.Point(x, y).buffer(r, quad_segs=4) for x, y, r in discs])
+                area = region.difference(holes)
+                if area.is_empty:
+                    area = region
+            graphs[discs] = (GeodesicGraph(area), area)
+        return graphs[discs]
+
+    def snap(p: tuple[float, float], prepared: shapely.Geometry) -> tuple[tuple[float, float], bool]:
         point = shapely.Point(p)
         if prepared.buffer(1e-6).covers(point):
             return p, False
@@ -275,8 +294,9 @@ def make_path_to(region: shapely.Geometry) -> Callable[[tuple[float, float], tup
         return (float(q.x), float(q.y)), True
 
     def path_to(a: tuple[float, float], b: tuple[float, float]) -> np.ndarray | None:
-        a2, snapped = snap(a)
-        b2, _ = snap(b)
+        graph, prepared = graph_for(a)
+        a2, snapped = snap(a, prepared)
+        b2, _ = snap(b, prepared)
         dist = graph.distances(np.array([a2, b2], dtype=np.float64))
         if not math.isfinite(float(dist[0, 1])):
             return None
@@ -457,7 +477,7 @@ class Mission:
             operator=self.operator,
             plan=plan,
             navigator=navigator,
-            path_to=make_path_to(plan.reachable),
+            path_to=make_path_to(plan.reachable, avoid=lambda: ctx.avoid_discs),
             compensate=_compensator(cfg, plan),
             on_finished=self._on_finished,
             dock_xy=None if dock is None else (dock[0], dock[1]),
@@ -707,11 +727,7 @@ def _bb_get(key: str) -> Any:
         return None
 
 
-def _compensator(cfg: MissionConfig, plan: MissionPlan) -> Callable[[MissionProgress, MissionPlan], list[tuple[float, float, float]]] | None:
-    try:
-        from planning.compensate import compensation_stops
-    except ImportError:
-        return None
+def _compensator(cfg: MissionConfig, plan: MissionPlan) -> Callable[[MissionProgress, MissionPlan], list[tuple[float, float, float]]]:
     lamp = lamp_model(cfg)
     planner = cfg["planner"]
 

@@ -162,6 +162,13 @@ def test_unreachable_stop_is_skipped_and_reported(tmp_path: Path, run_dir: Path)
     assert skipped["status"] == "skipped" and "unreachable" in skipped["reason"]
     assert code == ExitCode.PARTIAL and report["outcome"].startswith("partial")
     assert_exact_dose(report)
+    # the compensation pass re-planned over the reached stops and drove the extra dwell
+    extra = [s for s in report["stops"] if s.get("compensation")]
+    assert any(s["status"] == "done" and s["delivered_s"] > 0 for s in extra)
+    names = [e["event"] for e in journal(run_dir)]
+    assert "compensation_planned" in names
+    # what stays under-dosed is audited and reported
+    assert report["audit"]["under_dosed_area_m2"] >= 0.0
 
 
 def test_battery_low_returns_to_dock(tmp_path: Path, run_dir: Path) -> None:

@@ -227,6 +227,9 @@ class MissionContext:
     #: it off, the device lost its state), or by KeepLampOn when switching it on failed.
     #: A hazard for one tick (then arming starts over); that interval is not credited.
     lamp_lost: str | None = None
+    #: Discs ``(x, y, radius_m)`` the robot's centre must keep out of: obstacles met
+    #: on the way (not in the map). ``path_to`` plans around them.
+    avoid_discs: list[tuple[float, float, float]] = field(default_factory=list)
     #: The tick period (s) of the loop: the lamp watchdog's unit.
     tick_period_s: float = 0.05
 

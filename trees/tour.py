@@ -26,6 +26,11 @@ log = logging.getLogger(__name__)
 
 #: Back off this far along the reverse of the way in before a re-approach.
 BACK_OFF_M = 0.3
+#: A navigation failure marks a disc this far ahead of the stopped robot, of this
+#: radius (robot centre excluded), as blocked: later paths go around it
+#: (``MissionContext.avoid_discs``, honoured by the runner's path planner).
+BLOCKED_AHEAD_M = 0.65
+BLOCKED_RADIUS_M = 0.5
 
 
 def _pose_xy(ctx: MissionContext) -> tuple[float, float]:
@@ -109,6 +114,13 @@ class Navigate(py_trees.behaviour.Behaviour):
             if self._at_target((status.pose.x_m, status.pose.y_m)):
                 return self._arrived()
             return self._failed(now, "navigator finished away from the stop")
+        if self._started:
+            # Something blocks the way where the robot stopped: plan around it from now on.
+            pose = status.pose
+            ahead = BLOCKED_AHEAD_M
+            self.ctx.avoid_discs.append(
+                (pose.x_m + ahead * math.cos(pose.yaw_rad), pose.y_m + ahead * math.sin(pose.yaw_rad), BLOCKED_RADIUS_M)
+            )
         return self._failed(now, status.reason or "navigation failed")
 
     def _arrived(self) -> Status:
