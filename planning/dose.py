@@ -1,0 +1,1218 @@
+"""The dose planner: stops and dwell times so that the room gets the lethal dose.
+
+Methods (:data:`METHODS`, :class:`PlanSettings.method`):
+
+``pessimistic`` (default, guaranteed)
+    Stops on a lattice of spacing ``eps_m`` in the reachable region; room cells of
+    spacing ``room_eps_m`` clipped to the room (boundary slivers included). A stop doses
+    a cell only if the whole cell is visible from it and outside its shadow disc, and
+    then with the irradiance at the cell's farthest point: the minimum over the cell.
+    Every cell some stop can dose that way is constrained, so the dose on every point
+    of those cells is at least the threshold; the claimed coverage is their area.
+``lower-bound`` (a bound, not a plan)
+    Optimistic: each candidate stop stands for a whole stop cell (square ``&``
+    reachable), dosing a room point as if from the cell's nearest point, and seeing it if
+    any point of the cell does. Any plan with stops anywhere in the reachable region
+    that doses the room points is feasible for this LP, so its optimum is a lower bound
+    on every plan. Constraints sit at the vertices of the cells the pessimistic method
+    can dose (so the bound never exceeds the pessimistic plan); the stop cells start at
+    ``lb_eps_m`` and those the LP uses are split until ``lb_min_eps_m``.
+``point``
+    The plain grid-point LP: stops at lattice points, constraints at room-cell centres.
+``naive``
+    One stop at the reachable region's representative point, dwelling until its
+    farthest visible point has the dose (the paper's baseline).
+``bnb``
+    The point plan scaled by a certified lower bound on the dimmest point of the region
+    it doses, from branch and bound over a triangulation of that region.
+
+The LP (all methods but naive), rows scaled by the threshold r:
+
+    minimize    sum_u t_u
+    subject to  sum_u t_u E(u, v) / r >= 1     for every constrained room element v
+                t_u >= 0
+
+solved with HiGHS on a sparse CSC matrix by *constraint generation*: start from a
+subset of the rows, solve, evaluate every row under the plan (only stops with t > 0),
+add the violated rows, repeat until none is violated (relative tolerance
+``PlanSettings.violation_tol``). Rows met with a margin leave the LP again (they are
+still checked every round). Inside each round, *column generation*: only stops priced
+in by a negative reduced cost ``1 - y . A[:, u]`` are in the LP. For ``pessimistic``,
+stops the plan uses get candidate neighbours on a lattice of half their spacing
+(``refine_levels`` times), priced in the same way: still stops in the reachable region,
+only better placed than the ``eps_m`` lattice allows.
+
+Evaluating every 2.5 cm cell under the plan is the expensive step; it is certified in
+bulk with coarse cells (``COARSE_M``) that nest the fine ones: a stop that wholly sees
+every coarse piece of a square doses every fine cell inside it at least as much as the
+dimmest of those pieces, so a square whose guaranteed dose already reaches the
+threshold needs no fine evaluation.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.optimize
+import scipy.sparse
+import shapely
+from numpy.typing import NDArray
+
+from planning import grids, sight
+from planning.errors import GeometryError, InputError, PlanningError, RoomError
+from planning.lamp import LampModel
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+Progress = Callable[[str, float], None]
+
+METHODS = ("pessimistic", "lower-bound", "point", "naive", "bnb")
+
+#: (stop, element) pairs evaluated per vectorized block (bounds temporary memory).
+PAIR_BLOCK = 300_000
+#: LP rows exceeding the dose by this share (and without dual weight) leave the LP.
+DROP_SLACK = 0.02
+#: Spacing of the coarse cells that certify most fine cells at once (m).
+COARSE_M = 0.1
+#: Boundary-point nudge into its cell for lower-bound constraint points (m).
+NUDGE_M = 1e-6
+
+
+class SolverError(PlanningError):
+    """HiGHS did not return an optimal solution; carries its ``status`` and ``message``."""
+
+    def __init__(self, what: str, *, status: int | None = None, message: str = "") -> None:
+        self.status = status
+        self.message = message
+        text = f"{what}: HiGHS status {status}: {message}" if status is not None else what
+        super().__init__(" ".join(text.split()))
+
+
+class InfeasibleError(SolverError):
+    """The dose cannot be delivered: the LP is infeasible, or no room element can be dosed."""
+
+
+class EmptyRoomError(PlanningError):
+    """The room or the reachable region has no area, or holds no candidate stop."""
+
+
+@dataclass(frozen=True)
+class PlanSettings:
+    """What to plan and how finely.
+
+    ``eps_m``: stop lattice spacing; ``room_eps_m``: room-cell spacing; ``walls``: also
+    dose the lowest wall points (pieces of ``room_eps_m``); ``lb_eps_m`` and
+    ``lb_min_eps_m``: initial and finest stop-cell size of the lower bound;
+    ``max_rounds``: constraint-generation rounds before giving up; ``rows_per_round``:
+    rows added per round at most; ``violation_tol``: relative dose shortfall tolerated
+    before a row counts as violated; ``bnb_gap``: relative gap at which branch and bound
+    stops; ``bnb_max_triangles``: its budget of triangles evaluated.
+    """
+
+    method: str = "pessimistic"
+    eps_m: float = 0.2
+    room_eps_m: float = 0.025
+    lamp: LampModel = field(default_factory=LampModel)
+    walls: bool = False
+    lb_eps_m: float = 0.2
+    lb_min_eps_m: float = 0.025
+    max_rounds: int = 60
+    rows_per_round: int = 3000
+    violation_tol: float = 1e-9
+    bnb_gap: float = 1e-3
+    bnb_max_triangles: int = 400_000
+    refine_levels: int = 1
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise InputError(f"unknown method; choose one of {', '.join(METHODS)}", field="method", value=self.method)
+        for name in ("eps_m", "room_eps_m", "lb_eps_m", "lb_min_eps_m", "violation_tol", "bnb_gap"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise InputError("must be a positive number", field=name, value=value)
+        if not (isinstance(self.refine_levels, int) and not isinstance(self.refine_levels, bool) and 0 <= self.refine_levels <= 6):
+            raise InputError("must be an integer from 0 to 6", field="refine_levels", value=self.refine_levels)
+        for name in ("max_rounds", "rows_per_round", "bnb_max_triangles"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+                raise InputError("must be a positive integer", field=name, value=value)
+        if self.lb_min_eps_m > self.lb_eps_m:
+            raise InputError("must not exceed lb_eps_m", field="lb_min_eps_m", value=self.lb_min_eps_m)
+        if not isinstance(self.lamp, LampModel):
+            raise InputError("must be a LampModel", field="lamp", value=self.lamp)
+        if not isinstance(self.walls, bool):
+            raise InputError("must be true or false", field="walls", value=self.walls)
+
+
+@dataclass(frozen=True)
+class DosePlan:
+    """A plan (or, with ``is_bound``, a lower bound) and how it was obtained.
+
+    ``claimed_coverage_pct``: share of the room floor the method guarantees (pessimistic),
+    constrains (point, lower-bound) or certifies (bnb, naive). ``unseen``: room area no
+    stop can dose (pessimistic: wholly see and outside its shadow).
+    """
+
+    method: str
+    stops_xy: FloatArray
+    dwell_s: FloatArray
+    total_dwell_s: float
+    claimed_coverage_pct: float
+    unseen: shapely.Geometry
+    unseen_pct: float
+    is_bound: bool
+    lower_bound_s: float | None
+    solve_s: float
+    eps_m: float
+    room_eps_m: float
+    iterations: int
+    stats: dict[str, Any]
+
+
+# --- the LP --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LPResult:
+    t: FloatArray
+    duals: FloatArray
+    objective: float
+    solve_s: float
+
+
+def solve_cover_lp(a_rows: FloatArray | scipy.sparse.spmatrix, required: float = 1.0) -> LPResult:
+    """Minimize ``sum t`` subject to ``a_rows @ t >= required``, ``t >= 0`` (HiGHS).
+
+    Raises :class:`InfeasibleError` when HiGHS proves infeasibility and
+    :class:`SolverError` on any other non-optimal status, both with HiGHS's message.
+    """
+    a = scipy.sparse.csc_matrix(a_rows)
+    n_rows, n_cols = a.shape
+    if n_rows == 0 or n_cols == 0:
+        raise InfeasibleError(f"cover LP with {n_rows} rows and {n_cols} columns")
+    t0 = time.perf_counter()
+    res = scipy.optimize.linprog(
+        c=np.ones(n_cols),
+        A_ub=-a,
+        b_ub=-np.full(n_rows, float(required)),
+        bounds=(0, None),
+        method="highs",
+        # HiGHS's presolve costs ten times the solve on these dense matrices.
+        options={"presolve": False},
+    )
+    dt = time.perf_counter() - t0
+    if res.status == 2:
+        raise InfeasibleError("cover LP infeasible", status=int(res.status), message=str(res.message))
+    if res.status != 0:
+        raise SolverError("cover LP not solved", status=int(res.status), message=str(res.message))
+    duals = -np.asarray(res.ineqlin.marginals, dtype=np.float64)
+    return LPResult(t=np.maximum(np.asarray(res.x, dtype=np.float64), 0.0), duals=duals, objective=float(res.fun), solve_s=dt)
+
+
+# --- irradiance blocks (vectorized over stop x element pairs) ------------------------
+
+
+def cell_irradiance(
+    views: sight.ViewSet, vi: IntArray, cells: grids.RoomCells, cidx: IntArray, lamp: LampModel
+) -> FloatArray:
+    """Guaranteed floor irradiance (W/m^2) of cells ``cidx`` from views ``vi``: (S, C).
+
+    Irradiance at the cell's farthest point if the whole cell is visible and outside
+    the shadow disc, else 0.
+    """
+    vi = np.asarray(vi, dtype=np.int64)
+    cidx = np.asarray(cidx, dtype=np.int64)
+    out = np.zeros((len(vi), len(cidx)))
+    rs = lamp.shadow_radius_m
+    full = cidx < cells.n_full
+    fpos = np.flatnonzero(full)
+    ppos = np.flatnonzero(~full)
+    if fpos.size:
+        fc = cidx[fpos]
+        uniq, inv = np.unique(cells.full_corners[fc], return_inverse=True)
+        inv = inv.reshape(-1, 4)
+        lxy = cells.lattice_xy[uniq]
+        centre = cells.centre_xy[fc]
+        half = 0.5 * cells.spacing_m
+        step = max(1, PAIR_BLOCK // (4 * max(len(uniq), len(fc))))
+        for s0 in range(0, len(vi), step):
+            vv = vi[s0 : s0 + step]
+            ox = views.origin_xy[vv, 0][:, None]
+            oy = views.origin_xy[vv, 1][:, None]
+            bx = np.maximum(np.abs(ox - centre[None, :, 0]) - half, 0.0)
+            by = np.maximum(np.abs(oy - centre[None, :, 1]) - half, 0.0)
+            dmin = np.hypot(bx, by)
+            ok, dmax = sight.lattice_cells_visible(views, vv, lxy, inv)
+            ok &= dmin >= rs
+            si, ci = np.nonzero(ok)
+            out[s0 + si, fpos[ci]] = lamp.floor_irradiance_w_m2(dmax[si, ci])
+    if ppos.size:
+        verts, nv = cells.vertices(cidx[ppos])
+        _generic_cell_block(views, vi, verts, nv, cells.centre_xy[cidx[ppos]], lamp, out, ppos, _floor_far)
+    return out
+
+
+def _floor_far(lamp: LampModel, ox: FloatArray, oy: FloatArray, far_xy: FloatArray, far_d: FloatArray, pos: IntArray) -> FloatArray:
+    return lamp.floor_irradiance_w_m2(far_d)
+
+
+def _generic_cell_block(
+    views: sight.ViewSet,
+    vi: IntArray,
+    verts: FloatArray,
+    nv: IntArray,
+    inner_xy: FloatArray,
+    lamp: LampModel,
+    out: FloatArray,
+    cols: IntArray,
+    value: Callable[..., FloatArray],
+) -> None:
+    """Fill ``out[:, cols]`` with ``value(...)`` for wholly visible, unshadowed pairs.
+
+    ``inner_xy``: a point of each cell; a cell whose point is hidden is not wholly visible.
+    """
+    n = len(nv)
+    step = max(1, PAIR_BLOCK // max(1, n))
+    k = verts.shape[1]
+    rs = lamp.shadow_radius_m
+    for s0 in range(0, len(vi), step):
+        vv = vi[s0 : s0 + step]
+        seen = sight.points_visible(views, vv[:, None], inner_xy[None, :, 0], inner_xy[None, :, 1]).ravel()
+        pair = np.flatnonzero(seen)
+        pv = vv[pair // n]
+        pc = pair % n
+        ox, oy = views.origin_xy[pv, 0], views.origin_xy[pv, 1]
+        # Shadow: cheap accept when the inner point is far enough, exact distance otherwise.
+        d_in = np.hypot(inner_xy[pc, 0] - ox, inner_xy[pc, 1] - oy)
+        rad = np.sqrt(((verts[pc] - inner_xy[pc][:, None, :]) ** 2).sum(axis=2).max(axis=1))
+        near = d_in - rad < rs
+        okd = ~near
+        if np.any(near):
+            nn = np.flatnonzero(near)
+            dmin, _ = sight.polygon_distances(ox[nn], oy[nn], verts[pc[nn]], nv[pc[nn]])
+            okd[nn] = dmin >= rs
+        cand = np.flatnonzero(okd)
+        if cand.size == 0:
+            continue
+        vis = sight.cells_visible(views, pv[cand], verts[pc[cand]], nv[pc[cand]])
+        good = cand[vis]
+        if good.size == 0:
+            continue
+        # farthest vertex of each pair
+        rel = verts[pc[good]] - np.stack([ox[good], oy[good]], axis=1)[:, None, :]
+        d2 = np.where(np.arange(k)[None, :] < nv[pc[good]][:, None], (rel * rel).sum(axis=2), -1.0)
+        j = d2.argmax(axis=1)
+        far_xy = verts[pc[good], j]
+        val = value(lamp, ox[good], oy[good], far_xy, np.sqrt(d2[np.arange(len(good)), j]), pc[good])
+        out[s0 + pair[good] // n, cols[pc[good]]] = val
+
+
+def wall_irradiance(
+    views: sight.ViewSet, vi: IntArray, walls: grids.WallPieces, widx: IntArray, lamp: LampModel
+) -> FloatArray:
+    """Guaranteed irradiance of the lowest wall point over wall pieces ``widx``: (S, W).
+
+    Along a straight piece the lamp's distance to the wall's plane is constant, so the
+    irradiance is least at the farthest end; the whole piece must be visible.
+    """
+    vi = np.asarray(vi, dtype=np.int64)
+    widx = np.asarray(widx, dtype=np.int64)
+    out = np.zeros((len(vi), len(widx)))
+    verts, nv = walls.vertices(widx)
+    normals = walls.normal_xy[widx]
+
+    def value(lamp_: LampModel, ox: FloatArray, oy: FloatArray, far_xy: FloatArray, far_d: FloatArray, pos: IntArray) -> FloatArray:
+        return lamp_.wall_irradiance_w_m2(ox - far_xy[:, 0], oy - far_xy[:, 1], normals[pos, 0], normals[pos, 1])
+
+    mid = 0.5 * (walls.a_xy[widx] + walls.b_xy[widx])
+    _generic_cell_block(views, vi, verts, nv, mid, lamp, out, np.arange(len(widx)), value)
+    return out
+
+
+def point_irradiance(
+    views: sight.ViewSet, vi: IntArray, pts: FloatArray, lamp: LampModel, *, ray: bool = False
+) -> FloatArray:
+    """Floor irradiance at points ``pts`` (P, 2) from views ``vi``: (S, P), strict sight."""
+    vi = np.asarray(vi, dtype=np.int64)
+    out = np.zeros((len(vi), len(pts)))
+    step = max(1, PAIR_BLOCK // max(1, len(pts)))
+    for s0 in range(0, len(vi), step):
+        vv = vi[s0 : s0 + step]
+        ox = views.origin_xy[vv, 0][:, None]
+        oy = views.origin_xy[vv, 1][:, None]
+        d = np.hypot(pts[None, :, 0] - ox, pts[None, :, 1] - oy)
+        vis = sight.points_visible(views, vv[:, None], pts[None, :, 0], pts[None, :, 1], ray=ray)
+        out[s0 : s0 + len(vv)] = np.where(vis, lamp.floor_irradiance_w_m2(d), 0.0)
+    return out
+
+
+def region_irradiance(
+    views: sight.ViewSet, vi: IntArray, regions: grids.StopCells, gidx: IntArray, lamp: LampModel
+) -> FloatArray:
+    """Optimistic irradiance at viewpoints ``vi`` (room points) from stop cells ``gidx``: (R, G).
+
+    The best any stop in the cell could do: irradiance at the cell's nearest distance (but
+    not inside the shadow radius) if some point of the cell sees the room point and some
+    point of the cell is outside the shadow disc.
+    """
+    vi = np.asarray(vi, dtype=np.int64)
+    gidx = np.asarray(gidx, dtype=np.int64)
+    out = np.zeros((len(vi), len(gidx)))
+    n = len(gidx)
+    if n == 0:
+        return out
+    verts, nv = regions.verts[gidx], regions.nv[gidx]
+    rs = lamp.shadow_radius_m
+    step = max(1, PAIR_BLOCK // n)
+    for r0 in range(0, len(vi), step):
+        vv = vi[r0 : r0 + step]
+        pv = np.repeat(vv, n)
+        pc = np.tile(np.arange(n), len(vv))
+        ox, oy = views.origin_xy[pv, 0], views.origin_xy[pv, 1]
+        dmin, dmax = sight.polygon_distances(ox, oy, verts[pc], nv[pc])
+        cand = np.flatnonzero(dmax >= rs)
+        if cand.size == 0:
+            continue
+        seen = sight.regions_seen(views, pv[cand], verts[pc[cand]], nv[pc[cand]])
+        good = cand[seen]
+        out[r0 + good // n, pc[good]] = lamp.floor_irradiance_w_m2(np.maximum(dmin[good], rs))
+    return out
+
+
+# --- shared machinery ----------------------------------------------------------------
+
+
+@dataclass
+class _Rows:
+    """The constrained elements of a floor (and optionally wall) LP and their irradiance."""
+
+    n_rows: int
+    block: Callable[[IntArray, IntArray], FloatArray]  # (stops, rows) -> (S, R)
+    area_m2: FloatArray  # area per row (0 for walls)
+    plan_ratio: Callable[[FloatArray, IntArray, float], FloatArray] | None = None
+    cols: dict[int, FloatArray] = field(default_factory=dict)
+
+    def dose_ratio(self, t: FloatArray, cand: IntArray, tol: float) -> FloatArray:
+        """Dose / r of rows ``cand`` under dwell ``t`` (per-stop columns, cached)."""
+        if self.plan_ratio is not None:
+            return self.plan_ratio(t, cand, tol)
+        dose = np.zeros(self.n_rows)
+        for u in np.flatnonzero(t > 0):  # loop over stops, vectorized over rows
+            col = self.cols.get(int(u))
+            if col is None:
+                col = np.zeros(self.n_rows)
+                col[cand] = self.block(np.array([u]), cand)[0]
+                self.cols[int(u)] = col
+            dose += t[u] * col
+        return dose
+
+    def columns(self) -> int:
+        return len(self.cols)
+
+
+def _notify(progress: Progress | None, stage: str, fraction: float) -> None:
+    if progress is not None:
+        progress(stage, float(min(max(fraction, 0.0), 1.0)))
+
+
+def _doseable(rows: _Rows, n_stops: int, rng: np.random.Generator, progress: Progress | None) -> BoolArray:
+    """Rows that at least one stop doses (E > 0): stops in random order, batches growing as
+    fewer rows remain undecided."""
+    open_rows = np.arange(rows.n_rows)
+    order = rng.permutation(n_stops)
+    pos = 0
+    while open_rows.size and pos < n_stops:
+        batch = int(min(n_stops - pos, max(1, PAIR_BLOCK // max(1, open_rows.size))))
+        e = rows.block(order[pos : pos + batch], open_rows)
+        pos += batch
+        open_rows = open_rows[~(e > 0).any(axis=0)]
+        _notify(progress, "doseable", pos / n_stops)
+    ok = np.ones(rows.n_rows, dtype=bool)
+    ok[open_rows] = False
+    return ok
+
+
+def _initial_rows(cells: grids.RoomCells, doseable: BoolArray, n_rows: int, room: shapely.Geometry) -> IntArray:
+    """A coarse subgrid (about 0.4 m) of the cells, the pieces at room vertices, every
+    tenth wall piece."""
+    k = max(1, int(round(0.4 / cells.spacing_m)))
+    ij = np.concatenate([cells.full_ij, cells.piece_ij])
+    sub = (ij[:, 0] % k == 0) & (ij[:, 1] % k == 0)
+    coords = shapely.get_coordinates(room)
+    x0, y0 = cells.lattice_origin_xy
+    corner_ij = np.floor((coords - np.array([x0, y0])) / cells.spacing_m).astype(np.int64)
+    code = corner_ij[:, 0] * 1_000_003 + corner_ij[:, 1]
+    pcode = cells.piece_ij[:, 0] * 1_000_003 + cells.piece_ij[:, 1]
+    at_corner = np.isin(pcode, code)
+    sel = np.zeros(n_rows, dtype=bool)
+    sel[: cells.n_cells] = sub
+    sel[cells.n_full : cells.n_cells] |= at_corner
+    sel[cells.n_cells :: 10] = True
+    return np.flatnonzero(sel & doseable)
+
+
+@dataclass
+class _GenResult:
+    t: FloatArray
+    dose_ratio: FloatArray  # per row (dose / r) under the final plan
+    rounds: int
+    rows_used: int
+    lp_s: float
+    eval_s: float
+    lp_objective: float
+    rows_s: float
+    lp_solves: int
+    columns_evaluated: int
+    lp_rows: IntArray  # rows in the final LP, in order
+    duals: FloatArray  # their duals (seconds of dwell per unit of required dose)
+
+
+def _generate(
+    rows: _Rows,
+    stops: "_Floor",
+    doseable: BoolArray,
+    start: IntArray,
+    required_j_m2: float,
+    settings: PlanSettings,
+    progress: Progress | None,
+    stage: str,
+    *,
+    refine: bool,
+) -> _GenResult:
+    """Constraint generation over the doseable rows (see the module docstring).
+
+    Inside each round, column generation: the LP holds only the stops priced in so far;
+    a stop enters when its reduced cost ``1 - y . A[:, u]`` is negative under the duals
+    ``y``. With ``refine``, once no stop prices in, the stops the plan uses get candidate
+    neighbours on a lattice of half their spacing (down to ``eps_m / 2**refine_levels``),
+    which are priced in the same way.
+    """
+    r = required_j_m2
+    in_lp = np.zeros(rows.n_rows, dtype=bool)
+    lp_rows = np.zeros(0, dtype=np.int64)
+    a_all = np.zeros((0, stops.n_stops))
+    col_in = np.zeros(stops.n_stops, dtype=bool)
+    cand = np.flatnonzero(doseable)
+    new = np.asarray(start, dtype=np.int64)
+    lp_s = eval_s = rows_s = 0.0
+    solves = 0
+    for rnd in range(1, settings.max_rounds + 1):
+        t1 = time.perf_counter()
+        blk = rows.block(np.arange(stops.n_stops), new).T  # (new rows, all stops), per unit dose
+        rows_s += time.perf_counter() - t1
+        a_all = np.vstack([a_all, blk])
+        lp_rows = np.concatenate([lp_rows, new])
+        in_lp[new] = True
+        col_in[_greedy_cover(blk, col_in)] = True  # every row can be met
+        while True:
+            sel = np.flatnonzero(col_in)
+            lp = solve_cover_lp(a_all[:, sel])
+            solves += 1
+            lp_s += lp.solve_s
+            reduced = 1.0 - lp.duals @ a_all
+            enter = np.flatnonzero((reduced < -1e-9) & ~col_in)
+            if enter.size == 0 and refine:
+                t_sel = np.zeros(stops.n_stops)
+                t_sel[sel] = lp.t
+                born = stops.refine(np.flatnonzero(t_sel > 0))
+                if born.size:
+                    t1 = time.perf_counter()
+                    a_all = np.hstack([a_all, rows.block(born, lp_rows).T])
+                    rows_s += time.perf_counter() - t1
+                    col_in = np.concatenate([col_in, np.zeros(born.size, dtype=bool)])
+                    reduced = 1.0 - lp.duals @ a_all
+                    enter = np.flatnonzero((reduced < -1e-9) & ~col_in)
+            if enter.size == 0:
+                break
+            col_in[enter[np.argsort(reduced[enter])[: max(100, stops.n_stops // 5)]]] = True
+        t = np.zeros(stops.n_stops)
+        t[sel] = lp.t
+        active = np.flatnonzero(t > 0)
+        t1 = time.perf_counter()
+        dose = rows.dose_ratio(t, cand, settings.violation_tol)
+        eval_s += time.perf_counter() - t1
+        short = cand[dose[cand] < 1.0 - settings.violation_tol]
+        short = short[~in_lp[short]]
+        log.info(
+            "%s round %d: %d rows, %d/%d stops priced in, %d used, %.1f s dwell, %d rows short",
+            stage, rnd, int(in_lp.sum()), int(col_in.sum()), stops.n_stops, len(active), lp.objective, len(short),
+        )
+        _notify(progress, stage, 1.0 - len(short) / max(1, len(cand)))
+        if short.size == 0:
+            return _GenResult(
+                t, dose, rnd, len(lp_rows), lp_s, eval_s, lp.objective, rows_s, solves, rows.columns(),
+                lp_rows, lp.duals,
+            )
+        order = np.argsort(dose[short], kind="stable")
+        new = short[order[: settings.rows_per_round]]
+        # Keep the LP small: rows met with a margin and without dual weight leave it (they
+        # are still checked every round and come back if ever violated).
+        slack = a_all[:, sel] @ lp.t
+        drop = (slack > 1.0 + DROP_SLACK) & (lp.duals <= 0)
+        if np.any(drop):
+            in_lp[lp_rows[drop]] = False
+            a_all, lp_rows = a_all[~drop], lp_rows[~drop]
+    raise SolverError(
+        f"{stage}: constraint generation did not converge in max_rounds = {settings.max_rounds} rounds"
+    )
+
+
+def _greedy_cover(blk: FloatArray, chosen: BoolArray) -> IntArray:
+    """Columns that, with ``chosen``, give every row of ``blk`` a positive entry (greedy)."""
+    pos = blk > 0
+    open_rows = ~pos[:, chosen].any(axis=1) & pos.any(axis=1)
+    picked: list[int] = []
+    while np.any(open_rows):
+        j = int(pos[open_rows].sum(axis=0).argmax())
+        picked.append(j)
+        open_rows &= ~pos[:, j]
+    return np.array(picked, dtype=np.int64)
+
+
+def _validate(room: object, reachable: object) -> tuple[shapely.Polygon | shapely.MultiPolygon, shapely.Geometry]:
+    if not isinstance(room, (shapely.Polygon, shapely.MultiPolygon)):
+        raise RoomError("must be a shapely Polygon or MultiPolygon", field="room", value=type(room).__name__)
+    if not room.is_valid:
+        raise RoomError(f"invalid polygon ({shapely.is_valid_reason(room)})", field="room")
+    if room.is_empty or room.area <= 0:
+        raise EmptyRoomError("room: the room polygon has no area")
+    if not isinstance(reachable, (shapely.Polygon, shapely.MultiPolygon)):
+        raise RoomError("must be a shapely Polygon or MultiPolygon", field="reachable", value=type(reachable).__name__)
+    if reachable.is_empty or reachable.area <= 0:
+        raise EmptyRoomError("reachable: the reachable region has no area (room narrower than the robot?)")
+    if not room.buffer(1e-9).covers(reachable):
+        raise RoomError("reachable region is not inside the room", field="reachable")
+    return room, reachable
+
+
+@dataclass
+class _Floor:
+    room: shapely.Polygon | shapely.MultiPolygon
+    boundary: sight.Boundary
+    cells: grids.RoomCells
+    walls: grids.WallPieces | None
+    stops: FloatArray
+    views: sight.ViewSet
+    lamp: LampModel
+    grid_s: float
+    views_s: float
+    reachable: shapely.Geometry
+    spacing_m: FloatArray  # lattice spacing each stop was created at
+    refine_levels: int
+    refined: BoolArray  # stop already has its children
+    known: set[tuple[int, int]]  # stop positions (in units of the finest spacing)
+    coarse: grids.RoomCells | None = None  # nesting coarser cells, to certify fine ones
+    coarse_square: IntArray | None = None  # coarse square of each coarse cell
+    fine_square: IntArray | None = None  # coarse square of each fine cell
+    n_squares: int = 0
+    coarse_cols: dict[int, FloatArray] = field(default_factory=dict)
+    fine_cols: dict[int, FloatArray] = field(default_factory=dict)
+
+    @property
+    def n_stops(self) -> int:
+        return len(self.stops)
+
+    def _key(self, xy: FloatArray) -> list[tuple[int, int]]:
+        finest = float(self.spacing_m.max()) / 2**self.refine_levels
+        q = np.round(xy / finest).astype(np.int64)
+        return [(int(a), int(b)) for a, b in q]
+
+    def refine(self, active: IntArray) -> IntArray:
+        """Add the half-spacing lattice neighbours of the ``active`` stops (in the reachable
+        region, not yet candidates); returns their indices."""
+        base = float(self.spacing_m.max())
+        todo = active[~self.refined[active] & (self.spacing_m[active] > base / 2**self.refine_levels * 1.5)]
+        self.refined[todo] = True
+        if todo.size == 0:
+            return np.zeros(0, dtype=np.int64)
+        h = self.spacing_m[todo] / 2
+        offs = np.array([[-1, -1], [0, -1], [1, -1], [-1, 0], [1, 0], [-1, 1], [0, 1], [1, 1]], dtype=float)
+        xy = (self.stops[todo][:, None, :] + offs[None] * h[:, None, None]).reshape(-1, 2)
+        hh = np.repeat(h, 8)
+        inside = shapely.intersects_xy(self.reachable, xy[:, 0], xy[:, 1])
+        xy, hh = xy[inside], hh[inside]
+        keys = self._key(xy)
+        fresh: list[int] = []
+        for i, k in enumerate(keys):  # loop over new candidates (not pairs): dedupe
+            if k not in self.known:
+                self.known.add(k)
+                fresh.append(i)
+        if not fresh:
+            return np.zeros(0, dtype=np.int64)
+        xy, hh = xy[fresh], hh[fresh]
+        first = self.n_stops
+        self.stops = np.concatenate([self.stops, xy])
+        self.spacing_m = np.concatenate([self.spacing_m, hh])
+        self.refined = np.concatenate([self.refined, np.zeros(len(xy), dtype=bool)])
+        self.views = self.views.concat(sight.build_views(self.boundary, xy))
+        return np.arange(first, self.n_stops, dtype=np.int64)
+
+    @property
+    def n_rows(self) -> int:
+        return self.cells.n_cells + (self.walls.n if self.walls is not None else 0)
+
+    def plan_dose_ratio(self, t: FloatArray, cand: IntArray, tol: float) -> FloatArray:
+        """Guaranteed dose / r of the rows ``cand`` under dwell times ``t`` (lower bounds that
+        are at least ``1 - tol`` where certified by the coarse cells, exact elsewhere)."""
+        r = self.lamp.dose_j_m2
+        active = np.flatnonzero(t > 0)
+        dose = np.zeros(self.n_rows)
+        open_rows = cand
+        if self.coarse is not None:
+            assert self.coarse_square is not None and self.fine_square is not None
+            sq = np.zeros(self.n_squares)
+            for u in active:  # loop over stops, vectorized over cells
+                col = self.coarse_cols.get(int(u))
+                if col is None:
+                    e = cell_irradiance(self.views, np.array([u]), self.coarse, np.arange(self.coarse.n_cells), self.lamp)[0]
+                    col = np.full(self.n_squares, np.inf)
+                    np.minimum.at(col, self.coarse_square, e / r)
+                    self.coarse_cols[int(u)] = col
+                sq += t[u] * col
+            fl_rows = cand[cand < self.cells.n_cells]
+            ok = sq[self.fine_square[fl_rows]] >= 1.0 - tol
+            dose[fl_rows[ok]] = sq[self.fine_square[fl_rows[ok]]]
+            open_rows = np.concatenate([fl_rows[~ok], cand[cand >= self.cells.n_cells]])
+        for u in active:
+            col = self.fine_cols.get(int(u))
+            if col is None:
+                col = np.full(self.n_rows, np.nan)
+                self.fine_cols[int(u)] = col
+            missing = open_rows[np.isnan(col[open_rows])]
+            if missing.size:
+                col[missing] = self.block(np.array([u]), missing)[0] / r
+            dose[open_rows] += t[u] * col[open_rows]
+        return dose
+
+    def block(self, stop_idx: IntArray, row_idx: IntArray) -> FloatArray:
+        stop_idx = np.asarray(stop_idx, dtype=np.int64)
+        row_idx = np.asarray(row_idx, dtype=np.int64)
+        out = np.zeros((len(stop_idx), len(row_idx)))
+        fl = row_idx < self.cells.n_cells
+        if np.any(fl):
+            out[:, fl] = cell_irradiance(self.views, stop_idx, self.cells, row_idx[fl], self.lamp)
+        if np.any(~fl) and self.walls is not None:
+            out[:, ~fl] = wall_irradiance(self.views, stop_idx, self.walls, row_idx[~fl] - self.cells.n_cells, self.lamp)
+        return out
+
+
+def _floor(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings, progress: Progress | None) -> _Floor:
+    t0 = time.perf_counter()
+    m = int(math.floor(COARSE_M / settings.room_eps_m + 1e-9))
+    anchor = m * settings.room_eps_m if m >= 2 else None
+    cells = grids.room_cells(room, settings.room_eps_m, anchor)
+    coarse = grids.room_cells(room, anchor) if anchor is not None else None
+    walls = grids.wall_pieces(room, settings.room_eps_m) if settings.walls else None
+    stops = grids.stop_points(reachable, settings.eps_m)
+    if len(stops) == 0:
+        raise EmptyRoomError(
+            f"eps_m = {settings.eps_m}: no stop-lattice point lies in the reachable region ({reachable.area:.3g} m^2)"
+        )
+    t1 = time.perf_counter()
+    _notify(progress, "grids", 1.0)
+    boundary = sight.Boundary.from_polygon(room)
+    views = sight.build_views(boundary, stops)
+    t2 = time.perf_counter()
+    _notify(progress, "views", 1.0)
+    log.info("grids: %d room cells, %d stops (%.2f s); views %.2f s", cells.n_cells, len(stops), t1 - t0, t2 - t1)
+    fl = _Floor(
+        room, boundary, cells, walls, stops, views, settings.lamp, t1 - t0, t2 - t1,
+        reachable, np.full(len(stops), settings.eps_m), settings.refine_levels,
+        np.zeros(len(stops), dtype=bool), set(),
+    )
+    fl.known.update(fl._key(stops))
+    if coarse is not None:
+        cij = coarse.cell_ij
+        codes = cij[:, 0] * 1_000_003 + cij[:, 1]
+        uniq, fl.coarse_square = np.unique(codes, return_inverse=True)
+        fij = cells.cell_ij // m
+        fl.fine_square = np.searchsorted(uniq, fij[:, 0] * 1_000_003 + fij[:, 1])
+        if not np.array_equal(uniq[np.minimum(fl.fine_square, len(uniq) - 1)], fij[:, 0] * 1_000_003 + fij[:, 1]):
+            raise GeometryError("room cells do not nest in their coarse cells")
+        fl.coarse = coarse
+        fl.n_squares = len(uniq)
+    return fl
+
+
+def _unseen(fl: _Floor, doseable: BoolArray) -> tuple[shapely.Geometry, float]:
+    bad = np.flatnonzero(~doseable[: fl.cells.n_cells])
+    if bad.size == 0:
+        return shapely.Polygon(), 0.0
+    geom = shapely.union_all(fl.cells.geometries(bad))
+    return geom, 100.0 * float(fl.cells.area_m2[bad].sum()) / fl.cells.room_area_m2
+
+
+# --- methods -------------------------------------------------------------------------
+
+
+def _plan_grid_lp(
+    fl: _Floor, settings: PlanSettings, progress: Progress | None, *, method: str
+) -> tuple[DosePlan, BoolArray]:
+    """pessimistic (whole cells) or point (cell centres)."""
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(settings.seed)
+    r = fl.lamp.dose_j_m2
+    if method == "pessimistic":
+        rows = _Rows(
+            fl.n_rows, lambda s_idx, r_idx: fl.block(s_idx, r_idx) / r, np.concatenate([fl.cells.area_m2, np.zeros(fl.n_rows - fl.cells.n_cells)]),
+            plan_ratio=fl.plan_dose_ratio,
+        )
+    else:
+        centres = fl.cells.centre_xy
+
+        def block(stop_idx: IntArray, row_idx: IntArray) -> FloatArray:
+            return point_irradiance(fl.views, stop_idx, centres[row_idx], fl.lamp) / r
+
+        rows = _Rows(fl.cells.n_cells, block, fl.cells.area_m2)
+    doseable = _doseable(rows, fl.n_stops, rng, progress)
+    t1 = time.perf_counter()
+    if not np.any(doseable):
+        raise InfeasibleError("no room cell can be dosed from any candidate stop (all shadowed or hidden)")
+    start = _initial_rows(fl.cells, doseable, rows.n_rows, fl.room)
+    if start.size == 0:
+        start = np.flatnonzero(doseable)[:1]
+    gen = _generate(
+        rows, fl, doseable, start, r, settings, progress, method,
+        refine=method == "pessimistic" and settings.refine_levels > 0,
+    )
+    # Make every constrained row hold exactly: absorb HiGHS's feasibility tolerance.
+    worst = float(gen.dose_ratio[doseable].min())
+    scale = max(1.0, 1.0 / worst) if worst > 0 else 1.0
+    t = gen.t * scale
+    keep = np.flatnonzero(t > 0)
+    n_cells = fl.cells.n_cells
+    floor_ok = doseable[:n_cells]
+    claimed = 100.0 * float(fl.cells.area_m2[floor_ok].sum()) / fl.cells.room_area_m2
+    unseen, unseen_pct = _unseen(fl, doseable)
+    stats: dict[str, Any] = {
+        "n_room_cells": n_cells,
+        "n_full_cells": fl.cells.n_full,
+        "n_pieces": n_cells - fl.cells.n_full,
+        "n_candidate_stops": fl.n_stops,
+        "n_grid_stops": int(np.sum(fl.spacing_m == settings.eps_m)),
+        "n_stops_used": int(keep.size),
+        "rows_in_lp": gen.rows_used,
+        "rows_doseable": int(doseable.sum()),
+        "grid_s": fl.grid_s,
+        "views_s": fl.views_s,
+        "doseable_s": t1 - t0,
+        "lp_s": gen.lp_s,
+        "lp_solves": gen.lp_solves,
+        "rows_s": gen.rows_s,
+        "eval_s": gen.eval_s,
+        "columns_evaluated": gen.columns_evaluated or len(fl.fine_cols),
+        "coarse_columns": len(fl.coarse_cols),
+        "tolerance_scale": scale,
+        "cell_area_error_m2": abs(float(fl.cells.area_m2.sum()) - fl.cells.room_area_m2),
+    }
+    if fl.walls is not None:
+        wall_ok = doseable[n_cells:]
+        stats["walls"] = True
+        stats["wall_pieces"] = fl.walls.n
+        stats["wall_coverage_pct"] = 100.0 * float(fl.walls.length_m[wall_ok].sum()) / float(fl.walls.length_m.sum())
+    total = float(t.sum())
+    plan = DosePlan(
+        method=method,
+        stops_xy=fl.stops[keep],
+        dwell_s=t[keep],
+        total_dwell_s=total,
+        claimed_coverage_pct=claimed,
+        unseen=unseen,
+        unseen_pct=unseen_pct,
+        is_bound=False,
+        lower_bound_s=None,
+        solve_s=0.0,
+        eps_m=settings.eps_m,
+        room_eps_m=settings.room_eps_m,
+        iterations=gen.rounds,
+        stats=stats,
+    )
+    return plan, doseable
+
+
+def _plan_naive(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings) -> DosePlan:
+    lamp = settings.lamp
+    p = reachable.representative_point()
+    xy = np.array([[p.x, p.y]])
+    views = sight.build_views(sight.Boundary.from_polygon(room), xy)
+    far = views.farthest_m(0)
+    dwell = lamp.dwell_for_dose_s(far)
+    vis = shapely.Polygon(views.polygon_ring_xy(0))
+    shadow = _circumscribed_disc(xy, lamp.shadow_radius_m, sides=1024)[0]  # never under-counts the shadow
+    dosed = shapely.intersection(shapely.difference(vis, shadow), room)
+    claimed = 100.0 * dosed.area / room.area
+    unseen = shapely.difference(room, dosed)
+    return DosePlan(
+        method="naive",
+        stops_xy=xy,
+        dwell_s=np.array([dwell]),
+        total_dwell_s=float(dwell),
+        claimed_coverage_pct=claimed,
+        unseen=unseen,
+        unseen_pct=100.0 * unseen.area / room.area,
+        is_bound=False,
+        lower_bound_s=None,
+        solve_s=0.0,
+        eps_m=settings.eps_m,
+        room_eps_m=settings.room_eps_m,
+        iterations=0,
+        stats={"farthest_visible_m": far, "visible_area_m2": views.polygon_area_m2(0)},
+    )
+
+
+def plan_dose(
+    room: shapely.Polygon | shapely.MultiPolygon,
+    reachable: shapely.Polygon | shapely.MultiPolygon,
+    settings: PlanSettings = PlanSettings(),
+    *,
+    progress: Progress | None = None,
+) -> DosePlan:
+    """Plan stops and dwell times for ``room`` with stops in ``reachable`` (see module doc)."""
+    t0 = time.perf_counter()
+    room, reachable = _validate(room, reachable)
+    if settings.method == "naive":
+        plan = _plan_naive(room, reachable, settings)
+    elif settings.method in ("pessimistic", "point"):
+        fl = _floor(room, reachable, settings, progress)
+        plan, _ = _plan_grid_lp(fl, settings, progress, method=settings.method)
+    elif settings.method == "lower-bound":
+        plan = _plan_lower_bound(room, reachable, settings, progress)
+    else:
+        plan = _plan_bnb(room, reachable, settings, progress)
+    return _with_time(plan, time.perf_counter() - t0)
+
+
+def _with_time(plan: DosePlan, solve_s: float) -> DosePlan:
+    return DosePlan(**{**plan.__dict__, "solve_s": solve_s})
+
+
+# --- lower bound ---------------------------------------------------------------------
+
+
+def _lb_points(cells: grids.RoomCells, doseable: BoolArray, spacing_m: float) -> FloatArray:
+    """Candidate constraint points of the lower bound: every vertex of the doseable clipped
+    pieces (walls and corners, where the binding points are) and the lattice corners of
+    doseable full cells on a subgrid of about ``spacing_m``, each moved ``NUDGE_M`` towards
+    its cell's centre (so it is strictly inside a doseable cell)."""
+    n_full = cells.n_full
+    k = max(1, int(round(spacing_m / cells.spacing_m)))
+    full = np.flatnonzero(doseable[:n_full])
+    ij = cells.full_ij[full]
+    sub = full[(ij[:, 0] % k == 0) & (ij[:, 1] % k == 0)]
+    pts_f = cells.lattice_xy[cells.full_corners[sub]].reshape(-1, 2)
+    cen_f = np.repeat(cells.centre_xy[sub], 4, axis=0)
+    pieces = np.flatnonzero(doseable[n_full:]) + n_full
+    verts, nv = cells.vertices(pieces)
+    valid = np.arange(verts.shape[1])[None, :] < nv[:, None]
+    pts_p = verts[valid]
+    cen_p = np.repeat(cells.centre_xy[pieces], nv, axis=0)
+    pts = np.concatenate([pts_f, pts_p])
+    cen = np.concatenate([cen_f, cen_p])
+    d = cen - pts
+    n = np.hypot(d[:, 0], d[:, 1])
+    n[n == 0] = 1.0
+    moved = pts + d / n[:, None] * NUDGE_M
+    _, first = np.unique(np.round(pts / 1e-9).astype(np.int64), axis=0, return_index=True)
+    return moved[np.sort(first)]
+
+
+@dataclass
+class _RowViews:
+    """Radial views of the lower bound's constraint points (appended round by round)."""
+
+    boundary: sight.Boundary
+    views: sight.ViewSet | None = None
+
+    def add(self, pts: FloatArray) -> None:
+        v = sight.build_views(self.boundary, pts)
+        self.views = v if self.views is None else self.views.concat(v)
+
+
+def _plan_lower_bound(
+    room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings, progress: Progress | None
+) -> DosePlan:
+    """Row generation over room points, column generation and refinement over stop cells."""
+    t0 = time.perf_counter()
+    lamp = settings.lamp
+    rng = np.random.default_rng(settings.seed)
+    fl = _floor(room, reachable, settings, progress)
+    cell_rows = _Rows(fl.cells.n_cells, fl.block, fl.cells.area_m2)
+    doseable = _doseable(cell_rows, fl.n_stops, rng, progress)
+    if not np.any(doseable):
+        raise InfeasibleError("no room cell can be dosed from any candidate stop (all shadowed or hidden)")
+    t_dose = time.perf_counter()
+    pts = _lb_points(fl.cells, doseable, 0.1)
+    regions = grids.stop_cells(reachable, settings.lb_eps_m)
+    finest_half = settings.lb_min_eps_m / 2 * (1 + 1e-9)
+    rv = _RowViews(fl.boundary)
+    # Initial rows: a spread subset of the candidates.
+    start = np.unique(np.linspace(0, len(pts) - 1, min(len(pts), 1500)).astype(np.int64))
+    in_rows = np.zeros(len(pts), dtype=bool)
+    row_ids = np.zeros(0, dtype=np.int64)
+    a_all = np.zeros((0, regions.n))
+    col_in = np.zeros(regions.n, dtype=bool)
+    # Approximate columns for row generation: from each used cell's centroid, exact distances.
+    approx_cache: dict[tuple[int, int, int], FloatArray] = {}
+    centroid_views: dict[tuple[int, int, int], int] = {}
+    cviews: sight.ViewSet | None = None
+    r = lamp.dose_j_m2
+    new = start
+    lp_s = 0.0
+    solves = 0
+    best_bound = 0.0
+    rounds = 0
+    lp: LPResult | None = None
+    for rounds in range(1, settings.max_rounds + 1):
+        rv.add(pts[new])
+        assert rv.views is not None
+        vi = np.arange(len(row_ids), len(row_ids) + len(new))
+        blk = region_irradiance(rv.views, vi, regions, np.arange(regions.n), lamp) / r
+        a_all = np.vstack([a_all, blk])
+        row_ids = np.concatenate([row_ids, new])
+        in_rows[new] = True
+        col_in[_greedy_cover(blk, col_in)] = True
+        while True:
+            sel = np.flatnonzero(col_in)
+            lp = solve_cover_lp(a_all[:, sel])
+            solves += 1
+            lp_s += lp.solve_s
+            reduced = 1.0 - lp.duals @ a_all
+            enter = np.flatnonzero((reduced < -1e-9) & ~col_in)
+            if enter.size:
+                col_in[enter[np.argsort(reduced[enter])[:500]]] = True
+                continue
+            best_bound = max(best_bound, lp.objective)  # optimal over every cell of the cover
+            t_sel = np.zeros(regions.n)
+            t_sel[sel] = lp.t
+            split = np.flatnonzero((t_sel > 0) & (regions.half_m > finest_half))
+            if split.size == 0:
+                break
+            keep = np.ones(regions.n, dtype=bool)
+            keep[split] = False
+            regions, children = regions.refine(split, reachable)
+            a_all = np.hstack(
+                [a_all[:, keep], region_irradiance(rv.views, np.arange(len(row_ids)), regions, children, lamp) / r]
+            )
+            col_in = np.concatenate([col_in[keep], np.zeros(children.size, dtype=bool)])
+            # The children replace their parents: price them in, starting from a cover.
+            sub = a_all[:, children]
+            col_in[children[_greedy_cover(sub, np.zeros(children.size, dtype=bool))]] = True
+            rc = 1.0 - lp.duals @ sub
+            col_in[children[rc < -1e-9]] = True
+        assert lp is not None
+        t_reg = np.zeros(regions.n)
+        t_reg[sel] = lp.t
+        active = np.flatnonzero(t_reg > 0)
+        # Row generation: approximate dose (never above the optimistic one) at every candidate.
+        keys = [_region_key(regions, g) for g in active]
+        missing = [(g, k) for g, k in zip(active, keys) if k not in approx_cache]
+        if missing:
+            cent = shapely.get_coordinates(
+                shapely.centroid(regions.geometries(np.array([g for g, _ in missing])))
+            )
+            v = sight.build_views(fl.boundary, cent)
+            cviews = v if cviews is None else cviews.concat(v)
+            base = cviews.n_views - len(missing)
+            for j, (g, k) in enumerate(missing):  # loop over used cells, vectorized over points
+                centroid_views[k] = base + j
+                approx_cache[k] = _approx_column(cviews, base + j, regions, int(g), pts, lamp) / r
+        dose = np.zeros(len(pts))
+        for g, k in zip(active, keys):
+            dose += t_reg[g] * approx_cache[k]
+        short = np.flatnonzero((dose < 1.0 - settings.violation_tol) & ~in_rows)
+        log.info(
+            "lower-bound round %d: %d rows, %d stop cells (%d priced in, %d used), bound %.1f s, %d points short",
+            rounds, len(row_ids), regions.n, int(col_in.sum()), len(active), lp.objective, len(short),
+        )
+        _notify(progress, "lower-bound", 1.0 - len(short) / max(1, len(pts)))
+        if short.size == 0:
+            break
+        new = short[np.argsort(dose[short], kind="stable")[: settings.rows_per_round]]
+    else:
+        raise SolverError(
+            f"lower-bound: row generation did not converge in max_rounds = {settings.max_rounds} rounds"
+        )
+    assert lp is not None
+    t_reg = np.zeros(regions.n)
+    t_reg[sel] = lp.t
+    used = np.flatnonzero(t_reg > 0)
+    cent = shapely.get_coordinates(shapely.centroid(regions.geometries(used)))
+    claimed = 100.0 * float(fl.cells.area_m2[doseable].sum()) / fl.cells.room_area_m2
+    unseen, unseen_pct = _unseen(fl, doseable)
+    return DosePlan(
+        method="lower-bound",
+        stops_xy=cent,
+        dwell_s=t_reg[used],
+        total_dwell_s=best_bound,
+        claimed_coverage_pct=claimed,
+        unseen=unseen,
+        unseen_pct=unseen_pct,
+        is_bound=True,
+        lower_bound_s=best_bound,
+        solve_s=0.0,
+        eps_m=settings.eps_m,
+        room_eps_m=settings.room_eps_m,
+        iterations=rounds,
+        stats={
+            "n_candidate_points": len(pts),
+            "rows_in_lp": len(row_ids),
+            "n_stop_cells": regions.n,
+            "finest_stop_cell_m": float(2 * regions.half_m.min()),
+            "stop_cells_used": int(used.size),
+            "used_cell_sizes_m": sorted({round(float(2 * h), 6) for h in regions.half_m[used]}),
+            "lp_s": lp_s,
+            "lp_solves": solves,
+            "doseable_s": t_dose - t0,
+        },
+    )
+
+
+def _region_key(regions: grids.StopCells, g: int) -> tuple[int, int, int]:
+    c = regions.centre_xy[g]
+    h = regions.half_m[g]
+    return (int(round(c[0] / 1e-6)), int(round(c[1] / 1e-6)), int(round(h / 1e-6)))
+
+
+def _approx_column(
+    views: sight.ViewSet, view: int, regions: grids.StopCells, g: int, pts: FloatArray, lamp: LampModel
+) -> FloatArray:
+    """A lower estimate of cell ``g``'s optimistic irradiance at ``pts``: sight from the
+    cell's centroid (a point of the cell), distances to the whole cell."""
+    n = len(pts)
+    verts = np.broadcast_to(regions.verts[g], (n,) + regions.verts.shape[1:])
+    nv = np.full(n, regions.nv[g])
+    dmin, dmax = sight.polygon_distances(pts[:, 0], pts[:, 1], verts, nv)
+    vis = sight.points_visible(views, view, pts[:, 0], pts[:, 1], strict=False)
+    e = lamp.floor_irradiance_w_m2(np.maximum(dmin, lamp.shadow_radius_m))
+    return np.where(vis & (dmax >= lamp.shadow_radius_m), e, 0.0)
+
+
+# --- branch and bound ----------------------------------------------------------------
+
+
+def _circumscribed_disc(xy: FloatArray, radius_m: float, sides: int = 64) -> NDArray[np.object_]:
+    """Regular polygons containing the discs of ``radius_m`` around each point."""
+    ang = (np.arange(sides) + 0.5) * 2 * math.pi / sides
+    rr = radius_m / math.cos(math.pi / sides)
+    ring = np.stack([np.cos(ang), np.sin(ang)], axis=1) * rr
+    pts = xy[:, None, :] + ring[None]
+    return shapely.polygons(pts)
+
+
+def _split_longest(tri: FloatArray) -> FloatArray:
+    """Halve each triangle (T, 3, 2) across its longest edge: (2T, 3, 2)."""
+    e = np.roll(tri, -1, axis=1) - tri  # edge j: v_j -> v_{j+1}
+    j = np.hypot(e[:, :, 0], e[:, :, 1]).argmax(axis=1)
+    r = np.arange(len(tri))
+    a = tri[r, j]
+    b = tri[r, (j + 1) % 3]
+    c = tri[r, (j + 2) % 3]
+    m = 0.5 * (a + b)
+    return np.concatenate([np.stack([a, m, c], axis=1), np.stack([m, b, c], axis=1)])
+
+
+def _bnb_bounds(
+    views: sight.ViewSet, t_s: FloatArray, tri: FloatArray, lamp: LampModel
+) -> tuple[FloatArray, FloatArray]:
+    """Per triangle: a certified lower bound on the dose (J/m^2) of every point, and the
+    dose at its centroid (an upper bound on the minimum)."""
+    n = len(tri)
+    lb = np.zeros(n)
+    cent = tri.mean(axis=1)
+    nv = np.full(n, 3, dtype=np.int64)
+    step = max(1, PAIR_BLOCK // max(1, n))
+    for s0 in range(0, views.n_views, step):
+        vv = np.arange(s0, min(views.n_views, s0 + step))
+        pv = np.repeat(vv, n)
+        pc = np.tile(np.arange(n), len(vv))
+        ox, oy = views.origin_xy[pv, 0], views.origin_xy[pv, 1]
+        dmin, dmax = sight.polygon_distances(ox, oy, tri[pc], nv[pc])
+        cand = np.flatnonzero(dmin >= lamp.shadow_radius_m)
+        ok = sight.cells_visible(views, pv[cand], tri[pc[cand]], nv[pc[cand]], ray=True)
+        good = cand[ok]
+        np.add.at(lb, pc[good], t_s[pv[good]] * lamp.floor_irradiance_w_m2(dmax[good]))
+    ub = t_s @ point_irradiance(views, np.arange(views.n_views), cent, lamp)
+    return lb, ub
+
+
+def _plan_bnb(
+    room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings, progress: Progress | None
+) -> DosePlan:
+    """The point plan, scaled so that the certified dimmest point of its dosed region gets the dose."""
+    lamp = settings.lamp
+    fl = _floor(room, reachable, settings, progress)
+    point_plan, _ = _plan_grid_lp(fl, settings, progress, method="point")
+    xy, t_s = point_plan.stops_xy, point_plan.dwell_s
+    views = sight.build_views(fl.boundary, xy)
+    vis = np.array([shapely.Polygon(views.polygon_ring_xy(i)) for i in range(views.n_views)], dtype=object)
+    lit = shapely.difference(vis, _circumscribed_disc(xy, lamp.shadow_radius_m))
+    region = shapely.intersection(shapely.union_all(lit), room)
+    tris = shapely.get_parts(shapely.constrained_delaunay_triangles(region))
+    tris = tris[shapely.area(tris) > 0]
+    tri = shapely.get_coordinates(shapely.get_exterior_ring(tris)).reshape(-1, 4, 2)[:, :3]
+    closed_lb: list[FloatArray] = []
+    evaluated = 0
+    ub = math.inf
+    gap = math.inf
+    lb_min = 0.0
+    iterations = 0
+    while tri.size:
+        iterations += 1
+        lb, cen = _bnb_bounds(views, t_s, tri, lamp)
+        evaluated += len(tri)
+        ub = min(ub, float(cen.min()))
+        lb_open = float(lb.min())
+        lb_min = min([lb_open] + [float(c.min()) for c in closed_lb if c.size])
+        gap = (ub - lb_min) / ub if ub > 0 else math.inf
+        _notify(progress, "bnb", min(1.0, evaluated / settings.bnb_max_triangles))
+        log.info("bnb iteration %d: %d triangles, min dose in [%.2f, %.2f] J/m^2", iterations, len(tri), lb_min, ub)
+        if gap <= settings.bnb_gap or evaluated >= settings.bnb_max_triangles:
+            break
+        split = lb < ub * (1 - settings.bnb_gap)
+        closed_lb.append(lb[~split])
+        order = np.argsort(lb[split], kind="stable")
+        cap = max(1, min(len(order), (settings.bnb_max_triangles - evaluated) // 2))
+        todo = tri[split][order[:cap]]
+        rest = tri[split][order[cap:]]
+        if rest.size:
+            closed_lb.append(lb[split][order[cap:]])
+        tri = _split_longest(todo)
+    if lb_min <= 0:
+        raise InfeasibleError("bnb: the certified minimum dose of the dosed region is zero")
+    scale = lamp.dose_j_m2 / lb_min
+    dwell = t_s * scale
+    claimed = 100.0 * region.area / room.area
+    unseen = shapely.difference(room, region)
+    return DosePlan(
+        method="bnb",
+        stops_xy=xy,
+        dwell_s=dwell,
+        total_dwell_s=float(dwell.sum()),
+        claimed_coverage_pct=claimed,
+        unseen=unseen,
+        unseen_pct=100.0 * unseen.area / room.area,
+        is_bound=False,
+        lower_bound_s=None,
+        solve_s=0.0,
+        eps_m=settings.eps_m,
+        room_eps_m=settings.room_eps_m,
+        iterations=iterations,
+        stats={
+            "point_plan_dwell_s": point_plan.total_dwell_s,
+            "certified_min_dose_j_m2": lb_min,
+            "sampled_min_dose_j_m2": ub,
+            "relative_gap": gap,
+            "triangles_evaluated": evaluated,
+            "scale": scale,
+        },
+    )

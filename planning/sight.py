@@ -1,0 +1,670 @@
+"""Line of sight for the dose LP: exact visibility in a polygon with holes, vectorized.
+
+The LP needs, for very many (viewpoint, target) pairs, whether a point, or a whole
+convex cell, is visible from a viewpoint. Looping over pairs in Python is what made
+the authors' planner take minutes; here each viewpoint gets a *radial view* built in
+a few vectorized numpy passes, and any number of targets is then classified against
+it with a binary search and a few flops each.
+
+Radial view of a viewpoint ``o`` strictly inside the room
+---------------------------------------------------------
+Sort the room's vertices by angle around ``o`` (a pseudo-angle in [0, 4), monotone in
+the true angle and free of trigonometry); equal angles are merged. Between two
+consecutive *critical angles* no vertex direction lies, so the set of room edges the
+ray crosses is constant, and so is the nearest of them (edges do not cross each
+other): one line per elementary interval. A point ``p`` whose direction falls inside
+interval ``k`` is visible iff it lies on ``o``'s (closed) side of that interval's line.
+A point exactly on a critical direction (within ``ANGLE_TOL``) is tested against both
+neighbouring intervals: ``strict`` needs both (never claims sight past a vertex the
+ray only grazes; used for guarantees), ``lenient`` needs one (never denies sight; used
+for lower bounds). The nearest edge per interval is found from the (interval, edge)
+pairs an edge actually spans, about (intervals x edges a ray crosses), not intervals x
+edges.
+
+Whole cells (for guarantees)
+----------------------------
+A convex cell ``C`` is wholly visible from ``o`` iff ``conv({o} u C)`` lies in the
+closed room: the segments from ``o`` to the cell's vertices do not cross the boundary
+(strict point test) and no boundary point juts into the hull between them. By the
+radial view, the latter is checked only at the critical angles strictly inside the
+cell's angular range: the hull's far side along that ray (its exit from ``C``) must
+not lie beyond the nearest boundary on either side of the critical ray. Between
+breakpoints both radial functions are distances to a line, whose reciprocals are
+sinusoids in the angle; two of those cannot cross twice on an interval shorter than
+pi, so the breakpoint checks are exact.
+
+Regions (for lower bounds)
+--------------------------
+A convex region ``R`` (a stop cell) *sees* a point ``y`` if some point of ``R`` does.
+From ``y``'s radial view: a vertex of ``R`` is visible (lenient), or at a critical
+angle strictly inside ``R``'s angular range the entry into ``R`` is no farther than the
+farther of the two boundary distances there. Exact by the same argument, and erring
+towards "seen" in degenerate cases, as a lower bound must.
+
+Slow references (shapely ``covers`` on a LineString or a hull) are here for tests.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from numpy.typing import ArrayLike, NDArray
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+#: Pseudo-angles (range [0, 4) per turn) closer than this are the same direction.
+ANGLE_TOL = 1e-10
+#: Distances (m) within this of a line or a boundary count as on it.
+DIST_TOL_M = 1e-9
+#: Views are searched in chunks of this many so that the search keys keep precision.
+_KEY_CHUNK = 2048
+#: Viewpoints processed together when building views (bounds temporary memory).
+_BUILD_CHUNK = 48
+
+
+def pseudo_angle(dx: ArrayLike, dy: ArrayLike) -> FloatArray:
+    """A trig-free angle in [-ANGLE_TOL, 4 - ANGLE_TOL), monotone in ``atan2(dy, dx)`` mod 2 pi.
+
+    0 is +x, 1 is +y, 2 is -x, 3 is -y. Values within ``ANGLE_TOL`` of a full turn are
+    shifted to just below 0 so that directions a hair apart across +x compare as close.
+    """
+    x = np.asarray(dx, dtype=np.float64)
+    y = np.asarray(dy, dtype=np.float64)
+    s = np.abs(x) + np.abs(y)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(s > 0, y / np.where(s > 0, s, 1.0), 0.0)
+    a = np.where(x >= 0, np.where(y >= 0, t, 4.0 + t), 2.0 - t)
+    return np.where(a > 4.0 - ANGLE_TOL, a - 4.0, a)
+
+
+@dataclass(frozen=True)
+class Boundary:
+    """The room's boundary as flat arrays: vertices of every ring and the edges between them."""
+
+    vx: FloatArray
+    vy: FloatArray
+    edge_a: IntArray  # index of each edge's first vertex
+    edge_b: IntArray  # index of each edge's second vertex
+
+    @classmethod
+    def from_polygon(cls, room: shapely.Polygon | shapely.MultiPolygon) -> "Boundary":
+        xs: list[FloatArray] = []
+        ys: list[FloatArray] = []
+        ea: list[IntArray] = []
+        eb: list[IntArray] = []
+        offset = 0
+        for ring in _rings(room):
+            c = np.asarray(ring.coords, dtype=np.float64)[:-1]
+            n = len(c)
+            if n < 3:
+                continue
+            xs.append(c[:, 0])
+            ys.append(c[:, 1])
+            idx = np.arange(n, dtype=np.int64)
+            ea.append(offset + idx)
+            eb.append(offset + (idx + 1) % n)
+            offset += n
+        return cls(np.concatenate(xs), np.concatenate(ys), np.concatenate(ea), np.concatenate(eb))
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.vx)
+
+
+def _rings(geom: shapely.Polygon | shapely.MultiPolygon) -> list[shapely.LinearRing]:
+    out: list[shapely.LinearRing] = []
+    for poly in shapely.get_parts(geom):
+        out.append(poly.exterior)
+        out.extend(poly.interiors)
+    return out
+
+
+@dataclass(frozen=True)
+class ViewSet:
+    """Radial views of ``n_views`` viewpoints, packed in flat arrays (view ``i`` owns
+    ``[start[i], start[i] + count[i])``). Entry ``k`` is a critical angle and the
+    elementary interval from it to the next critical angle of the same view."""
+
+    origin_xy: FloatArray  # (S, 2)
+    start: IntArray  # (S,)
+    count: IntArray  # (S,)
+    angle: FloatArray  # (M,) pseudo-angle of critical direction k
+    key: FloatArray  # (M,) (view % _KEY_CHUNK) * 4 + angle, sorted within each key chunk
+    dir_x: FloatArray  # (M,) unit vector of critical direction k
+    dir_y: FloatArray
+    line_nx: FloatArray  # (M,) interval k's blocking line: n . p - c >= 0 is the origin's side
+    line_ny: FloatArray
+    line_c: FloatArray
+    r_near: FloatArray  # (M,) min of the boundary distances on both sides of critical ray k
+    r_far: FloatArray  # (M,) max of them
+    r_start: FloatArray  # (M,) boundary distance at the start of interval k
+    r_end: FloatArray  # (M,) boundary distance at the end of interval k
+
+    @property
+    def n_views(self) -> int:
+        return len(self.start)
+
+    def nbytes(self) -> int:
+        return sum(getattr(self, f).nbytes for f in self.__dataclass_fields__)
+
+    def concat(self, other: "ViewSet") -> "ViewSet":
+        """The views of ``self`` followed by those of ``other``."""
+        counts = np.concatenate([self.count, other.count])
+        start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+        view_of = np.repeat(np.arange(len(counts), dtype=np.int64), counts)
+        angle = np.concatenate([self.angle, other.angle])
+        fields = {
+            f: np.concatenate([getattr(self, f), getattr(other, f)])
+            for f in self.__dataclass_fields__
+            if f not in ("start", "count", "key", "angle")
+        }
+        return ViewSet(start=start, count=counts, angle=angle, key=(view_of % _KEY_CHUNK) * 4.0 + angle, **fields)
+
+    def polygon_ring_xy(self, view: int) -> FloatArray:
+        """Vertices (ccw) of the exact visibility polygon of view ``view``."""
+        s, n = int(self.start[view]), int(self.count[view])
+        sl = slice(s, s + n)
+        ox, oy = self.origin_xy[view]
+        prev_end = np.roll(self.r_end[sl], 1)
+        d = np.stack([self.dir_x[sl], self.dir_y[sl]], axis=1)
+        pts = np.empty((2 * n, 2))
+        pts[0::2] = np.array([ox, oy]) + d * prev_end[:, None]
+        pts[1::2] = np.array([ox, oy]) + d * self.r_start[sl][:, None]
+        keep = np.ones(2 * n, dtype=bool)
+        keep[1::2] = np.abs(self.r_start[sl] - prev_end) > DIST_TOL_M
+        return pts[keep]
+
+    def polygon_area_m2(self, view: int) -> float:
+        """Exact area of the visibility polygon (sum of the interval triangles)."""
+        s, n = int(self.start[view]), int(self.count[view])
+        sl = slice(s, s + n)
+        nxt = np.roll(np.arange(s, s + n), -1)
+        cross = self.dir_x[sl] * self.dir_y[nxt] - self.dir_y[sl] * self.dir_x[nxt]
+        return float(0.5 * np.sum(self.r_start[sl] * self.r_end[sl] * cross))
+
+    def farthest_m(self, view: int) -> float:
+        """Distance from the viewpoint to the farthest visible point."""
+        s, n = int(self.start[view]), int(self.count[view])
+        return float(max(self.r_start[s : s + n].max(), self.r_end[s : s + n].max()))
+
+
+def build_views(boundary: Boundary, origins_xy: ArrayLike) -> ViewSet:
+    """Radial views of the given viewpoints (each strictly inside the room)."""
+    origins = np.asarray(origins_xy, dtype=np.float64).reshape(-1, 2)
+    parts = [
+        _build_chunk(boundary, origins[i : i + _BUILD_CHUNK]) for i in range(0, len(origins), _BUILD_CHUNK)
+    ]
+    if not parts:
+        raise ValueError("build_views needs at least one viewpoint")
+    counts = np.concatenate([p["count"] for p in parts])
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "count"}
+    view_of = np.repeat(np.arange(len(origins), dtype=np.int64), counts)
+    key = (view_of % _KEY_CHUNK) * 4.0 + cat["angle"]
+    return ViewSet(
+        origin_xy=origins,
+        start=start,
+        count=counts.astype(np.int64),
+        angle=cat["angle"],
+        key=key,
+        dir_x=cat["dir_x"],
+        dir_y=cat["dir_y"],
+        line_nx=cat["line_nx"],
+        line_ny=cat["line_ny"],
+        line_c=cat["line_c"],
+        r_near=cat["r_near"],
+        r_far=cat["r_far"],
+        r_start=cat["r_start"],
+        r_end=cat["r_end"],
+    )
+
+
+def _build_chunk(b: Boundary, origins: FloatArray) -> dict[str, FloatArray | IntArray]:
+    s_n = len(origins)
+    n = b.n_vertices
+    rx = b.vx[None, :] - origins[:, 0:1]  # (S, n)
+    ry = b.vy[None, :] - origins[:, 1:2]
+    pa = pseudo_angle(rx, ry)
+    order = np.argsort(pa, axis=1, kind="stable")
+    sa = np.take_along_axis(pa, order, axis=1)
+    new = np.ones((s_n, n), dtype=bool)
+    new[:, 1:] = np.diff(sa, axis=1) > ANGLE_TOL
+    gid = np.cumsum(new, axis=1) - 1  # group (critical angle) of each sorted vertex
+    m = gid[:, -1] + 1  # critical angles per view
+    pos = np.empty_like(gid)
+    np.put_along_axis(pos, order, gid, axis=1)  # group of each vertex
+    start = np.concatenate([[0], np.cumsum(m)[:-1]])
+    # Critical directions: the first vertex of each group.
+    rows, cols = np.nonzero(new)
+    crit_vertex = order[rows, cols]
+    angle = sa[rows, cols]
+    cdx = rx[rows, crit_vertex]
+    cdy = ry[rows, crit_vertex]
+    norm = np.hypot(cdx, cdy)
+    norm[norm == 0] = 1.0
+    ux, uy = cdx / norm, cdy / norm
+    total = int(m.sum())
+    view_of = np.repeat(np.arange(s_n), m)
+    local = np.arange(total) - start[view_of]
+    nxt = start[view_of] + (local + 1) % m[view_of]
+    prv = start[view_of] + (local - 1) % m[view_of]
+    # Mid-ray of each interval: rotate its start direction by half the interval.
+    theta = np.arctan2(ux * uy[nxt] - uy * ux[nxt], ux * ux[nxt] + uy * uy[nxt])
+    theta = np.where(theta <= 0, theta + 2 * math.pi, theta)
+    if total == s_n:  # a single critical angle: degenerate, whole turn
+        theta[:] = 2 * math.pi
+    half = 0.5 * theta
+    ch, sh = np.cos(half), np.sin(half)
+    mx = ux * ch - uy * sh
+    my = ux * sh + uy * ch
+    # (interval, edge) pairs: edge spans the intervals from its ccw-first endpoint's group.
+    ea, eb = b.edge_a, b.edge_b
+    ax, ay, bx, by = rx[:, ea], ry[:, ea], rx[:, eb], ry[:, eb]
+    cr = ax * by - ay * bx
+    lab = np.hypot(ax, ay) * np.hypot(bx, by)
+    forward = cr > 0
+    ia, ib = pos[:, ea], pos[:, eb]
+    st = np.where(forward, ia, ib)
+    en = np.where(forward, ib, ia)
+    span = (en - st) % m[:, None]
+    span[np.abs(cr) <= 1e-14 * lab] = 0  # edge collinear with the origin: spans no interval
+    sv, se = np.nonzero(span)
+    sp = span[sv, se]
+    pair_view = np.repeat(sv, sp)
+    pair_edge = np.repeat(se, sp)
+    first = np.concatenate([[0], np.cumsum(sp)[:-1]])
+    within = np.arange(int(sp.sum())) - np.repeat(first, sp)
+    pair_ivl = start[pair_view] + (np.repeat(st[sv, se], sp) + within) % m[pair_view]
+    # Distance along the interval's mid-ray to the edge.
+    pax, pay = ax[pair_view, pair_edge], ay[pair_view, pair_edge]
+    pex = bx[pair_view, pair_edge] - pax
+    pey = by[pair_view, pair_edge] - pay
+    den = mx[pair_ivl] * pey - my[pair_ivl] * pex
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (pax * pey - pay * pex) / den
+    t = np.where(np.isfinite(t) & (t > 0), t, np.inf)
+    best = np.full(total, np.inf)
+    np.minimum.at(best, pair_ivl, t)
+    win = np.flatnonzero((t == best[pair_ivl]) & np.isfinite(t))
+    edge_of = np.full(total, -1, dtype=np.int64)
+    edge_of[pair_ivl[win]] = pair_edge[win]
+    # The interval's blocking line, oriented so the origin's side is positive.
+    has = edge_of >= 0
+    e = np.where(has, edge_of, 0)
+    lax = b.vx[ea[e]]
+    lay = b.vy[ea[e]]
+    lex = b.vx[eb[e]] - lax
+    ley = b.vy[eb[e]] - lay
+    ln = np.hypot(lex, ley)
+    ln[ln == 0] = 1.0
+    nx, ny = -ley / ln, lex / ln
+    ox, oy = origins[view_of, 0], origins[view_of, 1]
+    side = nx * (ox - lax) + ny * (oy - lay)
+    sgn = np.where(side < 0, -1.0, 1.0)
+    nx, ny = nx * sgn, ny * sgn
+    c = nx * lax + ny * lay
+    h = nx * ox + ny * oy - c  # origin's distance from the line (>= 0)
+    nx = np.where(has, nx, 0.0)
+    ny = np.where(has, ny, 0.0)
+    c = np.where(has, c, -np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r_start = np.where(has, h / -(nx * ux + ny * uy), np.inf)
+        r_end = np.where(has, h / -(nx * ux[nxt] + ny * uy[nxt]), np.inf)
+    r_start = np.where(r_start >= 0, r_start, np.inf)
+    r_end = np.where(r_end >= 0, r_end, np.inf)
+    r_near = np.minimum(r_end[prv], r_start)
+    r_far = np.maximum(r_end[prv], r_start)
+    return {
+        "count": m.astype(np.int64),
+        "angle": angle,
+        "dir_x": ux,
+        "dir_y": uy,
+        "line_nx": nx,
+        "line_ny": ny,
+        "line_c": c,
+        "r_near": r_near,
+        "r_far": r_far,
+        "r_start": r_start,
+        "r_end": r_end,
+    }
+
+
+@dataclass(frozen=True)
+class _Located:
+    qa: FloatArray  # query pseudo-angle
+    k: IntArray  # interval containing the direction (global index)
+    nxt: IntArray  # next interval (its start is interval k's end)
+    prv: IntArray  # previous interval
+    at_start: BoolArray  # direction within ANGLE_TOL of interval k's start angle
+    at_end: BoolArray  # ... of its end angle
+
+
+def _locate(views: ViewSet, vi: IntArray, qa: FloatArray) -> _Located:
+    """Interval of each query pseudo-angle ``qa`` in view ``vi`` (1-D arrays)."""
+    if views.n_views <= _KEY_CHUNK:
+        k = np.searchsorted(views.key, vi * 4.0 + qa, side="right") - 1
+    else:
+        k = np.empty(len(vi), dtype=np.int64)
+        chunk = vi // _KEY_CHUNK
+        qkey = (vi % _KEY_CHUNK) * 4.0 + qa
+        for c in np.unique(chunk):
+            sel = np.flatnonzero(chunk == c)
+            first_view = int(c) * _KEY_CHUNK
+            last_view = min((int(c) + 1) * _KEY_CHUNK, views.n_views) - 1
+            a0 = int(views.start[first_view])
+            a1 = int(views.start[last_view] + views.count[last_view])
+            k[sel] = a0 + np.searchsorted(views.key[a0:a1], qkey[sel], side="right") - 1
+    s0 = views.start[vi]
+    cnt = views.count[vi]
+    k = np.where(k < s0, s0 + cnt - 1, k)  # before the first critical angle: wraps to the last
+    local = k - s0
+    nxt = np.where(local + 1 < cnt, k + 1, s0)
+    prv = np.where(local > 0, k - 1, s0 + cnt - 1)
+    d_start = qa - views.angle[k]
+    d_start = np.where(d_start < 0, d_start + 4.0, d_start)
+    d_end = views.angle[nxt] - qa
+    d_end = np.where(d_end < 0, d_end + 4.0, d_end)
+    return _Located(qa, k, nxt, prv, d_start < ANGLE_TOL, d_end < ANGLE_TOL)
+
+
+def _side(views: ViewSet, k: IntArray, px: FloatArray, py: FloatArray) -> BoolArray:
+    return views.line_nx[k] * px + views.line_ny[k] * py - views.line_c[k] >= -DIST_TOL_M
+
+
+def _classify(
+    views: ViewSet, vi: IntArray, x: FloatArray, y: FloatArray, mode: str
+) -> tuple[BoolArray, _Located]:
+    """Visibility of points (1-D arrays) and where they fall in their views."""
+    ox, oy = views.origin_xy[vi, 0], views.origin_xy[vi, 1]
+    loc = _locate(views, vi, pseudo_angle(x - ox, y - oy))
+    vis = _side(views, loc.k, x, y)
+    at_start = loc.at_start
+    at_end = loc.at_end
+    crit = at_start | at_end
+    if np.any(crit):
+        c = np.flatnonzero(crit)
+        if mode == "ray":
+            dist = np.hypot(x[c] - ox[c], y[c] - oy[c])
+            far = np.where(at_start[c], views.r_far[loc.k[c]], views.r_far[loc.nxt[c]])
+            vis[c] = dist <= far + DIST_TOL_M
+        else:
+            vp = np.where(at_start[c], _side(views, loc.prv[c], x[c], y[c]), mode == "strict")
+            vn = np.where(at_end[c], _side(views, loc.nxt[c], x[c], y[c]), mode == "strict")
+            if mode == "strict":
+                vis[c] = vis[c] & vp & vn
+            else:
+                vis[c] = vis[c] | vp | vn
+    vis |= (x == ox) & (y == oy)
+    return vis, loc
+
+
+def _mode(strict: bool, ray: bool) -> str:
+    return "ray" if ray else ("strict" if strict else "lenient")
+
+
+def points_visible(
+    views: ViewSet, vi: ArrayLike, px: ArrayLike, py: ArrayLike, *, strict: bool = True, ray: bool = False
+) -> BoolArray:
+    """Whether point ``(px, py)`` is visible from view ``vi`` (arrays broadcast together).
+
+    For a point on a critical direction (within ``ANGLE_TOL``): ``strict`` needs the
+    visible side of both neighbouring intervals (guarantees: never claims sight past a
+    vertex the ray grazes); ``strict=False`` needs one (lower bounds: never denies sight).
+    ``ray=True`` takes the exact ray's semantics instead (a grazed reflex vertex does not
+    block; the point must be no farther than the farther of the two boundary distances),
+    for points constructed on window edges of visibility polygons.
+    """
+    vi_a, px_a, py_a = np.broadcast_arrays(
+        np.asarray(vi, dtype=np.int64), np.asarray(px, dtype=np.float64), np.asarray(py, dtype=np.float64)
+    )
+    if vi_a.size == 0:
+        return np.zeros(vi_a.shape, dtype=bool)
+    vis, _ = _classify(views, vi_a.ravel(), px_a.ravel(), py_a.ravel(), _mode(strict, ray))
+    return vis.reshape(vi_a.shape)
+
+
+def _critical_between(
+    views: ViewSet,
+    vi: IntArray,
+    qa: FloatArray,
+    k: IntArray,
+    at_start: BoolArray,
+    at_end: BoolArray,
+    valid: BoolArray,
+) -> tuple[IntArray, IntArray]:
+    """(row, critical index) for every critical angle strictly inside each polygon's angular
+    range, from its vertices' located directions (all arrays (P, K))."""
+    d = np.mod(qa - qa[:, :1] + 2.0, 4.0) - 2.0
+    jlo = np.where(valid, d, np.inf).argmin(axis=1)
+    jhi = np.where(valid, d, -np.inf).argmax(axis=1)
+    r = np.arange(len(vi))
+    base = views.start[vi]
+    n = views.count[vi]
+    klo = k[r, jlo] - base
+    adv = np.mod(k[r, jhi] - base - klo, n)
+    first = 1 + at_end[r, jlo].astype(np.int64)
+    last = adv - at_start[r, jhi].astype(np.int64)
+    cnt = np.maximum(0, last - first + 1)
+    rows = np.repeat(r, cnt)
+    if rows.size == 0:
+        return rows, rows
+    off = np.arange(int(cnt.sum())) - np.repeat(np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
+    crit = base[rows] + np.mod(klo[rows] + first[rows] + off, n[rows])
+    return rows, crit
+
+
+def _ray_hits(
+    rx: FloatArray, ry: FloatArray, nv: IntArray, dx: FloatArray, dy: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Entry and exit distances of the rays (origin, unit ``(dx, dy)``) through polygons whose
+    vertices relative to the origin are ``rx, ry`` (P, K) with ``nv`` valid vertices each."""
+    k = rx.shape[1]
+    j = np.arange(k)
+    nxt = np.where(j[None, :] + 1 < nv[:, None], j[None, :] + 1, 0)
+    valid = j[None, :] < nv[:, None]
+    ax, ay = rx, ry
+    bx = np.take_along_axis(rx, nxt, axis=1)
+    by = np.take_along_axis(ry, nxt, axis=1)
+    ex, ey = bx - ax, by - ay
+    den = dx[:, None] * ey - dy[:, None] * ex
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (ax * ey - ay * ex) / den
+        lam = (ax * dy[:, None] - ay * dx[:, None]) / den
+    hit = valid & (np.abs(den) > 1e-300) & (lam >= -1e-12) & (lam <= 1 + 1e-12) & np.isfinite(t)
+    t_in = np.where(hit, t, np.inf).min(axis=1)
+    t_out = np.where(hit, t, -np.inf).max(axis=1)
+    return t_in, t_out
+
+
+def polygon_distances(
+    ox: FloatArray, oy: FloatArray, verts: FloatArray, nv: IntArray
+) -> tuple[FloatArray, FloatArray]:
+    """Nearest and farthest distance from points ``(ox, oy)`` (P,) to convex polygons (P, K, 2).
+
+    The nearest is 0 for a point inside (or on) its polygon.
+    """
+    rx = verts[:, :, 0] - ox[:, None]
+    ry = verts[:, :, 1] - oy[:, None]
+    k = rx.shape[1]
+    j = np.arange(k)
+    valid = j[None, :] < nv[:, None]
+    d2 = rx * rx + ry * ry
+    far = np.sqrt(np.where(valid, d2, 0.0).max(axis=1))
+    nxt = np.where(j[None, :] + 1 < nv[:, None], j[None, :] + 1, 0)
+    bx = np.take_along_axis(rx, nxt, axis=1)
+    by = np.take_along_axis(ry, nxt, axis=1)
+    ex, ey = bx - rx, by - ry
+    ee = ex * ex + ey * ey
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.clip(np.where(ee > 0, -(rx * ex + ry * ey) / ee, 0.0), 0.0, 1.0)
+    qx, qy = rx + t * ex, ry + t * ey
+    near = np.sqrt(np.where(valid, qx * qx + qy * qy, np.inf).min(axis=1))
+    # Inside a convex polygon: the origin is on the same side of every edge.
+    cr = rx * ey - ry * ex
+    real = valid & (ee > 0)
+    inside = np.all(np.where(real, cr >= 0, True), axis=1) | np.all(np.where(real, cr <= 0, True), axis=1)
+    inside &= real.any(axis=1) & (nv >= 3)
+    return np.where(inside, 0.0, near), far
+
+
+def _hull_blocked(
+    views: ViewSet,
+    vi: IntArray,
+    rx: FloatArray,
+    ry: FloatArray,
+    nv: IntArray,
+    loc: tuple[FloatArray, IntArray, BoolArray, BoolArray],
+    valid: BoolArray,
+) -> BoolArray:
+    """Rows where the boundary juts into ``conv({o} u C)`` between C's vertices (visible)."""
+    qa, k, at_start, at_end = loc
+    rows, crit = _critical_between(views, vi, qa, k, at_start, at_end, valid)
+    bad = np.zeros(len(vi), dtype=bool)
+    if rows.size == 0:
+        return bad
+    far = np.sqrt(np.where(valid, rx * rx + ry * ry, 0.0).max(axis=1))
+    need = views.r_near[crit] < far[rows] * (1 + 1e-12) + DIST_TOL_M  # else: boundary beyond C
+    rows, crit = rows[need], crit[need]
+    if rows.size == 0:
+        return bad
+    _, t_out = _ray_hits(rx[rows], ry[rows], nv[rows], views.dir_x[crit], views.dir_y[crit])
+    hit = np.isfinite(t_out) & (t_out > views.r_near[crit] + DIST_TOL_M)
+    bad[rows[hit]] = True
+    return bad
+
+
+def cells_visible(
+    views: ViewSet, vi: ArrayLike, verts: ArrayLike, nv: ArrayLike, *, ray: bool = False
+) -> BoolArray:
+    """Whether each convex cell ``verts[p, :nv[p]]`` is wholly visible from view ``vi[p]``.
+
+    Strict (for guarantees): every vertex visible, and no boundary point inside
+    ``conv({o} u C)``. ``ray=True`` uses exact-ray semantics for vertices lying on
+    critical directions (see :func:`points_visible`).
+    """
+    vi_a = np.asarray(vi, dtype=np.int64)
+    vv = np.asarray(verts, dtype=np.float64)
+    nv_a = np.asarray(nv, dtype=np.int64)
+    if vi_a.size == 0:
+        return np.zeros(0, dtype=bool)
+    p, k = vv.shape[:2]
+    valid = np.arange(k)[None, :] < nv_a[:, None]
+    vis, loc = _classify(views, np.repeat(vi_a, k), vv[:, :, 0].ravel(), vv[:, :, 1].ravel(), _mode(True, ray))
+    ok = np.all(vis.reshape(p, k) | ~valid, axis=1)
+    rows = np.flatnonzero(ok)
+    if rows.size:
+        sh = (p, k)
+        lk = tuple(a.reshape(sh)[rows] for a in (loc.qa, loc.k, loc.at_start, loc.at_end))
+        rx = vv[rows, :, 0] - views.origin_xy[vi_a[rows], 0][:, None]
+        ry = vv[rows, :, 1] - views.origin_xy[vi_a[rows], 1][:, None]
+        ok[rows[_hull_blocked(views, vi_a[rows], rx, ry, nv_a[rows], lk, valid[rows])]] = False
+    return ok
+
+
+def lattice_cells_visible(
+    views: ViewSet, vi: ArrayLike, points_xy: ArrayLike, corners: ArrayLike
+) -> tuple[BoolArray, FloatArray]:
+    """Whole-cell visibility of quadrilateral cells sharing corner points: (S, C), and the
+    distance from each view to each cell's farthest corner (S, C).
+
+    ``points_xy`` (U, 2) are the corners, ``corners`` (C, 4) index them per cell
+    (counter-clockwise). Each corner is classified once per view.
+    """
+    vi_a = np.asarray(vi, dtype=np.int64)
+    pts = np.asarray(points_xy, dtype=np.float64)
+    cn = np.asarray(corners, dtype=np.int64)
+    s_n, u_n, c_n = len(vi_a), len(pts), len(cn)
+    vis, loc = _classify(views, np.repeat(vi_a, u_n), np.tile(pts[:, 0], s_n), np.tile(pts[:, 1], s_n), "strict")
+    base = (np.arange(s_n) * u_n)[:, None]
+    f = [base + cn[None, :, j] for j in range(4)]  # (S, C) flat index of corner j
+    ok = vis[f[0]] & vis[f[1]] & vis[f[2]] & vis[f[3]]
+    ox = views.origin_xy[vi_a, 0][:, None]
+    oy = views.origin_xy[vi_a, 1][:, None]
+    d2 = ((pts[None, :, 0] - ox) ** 2 + (pts[None, :, 1] - oy) ** 2).ravel()
+    far = np.sqrt(np.maximum(np.maximum(d2[f[0]], d2[f[1]]), np.maximum(d2[f[2]], d2[f[3]])))
+    si, ci = np.nonzero(ok)
+    if si.size:
+        fp = [fj[si, ci] for fj in f]
+        # No critical angle between the corners when all four fall strictly inside one interval.
+        k0 = loc.k[fp[0]]
+        same = (loc.k[fp[1]] == k0) & (loc.k[fp[2]] == k0) & (loc.k[fp[3]] == k0)
+        flag = loc.at_start | loc.at_end
+        same &= ~(flag[fp[0]] | flag[fp[1]] | flag[fp[2]] | flag[fp[3]])
+        keep = np.flatnonzero(~same)
+        si, ci = si[keep], ci[keep]
+        fq = np.stack([fj[keep] for fj in fp], axis=1)  # (P, 4)
+        if si.size:
+            lk = (loc.qa[fq], loc.k[fq], loc.at_start[fq], loc.at_end[fq])
+            vxy = pts[cn[ci]]
+            rx = vxy[:, :, 0] - views.origin_xy[vi_a[si], 0][:, None]
+            ry = vxy[:, :, 1] - views.origin_xy[vi_a[si], 1][:, None]
+            valid = np.ones((len(si), 4), dtype=bool)
+            bad = _hull_blocked(views, vi_a[si], rx, ry, np.full(len(si), 4, dtype=np.int64), lk, valid)
+            ok[si[bad], ci[bad]] = False
+    return ok, far
+
+
+def regions_seen(views: ViewSet, vi: ArrayLike, verts: ArrayLike, nv: ArrayLike) -> BoolArray:
+    """Whether some point of each convex region ``verts[p, :nv[p]]`` sees view ``vi[p]``'s
+    viewpoint (lenient: never denies sight that exists; for lower bounds)."""
+    vi_a = np.asarray(vi, dtype=np.int64)
+    vv = np.asarray(verts, dtype=np.float64)
+    nv_a = np.asarray(nv, dtype=np.int64)
+    if vi_a.size == 0:
+        return np.zeros(0, dtype=bool)
+    p, k = vv.shape[:2]
+    valid = np.arange(k)[None, :] < nv_a[:, None]
+    vis, loc = _classify(views, np.repeat(vi_a, k), vv[:, :, 0].ravel(), vv[:, :, 1].ravel(), "lenient")
+    seen = np.any(vis.reshape(p, k) & valid, axis=1)
+    ox, oy = views.origin_xy[vi_a, 0], views.origin_xy[vi_a, 1]
+    rows = np.flatnonzero(~seen)
+    if rows.size == 0:
+        return seen
+    near, _ = polygon_distances(ox[rows], oy[rows], vv[rows], nv_a[rows])
+    seen[rows[near <= 0.0]] = True
+    rows = rows[near > 0.0]
+    near = near[near > 0.0]
+    if rows.size == 0:
+        return seen
+    sh = (p, k)
+    lk = [a.reshape(sh)[rows] for a in (loc.qa, loc.k, loc.at_start, loc.at_end)]
+    r_rows, crit = _critical_between(views, vi_a[rows], lk[0], lk[1], lk[2], lk[3], valid[rows])
+    if r_rows.size == 0:
+        return seen
+    need = views.r_far[crit] >= near[r_rows] - DIST_TOL_M
+    r_rows, crit = r_rows[need], crit[need]
+    if r_rows.size == 0:
+        return seen
+    rr = rows[r_rows]
+    rx = vv[rr, :, 0] - ox[rr][:, None]
+    ry = vv[rr, :, 1] - oy[rr][:, None]
+    t_in, _ = _ray_hits(rx, ry, nv_a[rr], views.dir_x[crit], views.dir_y[crit])
+    good = np.isfinite(t_in) & (t_in <= views.r_far[crit] + DIST_TOL_M)
+    seen[rr[good]] = True
+    return seen
+
+
+# --- slow references (tests) ---------------------------------------------------------
+
+
+def segment_visible_reference(room: shapely.Geometry, p_xy: ArrayLike, q_xy: ArrayLike) -> bool:
+    """Reference: the closed segment p-q lies in the closed room."""
+    p = np.asarray(p_xy, dtype=float)
+    q = np.asarray(q_xy, dtype=float)
+    if np.allclose(p, q):
+        return bool(room.covers(shapely.Point(p)))
+    return bool(room.covers(shapely.LineString([p, q])))
+
+
+def cell_visible_reference(room: shapely.Geometry, o_xy: ArrayLike, cell: shapely.Geometry) -> bool:
+    """Reference: ``conv({o} u cell)`` lies in the closed room."""
+    hull = shapely.convex_hull(shapely.union(cell, shapely.Point(np.asarray(o_xy, dtype=float))))
+    return bool(room.covers(hull))

@@ -1,0 +1,217 @@
+"""The dose planner: hand values, guarantees checked by a slow reference, typed errors."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+from shapely.geometry import shape
+
+from planning import dose, sight
+from planning.dose import DosePlan, EmptyRoomError, InfeasibleError, PlanSettings, SolverError, plan_dose
+from planning.errors import InputError, RoomError
+from planning.lamp import LampModel
+
+SQUARE = shapely.box(-2, -2, 2, 2)
+# An L-shaped room with a pillar: small enough for slow references.
+SMALL = shapely.Polygon(
+    [(0, 0), (4, 0), (4, 1.8), (2.4, 1.8), (2.4, 3.5), (0, 3.5)],
+    holes=[[(1.0, 1.0), (1.4, 1.0), (1.4, 1.4), (1.0, 1.4)]],
+)
+SMALL_SETTINGS = PlanSettings(eps_m=0.25, room_eps_m=0.1, refine_levels=0)
+
+
+def _hri(maps_dir: Path) -> shapely.Polygon:
+    doc = json.loads((maps_dir / "hri_lab_polygon.geojson").read_text())
+    return shape(doc["features"][0]["geometry"])
+
+
+def test_corner_dwell_matches_the_hand_value() -> None:
+    lamp = LampModel()
+    d = 2 * math.sqrt(2)  # centre of a 4 m square to its corners
+    h = lamp.height_m
+    e = lamp.power_w * h / (4 * math.pi * (d * d + h * h) ** 1.5)
+    assert lamp.dose_j_m2 / e == pytest.approx(6603.5, abs=0.5)
+    # Naive: one stop at the centre, dwell until the farthest visible point (a corner).
+    naive = plan_dose(SQUARE, SQUARE.buffer(-0.4), PlanSettings(method="naive"))
+    assert np.allclose(naive.stops_xy, [[0, 0]])
+    assert naive.total_dwell_s == pytest.approx(6603.5, abs=0.5)
+    disc = math.pi * 0.4**2
+    assert naive.claimed_coverage_pct == pytest.approx(100 * (16 - disc) / 16, abs=1e-3)
+
+
+@pytest.mark.parametrize("method", ["pessimistic", "point"])
+def test_corner_dwell_through_the_lp(method: str) -> None:
+    # The only candidate stop is the centre: the LP must dwell exactly until the corners
+    # (the farthest points of the corner cells) have the dose.
+    only_centre = shapely.box(-0.05, -0.05, 0.05, 0.05)
+    settings = PlanSettings(method=method, eps_m=1.0, room_eps_m=0.05, refine_levels=0)
+    plan = plan_dose(SQUARE, only_centre, settings)
+    assert np.allclose(plan.stops_xy, [[0, 0]])
+    if method == "pessimistic":
+        assert plan.total_dwell_s == pytest.approx(6603.5, abs=0.5)
+    else:  # corner cells' centres are 0.025 m in from the corner on each axis
+        d = math.hypot(1.975, 1.975)
+        assert plan.total_dwell_s == pytest.approx(LampModel().dwell_for_dose_s(d), rel=1e-9)
+    # Cells inside the shadow disc cannot be dosed and are reported unseen.
+    assert plan.unseen_pct > 0
+    assert plan.unseen.area == pytest.approx(plan.unseen_pct / 100 * 16, rel=1e-9)
+    assert plan.unseen.buffer(1e-9).covers(shapely.Point(0, 0))
+
+
+def test_naive_reproduces_the_paper_on_the_hri_lab(maps_dir: Path) -> None:
+    room = _hri(maps_dir)
+    plan = plan_dose(room, room.buffer(-0.4), PlanSettings(method="naive"))
+    assert plan.total_dwell_s == pytest.approx(99_937, rel=0.005)
+    assert plan.claimed_coverage_pct == pytest.approx(41.65, rel=0.005)
+    assert plan.unseen_pct == pytest.approx(100 - plan.claimed_coverage_pct, abs=1e-6)
+
+
+def _reference_cell_dose(room: shapely.Geometry, plan: DosePlan, cell: shapely.Polygon, lamp: LampModel) -> float:
+    """Slow reference: guaranteed dose of a whole cell from the plan, stop by stop."""
+    tolerant = room.buffer(1e-9, join_style="mitre")
+    total = 0.0
+    coords = np.asarray(cell.exterior.coords)[:-1]
+    for xy, t in zip(plan.stops_xy, plan.dwell_s):
+        if shapely.Point(xy).distance(cell) < lamp.shadow_radius_m:
+            continue
+        if not sight.cell_visible_reference(tolerant, xy, cell):
+            continue
+        far = float(np.hypot(*(coords - xy).T).max())
+        total += t * float(lamp.floor_irradiance_w_m2(far))
+    return total
+
+
+def test_pessimistic_never_over_claims() -> None:
+    from planning import grids
+
+    lamp = SMALL_SETTINGS.lamp
+    reach = SMALL.buffer(-0.4)
+    plan = plan_dose(SMALL, reach, SMALL_SETTINGS)
+    cells = grids.room_cells(SMALL, SMALL_SETTINGS.room_eps_m, dose.COARSE_M)
+    geoms = cells.geometries(np.arange(cells.n_cells))
+    unseen = plan.unseen.buffer(1e-9)
+    claimed = 0.0
+    for g, a in zip(geoms, cells.area_m2):
+        if unseen.covers(g):
+            continue
+        claimed += a
+        assert _reference_cell_dose(SMALL, plan, g, lamp) >= lamp.dose_j_m2 * (1 - 1e-9)
+    assert 100 * claimed / SMALL.area == pytest.approx(plan.claimed_coverage_pct, abs=1e-9)
+    assert plan.claimed_coverage_pct > 95
+    # Dense points of the claimed area all get the dose (point visibility, shapely).
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([0, 0], [4, 3.5], (600, 2))
+    pts = pts[shapely.contains_xy(SMALL, pts[:, 0], pts[:, 1]) & ~shapely.intersects_xy(unseen, pts[:, 0], pts[:, 1])]
+    for p in pts[:150]:
+        got = 0.0
+        for xy, t in zip(plan.stops_xy, plan.dwell_s):
+            if sight.segment_visible_reference(SMALL.buffer(1e-9), xy, p):
+                got += t * float(lamp.floor_irradiance_w_m2(np.hypot(*(p - xy))))
+        assert got >= lamp.dose_j_m2 * (1 - 1e-9)
+
+
+def test_lower_bound_is_below_every_plan() -> None:
+    reach = SMALL.buffer(-0.4)
+    pess = plan_dose(SMALL, reach, SMALL_SETTINGS)
+    fine = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1, refine_levels=2))
+    lb_settings = PlanSettings(method="lower-bound", eps_m=0.25, room_eps_m=0.1, lb_eps_m=0.25, lb_min_eps_m=0.125)
+    lb = plan_dose(SMALL, reach, lb_settings)
+    assert lb.is_bound and lb.lower_bound_s == lb.total_dwell_s
+    assert 0 < lb.total_dwell_s <= fine.total_dwell_s <= pess.total_dwell_s * (1 + 1e-9)
+    assert lb.claimed_coverage_pct == pytest.approx(pess.claimed_coverage_pct)
+
+
+def test_point_and_bnb_plans() -> None:
+    reach = SMALL.buffer(-0.4)
+    point = plan_dose(SMALL, reach, PlanSettings(method="point", eps_m=0.25, room_eps_m=0.1))
+    bnb = plan_dose(SMALL, reach, PlanSettings(method="bnb", eps_m=0.25, room_eps_m=0.1, bnb_max_triangles=20_000))
+    assert np.allclose(bnb.stops_xy, point.stops_xy)
+    s = bnb.stats
+    assert 0 < s["certified_min_dose_j_m2"] <= s["sampled_min_dose_j_m2"]
+    assert np.allclose(bnb.dwell_s, point.dwell_s * s["scale"])
+    assert s["scale"] == pytest.approx(SMALL_SETTINGS.lamp.dose_j_m2 / s["certified_min_dose_j_m2"])
+
+
+def test_walls_add_constraints_and_report_them() -> None:
+    reach = SMALL.buffer(-0.4)
+    floor = plan_dose(SMALL, reach, SMALL_SETTINGS)
+    walls = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1, refine_levels=0, walls=True))
+    assert walls.stats["walls"] is True
+    assert 50 < walls.stats["wall_coverage_pct"] <= 100
+    assert walls.total_dwell_s >= floor.total_dwell_s * (1 - 1e-9)
+
+
+def test_progress_is_reported() -> None:
+    seen: list[tuple[str, float]] = []
+    plan_dose(SMALL, SMALL.buffer(-0.4), SMALL_SETTINGS, progress=lambda s, f: seen.append((s, f)))
+    stages = {s for s, _ in seen}
+    assert {"grids", "views", "doseable", "pessimistic"} <= stages
+    assert all(0.0 <= f <= 1.0 for _, f in seen)
+
+
+def test_infeasible_lp_is_a_typed_error_with_the_solver_message() -> None:
+    a = np.array([[1.0, 0.0], [0.0, 0.0]])  # the second row can never be met
+    with pytest.raises(InfeasibleError) as err:
+        dose.solve_cover_lp(a)
+    assert isinstance(err.value, SolverError)
+    assert err.value.status == 2
+    assert err.value.message
+    assert "\n" not in str(err.value)
+    # min t1 + t2 s.t. 2 t1 + t2 >= 1, 4 t2 >= 1: t = (0.375, 0.25).
+    res = dose.solve_cover_lp(np.array([[2.0, 1.0], [0.0, 4.0]]))
+    assert res.objective == pytest.approx(0.625, abs=1e-9)
+    assert np.allclose(res.t, [0.375, 0.25], atol=1e-9)
+    assert np.allclose(res.duals, [0.5, 0.125], atol=1e-9)
+
+
+def test_everything_in_the_shadow_is_infeasible() -> None:
+    lamp = LampModel(shadow_radius_m=6.0)  # every cell is within 6 m of every stop
+    with pytest.raises(InfeasibleError, match="no room cell can be dosed"):
+        plan_dose(SQUARE, SQUARE.buffer(-0.4), PlanSettings(lamp=lamp, room_eps_m=0.2))
+
+
+def test_empty_rooms_are_typed_errors() -> None:
+    with pytest.raises(EmptyRoomError, match="room"):
+        plan_dose(shapely.Polygon(), shapely.Polygon(), PlanSettings())
+    with pytest.raises(EmptyRoomError, match="reachable"):
+        plan_dose(SQUARE, SQUARE.buffer(-3.0), PlanSettings())
+    with pytest.raises(EmptyRoomError, match="eps_m"):
+        plan_dose(SQUARE, shapely.box(0.01, 0.01, 0.02, 0.02), PlanSettings(eps_m=0.2))
+
+
+def test_bad_input_is_rejected_with_field_and_value() -> None:
+    with pytest.raises(InputError, match="method = 'fastest'"):
+        PlanSettings(method="fastest")
+    with pytest.raises(InputError, match="eps_m = -0.1"):
+        PlanSettings(eps_m=-0.1)
+    with pytest.raises(InputError, match="room_eps_m"):
+        PlanSettings(room_eps_m=float("nan"))
+    with pytest.raises(InputError, match="refine_levels"):
+        PlanSettings(refine_levels=9)
+    with pytest.raises(InputError, match="lb_min_eps_m"):
+        PlanSettings(lb_eps_m=0.1, lb_min_eps_m=0.2)
+    with pytest.raises(InputError, match="max_rounds"):
+        PlanSettings(max_rounds=0)
+    with pytest.raises(InputError, match="lamp"):
+        PlanSettings(lamp="55 W")  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="walls"):
+        PlanSettings(walls="yes")  # type: ignore[arg-type]
+    with pytest.raises(RoomError, match="room"):
+        plan_dose(shapely.Point(0, 0), SQUARE, PlanSettings())  # type: ignore[arg-type]
+    with pytest.raises(RoomError, match="reachable"):
+        plan_dose(SQUARE, shapely.Point(0, 0), PlanSettings())  # type: ignore[arg-type]
+    with pytest.raises(RoomError, match="not inside"):
+        plan_dose(SQUARE, shapely.box(1, 1, 3, 3), PlanSettings())
+    bowtie = shapely.Polygon([(0, 0), (1, 1), (1, 0), (0, 1)])
+    with pytest.raises(RoomError, match="invalid"):
+        plan_dose(bowtie, SQUARE, PlanSettings())
+
+
+def test_constraint_generation_gives_up_loudly() -> None:
+    with pytest.raises(SolverError, match="max_rounds = 1"):
+        plan_dose(SMALL, SMALL.buffer(-0.4), PlanSettings(eps_m=0.25, room_eps_m=0.05, max_rounds=1, rows_per_round=1))

@@ -1,0 +1,94 @@
+"""Room cells, stop lattices, stop cells and wall pieces."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from planning import grids
+
+# Rotated, with a hole and reflex corners so that cells are cut in every way.
+ROOM = shapely.affinity.rotate(
+    shapely.Polygon(
+        [(0, 0), (5, 0), (5, 2), (3, 2), (3, 4), (0, 4)],
+        holes=[[(1, 1), (1.7, 1), (1.7, 1.6), (1, 1.6)]],
+    ),
+    31.0,
+    origin=(0, 0),
+)
+
+
+@pytest.mark.parametrize("spacing_m", [0.5, 0.2, 0.07])
+def test_room_cells_tile_the_room_exactly(spacing_m: float) -> None:
+    cells = grids.room_cells(ROOM, spacing_m)
+    geoms = cells.geometries(np.arange(cells.n_cells))
+    assert shapely.is_valid(geoms).all()
+    assert abs(cells.area_m2.sum() - ROOM.area) < 1e-9
+    assert np.allclose(shapely.area(geoms), cells.area_m2)
+    # Disjoint interiors: the union has the same area; all inside the room.
+    assert abs(shapely.union_all(geoms).area - ROOM.area) < 1e-9
+    assert shapely.covers(ROOM.buffer(1e-9), geoms).all()
+    # Every piece is convex.
+    pieces = geoms[cells.n_full :]
+    assert np.allclose(shapely.area(shapely.convex_hull(pieces)), shapely.area(pieces), rtol=1e-9, atol=1e-15)
+    # Full cells are whole lattice squares.
+    assert np.allclose(cells.area_m2[: cells.n_full], spacing_m**2)
+    # Centres lie in their cells.
+    assert shapely.intersects_xy(geoms, cells.centre_xy[:, 0], cells.centre_xy[:, 1]).all()
+
+
+def test_reflex_corner_and_hole_pieces_are_split_into_triangles() -> None:
+    cells = grids.room_cells(ROOM, 0.5)
+    tri = cells.piece_nv == 3
+    assert tri.any()
+    # A square holding the reflex corner (3, 2) (rotated) is split into several pieces.
+    corner = shapely.affinity.rotate(shapely.Point(3, 2), 31.0, origin=(0, 0))
+    geoms = cells.geometries(np.arange(cells.n_full, cells.n_cells))
+    assert np.sum(shapely.intersects(geoms, corner.buffer(1e-9))) >= 2
+
+
+def test_cells_nest_in_coarser_cells_with_a_common_anchor() -> None:
+    fine = grids.room_cells(ROOM, 0.05, anchor_m=0.2)
+    coarse = grids.room_cells(ROOM, 0.2)
+    assert fine.lattice_origin_xy == pytest.approx(coarse.lattice_origin_xy)
+    fg = fine.geometries(np.arange(fine.n_cells))
+    sq = fine.cell_ij // 4
+    x0, y0 = coarse.lattice_origin_xy
+    boxes = shapely.box(x0 + sq[:, 0] * 0.2, y0 + sq[:, 1] * 0.2, x0 + (sq[:, 0] + 1) * 0.2, y0 + (sq[:, 1] + 1) * 0.2)
+    assert shapely.covers(shapely.buffer(boxes, 1e-9, join_style="mitre"), fg).all()
+
+
+def test_stop_points_are_in_the_reachable_region_on_the_lattice() -> None:
+    reach = ROOM.buffer(-0.4)
+    pts = grids.stop_points(reach, 0.2)
+    assert len(pts) > 50
+    assert shapely.intersects_xy(reach, pts[:, 0], pts[:, 1]).all()
+    assert np.allclose(np.round(pts / 0.2) * 0.2, pts)
+    # Every lattice point of the region is there (none missed at the edges).
+    dense = grids.stop_points(reach, 0.1)
+    on_coarse = np.all(np.isclose(np.round(dense / 0.2) * 0.2, dense), axis=1)
+    assert on_coarse.sum() == len(pts)
+    assert len(grids.stop_points(shapely.Polygon(), 0.2)) == 0
+
+
+def test_stop_cells_cover_the_reachable_region_and_refine() -> None:
+    reach = ROOM.buffer(-0.4)
+    sc = grids.stop_cells(reach, 0.3)
+    hulls = sc.geometries()
+    assert reach.difference(shapely.union_all(hulls)).area < 1e-12
+    assert shapely.covers(ROOM.buffer(1e-9), hulls).all()  # hulls of clipped squares stay in the room
+    sc2, children = sc.refine(np.arange(0, sc.n, 2), reach)
+    assert np.allclose(sc2.half_m[children], 0.075)
+    hulls2 = sc2.geometries()
+    assert reach.difference(shapely.union_all(hulls2)).area < 1e-12
+
+
+def test_wall_pieces_follow_the_boundary_with_inward_normals() -> None:
+    w = grids.wall_pieces(ROOM, 0.1)
+    assert abs(w.length_m.sum() - ROOM.length) < 1e-9
+    assert w.length_m.max() <= 0.1 + 1e-12
+    mid = 0.5 * (w.a_xy + w.b_xy)
+    probe = mid + 1e-4 * w.normal_xy
+    assert shapely.contains_xy(ROOM, probe[:, 0], probe[:, 1]).all()
+    assert np.allclose(np.hypot(w.normal_xy[:, 0], w.normal_xy[:, 1]), 1.0)
