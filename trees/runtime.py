@@ -131,10 +131,13 @@ def run_until_done(
             else:
                 clock.sleep(dt)
             if speed is not None and speed > 0:
+                # Pacing for a person watching is a deliberate wait, not a stall: sleep
+                # in slices and keep the watchdog informed that the loop is alive.
                 target_wall = wall0 + (clock.now() - sim0) / speed
-                pause = target_wall - time.monotonic()
-                if pause > 0:
-                    time.sleep(pause)
+                while (pause := target_wall - time.monotonic()) > 0:
+                    time.sleep(min(pause, tick_period_s / 2))
+                    if ticker.watchdog is not None:
+                        ticker.watchdog.kick()
         else:
             next_tick = time.monotonic() + tick_period_s
             pause = next_tick - time.monotonic()
