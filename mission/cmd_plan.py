@@ -1,0 +1,454 @@
+"""``uvc plan MAP.yaml|ROOM.geojson -o DIR``: an audited dose plan with its route.
+
+Loads the room (a map_server YAML, its room picked by ``--seed X,Y``, ``--zone F`` or
+the largest region; or a GeoJSON room polygon used as given), plans stops and dwell
+times (``--method``, default ``pessimistic``: the guaranteed plan), orders them into a
+geodesic tour from ``--start`` (default: a point of the reachable region), audits the
+dose independently (``--no-audit`` skips it) and writes ``plan.json``,
+``waypoints.csv``, ``dose.png`` and ``route.png`` into DIR. A summary goes to stdout,
+the progress of the long stages to stderr.
+
+``uvc plan --compare ...`` plans the same room on the same grids with ``naive``,
+``pessimistic`` and ``lower-bound`` and prints them side by side, with each plan's
+ratio to the lower bound; with ``-o DIR`` each method's files go to ``DIR/METHOD/``.
+
+Coordinates are map-frame metres; a negative one needs the ``=`` form
+(``--start=-1.5,2``). Bad input (files, fields, values, X,Y pairs) is one line on
+stderr and exit code 3; a planning failure (nothing reachable, nothing to dose, solver)
+exit code 4.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import re
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, TextIO
+
+from mission.cli import CliError
+from mission.exitcodes import ExitCode
+from planning.dose import METHODS, PlanSettings
+from planning.errors import InputError, PlanningError
+from planning.lamp import LampModel
+from planning.pipeline import LoadedRoom, PlanRequest, PlanResult, RoomSpec, load_room, make_plan, summary
+from planning.planfile import write_plan
+from planning.route import MotionLimits
+from planning.simplify import SIMPLIFY_MODES
+
+log = logging.getLogger(__name__)
+
+#: Arguments argparse takes as values, not options: negative numbers and X,Y pairs.
+_NEGATIVE_VALUE = re.compile(r"^-\d+$|^-\d*\.\d+$|^-\d*\.?\d*(e[-+]?\d+)?,")
+
+#: The methods ``--compare`` runs, in the order it prints them.
+COMPARE_METHODS: tuple[str, ...] = ("naive", "pessimistic", "lower-bound")
+
+_DEFAULTS = PlanSettings()
+_LIMITS = MotionLimits()
+_SPEC = RoomSpec(source=Path("."))
+
+
+# ------------------------------------------------------------------ progress on stderr
+class StageProgress:
+    """Progress of the planning stages, for the ``progress`` callback of :func:`make_plan`.
+
+    On a terminal (``tty``) one line is redrawn in place with ``\\r``: the stage, a bar of
+    its fraction done and the seconds spent in it; a finished stage keeps its line.
+    Otherwise (a pipe, a log file) each stage gets one line when it ends, with its time.
+    A new stage name ends the previous stage; :meth:`close` ends the last one. A stage
+    last reported complete (fraction 1) ended at that report and the next one started
+    then (the planner reports some stages only when they are done); otherwise it ends
+    when the next one is first reported.
+    """
+
+    def __init__(
+        self,
+        stream: TextIO,
+        *,
+        tty: bool | None = None,
+        prefix: str = "",
+        width: int = 24,
+        min_interval_s: float = 0.1,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.stream = stream
+        self.tty = bool(stream.isatty()) if tty is None else tty
+        self.prefix = prefix
+        self.width = width
+        self.min_interval_s = min_interval_s
+        self.clock = clock
+        self._stage: str | None = None
+        self._fraction = 0.0
+        self._started = 0.0
+        self._last_at = 0.0
+        self._drawn_at = -math.inf
+        self._drawn_len = 0
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        now = self.clock()
+        if stage != self._stage:
+            start = self._end_time(now)
+            self._finish(start)
+            self._stage, self._started, self._drawn_at = stage, start, -math.inf
+        self._fraction = min(max(float(fraction), 0.0), 1.0) if math.isfinite(fraction) else 0.0
+        self._last_at = now
+        if self.tty and (now - self._drawn_at >= self.min_interval_s or self._fraction >= 1.0):
+            self._draw(now)
+
+    def close(self) -> None:
+        """End the current stage (its line is completed); the progress can be reused."""
+        self._finish(self._end_time(self.clock()))
+        self._stage = None
+
+    def _end_time(self, now: float) -> float:
+        if self._stage is not None and self._fraction >= 1.0:
+            return self._last_at
+        return now
+
+    def _line(self, now: float) -> str:
+        filled = int(round(self._fraction * self.width))
+        bar = "#" * filled + "-" * (self.width - filled)
+        return f"{self.prefix}{self._stage:<12} [{bar}] {100 * self._fraction:3.0f}% {now - self._started:7.1f} s"
+
+    def _draw(self, now: float) -> None:
+        line = self._line(now)
+        pad = " " * max(0, self._drawn_len - len(line))
+        self.stream.write("\r" + line + pad)
+        self.stream.flush()
+        self._drawn_at, self._drawn_len = now, len(line)
+
+    def _finish(self, now: float) -> None:
+        if self._stage is None:
+            return
+        if self.tty:
+            self._draw(now)
+            self.stream.write("\n")
+        else:
+            self.stream.write(f"{self.prefix}{self._stage}: {now - self._started:.2f} s\n")
+        self.stream.flush()
+        self._drawn_len = 0
+
+
+# ------------------------------------------------------------------ argument values
+def parse_xy(text: str | None, option: str) -> tuple[float, float] | None:
+    """``"X,Y"`` (map metres) to a pair; one-line :class:`InputError` naming ``option``."""
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError(text)
+        x, y = (float(p) for p in parts)
+    except ValueError:
+        raise InputError("expected X,Y: two numbers in map metres, e.g. 1.5,-2", field=option, value=text) from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise InputError("coordinates must be finite numbers", field=option, value=text)
+    return (x, y)
+
+
+def parse_positive(text: str, option: str) -> float:
+    """A finite number > 0; one-line :class:`InputError` naming ``option``."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise InputError("expected a number", field=option, value=text) from None
+    if not (math.isfinite(value) and value > 0):
+        raise InputError("must be a positive number", field=option, value=text)
+    return value
+
+
+def request_from_args(args: argparse.Namespace) -> PlanRequest:
+    """The :class:`PlanRequest` the command line asks for (every value checked)."""
+    source = Path(args.source)
+    if args.seed is not None and args.zone is not None:
+        raise InputError("give a seed or a zone, not both", field="--seed/--zone")
+    if args.closed and args.end is not None:
+        raise InputError("a closed tour returns to the start; give no end", field="--end", value=args.end)
+    if args.simplify not in SIMPLIFY_MODES:
+        raise InputError(f"must be one of {', '.join(SIMPLIFY_MODES)}", field="--simplify", value=args.simplify)
+    method = _DEFAULTS.method if args.method is None else args.method
+    if method not in METHODS:
+        raise InputError(f"unknown method; choose one of {', '.join(METHODS)}", field="--method", value=method)
+    robot_radius_m = parse_positive(args.robot_radius_m, "--robot-radius-m")
+    lb_min_eps_m = parse_positive(args.lb_min_eps_m, "--lb-min-eps-m")
+    room = RoomSpec(
+        source=source,
+        seed_xy=parse_xy(args.seed, "--seed"),
+        zone_path=None if args.zone is None else Path(args.zone),
+        tolerance_m=parse_positive(args.tolerance_m, "--tolerance-m"),
+        simplify=args.simplify,
+        robot_radius_m=robot_radius_m,
+    )
+    settings = PlanSettings(
+        method=method,
+        eps_m=parse_positive(args.eps_m, "--eps-m"),
+        room_eps_m=parse_positive(args.room_eps_m, "--room-eps-m"),
+        lamp=LampModel(robot_radius_m=robot_radius_m),
+        walls=bool(args.walls),
+        lb_eps_m=max(_DEFAULTS.lb_eps_m, lb_min_eps_m),
+        lb_min_eps_m=lb_min_eps_m,
+    )
+    return PlanRequest(
+        room=room,
+        settings=settings,
+        start_xy=parse_xy(args.start, "--start"),
+        end_xy=parse_xy(args.end, "--end"),
+        closed=bool(args.closed),
+        limits=replace(_LIMITS, max_speed_mps=parse_positive(args.max_speed_mps, "--max-speed-mps")),
+        audit_spacing_m=parse_positive(args.audit_spacing_m, "--audit-spacing-m"),
+        audit=not args.no_audit,
+    )
+
+
+def _prepare_out_dir(out: Path) -> None:
+    """Create ``out`` (before the planning, so a bad DIR fails in a second, not after)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise CliError(f"{out}: -o: exists and is not a directory", ExitCode.INPUT) from None
+    except OSError as err:
+        raise CliError(f"{out}: -o: cannot create the directory: {err.strerror or err}", ExitCode.INPUT) from err
+
+
+def _write(out: Path, result: PlanResult) -> dict[str, Path]:
+    try:
+        return write_plan(out, result)
+    except OSError as err:
+        raise CliError(f"{out}: cannot write the plan: {err.strerror or err}", ExitCode.INPUT) from err
+
+
+# ------------------------------------------------------------------ printing
+def _fmt(value: float | None, spec: str, unit: str = "") -> str:
+    if value is None or not math.isfinite(value):
+        return "-"
+    return f"{value:{spec}}{unit}"
+
+
+def _hours(seconds: float) -> str:
+    return f"{seconds:,.0f} s ({seconds / 3600:.1f} h)"
+
+
+def _method_text(s: dict[str, Any]) -> str:
+    if s["method"] == "naive":
+        return "naive (one stop, dwell until its farthest visible point has the dose)"
+    return f"{s['method']} (stops every {s['eps_m']:g} m, room cells {s['room_eps_m']:g} m)"
+
+
+def summary_lines(result: PlanResult) -> list[str]:
+    """The summary ``uvc plan`` prints (one ``label  value`` per line)."""
+    s = summary(result)
+    room = result.loaded.room
+    rows: list[tuple[str, str]] = [
+        ("room", f"{room.selection}: {s['room_area_m2']:.2f} m^2, reachable {s['reachable_area_m2']:.2f} m^2"),
+        ("method", _method_text(s)),
+    ]
+    if result.dose.is_bound:
+        rows.append(("lower bound", f"{_hours(s['dwell_s'])} of dwell: a bound no plan can beat, not a plan"))
+        rows.append(("constrained", f"{s['coverage_pct']:.2f} % of the room"))
+    else:
+        start = result.start_xy
+        rows += [
+            ("start", f"({start[0]:.3f}, {start[1]:.3f})" + (" (default)" if result.start_is_default else "")),
+            ("stops", f"{s['stops']}"),
+            ("dwell", _hours(s["dwell_s"])),
+            ("claimed coverage", f"{s['coverage_pct']:.2f} %"),
+        ]
+        if result.audit is not None:
+            a = result.audit
+            rows.append((
+                "audited coverage",
+                f"{a.coverage_pct:.2f} % (min dose ratio {a.min_ratio:.3f}, 1st percentile {a.p1_ratio:.3f},"
+                f" {100 * a.spacing_m:g} cm samples)",
+            ))
+        else:
+            rows.append(("audited coverage", "- (--no-audit)"))
+    rows.append(("unreachable", f"{s['unreachable_pct']:.2f} % of the room no stop can dose"))
+    wall_pct = result.dose.stats.get("wall_coverage_pct")
+    if isinstance(wall_pct, (int, float)):
+        rows.append(("walls", f"{wall_pct:.2f} % of the wall length can be dosed (lowest points)"))
+    if not result.dose.is_bound and s.get("lower_bound_s") is not None:
+        rows.append(("lower bound", _hours(s["lower_bound_s"])))
+    if result.route is not None:
+        r = result.route
+        rows.append(("route", f"{r.length_m:.2f} m, {r.travel_s:,.0f} s travel"))
+        rows.append(("mission", f"{_hours(s['mission_s'])} (dwell + travel)"))
+        if r.unreachable:
+            rows.append(("not visited", f"{len(r.unreachable)} stop(s) no path reaches from the start"))
+    if result.other_components:
+        areas = ", ".join(f"{a:.2f}" for a in s["unreachable_components_m2"])
+        rows.append(("cut off", f"{len(result.other_components)} reachable part(s) the robot cannot drive to ({areas} m^2)"))
+    rows.append(("solve", f"{s['solve_s']:.2f} s (total {result.timings_s.get('total_s', math.nan):.2f} s)"))
+    rows.append(("plan hash", result.plan_hash))
+    width = max(len(k) for k, _ in rows)
+    return [f"{k:<{width}}  {v}" for k, v in rows]
+
+
+@dataclass
+class CompareRow:
+    method: str
+    result: PlanResult | None
+    error: str | None = None
+
+
+def compare_lines(rows: Sequence[CompareRow]) -> list[str]:
+    """The ``--compare`` table: one row per method, ratio to the lower bound."""
+    bound = next(
+        (r.result.dose.total_dwell_s for r in rows if r.result is not None and r.result.dose.is_bound), None
+    )
+    head = ("method", "stops", "dwell s", "mission s", "claimed %", "audited %", "solve s", "/ bound")
+    table: list[tuple[str, ...]] = [head]
+    notes: list[str] = []
+    for row in rows:
+        if row.result is None:
+            table.append((row.method, "-", "-", "-", "-", "-", "-", "-"))
+            notes.append(f"{row.method}: failed: {row.error}")
+            continue
+        s = summary(row.result)
+        ratio = None if not bound else s["dwell_s"] / bound
+        table.append((
+            row.method,
+            "-" if row.result.dose.is_bound else str(s["stops"]),
+            _fmt(s["dwell_s"], ",.0f"),
+            _fmt(s.get("mission_s"), ",.0f"),
+            _fmt(s["coverage_pct"], ".2f"),
+            _fmt(s["audited_coverage_pct"], ".2f"),
+            _fmt(s["solve_s"], ".2f"),
+            _fmt(ratio, ".3f"),
+        ))
+    widths = [max(len(r[i]) for r in table) for i in range(len(head))]
+    lines = [
+        "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+        for r in table
+    ]
+    if bound is None:
+        notes.append("no lower bound: the ratio column is empty")
+    return lines + notes
+
+
+def _print_files(paths: dict[str, Path], out: TextIO, indent: str = "") -> None:
+    print(f"{indent}wrote", file=out)
+    for name, path in paths.items():
+        print(f"{indent}  {name:<10} {path}", file=out)
+
+
+# ------------------------------------------------------------------ the command
+def run_plan(args: argparse.Namespace) -> int:
+    if args.compare:
+        return run_compare(args)
+    if args.out is None:
+        raise CliError("plan: -o DIR is required (where the plan files go)", ExitCode.USAGE)
+    request = request_from_args(args)
+    out = Path(args.out)
+    _prepare_out_dir(out)
+    progress = StageProgress(sys.stderr)
+    try:
+        result = make_plan(request, progress=progress)
+        progress("write", 0.0)
+        paths = _write(out, result)
+    finally:
+        progress.close()
+    for line in summary_lines(result):
+        print(line)
+    _print_files(paths, sys.stdout)
+    return ExitCode.OK
+
+
+def run_compare(args: argparse.Namespace) -> int:
+    if args.method is not None:
+        raise CliError("plan: --compare runs naive, pessimistic and lower-bound; give no --method", ExitCode.USAGE)
+    base = request_from_args(args)
+    out = None if args.out is None else Path(args.out)
+    if out is not None:
+        _prepare_out_dir(out)
+    progress = StageProgress(sys.stderr)
+    rows: list[CompareRow] = []
+    written: dict[str, dict[str, Path]] = {}
+    try:
+        progress("room", 0.0)
+        loaded: LoadedRoom = load_room(base.room)
+        progress.close()
+        for method in COMPARE_METHODS:
+            request = replace(base, settings=replace(base.settings, method=method))
+            progress.prefix = f"{method}: "
+            try:
+                result = make_plan(request, progress=progress, loaded=loaded)
+            except InputError:
+                raise
+            except PlanningError as err:
+                log.info("%s failed", method, exc_info=True)
+                rows.append(CompareRow(method, None, str(err)))
+                continue
+            finally:
+                progress.close()
+            rows.append(CompareRow(method, result))
+            if out is not None:
+                written[method] = _write(out / method, result)
+    finally:
+        progress.close()
+    first = next((r.result for r in rows if r.result is not None), None)
+    if first is not None:
+        s = summary(first)
+        print(
+            f"room {first.loaded.room.selection}: {s['room_area_m2']:.2f} m^2; stops every {s['eps_m']:g} m,"
+            f" room cells {s['room_eps_m']:g} m"
+            + ("" if first.audit is None else f", audit {100 * first.audit.spacing_m:g} cm")
+        )
+    for line in compare_lines(rows):
+        print(line)
+    for method, paths in written.items():
+        print(f"{method}:")
+        _print_files(paths, sys.stdout, indent="  ")
+    return ExitCode.PLANNING if any(r.result is None for r in rows) else ExitCode.OK
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "plan",
+        help="plan stops, dwell times and the route for a room; audit the dose",
+        description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("source", metavar="MAP.yaml|ROOM.geojson", help="map_server map or GeoJSON room polygon")
+    parser.add_argument("-o", "--out", metavar="DIR", help="directory for plan.json, waypoints.csv, dose.png, route.png")
+    pick = parser.add_argument_group("room")
+    pick.add_argument("--seed", metavar="X,Y", help="a point of the room to plan (map metres)")
+    pick.add_argument("--zone", metavar="F", help="GeoJSON polygon selecting the room on a map")
+    pick.add_argument("--robot-radius-m", metavar="R", default=str(_SPEC.robot_radius_m),
+                      help=f"the robot's radius: stops and paths keep this far from walls (default {_SPEC.robot_radius_m:g})")
+    pick.add_argument("--simplify", metavar="S", default=_SPEC.simplify,
+                      help=f"room outline simplification on maps: {', '.join(SIMPLIFY_MODES)} (default {_SPEC.simplify})")
+    pick.add_argument("--tolerance-m", metavar="T", default=str(_SPEC.tolerance_m),
+                      help=f"simplification tolerance (default {_SPEC.tolerance_m:g})")
+    dose = parser.add_argument_group("dose")
+    dose.add_argument("--method", metavar="M",
+                      help=f"{', '.join(METHODS)} (default {_DEFAULTS.method}: guaranteed)")
+    dose.add_argument("--eps-m", metavar="E", default=str(_DEFAULTS.eps_m),
+                      help=f"candidate stop spacing (default {_DEFAULTS.eps_m:g})")
+    dose.add_argument("--room-eps-m", metavar="E", default=str(_DEFAULTS.room_eps_m),
+                      help=f"room cell spacing (default {_DEFAULTS.room_eps_m:g})")
+    dose.add_argument("--lb-min-eps-m", metavar="E", default=str(_DEFAULTS.lb_min_eps_m),
+                      help=f"finest stop cell of the lower bound (default {_DEFAULTS.lb_min_eps_m:g}; cells start at"
+                           f" {_DEFAULTS.lb_eps_m:g}, or E if larger): coarser is faster and a weaker bound")
+    dose.add_argument("--walls", action="store_true", help="also dose the lowest points of the walls")
+    dose.add_argument("--audit-spacing-m", metavar="S", default=str(PlanRequest(room=_SPEC).audit_spacing_m),
+                      help="audit sample spacing (default 0.02)")
+    dose.add_argument("--no-audit", action="store_true", help="skip the independent audit (and dose.png)")
+    dose.add_argument("--compare", action="store_true",
+                      help="plan naive, pessimistic and lower-bound on the same grids; print them side by side")
+    route = parser.add_argument_group("route")
+    route.add_argument("--start", metavar="X,Y", help="where the robot starts (default: a point of the reachable region)")
+    route.add_argument("--end", metavar="X,Y", help="where the tour ends (default: at the last stop)")
+    route.add_argument("--closed", action="store_true", help="return to the start")
+    route.add_argument("--max-speed-mps", metavar="V", default=str(_LIMITS.max_speed_mps),
+                       help=f"driving speed limit (default {_LIMITS.max_speed_mps:g})")
+    # "--start -1.5,2" is a value, not an option: let argparse see X,Y pairs with a
+    # leading minus like the negative numbers it already accepts after an option.
+    if hasattr(parser, "_negative_number_matcher"):
+        parser._negative_number_matcher = _NEGATIVE_VALUE
+    parser.set_defaults(func=run_plan)
