@@ -55,7 +55,7 @@ from planning.dose import PlanSettings
 from planning.errors import InputError
 from planning.geodesic import GeodesicGraph
 from planning.lamp import LampModel
-from planning.pipeline import LoadedRoom, PlanRequest, RoomSpec, load_room, make_plan, plan_hash
+from planning.pipeline import PlanRequest, RoomSpec, load_room, make_plan, plan_hash
 from planning.planfile import read_plan, write_plan
 from planning.route import MotionLimits
 from trees.build import create_root

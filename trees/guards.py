@@ -15,9 +15,9 @@ import math
 import py_trees
 from py_trees.common import Access, Status
 
-from drivers.base import NavState
 from trees.context import MissionContext
 from trees.lamp import LampInterlock
+from trees.tour import ReturnHome
 
 log = logging.getLogger(__name__)
 
@@ -88,56 +88,9 @@ class HoldSafe(py_trees.behaviour.Behaviour):
         self.ctx.progress.clear_interruption(self.ctx.clock.now())
 
 
-class GoToDock(py_trees.behaviour.Behaviour):
-    """Lamp off, then drive to the dock (or the start pose) and end the mission with
-    ``outcome``. Used by the battery-low guard and by abort."""
-
-    def __init__(self, ctx: MissionContext, outcome: str, name: str) -> None:
-        super().__init__(name)
-        self.ctx = ctx
-        self.outcome = outcome
-        self._driving = False
-
-    def initialise(self) -> None:
-        self.ctx.drivers.lamp.off()
-        self._driving = False
-        self.ctx.progress.set_phase("dock", self.ctx.clock.now())
-        target = self.ctx.dock_xy or self.ctx.start_xy
-        nav = self.ctx.navigator
-        if target is None or nav is None or self.ctx.path_to is None:
-            return
-        pose = self.ctx.drivers.drive.odometry()
-        path = self.ctx.path_to((pose.x_m, pose.y_m), target)
-        if path is None:
-            self.ctx.note("no path to the dock; stopping here")
-            return
-        nav.start(path)
-        self._driving = True
-        self.ctx.driving = True
-        self.ctx.at_stop = None
-        self.ctx.note(f"{self.name}: returning to {'dock' if self.ctx.dock_xy else 'start'}")
-
-    def update(self) -> Status:
-        self.ctx.drivers.lamp.off()
-        if self._driving and self.ctx.navigator is not None:
-            status = self.ctx.navigator.update()
-            if status.state is NavState.RUNNING:
-                self.feedback_message = f"{status.remaining_m:.1f} m to go"
-                return Status.RUNNING
-            if status.state is NavState.FAILED:
-                self.ctx.note(f"return failed: {status.reason}")
-        self._driving = False
-        self.ctx.driving = False
-        self.ctx.drivers.drive.stop()
-        if self.ctx.progress.outcome is None:
-            self.ctx.progress.finish(self.outcome, self.ctx.clock.now())
-        return Status.SUCCESS
-
-    def terminate(self, new_status: Status) -> None:
-        if self._driving and self.ctx.navigator is not None and new_status is not Status.SUCCESS:
-            self.ctx.navigator.cancel()
-        self._driving = False
-        self.ctx.driving = False
+def GoToDock(ctx: MissionContext, outcome: str, name: str) -> py_trees.behaviour.Behaviour:  # noqa: N802
+    """Lamp off, drive to the dock (or the start pose), end the mission with ``outcome``."""
+    return ReturnHome(ctx, name, outcome=outcome, phase="dock")
 
 
 class Idle(py_trees.behaviour.Behaviour):

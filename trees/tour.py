@@ -398,39 +398,48 @@ class LoadPlan(py_trees.behaviour.Behaviour):
 
 class ReturnHome(py_trees.behaviour.Behaviour):
     """Drive to the dock (or back to the start) with the lamp off; failure is noted,
-    not fatal."""
+    not fatal. With ``outcome``, the mission ends with it on arrival (the battery and
+    abort guards' "lamp off, go to the dock")."""
 
-    def __init__(self, ctx: MissionContext, name: str = "Return") -> None:
+    def __init__(self, ctx: MissionContext, name: str = "Return", *, outcome: str | None = None,
+                 phase: str = "return") -> None:
         super().__init__(name)
         self.ctx = ctx
+        self.outcome = outcome
+        self.phase = phase
         self._driving = False
 
     def initialise(self) -> None:
+        self.ctx.drivers.lamp.off()
         self._driving = False
-        self.ctx.progress.set_phase("return", self.ctx.clock.now())
+        self.ctx.progress.set_phase(self.phase, self.ctx.clock.now())
         target = self.ctx.dock_xy or self.ctx.start_xy
         if target is None or self.ctx.navigator is None or self.ctx.path_to is None:
             return
         path = self.ctx.path_to(_pose_xy(self.ctx), target)
         if path is None:
-            self.ctx.note("no path home; staying here")
+            self.ctx.note(f"{self.name}: no path to the {'dock' if self.ctx.dock_xy else 'start'}; staying here")
             return
         self.ctx.navigator.start(path)
         self._driving = True
         self.ctx.driving = True
         self.ctx.at_stop = None
+        self.ctx.note(f"{self.name}: returning to the {'dock' if self.ctx.dock_xy else 'start'}")
 
     def update(self) -> Status:
-        if not self._driving or self.ctx.navigator is None:
-            return Status.SUCCESS
-        status = self.ctx.navigator.update()
-        if status.state is NavState.RUNNING:
-            self.feedback_message = f"{status.remaining_m:.1f} m to go"
-            return Status.RUNNING
-        if status.state is NavState.FAILED:
-            self.ctx.note(f"return failed: {status.reason}")
+        self.ctx.drivers.lamp.off()
+        if self._driving and self.ctx.navigator is not None:
+            status = self.ctx.navigator.update()
+            if status.state is NavState.RUNNING:
+                self.feedback_message = f"{status.remaining_m:.1f} m to go"
+                return Status.RUNNING
+            if status.state is NavState.FAILED:
+                self.ctx.note(f"return failed: {status.reason}")
         self._driving = False
         self.ctx.driving = False
+        self.ctx.drivers.drive.stop()
+        if self.outcome is not None and self.ctx.progress.outcome is None:
+            self.ctx.progress.finish(self.outcome, self.ctx.clock.now())
         return Status.SUCCESS
 
     def terminate(self, new_status: Status) -> None:
