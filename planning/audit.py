@@ -49,6 +49,8 @@ log = logging.getLogger(__name__)
 
 #: Samples within this relative margin below the threshold still count as dosed.
 DOSE_REL_TOL = 1e-9
+#: Samples smaller than this (m^2) are left out of the minimum dose ratio (slivers).
+MIN_RATIO_AREA_M2 = 1e-9
 #: Refuse grids with more cells than this (memory: ~100 bytes per cell).
 MAX_CELLS = 30_000_000
 
@@ -317,14 +319,21 @@ def _validate_plan(
 def _ratio_stats(
     ratio: NDArray[np.float64], weight: NDArray[np.float64], room_area_m2: float
 ) -> tuple[float, float, float]:
-    """(coverage %, min ratio, area-weighted 1st-percentile ratio)."""
+    """(coverage %, min ratio, area-weighted 1st-percentile ratio).
+
+    The minimum is taken over samples of at least :data:`MIN_RATIO_AREA_M2`: clipping
+    cells to the room leaves numerical slivers (1e-17 m^2) whose point sits on a wall
+    and would report a meaningless 0; their area still counts in the coverage.
+    """
     covered = ratio >= 1.0 - DOSE_REL_TOL
     coverage_pct = 100.0 * float(weight[covered].sum()) / room_area_m2
     order = np.argsort(ratio, kind="stable")
     cum = np.cumsum(weight[order])
     k = int(np.searchsorted(cum, 0.01 * cum[-1], side="left"))
     p1 = float(ratio[order][min(k, len(order) - 1)])
-    return coverage_pct, float(ratio.min()), p1
+    real = weight >= MIN_RATIO_AREA_M2
+    minimum = float(ratio[real].min()) if real.any() else float(ratio.min())
+    return coverage_pct, minimum, p1
 
 
 def _under_dosed_geometry(samples: RoomSamples, under: NDArray[np.bool_]) -> shapely.MultiPolygon:

@@ -1,0 +1,226 @@
+"""Benchmark of the whole planning pipeline (issue 3 acceptance table), end to end
+through :func:`planning.pipeline.make_plan`: room, dose plan, route, 2 cm audit.
+
+Rows per room (each in a fresh Python process, so that its peak RSS is its own):
+
+``naive``        one stop at the reachable region's representative point (the paper's baseline)
+``pessimistic``  the default guaranteed plan: stops every 0.2 m, room cells 0.025 m
+``lower-bound``  the lower bound at the same room-cell resolution (0.025 m)
+``coarse``       pessimistic with both grids at 0.2 m
+
+Rooms: ``hri_polygon`` (the paper's HRI Lab polygon), the ``hri_lab`` and ``tenbenham``
+maps (largest free region), and the ``small_house`` map's three rooms. The rooms of
+small_house open into each other through doorways 2-3 m wide, so a seed selects the
+whole house; each room is selected with a zone rectangle along its walls (coordinates
+read off the map: the dividing walls at x = -2.5 m and x = 4.75 m). ``small_house``
+(the whole house, by the seed 0,0) is available with ``--rooms``.
+
+    python benchmarks/bench_plan.py                               # every row, default rooms
+    python benchmarks/bench_plan.py --rooms hri_polygon           # the paper's room only
+    python benchmarks/bench_plan.py --rows naive,coarse --rooms hri_polygon,tenbenham
+    python benchmarks/bench_plan.py --json results.json           # also save the rows
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from planning.dose import PlanSettings  # noqa: E402
+from planning.pipeline import PlanRequest, RoomSpec, make_plan, summary  # noqa: E402
+
+log = logging.getLogger(__name__)
+
+MAPS = REPO / "sim_fixtures" / "maps"
+
+
+@dataclass(frozen=True)
+class BenchRoom:
+    source: Path
+    seed_xy: tuple[float, float] | None = None
+    zone_box: tuple[float, float, float, float] | None = None  # x0, y0, x1, y1 (map metres)
+    note: str = ""
+
+
+ROOMS: dict[str, BenchRoom] = {
+    "hri_polygon": BenchRoom(MAPS / "hri_lab_polygon.geojson", note="the paper's HRI Lab polygon"),
+    "hri_lab": BenchRoom(MAPS / "hri_lab.yaml", note="largest free region"),
+    "tenbenham": BenchRoom(MAPS / "tenbenham.yaml", note="largest free region"),
+    "small_house_left": BenchRoom(MAPS / "small_house.yaml", zone_box=(-9.6, -5.8, -2.5, 3.5), note="zone: left room"),
+    "small_house_middle": BenchRoom(MAPS / "small_house.yaml", zone_box=(-2.5, -5.8, 4.75, 5.8), note="zone: middle room"),
+    "small_house_right": BenchRoom(MAPS / "small_house.yaml", zone_box=(4.75, -5.8, 9.8, 3.5), note="zone: right room"),
+    "small_house": BenchRoom(MAPS / "small_house.yaml", seed_xy=(0.0, 0.0), note="seed 0,0: the whole house"),
+}
+DEFAULT_ROOMS = ("hri_polygon", "hri_lab", "tenbenham", "small_house_left", "small_house_middle", "small_house_right")
+
+DEFAULTS = PlanSettings()
+ROWS: dict[str, dict[str, Any]] = {
+    "naive": {"method": "naive"},
+    "pessimistic": {"method": "pessimistic", "eps_m": DEFAULTS.eps_m, "room_eps_m": DEFAULTS.room_eps_m},
+    "lower-bound": {"method": "lower-bound", "eps_m": DEFAULTS.eps_m, "room_eps_m": DEFAULTS.room_eps_m},
+    "coarse": {"method": "pessimistic", "eps_m": 0.2, "room_eps_m": 0.2},
+}
+
+
+def _zone_file(box: tuple[float, float, float, float], folder: Path) -> Path:
+    x0, y0, x1, y1 = box
+    path = folder / f"zone_{x0:g}_{y0:g}_{x1:g}_{y1:g}.geojson"
+    ring = [[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]
+    path.write_text(json.dumps({"type": "Polygon", "coordinates": [ring]}))
+    return path
+
+
+def run_one(room_name: str, row: str, audit_spacing_m: float, lb_min_eps_m: float | None = None) -> dict[str, Any]:
+    """One row, in this process (the parent runs each in a fresh one).
+
+    ``lb_min_eps_m`` coarsens the lower bound's finest stop cell (a faster, weaker bound,
+    still at the same room-cell resolution)."""
+    room = ROOMS[room_name]
+    options = dict(ROWS[row])
+    if lb_min_eps_m is not None and options["method"] == "lower-bound":
+        options.update(lb_min_eps_m=lb_min_eps_m, lb_eps_m=max(DEFAULTS.lb_eps_m, lb_min_eps_m))
+    with tempfile.TemporaryDirectory() as tmp:
+        zone = None if room.zone_box is None else _zone_file(room.zone_box, Path(tmp))
+        spec = RoomSpec(source=room.source, seed_xy=room.seed_xy, zone_path=zone)
+        request = PlanRequest(room=spec, settings=PlanSettings(**options), audit_spacing_m=audit_spacing_m)
+        t0 = time.perf_counter()
+        result = make_plan(request)
+        wall_s = time.perf_counter() - t0
+    s = summary(result)
+    return {
+        "room": room_name,
+        "row": row,
+        "method": s["method"],
+        "eps_m": s["eps_m"],
+        "room_eps_m": s["room_eps_m"],
+        "stops": s["stops"],
+        "dwell_s": s["dwell_s"],
+        "claimed_pct": s["coverage_pct"],
+        "audited_pct": s["audited_coverage_pct"],
+        "audit_min_ratio": s["audit_min_dose_ratio"],
+        "unreachable_pct": s["unreachable_pct"],
+        "solve_s": s["solve_s"],
+        "total_s": wall_s,
+        "mission_s": s.get("mission_s"),
+        "room_area_m2": s["room_area_m2"],
+        "lb_min_eps_m": result.request.settings.lb_min_eps_m if s["method"] == "lower-bound" else None,
+        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "stats": {k: v for k, v in result.dose.stats.items() if isinstance(v, (int, float, bool, str))},
+    }
+
+
+def _run_in_subprocess(
+    room: str, row: str, audit_spacing_m: float, timeout_s: float, lb_min_eps_m: float | None
+) -> dict[str, Any]:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", room, row, "--audit-spacing-m", str(audit_spacing_m)]
+    if lb_min_eps_m is not None:
+        cmd += ["--lb-min-eps-m", str(lb_min_eps_m)]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=timeout_s,
+                              env={**os.environ, "PYTHONPATH": str(REPO)})
+    except subprocess.TimeoutExpired:
+        return {"room": room, "row": row, "error": f"timed out after {timeout_s:g} s"}
+    if proc.returncode != 0:
+        last = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
+        return {"room": room, "row": row, "error": last}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _f(value: Any, spec: str) -> str:
+    return "-" if value is None else f"{value:{spec}}"
+
+
+def print_table(results: list[dict[str, Any]]) -> None:
+    head = ("room", "row", "eps m", "room eps m", "stops", "dwell s", "claimed %", "audited %", "solve s",
+            "total s", "peak RSS MiB")
+    table = [head]
+    for r in results:
+        if "error" in r:
+            table.append((r["room"], r["row"], *["-"] * (len(head) - 3), "failed"))
+            continue
+        label = r["row"] if r.get("lb_min_eps_m") in (None, DEFAULTS.lb_min_eps_m) else f"{r['row']} (cells {r['lb_min_eps_m']:g})"
+        table.append((
+            r["room"], label,
+            "-" if r["method"] == "naive" else f"{r['eps_m']:g}",
+            "-" if r["method"] == "naive" else f"{r['room_eps_m']:g}",
+            "-" if r["method"] == "lower-bound" else str(r["stops"]),
+            _f(r["dwell_s"], ",.0f"), _f(r["claimed_pct"], ".2f"), _f(r["audited_pct"], ".2f"),
+            _f(r["solve_s"], ".2f"), _f(r["total_s"], ".2f"), _f(r["peak_rss_mib"], ",.0f"),
+        ))
+    widths = [max(len(t[i]) for t in table) for i in range(len(head))]
+    for t in table:
+        print("  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(t, widths))))
+    for r in results:
+        if "error" in r:
+            print(f"{r['room']} {r['row']}: {r['error']}")
+    print()
+    by = {(r["room"], r["row"]): r for r in results if "error" not in r}
+    for room in dict.fromkeys(r["room"] for r in results):
+        lb = by.get((room, "lower-bound"))
+        parts = []
+        for row in ("pessimistic", "coarse", "naive"):
+            r = by.get((room, row))
+            if lb is not None and r is not None and lb["dwell_s"] > 0:
+                parts.append(f"{row} / lower bound = {r['dwell_s'] / lb['dwell_s']:.3f}")
+        for row in ("naive", "pessimistic", "coarse"):
+            r = by.get((room, row))
+            if r is not None and r["audited_pct"] is not None and r["audited_pct"] < r["claimed_pct"] - 0.2:
+                parts.append(f"AUDIT BELOW CLAIM ({row}: {r['audited_pct']:.2f} < {r['claimed_pct']:.2f})")
+        if parts:
+            print(f"{room}: " + "; ".join(parts))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--rooms", default=",".join(DEFAULT_ROOMS), help=f"comma list of {', '.join(ROOMS)}")
+    parser.add_argument("--rows", default=",".join(ROWS), help=f"comma list of {', '.join(ROWS)}")
+    parser.add_argument("--audit-spacing-m", type=float, default=0.02)
+    parser.add_argument("--lb-min-eps-m", type=float, default=None,
+                        help=f"finest stop cell of the lower bound (default {DEFAULTS.lb_min_eps_m:g}); coarser is faster, weaker")
+    parser.add_argument("--timeout-s", type=float, default=1800.0, help="per row")
+    parser.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
+    parser.add_argument("--worker", nargs=2, metavar=("ROOM", "ROW"), help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.worker:
+        logging.basicConfig(level=logging.WARNING)
+        print(json.dumps(run_one(args.worker[0], args.worker[1], args.audit_spacing_m, args.lb_min_eps_m)))
+        return 0
+    rooms = [r for r in args.rooms.split(",") if r]
+    rows = [r for r in args.rows.split(",") if r]
+    for name, known in ((rooms, ROOMS), (rows, ROWS)):
+        bad = [n for n in name if n not in known]
+        if bad:
+            parser.error(f"unknown {'room' if known is ROOMS else 'row'}(s): {', '.join(bad)}")
+    load = os.getloadavg()
+    print(f"# bench_plan: {os.cpu_count()} CPUs, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} at start;"
+          f" audit every {100 * args.audit_spacing_m:g} cm", flush=True)
+    results: list[dict[str, Any]] = []
+    for room in rooms:
+        for row in rows:
+            r = _run_in_subprocess(room, row, args.audit_spacing_m, args.timeout_s, args.lb_min_eps_m)
+            results.append(r)
+            status = r.get("error") or f"{r['dwell_s']:,.0f} s, {r['total_s']:.1f} s total"
+            print(f"# {room} {row}: {status}", file=sys.stderr, flush=True)
+    load = os.getloadavg()
+    print(f"# load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} at the end")
+    print_table(results)
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
