@@ -51,6 +51,7 @@ threshold needs no fine evaluation.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -81,6 +82,8 @@ METHODS = ("pessimistic", "lower-bound", "point", "naive", "bnb")
 PAIR_BLOCK = 300_000
 #: LP rows exceeding the dose by this share (and without dual weight) leave the LP.
 DROP_SLACK = 0.02
+#: Lower-bound rows added per round at most.
+LB_ROWS_PER_ROUND = 600
 #: Spacing of the coarse cells that certify most fine cells at once (m).
 COARSE_M = 0.1
 #: Boundary-point nudge into its cell for lower-bound constraint points (m).
@@ -129,14 +132,15 @@ class PlanSettings:
     rows_per_round: int = 3000
     violation_tol: float = 1e-9
     bnb_gap: float = 1e-3
-    bnb_max_triangles: int = 400_000
+    bnb_max_triangles: int = 50_000
+    lb_time_budget_s: float = 600.0
     refine_levels: int = 1
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise InputError(f"unknown method; choose one of {', '.join(METHODS)}", field="method", value=self.method)
-        for name in ("eps_m", "room_eps_m", "lb_eps_m", "lb_min_eps_m", "violation_tol", "bnb_gap"):
+        for name in ("eps_m", "room_eps_m", "lb_eps_m", "lb_min_eps_m", "violation_tol", "bnb_gap", "lb_time_budget_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise InputError("must be a positive number", field=name, value=value)
@@ -497,7 +501,6 @@ def _generate(
     neighbours on a lattice of half their spacing (down to ``eps_m / 2**refine_levels``),
     which are priced in the same way.
     """
-    r = required_j_m2
     in_lp = np.zeros(rows.n_rows, dtype=bool)
     lp_rows = np.zeros(0, dtype=np.int64)
     a_all = np.zeros((0, stops.n_stops))
@@ -710,8 +713,8 @@ def _floor(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSe
     t0 = time.perf_counter()
     m = int(math.floor(COARSE_M / settings.room_eps_m + 1e-9))
     anchor = m * settings.room_eps_m if m >= 2 else None
-    cells = grids.room_cells(room, settings.room_eps_m, anchor)
-    coarse = grids.room_cells(room, anchor) if anchor is not None else None
+    cells = grids.room_cells(room, settings.room_eps_m, anchor, settings.room_eps_m)
+    coarse = grids.room_cells(room, anchor, anchor, settings.room_eps_m) if anchor is not None else None
     walls = grids.wall_pieces(room, settings.room_eps_m) if settings.walls else None
     stops = grids.stop_points(reachable, settings.eps_m)
     if len(stops) == 0:
@@ -757,7 +760,7 @@ def _unseen(fl: _Floor, doseable: BoolArray) -> tuple[shapely.Geometry, float]:
 
 def _plan_grid_lp(
     fl: _Floor, settings: PlanSettings, progress: Progress | None, *, method: str
-) -> tuple[DosePlan, BoolArray]:
+) -> tuple[DosePlan, BoolArray, _GenResult]:
     """pessimistic (whole cells) or point (cell centres)."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(settings.seed)
@@ -837,7 +840,7 @@ def _plan_grid_lp(
         iterations=gen.rounds,
         stats=stats,
     )
-    return plan, doseable
+    return plan, doseable, gen
 
 
 def _plan_naive(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings) -> DosePlan:
@@ -884,7 +887,7 @@ def plan_dose(
         plan = _plan_naive(room, reachable, settings)
     elif settings.method in ("pessimistic", "point"):
         fl = _floor(room, reachable, settings, progress)
-        plan, _ = _plan_grid_lp(fl, settings, progress, method=settings.method)
+        plan, _, _ = _plan_grid_lp(fl, settings, progress, method=settings.method)
     elif settings.method == "lower-bound":
         plan = _plan_lower_bound(room, reachable, settings, progress)
     else:
@@ -944,26 +947,28 @@ def _plan_lower_bound(
     """Row generation over room points, column generation and refinement over stop cells."""
     t0 = time.perf_counter()
     lamp = settings.lamp
-    rng = np.random.default_rng(settings.seed)
-    fl = _floor(room, reachable, settings, progress)
-    cell_rows = _Rows(fl.cells.n_cells, fl.block, fl.cells.area_m2)
-    doseable = _doseable(cell_rows, fl.n_stops, rng, progress)
-    if not np.any(doseable):
-        raise InfeasibleError("no room cell can be dosed from any candidate stop (all shadowed or hidden)")
+    fl = _floor(room, reachable, dataclasses.replace(settings, walls=False), progress)
+    # The pessimistic plan's binding cells show where the hard points are: their vertices
+    # are the first rows. (Any set of room points gives a valid bound.)
+    pess, doseable, gen = _plan_grid_lp(fl, dataclasses.replace(settings, walls=False), progress, method="pessimistic")
     t_dose = time.perf_counter()
     pts = _lb_points(fl.cells, doseable, 0.1)
+    binding = np.zeros(fl.cells.n_cells, dtype=bool)
+    binding[gen.lp_rows[gen.duals > 0]] = True
+    first_pts = _lb_points(fl.cells, binding, fl.cells.spacing_m)
+    pts = np.concatenate([first_pts, pts])
     regions = grids.stop_cells(reachable, settings.lb_eps_m)
     finest_half = settings.lb_min_eps_m / 2 * (1 + 1e-9)
     rv = _RowViews(fl.boundary)
-    # Initial rows: a spread subset of the candidates.
-    start = np.unique(np.linspace(0, len(pts) - 1, min(len(pts), 1500)).astype(np.int64))
+    start = np.arange(len(first_pts))
+    deadline = t0 + settings.lb_time_budget_s
+    converged = False
     in_rows = np.zeros(len(pts), dtype=bool)
     row_ids = np.zeros(0, dtype=np.int64)
     a_all = np.zeros((0, regions.n))
     col_in = np.zeros(regions.n, dtype=bool)
     # Approximate columns for row generation: from each used cell's centroid, exact distances.
     approx_cache: dict[tuple[int, int, int], FloatArray] = {}
-    centroid_views: dict[tuple[int, int, int], int] = {}
     cviews: sight.ViewSet | None = None
     r = lamp.dose_j_m2
     new = start
@@ -1024,24 +1029,20 @@ def _plan_lower_bound(
             cviews = v if cviews is None else cviews.concat(v)
             base = cviews.n_views - len(missing)
             for j, (g, k) in enumerate(missing):  # loop over used cells, vectorized over points
-                centroid_views[k] = base + j
                 approx_cache[k] = _approx_column(cviews, base + j, regions, int(g), pts, lamp) / r
         dose = np.zeros(len(pts))
         for g, k in zip(active, keys):
             dose += t_reg[g] * approx_cache[k]
         short = np.flatnonzero((dose < 1.0 - settings.violation_tol) & ~in_rows)
+        converged = short.size == 0
         log.info(
             "lower-bound round %d: %d rows, %d stop cells (%d priced in, %d used), bound %.1f s, %d points short",
             rounds, len(row_ids), regions.n, int(col_in.sum()), len(active), lp.objective, len(short),
         )
         _notify(progress, "lower-bound", 1.0 - len(short) / max(1, len(pts)))
-        if short.size == 0:
-            break
-        new = short[np.argsort(dose[short], kind="stable")[: settings.rows_per_round]]
-    else:
-        raise SolverError(
-            f"lower-bound: row generation did not converge in max_rounds = {settings.max_rounds} rounds"
-        )
+        if converged or time.perf_counter() > deadline:
+            break  # every round's bound is valid; more rows only tighten it
+        new = short[np.argsort(dose[short], kind="stable")[: min(settings.rows_per_round, LB_ROWS_PER_ROUND)]]
     assert lp is not None
     t_reg = np.zeros(regions.n)
     t_reg[sel] = lp.t
@@ -1072,7 +1073,9 @@ def _plan_lower_bound(
             "used_cell_sizes_m": sorted({round(float(2 * h), 6) for h in regions.half_m[used]}),
             "lp_s": lp_s,
             "lp_solves": solves,
-            "doseable_s": t_dose - t0,
+            "pessimistic_s": t_dose - t0,
+            "pessimistic_dwell_s": pess.total_dwell_s,
+            "row_generation_converged": converged,
         },
     )
 
@@ -1151,7 +1154,7 @@ def _plan_bnb(
     """The point plan, scaled so that the certified dimmest point of its dosed region gets the dose."""
     lamp = settings.lamp
     fl = _floor(room, reachable, settings, progress)
-    point_plan, _ = _plan_grid_lp(fl, settings, progress, method="point")
+    point_plan, _, _ = _plan_grid_lp(fl, settings, progress, method="point")
     xy, t_s = point_plan.stops_xy, point_plan.dwell_s
     views = sight.build_views(fl.boundary, xy)
     vis = np.array([shapely.Polygon(views.polygon_ring_xy(i)) for i in range(views.n_views)], dtype=object)

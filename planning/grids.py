@@ -125,14 +125,27 @@ class RoomCells:
 
 
 def room_cells(
-    room: shapely.Polygon | shapely.MultiPolygon, spacing_m: float, anchor_m: float | None = None
+    room: shapely.Polygon | shapely.MultiPolygon,
+    spacing_m: float,
+    anchor_m: float | None = None,
+    unit_m: float | None = None,
 ) -> RoomCells:
     """The lattice squares meeting ``room``, clipped to it (convex pieces).
 
-    The lattice starts at a multiple of ``anchor_m`` (default: the spacing), so grids
-    whose spacings divide a common anchor nest.
+    The lattice starts at a multiple of ``anchor_m`` (default: the spacing); lattice
+    lines sit at ``origin + k * unit_m`` (``spacing_m`` a whole multiple of ``unit_m``,
+    default equal), computed the same way for every spacing, so grids sharing the anchor
+    and the unit nest exactly.
     """
     anchor = spacing_m if anchor_m is None else anchor_m
+    unit = spacing_m if unit_m is None else unit_m
+    mult = int(round(spacing_m / unit))
+    if mult < 1 or abs(mult * unit - spacing_m) > 1e-9 * spacing_m:
+        raise ValueError(f"spacing_m = {spacing_m} is not a whole multiple of unit_m = {unit}")
+
+    def at(k: NDArray[np.int64] | int) -> NDArray[np.float64]:
+        return np.asarray(k * mult, dtype=np.float64) * unit
+
     x0 = math.floor(room.bounds[0] / anchor) * anchor
     y0 = math.floor(room.bounds[1] / anchor) * anchor
     nx = max(1, math.ceil((room.bounds[2] - x0) / spacing_m))
@@ -140,8 +153,8 @@ def room_cells(
     edges = _edges_of(shapely.get_parts(shapely.boundary(room)))
     cand = _squares_near_edges(edges, x0, y0, nx, ny, spacing_m)
     ci, cj = cand // ny, cand % ny
-    cbx, cby = x0 + ci * spacing_m, y0 + cj * spacing_m
-    cboxes = shapely.box(cbx, cby, cbx + spacing_m, cby + spacing_m)
+    cbx, cby = x0 + at(ci), y0 + at(cj)
+    cboxes = shapely.box(cbx, cby, x0 + at(ci + 1), y0 + at(cj + 1))
     # Squares the boundary passes through: exact, via an STRtree of the boundary edges.
     hit_box, _ = shapely.STRtree(edges).query(cboxes, predicate="intersects")
     hit = np.zeros(len(cand), dtype=bool)
@@ -149,19 +162,19 @@ def room_cells(
     cut_code = cand[hit]
     ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
     ii, jj = ii.ravel(), jj.ravel()
-    lx, ly = x0 + ii * spacing_m, y0 + jj * spacing_m
+    lx, ly = x0 + at(ii), y0 + at(jj)
+    hx, hy = x0 + at(ii + 1), y0 + at(jj + 1)
     cut = np.zeros(nx * ny, dtype=bool)
     cut[cut_code] = True
-    cx, cy = lx + 0.5 * spacing_m, ly + 0.5 * spacing_m
+    cx, cy = 0.5 * (lx + hx), 0.5 * (ly + hy)
     inside = ~cut & shapely.contains_xy(room, cx, cy)
     full_sel = np.flatnonzero(inside)
     cut_sel = np.flatnonzero(cut)
-    cut_boxes = shapely.box(lx[cut_sel], ly[cut_sel], lx[cut_sel] + spacing_m, ly[cut_sel] + spacing_m)
+    cut_boxes = shapely.box(lx[cut_sel], ly[cut_sel], hx[cut_sel], hy[cut_sel])
     clipped = _clip_to_room(room, cut_boxes, ii[cut_sel], jj[cut_sel], x0, y0, spacing_m)
     # A square touched by the boundary only along its own sides is full.
-    sq_area = spacing_m * spacing_m
     c_area = shapely.area(clipped)
-    whole = c_area >= sq_area * (1 - 1e-12)
+    whole = c_area >= shapely.area(cut_boxes) * (1 - 1e-12)
     whole &= shapely.equals(shapely.normalize(clipped), shapely.normalize(cut_boxes))
     full_sel = np.sort(np.concatenate([full_sel, cut_sel[whole]]))
     part_src = cut_sel[~whole]
@@ -173,9 +186,10 @@ def room_cells(
     corner_j = np.stack([fj, fj, fj + 1, fj + 1], axis=1)
     code = corner_i * (ny + 1) + corner_j
     uniq, inv = np.unique(code.ravel(), return_inverse=True)
-    lat_xy = np.stack([x0 + (uniq // (ny + 1)) * spacing_m, y0 + (uniq % (ny + 1)) * spacing_m], axis=1)
+    lat_xy = np.stack([x0 + at(uniq // (ny + 1)), y0 + at(uniq % (ny + 1))], axis=1)
     verts, nv = padded_vertices(pieces)
-    area = np.concatenate([np.full(len(full_sel), sq_area), shapely.area(pieces)])
+    full_area = (hx[full_sel] - lx[full_sel]) * (hy[full_sel] - ly[full_sel])
+    area = np.concatenate([full_area, shapely.area(pieces)])
     centres = np.concatenate(
         [np.stack([cx[full_sel], cy[full_sel]], axis=1), shapely.get_coordinates(shapely.centroid(pieces))]
     )

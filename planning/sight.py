@@ -581,7 +581,7 @@ def lattice_cells_visible(
     vi_a = np.asarray(vi, dtype=np.int64)
     pts = np.asarray(points_xy, dtype=np.float64)
     cn = np.asarray(corners, dtype=np.int64)
-    s_n, u_n, c_n = len(vi_a), len(pts), len(cn)
+    s_n, u_n = len(vi_a), len(pts)
     vis, loc = _classify(views, np.repeat(vi_a, u_n), np.tile(pts[:, 0], s_n), np.tile(pts[:, 1], s_n), "strict")
     base = (np.arange(s_n) * u_n)[:, None]
     f = [base + cn[None, :, j] for j in range(4)]  # (S, C) flat index of corner j

@@ -49,14 +49,16 @@ def test_reflex_corner_and_hole_pieces_are_split_into_triangles() -> None:
 
 
 def test_cells_nest_in_coarser_cells_with_a_common_anchor() -> None:
-    fine = grids.room_cells(ROOM, 0.05, anchor_m=0.2)
-    coarse = grids.room_cells(ROOM, 0.2)
+    fine = grids.room_cells(ROOM, 0.05, anchor_m=0.2, unit_m=0.05)
+    coarse = grids.room_cells(ROOM, 0.2, anchor_m=0.2, unit_m=0.05)
     assert fine.lattice_origin_xy == pytest.approx(coarse.lattice_origin_xy)
     fg = fine.geometries(np.arange(fine.n_cells))
     sq = fine.cell_ij // 4
     x0, y0 = coarse.lattice_origin_xy
     boxes = shapely.box(x0 + sq[:, 0] * 0.2, y0 + sq[:, 1] * 0.2, x0 + (sq[:, 0] + 1) * 0.2, y0 + (sq[:, 1] + 1) * 0.2)
-    assert shapely.covers(shapely.buffer(boxes, 1e-9, join_style="mitre"), fg).all()
+    assert shapely.covers(boxes, fg).all()  # exactly: the lattice lines are shared
+    with pytest.raises(ValueError, match="whole multiple"):
+        grids.room_cells(ROOM, 0.2, unit_m=0.03)
 
 
 def test_stop_points_are_in_the_reachable_region_on_the_lattice() -> None:
