@@ -288,6 +288,12 @@ class Lamp(Driver):
             extra = (self.clock.now() - self._on_since_s) / 3600.0
         return self._lamp_hours + extra
 
+    def restore_hours(self, hours: float) -> None:
+        """Continue the lamp-hours counter from a persisted value (before the lamp is used)."""
+        if not (math.isfinite(hours) and hours >= 0):
+            raise ValueError(f"lamp hours must be a finite number >= 0, got {hours!r}")
+        self._lamp_hours = float(hours)
+
     def _forget_on(self) -> None:
         """The device lost its state (reconnect, power loss): the lamp is no longer
         commanded on. Lamp hours up to now are kept."""

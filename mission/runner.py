@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import atexit
 import datetime as _dt
+import json
 import logging
 import math
 import os
@@ -438,6 +439,7 @@ class Mission:
         drivers, world = build_drivers(cfg, self.clock, self.run_dir, dry_run=self.options.dry_run,
                                        room=plan.room, scenario=self.options.scenario)
         self.world = world
+        self._restore_lamp_hours(drivers.lamp)
         safety = cfg["safety"]
         lamp = cfg["lamp"]
         policy = SafetyPolicy(
@@ -491,6 +493,30 @@ class Mission:
         self.watchdog = LampWatchdog(drivers, tick_period, periods=safety["watchdog_periods"],
                                      on_trip=self._on_watchdog)
         self.ticker = MissionTicker(root, ctx, watchdog=self.watchdog)
+
+    # -- lamp hours ---------------------------------------------------------------
+    @property
+    def lamp_hours_path(self) -> Path:
+        """The lamp-hours counter of this mission's lamp (a dry run's sim lamp keeps its own)."""
+        return self.run_dir / ("lamp_hours.sim.json" if self.options.dry_run else "lamp_hours.json")
+
+    def _restore_lamp_hours(self, lamp: Lamp) -> None:
+        path = self.lamp_hours_path
+        if not path.exists():
+            return
+        try:
+            hours = float(json.loads(path.read_text(encoding="utf-8"))["lamp_hours"])
+            lamp.restore_hours(hours)
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise ConfigError(f"unreadable lamp-hours counter: {err}", file=path, field="lamp_hours") from err
+
+    def _save_lamp_hours(self, hours: float) -> None:
+        from mission.journal import write_json_atomic
+
+        try:
+            write_json_atomic(self.lamp_hours_path, {"lamp_hours": hours, "updated": _dt.datetime.now().isoformat()})
+        except OSError:
+            log.exception("could not save the lamp-hours counter")
 
     # -- the loop ---------------------------------------------------------------
     def _on_watchdog(self, stalled_s: float) -> None:
@@ -641,6 +667,7 @@ class Mission:
                 if ctx.drivers.lamp.state() is LampState.ON:
                     log.error("the lamp still reads ON after shutdown")
                 lamp_hours = ctx.drivers.lamp.lamp_hours
+                self._save_lamp_hours(lamp_hours)
                 for d in ctx.drivers.all():
                     d.close()
                 ctx.progress.event("run_ended", t_s=self.clock.now(), lamp_hours=lamp_hours,

@@ -285,3 +285,14 @@ def test_sigterm_switches_the_lamp_off_and_leaves_a_resumable_run(run_dir: Path)
     code, report = run(run_dir, "--resume")
     assert code == ExitCode.OK and report is not None
     assert_exact_dose(report)
+
+
+def test_lamp_hours_persist_across_runs(run_dir: Path) -> None:
+    code, report = run(run_dir)
+    assert code == ExitCode.OK and report is not None
+    first = json.loads((run_dir / "lamp_hours.sim.json").read_text())["lamp_hours"]
+    assert first == pytest.approx(report["lamp_on_s"] / 3600.0, rel=1e-6)
+    code, report2 = run(run_dir)
+    assert code == ExitCode.OK and report2 is not None
+    second = json.loads((run_dir / "lamp_hours.sim.json").read_text())["lamp_hours"]
+    assert second == pytest.approx(first + report2["lamp_on_s"] / 3600.0, rel=1e-6)
