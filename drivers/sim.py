@@ -1351,7 +1351,27 @@ class SimLamp(Lamp):
         return self.current_a if self._read else 0.0
 
 
-class SimSafety(SafetyInputs):
+class _SampledInput:
+    """Lifecycle of the sim's read-only inputs (safety, battery): sample the world at
+    open and at every poll while the link answers. Subclasses set ``_link`` and
+    implement ``_sample``."""
+
+    _link: _Link
+    _sample: Callable[[], None]
+
+    def _open(self) -> None:
+        self._link.opened()
+        self._sample()
+
+    def _close(self) -> None:
+        pass
+
+    def _poll(self) -> None:
+        if self._link.state() is LinkState.OK:
+            self._sample()
+
+
+class SimSafety(_SampledInput, SafetyInputs):
     """The sim door interlock, motion sensor and e-stop."""
 
     kind = "sim"
@@ -1382,22 +1402,11 @@ class SimSafety(SafetyInputs):
         )
         self._seen()
 
-    def _open(self) -> None:
-        self._link.opened()
-        self._sample()
-
-    def _close(self) -> None:
-        pass
-
-    def _poll(self) -> None:
-        if self._link.state() is LinkState.OK:
-            self._sample()
-
     def _reading(self) -> SafetyReading:
         return self._last
 
 
-class SimBattery(Battery):
+class SimBattery(_SampledInput, Battery):
     """The sim battery's volts and state of charge."""
 
     kind = "sim"
@@ -1418,17 +1427,6 @@ class SimBattery(Battery):
     def _sample(self) -> None:
         self._last = BatteryReading(self.world.battery_volts(), self.world.battery_fraction(), self.clock.now())
         self._seen()
-
-    def _open(self) -> None:
-        self._link.opened()
-        self._sample()
-
-    def _close(self) -> None:
-        pass
-
-    def _poll(self) -> None:
-        if self._link.state() is LinkState.OK:
-            self._sample()
 
     def _reading(self) -> BatteryReading:
         return self._last
