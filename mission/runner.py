@@ -481,7 +481,6 @@ class Mission:
             navigator=navigator,
             path_to=make_path_to(plan.reachable, avoid=lambda: ctx.avoid_discs),
             compensate=_compensator(cfg, plan),
-            on_finished=self._on_finished,
             dock_xy=None if dock is None else (dock[0], dock[1]),
             start_xy=(start[0], start[1]),
             arrival_tolerance_m=cfg["robot"]["arrival_tolerance_m"],
@@ -522,10 +521,6 @@ class Mission:
     def _on_watchdog(self, stalled_s: float) -> None:
         if self.ctx is not None:
             self.ctx.progress.event("watchdog", t_s=self.clock.now(), stalled_s=stalled_s)
-
-    def _on_finished(self, progress: MissionProgress) -> None:
-        # the report is written after the loop, with the final times
-        return None
 
     def _install_signals(self) -> list[tuple[int, Any]]:
         if threading.current_thread() is not threading.main_thread():

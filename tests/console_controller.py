@@ -400,7 +400,7 @@ class ScriptedController:
                     m = "[*]" if st == "active" else "[✓]" if st == "done" else "[✕]" if st == "skipped" else "[-]"
                     fb = f" -- {self._delivered[i]:.0f}/{self._planned[i]:.0f} s" if st in ("active", "done") else ""
                     lines.append(f"                --> Stop {i} {m}{fb}")
-        lines.append(f"        --> Idle [-]")
+        lines.append("        --> Idle [-]")
         return "\n".join(lines) + "\n"
 
     def _publish(self) -> None:

@@ -26,7 +26,6 @@ from pathlib import Path
 
 import pytest
 from rich.console import Console
-from rich.text import Text
 from textual.pilot import Pilot
 from textual.widgets import Button
 
