@@ -326,3 +326,30 @@ def test_watchdog_leaves_a_safe_robot_alone_and_checks_its_period() -> None:
         assert watchdog.trips == 0
     with pytest.raises(ValueError, match="tick_period_s must be positive, got 0"):
         LampWatchdog(rig.drivers, 0.0)
+
+
+def test_dry_run_does_not_skip_mission_time_while_the_planner_thread_works() -> None:
+    """A slow compensation solve (0.5 s of wall time) must not burn mission time (and the
+    battery) in a dry run: the clock waits for the worker instead of jumping ahead."""
+    import time as _time
+
+    from trees.runtime import run_until_done
+
+    solve_t: list[float] = []
+
+    def compensate(progress: MissionProgress, plan: MissionPlan) -> list[tuple[float, float, float]]:
+        _time.sleep(0.5)
+        return [(1.5, 2.0, 3.0)]
+
+    with make_rig(compensate=compensate) as rig:
+        rig.world.add_block(*STOPS_XY[0], 0.1, "box")
+
+        def watch() -> None:
+            if rig.progress.phase == "compensation":
+                solve_t.append(rig.clock.now())
+
+        run_until_done(rig.ticker, rig.clock, tick_period_s=DT_S, dry_run=True, max_step_s=5.0,
+                       advance=rig.world.step, on_tick=watch)
+        assert rig.progress.outcome == "partial: 1 stop(s) skipped"
+        assert solve_t and max(solve_t) - min(solve_t) < 1.0  # not 5 s per tick for 0.5 s of solving
+        assert rig.progress.stops[3].delivered_s == 3.0

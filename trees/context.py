@@ -217,6 +217,9 @@ class MissionContext:
     driving: bool = False
     warming: bool = False
     at_stop: int | None = None
+    #: A behaviour waits on a worker thread (planner) this tick: a dry run must not
+    #: skip mission time ahead meanwhile (set each tick; the loop clears it).
+    waiting_on_worker: bool = False
     #: No lamp until this time after the maximum continuous on-time was reached.
     cooldown_until_s: float = -math.inf
     #: True while :class:`~trees.lamp.KeepLampOn` holds the lamp on (set when it switched

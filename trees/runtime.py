@@ -110,7 +110,13 @@ def run_until_done(
     while not ticker.done():
         if should_stop is not None and should_stop():
             break
-        if dry_run:
+        if dry_run and ctx.waiting_on_worker:
+            # A planner thread is working: its wall time is not mission time to skip.
+            ctx.waiting_on_worker = False
+            time.sleep(min(0.01, tick_period_s))
+            if ticker.watchdog is not None:
+                ticker.watchdog.kick()
+        elif dry_run:
             assert isinstance(clock, SimClock)
             now = clock.now()
             if now - sim0 > max_sim_s:

@@ -327,6 +327,7 @@ class Compensate(py_trees.behaviour.Behaviour):
             return Status.SUCCESS
         if not self._future.done():
             self.feedback_message = "solving"
+            self.ctx.waiting_on_worker = True
             return Status.RUNNING
         now = self.ctx.clock.now()
         try:
@@ -378,6 +379,7 @@ class LoadPlan(py_trees.behaviour.Behaviour):
             return Status.FAILURE
         if not self._future.done():
             self.feedback_message = "planning"
+            self.ctx.waiting_on_worker = True
             return Status.RUNNING
         try:
             self.ctx.plan = self._future.result()
