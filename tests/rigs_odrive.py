@@ -95,7 +95,9 @@ def odrive_rig(
         fake.start()
 
     def pump() -> None:
-        time.sleep(driver.period_s)  # the virtual bus and the fake run in real time
+        # the virtual bus and the fake run in real time: one pump is one heartbeat
+        # period, so "silent for 3 periods" means the same in pumps and in frames
+        time.sleep(max(driver.period_s, driver.heartbeat_period_s))
         driver.poll()
 
     def wheel_speeds() -> tuple[float, float]:
@@ -121,5 +123,7 @@ def odrive_rig(
 @register(DRIVE_RIGS, "odrive-can")
 @contextmanager
 def odrive_can_rig() -> Iterator[DriveRig]:
-    with odrive_rig() as rig:
+    # ODrive's own 100 ms heartbeat for the contract suite: a 60 ms silence limit
+    # faulted spuriously when both cores were busy (seen once with 8 test runs at once)
+    with odrive_rig(heartbeat_period_s=0.1) as rig:
         yield rig
