@@ -8,7 +8,6 @@ coverage.
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from pathlib import Path
@@ -17,7 +16,7 @@ from typing import Any
 import numpy as np
 import shapely
 
-from mission.journal import write_json_atomic
+from planning.planfile import write_json_atomic
 from planning.audit import audit_dose
 from planning.dose_render import render_dose_png
 from planning.lamp import LampModel
@@ -97,7 +96,7 @@ def write_report(
     if extra:
         report.update(extra)
     run_dir.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(run_dir / "report.json", report)
+    write_json_atomic(run_dir / "report.json", report, indent=1)
     try:
         render_dose_png(
             run_dir / "dose.png", room, audit, xy, delivered, lamp=lamp,
@@ -121,6 +120,3 @@ def report_summary(report: dict[str, Any]) -> str:
     ]
     return "\n".join(lines)
 
-
-def dumps(report: dict[str, Any]) -> str:
-    return json.dumps(report, indent=1)

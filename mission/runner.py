@@ -480,7 +480,7 @@ class Mission:
             plan=plan,
             navigator=navigator,
             path_to=make_path_to(plan.reachable, avoid=lambda: ctx.avoid_discs),
-            compensate=_compensator(cfg, plan),
+            compensate=_compensator(cfg),
             dock_xy=None if dock is None else (dock[0], dock[1]),
             start_xy=(start[0], start[1]),
             arrival_tolerance_m=cfg["robot"]["arrival_tolerance_m"],
@@ -510,7 +510,7 @@ class Mission:
             raise ConfigError(f"unreadable lamp-hours counter: {err}", file=path, field="lamp_hours") from err
 
     def _save_lamp_hours(self, hours: float) -> None:
-        from mission.journal import write_json_atomic
+        from planning.planfile import write_json_atomic
 
         try:
             write_json_atomic(self.lamp_hours_path, {"lamp_hours": hours, "updated": _dt.datetime.now().isoformat()})
@@ -749,7 +749,7 @@ def _bb_get(key: str) -> Any:
         return None
 
 
-def _compensator(cfg: MissionConfig, plan: MissionPlan) -> Callable[[MissionProgress, MissionPlan], list[tuple[float, float, float]]]:
+def _compensator(cfg: MissionConfig) -> Callable[[MissionProgress, MissionPlan], list[tuple[float, float, float]]]:
     lamp = lamp_model(cfg)
     planner = cfg["planner"]
 

@@ -22,6 +22,7 @@ import csv
 import json
 import logging
 import os
+import threading
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -93,13 +94,30 @@ def plan_document(result: PlanResult) -> dict[str, Any]:
     return _clean(doc)
 
 
-def write_json_atomic(path: Path, doc: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_json_atomic(path: Path, doc: dict[str, Any], *, indent: int | None = None) -> None:
+    """Write ``doc`` as JSON so that ``path`` is always complete: a temporary file
+    (unique per process and thread) is fsync'd and renamed over it, then the folder is
+    fsync'd. ``indent`` for files people read (the C encoder is used without it)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
     with tmp.open("w", encoding="utf-8") as fh:
-        json.dump(doc, fh, indent=1)
+        fh.write(json.dumps(doc, indent=indent))
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
+    _fsync_dir(path.parent)
 
 
 def write_waypoints_csv(path: Path, result: PlanResult) -> None:
@@ -140,7 +158,7 @@ def _write_files(out_dir: Path, result: PlanResult) -> dict[str, Path]:
         "plan": out_dir / "plan.json",
         "waypoints": out_dir / "waypoints.csv",
     }
-    write_json_atomic(paths["plan"], plan_document(result))
+    write_json_atomic(paths["plan"], plan_document(result), indent=1)
     if result.dose.is_bound:
         return {"plan": paths["plan"]}
     write_waypoints_csv(paths["waypoints"], result)
