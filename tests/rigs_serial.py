@@ -36,6 +36,9 @@ GEAR_RATIO = 20.0
 COUNTS_PER_REV = 1024
 WHEEL_BASE_M = 0.4
 SENSOR_ADC = 4
+# Replies come from a fake device thread on a pty, in wall time: on a loaded 2-core CI
+# machine 50 ms was too short (a reply of the RoboteQ fake arrived late, once).
+REPLY_TIMEOUT_S = 0.5
 
 
 @dataclass
@@ -133,7 +136,7 @@ def numato_lamp_rig() -> Iterator[SerialLampRig]:
     model = NumatoModel()
     with _devices(model, names=("numato-lamp",)) as (device,):
         clock = SimClock()
-        settings = {"kind": "numato", "url": device.url, "relay": LAMP_RELAY, "timeout_s": 0.05, "period_s": 0.1}
+        settings = {"kind": "numato", "url": device.url, "relay": LAMP_RELAY, "timeout_s": REPLY_TIMEOUT_S, "period_s": 0.1}
         driver = create("lamp", settings, DriverContext(clock=clock))
         rig = SerialLampRig(
             driver=driver,  # type: ignore[arg-type]
@@ -186,7 +189,7 @@ def lcus_sensed_lamp_rig() -> Iterator[SerialLampRig]:
             "kind": "lcus",
             "url": device.url,
             "period_s": 0.1,
-            "timeout_s": 0.05,
+            "timeout_s": REPLY_TIMEOUT_S,
             "sensor_url": sensor_device.url,
             "sensor_adc": SENSOR_ADC,
             "sensor_on_counts": 400,
@@ -233,7 +236,7 @@ def numato_safety_rig() -> Iterator[SerialSafetyRig]:
             "door_closed_level": SAFETY_TRUE_LEVELS["door_closed"],
             "motion_level": SAFETY_TRUE_LEVELS["motion"],
             "estop_pressed_level": SAFETY_TRUE_LEVELS["estop_pressed"],
-            "timeout_s": 0.05,
+            "timeout_s": REPLY_TIMEOUT_S,
             "period_s": 0.1,
         }
         driver = create("safety", settings, DriverContext(clock=clock))
@@ -268,7 +271,7 @@ def roboteq_settings(url: str, **overrides: Any) -> dict[str, Any]:
         "gear_ratio": GEAR_RATIO,
         "right_invert": True,  # mirrored motor: forward is negative RPM on channel 2
         "watchdog_ms": 1000,
-        "timeout_s": 0.05,
+        "timeout_s": REPLY_TIMEOUT_S,
         "period_s": 0.05,
     }
     settings.update(overrides)

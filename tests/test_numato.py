@@ -16,7 +16,7 @@ from drivers.errors import DriverConfigError, DriverDisconnected, DriverError, D
 from drivers.fakes import NumatoModel, PtyDevice
 from drivers.numato import NumatoBeacon, NumatoLamp, NumatoSafety
 from drivers.registry import DriverContext, create
-from tests.rigs_serial import LAMP_RELAY, SerialLampRig, SerialSafetyRig, numato_lamp_rig, numato_safety_rig
+from tests.rigs_serial import LAMP_RELAY, REPLY_TIMEOUT_S, SerialLampRig, SerialSafetyRig, numato_lamp_rig, numato_safety_rig
 
 
 # -- codec ---------------------------------------------------------------------------
@@ -136,7 +136,7 @@ def safety_rig() -> Iterator[SerialSafetyRig]:
 
 
 def _lamp(device: PtyDevice, clock: SimClock, **settings: Any) -> NumatoLamp:
-    base = {"kind": "numato", "url": device.url, "relay": LAMP_RELAY, "timeout_s": 0.05, "period_s": 0.1}
+    base = {"kind": "numato", "url": device.url, "relay": LAMP_RELAY, "timeout_s": REPLY_TIMEOUT_S, "period_s": 0.1}
     driver = create("lamp", base | settings, DriverContext(clock=clock))
     assert isinstance(driver, NumatoLamp)
     return driver
