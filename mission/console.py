@@ -684,8 +684,8 @@ class ArmConfirmScreen(ConfirmScreen):
 
     def show(self, snap: MissionSnapshot) -> None:
         self.snap = snap
-        if not self.query("#interlocks"):
-            return  # not composed yet: on_mount shows the latest one
+        if not (self.query("#interlocks") and self.query("#yes")):
+            return  # not (fully) composed yet: on_mount shows the latest one
         blocked = snap.door_closed is False or snap.motion is True or snap.estop_pressed is True
         t = Text()
         t.append("Door ")

@@ -27,7 +27,7 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 from textual.pilot import Pilot
-from textual.widgets import Button
+from textual.widgets import Button, Static
 
 from mission import cmd_console
 from mission.cli import CliError
@@ -64,7 +64,7 @@ def screen_text(app: ConsoleApp) -> str:
     return console.export_text()
 
 
-async def settle(pilot: Pilot[None], timeout_s: float = 2.0, until: object = None) -> None:
+async def settle(pilot: Pilot[None], timeout_s: float = 10.0, until: object = None) -> None:
     """Let the 10 Hz refresh pick up the latest snapshot (or wait for ``until()``)."""
     if until is None:
         await pilot.pause(0.25)
@@ -75,7 +75,7 @@ async def settle(pilot: Pilot[None], timeout_s: float = 2.0, until: object = Non
         await pilot.pause(0.02)
 
 
-async def shows(pilot: Pilot[None], text: str, *, present: bool = True, timeout_s: float = 2.0) -> None:
+async def shows(pilot: Pilot[None], text: str, *, present: bool = True, timeout_s: float = 10.0) -> None:
     """Wait until ``text`` is on (or off) the terminal: a repaint follows a change on
     the next idle moment, later on a loaded machine."""
     app = pilot.app
@@ -108,8 +108,7 @@ async def test_arm_answered_no_sends_nothing() -> None:
         await settle(pilot)
         await shows(pilot, "press a to arm")
         await pilot.press("a")
-        await pilot.pause()
-        assert isinstance(app.screen, ArmConfirmScreen)
+        await settle(pilot, until=lambda: isinstance(app.screen, ArmConfirmScreen))
         await shows(pilot, "Arm the UVC lamp?")
         await shows(pilot, "Yes, room clear")
         assert app.screen.focused is app.screen.query_one("#no", Button)  # the safe default
@@ -189,8 +188,9 @@ async def test_a_snapshot_arriving_before_the_arm_dialog_is_composed_is_kept() -
         app.push_screen(screen)
         c.open_door()
         screen.show(c.step())  # the refresh timer can fire before the dialog is mounted
-        await pilot.pause()
-        assert screen.query_one("#yes", Button).disabled  # the later snapshot was applied
+        # the later snapshot is applied once the dialog is composed
+        await settle(pilot, until=lambda: bool(screen.query("#yes")) and screen.query_one("#yes", Button).disabled)
+        assert "OPEN" in str(screen.query_one("#interlocks", Static).render())
 
 
 # ============================================================================ pause, resume, skip
@@ -661,8 +661,7 @@ async def test_real_runner_arm_pause_abort_and_quit(small_mission: Path) -> None
         snap = c.latest()  # type: ignore[attr-defined]
         assert snap.awaiting_confirmation and not snap.lamp_on
         await pilot.press("a")
-        await pilot.pause()
-        assert isinstance(app.screen, ArmConfirmScreen)
+        await settle(pilot, until=lambda: isinstance(app.screen, ArmConfirmScreen))
         await pilot.press("y")
         await settle(pilot, timeout_s=10.0, until=lambda: lamp_word(app) == "LAMP ON")
         await pilot.press("q")  # refused while the lamp is on
