@@ -60,7 +60,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import scipy.optimize
 import scipy.sparse
 import shapely
 from numpy.typing import NDArray
@@ -200,27 +199,91 @@ def solve_cover_lp(a_rows: FloatArray | scipy.sparse.spmatrix, required: float =
     Raises :class:`InfeasibleError` when HiGHS proves infeasibility and
     :class:`SolverError` on any other non-optimal status, both with HiGHS's message.
     """
-    a = scipy.sparse.csc_matrix(a_rows)
+    a = scipy.sparse.csr_matrix(a_rows, dtype=np.float64)
     n_rows, n_cols = a.shape
     if n_rows == 0 or n_cols == 0:
         raise InfeasibleError(f"cover LP with {n_rows} rows and {n_cols} columns")
-    t0 = time.perf_counter()
-    res = scipy.optimize.linprog(
-        c=np.ones(n_cols),
-        A_ub=-a,
-        b_ub=-np.full(n_rows, float(required)),
-        bounds=(0, None),
-        method="highs",
-        # HiGHS's presolve costs ten times the solve on these dense matrices.
-        options={"presolve": False},
-    )
-    dt = time.perf_counter() - t0
-    if res.status == 2:
-        raise InfeasibleError("cover LP infeasible", status=int(res.status), message=str(res.message))
-    if res.status != 0:
-        raise SolverError("cover LP not solved", status=int(res.status), message=str(res.message))
-    duals = -np.asarray(res.ineqlin.marginals, dtype=np.float64)
-    return LPResult(t=np.maximum(np.asarray(res.x, dtype=np.float64), 0.0), duals=duals, objective=float(res.fun), solve_s=dt)
+    model = CoverLP()
+    model.add_cols(scipy.sparse.csc_matrix((0, n_cols)))
+    model.add_rows(a / float(required))
+    return model.solve()
+
+
+class CoverLP:
+    """The cover LP ``minimize sum t  s.t.  A t >= 1, t >= 0`` kept in one HiGHS instance
+    while constraint and column generation change it, so that every re-solve starts from
+    the last optimal basis (rows added: dual simplex; columns added: primal simplex).
+    scipy's ``linprog`` drives the same solver but starts each solve from scratch, which
+    cost most of a coarse plan's solve time (tens of solves of a few hundred rows).
+
+    Rows and columns are kept in the order they were added; :meth:`solve` returns ``t`` in
+    column order and the duals in row order.
+    """
+
+    def __init__(self) -> None:
+        import highspy
+
+        self._hs = highspy
+        self.h = highspy.Highs()
+        for name, value in (("output_flag", False), ("presolve", "off"), ("threads", 1)):
+            self.h.setOptionValue(name, value)
+        self.n_rows = 0
+        self.n_cols = 0
+
+    def add_rows(self, block: FloatArray | scipy.sparse.spmatrix) -> None:
+        """Rows ``block`` (new rows x current columns), each ``>= 1``."""
+        n = block.shape[0]
+        if n == 0:
+            return
+        m = scipy.sparse.csr_matrix(block)
+        self.h.addRows(
+            n, np.ones(n), np.full(n, self._hs.kHighsInf), m.nnz,
+            m.indptr[:-1].astype(np.int32), m.indices.astype(np.int32), m.data.astype(np.float64),
+        )
+        self.n_rows += n
+
+    def add_cols(self, block: FloatArray | scipy.sparse.spmatrix) -> None:
+        """Columns ``block`` (current rows x new columns), cost 1, ``t >= 0``."""
+        n = block.shape[1]
+        if n == 0:
+            return
+        m = scipy.sparse.csc_matrix(block)
+        self.h.addCols(
+            n, np.ones(n), np.zeros(n), np.full(n, self._hs.kHighsInf), m.nnz,
+            m.indptr[:-1].astype(np.int32), m.indices.astype(np.int32), m.data.astype(np.float64),
+        )
+        self.n_cols += n
+
+    def delete_cols(self, idx: IntArray) -> None:
+        if len(idx) == 0:
+            return
+        self.h.deleteCols(len(idx), np.asarray(idx, dtype=np.int32))
+        self.n_cols -= len(idx)
+
+    def delete_rows(self, idx: IntArray) -> None:
+        if len(idx) == 0:
+            return
+        self.h.deleteRows(len(idx), np.asarray(idx, dtype=np.int32))
+        self.n_rows -= len(idx)
+
+    def solve(self) -> LPResult:
+        """Solve from the last basis. Raises :class:`InfeasibleError` when HiGHS proves
+        infeasibility and :class:`SolverError` on any other non-optimal outcome."""
+        if self.n_rows == 0 or self.n_cols == 0:
+            raise InfeasibleError(f"cover LP with {self.n_rows} rows and {self.n_cols} columns")
+        t0 = time.perf_counter()
+        self.h.run()
+        dt = time.perf_counter() - t0
+        status = self.h.getModelStatus()
+        # sum t >= 0 bounds the objective, so "unbounded or infeasible" is infeasible
+        if status in (self._hs.HighsModelStatus.kInfeasible, self._hs.HighsModelStatus.kUnboundedOrInfeasible):
+            raise InfeasibleError("cover LP infeasible", status=int(status), message=self.h.modelStatusToString(status))
+        if status != self._hs.HighsModelStatus.kOptimal:
+            raise SolverError("cover LP not solved", status=int(status), message=self.h.modelStatusToString(status))
+        sol = self.h.getSolution()
+        t = np.maximum(np.asarray(sol.col_value, dtype=np.float64), 0.0)
+        duals = np.maximum(np.asarray(sol.row_dual, dtype=np.float64), 0.0)
+        return LPResult(t=t, duals=duals, objective=float(self.h.getInfo().objective_function_value), solve_s=dt)
 
 
 # --- irradiance blocks (vectorized over stop x element pairs) ------------------------
@@ -263,6 +326,38 @@ def cell_irradiance(
     if ppos.size:
         verts, nv = cells.vertices(cidx[ppos])
         _generic_cell_block(views, vi, verts, nv, cells.centre_xy[cidx[ppos]], lamp, out, ppos, _floor_far)
+    return out
+
+
+def cell_irradiance_bound(
+    views: sight.ViewSet, vi: IntArray, cells: grids.RoomCells, cidx: IntArray, lamp: LampModel
+) -> FloatArray:
+    """An upper bound on :func:`cell_irradiance` (W/m^2), (S, C), a few flops a pair.
+
+    :func:`cell_irradiance` is positive only if the whole cell is visible (so its inner
+    point ``centre_xy`` is, leniently) and the cell is outside the shadow disc (so that
+    point is at least the shadow radius away); it is then the irradiance at the cell's
+    farthest point, which is no nearer than the inner point (distance is convex and the
+    inner point lies in the convex cell), so at most the irradiance there. Column
+    generation prices stops with these bounds and computes exact columns only for stops
+    that could enter.
+    """
+    vi = np.asarray(vi, dtype=np.int64)
+    cidx = np.asarray(cidx, dtype=np.int64)
+    out = np.zeros((len(vi), len(cidx)))
+    if len(vi) == 0 or len(cidx) == 0:
+        return out
+    inner = cells.centre_xy[cidx]
+    rs = lamp.shadow_radius_m
+    step = max(1, PAIR_BLOCK // len(cidx))
+    for s0 in range(0, len(vi), step):
+        vv = vi[s0 : s0 + step]
+        ox = views.origin_xy[vv, 0][:, None]
+        oy = views.origin_xy[vv, 1][:, None]
+        d = np.hypot(inner[None, :, 0] - ox, inner[None, :, 1] - oy)
+        seen = sight.points_visible(views, vv[:, None], inner[None, :, 0], inner[None, :, 1], strict=False)
+        ok = seen & (d >= rs)
+        out[s0 : s0 + len(vv)] = np.where(ok, lamp.floor_irradiance_w_m2(d), 0.0)
     return out
 
 
@@ -404,7 +499,12 @@ class _Rows:
     block: Callable[[IntArray, IntArray], FloatArray]  # (stops, rows) -> (S, R)
     area_m2: FloatArray  # area per row (0 for walls)
     plan_ratio: Callable[[FloatArray, IntArray, float], FloatArray] | None = None
+    #: (stops, rows) -> (S, R), entrywise at least ``block`` and cheaper (default: ``block``)
+    bound: Callable[[IntArray, IntArray], FloatArray] | None = None
     cols: dict[int, FloatArray] = field(default_factory=dict)
+
+    def upper(self, stop_idx: IntArray, row_idx: IntArray) -> FloatArray:
+        return (self.bound or self.block)(stop_idx, row_idx)
 
     def dose_ratio(self, t: FloatArray, cand: IntArray, tol: float) -> FloatArray:
         """Dose / r of rows ``cand`` under dwell ``t`` (per-stop columns, cached)."""
@@ -429,27 +529,32 @@ def _notify(progress: Progress | None, stage: str, fraction: float) -> None:
         progress(stage, float(min(max(fraction, 0.0), 1.0)))
 
 
-def _doseable(rows: _Rows, n_stops: int, rng: np.random.Generator, progress: Progress | None) -> BoolArray:
-    """Rows that at least one stop doses (E > 0): stops in random order, batches growing as
+def _doseable(
+    rows: _Rows, n_stops: int, rng: np.random.Generator, progress: Progress | None
+) -> tuple[BoolArray, IntArray]:
+    """Rows that at least one stop doses (E > 0), and for each such row a *witness*: a
+    stop that doses it (-1 for the others). Stops in random order, batches growing as
     fewer rows remain undecided."""
     open_rows = np.arange(rows.n_rows)
+    witness = np.full(rows.n_rows, -1, dtype=np.int64)
     order = rng.permutation(n_stops)
     pos = 0
     while open_rows.size and pos < n_stops:
         batch = int(min(n_stops - pos, max(1, PAIR_BLOCK // max(1, open_rows.size))))
-        e = rows.block(order[pos : pos + batch], open_rows)
+        stops = order[pos : pos + batch]
+        hit = rows.block(stops, open_rows) > 0
         pos += batch
-        open_rows = open_rows[~(e > 0).any(axis=0)]
+        got = hit.any(axis=0)
+        witness[open_rows[got]] = stops[hit[:, got].argmax(axis=0)]
+        open_rows = open_rows[~got]
         _notify(progress, "doseable", pos / n_stops)
-    ok = np.ones(rows.n_rows, dtype=bool)
-    ok[open_rows] = False
-    return ok
+    return witness >= 0, witness
 
 
 def _initial_rows(cells: grids.RoomCells, doseable: BoolArray, n_rows: int, room: shapely.Geometry) -> IntArray:
-    """A coarse subgrid (about 0.4 m) of the cells, the pieces at room vertices, every
+    """A coarse subgrid (about 0.8 m) of the cells, the pieces at room vertices, every
     tenth wall piece."""
-    k = max(1, int(round(0.4 / cells.spacing_m)))
+    k = max(1, int(round(0.8 / cells.spacing_m)))
     ij = np.concatenate([cells.full_ij, cells.piece_ij])
     sub = (ij[:, 0] % k == 0) & (ij[:, 1] % k == 0)
     coords = shapely.get_coordinates(room)
@@ -479,12 +584,14 @@ class _GenResult:
     columns_evaluated: int
     lp_rows: IntArray  # rows in the final LP, in order
     duals: FloatArray  # their duals (seconds of dwell per unit of required dose)
+    exact_pairs: int = 0  # (stop, row) entries computed exactly for the LP
 
 
 def _generate(
     rows: _Rows,
     stops: "_Floor",
     doseable: BoolArray,
+    witness: IntArray,
     start: IntArray,
     required_j_m2: float,
     settings: PlanSettings,
@@ -497,47 +604,95 @@ def _generate(
 
     Inside each round, column generation: the LP holds only the stops priced in so far;
     a stop enters when its reduced cost ``1 - y . A[:, u]`` is negative under the duals
-    ``y``. With ``refine``, once no stop prices in, the stops the plan uses get candidate
-    neighbours on a lattice of half their spacing (down to ``eps_m / 2**refine_levels``),
-    which are priced in the same way.
+    ``y``. Pricing is done first with cheap upper bounds of the entries (``rows.upper``:
+    ``y >= 0``, so a stop whose bounded reduced cost is not negative cannot enter); only
+    stops that pass get exact columns. Every new row starts covered by its witness stop,
+    so each LP is feasible. With ``refine``, once no stop prices in, the stops the plan
+    uses get candidate neighbours on a lattice of half their spacing (down to
+    ``eps_m / 2**refine_levels``), which are priced in the same way.
     """
+    tol = 1e-9
     in_lp = np.zeros(rows.n_rows, dtype=bool)
     lp_rows = np.zeros(0, dtype=np.int64)
-    a_all = np.zeros((0, stops.n_stops))
+    a_ub = np.zeros((0, stops.n_stops))  # upper bounds, every stop
+    a_ex = np.zeros((0, stops.n_stops))  # exact, valid in the columns where have_ex
+    have_ex = np.zeros(stops.n_stops, dtype=bool)
     col_in = np.zeros(stops.n_stops, dtype=bool)
     cand = np.flatnonzero(doseable)
     new = np.asarray(start, dtype=np.int64)
     lp_s = eval_s = rows_s = 0.0
-    solves = 0
+    solves = exact_pairs = 0
+    model = CoverLP()
+    lp_cols = np.zeros(0, dtype=np.int64)  # the model's columns (stops), in its order
+
+    def exact(cols: IntArray) -> None:
+        nonlocal rows_s, exact_pairs
+        cols = cols[~have_ex[cols]]
+        if cols.size == 0:
+            return
+        t1 = time.perf_counter()
+        a_ex[:, cols] = rows.block(cols, lp_rows).T
+        rows_s += time.perf_counter() - t1
+        exact_pairs += cols.size * lp_rows.size
+        have_ex[cols] = True
+
+    def entering(lp: LPResult) -> IntArray:
+        """Stops outside the LP with a negative exact reduced cost (exact columns are
+        computed for the most promising first, as many as needed)."""
+        red_ub = 1.0 - lp.duals @ a_ub
+        maybe = np.flatnonzero((red_ub < -tol) & ~col_in)
+        maybe = maybe[np.argsort(red_ub[maybe], kind="stable")]
+        batch = max(100, stops.n_stops // 5)
+        for b0 in range(0, maybe.size, batch):
+            part = maybe[b0 : b0 + batch]
+            exact(part)
+            red = 1.0 - lp.duals @ a_ex[:, part]
+            enter = part[red < -tol]
+            if enter.size:
+                return enter
+        return np.zeros(0, dtype=np.int64)
+
     for rnd in range(1, settings.max_rounds + 1):
         t1 = time.perf_counter()
-        blk = rows.block(np.arange(stops.n_stops), new).T  # (new rows, all stops), per unit dose
+        ub = rows.upper(np.arange(stops.n_stops), new).T  # (new rows, all stops), per unit dose
+        ex = np.zeros_like(ub)
+        known = np.flatnonzero(have_ex)
+        if known.size:
+            ex[:, known] = rows.block(known, new).T
+            exact_pairs += known.size * new.size
         rows_s += time.perf_counter() - t1
-        a_all = np.vstack([a_all, blk])
+        a_ub = np.vstack([a_ub, ub])
+        a_ex = np.vstack([a_ex, ex])
         lp_rows = np.concatenate([lp_rows, new])
         in_lp[new] = True
-        col_in[_greedy_cover(blk, col_in)] = True  # every row can be met
+        model.add_rows(ex[:, lp_cols])
+        # every row can be met: rows no stop of the LP doses get their witness
+        open_rows = ~(a_ex[-len(new) :][:, col_in] > 0).any(axis=1)
+        enter = np.unique(witness[new[open_rows]])
+        exact(enter)
         while True:
-            sel = np.flatnonzero(col_in)
-            lp = solve_cover_lp(a_all[:, sel])
+            col_in[enter] = True
+            model.add_cols(a_ex[:, enter])
+            lp_cols = np.concatenate([lp_cols, enter])
+            sel = lp_cols
+            lp = model.solve()
             solves += 1
             lp_s += lp.solve_s
-            reduced = 1.0 - lp.duals @ a_all
-            enter = np.flatnonzero((reduced < -1e-9) & ~col_in)
+            enter = entering(lp)
             if enter.size == 0 and refine:
                 t_sel = np.zeros(stops.n_stops)
                 t_sel[sel] = lp.t
                 born = stops.refine(np.flatnonzero(t_sel > 0))
                 if born.size:
                     t1 = time.perf_counter()
-                    a_all = np.hstack([a_all, rows.block(born, lp_rows).T])
+                    a_ub = np.hstack([a_ub, rows.upper(born, lp_rows).T])
                     rows_s += time.perf_counter() - t1
+                    a_ex = np.hstack([a_ex, np.zeros((len(lp_rows), born.size))])
+                    have_ex = np.concatenate([have_ex, np.zeros(born.size, dtype=bool)])
                     col_in = np.concatenate([col_in, np.zeros(born.size, dtype=bool)])
-                    reduced = 1.0 - lp.duals @ a_all
-                    enter = np.flatnonzero((reduced < -1e-9) & ~col_in)
+                    enter = entering(lp)
             if enter.size == 0:
                 break
-            col_in[enter[np.argsort(reduced[enter])[: max(100, stops.n_stops // 5)]]] = True
         t = np.zeros(stops.n_stops)
         t[sel] = lp.t
         active = np.flatnonzero(t > 0)
@@ -547,24 +702,26 @@ def _generate(
         short = cand[dose[cand] < 1.0 - settings.violation_tol]
         short = short[~in_lp[short]]
         log.info(
-            "%s round %d: %d rows, %d/%d stops priced in, %d used, %.1f s dwell, %d rows short",
-            stage, rnd, int(in_lp.sum()), int(col_in.sum()), stops.n_stops, len(active), lp.objective, len(short),
+            "%s round %d: %d rows, %d/%d stops priced in (%d exact), %d used, %.1f s dwell, %d rows short",
+            stage, rnd, int(in_lp.sum()), int(col_in.sum()), stops.n_stops, int(have_ex.sum()), len(active),
+            lp.objective, len(short),
         )
         _notify(progress, stage, 1.0 - len(short) / max(1, len(cand)))
         if short.size == 0:
             return _GenResult(
                 t, dose, rnd, len(lp_rows), lp_s, eval_s, lp.objective, rows_s, solves, rows.columns(),
-                lp_rows, lp.duals,
+                lp_rows, lp.duals, exact_pairs,
             )
         order = np.argsort(dose[short], kind="stable")
         new = short[order[: settings.rows_per_round]]
         # Keep the LP small: rows met with a margin and without dual weight leave it (they
         # are still checked every round and come back if ever violated).
-        slack = a_all[:, sel] @ lp.t
+        slack = a_ex[:, sel] @ lp.t
         drop = (slack > 1.0 + DROP_SLACK) & (lp.duals <= 0)
         if np.any(drop):
             in_lp[lp_rows[drop]] = False
-            a_all, lp_rows = a_all[~drop], lp_rows[~drop]
+            model.delete_rows(np.flatnonzero(drop))
+            a_ub, a_ex, lp_rows = a_ub[~drop], a_ex[~drop], lp_rows[~drop]
     raise SolverError(
         f"{stage}: constraint generation did not converge in max_rounds = {settings.max_rounds} rounds"
     )
@@ -697,13 +854,16 @@ class _Floor:
             dose[open_rows] += t[u] * col[open_rows]
         return dose
 
-    def block(self, stop_idx: IntArray, row_idx: IntArray) -> FloatArray:
+    def block(self, stop_idx: IntArray, row_idx: IntArray, *, bound: bool = False) -> FloatArray:
+        """Guaranteed irradiance (W/m^2) of rows from stops, (S, R); with ``bound``, an
+        upper bound of it (exact for wall rows)."""
         stop_idx = np.asarray(stop_idx, dtype=np.int64)
         row_idx = np.asarray(row_idx, dtype=np.int64)
         out = np.zeros((len(stop_idx), len(row_idx)))
         fl = row_idx < self.cells.n_cells
         if np.any(fl):
-            out[:, fl] = cell_irradiance(self.views, stop_idx, self.cells, row_idx[fl], self.lamp)
+            floor = cell_irradiance_bound if bound else cell_irradiance
+            out[:, fl] = floor(self.views, stop_idx, self.cells, row_idx[fl], self.lamp)
         if np.any(~fl) and self.walls is not None:
             out[:, ~fl] = wall_irradiance(self.views, stop_idx, self.walls, row_idx[~fl] - self.cells.n_cells, self.lamp)
         return out
@@ -769,6 +929,7 @@ def _plan_grid_lp(
         rows = _Rows(
             fl.n_rows, lambda s_idx, r_idx: fl.block(s_idx, r_idx) / r, np.concatenate([fl.cells.area_m2, np.zeros(fl.n_rows - fl.cells.n_cells)]),
             plan_ratio=fl.plan_dose_ratio,
+            bound=lambda s_idx, r_idx: fl.block(s_idx, r_idx, bound=True) / r,
         )
     else:
         centres = fl.cells.centre_xy
@@ -777,7 +938,7 @@ def _plan_grid_lp(
             return point_irradiance(fl.views, stop_idx, centres[row_idx], fl.lamp) / r
 
         rows = _Rows(fl.cells.n_cells, block, fl.cells.area_m2)
-    doseable = _doseable(rows, fl.n_stops, rng, progress)
+    doseable, witness = _doseable(rows, fl.n_stops, rng, progress)
     t1 = time.perf_counter()
     if not np.any(doseable):
         raise InfeasibleError("no room cell can be dosed from any candidate stop (all shadowed or hidden)")
@@ -785,7 +946,7 @@ def _plan_grid_lp(
     if start.size == 0:
         start = np.flatnonzero(doseable)[:1]
     gen = _generate(
-        rows, fl, doseable, start, r, settings, progress, method,
+        rows, fl, doseable, witness, start, r, settings, progress, method,
         refine=method == "pessimistic" and settings.refine_levels > 0,
     )
     # Make every constrained row hold exactly: absorb HiGHS's feasibility tolerance.
@@ -970,6 +1131,8 @@ def _plan_lower_bound(
     # Approximate columns for row generation: from each used cell's centroid, exact distances.
     approx_cache: dict[tuple[int, int, int], FloatArray] = {}
     cviews: sight.ViewSet | None = None
+    model = CoverLP()
+    lp_cols = np.zeros(0, dtype=np.int64)  # the model's columns (stop cells), in its order
     r = lamp.dose_j_m2
     new = start
     lp_s = 0.0
@@ -985,16 +1148,20 @@ def _plan_lower_bound(
         a_all = np.vstack([a_all, blk])
         row_ids = np.concatenate([row_ids, new])
         in_rows[new] = True
-        col_in[_greedy_cover(blk, col_in)] = True
+        model.add_rows(blk[:, lp_cols])
+        enter = _greedy_cover(blk, col_in)
         while True:
-            sel = np.flatnonzero(col_in)
-            lp = solve_cover_lp(a_all[:, sel])
+            col_in[enter] = True
+            model.add_cols(a_all[:, enter])
+            lp_cols = np.concatenate([lp_cols, enter])
+            sel = lp_cols
+            lp = model.solve()
             solves += 1
             lp_s += lp.solve_s
             reduced = 1.0 - lp.duals @ a_all
             enter = np.flatnonzero((reduced < -1e-9) & ~col_in)
             if enter.size:
-                col_in[enter[np.argsort(reduced[enter])[:500]]] = True
+                enter = enter[np.argsort(reduced[enter])[:500]]
                 continue
             best_bound = max(best_bound, lp.objective)  # optimal over every cell of the cover
             t_sel = np.zeros(regions.n)
@@ -1008,12 +1175,17 @@ def _plan_lower_bound(
             a_all = np.hstack(
                 [a_all[:, keep], region_irradiance(rv.views, np.arange(len(row_ids)), regions, children, lamp) / r]
             )
+            # The split cells leave the LP; the others keep their place, renumbered.
+            gone = ~keep[lp_cols]
+            model.delete_cols(np.flatnonzero(gone))
+            renumber = np.cumsum(keep) - 1
+            lp_cols = renumber[lp_cols[~gone]]
             col_in = np.concatenate([col_in[keep], np.zeros(children.size, dtype=bool)])
             # The children replace their parents: price them in, starting from a cover.
             sub = a_all[:, children]
-            col_in[children[_greedy_cover(sub, np.zeros(children.size, dtype=bool))]] = True
+            cover = _greedy_cover(sub, np.zeros(children.size, dtype=bool))
             rc = 1.0 - lp.duals @ sub
-            col_in[children[rc < -1e-9]] = True
+            enter = children[np.union1d(cover, np.flatnonzero(rc < -1e-9))]
         assert lp is not None
         t_reg = np.zeros(regions.n)
         t_reg[sel] = lp.t

@@ -557,12 +557,20 @@ def cells_visible(
         return np.zeros(0, dtype=bool)
     p, k = vv.shape[:2]
     valid = np.arange(k)[None, :] < nv_a[:, None]
-    vis, loc = _classify(views, np.repeat(vi_a, k), vv[:, :, 0].ravel(), vv[:, :, 1].ravel(), _mode(True, ray))
-    ok = np.all(vis.reshape(p, k) | ~valid, axis=1)
+    # Classify the real vertices only (cells are padded to k by repeating their last one).
+    vis_v, loc_v = _classify(
+        views, np.broadcast_to(vi_a[:, None], (p, k))[valid], vv[:, :, 0][valid], vv[:, :, 1][valid], _mode(True, ray)
+    )
+    vis = np.ones((p, k), dtype=bool)
+    vis[valid] = vis_v
+    ok = np.all(vis, axis=1)
     rows = np.flatnonzero(ok)
     if rows.size:
-        sh = (p, k)
-        lk = tuple(a.reshape(sh)[rows] for a in (loc.qa, loc.k, loc.at_start, loc.at_end))
+        last = np.maximum(nv_a - 1, 0)[:, None]
+        pad_from = np.where(valid, np.arange(k)[None, :], last)  # padding repeats the last vertex
+        flat = np.cumsum(valid.ravel()).reshape(p, k) - 1
+        src = np.take_along_axis(flat, pad_from, axis=1)[rows]
+        lk = tuple(a[src] for a in (loc_v.qa, loc_v.k, loc_v.at_start, loc_v.at_end))
         rx = vv[rows, :, 0] - views.origin_xy[vi_a[rows], 0][:, None]
         ry = vv[rows, :, 1] - views.origin_xy[vi_a[rows], 1][:, None]
         ok[rows[_hull_blocked(views, vi_a[rows], rx, ry, nv_a[rows], lk, valid[rows])]] = False

@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import highspy
 import numpy as np
 import pytest
 import shapely
@@ -159,8 +160,8 @@ def test_infeasible_lp_is_a_typed_error_with_the_solver_message() -> None:
     with pytest.raises(InfeasibleError) as err:
         dose.solve_cover_lp(a)
     assert isinstance(err.value, SolverError)
-    assert err.value.status == 2
-    assert err.value.message
+    assert err.value.status == int(highspy.HighsModelStatus.kInfeasible)  # HiGHS's own model status
+    assert err.value.message == "Infeasible"
     assert "\n" not in str(err.value)
     # min t1 + t2 s.t. 2 t1 + t2 >= 1, 4 t2 >= 1: t = (0.375, 0.25).
     res = dose.solve_cover_lp(np.array([[2.0, 1.0], [0.0, 4.0]]))
@@ -215,3 +216,52 @@ def test_bad_input_is_rejected_with_field_and_value() -> None:
 def test_constraint_generation_gives_up_loudly() -> None:
     with pytest.raises(SolverError, match="max_rounds = 1"):
         plan_dose(SMALL, SMALL.buffer(-0.4), PlanSettings(eps_m=0.25, room_eps_m=0.05, max_rounds=1, rows_per_round=1))
+
+
+def test_the_pricing_bound_is_never_below_the_guaranteed_irradiance() -> None:
+    """Column generation skips exact columns where the bound says a stop cannot enter: the
+    bound must hold on every (stop, cell) pair, pieces and holes included."""
+    room = shapely.Polygon(
+        [(0, 0), (6, 0), (6, 4), (3.3, 4), (3.3, 2.2), (2.7, 2.2), (2.7, 4), (0, 4)],
+        holes=[[(1.0, 1.0), (1.6, 1.0), (1.6, 1.5), (1.0, 1.5)]],
+    ).buffer(0)
+    cells = dose.grids.room_cells(room, 0.15, None, 0.15)
+    stops = dose.grids.stop_points(room.buffer(-0.3), 0.3)
+    views = sight.build_views(sight.Boundary.from_polygon(room), stops)
+    lamp = LampModel()
+    idx = np.arange(cells.n_cells)
+    exact = dose.cell_irradiance(views, np.arange(len(stops)), cells, idx, lamp)
+    bound = dose.cell_irradiance_bound(views, np.arange(len(stops)), cells, idx, lamp)
+    assert (exact > 0).sum() > 1000 and cells.n_cells > cells.n_full  # pieces are tested too
+    assert np.all(bound >= exact * (1 - 1e-12))
+    assert np.all(bound[exact > 0] > 0)
+    assert (bound > exact * 1.000001).any()  # a bound, not the same computation
+
+
+def test_the_incremental_lp_matches_fresh_solves_as_rows_and_columns_change() -> None:
+    rng = np.random.default_rng(3)
+    a = rng.random((40, 30)) * (rng.random((40, 30)) < 0.4)
+    a[np.arange(40), rng.integers(0, 30, 40)] += 0.5  # every row can be met
+    model = dose.CoverLP()
+    model.add_cols(np.zeros((0, 10)))
+    model.add_rows(a[:25, :10] + (a[:25, :10].sum(axis=1, keepdims=True) == 0))
+    sub = a[:25, :10] + (a[:25, :10].sum(axis=1, keepdims=True) == 0)
+    first = model.solve()
+    assert first.objective == pytest.approx(dose.solve_cover_lp(sub).objective, rel=1e-9)
+    model.add_cols(a[:25, 10:])  # columns enter
+    full = np.hstack([sub, a[:25, 10:]])
+    second = model.solve()
+    assert second.objective == pytest.approx(dose.solve_cover_lp(full).objective, rel=1e-9)
+    assert second.objective <= first.objective + 1e-9
+    model.add_rows(a[25:])  # rows enter
+    full = np.vstack([full, a[25:]])
+    third = model.solve()
+    fresh = dose.solve_cover_lp(full)
+    assert third.objective == pytest.approx(fresh.objective, rel=1e-9)
+    assert np.all(full @ third.t >= 1 - 1e-7)
+    assert np.all(1.0 - third.duals @ full >= -1e-7)  # optimal: no negative reduced cost
+    model.delete_rows(np.arange(0, 40, 2))
+    model.delete_cols(np.array([0, 5]))
+    kept = np.delete(full[1::2], [0, 5], axis=1)
+    fourth = model.solve()
+    assert fourth.objective == pytest.approx(dose.solve_cover_lp(kept).objective, rel=1e-9)
