@@ -332,32 +332,37 @@ def cell_irradiance(
 def cell_irradiance_bound(
     views: sight.ViewSet, vi: IntArray, cells: grids.RoomCells, cidx: IntArray, lamp: LampModel
 ) -> FloatArray:
-    """An upper bound on :func:`cell_irradiance` (W/m^2), (S, C), a few flops a pair.
+    """An upper bound on :func:`cell_irradiance` (W/m^2), (S, C), without its whole-cell
+    sight test, for pricing: column generation computes exact columns only for stops whose
+    bounded reduced cost is negative.
 
-    :func:`cell_irradiance` is positive only if the whole cell is visible (so its inner
-    point ``centre_xy`` is, leniently) and the cell is outside the shadow disc (so that
-    point is at least the shadow radius away); it is then the irradiance at the cell's
-    farthest point, which is no nearer than the inner point (distance is convex and the
-    inner point lies in the convex cell), so at most the irradiance there. Column
-    generation prices stops with these bounds and computes exact columns only for stops
-    that could enter.
+    Zero unless the cell's inner point (``centre_xy``, inside the convex cell) is visible,
+    leniently: a wholly visible cell has a visible inner point. Full squares: the exact
+    value otherwise (farthest corner, shadow by the nearest point). Pieces: the irradiance
+    at the inner point, if it is outside the shadow disc (the farthest point of a convex
+    cell is no nearer than any of its points, and its nearest point no farther).
     """
     vi = np.asarray(vi, dtype=np.int64)
     cidx = np.asarray(cidx, dtype=np.int64)
     out = np.zeros((len(vi), len(cidx)))
     if len(vi) == 0 or len(cidx) == 0:
         return out
-    inner = cells.centre_xy[cidx]
     rs = lamp.shadow_radius_m
+    piece = cidx >= cells.n_full
+    inner = cells.centre_xy[cidx]
+    half = np.where(piece, 0.0, 0.5 * cells.spacing_m)[None, :]
     step = max(1, PAIR_BLOCK // len(cidx))
     for s0 in range(0, len(vi), step):
         vv = vi[s0 : s0 + step]
         ox = views.origin_xy[vv, 0][:, None]
         oy = views.origin_xy[vv, 1][:, None]
-        d = np.hypot(inner[None, :, 0] - ox, inner[None, :, 1] - oy)
+        ax = np.abs(inner[None, :, 0] - ox)
+        ay = np.abs(inner[None, :, 1] - oy)
+        dmin = np.hypot(np.maximum(ax - half, 0.0), np.maximum(ay - half, 0.0))
+        dfar = np.hypot(ax + half, ay + half)
         seen = sight.points_visible(views, vv[:, None], inner[None, :, 0], inner[None, :, 1], strict=False)
-        ok = seen & (d >= rs)
-        out[s0 : s0 + len(vv)] = np.where(ok, lamp.floor_irradiance_w_m2(d), 0.0)
+        ok = seen & (dmin >= rs)
+        out[s0 : s0 + len(vv)] = np.where(ok, lamp.floor_irradiance_w_m2(dfar), 0.0)
     return out
 
 

@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
@@ -147,26 +147,28 @@ class ViewSet:
     r_far: FloatArray  # (M,) max of them
     r_start: FloatArray  # (M,) boundary distance at the start of interval k
     r_end: FloatArray  # (M,) boundary distance at the end of interval k
+    #: growable buffers this set's arrays are the prefix of (see :meth:`concat`)
+    _store: "_ViewStore | None" = field(default=None, repr=False, compare=False)
 
     @property
     def n_views(self) -> int:
         return len(self.start)
 
     def nbytes(self) -> int:
-        return sum(getattr(self, f).nbytes for f in self.__dataclass_fields__)
+        return sum(getattr(self, f).nbytes for f in _VIEW_FIELDS + _ENTRY_FIELDS)
 
     def concat(self, other: "ViewSet") -> "ViewSet":
-        """The views of ``self`` followed by those of ``other``."""
-        counts = np.concatenate([self.count, other.count])
-        start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
-        view_of = np.repeat(np.arange(len(counts), dtype=np.int64), counts)
-        angle = np.concatenate([self.angle, other.angle])
-        fields = {
-            f: np.concatenate([getattr(self, f), getattr(other, f)])
-            for f in self.__dataclass_fields__
-            if f not in ("start", "count", "key", "angle")
-        }
-        return ViewSet(start=start, count=counts, angle=angle, key=(view_of % _KEY_CHUNK) * 4.0 + angle, **fields)
+        """The views of ``self`` followed by those of ``other``.
+
+        Sets grown view by view (the planner adds candidate stops in many small steps)
+        append into spare capacity instead of copying everything each time: the arrays
+        of ``self`` are a prefix of growable buffers, and appending after the last set
+        made from them leaves every earlier set's prefix untouched.
+        """
+        store = self._store
+        if store is None or not store.ends_at(self):
+            store = _ViewStore(self)
+        return store.append(other)
 
     def polygon_ring_xy(self, view: int) -> FloatArray:
         """Vertices (ccw) of the exact visibility polygon of view ``view``."""
@@ -194,6 +196,63 @@ class ViewSet:
         """Distance from the viewpoint to the farthest visible point."""
         s, n = int(self.start[view]), int(self.count[view])
         return float(max(self.r_start[s : s + n].max(), self.r_end[s : s + n].max()))
+
+
+_VIEW_FIELDS = ("origin_xy", "start", "count")
+_ENTRY_FIELDS = (
+    "angle", "key", "dir_x", "dir_y", "line_nx", "line_ny", "line_c", "r_near", "r_far", "r_start", "r_end",
+)
+
+
+class _ViewStore:
+    """Growable buffers behind :meth:`ViewSet.concat` (capacity doubles when full)."""
+
+    def __init__(self, views: ViewSet) -> None:
+        self.n_views = views.n_views
+        self.n_entries = len(views.angle)
+        self.buf: dict[str, np.ndarray] = {}
+        for f in _VIEW_FIELDS + _ENTRY_FIELDS:
+            a = getattr(views, f)
+            cap = max(16, 2 * len(a))
+            b = np.empty((cap,) + a.shape[1:], dtype=a.dtype)
+            b[: len(a)] = a
+            self.buf[f] = b
+
+    def ends_at(self, views: ViewSet) -> bool:
+        """Whether ``views`` is the last set made from these buffers."""
+        return (
+            views.n_views == self.n_views
+            and len(views.angle) == self.n_entries
+            and views.angle.base is self.buf["angle"]
+        )
+
+    def _reserve(self, f: str, need: int) -> np.ndarray:
+        b = self.buf[f]
+        if need > len(b):
+            grown = np.empty((max(need, 2 * len(b)),) + b.shape[1:], dtype=b.dtype)
+            used = self.n_views if f in _VIEW_FIELDS else self.n_entries
+            grown[:used] = b[:used]
+            self.buf[f] = b = grown
+        return b
+
+    def append(self, other: ViewSet) -> ViewSet:
+        v0, e0 = self.n_views, self.n_entries
+        v1, e1 = v0 + other.n_views, e0 + len(other.angle)
+        view_of = v0 + np.repeat(np.arange(other.n_views, dtype=np.int64), other.count)
+        new = {
+            "origin_xy": other.origin_xy,
+            "start": other.start + e0,
+            "count": other.count,
+            "key": (view_of % _KEY_CHUNK) * 4.0 + other.angle,
+        }
+        for f in _VIEW_FIELDS:
+            self._reserve(f, v1)[v0:v1] = new.get(f, getattr(other, f))
+        for f in _ENTRY_FIELDS:
+            self._reserve(f, e1)[e0:e1] = new.get(f, getattr(other, f))
+        self.n_views, self.n_entries = v1, e1
+        arrays = {f: self.buf[f][:v1] for f in _VIEW_FIELDS}
+        arrays.update({f: self.buf[f][:e1] for f in _ENTRY_FIELDS})
+        return ViewSet(**arrays, _store=self)
 
 
 def build_views(boundary: Boundary, origins_xy: ArrayLike) -> ViewSet:

@@ -233,9 +233,11 @@ def test_the_pricing_bound_is_never_below_the_guaranteed_irradiance() -> None:
     exact = dose.cell_irradiance(views, np.arange(len(stops)), cells, idx, lamp)
     bound = dose.cell_irradiance_bound(views, np.arange(len(stops)), cells, idx, lamp)
     assert (exact > 0).sum() > 1000 and cells.n_cells > cells.n_full  # pieces are tested too
+    seen = exact > 0
+    full = np.arange(cells.n_cells) < cells.n_full
+    assert np.allclose(bound[seen & full], exact[seen & full], rtol=1e-12)  # squares: equal where wholly seen
     assert np.all(bound >= exact * (1 - 1e-12))
-    assert np.all(bound[exact > 0] > 0)
-    assert (bound > exact * 1.000001).any()  # a bound, not the same computation
+    assert (bound[~seen] > 0).any()  # partly visible cells: bounded, not tested for sight
 
 
 def test_the_incremental_lp_matches_fresh_solves_as_rows_and_columns_change() -> None:

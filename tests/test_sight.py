@@ -223,3 +223,33 @@ def test_random_rooms_with_holes(holes: list[tuple[float, float, float, float]],
             fast_c = sight.cells_visible(views, np.full(len(cells), v), verts, nv)
             slow_c = [sight.cell_visible_reference(tol_room, origins[v], c) for c in cells]
             assert list(fast_c) == slow_c
+
+
+def _fields(v: sight.ViewSet) -> dict[str, np.ndarray]:
+    return {f: np.asarray(getattr(v, f)).copy() for f in sight._VIEW_FIELDS + sight._ENTRY_FIELDS}
+
+
+def test_views_grown_step_by_step_equal_views_built_at_once_and_branches_do_not_clobber() -> None:
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(0, 1, (300, 2)) * np.array([REACH.bounds[2] - REACH.bounds[0], REACH.bounds[3] - REACH.bounds[1]])
+    pts = pts + np.array(REACH.bounds[:2])
+    pts = pts[shapely.contains_xy(REACH, pts[:, 0], pts[:, 1])]
+    a, b, c = pts[:40], pts[40:45], pts[45:]
+    grown = sight.build_views(BOUNDARY, a)
+    for chunk in np.array_split(c, 12):  # many small appends: the buffers grow
+        grown = grown.concat(sight.build_views(BOUNDARY, chunk))
+    base = sight.build_views(BOUNDARY, a)
+    left = base.concat(sight.build_views(BOUNDARY, b))
+    left_before = _fields(left)
+    right = base.concat(sight.build_views(BOUNDARY, c))  # appends to an older set: must copy
+    for f, arr in _fields(left).items():
+        assert np.array_equal(arr, left_before[f]), f
+    for got, want_pts in ((grown, np.vstack([a, c])), (right, np.vstack([a, c])), (left, np.vstack([a, b]))):
+        want = _fields(sight.build_views(BOUNDARY, want_pts))
+        for f, arr in _fields(got).items():
+            assert np.array_equal(arr, want[f]), f
+    q = pts[:: 7]
+    assert np.array_equal(
+        sight.points_visible(grown, np.arange(grown.n_views)[:, None], q[None, :, 0], q[None, :, 1]),
+        sight.points_visible(right, np.arange(right.n_views)[:, None], q[None, :, 0], q[None, :, 1]),
+    )
