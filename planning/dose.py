@@ -229,6 +229,7 @@ class CoverLP:
             self.h.setOptionValue(name, value)
         self.n_rows = 0
         self.n_cols = 0
+        self.cold_restarts = 0
 
     def add_rows(self, block: FloatArray | scipy.sparse.spmatrix) -> None:
         """Rows ``block`` (new rows x current columns), each ``>= 1``."""
@@ -273,8 +274,16 @@ class CoverLP:
             raise InfeasibleError(f"cover LP with {self.n_rows} rows and {self.n_cols} columns")
         t0 = time.perf_counter()
         self.h.run()
-        dt = time.perf_counter() - t0
         status = self.h.getModelStatus()
+        if status not in (self._hs.HighsModelStatus.kOptimal, self._hs.HighsModelStatus.kInfeasible):
+            # A warm start HiGHS could not use (seen after deleting basic columns): once
+            # more from scratch before giving up.
+            log.debug("cover LP: HiGHS %s from the last basis; solving from scratch", self.h.modelStatusToString(status))
+            self.h.clearSolver()
+            self.h.run()
+            status = self.h.getModelStatus()
+            self.cold_restarts += 1
+        dt = time.perf_counter() - t0
         # sum t >= 0 bounds the objective, so "unbounded or infeasible" is infeasible
         if status in (self._hs.HighsModelStatus.kInfeasible, self._hs.HighsModelStatus.kUnboundedOrInfeasible):
             raise InfeasibleError("cover LP infeasible", status=int(status), message=self.h.modelStatusToString(status))
