@@ -7,6 +7,8 @@ Rows per room (each in a fresh Python process, so that its peak RSS is its own):
 ``pessimistic``  the default guaranteed plan: stops every 0.2 m, room cells 0.025 m
 ``lower-bound``  the lower bound at the same room-cell resolution (0.025 m)
 ``coarse``       pessimistic with both grids at 0.2 m
+``lattice``      the same with stops on the 0.2 m lattice only (``refine_levels = 0``): the
+                 configuration of the authors' planner
 
 Rooms: ``hri_polygon`` (the paper's HRI Lab polygon), the ``hri_lab`` and ``tenbenham``
 maps (largest free region), and the ``small_house`` map's three rooms. The rooms of
@@ -72,6 +74,7 @@ ROWS: dict[str, dict[str, Any]] = {
     "pessimistic": {"method": "pessimistic", "eps_m": DEFAULTS.eps_m, "room_eps_m": DEFAULTS.room_eps_m},
     "lower-bound": {"method": "lower-bound", "eps_m": DEFAULTS.eps_m, "room_eps_m": DEFAULTS.room_eps_m},
     "coarse": {"method": "pessimistic", "eps_m": 0.2, "room_eps_m": 0.2},
+    "lattice": {"method": "pessimistic", "eps_m": 0.2, "room_eps_m": 0.2, "refine_levels": 0},
 }
 
 
@@ -171,11 +174,11 @@ def print_table(results: list[dict[str, Any]]) -> None:
     for room in dict.fromkeys(r["room"] for r in results):
         lb = by.get((room, "lower-bound"))
         parts = []
-        for row in ("pessimistic", "coarse", "naive"):
+        for row in ("pessimistic", "coarse", "lattice", "naive"):
             r = by.get((room, row))
             if lb is not None and r is not None and lb["dwell_s"] > 0:
                 parts.append(f"{row} / lower bound = {r['dwell_s'] / lb['dwell_s']:.3f}")
-        for row in ("naive", "pessimistic", "coarse"):
+        for row in ("naive", "pessimistic", "coarse", "lattice"):
             r = by.get((room, row))
             if r is not None and r["audited_pct"] is not None and r["audited_pct"] < r["claimed_pct"] - 0.2:
                 parts.append(f"AUDIT BELOW CLAIM ({row}: {r['audited_pct']:.2f} < {r['claimed_pct']:.2f})")

@@ -32,12 +32,15 @@ The LP (all methods but naive), rows scaled by the threshold r:
     subject to  sum_u t_u E(u, v) / r >= 1     for every constrained room element v
                 t_u >= 0
 
-solved with HiGHS on a sparse CSC matrix by *constraint generation*: start from a
-subset of the rows, solve, evaluate every row under the plan (only stops with t > 0),
-add the violated rows, repeat until none is violated (relative tolerance
-``PlanSettings.violation_tol``). Rows met with a margin leave the LP again (they are
-still checked every round). Inside each round, *column generation*: only stops priced
-in by a negative reduced cost ``1 - y . A[:, u]`` are in the LP. For ``pessimistic``,
+solved with HiGHS (through highspy, one model kept and re-solved from its last basis)
+by *constraint generation*: start from a subset of the rows, solve, evaluate every row
+under the plan (only stops with t > 0), add the violated rows, repeat until none is
+violated (relative tolerance ``PlanSettings.violation_tol``). Rows met with a margin
+leave the LP again (they are still checked every round). Inside each round, *column
+generation*: only stops priced in by a negative reduced cost ``1 - y . A[:, u]`` are in
+the LP; stops are priced with a cheap upper bound of their column first
+(:func:`cell_irradiance_bound`), and get an exact column only if that bound lets them
+enter. For ``pessimistic``,
 stops the plan uses get candidate neighbours on a lattice of half their spacing
 (``refine_levels`` times), priced in the same way: still stops in the reachable region,
 only better placed than the ``eps_m`` lattice allows.
@@ -81,8 +84,6 @@ METHODS = ("pessimistic", "lower-bound", "point", "naive", "bnb")
 PAIR_BLOCK = 300_000
 #: LP rows exceeding the dose by this share (and without dual weight) leave the LP.
 DROP_SLACK = 0.02
-#: Lower-bound rows added per round at most.
-LB_ROWS_PER_ROUND = 600
 #: Spacing of the coarse cells that certify most fine cells at once (m).
 COARSE_M = 0.1
 #: Boundary-point nudge into its cell for lower-bound constraint points (m).
@@ -599,6 +600,7 @@ class _GenResult:
     lp_rows: IntArray  # rows in the final LP, in order
     duals: FloatArray  # their duals (seconds of dwell per unit of required dose)
     exact_pairs: int = 0  # (stop, row) entries computed exactly for the LP
+    cold_restarts: int = 0  # re-solves HiGHS had to start from scratch
 
 
 def _generate(
@@ -724,7 +726,7 @@ def _generate(
         if short.size == 0:
             return _GenResult(
                 t, dose, rnd, len(lp_rows), lp_s, eval_s, lp.objective, rows_s, solves, rows.columns(),
-                lp_rows, lp.duals, exact_pairs,
+                lp_rows, lp.duals, exact_pairs, model.cold_restarts,
             )
         order = np.argsort(dose[short], kind="stable")
         new = short[order[: settings.rows_per_round]]
@@ -989,6 +991,8 @@ def _plan_grid_lp(
         "rows_s": gen.rows_s,
         "eval_s": gen.eval_s,
         "columns_evaluated": gen.columns_evaluated or len(fl.fine_cols),
+        "exact_pairs": gen.exact_pairs,
+        "lp_cold_restarts": gen.cold_restarts,
         "coarse_columns": len(fl.coarse_cols),
         "tolerance_scale": scale,
         "cell_area_error_m2": abs(float(fl.cells.area_m2.sum()) - fl.cells.room_area_m2),
@@ -1228,7 +1232,7 @@ def _plan_lower_bound(
         _notify(progress, "lower-bound", 1.0 - len(short) / max(1, len(pts)))
         if converged or time.perf_counter() > deadline:
             break  # every round's bound is valid; more rows only tighten it
-        new = short[np.argsort(dose[short], kind="stable")[: min(settings.rows_per_round, LB_ROWS_PER_ROUND)]]
+        new = short[np.argsort(dose[short], kind="stable")[: settings.rows_per_round]]
     assert lp is not None
     t_reg = np.zeros(regions.n)
     t_reg[sel] = lp.t
@@ -1259,6 +1263,7 @@ def _plan_lower_bound(
             "used_cell_sizes_m": sorted({round(float(2 * h), 6) for h in regions.half_m[used]}),
             "lp_s": lp_s,
             "lp_solves": solves,
+            "lp_cold_restarts": model.cold_restarts,
             "pessimistic_s": t_dose - t0,
             "pessimistic_dwell_s": pess.total_dwell_s,
             "row_generation_converged": converged,
