@@ -39,6 +39,10 @@ BoolArray = NDArray[np.bool_]
 
 #: A clipped piece whose area is this close to its hull's is convex.
 CONVEX_REL_TOL = 1e-9
+#: Pieces of a clipped cell smaller than this (m^2) are numerical slivers along the
+#: cell's edges (seen at 1e-17 m^2): their points lie on neighbouring cells, which are
+#: constrained, so they would only add rows that cost dwell and cover nothing.
+MIN_PIECE_AREA_M2 = 1e-12
 
 
 def _lattice(bounds: tuple[float, float, float, float], spacing_m: float) -> tuple[float, float, int, int]:
@@ -282,7 +286,7 @@ def _convex_pieces(geoms: NDArray[np.object_]) -> tuple[NDArray[np.object_], Int
     poly = shapely.get_type_id(parts) == 3
     parts, src = parts[poly], src[poly]
     area = shapely.area(parts)
-    keep = area > 0
+    keep = area > MIN_PIECE_AREA_M2  # clipping leaves zero-area slivers along cell edges
     parts, src, area = parts[keep], src[keep], area[keep]
     hull = shapely.convex_hull(parts)
     convex = (shapely.get_num_interior_rings(parts) == 0) & (area >= shapely.area(hull) * (1 - CONVEX_REL_TOL))
@@ -291,7 +295,7 @@ def _convex_pieces(geoms: NDArray[np.object_]) -> tuple[NDArray[np.object_], Int
     if np.any(~convex):
         tri, tsrc = shapely.get_parts(shapely.constrained_delaunay_triangles(parts[~convex]), return_index=True)
         tri_area = shapely.area(tri)
-        ok = tri_area > 0
+        ok = tri_area > MIN_PIECE_AREA_M2
         out.append(tri[ok])
         out_src.append(src[~convex][tsrc[ok]])
     return np.concatenate(out), np.concatenate(out_src).astype(np.int64)

@@ -94,3 +94,19 @@ def test_wall_pieces_follow_the_boundary_with_inward_normals() -> None:
     probe = mid + 1e-4 * w.normal_xy
     assert shapely.contains_xy(ROOM, probe[:, 0], probe[:, 1]).all()
     assert np.allclose(np.hypot(w.normal_xy[:, 0], w.normal_xy[:, 1]), 1.0)
+
+
+def test_clipping_leaves_no_zero_area_slivers_as_cells() -> None:
+    """The right-hand room of the small_house scan, clipped by a zone box, once gave pieces
+    of 2e-17 m^2: constraints that cost dwell and cover nothing."""
+    from pathlib import Path
+
+    from planning.extract import extract_room
+    from planning.maploader import load_map
+
+    grid = load_map(Path(__file__).resolve().parents[1] / "sim_fixtures" / "maps" / "small_house.yaml")
+    room = extract_room(grid, zone=shapely.box(4.75, -5.8, 9.8, 3.5)).polygon
+    cells = grids.room_cells(room, 0.025, 0.1, 0.025)
+    assert cells.n_cells > cells.n_full
+    assert cells.area_m2.min() > grids.MIN_PIECE_AREA_M2
+    assert abs(cells.area_m2.sum() - room.area) < 1e-9
