@@ -50,6 +50,8 @@ _NEGATIVE_VALUE = re.compile(r"^-\d+$|^-\d*\.\d+$|^-\d*\.?\d*(e[-+]?\d+)?,")
 COMPARE_METHODS: tuple[str, ...] = ("naive", "pessimistic", "lower-bound")
 
 _DEFAULTS = PlanSettings()
+#: Dearest cells (by their share of the dwell, from the LP duals) shown in the summary.
+DEAREST_SHOWN_SHARE = 0.10
 _LIMITS = MotionLimits()
 _SPEC = RoomSpec(source=Path("."))
 
@@ -269,6 +271,16 @@ def summary_lines(result: PlanResult) -> list[str]:
         else:
             rows.append(("audited coverage", "- (--no-audit)"))
     rows.append(("unreachable", f"{s['unreachable_pct']:.2f} % of the room no stop can dose"))
+    for cell in s.get("dearest_cells", []):
+        if cell["dwell_share"] < DEAREST_SHOWN_SHARE:
+            break
+        what = f"{1e4 * cell['area_m2']:.1f} cm^2" if cell["kind"] == "floor" else "wall piece"
+        rows.append((
+            "dearest cell",
+            f"({cell['x']:.3f}, {cell['y']:.3f}), {what}: {100 * cell['dwell_share']:.0f} % of the dwell"
+            f" ({_hours(cell['dwell_s'])}, by the LP duals); dosed whole from {cell['stops_seeing']}"
+            f" of {cell['candidate_stops']} candidate stops",
+        ))
     wall_pct = result.dose.stats.get("wall_coverage_pct")
     if isinstance(wall_pct, (int, float)):
         rows.append(("walls", f"{wall_pct:.2f} % of the wall length can be dosed (lowest points)"))

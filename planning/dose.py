@@ -997,6 +997,7 @@ def _plan_grid_lp(
         "tolerance_scale": scale,
         "cell_area_error_m2": abs(float(fl.cells.area_m2.sum()) - fl.cells.room_area_m2),
     }
+    stats["dearest_cells"] = _dearest(fl, gen, rows)
     if fl.walls is not None:
         wall_ok = doseable[n_cells:]
         stats["walls"] = True
@@ -1020,6 +1021,36 @@ def _plan_grid_lp(
         stats=stats,
     )
     return plan, doseable, gen
+
+
+def _dearest(fl: _Floor, gen: _GenResult, rows: _Rows, n: int = 3) -> list[dict[str, Any]]:
+    """The rows that cost the plan most dwell, by LP duality: with every requirement 1,
+    the total dwell is the sum of the duals, so a row's dual is its share of it. A cell
+    seen whole only from a few distant stops can force hours on its own; this says where.
+    """
+    total = float(gen.duals.sum())
+    if not total > 0:
+        return []
+    out: list[dict[str, Any]] = []
+    for i in np.argsort(-gen.duals, kind="stable")[:n]:
+        if gen.duals[i] <= 0:
+            break
+        row = int(gen.lp_rows[i])
+        seen = rows.block(np.arange(fl.n_stops), np.array([row]))[:, 0] > 0
+        if row < fl.cells.n_cells:
+            x, y = (float(v) for v in fl.cells.centre_xy[row])
+            area, kind = float(fl.cells.area_m2[row]), "floor"
+        else:
+            assert fl.walls is not None
+            w = row - fl.cells.n_cells
+            x, y = (float(v) for v in 0.5 * (fl.walls.a_xy[w] + fl.walls.b_xy[w]))
+            area, kind = 0.0, "wall"
+        out.append({
+            "x": x, "y": y, "kind": kind, "area_m2": area,
+            "dwell_share": float(gen.duals[i]) / total, "dwell_s": float(gen.duals[i]),
+            "stops_seeing": int(seen.sum()), "candidate_stops": int(fl.n_stops),
+        })
+    return out
 
 
 def _plan_naive(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings) -> DosePlan:

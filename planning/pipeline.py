@@ -261,6 +261,9 @@ def summary(result: PlanResult) -> dict[str, Any]:
         out["mission_s"] = result.total_dwell_s + result.route.travel_s
     if result.other_components:
         out["unreachable_components_m2"] = [float(c.area) for c in result.other_components]
+    dearest = d.stats.get("dearest_cells")
+    if dearest:
+        out["dearest_cells"] = dearest
     return out
 
 

@@ -531,3 +531,17 @@ def test_progress_on_a_real_pty_uses_carriage_returns(tmp_path: Path) -> None:
     assert "\r" in err and "audit" in err and "[" in err
     assert b"claimed coverage" in out
 
+
+
+def test_a_cell_that_forces_most_of_the_dwell_is_named_in_the_summary_and_plan_json(tmp_path: Path) -> None:
+    room = tmp_path / "slot.geojson"
+    shape_ = shapely.union(shapely.box(0, 0, 4, 4), shapely.box(1.9, 4.0, 2.1, 6.5)).buffer(0)
+    room.write_text(json.dumps(shapely.geometry.mapping(shape_)))
+    out = tmp_path / "slot"
+    run = run_uvc(["plan", str(room), "--room-eps-m", "0.05", "--no-audit", "-o", str(out)], out)
+    assert run.code == 0, run.err
+    line = next(x for x in run.out.splitlines() if x.startswith("dearest cell"))
+    assert "% of the dwell" in line and "candidate stops" in line
+    top = load_doc(run)["summary"]["dearest_cells"][0]
+    assert top["y"] > 6.4 and top["dwell_share"] > 0.5
+    assert f"({top['x']:.3f}, {top['y']:.3f})" in line

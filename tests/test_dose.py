@@ -267,3 +267,20 @@ def test_the_incremental_lp_matches_fresh_solves_as_rows_and_columns_change() ->
     kept = np.delete(full[1::2], [0, 5], axis=1)
     fourth = model.solve()
     assert fourth.objective == pytest.approx(dose.solve_cover_lp(kept).objective, rel=1e-9)
+
+
+def test_the_dearest_cell_is_the_one_only_a_far_stop_can_dose() -> None:
+    """A 4 x 4 m room with a 0.2 m wide, 2.5 m deep slot off one wall: the far end of the
+    slot is seen whole only from stops nearly in line with it, from afar. The duals (which
+    add up to the total dwell) name the slot's end as the cell that costs most."""
+    room = shapely.union(shapely.box(0, 0, 4, 4), shapely.box(1.9, 4.0, 2.1, 6.5)).buffer(0)
+    plan = plan_dose(room, room.intersection(shapely.box(0, 0, 4, 4)).buffer(-0.4), PlanSettings(room_eps_m=0.05, refine_levels=0))
+    dearest = plan.stats["dearest_cells"]
+    assert 1 <= len(dearest) <= 3
+    top = dearest[0]
+    assert top["y"] > 6.4 and 1.9 <= top["x"] <= 2.1  # the end of the slot
+    assert top["dwell_share"] > 0.5 and top["stops_seeing"] < top["candidate_stops"] / 4
+    assert dearest[1]["dwell_share"] < 0.2
+    shares = [c["dwell_share"] for c in dearest]
+    assert shares == sorted(shares, reverse=True) and sum(shares) <= 1 + 1e-9
+    assert top["dwell_s"] == pytest.approx(top["dwell_share"] * plan.total_dwell_s, rel=1e-6)
