@@ -62,6 +62,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import highspy
 import numpy as np
 import scipy.sparse
 import shapely
@@ -222,9 +223,6 @@ class CoverLP:
     """
 
     def __init__(self) -> None:
-        import highspy
-
-        self._hs = highspy
         self.h = highspy.Highs()
         for name, value in (("output_flag", False), ("presolve", "off"), ("threads", 1)):
             self.h.setOptionValue(name, value)
@@ -239,7 +237,7 @@ class CoverLP:
             return
         m = scipy.sparse.csr_matrix(block)
         self.h.addRows(
-            n, np.ones(n), np.full(n, self._hs.kHighsInf), m.nnz,
+            n, np.ones(n), np.full(n, highspy.kHighsInf), m.nnz,
             m.indptr[:-1].astype(np.int32), m.indices.astype(np.int32), m.data.astype(np.float64),
         )
         self.n_rows += n
@@ -251,7 +249,7 @@ class CoverLP:
             return
         m = scipy.sparse.csc_matrix(block)
         self.h.addCols(
-            n, np.ones(n), np.zeros(n), np.full(n, self._hs.kHighsInf), m.nnz,
+            n, np.ones(n), np.zeros(n), np.full(n, highspy.kHighsInf), m.nnz,
             m.indptr[:-1].astype(np.int32), m.indices.astype(np.int32), m.data.astype(np.float64),
         )
         self.n_cols += n
@@ -276,7 +274,7 @@ class CoverLP:
         t0 = time.perf_counter()
         self.h.run()
         status = self.h.getModelStatus()
-        if status not in (self._hs.HighsModelStatus.kOptimal, self._hs.HighsModelStatus.kInfeasible):
+        if status not in (highspy.HighsModelStatus.kOptimal, highspy.HighsModelStatus.kInfeasible):
             # A warm start HiGHS could not use (seen after deleting basic columns): once
             # more from scratch before giving up.
             log.debug("cover LP: HiGHS %s from the last basis; solving from scratch", self.h.modelStatusToString(status))
@@ -286,9 +284,9 @@ class CoverLP:
             self.cold_restarts += 1
         dt = time.perf_counter() - t0
         # sum t >= 0 bounds the objective, so "unbounded or infeasible" is infeasible
-        if status in (self._hs.HighsModelStatus.kInfeasible, self._hs.HighsModelStatus.kUnboundedOrInfeasible):
+        if status in (highspy.HighsModelStatus.kInfeasible, highspy.HighsModelStatus.kUnboundedOrInfeasible):
             raise InfeasibleError("cover LP infeasible", status=int(status), message=self.h.modelStatusToString(status))
-        if status != self._hs.HighsModelStatus.kOptimal:
+        if status != highspy.HighsModelStatus.kOptimal:
             raise SolverError("cover LP not solved", status=int(status), message=self.h.modelStatusToString(status))
         sol = self.h.getSolution()
         t = np.maximum(np.asarray(sol.col_value, dtype=np.float64), 0.0)
