@@ -254,11 +254,13 @@ class CoverLP:
         )
         self.n_cols += n
 
-    def delete_cols(self, idx: IntArray) -> None:
+    def retire_cols(self, idx: IntArray) -> None:
+        """Fix columns ``idx`` at zero. They keep their place (and the basis stays usable:
+        HiGHS cannot warm-start after basic columns are deleted)."""
         if len(idx) == 0:
             return
-        self.h.deleteCols(len(idx), np.asarray(idx, dtype=np.int32))
-        self.n_cols -= len(idx)
+        n = len(idx)
+        self.h.changeColsBounds(n, np.asarray(idx, dtype=np.int32), np.zeros(n), np.zeros(n))
 
     def delete_rows(self, idx: IntArray) -> None:
         if len(idx) == 0:
@@ -1201,10 +1203,11 @@ def _plan_lower_bound(
             col_in[enter] = True
             model.add_cols(a_all[:, enter])
             lp_cols = np.concatenate([lp_cols, enter])
-            sel = lp_cols
             lp = model.solve()
             solves += 1
             lp_s += lp.solve_s
+            sel = lp_cols[lp_cols >= 0]
+            lp = dataclasses.replace(lp, t=lp.t[lp_cols >= 0])  # the live cells' dwell, in sel's order
             reduced = 1.0 - lp.duals @ a_all
             enter = np.flatnonzero((reduced < -1e-9) & ~col_in)
             if enter.size:
@@ -1222,11 +1225,13 @@ def _plan_lower_bound(
             a_all = np.hstack(
                 [a_all[:, keep], region_irradiance(rv.views, np.arange(len(row_ids)), regions, children, lamp) / r]
             )
-            # The split cells leave the LP; the others keep their place, renumbered.
-            gone = ~keep[lp_cols]
-            model.delete_cols(np.flatnonzero(gone))
+            # The split cells leave the LP, fixed at zero rather than deleted (HiGHS cannot
+            # warm-start after basic columns are deleted); the others are renumbered.
+            live = lp_cols >= 0
+            gone = live & ~keep[np.maximum(lp_cols, 0)]
+            model.retire_cols(np.flatnonzero(gone))
             renumber = np.cumsum(keep) - 1
-            lp_cols = renumber[lp_cols[~gone]]
+            lp_cols = np.where(live & ~gone, renumber[np.maximum(lp_cols, 0)], -1)
             col_in = np.concatenate([col_in[keep], np.zeros(children.size, dtype=bool)])
             # The children replace their parents: price them in, starting from a cover.
             sub = a_all[:, children]

@@ -262,11 +262,14 @@ def test_the_incremental_lp_matches_fresh_solves_as_rows_and_columns_change() ->
     assert third.objective == pytest.approx(fresh.objective, rel=1e-9)
     assert np.all(full @ third.t >= 1 - 1e-7)
     assert np.all(1.0 - third.duals @ full >= -1e-7)  # optimal: no negative reduced cost
+    basic = np.flatnonzero(third.t > 0)[:2]  # retire columns the optimum uses
     model.delete_rows(np.arange(0, 40, 2))
-    model.delete_cols(np.array([0, 5]))
-    kept = np.delete(full[1::2], [0, 5], axis=1)
+    model.retire_cols(basic)
+    kept = np.delete(full[1::2], basic, axis=1)
     fourth = model.solve()
     assert fourth.objective == pytest.approx(dose.solve_cover_lp(kept).objective, rel=1e-9)
+    assert np.all(fourth.t[basic] == 0) and len(fourth.t) == 30
+    assert model.cold_restarts == 0  # every re-solve started from the last basis
 
 
 def test_the_dearest_cell_is_the_one_only_a_far_stop_can_dose() -> None:
