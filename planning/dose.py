@@ -1197,7 +1197,7 @@ def _plan_lower_bound(
         a_all = np.vstack([a_all, blk])
         row_ids = np.concatenate([row_ids, new])
         in_rows[new] = True
-        model.add_rows(blk[:, lp_cols])
+        model.add_rows(np.where(lp_cols >= 0, blk[:, np.maximum(lp_cols, 0)], 0.0))  # retired: 0
         enter = _greedy_cover(blk, col_in)
         while True:
             col_in[enter] = True
