@@ -57,6 +57,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -209,6 +211,30 @@ def solve_cover_lp(a_rows: FloatArray | scipy.sparse.spmatrix, required: float =
     model.add_cols(scipy.sparse.csc_matrix((0, n_cols)))
     model.add_rows(a / float(required))
     return model.solve()
+
+
+def _swallow_highs_banner() -> None:
+    """HiGHS (1.16) prints a copyright banner on stdout when a process makes its first
+    solver object. Stdout belongs to the command (a cron job's mail, the console's
+    screen), so that first object is made here, at import, before any other thread can
+    write, with file descriptor 1 pointed at /dev/null."""
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (OSError, ValueError, AttributeError):
+        highspy.Highs()
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        highspy.Highs()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
+_swallow_highs_banner()
 
 
 class CoverLP:

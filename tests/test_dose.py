@@ -287,3 +287,16 @@ def test_the_dearest_cell_is_the_one_only_a_far_stop_can_dose() -> None:
     shares = [c["dwell_share"] for c in dearest]
     assert shares == sorted(shares, reverse=True) and sum(shares) <= 1 + 1e-9
     assert top["dwell_s"] == pytest.approx(top["dwell_share"] * plan.total_dwell_s, rel=1e-6)
+
+
+def test_solving_prints_nothing_on_stdout() -> None:
+    """HiGHS prints a banner when a process makes its first solver; a cron job's output and
+    the console's screen must not get it."""
+    import subprocess
+    import sys
+
+    code = "import numpy as np; from planning.dose import solve_cover_lp; solve_cover_lp(np.eye(2)); print('ok')"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == "ok\n"
