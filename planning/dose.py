@@ -241,8 +241,9 @@ class CoverLP:
     """The cover LP ``minimize sum t  s.t.  A t >= 1, t >= 0`` kept in one HiGHS instance
     while constraint and column generation change it, so that every re-solve starts from
     the last optimal basis (rows added: dual simplex; columns added: primal simplex).
-    scipy's ``linprog`` drives the same solver but starts each solve from scratch, which
-    cost most of a coarse plan's solve time (tens of solves of a few hundred rows).
+    scipy's ``linprog`` drives the same solver but starts each solve from scratch: on the
+    HRI Lab polygon with both grids at 0.2 m its 20-30 solves took 2-3 s, warm they take
+    under 0.5 s.
 
     Rows and columns are kept in the order they were added; :meth:`solve` returns ``t`` in
     column order and the duals in row order.
@@ -303,8 +304,8 @@ class CoverLP:
         self.h.run()
         status = self.h.getModelStatus()
         if status not in (highspy.HighsModelStatus.kOptimal, highspy.HighsModelStatus.kInfeasible):
-            # A warm start HiGHS could not use (seen after deleting basic columns): once
-            # more from scratch before giving up.
+            # A basis HiGHS could not use (seen when basic columns had been deleted, which
+            # retire_cols now avoids): once more from scratch before giving up.
             log.debug("cover LP: HiGHS %s from the last basis; solving from scratch", self.h.modelStatusToString(status))
             self.h.clearSolver()
             self.h.run()
