@@ -330,6 +330,7 @@ class Mission:
         self.prepared: PreparedPlan | None = None
         self._stop = threading.Event()
         self._shutdown_done = False
+        self._lamp_at_close: tuple[LampState, LampState] | None = None
         self._stats: LoopStats | None = None
         self._wall0 = time.monotonic()
         self._sim0 = 0.0
@@ -659,7 +660,10 @@ class Mission:
             if self.watchdog is not None:
                 self.watchdog.stop()
             if ctx is not None:
-                if ctx.drivers.lamp.state() is LampState.ON:
+                # The last reading before the drivers close (a closed driver reads unknown):
+                # what later snapshots, and the console's exit line, report.
+                self._lamp_at_close = (ctx.drivers.lamp.commanded(), ctx.drivers.lamp.state())
+                if self._lamp_at_close[1] is LampState.ON:
                     log.error("the lamp still reads ON after shutdown")
                 lamp_hours = ctx.drivers.lamp.lamp_hours
                 self._save_lamp_hours(lamp_hours)
@@ -719,8 +723,8 @@ class Mission:
             seq=seq,
             phase=tip.name if tip is not None else "",
             outcome=ctx.progress.outcome,
-            lamp_commanded=ctx.drivers.lamp.commanded().value,
-            lamp_state=ctx.drivers.lamp.state().value,
+            lamp_commanded=(self._lamp_at_close[0] if self._lamp_at_close else ctx.drivers.lamp.commanded()).value,
+            lamp_state=(self._lamp_at_close[1] if self._lamp_at_close else ctx.drivers.lamp.state()).value,
             hazards=tuple(_bb_get("hazards") or ()),
             door_closed=reading.door_closed,
             motion=reading.motion,

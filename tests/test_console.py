@@ -675,6 +675,8 @@ async def test_real_runner_arm_pause_abort_and_quit(small_mission: Path) -> None
     snap = c.latest()  # type: ignore[attr-defined]
     assert snap is not None and not snap.lamp_on
     assert c.finished()  # type: ignore[attr-defined]
+    # the last snapshot (taken after the drivers closed) reports the last reading, not "unknown"
+    assert (snap.lamp_commanded, snap.lamp_state) == ("off", "off")
     assert (small_mission.parent / "run" / "journal.jsonl").exists()
 
 
