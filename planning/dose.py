@@ -636,7 +636,6 @@ def _generate(
     doseable: BoolArray,
     witness: IntArray,
     start: IntArray,
-    required_j_m2: float,
     settings: PlanSettings,
     progress: Progress | None,
     stage: str,
@@ -989,7 +988,7 @@ def _plan_grid_lp(
     if start.size == 0:
         start = np.flatnonzero(doseable)[:1]
     gen = _generate(
-        rows, fl, doseable, witness, start, r, settings, progress, method,
+        rows, fl, doseable, witness, start, settings, progress, method,
         refine=method == "pessimistic" and settings.refine_levels > 0,
     )
     # Make every constrained row hold exactly: absorb HiGHS's feasibility tolerance.

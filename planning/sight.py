@@ -268,22 +268,8 @@ def build_views(boundary: Boundary, origins_xy: ArrayLike) -> ViewSet:
     cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "count"}
     view_of = np.repeat(np.arange(len(origins), dtype=np.int64), counts)
     key = (view_of % _KEY_CHUNK) * 4.0 + cat["angle"]
-    return ViewSet(
-        origin_xy=origins,
-        start=start,
-        count=counts.astype(np.int64),
-        angle=cat["angle"],
-        key=key,
-        dir_x=cat["dir_x"],
-        dir_y=cat["dir_y"],
-        line_nx=cat["line_nx"],
-        line_ny=cat["line_ny"],
-        line_c=cat["line_c"],
-        r_near=cat["r_near"],
-        r_far=cat["r_far"],
-        r_start=cat["r_start"],
-        r_end=cat["r_end"],
-    )
+    entries = {f: cat[f] for f in _ENTRY_FIELDS if f != "key"}
+    return ViewSet(origin_xy=origins, start=start, count=counts.astype(np.int64), key=key, **entries)
 
 
 def _build_chunk(b: Boundary, origins: FloatArray) -> dict[str, FloatArray | IntArray]:
