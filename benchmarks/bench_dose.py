@@ -34,10 +34,10 @@ ROOMS = ("hri_polygon", "hri_lab", "tenbenham", "small_house")
 CASES: list[tuple[str, float, float, dict[str, Any]]] = [
     ("naive", 0.2, 0.2, {}),
     ("pessimistic", 0.2, 0.2, {}),
-    ("pessimistic", 0.2, 0.2, {"refine_levels": 0}),
+    ("pessimistic", 0.2, 0.2, {"search": False}),
     ("point", 0.2, 0.2, {}),
     ("pessimistic", 0.2, 0.025, {}),
-    ("pessimistic", 0.2, 0.025, {"refine_levels": 0}),
+    ("pessimistic", 0.2, 0.025, {"search": False}),
     ("lower-bound", 0.2, 0.025, {}),
     ("bnb", 0.2, 0.2, {"bnb_max_triangles": 50_000}),
 ]

@@ -4,10 +4,12 @@ through :func:`planning.pipeline.make_plan`: room, dose plan, route, 2 cm audit.
 Rows per room (each in a fresh Python process, so that its peak RSS is its own):
 
 ``naive``        one stop at the reachable region's representative point (the paper's baseline)
-``pessimistic``  the default guaranteed plan: stops every 0.2 m, room cells 0.025 m
-``lower-bound``  the lower bound at the same room-cell resolution (0.025 m)
-``coarse``       pessimistic with both grids at 0.2 m
-``lattice``      the same with stops on the 0.2 m lattice only (``refine_levels = 0``): the
+``pessimistic``  the default guaranteed plan: stops every 0.2 m and the search for better
+                 stops on a 0.05 m lattice, room cells 0.025 m
+``lower-bound``  the lower bound at the same room-cell resolution (0.025 m), given up to
+                 an hour to converge (``lb_time_budget_s``; the default is 600 s)
+``coarse``       pessimistic with both grids at 0.2 m (the search as by default)
+``lattice``      the same with stops on the 0.2 m lattice only (``search = False``): the
                  configuration of the authors' planner
 
 Rooms: ``hri_polygon`` (the paper's HRI Lab polygon), the ``hri_lab`` and ``tenbenham``
@@ -72,9 +74,10 @@ DEFAULTS = PlanSettings()
 ROWS: dict[str, dict[str, Any]] = {
     "naive": {"method": "naive"},
     "pessimistic": {"method": "pessimistic", "eps_m": DEFAULTS.eps_m, "room_eps_m": DEFAULTS.room_eps_m},
-    "lower-bound": {"method": "lower-bound", "eps_m": DEFAULTS.eps_m, "room_eps_m": DEFAULTS.room_eps_m},
+    "lower-bound": {"method": "lower-bound", "eps_m": DEFAULTS.eps_m, "room_eps_m": DEFAULTS.room_eps_m,
+                    "lb_time_budget_s": 3600.0},
     "coarse": {"method": "pessimistic", "eps_m": 0.2, "room_eps_m": 0.2},
-    "lattice": {"method": "pessimistic", "eps_m": 0.2, "room_eps_m": 0.2, "refine_levels": 0},
+    "lattice": {"method": "pessimistic", "eps_m": 0.2, "room_eps_m": 0.2, "refine_levels": 0, "search": False},
 }
 
 
@@ -193,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--audit-spacing-m", type=float, default=0.02)
     parser.add_argument("--lb-min-eps-m", type=float, default=None,
                         help=f"finest stop cell of the lower bound (default {DEFAULTS.lb_min_eps_m:g}); coarser is faster, weaker")
-    parser.add_argument("--timeout-s", type=float, default=1800.0, help="per row")
+    parser.add_argument("--timeout-s", type=float, default=4000.0, help="per row")
     parser.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     parser.add_argument("--worker", nargs=2, metavar=("ROOM", "ROW"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)

@@ -193,6 +193,7 @@ def request_from_args(args: argparse.Namespace) -> PlanRequest:
         room_eps_m=parse_positive(args.room_eps_m, "--room-eps-m"),
         lamp=LampModel(robot_radius_m=robot_radius_m),
         walls=bool(args.walls),
+        search=not args.no_search,
         lb_eps_m=max(_DEFAULTS.lb_eps_m, lb_min_eps_m),
         lb_min_eps_m=lb_min_eps_m,
     )
@@ -448,6 +449,9 @@ def register(subparsers: Any) -> None:
                       help=f"finest stop cell of the lower bound (default {_DEFAULTS.lb_min_eps_m:g}; cells start at"
                            f" {_DEFAULTS.lb_eps_m:g}, or E if larger): coarser is faster and a weaker bound")
     dose.add_argument("--walls", action="store_true", help="also dose the lowest points of the walls")
+    dose.add_argument("--no-search", action="store_true",
+                      help="stops on the --eps-m lattice only: no search for better stops on a lattice four times"
+                           " finer (faster, more dwell)")
     dose.add_argument("--audit-spacing-m", metavar="S", default=str(PlanRequest(room=_SPEC).audit_spacing_m),
                       help="audit sample spacing (default 0.02)")
     dose.add_argument("--no-audit", action="store_true", help="skip the independent audit (and dose.png)")

@@ -40,10 +40,13 @@ leave the LP again (they are still checked every round). Inside each round, *col
 generation*: only stops priced in by a negative reduced cost ``1 - y . A[:, u]`` are in
 the LP; stops are priced with a cheap upper bound of their column first
 (:func:`cell_irradiance_bound`), and get an exact column only if that bound lets them
-enter. For ``pessimistic``,
-stops the plan uses get candidate neighbours on a lattice of half their spacing
-(``refine_levels`` times), priced in the same way: still stops in the reachable region,
-only better placed than the ``eps_m`` lattice allows.
+enter. For ``pessimistic``, once no row is violated, a *search* proposes
+better-placed stops from a lattice four times finer than ``eps_m`` over the whole
+reachable region, scored by the duals of the binding rows (:meth:`_Floor.search`); they
+are priced like the others, pass after pass, until a pass gains less than
+``SEARCH_MIN_GAIN``. On the HRI Lab (room cells 0.025 m) that takes the plan from
+40,715 s (lattice stops only) to 33,610 s. (``refine_levels`` adds half-spacing neighbours of the stops in
+use instead: a local search, which misses a better place away from the stops in use.)
 
 Evaluating every 2.5 cm cell under the plan is the expensive step; it is certified in
 bulk with coarse cells (``COARSE_M``) that nest the fine ones: a stop that wholly sees
@@ -89,6 +92,8 @@ PAIR_BLOCK = 300_000
 DROP_SLACK = 0.02
 #: Spacing of the coarse cells that certify most fine cells at once (m).
 COARSE_M = 0.1
+#: The search for better stops ends when a pass lowers the dwell by less than this share.
+SEARCH_MIN_GAIN = 1e-3
 #: Boundary-point nudge into its cell for lower-bound constraint points (m).
 NUDGE_M = 1e-6
 
@@ -118,6 +123,10 @@ class PlanSettings:
     ``eps_m``: stop lattice spacing; ``room_eps_m``: room-cell spacing; ``walls``: also
     dose the lowest wall points (pieces of ``room_eps_m``); ``lb_eps_m`` and
     ``lb_min_eps_m``: initial and finest stop-cell size of the lower bound;
+    ``refine_levels``: times the stops in use get neighbours at half their spacing;
+    ``search``: once the rows have converged, also look for better stops on a lattice
+    of ``search_eps_m`` (default ``eps_m / 4``) over the whole reachable region, at most
+    ``search_batch`` new candidates per pass (see :meth:`_Floor.search`);
     ``max_rounds``: constraint-generation rounds before giving up; ``rows_per_round``:
     rows added per round at most; ``violation_tol``: relative dose shortfall tolerated
     before a row counts as violated; ``bnb_gap``: relative gap at which branch and bound
@@ -137,7 +146,10 @@ class PlanSettings:
     bnb_gap: float = 1e-3
     bnb_max_triangles: int = 50_000
     lb_time_budget_s: float = 600.0
-    refine_levels: int = 1
+    refine_levels: int = 0
+    search: bool = True
+    search_eps_m: float | None = None
+    search_batch: int = 200
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -153,6 +165,15 @@ class PlanSettings:
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
                 raise InputError("must be a positive integer", field=name, value=value)
+        if not isinstance(self.search, bool):
+            raise InputError("must be true or false", field="search", value=self.search)
+        if self.search_eps_m is not None and not (
+            isinstance(self.search_eps_m, (int, float)) and not isinstance(self.search_eps_m, bool)
+            and math.isfinite(self.search_eps_m) and 0 < self.search_eps_m <= self.eps_m
+        ):
+            raise InputError("must be a positive number no larger than eps_m, or null", field="search_eps_m", value=self.search_eps_m)
+        if not (isinstance(self.search_batch, int) and not isinstance(self.search_batch, bool) and self.search_batch >= 1):
+            raise InputError("must be a positive integer", field="search_batch", value=self.search_batch)
         if self.lb_min_eps_m > self.lb_eps_m:
             raise InputError("must not exceed lb_eps_m", field="lb_min_eps_m", value=self.lb_min_eps_m)
         if not isinstance(self.lamp, LampModel):
@@ -628,6 +649,8 @@ class _GenResult:
     duals: FloatArray  # their duals (seconds of dwell per unit of required dose)
     exact_pairs: int = 0  # (stop, row) entries computed exactly for the LP
     cold_restarts: int = 0  # re-solves HiGHS had to start from scratch
+    search_s: float = 0.0  # time spent proposing stops from the search lattice
+    search_passes: int = 0
 
 
 def _generate(
@@ -641,6 +664,7 @@ def _generate(
     stage: str,
     *,
     refine: bool,
+    search: bool = False,
 ) -> _GenResult:
     """Constraint generation over the doseable rows (see the module docstring).
 
@@ -656,39 +680,59 @@ def _generate(
     tol = 1e-9
     in_lp = np.zeros(rows.n_rows, dtype=bool)
     lp_rows = np.zeros(0, dtype=np.int64)
-    a_ub = np.zeros((0, stops.n_stops))  # upper bounds, every stop
-    a_ex = np.zeros((0, stops.n_stops))  # exact, valid in the columns where have_ex
-    have_ex = np.zeros(stops.n_stops, dtype=bool)
+    # Pricing matrix, (LP rows, every stop): stop s's entries are exact in its first
+    # ex_len[s] rows and upper bounds below (rows are appended, so the exact part is a
+    # prefix). Every entry bounds the exact one from above, so a stop whose reduced cost
+    # under it is not negative cannot enter; the LP's own columns are exact throughout.
+    a_pr = np.zeros((0, stops.n_stops))
+    ex_len = np.zeros(stops.n_stops, dtype=np.int64)
     col_in = np.zeros(stops.n_stops, dtype=bool)
     cand = np.flatnonzero(doseable)
     new = np.asarray(start, dtype=np.int64)
-    lp_s = eval_s = rows_s = 0.0
-    solves = exact_pairs = 0
+    lp_s = eval_s = rows_s = search_s = 0.0
+    solves = exact_pairs = search_passes = 0
     model = CoverLP()
     lp_cols = np.zeros(0, dtype=np.int64)  # the model's columns (stops), in its order
+    # The search lattice is consulted once the rows have converged, pass after pass,
+    # until a pass gains less than SEARCH_MIN_GAIN of the dwell.
+    searching = search_over = False
+    search_ref: float | None = None  # the LP objective when the last pass started
 
     def exact(cols: IntArray) -> None:
+        """Make the columns ``cols`` exact in every LP row."""
         nonlocal rows_s, exact_pairs
-        cols = cols[~have_ex[cols]]
+        n_lp = len(lp_rows)
+        cols = cols[ex_len[cols] < n_lp]
         if cols.size == 0:
             return
         t1 = time.perf_counter()
-        a_ex[:, cols] = rows.block(cols, lp_rows).T
+        for k in np.unique(ex_len[cols]):  # one block per exact-prefix length (one per round)
+            part = cols[ex_len[cols] == k]
+            a_pr[k:, part] = rows.block(part, lp_rows[k:]).T
+            exact_pairs += part.size * (n_lp - int(k))
+        ex_len[cols] = n_lp
         rows_s += time.perf_counter() - t1
-        exact_pairs += cols.size * lp_rows.size
-        have_ex[cols] = True
+
+    def grow(born: IntArray) -> None:
+        """New candidate stops ``born`` (the last ones): bounds in every LP row."""
+        nonlocal a_pr, ex_len, col_in, rows_s
+        t1 = time.perf_counter()
+        a_pr = np.hstack([a_pr, rows.upper(born, lp_rows).T])
+        rows_s += time.perf_counter() - t1
+        ex_len = np.concatenate([ex_len, np.zeros(born.size, dtype=np.int64)])
+        col_in = np.concatenate([col_in, np.zeros(born.size, dtype=bool)])
 
     def entering(lp: LPResult) -> IntArray:
         """Stops outside the LP with a negative exact reduced cost (exact columns are
         computed for the most promising first, as many as needed)."""
-        red_ub = 1.0 - lp.duals @ a_ub
-        maybe = np.flatnonzero((red_ub < -tol) & ~col_in)
-        maybe = maybe[np.argsort(red_ub[maybe], kind="stable")]
+        red_pr = 1.0 - lp.duals @ a_pr
+        maybe = np.flatnonzero((red_pr < -tol) & ~col_in)
+        maybe = maybe[np.argsort(red_pr[maybe], kind="stable")]
         batch = max(100, stops.n_stops // 5)
         for b0 in range(0, maybe.size, batch):
             part = maybe[b0 : b0 + batch]
             exact(part)
-            red = 1.0 - lp.duals @ a_ex[:, part]
+            red = 1.0 - lp.duals @ a_pr[:, part]
             enter = part[red < -tol]
             if enter.size:
                 return enter
@@ -696,42 +740,47 @@ def _generate(
 
     for rnd in range(1, settings.max_rounds + 1):
         t1 = time.perf_counter()
-        ub = rows.upper(np.arange(stops.n_stops), new).T  # (new rows, all stops), per unit dose
-        ex = np.zeros_like(ub)
-        known = np.flatnonzero(have_ex)
-        if known.size:
-            ex[:, known] = rows.block(known, new).T
-            exact_pairs += known.size * new.size
+        block = rows.upper(np.arange(stops.n_stops), new).T  # (new rows, all stops), per unit dose
+        if lp_cols.size:  # the LP's columns stay exact
+            block[:, lp_cols] = rows.block(lp_cols, new).T
+            exact_pairs += lp_cols.size * new.size
         rows_s += time.perf_counter() - t1
-        a_ub = np.vstack([a_ub, ub])
-        a_ex = np.vstack([a_ex, ex])
+        a_pr = np.vstack([a_pr, block])
         lp_rows = np.concatenate([lp_rows, new])
         in_lp[new] = True
-        model.add_rows(ex[:, lp_cols])
+        ex_len[lp_cols] = len(lp_rows)
+        model.add_rows(block[:, lp_cols])
         # every row can be met: rows no stop of the LP doses get their witness
-        open_rows = ~(a_ex[-len(new) :][:, col_in] > 0).any(axis=1)
+        open_rows = ~(block[:, col_in] > 0).any(axis=1)
         enter = np.unique(witness[new[open_rows]])
         exact(enter)
         while True:
             col_in[enter] = True
-            model.add_cols(a_ex[:, enter])
+            model.add_cols(a_pr[:, enter])
             lp_cols = np.concatenate([lp_cols, enter])
             sel = lp_cols
             lp = model.solve()
             solves += 1
             lp_s += lp.solve_s
             enter = entering(lp)
+            if enter.size == 0 and searching:
+                if search_ref is not None and search_ref - lp.objective < SEARCH_MIN_GAIN * search_ref:
+                    searching, search_over = False, True
+                else:
+                    search_ref = lp.objective
+                    t1 = time.perf_counter()
+                    born = stops.search(lp_rows, lp.duals, settings.search_batch)
+                    search_s += time.perf_counter() - t1
+                    search_passes += 1
+                    if born.size:
+                        grow(born)
+                        enter = entering(lp)
             if enter.size == 0 and refine:
                 t_sel = np.zeros(stops.n_stops)
                 t_sel[sel] = lp.t
                 born = stops.refine(np.flatnonzero(t_sel > 0))
                 if born.size:
-                    t1 = time.perf_counter()
-                    a_ub = np.hstack([a_ub, rows.upper(born, lp_rows).T])
-                    rows_s += time.perf_counter() - t1
-                    a_ex = np.hstack([a_ex, np.zeros((len(lp_rows), born.size))])
-                    have_ex = np.concatenate([have_ex, np.zeros(born.size, dtype=bool)])
-                    col_in = np.concatenate([col_in, np.zeros(born.size, dtype=bool)])
+                    grow(born)
                     enter = entering(lp)
             if enter.size == 0:
                 break
@@ -745,25 +794,32 @@ def _generate(
         short = short[~in_lp[short]]
         log.info(
             "%s round %d: %d rows, %d/%d stops priced in (%d exact), %d used, %.1f s dwell, %d rows short",
-            stage, rnd, int(in_lp.sum()), int(col_in.sum()), stops.n_stops, int(have_ex.sum()), len(active),
-            lp.objective, len(short),
+            stage, rnd, int(in_lp.sum()), int(col_in.sum()), stops.n_stops, int(np.sum(ex_len == len(lp_rows))),
+            len(active), lp.objective, len(short),
         )
         _notify(progress, stage, 1.0 - len(short) / max(1, len(cand)))
+        if short.size == 0 and search and not (searching or search_over):
+            # The duals now point at the rows that really bind: look for better stops.
+            searching = True
+            new = np.zeros(0, dtype=np.int64)
+            continue
         if short.size == 0:
             return _GenResult(
                 t, dose, rnd, len(lp_rows), lp_s, eval_s, lp.objective, rows_s, solves, rows.columns(),
-                lp_rows, lp.duals, exact_pairs, model.cold_restarts,
+                lp_rows, lp.duals, exact_pairs, model.cold_restarts, search_s, search_passes,
             )
         order = np.argsort(dose[short], kind="stable")
         new = short[order[: settings.rows_per_round]]
         # Keep the LP small: rows met with a margin and without dual weight leave it (they
         # are still checked every round and come back if ever violated).
-        slack = a_ex[:, sel] @ lp.t
+        slack = a_pr[:, sel] @ lp.t
         drop = (slack > 1.0 + DROP_SLACK) & (lp.duals <= 0)
         if np.any(drop):
             in_lp[lp_rows[drop]] = False
             model.delete_rows(np.flatnonzero(drop))
-            a_ub, a_ex, lp_rows = a_ub[~drop], a_ex[~drop], lp_rows[~drop]
+            kept_before = np.concatenate([[0], np.cumsum(~drop)])
+            ex_len = kept_before[ex_len]  # exact prefixes lose their dropped rows
+            a_pr, lp_rows = a_pr[~drop], lp_rows[~drop]
     raise SolverError(
         f"{stage}: constraint generation did not converge in max_rounds = {settings.max_rounds} rounds"
     )
@@ -819,14 +875,21 @@ class _Floor:
     n_squares: int = 0
     coarse_cols: dict[int, FloatArray] = field(default_factory=dict)
     fine_cols: dict[int, FloatArray] = field(default_factory=dict)
+    search_m: float | None = None  # spacing of the search lattice (None: no search)
+    search_xy: FloatArray | None = None  # its points not yet made candidates (built lazily)
+    row_views: sight.ViewSet | None = None  # views from room cells' inner points
+    row_view: IntArray | None = None  # each row's view in row_views (-1: none yet)
+    n_searched: int = 0  # candidate stops the search added
 
     @property
     def n_stops(self) -> int:
         return len(self.stops)
 
     def _key(self, xy: FloatArray) -> list[tuple[int, int]]:
-        finest = float(self.spacing_m.max()) / 2**self.refine_levels
-        q = np.round(xy / finest).astype(np.int64)
+        quantum = float(self.spacing_m.max()) / 2**self.refine_levels
+        if self.search_m is not None:
+            quantum = min(quantum, self.search_m)
+        q = np.round(xy / (quantum / 2)).astype(np.int64)
         return [(int(a), int(b)) for a, b in q]
 
     def refine(self, active: IntArray) -> IntArray:
@@ -851,13 +914,71 @@ class _Floor:
                 fresh.append(i)
         if not fresh:
             return np.zeros(0, dtype=np.int64)
-        xy, hh = xy[fresh], hh[fresh]
+        return self._add_stops(xy[fresh], hh[fresh], refined=False)
+
+    def _add_stops(self, xy: FloatArray, spacing_m: FloatArray, *, refined: bool) -> IntArray:
         first = self.n_stops
         self.stops = np.concatenate([self.stops, xy])
-        self.spacing_m = np.concatenate([self.spacing_m, hh])
-        self.refined = np.concatenate([self.refined, np.zeros(len(xy), dtype=bool)])
+        self.spacing_m = np.concatenate([self.spacing_m, spacing_m])
+        self.refined = np.concatenate([self.refined, np.full(len(xy), refined)])
         self.views = self.views.concat(sight.build_views(self.boundary, xy))
         return np.arange(first, self.n_stops, dtype=np.int64)
+
+    def search(self, lp_rows: IntArray, duals: FloatArray, batch: int) -> IntArray:
+        """New candidate stops from the search lattice (spacing ``search_m`` over the whole
+        reachable region): the ``batch`` points of best dual-weighted dose, among those
+        that promise a negative reduced cost; returns their indices.
+
+        Refinement only looks next to the stops in use; a better place can lie anywhere
+        (a cell in a corner may be seen whole only through a narrow gap). Scoring every
+        search point against every LP row would cost as much as the LP's columns
+        themselves, but the reduced cost ``1 - y . A[:, u]`` only involves the rows with
+        a positive dual, a few hundred. Sight is taken from those rows' inner points
+        (views cached per row), dose as at the inner point: a cheap estimate that only
+        proposes stops; each one proposed is priced exactly like any other candidate.
+        """
+        if self.search_m is None:
+            return np.zeros(0, dtype=np.int64)
+        if self.search_xy is None:
+            pool = grids.stop_points(self.reachable, self.search_m)
+            keep = np.array([k not in self.known for k in self._key(pool)], dtype=bool)  # loop over points: dedupe
+            self.search_xy = pool[keep]
+            self.row_view = np.full(self.n_rows, -1, dtype=np.int64)
+        assert self.row_view is not None
+        support = duals > 1e-12
+        rows, y = lp_rows[support], duals[support]
+        floor = rows < self.cells.n_cells
+        rows, y = rows[floor], y[floor]
+        if rows.size == 0 or len(self.search_xy) == 0:
+            return np.zeros(0, dtype=np.int64)
+        todo = rows[self.row_view[rows] < 0]
+        if todo.size:
+            v = sight.build_views(self.boundary, self.cells.centre_xy[todo])
+            base = 0 if self.row_views is None else self.row_views.n_views
+            self.row_views = v if self.row_views is None else self.row_views.concat(v)
+            self.row_view[todo] = base + np.arange(todo.size)
+        assert self.row_views is not None
+        vi = self.row_view[rows]
+        inner = self.cells.centre_xy[rows]
+        pts = self.search_xy
+        score = np.zeros(len(pts))
+        rs = self.lamp.shadow_radius_m
+        step = max(1, PAIR_BLOCK // len(rows))
+        for p0 in range(0, len(pts), step):
+            q = pts[p0 : p0 + step]
+            d = np.hypot(q[None, :, 0] - inner[:, 0, None], q[None, :, 1] - inner[:, 1, None])
+            seen = sight.points_visible(self.row_views, vi[:, None], q[None, :, 0], q[None, :, 1], strict=False)
+            e = np.where(seen & (d >= rs), self.lamp.floor_irradiance_w_m2(d), 0.0)
+            score[p0 : p0 + step] = (y / self.lamp.dose_j_m2) @ e
+        good = np.flatnonzero(score > 1.0 + 1e-9)
+        if good.size == 0:
+            return np.zeros(0, dtype=np.int64)
+        pick = good[np.argsort(-score[good], kind="stable")[:batch]]
+        xy = pts[pick]
+        self.search_xy = np.delete(pts, pick, axis=0)
+        self.known.update(self._key(xy))
+        self.n_searched += len(xy)
+        return self._add_stops(xy, np.full(len(xy), self.search_m), refined=True)
 
     @property
     def n_rows(self) -> int:
@@ -934,6 +1055,7 @@ def _floor(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSe
         room, boundary, cells, walls, stops, views, settings.lamp, t1 - t0, t2 - t1,
         reachable, np.full(len(stops), settings.eps_m), settings.refine_levels,
         np.zeros(len(stops), dtype=bool), set(),
+        search_m=(settings.search_eps_m or settings.eps_m / 4) if settings.search else None,
     )
     fl.known.update(fl._key(stops))
     if coarse is not None:
@@ -990,6 +1112,7 @@ def _plan_grid_lp(
     gen = _generate(
         rows, fl, doseable, witness, start, settings, progress, method,
         refine=method == "pessimistic" and settings.refine_levels > 0,
+        search=method == "pessimistic" and fl.search_m is not None,
     )
     # Make every constrained row hold exactly: absorb HiGHS's feasibility tolerance.
     worst = float(gen.dose_ratio[doseable].min())
@@ -1019,6 +1142,9 @@ def _plan_grid_lp(
         "columns_evaluated": gen.columns_evaluated or len(fl.fine_cols),
         "exact_pairs": gen.exact_pairs,
         "lp_cold_restarts": gen.cold_restarts,
+        "search_s": gen.search_s,
+        "search_passes": gen.search_passes,
+        "n_search_stops": fl.n_searched,
         "coarse_columns": len(fl.coarse_cols),
         "tolerance_scale": scale,
         "cell_area_error_m2": abs(float(fl.cells.area_m2.sum()) - fl.cells.room_area_m2),

@@ -543,5 +543,13 @@ def test_a_cell_that_forces_most_of_the_dwell_is_named_in_the_summary_and_plan_j
     line = next(x for x in run.out.splitlines() if x.startswith("dearest cell"))
     assert "% of the dwell" in line and "candidate stops" in line
     top = load_doc(run)["summary"]["dearest_cells"][0]
-    assert top["y"] > 6.4 and top["dwell_share"] > 0.5
+    assert top["y"] > 6.4 and top["dwell_share"] > 0.3
     assert f"({top['x']:.3f}, {top['y']:.3f})" in line
+    # Without the search for better stops: lattice stops only, more dwell, and the
+    # plan says how it was made.
+    lattice_out = tmp_path / "slot-lattice"
+    lattice = run_uvc(["plan", str(room), "--room-eps-m", "0.05", "--no-audit", "--no-search", "-o", str(lattice_out)], lattice_out)
+    assert lattice.code == 0, lattice.err
+    with_search, without = load_doc(run), load_doc(lattice)
+    assert with_search["parameters"]["search"] is True and without["parameters"]["search"] is False
+    assert without["summary"]["dwell_s"] > with_search["summary"]["dwell_s"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -118,13 +119,36 @@ def test_pessimistic_never_over_claims() -> None:
 
 def test_lower_bound_is_below_every_plan() -> None:
     reach = SMALL.buffer(-0.4)
-    pess = plan_dose(SMALL, reach, SMALL_SETTINGS)
-    fine = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1, refine_levels=2))
+    pess = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1, search=False))
+    fine = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1, refine_levels=2, search=False))
     lb_settings = PlanSettings(method="lower-bound", eps_m=0.25, room_eps_m=0.1, lb_eps_m=0.25, lb_min_eps_m=0.125)
     lb = plan_dose(SMALL, reach, lb_settings)
     assert lb.is_bound and lb.lower_bound_s == lb.total_dwell_s
     assert 0 < lb.total_dwell_s <= fine.total_dwell_s <= pess.total_dwell_s * (1 + 1e-9)
     assert lb.claimed_coverage_pct == pytest.approx(pess.claimed_coverage_pct)
+
+
+def test_the_search_finds_better_stops_off_the_lattice() -> None:
+    # The plan with search keeps every stop of the lattice plan as a candidate, so it can
+    # only be cheaper; its stops off the lattice come from the finer search lattice and
+    # lie in the reachable region. (test_pessimistic_never_over_claims checks the
+    # guarantee of a plan with search: SMALL_SETTINGS searches, as the default does.)
+    reach = SMALL.buffer(-0.4)
+    lattice = plan_dose(SMALL, reach, dataclasses.replace(SMALL_SETTINGS, search=False))
+    searched = plan_dose(SMALL, reach, SMALL_SETTINGS)
+    assert SMALL_SETTINGS.search and lattice.stats["n_search_stops"] == 0
+    assert searched.stats["search_passes"] >= 1 and searched.stats["n_search_stops"] > 0
+    assert searched.total_dwell_s < lattice.total_dwell_s * (1 - 1e-3)
+    assert searched.claimed_coverage_pct == pytest.approx(lattice.claimed_coverage_pct)
+    xy = np.asarray(searched.stops_xy)
+    assert shapely.intersects_xy(reach, xy[:, 0], xy[:, 1]).all()
+    on_lattice = np.isclose(np.round(xy / 0.25) * 0.25, xy, atol=1e-9).all(axis=1)
+    fine = np.isclose(np.round(xy / 0.0625) * 0.0625, xy, atol=1e-9).all(axis=1)
+    assert np.any(~on_lattice & fine)
+    # A search as fine as the lattice has nothing to add.
+    same = plan_dose(SMALL, reach, dataclasses.replace(SMALL_SETTINGS, search_eps_m=0.25))
+    assert same.stats["n_search_stops"] == 0
+    assert same.total_dwell_s == pytest.approx(lattice.total_dwell_s, rel=1e-9)
 
 
 def test_point_and_bnb_plans() -> None:
@@ -202,6 +226,12 @@ def test_bad_input_is_rejected_with_field_and_value() -> None:
         PlanSettings(lamp="55 W")  # type: ignore[arg-type]
     with pytest.raises(InputError, match="walls"):
         PlanSettings(walls="yes")  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="search = 'yes'"):
+        PlanSettings(search="yes")  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="search_eps_m = 0.5"):
+        PlanSettings(eps_m=0.2, search_eps_m=0.5)
+    with pytest.raises(InputError, match="search_batch = 0"):
+        PlanSettings(search_batch=0)
     with pytest.raises(RoomError, match="room"):
         plan_dose(shapely.Point(0, 0), SQUARE, PlanSettings())  # type: ignore[arg-type]
     with pytest.raises(RoomError, match="reachable"):
@@ -277,7 +307,10 @@ def test_the_dearest_cell_is_the_one_only_a_far_stop_can_dose() -> None:
     slot is seen whole only from stops nearly in line with it, from afar. The duals (which
     add up to the total dwell) name the slot's end as the cell that costs most."""
     room = shapely.union(shapely.box(0, 0, 4, 4), shapely.box(1.9, 4.0, 2.1, 6.5)).buffer(0)
-    plan = plan_dose(room, room.intersection(shapely.box(0, 0, 4, 4)).buffer(-0.4), PlanSettings(room_eps_m=0.05, refine_levels=0))
+    # Lattice stops only: the search would find stops more nearly in line with the slot,
+    # and spread the cost (the CLI test of this room plans with the default search).
+    reach = room.intersection(shapely.box(0, 0, 4, 4)).buffer(-0.4)
+    plan = plan_dose(room, reach, PlanSettings(room_eps_m=0.05, search=False))
     dearest = plan.stats["dearest_cells"]
     assert 1 <= len(dearest) <= 3
     top = dearest[0]
