@@ -151,6 +151,21 @@ def test_the_search_finds_better_stops_off_the_lattice() -> None:
     assert same.total_dwell_s == pytest.approx(lattice.total_dwell_s, rel=1e-9)
 
 
+@pytest.mark.parametrize("search", [False, True])
+def test_generation_reaches_the_optimum_of_the_full_lp(search: bool) -> None:
+    # Constraint and column generation (rows added lazily, columns priced through bounds
+    # and exact prefixes, search stops proposed on the way) must end at the optimum of
+    # the LP over every doseable row and every candidate stop it ended with.
+    settings = dataclasses.replace(SMALL_SETTINGS, search=search)
+    fl = dose._floor(SMALL, SMALL.buffer(-0.4), settings, None)
+    plan, doseable, _ = dose._plan_grid_lp(fl, settings, None, method="pessimistic")
+    rows = np.flatnonzero(doseable)
+    full = fl.block(np.arange(fl.n_stops), rows).T / settings.lamp.dose_j_m2
+    assert full.shape == (rows.size, fl.n_stops) and rows.size > 1000
+    best = dose.solve_cover_lp(full)
+    assert plan.total_dwell_s == pytest.approx(best.objective, rel=1e-6)
+
+
 def test_point_and_bnb_plans() -> None:
     reach = SMALL.buffer(-0.4)
     point = plan_dose(SMALL, reach, PlanSettings(method="point", eps_m=0.25, room_eps_m=0.1))
