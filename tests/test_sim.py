@@ -260,7 +260,12 @@ def test_world_is_safe_to_share_with_a_watchdog_thread() -> None:
         stop.set()
         t.join()
     assert not world.lamp_energised
-    assert world.lamp_on_s < world.t_s
+    # On-time never exceeds the time stepped (it may equal it: a starved stepper can
+    # step only while the lamp is on), and the last "off" holds in the world.
+    assert world.lamp_on_s <= world.t_s + 1e-9
+    on_s, t_s = world.lamp_on_s, world.t_s
+    world.step(0.01)
+    assert world.lamp_on_s == on_s and world.t_s > t_s
 
 
 # ----------------------------------------------------------------------------------
