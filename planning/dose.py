@@ -45,7 +45,7 @@ better-placed stops from a lattice four times finer than ``eps_m`` over the whol
 reachable region, scored by the duals of the binding rows (:meth:`_Floor.search`); they
 are priced like the others, pass after pass, until a pass gains less than
 ``SEARCH_MIN_GAIN``. On the HRI Lab (room cells 0.025 m) that takes the plan from
-40,715 s (lattice stops only) to 33,610 s. (``refine_levels`` adds half-spacing neighbours of the stops in
+40,715 s (lattice stops only) to 33,669 s. (``refine_levels`` adds half-spacing neighbours of the stops in
 use instead: a local search, which misses a better place away from the stops in use.)
 
 Evaluating every 2.5 cm cell under the plan is the expensive step; it is certified in
@@ -94,6 +94,8 @@ DROP_SLACK = 0.02
 COARSE_M = 0.1
 #: The search for better stops ends when a pass lowers the dwell by less than this share.
 SEARCH_MIN_GAIN = 1e-3
+#: Share of the dual weight the search scores against (its heaviest rows).
+SEARCH_DUAL_SHARE = 0.95
 #: Boundary-point nudge into its cell for lower-bound constraint points (m).
 NUDGE_M = 1e-6
 
@@ -945,12 +947,15 @@ class _Floor:
             self.search_xy = pool[keep]
             self.row_view = np.full(self.n_rows, -1, dtype=np.int64)
         assert self.row_view is not None
-        support = duals > 1e-12
+        support = (duals > 1e-12) & (lp_rows < self.cells.n_cells)
         rows, y = lp_rows[support], duals[support]
-        floor = rows < self.cells.n_cells
-        rows, y = rows[floor], y[floor]
         if rows.size == 0 or len(self.search_xy) == 0:
             return np.zeros(0, dtype=np.int64)
+        # The duals are concentrated: score against the heaviest rows that hold
+        # SEARCH_DUAL_SHARE of their sum (the estimate only proposes; pricing decides).
+        order = np.argsort(-y, kind="stable")
+        n_top = int(np.searchsorted(np.cumsum(y[order]), SEARCH_DUAL_SHARE * y.sum())) + 1
+        rows, y = rows[order[:n_top]], y[order[:n_top]]
         todo = rows[self.row_view[rows] < 0]
         if todo.size:
             v = sight.build_views(self.boundary, self.cells.centre_xy[todo])
@@ -970,7 +975,7 @@ class _Floor:
             seen = sight.points_visible(self.row_views, vi[:, None], q[None, :, 0], q[None, :, 1], strict=False)
             e = np.where(seen & (d >= rs), self.lamp.floor_irradiance_w_m2(d), 0.0)
             score[p0 : p0 + step] = (y / self.lamp.dose_j_m2) @ e
-        good = np.flatnonzero(score > 1.0 + 1e-9)
+        good = np.flatnonzero(score > SEARCH_DUAL_SHARE)
         if good.size == 0:
             return np.zeros(0, dtype=np.int64)
         pick = good[np.argsort(-score[good], kind="stable")[:batch]]
