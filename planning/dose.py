@@ -45,8 +45,9 @@ better-placed stops from a lattice four times finer than ``eps_m`` over the whol
 reachable region, scored by the duals of the binding rows (:meth:`_Floor.search`); they
 are priced like the others, pass after pass, until a pass gains less than
 ``SEARCH_MIN_GAIN``. On the HRI Lab (room cells 0.025 m) that takes the plan from
-40,715 s (lattice stops only) to 33,669 s. (``refine_levels`` adds half-spacing neighbours of the stops in
-use instead: a local search, which misses a better place away from the stops in use.)
+40,715 s (lattice stops only) to 33,669 s. (``refine_levels`` adds half-spacing
+neighbours of the stops in use instead: a local search, which misses a better place
+away from the stops in use.)
 
 Evaluating every 2.5 cm cell under the plan is the expensive step; it is certified in
 bulk with coarse cells (``COARSE_M``) that nest the fine ones: a stop that wholly sees
@@ -163,7 +164,7 @@ class PlanSettings:
                 raise InputError("must be a positive number", field=name, value=value)
         if not (isinstance(self.refine_levels, int) and not isinstance(self.refine_levels, bool) and 0 <= self.refine_levels <= 6):
             raise InputError("must be an integer from 0 to 6", field="refine_levels", value=self.refine_levels)
-        for name in ("max_rounds", "rows_per_round", "bnb_max_triangles"):
+        for name in ("max_rounds", "rows_per_round", "bnb_max_triangles", "search_batch"):
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
                 raise InputError("must be a positive integer", field=name, value=value)
@@ -173,9 +174,9 @@ class PlanSettings:
             isinstance(self.search_eps_m, (int, float)) and not isinstance(self.search_eps_m, bool)
             and math.isfinite(self.search_eps_m) and 0 < self.search_eps_m <= self.eps_m
         ):
-            raise InputError("must be a positive number no larger than eps_m, or null", field="search_eps_m", value=self.search_eps_m)
-        if not (isinstance(self.search_batch, int) and not isinstance(self.search_batch, bool) and self.search_batch >= 1):
-            raise InputError("must be a positive integer", field="search_batch", value=self.search_batch)
+            raise InputError(
+                "must be a positive number no larger than eps_m, or None (eps_m / 4)", field="search_eps_m", value=self.search_eps_m
+            )
         if self.lb_min_eps_m > self.lb_eps_m:
             raise InputError("must not exceed lb_eps_m", field="lb_min_eps_m", value=self.lb_min_eps_m)
         if not isinstance(self.lamp, LampModel):
