@@ -240,7 +240,8 @@ def _hours(seconds: float) -> str:
 def _method_text(s: dict[str, Any]) -> str:
     if s["method"] == "naive":
         return "naive (one stop, dwell until its farthest visible point has the dose)"
-    return f"{s['method']} (stops every {s['eps_m']:g} m, room cells {s['room_eps_m']:g} m)"
+    searched = "" if s.get("search_eps_m") is None else f", searched every {s['search_eps_m']:g} m"
+    return f"{s['method']} (stops every {s['eps_m']:g} m{searched}, room cells {s['room_eps_m']:g} m)"
 
 
 def summary_lines(result: PlanResult) -> list[str]:

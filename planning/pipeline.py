@@ -250,6 +250,7 @@ def summary(result: PlanResult) -> dict[str, Any]:
         "audit_spacing_m": None if result.audit is None else result.audit.spacing_m,
         "unreachable_pct": d.unseen_pct,
         "lower_bound_s": d.lower_bound_s,
+        "search_eps_m": search_eps_m(result),
         "is_bound": d.is_bound,
         "solve_s": d.solve_s,
         "room_area_m2": float(result.loaded.polygon.area),
@@ -265,6 +266,14 @@ def summary(result: PlanResult) -> dict[str, Any]:
     if dearest:
         out["dearest_cells"] = dearest
     return out
+
+
+def search_eps_m(result: PlanResult) -> float | None:
+    """Spacing of the lattice the plan searched for better stops (None if it did not)."""
+    s = result.request.settings
+    if result.dose.method != "pessimistic" or not s.search:
+        return None
+    return float(s.search_eps_m or s.eps_m / 4)
 
 
 def finite_or_none(value: float | None) -> float | None:

@@ -175,6 +175,7 @@ def test_summary_printed_matches_the_plan(hri: Run) -> None:
     s = load_doc(hri)["summary"]
     lines = {line.split("  ", 1)[0]: line for line in hri.out.splitlines()}
     assert "pessimistic" in lines["method"]
+    assert s["search_eps_m"] == 0.125 and "stops every 0.5 m, searched every 0.125 m" in lines["method"]
     assert lines["stops"].split()[-1] == str(s["stops"])
     assert f"{s['dwell_s']:,.0f} s" in lines["dwell"]
     assert f"{s['coverage_pct']:.2f} %" in lines["claimed coverage"]
@@ -552,4 +553,6 @@ def test_a_cell_that_forces_most_of_the_dwell_is_named_in_the_summary_and_plan_j
     assert lattice.code == 0, lattice.err
     with_search, without = load_doc(run), load_doc(lattice)
     assert with_search["parameters"]["search"] is True and without["parameters"]["search"] is False
+    assert with_search["summary"]["search_eps_m"] == 0.05 and without["summary"]["search_eps_m"] is None
+    assert "searched every" not in lattice.out
     assert without["summary"]["dwell_s"] > with_search["summary"]["dwell_s"]
