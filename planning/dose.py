@@ -697,9 +697,10 @@ def _generate(
     model = CoverLP()
     lp_cols = np.zeros(0, dtype=np.int64)  # the model's columns (stops), in its order
     # The search lattice is consulted once the rows have converged, pass after pass,
-    # until a pass gains less than SEARCH_MIN_GAIN of the dwell.
+    # until a pass gains less than SEARCH_MIN_GAIN of the dwell or rows must be added.
     searching = search_over = False
     search_ref: float | None = None  # the LP objective when the last pass started
+    before_search: _GenResult | None = None
 
     def exact(cols: IntArray) -> None:
         """Make the columns ``cols`` exact in every LP row."""
@@ -741,7 +742,14 @@ def _generate(
                 return enter
         return np.zeros(0, dtype=np.int64)
 
-    for rnd in range(1, settings.max_rounds + 1):
+    rnd = 0
+    # The round that starts the search adds no row: it does not count against max_rounds.
+    while rnd < settings.max_rounds + int(searching or search_over):
+        rnd += 1
+        if searching and new.size:
+            # New rows change the duals the search's gains were measured against: the
+            # search is over (it ran on the rows that first converged).
+            searching, search_over = False, True
         t1 = time.perf_counter()
         block = rows.upper(np.arange(stops.n_stops), new).T  # (new rows, all stops), per unit dose
         if lp_cols.size:  # the LP's columns stay exact
@@ -801,16 +809,19 @@ def _generate(
             len(active), lp.objective, len(short),
         )
         _notify(progress, stage, 1.0 - len(short) / max(1, len(cand)))
-        if short.size == 0 and search and not (searching or search_over):
-            # The duals now point at the rows that really bind: look for better stops.
-            searching = True
-            new = np.zeros(0, dtype=np.int64)
-            continue
         if short.size == 0:
-            return _GenResult(
+            result = _GenResult(
                 t, dose, rnd, len(lp_rows), lp_s, eval_s, lp.objective, rows_s, solves, rows.columns(),
                 lp_rows, lp.duals, exact_pairs, model.cold_restarts, search_s, search_passes,
             )
+            if not search or searching or search_over:
+                return result
+            # The duals now point at the rows that really bind: look for better stops.
+            # This plan meets every row; it is kept in case the rounds run out.
+            before_search = result
+            searching = True
+            new = np.zeros(0, dtype=np.int64)
+            continue
         order = np.argsort(dose[short], kind="stable")
         new = short[order[: settings.rows_per_round]]
         # Keep the LP small: rows met with a margin and without dual weight leave it (they
@@ -823,6 +834,13 @@ def _generate(
             kept_before = np.concatenate([[0], np.cumsum(~drop)])
             ex_len = kept_before[ex_len]  # exact prefixes lose their dropped rows
             a_pr, lp_rows = a_pr[~drop], lp_rows[~drop]
+    if before_search is not None:
+        log.warning(
+            "%s: the rows added after the search did not converge in max_rounds = %d rounds; "
+            "keeping the plan from before the search (%.1f s)",
+            stage, settings.max_rounds, before_search.lp_objective,
+        )
+        return dataclasses.replace(before_search, search_s=search_s, search_passes=search_passes)
     raise SolverError(
         f"{stage}: constraint generation did not converge in max_rounds = {settings.max_rounds} rounds"
     )
@@ -883,6 +901,7 @@ class _Floor:
     row_views: sight.ViewSet | None = None  # views from room cells' inner points
     row_view: IntArray | None = None  # each row's view in row_views (-1: none yet)
     n_searched: int = 0  # candidate stops the search added
+    n_lattice: int = 0  # the first candidates: the eps_m lattice
 
     @property
     def n_stops(self) -> int:
@@ -948,7 +967,7 @@ class _Floor:
             self.search_xy = pool[keep]
             self.row_view = np.full(self.n_rows, -1, dtype=np.int64)
         assert self.row_view is not None
-        support = (duals > 1e-12) & (lp_rows < self.cells.n_cells)
+        support = duals > 1e-12
         rows, y = lp_rows[support], duals[support]
         if rows.size == 0 or len(self.search_xy) == 0:
             return np.zeros(0, dtype=np.int64)
@@ -957,34 +976,64 @@ class _Floor:
         order = np.argsort(-y, kind="stable")
         n_top = int(np.searchsorted(np.cumsum(y[order]), SEARCH_DUAL_SHARE * y.sum())) + 1
         rows, y = rows[order[:n_top]], y[order[:n_top]]
-        todo = rows[self.row_view[rows] < 0]
+        inner = self._inner_points(rows)
+        todo = np.flatnonzero(self.row_view[rows] < 0)
         if todo.size:
-            v = sight.build_views(self.boundary, self.cells.centre_xy[todo])
+            v = sight.build_views(self.boundary, inner[todo])
             base = 0 if self.row_views is None else self.row_views.n_views
             self.row_views = v if self.row_views is None else self.row_views.concat(v)
-            self.row_view[todo] = base + np.arange(todo.size)
+            self.row_view[rows[todo]] = base + np.arange(todo.size)
         assert self.row_views is not None
         vi = self.row_view[rows]
-        inner = self.cells.centre_xy[rows]
+        wall = rows >= self.cells.n_cells
+        normal = np.zeros((len(rows), 2))
+        if np.any(wall):
+            assert self.walls is not None
+            normal[wall] = self.walls.normal_xy[rows[wall] - self.cells.n_cells]
         pts = self.search_xy
         score = np.zeros(len(pts))
         rs = self.lamp.shadow_radius_m
         step = max(1, PAIR_BLOCK // len(rows))
         for p0 in range(0, len(pts), step):
             q = pts[p0 : p0 + step]
-            d = np.hypot(q[None, :, 0] - inner[:, 0, None], q[None, :, 1] - inner[:, 1, None])
+            dx = q[None, :, 0] - inner[:, 0, None]
+            dy = q[None, :, 1] - inner[:, 1, None]
+            d = np.hypot(dx, dy)
             seen = sight.points_visible(self.row_views, vi[:, None], q[None, :, 0], q[None, :, 1], strict=False)
-            e = np.where(seen & (d >= rs), self.lamp.floor_irradiance_w_m2(d), 0.0)
+            e = np.zeros_like(d)
+            fl = ~wall
+            e[fl] = self.lamp.floor_irradiance_w_m2(d[fl])
+            if np.any(wall):
+                e[wall] = self.lamp.wall_irradiance_w_m2(dx[wall], dy[wall], normal[wall, 0, None], normal[wall, 1, None])
+            e[~seen | (d < rs)] = 0.0
             score[p0 : p0 + step] = (y / self.lamp.dose_j_m2) @ e
         good = np.flatnonzero(score > SEARCH_DUAL_SHARE)
         if good.size == 0:
             return np.zeros(0, dtype=np.int64)
-        pick = good[np.argsort(-score[good], kind="stable")[:batch]]
+        good = good[np.argsort(-score[good], kind="stable")]
+        # Refinement may have made some of them candidates since the pool was built:
+        # those leave the pool unproposed.
+        fresh = np.array([k not in self.known for k in self._key(pts[good])], dtype=bool)  # loop over points
+        pick = good[fresh][:batch]
+        self.search_xy = np.delete(pts, np.concatenate([pick, good[~fresh]]), axis=0)
+        if pick.size == 0:
+            return np.zeros(0, dtype=np.int64)
         xy = pts[pick]
-        self.search_xy = np.delete(pts, pick, axis=0)
         self.known.update(self._key(xy))
         self.n_searched += len(xy)
         return self._add_stops(xy, np.full(len(xy), self.search_m), refined=True)
+
+    def _inner_points(self, rows: IntArray) -> FloatArray:
+        """A point inside each row's element: the cell's inner point, or a wall piece's
+        midpoint moved ``NUDGE_M`` into the room."""
+        out = np.empty((len(rows), 2))
+        fl = rows < self.cells.n_cells
+        out[fl] = self.cells.centre_xy[rows[fl]]
+        if np.any(~fl):
+            assert self.walls is not None
+            w = rows[~fl] - self.cells.n_cells
+            out[~fl] = 0.5 * (self.walls.a_xy[w] + self.walls.b_xy[w]) + NUDGE_M * self.walls.normal_xy[w]
+        return out
 
     @property
     def n_rows(self) -> int:
@@ -1064,6 +1113,7 @@ def _floor(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSe
         search_m=(settings.search_eps_m or settings.eps_m / 4) if settings.search else None,
     )
     fl.known.update(fl._key(stops))
+    fl.n_lattice = len(stops)
     if coarse is not None:
         cij = coarse.cell_ij
         codes = cij[:, 0] * 1_000_003 + cij[:, 1]
@@ -1134,7 +1184,7 @@ def _plan_grid_lp(
         "n_full_cells": fl.cells.n_full,
         "n_pieces": n_cells - fl.cells.n_full,
         "n_candidate_stops": fl.n_stops,
-        "n_grid_stops": int(np.sum(fl.spacing_m == settings.eps_m)),
+        "n_grid_stops": fl.n_lattice,
         "n_stops_used": int(keep.size),
         "rows_in_lp": gen.rows_used,
         "rows_doseable": int(doseable.sum()),

@@ -151,6 +151,29 @@ def test_the_search_finds_better_stops_off_the_lattice() -> None:
     assert same.total_dwell_s == pytest.approx(lattice.total_dwell_s, rel=1e-9)
 
 
+def test_the_search_never_turns_a_converged_plan_into_a_failure() -> None:
+    # With just the rounds the lattice plan needs, the rows the search's stops leave
+    # short cannot all be added: the plan from before the search is kept, not an error.
+    reach = SMALL.buffer(-0.4)
+    lattice = plan_dose(SMALL, reach, dataclasses.replace(SMALL_SETTINGS, search=False))
+    tight = dataclasses.replace(SMALL_SETTINGS, max_rounds=lattice.iterations)
+    plan = plan_dose(SMALL, reach, tight)
+    assert plan.total_dwell_s <= lattice.total_dwell_s * (1 + 1e-9)
+    assert plan.stats["search_passes"] >= 1
+
+
+def test_the_search_also_serves_wall_rows() -> None:
+    # With --walls most of the dual weight sits on wall pieces: the search scores them
+    # too (with the wall's incidence), so it still finds better stops.
+    reach = SMALL.buffer(-0.4)
+    walls = dataclasses.replace(SMALL_SETTINGS, walls=True)
+    lattice = plan_dose(SMALL, reach, dataclasses.replace(walls, search=False))
+    searched = plan_dose(SMALL, reach, walls)
+    assert searched.stats["n_search_stops"] > 0
+    assert searched.total_dwell_s < lattice.total_dwell_s * (1 - 1e-3)
+    assert searched.stats["wall_coverage_pct"] == pytest.approx(lattice.stats["wall_coverage_pct"])
+
+
 @pytest.mark.parametrize("search", [False, True])
 def test_generation_reaches_the_optimum_of_the_full_lp(search: bool) -> None:
     # Constraint and column generation (rows added lazily, columns priced through bounds
