@@ -184,6 +184,13 @@ class PlanSettings:
         if not isinstance(self.walls, bool):
             raise InputError("must be true or false", field="walls", value=self.walls)
 
+    @property
+    def search_spacing_m(self) -> float | None:
+        """Spacing of the lattice searched for better stops (None: no search)."""
+        if not self.search:
+            return None
+        return float(self.search_eps_m or self.eps_m / 4)
+
 
 @dataclass(frozen=True)
 class DosePlan:
@@ -1110,7 +1117,7 @@ def _floor(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSe
         room, boundary, cells, walls, stops, views, settings.lamp, t1 - t0, t2 - t1,
         reachable, np.full(len(stops), settings.eps_m), settings.refine_levels,
         np.zeros(len(stops), dtype=bool), set(),
-        search_m=(settings.search_eps_m or settings.eps_m / 4) if settings.search else None,
+        search_m=settings.search_spacing_m,
     )
     fl.known.update(fl._key(stops))
     fl.n_lattice = len(stops)

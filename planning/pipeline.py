@@ -270,10 +270,7 @@ def summary(result: PlanResult) -> dict[str, Any]:
 
 def search_eps_m(result: PlanResult) -> float | None:
     """Spacing of the lattice the plan searched for better stops (None if it did not)."""
-    s = result.request.settings
-    if result.dose.method != "pessimistic" or not s.search:
-        return None
-    return float(s.search_eps_m or s.eps_m / 4)
+    return result.request.settings.search_spacing_m if result.dose.method == "pessimistic" else None
 
 
 def finite_or_none(value: float | None) -> float | None:
