@@ -268,6 +268,12 @@ def _swallow_highs_banner() -> None:
 _swallow_highs_banner()
 
 
+def _highs_sparse(m: scipy.sparse.csr_matrix | scipy.sparse.csc_matrix) -> tuple[int, Any, Any, Any]:
+    """``(nnz, starts, indices, values)`` of a compressed matrix, as HiGHS's addRows and
+    addCols take them."""
+    return m.nnz, m.indptr[:-1].astype(np.int32), m.indices.astype(np.int32), m.data.astype(np.float64)
+
+
 class CoverLP:
     """The cover LP ``minimize sum t  s.t.  A t >= 1, t >= 0`` kept in one HiGHS instance
     while constraint and column generation change it, so that every re-solve starts from
@@ -293,11 +299,7 @@ class CoverLP:
         n = block.shape[0]
         if n == 0:
             return
-        m = scipy.sparse.csr_matrix(block)
-        self.h.addRows(
-            n, np.ones(n), np.full(n, highspy.kHighsInf), m.nnz,
-            m.indptr[:-1].astype(np.int32), m.indices.astype(np.int32), m.data.astype(np.float64),
-        )
+        self.h.addRows(n, np.ones(n), np.full(n, highspy.kHighsInf), *_highs_sparse(scipy.sparse.csr_matrix(block)))
         self.n_rows += n
 
     def add_cols(self, block: FloatArray | scipy.sparse.spmatrix) -> None:
@@ -305,10 +307,8 @@ class CoverLP:
         n = block.shape[1]
         if n == 0:
             return
-        m = scipy.sparse.csc_matrix(block)
         self.h.addCols(
-            n, np.ones(n), np.zeros(n), np.full(n, highspy.kHighsInf), m.nnz,
-            m.indptr[:-1].astype(np.int32), m.indices.astype(np.int32), m.data.astype(np.float64),
+            n, np.ones(n), np.zeros(n), np.full(n, highspy.kHighsInf), *_highs_sparse(scipy.sparse.csc_matrix(block))
         )
         self.n_cols += n
 
@@ -999,7 +999,6 @@ class _Floor:
             normal[wall] = self.walls.normal_xy[rows[wall] - self.cells.n_cells]
         pts = self.search_xy
         score = np.zeros(len(pts))
-        rs = self.lamp.shadow_radius_m
         step = max(1, PAIR_BLOCK // len(rows))
         for p0 in range(0, len(pts), step):
             q = pts[p0 : p0 + step]
@@ -1012,7 +1011,7 @@ class _Floor:
             e[fl] = self.lamp.floor_irradiance_w_m2(d[fl])
             if np.any(wall):
                 e[wall] = self.lamp.wall_irradiance_w_m2(dx[wall], dy[wall], normal[wall, 0, None], normal[wall, 1, None])
-            e[~seen | (d < rs)] = 0.0
+            e[~seen] = 0.0  # both irradiances are already zero inside the shadow radius
             score[p0 : p0 + step] = (y / self.lamp.dose_j_m2) @ e
         good = np.flatnonzero(score > SEARCH_DUAL_SHARE)
         if good.size == 0:
