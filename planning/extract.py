@@ -40,7 +40,7 @@ from shapely import affinity
 
 from planning.errors import GeometryError, InputError, RoomError, ZoneError
 from planning.grid import OccupancyGrid
-from planning.simplify import SIMPLIFY_MODES, simplify_room
+from planning.simplify import SIMPLIFY_MODES, outline_distances, simplify_room
 
 log = logging.getLogger(__name__)
 
@@ -537,21 +537,8 @@ def outline_hausdorff(a: shapely.Geometry, b: shapely.Geometry, *, step_m: float
     return max(_directed_outline_distance(la, lb, step_m), _directed_outline_distance(lb, la, step_m))
 
 
-def _segments(lines: shapely.Geometry) -> NDArray[np.object_]:
-    """Every segment of (multi)line ``lines`` as its own two-point LineString."""
-    parts = shapely.get_parts(lines)
-    counts = shapely.get_num_coordinates(parts)
-    coords = shapely.get_coordinates(parts)
-    keep = np.ones(len(coords), dtype=bool)
-    keep[np.cumsum(counts) - 1] = False  # no segment from a part's last point
-    i = np.nonzero(keep)[0]
-    return shapely.linestrings(np.stack([coords[i], coords[i + 1]], axis=1))
-
-
 def _directed_outline_distance(src: shapely.Geometry, dst: shapely.Geometry, step_m: float) -> float:
-    pts = shapely.points(shapely.get_coordinates(shapely.segmentize(src, step_m)))
-    tree = shapely.STRtree(_segments(dst))
-    _, dist = tree.query_nearest(pts, return_distance=True, all_matches=False)
+    dist = outline_distances(shapely.get_coordinates(shapely.segmentize(src, step_m)), dst)
     return float(dist.max()) if len(dist) else 0.0
 
 

@@ -20,10 +20,19 @@ Per ring, in the room's axes:
   orientations, all starts advanced together; an odd count is closed with a jog (one
   extra segment of no covered points). The fewest segments wins; ties are broken by the
   smallest area of the symmetric difference with the input ring.
-* Each segment's line sits at the arc-length-weighted mean of its run's perpendicular
-  coordinates (the area-unbiased position), clipped to the interval that keeps every
-  point of the run within the tolerance. Corners are the intersections of consecutive
-  lines.
+* Each segment's line sits at the weighted median of its run's perpendicular
+  coordinates (weighted by length along the line: the position of least area between
+  them), clipped to the interval that keeps every point of the run within the tolerance.
+  Corners are the intersections of consecutive lines.
+* A run's lines keep its points within the tolerance, but a point can still end farther
+  from the outline: past a corner (a run may go back along its axis), or where the lines
+  of two close parts of the room (a thin wall's two sides) cross and making the area
+  valid drops the part between them. Such points become forced breaks (no run passes
+  over one) and the rings are fitted again; only the rings that got one are refitted and
+  only the outline near them checked. A forced break lies on both its lines' runs, so it
+  ends within ``tol * sqrt(2)`` of their corner. The tests hold every point of the
+  bundled scans and of random rooms within that; a point still farther after
+  :data:`_MAX_REPAIRS` passes stays so, and the reported Hausdorff distance shows it.
 
 The shell and every hole are simplified alike, the room is rebuilt as shell minus holes
 and made valid; if it falls into pieces the largest is kept and the others are reported
@@ -34,6 +43,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -146,6 +156,8 @@ def _polygonal(geom: shapely.Geometry) -> shapely.Geometry:
 
 # -- rectilinear ----------------------------------------------------------------------
 
+#: Times the rings are fitted again with forced breaks where points ended too far.
+_MAX_REPAIRS = 8
 #: Runs never cover more points than this (a longer wall gets a zero-length jog).
 _MAX_RUN_LEVEL = 15
 #: At most this many starts per ring are tried (evenly spread over the window).
@@ -159,7 +171,12 @@ def _rectilinear_polygon(polygon: shapely.Polygon, tolerance_m: float, angle_rad
     deg = math.degrees(angle_rad)
     local = affinity.rotate(polygon, -deg, origin=(0.0, 0.0))
     rings = [np.asarray(local.exterior.coords)] + [np.asarray(r.coords) for r in local.interiors]
-    fitted = rectilinear_rings(rings, tolerance_m)
+    _, shell = _fit_rings(rings, tolerance_m, _shell_minus_holes)
+    return affinity.rotate(shell, deg, origin=(0.0, 0.0))
+
+
+def _shell_minus_holes(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
+    """The polygonal area of fitted rings: the first is the shell, the others holes."""
     if fitted[0] is None:
         return shapely.Polygon()
     shell = _polygonal(shapely.make_valid(shapely.Polygon(fitted[0])))
@@ -167,7 +184,13 @@ def _rectilinear_polygon(polygon: shapely.Polygon, tolerance_m: float, angle_rad
     if holes:
         holes_valid = shapely.make_valid(np.asarray(holes, dtype=object))
         shell = shapely.difference(shell, _polygonal(shapely.union_all(holes_valid)))
-    return affinity.rotate(shell, deg, origin=(0.0, 0.0))
+    return shell
+
+
+def _ring_lines(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
+    """The fitted rings as closed lines, each on its own."""
+    rings = [shapely.LinearRing(r) for r in fitted if r is not None]
+    return shapely.MultiLineString(rings) if rings else shapely.MultiLineString()
 
 
 def rectilinear_ring(coords: NDArray[np.float64], tolerance_m: float) -> NDArray[np.float64] | None:
@@ -182,15 +205,109 @@ def rectilinear_ring(coords: NDArray[np.float64], tolerance_m: float) -> NDArray
 
 def rectilinear_rings(rings: list[NDArray[np.float64]], tolerance_m: float) -> list[NDArray[np.float64] | None]:
     """:func:`rectilinear_ring` for many rings at once (all rings share the array work)."""
-    pts = [_densify_closed(np.asarray(r, dtype=np.float64)[:, :2], tolerance_m) for r in rings]
+    return _fit_rings(rings, tolerance_m, _ring_lines)[0]
+
+
+def _fit_rings(
+    rings: list[NDArray[np.float64]],
+    tol: float,
+    compose: Callable[[list[NDArray[np.float64] | None]], shapely.Geometry],
+) -> tuple[list[NDArray[np.float64] | None], shapely.Geometry]:
+    """Fewest-segment covers of ``rings`` whose outline keeps every point within ``tol``.
+
+    ``compose`` turns the fitted rings into the result (lines, or an area whose boundary
+    is its outline). A cover's lines are within ``tol`` of their runs' points, but a
+    point can still end farther from the outline: past a corner (a run may go back along
+    its axis by up to ``tol``), or where the lines of two close parts of a ring cross and
+    the area made valid loses the part between them. Each farthest point of a stretch of
+    such points becomes a forced break and the rings are fitted again, at most
+    :data:`_MAX_REPAIRS` times. A forced break lies on both its lines' runs, so it ends
+    within ``tol * sqrt(2)`` of their corner; rings that collapse (None) are not checked.
+    """
+    pts = [_densify_closed(np.asarray(r, dtype=np.float64)[:, :2], tol) for r in rings]
     out: list[NDArray[np.float64] | None] = [None] * len(rings)
     live = [i for i, p in enumerate(pts) if len(p) >= 4]
     if not live:
-        return out
-    fit = _RingFit([pts[i] for i in live], tolerance_m)
-    for k, ring in enumerate(fit.best_rings()):
-        out[live[k]] = ring
-    return out
+        return out, compose(out)
+    fit = _RingFit([pts[i] for i in live], tol)
+    slot = {i: k for k, i in enumerate(live)}
+    todo = live
+    forced: dict[int, NDArray[np.int64]] = {}
+    ring_of = np.repeat(np.arange(len(pts)), [len(p) for p in pts])
+    index_in_ring = np.concatenate([np.arange(len(p)) for p in pts])
+    every = np.vstack(pts)
+    check = np.ones(len(every), dtype=bool)
+    for _ in range(_MAX_REPAIRS + 1):
+        fit.force({slot[i]: f for i, f in forced.items()})
+        for i, ring in zip(todo, fit.best_rings([slot[i] for i in todo])):
+            out[i] = ring
+        shape = compose(out)
+        fitted = np.array([r is not None for r in out])
+        cand = np.nonzero(check & fitted[ring_of])[0]
+        if not len(cand):
+            break
+        outline = shape if shape.geom_type in ("LineString", "MultiLineString") else shapely.boundary(shape)
+        far, dist = _far_points(every[cand], outline, tol)
+        far = cand[far]
+        todo = []
+        for r in np.unique(ring_of[far]):
+            sel = ring_of[far] == r
+            order = np.argsort(index_in_ring[far][sel])
+            idx, d = index_in_ring[far][sel][order], dist[sel][order]
+            cuts = np.nonzero(np.diff(idx) > 1)[0] + 1
+            worst = np.array([i[np.argmax(x)] for i, x in zip(np.split(idx, cuts), np.split(d, cuts))], dtype=np.int64)
+            had = forced.get(int(r), np.zeros(0, dtype=np.int64))
+            new = np.setdiff1d(worst, had)
+            if len(new):
+                forced[int(r)] = np.union1d(had, new)
+                todo.append(int(r))
+        if not todo:
+            break
+        # only the outline near the rings fitted again changes: check the points there
+        lo = np.array([pts[i].min(axis=0) for i in todo]) - 2 * tol
+        hi = np.array([pts[i].max(axis=0) for i in todo]) + 2 * tol
+        boxes = shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1])
+        check = np.zeros(len(every), dtype=bool)
+        check[shapely.STRtree(boxes).query(shapely.points(every), predicate="intersects")[0]] = True
+    return out, shape
+
+
+def _far_points(
+    points_xy: NDArray[np.float64], lines: shapely.Geometry, tol: float
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """The points farther than ``tol`` from ``lines`` (indices) and their distances."""
+    if lines.is_empty:
+        return np.arange(len(points_xy)), np.full(len(points_xy), np.inf)
+    tree = shapely.STRtree(outline_segments(lines))
+    near = np.zeros(len(points_xy), dtype=bool)
+    near[tree.query(shapely.points(points_xy), predicate="dwithin", distance=tol * (1.0 + 1e-9))[0]] = True
+    far = np.nonzero(~near)[0]
+    _, dist = tree.query_nearest(shapely.points(points_xy[far]), return_distance=True, all_matches=False)
+    return far, np.asarray(dist, dtype=np.float64)
+
+
+def outline_distances(points_xy: NDArray[np.float64], lines: shapely.Geometry) -> NDArray[np.float64]:
+    """The distance of each point ``(n, 2)`` to the nearest segment of ``lines``.
+
+    Through an STR tree of the segments, so long outlines stay fast; ``inf`` when
+    ``lines`` is empty.
+    """
+    if lines.is_empty:
+        return np.full(len(points_xy), np.inf)
+    tree = shapely.STRtree(outline_segments(lines))
+    _, dist = tree.query_nearest(shapely.points(points_xy), return_distance=True, all_matches=False)
+    return np.asarray(dist, dtype=np.float64)
+
+
+def outline_segments(lines: shapely.Geometry) -> NDArray[np.object_]:
+    """Every segment of (multi)line ``lines`` as its own two-point LineString."""
+    parts = shapely.get_parts(lines)
+    counts = shapely.get_num_coordinates(parts)
+    coords = shapely.get_coordinates(parts)
+    keep = np.ones(len(coords), dtype=bool)
+    keep[np.cumsum(counts) - 1] = False  # no segment from a part's last point
+    i = np.nonzero(keep)[0]
+    return shapely.linestrings(np.stack([coords[i], coords[i + 1]], axis=1))
 
 
 def _densify_closed(coords: NDArray[np.float64], tol: float) -> NDArray[np.float64]:
@@ -237,34 +354,57 @@ class _RingFit:
         x2, y2 = doubled[:, 0], doubled[:, 1]
         # ends[o][i]: exclusive end of the longest run from i covered by orientation o
         # (0 = horizontal, 1 = vertical)
-        self.ends = (_run_ends(y2, x2, limit, cap, tol), _run_ends(x2, y2, limit, cap, tol))
+        self.free_ends = (_run_ends(y2, x2, limit, cap, tol), _run_ends(x2, y2, limit, cap, tol))
+        self.force({})
+
+    def force(self, forced: dict[int, NDArray[np.int64]]) -> None:
+        """Make every cover break at ``forced[r]`` (ring indices) in ring ``r``.
+
+        No run passes over a forced break, so each is the end of one run and the start of
+        the next. Feasibility is prefix-closed, so a run's longest reach under forced
+        breaks is its free reach cut at the next one.
+        """
+        self.forced = forced
+        at = np.concatenate(
+            [np.concatenate([self.offsets[r] + f, self.offsets[r] + self.sizes[r] + f]) for r, f in forced.items()]
+            + [np.zeros(0)]
+        ).astype(np.int64)
+        if len(at):
+            at.sort()
+            k = np.searchsorted(at, np.arange(self.m), side="right")
+            cut = np.where(k < len(at), at[np.minimum(k, len(at) - 1)] + 1, self.m)
+            self.ends = tuple(np.minimum(e, cut) for e in self.free_ends)
+        else:
+            self.ends = self.free_ends
         # back[o][p]: the earliest start of a run of orientation o ending at p (inclusive).
         # Sub-runs of feasible runs are feasible, so ends never decreases (also across
         # rings, which follow each other): the earliest start is a binary search.
-        pos = np.arange(m)
+        pos = np.arange(self.m)
         self.back = [np.searchsorted(ends - 1, pos, side="left") for ends in self.ends]
 
-    def best_rings(self) -> list[NDArray[np.float64] | None]:
-        """Per ring: the corners of its best cover, or None when it collapses."""
-        n_rings = len(self.rings)
-        first = np.concatenate([np.arange(o, o + n) for o, n in zip(self.offsets, self.sizes)])
-        first_ring = np.repeat(np.arange(n_rings), self.sizes)
-        longest = np.zeros(n_rings, dtype=np.int64)
+    def best_rings(self, which: list[int] | None = None) -> list[NDArray[np.float64] | None]:
+        """Per ring of ``which`` (default all): the corners of its best cover, or None
+        when it collapses."""
+        rings = np.arange(len(self.rings)) if which is None else np.asarray(which, dtype=np.int64)
+        sizes, offsets = self.sizes[rings], self.offsets[rings]
+        first = np.concatenate([np.arange(o, o + n) for o, n in zip(offsets, sizes)])
+        first_ring = np.repeat(np.arange(len(rings)), sizes)
+        longest = np.zeros(len(rings), dtype=np.int64)
         for ends in self.ends:
             np.maximum.at(longest, first_ring, ends[first] - first)
         # starts: every position of a window as long as the longest run holds a break of
         # an optimal cover; windows longer than _MAX_STARTS are sampled evenly
-        window = np.minimum(longest + 1, self.sizes)
+        window = np.minimum(longest + 1, sizes)
         per_ring = np.minimum(window, _MAX_STARTS)
-        start_ring = np.repeat(np.arange(n_rings), per_ring)
+        start_ring = np.repeat(np.arange(len(rings)), per_ring)
         rank = np.arange(int(per_ring.sum())) - np.repeat(np.cumsum(per_ring) - per_ring, per_ring)
         step = window[start_ring] / per_ring[start_ring]
-        starts = self.offsets[start_ring] + np.floor(rank * step).astype(np.int64)
-        goals = starts + self.sizes[start_ring]
+        starts = offsets[start_ring] + np.floor(rank * step).astype(np.int64)
+        goals = starts + sizes[start_ring]
         counts = [self._count(starts, goals, o) for o in (0, 1)]
         out: list[NDArray[np.float64] | None] = []
-        for r in range(n_rings):
-            sel = start_ring == r
+        for k, r in enumerate(rings):
+            sel = start_ring == k
             c0, c1 = counts[0][sel], counts[1][sel]
             fewest = int(min(c0.min(), c1.min()))
             if fewest < 4:
@@ -274,7 +414,7 @@ class _RingFit:
             if len(cands) > _TIE_CANDIDATES:
                 pick = np.linspace(0, len(cands) - 1, _TIE_CANDIDATES).round().astype(int)
                 cands = [cands[i] for i in pick]
-            out.append(self._best_of(r, cands))
+            out.append(self._best_of(int(r), cands))
         return out
 
     def _count(self, starts: NDArray[np.int64], goals: NDArray[np.int64], orient: int) -> NDArray[np.int64]:

@@ -325,10 +325,19 @@ def test_real_scans_rectilinear(name: str) -> None:
     assert room.fidelity is not None
     # noisy GMapping outlines: 0.95 at 0.1 m (see the report), 0.97 from 0.025 m
     assert room.fidelity.iou >= 0.95
-    assert room.fidelity.hausdorff_m <= 0.1 * math.sqrt(2) + 0.06
     assert 60 <= room.vertex_count <= 200
     fine = extract_room(grid, tolerance_m=0.025)
     assert fine.fidelity is not None and fine.fidelity.iou >= 0.97
+
+
+@pytest.mark.parametrize("name", ["hri_lab", "tenbenham"])
+@pytest.mark.parametrize("tol", [0.05, 0.1, 0.2])
+def test_real_scans_stay_within_the_tolerance(name: str, tol: float) -> None:
+    # the scans' ragged outlines once ended up to twice the tolerance away (points past a
+    # corner, crossing lines of a thin wall's two sides)
+    room = extract_room(load_map(MAPS / f"{name}.yaml"), tolerance_m=tol)
+    assert room.fidelity is not None
+    assert room.fidelity.hausdorff_m <= tol * math.sqrt(2) * (1 + 1e-6)
 
 
 @pytest.mark.parametrize("seed", [101, 202, 303, 404])

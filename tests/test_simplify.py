@@ -14,7 +14,9 @@ from shapely import affinity
 from planning.errors import GeometryError
 from planning.simplify import (
     _densify_closed,
+    _RingFit,
     _run_ends,
+    outline_distances,
     rectilinear_axis_angle,
     rectilinear_ring,
     simplify_room,
@@ -146,7 +148,8 @@ def test_fewest_corners_equals_brute_force(seed: int, tol: float) -> None:
     closed = np.vstack([pts, pts[:1]])
     dense = _densify_closed(closed, tol)  # the points rectilinear_ring works on
     assume(len(dense) <= 24)  # keep the brute force small
-    ring = rectilinear_ring(closed, tol)
+    # the cover itself, before forced breaks keep points past corners within tol
+    ring = _RingFit([dense], tol).best_rings()[0]
     expected = fewest_corners(dense, tol)
     if ring is None:
         assert expected < 4
@@ -161,6 +164,18 @@ def test_every_point_stays_within_the_tolerance_of_its_line() -> None:
     assert ring is not None
     d = shapely.distance(shapely.points(pts), shapely.LinearRing(ring))
     assert d.max() <= tol * math.sqrt(2) + 1e-9  # corners: both lines within tol
+
+
+def test_a_point_past_a_corner_becomes_a_break() -> None:
+    # the floor runs 0.1 m past the tilted right wall and comes back: one run may go back
+    # by the tolerance, so the fewest-segment cover (4 corners) leaves (3, 0) 0.18 m from
+    # the outline; a forced break there keeps every point within the tolerance (6 corners)
+    ring = np.array([[0, 0], [3.0, 0], [3.0, 0.05], [2.9, 0.05], [2.9, 0.15], [2.72, 2.0], [0, 2.0], [0, 0]])
+    tol = 0.1
+    out = rectilinear_ring(ring, tol)
+    assert out is not None and len(out) == 6
+    d = outline_distances(_densify_closed(ring, tol), shapely.LinearRing(out))
+    assert d.max() <= tol + 1e-9
 
 
 def test_thin_spike_is_kept_not_folded() -> None:
@@ -272,3 +287,8 @@ def test_result_is_always_one_valid_polygon(seed: int, mode: str, tol: float) ->
     assert isinstance(out.polygon, shapely.Polygon)
     assert out.polygon.is_valid and not out.polygon.is_empty
     assert out.polygon.area > 0
+    if mode == "rectilinear" and not out.holes_dropped and not out.pieces_dropped:
+        # every point of the room's outline stays within the tolerance of the result's,
+        # or within tol * sqrt(2) where it is a corner's break (on both lines' runs)
+        pts = shapely.get_coordinates(shapely.segmentize(room.boundary, tol / 8))
+        assert outline_distances(pts, out.polygon.boundary).max() <= tol * math.sqrt(2) * (1 + 1e-6)
