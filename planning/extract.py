@@ -213,6 +213,12 @@ def extract_room(
             f"simplification split the room; {result.pieces_dropped} piece(s) of "
             f"{result.pieces_dropped_area_m2:.3f} m^2 dropped"
         )
+    if simplify == "rectilinear" and fidelity.hausdorff_m > tolerance_m * math.sqrt(2) * (1 + 1e-6):
+        warnings.append(
+            f"the simplified outline strays up to {fidelity.hausdorff_m:.3f} m "
+            f"({fidelity.hausdorff_m / tolerance_m:.1f} x the tolerance) from the room's; "
+            "use a smaller tolerance"
+        )
     if fidelity.lost_share > LOST_SHARE_WARN:
         warnings.append(
             f"the room loses {fidelity.area_lost_m2:.2f} m^2 ({100 * fidelity.lost_share:.1f} %) of its "

@@ -3,7 +3,8 @@
 Rectilinear simplification follows the idea of Gribov (2015), "Searching for a compressed
 polyline with a minimum number of vertices": the ring is approximated by alternating
 horizontal and vertical segments in the room's own axes (those of its minimum-area
-rectangle), using as few segments as possible.
+rectangle), using as few segments as possible under the run rule below, plus the breaks
+that keep every point within the tolerance of the result (last bullet).
 
 Per ring, in the room's axes:
 
@@ -30,9 +31,12 @@ Per ring, in the room's axes:
   valid drops the part between them. Such points become forced breaks (no run passes
   over one) and the rings are fitted again; only the rings that got one are refitted and
   only the outline near them checked. A forced break lies on both its lines' runs, so it
-  ends within ``tol * sqrt(2)`` of their corner. The tests hold every point of the
-  bundled scans and of random rooms within that; a point still farther after
-  :data:`_MAX_REPAIRS` passes stays so, and the reported Hausdorff distance shows it.
+  ends within ``tol * sqrt(2)`` of their corner, unless making the area valid deletes
+  that corner (a fold of a thin part). The tests hold the outlines of ``hri_lab`` and
+  ``tenbenham`` at 0.05, 0.1 and 0.2 m, and of random rooms that lost no hole or piece,
+  within ``tol * sqrt(2)``; where a point stays farther (a fold, or after
+  :data:`_MAX_REPAIRS` passes), the Hausdorff distance that extraction reports shows it
+  and extraction warns.
 
 The shell and every hole are simplified alike, the room is rebuilt as shell minus holes
 and made valid; if it falls into pieces the largest is kept and the others are reported
@@ -93,6 +97,7 @@ def simplify_room(
     if not tolerance_m > 0:
         raise ValueError(f"tolerance_m must be positive, got {tolerance_m}")
     angle_rad = 0.0
+    collapsed = 0  # holes whose rectilinear ring collapsed
     if mode == "dp":
         raw = shapely.simplify(polygon, tolerance_m, preserve_topology=True)
     else:
@@ -104,17 +109,18 @@ def simplify_room(
         best_err = math.inf
         raw = shapely.Polygon()
         for cand in candidates:
-            fitted = _rectilinear_polygon(polygon, tolerance_m, cand)
+            fitted, n_collapsed = _rectilinear_polygon(polygon, tolerance_m, cand)
             err = float(shapely.symmetric_difference(fitted, polygon).area) if not fitted.is_empty else math.inf
             if err < best_err:
-                best_err, raw, angle_rad = err, fitted, cand
+                best_err, raw, angle_rad, collapsed = err, fitted, cand, n_collapsed
     kept, pieces, pieces_area = largest_polygon(raw)
     if kept is None:
         raise GeometryError(
             f"simplification ({mode}, tolerance {tolerance_m:g} m) left nothing of a room of "
             f"{polygon.area:.3f} m^2; use a smaller tolerance"
         )
-    holes_dropped = max(0, len(polygon.interiors) - len(kept.interiors))
+    # a fold of the shell can make a new hole where one collapsed: count both ways
+    holes_dropped = max(collapsed, len(polygon.interiors) - len(kept.interiors))
     return SimplifyResult(kept, holes_dropped, pieces, pieces_area, angle_rad)
 
 
@@ -167,12 +173,15 @@ _REACH_BLOCK = 1 << 16
 _BIG = 1e300
 
 
-def _rectilinear_polygon(polygon: shapely.Polygon, tolerance_m: float, angle_rad: float) -> shapely.Geometry:
+def _rectilinear_polygon(
+    polygon: shapely.Polygon, tolerance_m: float, angle_rad: float
+) -> tuple[shapely.Geometry, int]:
+    """The fitted room in map axes, and how many of its holes collapsed."""
     deg = math.degrees(angle_rad)
     local = affinity.rotate(polygon, -deg, origin=(0.0, 0.0))
     rings = [np.asarray(local.exterior.coords)] + [np.asarray(r.coords) for r in local.interiors]
-    _, shell = _fit_rings(rings, tolerance_m, _shell_minus_holes)
-    return affinity.rotate(shell, deg, origin=(0.0, 0.0))
+    fitted, shell = _fit_rings(rings, tolerance_m, _shell_minus_holes)
+    return affinity.rotate(shell, deg, origin=(0.0, 0.0)), sum(r is None for r in fitted[1:])
 
 
 def _shell_minus_holes(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
@@ -194,7 +203,9 @@ def _ring_lines(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
 
 
 def rectilinear_ring(coords: NDArray[np.float64], tolerance_m: float) -> NDArray[np.float64] | None:
-    """The fewest-vertex axis-parallel ring within ``tolerance_m`` of one closed ring.
+    """The fewest-vertex axis-parallel ring within ``tolerance_m`` of one closed ring,
+    with a forced break added wherever a point would end farther than the tolerance from
+    it (so more corners than the fewest where that happens).
 
     ``coords`` is an ``(n, 2)`` closed or open ring in the target axes. Returns the
     corners ``(k, 2)`` (k even, >= 4), or None when the ring collapses (it fits in a
@@ -213,7 +224,7 @@ def _fit_rings(
     tol: float,
     compose: Callable[[list[NDArray[np.float64] | None]], shapely.Geometry],
 ) -> tuple[list[NDArray[np.float64] | None], shapely.Geometry]:
-    """Fewest-segment covers of ``rings`` whose outline keeps every point within ``tol``.
+    """Fewest-segment covers of ``rings``, with forced breaks where points end too far.
 
     ``compose`` turns the fitted rings into the result (lines, or an area whose boundary
     is its outline). A cover's lines are within ``tol`` of their runs' points, but a
@@ -221,8 +232,9 @@ def _fit_rings(
     its axis by up to ``tol``), or where the lines of two close parts of a ring cross and
     the area made valid loses the part between them. Each farthest point of a stretch of
     such points becomes a forced break and the rings are fitted again, at most
-    :data:`_MAX_REPAIRS` times. A forced break lies on both its lines' runs, so it ends
-    within ``tol * sqrt(2)`` of their corner; rings that collapse (None) are not checked.
+    :data:`_MAX_REPAIRS` times; a point already forced is not picked again. A forced break
+    lies on both its lines' runs, so it ends within ``tol * sqrt(2)`` of their corner
+    (unless making the area valid deletes it); rings that collapse (None) are not checked.
     """
     pts = [_densify_closed(np.asarray(r, dtype=np.float64)[:, :2], tol) for r in rings]
     out: list[NDArray[np.float64] | None] = [None] * len(rings)
@@ -254,10 +266,11 @@ def _fit_rings(
             sel = ring_of[far] == r
             order = np.argsort(index_in_ring[far][sel])
             idx, d = index_in_ring[far][sel][order], dist[sel][order]
-            cuts = np.nonzero(np.diff(idx) > 1)[0] + 1
-            worst = np.array([i[np.argmax(x)] for i, x in zip(np.split(idx, cuts), np.split(d, cuts))], dtype=np.int64)
             had = forced.get(int(r), np.zeros(0, dtype=np.int64))
-            new = np.setdiff1d(worst, had)
+            d = np.where(np.isin(idx, had), -np.inf, d)  # a forced break cannot be forced again
+            cuts = np.nonzero(np.diff(idx) > 1)[0] + 1
+            worst = [i[np.argmax(x)] for i, x in zip(np.split(idx, cuts), np.split(d, cuts)) if np.isfinite(x).any()]
+            new = np.setdiff1d(np.asarray(worst, dtype=np.int64), had)
             if len(new):
                 forced[int(r)] = np.union1d(had, new)
                 todo.append(int(r))

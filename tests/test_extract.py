@@ -340,6 +340,17 @@ def test_real_scans_stay_within_the_tolerance(name: str, tol: float) -> None:
     assert room.fidelity.hausdorff_m <= tol * math.sqrt(2) * (1 + 1e-6)
 
 
+def test_an_outline_straying_past_the_corner_allowance_is_warned() -> None:
+    # small_house at 0.15 m: a fold of a hole's ring strays 1.67 x the tolerance
+    grid = load_map(MAPS / "small_house.yaml")
+    for tol in (0.1, 0.15):
+        room = extract_room(grid, seed_xy=SMALL_HOUSE_SEEDS[0], tolerance_m=tol)
+        assert room.fidelity is not None
+        strays = room.fidelity.hausdorff_m > tol * math.sqrt(2) * (1 + 1e-6)
+        assert strays == (tol == 0.15)
+        assert strays == any("strays up to" in w for w in room.warnings)
+
+
 @pytest.mark.parametrize("seed", [101, 202, 303, 404])
 def test_unseen_noisy_synthetic_rooms(seed: int) -> None:
     m = synthetic.noisy_room(seed)

@@ -178,6 +178,18 @@ def test_a_point_past_a_corner_becomes_a_break() -> None:
     assert d.max() <= tol + 1e-9
 
 
+def test_a_folded_thin_wedge_is_forced_again_not_dropped() -> None:
+    # a 0.01 m wedge of wall: its two sides' lines fold onto each other and making the
+    # area valid deletes the fold with the first forced break's corner; the repair then
+    # forces the next farthest point (the old fit left (2.2, 3) 0.47 m away at tol 0.02)
+    room = shapely.box(0, 0, 4, 4).difference(shapely.Polygon([(2, 0), (2.01, 0), (2.2, 3), (2.19, 3)]))
+    tol = 0.02
+    out = simplify_room(room, mode="rectilinear", tolerance_m=tol)
+    assert out.holes_dropped == 0 and out.pieces_dropped == 0
+    pts = shapely.get_coordinates(shapely.segmentize(room.boundary, tol / 4))
+    assert outline_distances(pts, out.polygon.boundary).max() <= tol * math.sqrt(2)
+
+
 def test_thin_spike_is_kept_not_folded() -> None:
     # a room with a 0.05 m wide, 1 m long wall stub sticking in
     outline = np.array(
