@@ -28,15 +28,16 @@ Per ring, in the room's axes:
 * A run's lines keep its points within the tolerance, but a point can still end farther
   from the outline: past a corner (a run may go back along its axis), or where the lines
   of two close parts of the room (a thin wall's two sides) cross and making the area
-  valid drops the part between them. Such points become forced breaks (no run passes
-  over one) and the rings are fitted again; only the rings that got one are refitted and
+  valid drops the part between them. The rings are checked along their edges (long
+  edges along an axis too); the fit point nearest such a place becomes a forced break (no run passes over one) and the rings are fitted again; only the rings that got one are refitted and
   only the outline near them checked. A forced break lies on both its lines' runs, so it
   ends within ``tol * sqrt(2)`` of their corner, unless making the area valid deletes
   that corner (a fold of a thin part). The tests hold the outlines of ``hri_lab`` and
   ``tenbenham`` at 0.05, 0.1 and 0.2 m, and of random rooms that lost no hole or piece,
-  within ``tol * sqrt(2)``; where a point stays farther (a fold, or after
-  :data:`_MAX_REPAIRS` passes), the Hausdorff distance that extraction reports shows it
-  and extraction warns.
+  within ``tol * sqrt(2)``. A ring that still strays past that (a fold the breaks cannot
+  undo) is fitted again at half the tolerance, up to :data:`_MAX_HALVINGS` times; what
+  strays after that, the Hausdorff distance that extraction reports shows, and extraction
+  warns.
 
 The shell and every hole are simplified alike, the room is rebuilt as shell minus holes
 and made valid; if it falls into pieces the largest is kept and the others are reported
@@ -110,7 +111,12 @@ def simplify_room(
         raw = shapely.Polygon()
         for cand in candidates:
             fitted, n_collapsed = _rectilinear_polygon(polygon, tolerance_m, cand)
-            err = float(shapely.symmetric_difference(fitted, polygon).area) if not fitted.is_empty else math.inf
+            if fitted.is_empty:
+                err = math.inf
+            elif len(candidates) == 1:
+                err = 0.0  # nothing to compare with
+            else:
+                err = float(shapely.symmetric_difference(fitted, polygon).area)
             if err < best_err:
                 best_err, raw, angle_rad, collapsed = err, fitted, cand, n_collapsed
     kept, pieces, pieces_area = largest_polygon(raw)
@@ -164,6 +170,8 @@ def _polygonal(geom: shapely.Geometry) -> shapely.Geometry:
 
 #: Times the rings are fitted again with forced breaks where points ended too far.
 _MAX_REPAIRS = 8
+#: Times a ring still straying past the corner allowance is fitted at half the tolerance.
+_MAX_HALVINGS = 3
 #: Runs never cover more points than this (a longer wall gets a zero-length jog).
 _MAX_RUN_LEVEL = 15
 #: At most this many starts per ring are tried (evenly spread over the window).
@@ -223,6 +231,7 @@ def _fit_rings(
     rings: list[NDArray[np.float64]],
     tol: float,
     compose: Callable[[list[NDArray[np.float64] | None]], shapely.Geometry],
+    halvings: int = 0,
 ) -> tuple[list[NDArray[np.float64] | None], shapely.Geometry]:
     """Fewest-segment covers of ``rings``, with forced breaks where points end too far.
 
@@ -230,9 +239,12 @@ def _fit_rings(
     is its outline). A cover's lines are within ``tol`` of their runs' points, but a
     point can still end farther from the outline: past a corner (a run may go back along
     its axis by up to ``tol``), or where the lines of two close parts of a ring cross and
-    the area made valid loses the part between them. Each farthest point of a stretch of
-    such points becomes a forced break and the rings are fitted again, at most
-    :data:`_MAX_REPAIRS` times; a point already forced is not picked again. A forced break
+    the area made valid loses the part between them. The rings are checked along their
+    edges (:func:`_far_points`); in each stretch of such places the fit point nearest the
+    farthest becomes a forced break and the rings are fitted again, at most
+    :data:`_MAX_REPAIRS` times; a point already forced is not picked again. A ring still
+    farther than ``tol * sqrt(2)`` somewhere after that is fitted anew at half the
+    tolerance (``halvings`` counts how often, up to :data:`_MAX_HALVINGS`). A forced break
     lies on both its lines' runs, so it ends within ``tol * sqrt(2)`` of their corner
     (unless making the area valid deletes it); rings that collapse (None) are not checked.
     """
@@ -248,7 +260,10 @@ def _fit_rings(
     ring_of = np.repeat(np.arange(len(pts)), [len(p) for p in pts])
     index_in_ring = np.concatenate([np.arange(len(p)) for p in pts])
     every = np.vstack(pts)
+    start_of = np.concatenate([[0], np.cumsum([len(p) for p in pts])[:-1]])
+    nxt = start_of[ring_of] + (index_in_ring + 1) % np.array([max(len(p), 1) for p in pts])[ring_of]
     check = np.ones(len(every), dtype=bool)
+    far, dist = np.zeros(0, dtype=np.int64), np.zeros(0)
     for _ in range(_MAX_REPAIRS + 1):
         fit.force({slot[i]: f for i, f in forced.items()})
         for i, ring in zip(todo, fit.best_rings([slot[i] for i in todo])):
@@ -259,8 +274,7 @@ def _fit_rings(
         if not len(cand):
             break
         outline = shape if shape.geom_type in ("LineString", "MultiLineString") else shapely.boundary(shape)
-        far, dist = _far_points(every[cand], outline, tol)
-        far = cand[far]
+        far, dist = _far_points(every, nxt, cand, outline, tol)
         todo = []
         for r in np.unique(ring_of[far]):
             sel = ring_of[far] == r
@@ -282,21 +296,68 @@ def _fit_rings(
         boxes = shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1])
         check = np.zeros(len(every), dtype=bool)
         check[shapely.STRtree(boxes).query(shapely.points(every), predicate="intersects")[0]] = True
+    # rings the breaks could not bring within the corner allowance (a fold: making the
+    # area valid deleted the corner) are fitted again at half the tolerance
+    stuck = [int(r) for r in np.unique(ring_of[far][dist > tol * math.sqrt(2) * (1.0 + 1e-9)])]
+    if stuck and halvings < _MAX_HALVINGS:
+        log.debug("%d ring(s) stray past %g m; fitted again at %g m", len(stuck), tol * math.sqrt(2), tol / 2)
+        whole = list(out)
+
+        def compose_stuck(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
+            for i, ring in zip(stuck, fitted):
+                whole[i] = ring
+            return compose(whole)
+
+        finer, shape = _fit_rings([rings[i] for i in stuck], tol / 2, compose_stuck, halvings + 1)
+        for i, ring in zip(stuck, finer):
+            out[i] = ring
     return out, shape
 
 
 def _far_points(
-    points_xy: NDArray[np.float64], lines: shapely.Geometry, tol: float
+    every: NDArray[np.float64], nxt: NDArray[np.int64], cand: NDArray[np.int64], lines: shapely.Geometry, tol: float
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """The points farther than ``tol`` from ``lines`` (indices) and their distances."""
+    """Where the rings' points ``every`` (``nxt``: each one's successor on its ring) stray
+    farther than ``tol`` from ``lines``, looking at the points ``cand`` and the edges from
+    them: the nearest point of ``every`` to each place found, and its distance.
+
+    An edge whose two ends lie within ``tol`` of one segment of ``lines`` is within
+    ``tol`` all along (the distance to a segment is convex along a line); the other edges
+    are sampled every ``tol / 2`` (a fit leaves long edges along an axis whole, and a fold
+    can lose the outline beside their middle).
+    """
     if lines.is_empty:
-        return np.arange(len(points_xy)), np.full(len(points_xy), np.inf)
-    tree = shapely.STRtree(outline_segments(lines))
-    near = np.zeros(len(points_xy), dtype=bool)
-    near[tree.query(shapely.points(points_xy), predicate="dwithin", distance=tol * (1.0 + 1e-9))[0]] = True
-    far = np.nonzero(~near)[0]
-    _, dist = tree.query_nearest(shapely.points(points_xy[far]), return_distance=True, all_matches=False)
-    return far, np.asarray(dist, dtype=np.float64)
+        return cand, np.full(len(cand), np.inf)
+    segs = outline_segments(lines)
+    tree = shapely.STRtree(segs)
+    reach = tol * (1.0 + 1e-9)
+    ask = np.union1d(cand, nxt[cand])
+    hit = tree.query(shapely.points(every[ask]), predicate="dwithin", distance=reach)
+    g, seg = ask[hit[0]], hit[1].astype(np.int64)
+    near = np.zeros(len(every), dtype=bool)
+    near[g] = True
+    key = g * len(segs) + seg
+    starts = np.isin(g, cand)
+    shared = np.isin(nxt[g[starts]] * len(segs) + seg[starts], key)
+    whole = np.zeros(len(every), dtype=bool)
+    whole[g[starts][shared]] = True
+    far_v = cand[~near[cand]]
+    _, dist_v = tree.query_nearest(shapely.points(every[far_v]), return_distance=True, all_matches=False)
+    edge = cand[near[cand] & near[nxt[cand]] & ~whole[cand]]
+    a, b = every[edge], every[nxt[edge]]
+    pieces = np.maximum(2, np.ceil(np.hypot(*(b - a).T) / (tol / 2.0)).astype(np.int64))
+    owner = np.repeat(np.arange(len(edge)), pieces - 1)
+    t = (np.arange(int((pieces - 1).sum())) - np.repeat(np.cumsum(pieces - 1) - (pieces - 1), pieces - 1) + 1) / pieces[owner]
+    mid = a[owner] + (b - a)[owner] * t[:, None]
+    close = np.zeros(len(mid), dtype=bool)
+    close[tree.query(shapely.points(mid), predicate="dwithin", distance=reach)[0]] = True
+    far_m = np.nonzero(~close)[0]
+    _, dist_m = tree.query_nearest(shapely.points(mid[far_m]), return_distance=True, all_matches=False)
+    vertex_m = np.where(t < 0.5, edge[owner], nxt[edge[owner]])[far_m]
+    return (
+        np.concatenate([far_v, vertex_m]).astype(np.int64),
+        np.concatenate([np.asarray(dist_v, dtype=np.float64), np.asarray(dist_m, dtype=np.float64)]),
+    )
 
 
 def outline_distances(points_xy: NDArray[np.float64], lines: shapely.Geometry) -> NDArray[np.float64]:
@@ -413,6 +474,14 @@ class _RingFit:
         rank = np.arange(int(per_ring.sum())) - np.repeat(np.cumsum(per_ring) - per_ring, per_ring)
         step = window[start_ring] / per_ring[start_ring]
         starts = offsets[start_ring] + np.floor(rank * step).astype(np.int64)
+        # a ring with forced breaks starts at a few of them: every cover breaks there
+        pinned = [k for k, r in enumerate(rings) if len(self.forced.get(int(r), ()))]
+        if pinned:
+            keep = ~np.isin(start_ring, pinned)
+            at = [self.forced[int(rings[k])] for k in pinned]
+            at = [f[np.linspace(0, len(f) - 1, min(len(f), _TIE_CANDIDATES)).round().astype(np.int64)] for f in at]
+            start_ring = np.concatenate([start_ring[keep], np.repeat(pinned, [len(f) for f in at])])
+            starts = np.concatenate([starts[keep], np.concatenate([offsets[k] + f for k, f in zip(pinned, at)])])
         goals = starts + sizes[start_ring]
         counts = [self._count(starts, goals, o) for o in (0, 1)]
         out: list[NDArray[np.float64] | None] = []

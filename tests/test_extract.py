@@ -341,14 +341,24 @@ def test_real_scans_stay_within_the_tolerance(name: str, tol: float) -> None:
 
 
 def test_an_outline_straying_past_the_corner_allowance_is_warned() -> None:
-    # small_house at 0.15 m: a fold of a hole's ring strays 1.67 x the tolerance
+    # small_house at 0.3 m: holes smaller than the tolerance close, and their outlines
+    # end 1.6 m from the room's; at 0.1 m nothing strays
     grid = load_map(MAPS / "small_house.yaml")
-    for tol in (0.1, 0.15):
+    for tol in (0.1, 0.3):
         room = extract_room(grid, seed_xy=SMALL_HOUSE_SEEDS[0], tolerance_m=tol)
         assert room.fidelity is not None
         strays = room.fidelity.hausdorff_m > tol * math.sqrt(2) * (1 + 1e-6)
-        assert strays == (tol == 0.15)
+        assert strays == (tol == 0.3)
         assert strays == any("strays up to" in w for w in room.warnings)
+
+
+@pytest.mark.parametrize("tol", [0.1, 0.15, 0.2])
+def test_small_house_stays_within_the_tolerance(tol: float) -> None:
+    # at 0.15 m a hole's fold once strayed 1.67 x the tolerance: its far points lay
+    # inside a long edge along an axis, between two fit points, and went unchecked
+    room = extract_room(load_map(MAPS / "small_house.yaml"), seed_xy=SMALL_HOUSE_SEEDS[0], tolerance_m=tol)
+    assert room.fidelity is not None
+    assert room.fidelity.hausdorff_m <= tol * math.sqrt(2) * (1 + 1e-6)
 
 
 @pytest.mark.parametrize("seed", [101, 202, 303, 404])

@@ -190,6 +190,21 @@ def test_a_folded_thin_wedge_is_forced_again_not_dropped() -> None:
     assert outline_distances(pts, out.polygon.boundary).max() <= tol * math.sqrt(2)
 
 
+def test_a_fold_the_breaks_cannot_undo_is_fitted_at_half_the_tolerance() -> None:
+    # a 0.1 m thin wedge at tol 0.15: forced breaks leave (0.85, -1.45) 3 x tol from the
+    # outline (making the folded area valid deletes their corners); the ring fitted at
+    # 0.075 m keeps every point within the tolerance
+    room = shapely.Polygon(
+        [(1.35, -1.7), (1.45, -1.65), (1.35, -1.45), (0.85, -1.45), (1.55, -1.35)]
+        + [(1.55, -1.65), (1.65, -1.65), (2.2, -3.0), (0.85, -3.0)]
+    )
+    tol = 0.15
+    out = simplify_room(room, mode="rectilinear", tolerance_m=tol)
+    assert out.holes_dropped == 0 and out.pieces_dropped == 0
+    pts = shapely.get_coordinates(shapely.segmentize(room.boundary, tol / 8))
+    assert outline_distances(pts, out.polygon.boundary).max() <= tol
+
+
 def test_thin_spike_is_kept_not_folded() -> None:
     # a room with a 0.05 m wide, 1 m long wall stub sticking in
     outline = np.array(
