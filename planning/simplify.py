@@ -33,8 +33,8 @@ Per ring, in the room's axes:
   only the outline near them checked. A forced break lies on both its lines' runs, so it
   ends within ``tol * sqrt(2)`` of their corner, unless making the area valid deletes
   that corner (a fold of a thin part). The tests hold the outlines of ``hri_lab`` and
-  ``tenbenham`` at 0.05, 0.1 and 0.2 m, and of random rooms that lost no hole or piece,
-  within ``tol * sqrt(2)``. A ring that still strays past that (a fold the breaks cannot
+  ``tenbenham`` at 0.05, 0.1 and 0.2 m, of ``small_house`` at 0.1, 0.15 and 0.2 m, and of
+  random rooms that lost no hole or piece, within ``tol * sqrt(2)``. A ring that still strays past that (a fold the breaks cannot
   undo) is fitted again at half the tolerance, up to :data:`_MAX_HALVINGS` times; what
   strays after that, the Hausdorff distance that extraction reports shows, and extraction
   warns.
@@ -188,8 +188,21 @@ def _rectilinear_polygon(
     deg = math.degrees(angle_rad)
     local = affinity.rotate(polygon, -deg, origin=(0.0, 0.0))
     rings = [np.asarray(local.exterior.coords)] + [np.asarray(r.coords) for r in local.interiors]
-    fitted, shell = _fit_rings(rings, tolerance_m, _shell_minus_holes)
-    return affinity.rotate(shell, deg, origin=(0.0, 0.0)), sum(r is None for r in fitted[1:])
+
+    def in_map_frame(shape: shapely.Geometry) -> shapely.Geometry:
+        back = affinity.rotate(shape, deg, origin=(0.0, 0.0))
+        if not back.is_valid:  # rounding in the rotation can pinch a sliver into a bow-tie
+            back = _polygonal(shapely.make_valid(back))
+        return back
+
+    def compose(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
+        # checked as it will be in the map frame: what making it valid there drops counts
+        local = _shell_minus_holes(fitted)
+        back = affinity.rotate(local, deg, origin=(0.0, 0.0))
+        return local if back.is_valid else affinity.rotate(in_map_frame(local), -deg, origin=(0.0, 0.0))
+
+    fitted, _ = _fit_rings(rings, tolerance_m, compose)
+    return in_map_frame(_shell_minus_holes(fitted)), sum(r is None for r in fitted[1:])
 
 
 def _shell_minus_holes(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
@@ -263,7 +276,7 @@ def _fit_rings(
     start_of = np.concatenate([[0], np.cumsum([len(p) for p in pts])[:-1]])
     nxt = start_of[ring_of] + (index_in_ring + 1) % np.array([max(len(p), 1) for p in pts])[ring_of]
     check = np.ones(len(every), dtype=bool)
-    far, dist = np.zeros(0, dtype=np.int64), np.zeros(0)
+    stray = np.zeros(len(every))  # how far each place strayed when last checked
     for _ in range(_MAX_REPAIRS + 1):
         fit.force({slot[i]: f for i, f in forced.items()})
         for i, ring in zip(todo, fit.best_rings([slot[i] for i in todo])):
@@ -275,6 +288,8 @@ def _fit_rings(
             break
         outline = shape if shape.geom_type in ("LineString", "MultiLineString") else shapely.boundary(shape)
         far, dist = _far_points(every, nxt, cand, outline, tol)
+        stray[cand] = 0.0
+        np.maximum.at(stray, far, dist)
         todo = []
         for r in np.unique(ring_of[far]):
             sel = ring_of[far] == r
@@ -298,7 +313,7 @@ def _fit_rings(
         check[shapely.STRtree(boxes).query(shapely.points(every), predicate="intersects")[0]] = True
     # rings the breaks could not bring within the corner allowance (a fold: making the
     # area valid deleted the corner) are fitted again at half the tolerance
-    stuck = [int(r) for r in np.unique(ring_of[far][dist > tol * math.sqrt(2) * (1.0 + 1e-9)])]
+    stuck = [int(r) for r in np.unique(ring_of[stray > tol * math.sqrt(2) * (1.0 + 1e-9)])]
     if stuck and halvings < _MAX_HALVINGS:
         log.debug("%d ring(s) stray past %g m; fitted again at %g m", len(stuck), tol * math.sqrt(2), tol / 2)
         whole = list(out)

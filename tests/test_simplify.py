@@ -178,31 +178,58 @@ def test_a_point_past_a_corner_becomes_a_break() -> None:
     assert d.max() <= tol + 1e-9
 
 
+def stray_of(room: shapely.Polygon, tol: float) -> float:
+    """How far (in tolerances) the room's outline ends from its rectilinear simplification;
+    the room must lose no hole and no piece."""
+    out = simplify_room(room, mode="rectilinear", tolerance_m=tol)
+    assert out.holes_dropped == 0 and out.pieces_dropped == 0
+    pts = shapely.get_coordinates(shapely.segmentize(room.boundary, tol / 8))
+    return float(outline_distances(pts, out.polygon.boundary).max()) / tol
+
+
+#: A 0.1 m thin wedge of wall: at tol 0.15 its sides fold, and forced breaks cannot undo it.
+WEDGE = [
+    *[(1.35, -1.7), (1.45, -1.65), (1.35, -1.45), (0.85, -1.45), (1.55, -1.35)],
+    *[(1.55, -1.65), (1.65, -1.65), (2.2, -3.0), (0.85, -3.0)],
+]
+
+
 def test_a_folded_thin_wedge_is_forced_again_not_dropped() -> None:
     # a 0.01 m wedge of wall: its two sides' lines fold onto each other and making the
     # area valid deletes the fold with the first forced break's corner; the repair then
     # forces the next farthest point (the old fit left (2.2, 3) 0.47 m away at tol 0.02)
     room = shapely.box(0, 0, 4, 4).difference(shapely.Polygon([(2, 0), (2.01, 0), (2.2, 3), (2.19, 3)]))
-    tol = 0.02
-    out = simplify_room(room, mode="rectilinear", tolerance_m=tol)
-    assert out.holes_dropped == 0 and out.pieces_dropped == 0
-    pts = shapely.get_coordinates(shapely.segmentize(room.boundary, tol / 4))
-    assert outline_distances(pts, out.polygon.boundary).max() <= tol * math.sqrt(2)
+    assert stray_of(room, 0.02) <= math.sqrt(2)
 
 
 def test_a_fold_the_breaks_cannot_undo_is_fitted_at_half_the_tolerance() -> None:
-    # a 0.1 m thin wedge at tol 0.15: forced breaks leave (0.85, -1.45) 3 x tol from the
-    # outline (making the folded area valid deletes their corners); the ring fitted at
-    # 0.075 m keeps every point within the tolerance
-    room = shapely.Polygon(
-        [(1.35, -1.7), (1.45, -1.65), (1.35, -1.45), (0.85, -1.45), (1.55, -1.35)]
-        + [(1.55, -1.65), (1.65, -1.65), (2.2, -3.0), (0.85, -3.0)]
+    # forced breaks leave (0.85, -1.45) 3 x tol from the outline (making the folded area
+    # valid deletes their corners); the ring fitted at 0.075 m keeps every point within tol
+    assert stray_of(shapely.Polygon(WEDGE), 0.15) <= 1.0
+
+
+def test_a_stuck_ring_is_found_while_another_still_takes_breaks() -> None:
+    # the wedge with a hole low in the room: the hole still takes breaks after the shell
+    # can take none, and the shell (3 x tol) must still be fitted at half the tolerance
+    hole = [(1.292, -2.849), (1.459, -2.515), (1.496, -2.579), (1.647, -2.432), (1.284, -2.212)]
+    room = shapely.Polygon(WEDGE, [hole + [(1.4587, -2.5142), (1.208, -2.792)]])
+    assert room.is_valid
+    assert stray_of(room, 0.15) <= math.sqrt(2)
+
+
+def test_a_sliver_pinched_by_rotating_back_is_made_valid() -> None:
+    # a thin wedge at 0.05 m in tilted axes: rotated back to the map frame the fitted
+    # shape was invalid, and comparing it with the map-axes candidate raised a GEOS error
+    room = shapely.from_wkt(
+        "POLYGON ((0 0, -0.7698666018038689 1.060851798726834, 1.796810724317571 2.9235051432935495, "
+        "2.56667732612144 1.8626533445667155, 1.2960324359260538 0.9405386204476849, "
+        "2.2307352946874905 1.8037023312931628, 1.2869649543422472 0.9339582939193025, 0 0))"
     )
-    tol = 0.15
-    out = simplify_room(room, mode="rectilinear", tolerance_m=tol)
-    assert out.holes_dropped == 0 and out.pieces_dropped == 0
-    pts = shapely.get_coordinates(shapely.segmentize(room.boundary, tol / 8))
-    assert outline_distances(pts, out.polygon.boundary).max() <= tol
+    out = simplify_room(room, mode="rectilinear", tolerance_m=0.05, other_axes_rad=(0.0,))
+    assert isinstance(out.polygon, shapely.Polygon) and out.polygon.is_valid and out.polygon.area > 0
+    # what making it valid in the map frame drops is repaired like any other stray (it
+    # left a point 3 x tol away when only the map-axes fit was checked)
+    assert stray_of(room, 0.05) <= math.sqrt(2)
 
 
 def test_thin_spike_is_kept_not_folded() -> None:
