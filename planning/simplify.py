@@ -197,9 +197,9 @@ def _rectilinear_polygon(
 
     def compose(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
         # checked as it will be in the map frame: what making it valid there drops counts
-        local = _shell_minus_holes(fitted)
-        back = affinity.rotate(local, deg, origin=(0.0, 0.0))
-        return local if back.is_valid else affinity.rotate(in_map_frame(local), -deg, origin=(0.0, 0.0))
+        area = _shell_minus_holes(fitted)
+        back = affinity.rotate(area, deg, origin=(0.0, 0.0))
+        return area if back.is_valid else affinity.rotate(in_map_frame(area), -deg, origin=(0.0, 0.0))
 
     fitted, _ = _fit_rings(rings, tolerance_m, compose)
     return in_map_frame(_shell_minus_holes(fitted)), sum(r is None for r in fitted[1:])
