@@ -19,8 +19,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 import time
 from pathlib import Path
+
+import shapely
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -35,30 +38,20 @@ SMALL_HOUSE_SEED = (-6.25, -3.0)
 SYNTHETIC_SEEDS = [101, 202, 303, 404]
 
 
-def _grid_of_noisy_room(seed: int) -> tuple[OccupancyGrid, object]:
+def _load_noisy_room(seed: int, folder: Path) -> tuple[OccupancyGrid, shapely.Polygon]:
+    """The synthetic room written as a map_server map and read back by the loader."""
     m = synthetic.noisy_room(seed)
-    free = m.image == 254
-    occupied = m.image == 0
-    grid = OccupancyGrid(
-        free=free,
-        occupied=occupied,
-        unknown=~(free | occupied),
-        resolution_m=m.resolution_m,
-        origin_x_m=0.0,
-        origin_y_m=0.0,
-        origin_yaw_rad=0.0,
-    )
-    return grid, m.free_polygon
+    return load_map(m.write(folder, f"noisy_room_{seed}")), m.free_polygon
 
 
-def rooms() -> list[tuple[str, OccupancyGrid, tuple[float, float] | None, object]]:
-    out: list[tuple[str, OccupancyGrid, tuple[float, float] | None, object]] = []
+def rooms(folder: Path) -> list[tuple[str, OccupancyGrid, tuple[float, float] | None, shapely.Polygon | None]]:
+    out: list[tuple[str, OccupancyGrid, tuple[float, float] | None, shapely.Polygon | None]] = []
     for name in ("hri_lab", "tenbenham"):
         out.append((name, load_map(MAPS / f"{name}.yaml"), None, None))
     house = load_map(MAPS / "small_house.yaml")
     out.append(("small_house (seed)", house, SMALL_HOUSE_SEED, None))
     for seed in SYNTHETIC_SEEDS:
-        grid, truth = _grid_of_noisy_room(seed)
+        grid, truth = _load_noisy_room(seed, folder)
         out.append((f"noisy_room {seed}", grid, None, truth))
     return out
 
@@ -86,12 +79,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(head)
     print("-" * len(head))
-    for name, grid, seed, truth in rooms():
+    with tempfile.TemporaryDirectory() as tmp:
+        table = rooms(Path(tmp))
+    for name, grid, seed, truth in table:
         for mode, tol in [("rectilinear", t) for t in tolerances] + [("dp", 0.1)]:
             room, took = _best(args.repeat, grid, seed_xy=seed, simplify=mode, tolerance_m=tol)
             f = room.fidelity
             assert f is not None
-            vs_truth = f"{measure_fidelity(room.polygon, truth).iou:.4f}" if truth is not None else "-"  # type: ignore[arg-type]
+            vs_truth = f"{measure_fidelity(room.polygon, truth).iou:.4f}" if truth is not None else "-"
             print(
                 f"{name:24s} {mode:12s} {tol:6.3f} {f.iou:7.4f} {vs_truth:>9s} {f.hausdorff_m:11.3f} "
                 f"{f.hausdorff_m / tol:6.2f} {room.vertex_count:8d} {room.hole_count:5d} "

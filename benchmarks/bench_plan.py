@@ -77,7 +77,7 @@ ROWS: dict[str, dict[str, Any]] = {
     "lower-bound": {"method": "lower-bound", "eps_m": DEFAULTS.eps_m, "room_eps_m": DEFAULTS.room_eps_m,
                     "lb_time_budget_s": 3600.0},
     "coarse": {"method": "pessimistic", "eps_m": 0.2, "room_eps_m": 0.2},
-    "lattice": {"method": "pessimistic", "eps_m": 0.2, "room_eps_m": 0.2, "refine_levels": 0, "search": False},
+    "lattice": {"method": "pessimistic", "eps_m": 0.2, "room_eps_m": 0.2, "search": False},
 }
 
 

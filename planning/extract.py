@@ -40,7 +40,7 @@ from shapely import affinity
 
 from planning.errors import GeometryError, InputError, RoomError, ZoneError
 from planning.grid import OccupancyGrid
-from planning.simplify import SIMPLIFY_MODES, outline_distances, simplify_room
+from planning.simplify import CORNER_ALLOWANCE, SIMPLIFY_MODES, outline_distances, simplify_room
 
 log = logging.getLogger(__name__)
 
@@ -213,7 +213,7 @@ def extract_room(
             f"simplification split the room; {result.pieces_dropped} piece(s) of "
             f"{result.pieces_dropped_area_m2:.3f} m^2 dropped"
         )
-    if simplify == "rectilinear" and fidelity.hausdorff_m > tolerance_m * math.sqrt(2) * (1 + 1e-6):
+    if simplify == "rectilinear" and fidelity.hausdorff_m > tolerance_m * CORNER_ALLOWANCE * (1 + 1e-6):
         warnings.append(
             f"the simplified outline strays up to {fidelity.hausdorff_m:.3f} m "
             f"({fidelity.hausdorff_m / tolerance_m:.1f} x the tolerance) from the room's; "

@@ -172,6 +172,9 @@ def _polygonal(geom: shapely.Geometry) -> shapely.Geometry:
 _MAX_REPAIRS = 8
 #: Times a ring still straying past the corner allowance is fitted at half the tolerance.
 _MAX_HALVINGS = 3
+#: How far, in tolerances, a point may end from the simplified outline at a corner (both
+#: lines within the tolerance of it).
+CORNER_ALLOWANCE = math.sqrt(2)
 #: Runs never cover more points than this (a longer wall gets a zero-length jog).
 _MAX_RUN_LEVEL = 15
 #: At most this many starts per ring are tried (evenly spread over the window).
@@ -201,8 +204,8 @@ def _rectilinear_polygon(
         back = affinity.rotate(area, deg, origin=(0.0, 0.0))
         return area if back.is_valid else affinity.rotate(in_map_frame(area), -deg, origin=(0.0, 0.0))
 
-    fitted, _ = _fit_rings(rings, tolerance_m, compose)
-    return in_map_frame(_shell_minus_holes(fitted)), sum(r is None for r in fitted[1:])
+    fitted, shape = _fit_rings(rings, tolerance_m, compose)
+    return in_map_frame(shape), sum(r is None for r in fitted[1:])
 
 
 def _shell_minus_holes(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
@@ -313,9 +316,9 @@ def _fit_rings(
         check[shapely.STRtree(boxes).query(shapely.points(every), predicate="intersects")[0]] = True
     # rings the breaks could not bring within the corner allowance (a fold: making the
     # area valid deleted the corner) are fitted again at half the tolerance
-    stuck = [int(r) for r in np.unique(ring_of[stray > tol * math.sqrt(2) * (1.0 + 1e-9)])]
+    stuck = [int(r) for r in np.unique(ring_of[stray > tol * CORNER_ALLOWANCE * (1.0 + 1e-9)])]
     if stuck and halvings < _MAX_HALVINGS:
-        log.debug("%d ring(s) stray past %g m; fitted again at %g m", len(stuck), tol * math.sqrt(2), tol / 2)
+        log.debug("%d ring(s) stray past %g m; fitted again at %g m", len(stuck), tol * CORNER_ALLOWANCE, tol / 2)
         whole = list(out)
 
         def compose_stuck(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
