@@ -154,6 +154,7 @@ class PlanSettings:
     search_eps_m: float | None = None
     search_batch: int = 200
     seed: int = 0
+    position_error_m: float = 0.0
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -183,6 +184,15 @@ class PlanSettings:
             raise InputError("must be a LampModel", field="lamp", value=self.lamp)
         if not isinstance(self.walls, bool):
             raise InputError("must be true or false", field="walls", value=self.walls)
+        delta = self.position_error_m
+        if not (
+            isinstance(delta, (int, float)) and not isinstance(delta, bool) and math.isfinite(delta)
+            and 0 <= delta < self.lamp.robot_radius_m
+        ):
+            raise InputError(
+                f"must be a number >= 0 and below the robot radius ({self.lamp.robot_radius_m:g} m)",
+                field="position_error_m", value=delta,
+            )
 
     @property
     def search_spacing_m(self) -> float | None:
@@ -358,17 +368,37 @@ class CoverLP:
 
 
 def cell_irradiance(
-    views: sight.ViewSet, vi: IntArray, cells: grids.RoomCells, cidx: IntArray, lamp: LampModel
+    views: sight.ViewSet, vi: IntArray, cells: grids.RoomCells, cidx: IntArray, lamp: LampModel,
+    *, position_error_m: float = 0.0,
 ) -> FloatArray:
     """Guaranteed floor irradiance (W/m^2) of cells ``cidx`` from views ``vi``: (S, C).
 
-    Irradiance at the cell's farthest point if the whole cell is visible and outside
-    the shadow disc, else 0.
+    With ``position_error_m = delta = 0``: the irradiance at the cell's farthest point if
+    the whole cell is visible and outside the shadow disc, else 0.
+
+    With ``delta > 0`` the stop is the disc ``D`` of radius ``delta`` around the view's
+    origin ``o`` (the robot dwells somewhere in it), and the value is a lower bound on the
+    irradiance at every point ``q`` of the cell from every lamp position ``p`` of ``D``:
+
+    * distance: ``|p - q| <= |o - q| + delta <= dmax + delta`` (``dmax`` the farthest
+      corner from ``o``), and the floor irradiance (inverse square with the lamp height,
+      cosine incidence) falls with the distance, so ``E(dmax + delta)`` is at most the
+      irradiance of every pair;
+    * shadow: ``|p - q| >= dmin - delta``; the pair is counted only if
+      ``dmin >= shadow_radius + delta``, so no pair is in the robot's shadow;
+    * sight: only if every point of ``D`` sees every point of the cell, else 0: ``views``
+      must then be the stops' disc views (:func:`sight.disc_views`, built for the same
+      ``delta``), in which a cell is wholly visible exactly when the whole disc sees it.
+
+    Each factor is bounded separately at its worst over ``D x C``, so the product is
+    never above the true minimum over the pairs (the tests check it against dense
+    sampling of disc and cell). ``delta = 0`` gives the point value exactly.
     """
     vi = np.asarray(vi, dtype=np.int64)
     cidx = np.asarray(cidx, dtype=np.int64)
     out = np.zeros((len(vi), len(cidx)))
-    rs = lamp.shadow_radius_m
+    delta = _check_disc(views, position_error_m)
+    rs = lamp.shadow_radius_m + delta
     full = cidx < cells.n_full
     fpos = np.flatnonzero(full)
     ppos = np.flatnonzero(~full)
@@ -390,15 +420,18 @@ def cell_irradiance(
             ok, dmax = sight.lattice_cells_visible(views, vv, lxy, inv)
             ok &= dmin >= rs
             si, ci = np.nonzero(ok)
-            out[s0 + si, fpos[ci]] = lamp.floor_irradiance_w_m2(dmax[si, ci])
+            out[s0 + si, fpos[ci]] = lamp.floor_irradiance_w_m2(dmax[si, ci] + delta)
     if ppos.size:
         verts, nv = cells.vertices(cidx[ppos])
-        _generic_cell_block(views, vi, verts, nv, cells.centre_xy[cidx[ppos]], lamp, out, ppos, _floor_far)
+        _generic_cell_block(
+            views, vi, verts, nv, cells.centre_xy[cidx[ppos]], lamp, out, ppos, _floor_far, delta=delta
+        )
     return out
 
 
 def cell_irradiance_bound(
-    views: sight.ViewSet, vi: IntArray, cells: grids.RoomCells, cidx: IntArray, lamp: LampModel
+    views: sight.ViewSet, vi: IntArray, cells: grids.RoomCells, cidx: IntArray, lamp: LampModel,
+    *, position_error_m: float = 0.0,
 ) -> FloatArray:
     """An upper bound on :func:`cell_irradiance` (W/m^2), (S, C), without its whole-cell
     sight test, for pricing: column generation computes exact columns only for stops whose
@@ -408,14 +441,17 @@ def cell_irradiance_bound(
     leniently: a wholly visible cell has a visible inner point. Full squares: the exact
     value otherwise (farthest corner, shadow by the nearest point). Pieces: the irradiance
     at the inner point, if it is outside the shadow disc (the farthest point of a convex
-    cell is no nearer than any of its points, and its nearest point no farther).
+    cell is no nearer than any of its points, and its nearest point no farther). With a
+    position error ``delta`` the same bounds with ``delta`` added to the distance and to
+    the shadow radius, as in :func:`cell_irradiance`, whose robust value they bound.
     """
     vi = np.asarray(vi, dtype=np.int64)
     cidx = np.asarray(cidx, dtype=np.int64)
     out = np.zeros((len(vi), len(cidx)))
     if len(vi) == 0 or len(cidx) == 0:
         return out
-    rs = lamp.shadow_radius_m
+    delta = float(position_error_m)  # plain or disc views: what a disc sees, its centre sees
+    rs = lamp.shadow_radius_m + delta
     piece = cidx >= cells.n_full
     inner = cells.centre_xy[cidx]
     half = np.where(piece, 0.0, 0.5 * cells.spacing_m)[None, :]
@@ -430,12 +466,26 @@ def cell_irradiance_bound(
         dfar = np.hypot(ax + half, ay + half)
         seen = sight.points_visible(views, vv[:, None], inner[None, :, 0], inner[None, :, 1], strict=False)
         ok = seen & (dmin >= rs)
-        out[s0 : s0 + len(vv)] = np.where(ok, lamp.floor_irradiance_w_m2(dfar), 0.0)
+        out[s0 : s0 + len(vv)] = np.where(ok, lamp.floor_irradiance_w_m2(dfar + delta), 0.0)
     return out
 
 
-def _floor_far(lamp: LampModel, ox: FloatArray, oy: FloatArray, far_xy: FloatArray, far_d: FloatArray, pos: IntArray) -> FloatArray:
-    return lamp.floor_irradiance_w_m2(far_d)
+def _check_disc(views: sight.ViewSet, position_error_m: float) -> float:
+    """The position error, checked against what ``views`` were built for: sight from a
+    disc needs the disc views (a plain view would claim sight the disc does not have)."""
+    delta = float(position_error_m)
+    if views.disc_radius_m != delta:
+        raise ValueError(
+            f"views were built for a disc of {views.disc_radius_m:g} m, not the position error {delta:g} m "
+            "(use sight.disc_views)"
+        )
+    return delta
+
+
+def _floor_far(
+    lamp: LampModel, ox: FloatArray, oy: FloatArray, far_xy: FloatArray, far_d: FloatArray, pos: IntArray, delta: float
+) -> FloatArray:
+    return lamp.floor_irradiance_w_m2(far_d + delta)
 
 
 def _generic_cell_block(
@@ -448,15 +498,20 @@ def _generic_cell_block(
     out: FloatArray,
     cols: IntArray,
     value: Callable[..., FloatArray],
+    *,
+    delta: float = 0.0,
 ) -> None:
     """Fill ``out[:, cols]`` with ``value(...)`` for wholly visible, unshadowed pairs.
 
     ``inner_xy``: a point of each cell; a cell whose point is hidden is not wholly visible.
+    With a position error ``delta``: unshadowed and wholly visible from the whole disc of
+    radius ``delta`` (see :func:`cell_irradiance`); ``value`` gets ``delta`` to bound its
+    distance and incidence.
     """
     n = len(nv)
     step = max(1, PAIR_BLOCK // max(1, n))
     k = verts.shape[1]
-    rs = lamp.shadow_radius_m
+    rs = lamp.shadow_radius_m + delta
     for s0 in range(0, len(vi), step):
         vv = vi[s0 : s0 + step]
         seen = sight.points_visible(views, vv[:, None], inner_xy[None, :, 0], inner_xy[None, :, 1]).ravel()
@@ -485,17 +540,20 @@ def _generic_cell_block(
         d2 = np.where(np.arange(k)[None, :] < nv[pc[good]][:, None], (rel * rel).sum(axis=2), -1.0)
         j = d2.argmax(axis=1)
         far_xy = verts[pc[good], j]
-        val = value(lamp, ox[good], oy[good], far_xy, np.sqrt(d2[np.arange(len(good)), j]), pc[good])
+        val = value(lamp, ox[good], oy[good], far_xy, np.sqrt(d2[np.arange(len(good)), j]), pc[good], delta)
         out[s0 + pair[good] // n, cols[pc[good]]] = val
 
 
 def wall_irradiance(
-    views: sight.ViewSet, vi: IntArray, walls: grids.WallPieces, widx: IntArray, lamp: LampModel
+    views: sight.ViewSet, vi: IntArray, walls: grids.WallPieces, widx: IntArray, lamp: LampModel,
+    *, position_error_m: float = 0.0,
 ) -> FloatArray:
     """Guaranteed irradiance of the lowest wall point over wall pieces ``widx``: (S, W).
 
     Along a straight piece the lamp's distance to the wall's plane is constant, so the
-    irradiance is least at the farthest end; the whole piece must be visible.
+    irradiance is least at the farthest end; the whole piece must be visible. With a
+    position error ``delta`` (see :func:`robust_wall_irradiance_w_m2`): from the whole
+    disc, distance plus ``delta`` and distance to the wall's plane minus ``delta``.
     """
     vi = np.asarray(vi, dtype=np.int64)
     widx = np.asarray(widx, dtype=np.int64)
@@ -503,12 +561,40 @@ def wall_irradiance(
     verts, nv = walls.vertices(widx)
     normals = walls.normal_xy[widx]
 
-    def value(lamp_: LampModel, ox: FloatArray, oy: FloatArray, far_xy: FloatArray, far_d: FloatArray, pos: IntArray) -> FloatArray:
-        return lamp_.wall_irradiance_w_m2(ox - far_xy[:, 0], oy - far_xy[:, 1], normals[pos, 0], normals[pos, 1])
+    def value(
+        lamp_: LampModel, ox: FloatArray, oy: FloatArray, far_xy: FloatArray, far_d: FloatArray, pos: IntArray,
+        delta: float,
+    ) -> FloatArray:
+        return robust_wall_irradiance_w_m2(
+            lamp_, ox - far_xy[:, 0], oy - far_xy[:, 1], normals[pos, 0], normals[pos, 1], delta
+        )
 
     mid = 0.5 * (walls.a_xy[widx] + walls.b_xy[widx])
-    _generic_cell_block(views, vi, verts, nv, mid, lamp, out, np.arange(len(widx)), value)
+    _generic_cell_block(
+        views, vi, verts, nv, mid, lamp, out, np.arange(len(widx)), value, delta=_check_disc(views, position_error_m)
+    )
     return out
+
+
+def robust_wall_irradiance_w_m2(
+    lamp: LampModel, dx_m: FloatArray, dy_m: FloatArray, normal_x: FloatArray, normal_y: FloatArray, delta_m: float
+) -> FloatArray:
+    """A lower bound on the wall irradiance of :meth:`LampModel.wall_irradiance_w_m2` over
+    every lamp position within ``delta_m`` of the given one (``(dx, dy)`` from the wall
+    point to the lamp): ``E = P (n . v) / (4 pi (|v|^2 + h^2)^1.5)`` with the numerator
+    at its least (``n . v - delta``) and the denominator at its largest (``|v| + delta``);
+    zero where some position is inside the shadow radius or behind the wall. Equal to
+    the point value at ``delta_m = 0``."""
+    if delta_m <= 0:
+        return lamp.wall_irradiance_w_m2(dx_m, dy_m, normal_x, normal_y)
+    dx = np.asarray(dx_m, dtype=np.float64)
+    dy = np.asarray(dy_m, dtype=np.float64)
+    d = np.hypot(dx, dy)
+    h = lamp.height_m
+    r2 = (d + delta_m) ** 2 + h * h
+    num = np.clip(np.asarray(normal_x) * dx + np.asarray(normal_y) * dy - delta_m, 0.0, None)
+    e = lamp.power_w * num / (4.0 * math.pi * r2 * np.sqrt(r2))
+    return np.where(d - delta_m < lamp.shadow_radius_m, 0.0, e)
 
 
 def point_irradiance(
@@ -529,13 +615,25 @@ def point_irradiance(
 
 
 def region_irradiance(
-    views: sight.ViewSet, vi: IntArray, regions: grids.StopCells, gidx: IntArray, lamp: LampModel
+    views: sight.ViewSet, vi: IntArray, regions: grids.StopCells, gidx: IntArray, lamp: LampModel,
+    *, position_error_m: float = 0.0,
 ) -> FloatArray:
     """Optimistic irradiance at viewpoints ``vi`` (room points) from stop cells ``gidx``: (R, G).
 
     The best any stop in the cell could do: irradiance at the cell's nearest distance (but
     not inside the shadow radius) if some point of the cell sees the room point and some
     point of the cell is outside the shadow disc.
+
+    With a position error ``delta`` the best any *robust* stop ``u`` of the cell could do:
+    its guaranteed value is at most the irradiance from the point of its disc farthest
+    from the room point, ``E(|u - v| + delta)``, and zero unless ``|u - v| >= shadow +
+    delta``; over the cell that is at most ``E(max(dmin, shadow + delta) + delta)``, and
+    zero when ``dmax < shadow + delta``. Sight: a robust stop's whole disc sees the room
+    point, so for every offset ``e`` of length ``delta`` the point ``u + e`` of the cell
+    shifted by ``e`` sees it; the cell counts only if, for each of eight such offsets
+    (and for ``e = 0``), some point of the shifted cell sees the point (necessary, so
+    never denying what a robust stop has). So every robust plan is feasible for the lower
+    bound's LP at the same ``delta``.
     """
     vi = np.asarray(vi, dtype=np.int64)
     gidx = np.asarray(gidx, dtype=np.int64)
@@ -544,7 +642,8 @@ def region_irradiance(
     if n == 0:
         return out
     verts, nv = regions.verts[gidx], regions.nv[gidx]
-    rs = lamp.shadow_radius_m
+    delta = float(position_error_m)
+    rs = lamp.shadow_radius_m + delta
     step = max(1, PAIR_BLOCK // n)
     for r0 in range(0, len(vi), step):
         vv = vi[r0 : r0 + step]
@@ -556,9 +655,22 @@ def region_irradiance(
         if cand.size == 0:
             continue
         seen = sight.regions_seen(views, pv[cand], verts[pc[cand]], nv[pc[cand]])
+        if delta > 0:
+            for e in _DISC_OFFSETS * delta:
+                idx = np.flatnonzero(seen)
+                if idx.size == 0:
+                    break
+                c = cand[idx]
+                seen[idx] = sight.regions_seen(views, pv[c], verts[pc[c]] + e, nv[pc[c]])
         good = cand[seen]
-        out[r0 + good // n, pc[good]] = lamp.floor_irradiance_w_m2(np.maximum(dmin[good], rs))
+        out[r0 + good // n, pc[good]] = lamp.floor_irradiance_w_m2(np.maximum(dmin[good], rs) + delta)
     return out
+
+
+#: Unit offsets (eight directions) a robust stop's disc reaches, for the lower bound's sight.
+_DISC_OFFSETS = np.stack(
+    [np.cos(np.arange(8) * math.pi / 4), np.sin(np.arange(8) * math.pi / 4)], axis=1
+)
 
 
 # --- shared machinery ----------------------------------------------------------------
@@ -615,7 +727,12 @@ def _doseable(
     while open_rows.size and pos < n_stops:
         batch = int(min(n_stops - pos, max(1, PAIR_BLOCK // max(1, open_rows.size))))
         stops = order[pos : pos + batch]
-        hit = rows.block(stops, open_rows) > 0
+        # exact entries only for stops whose upper bound doses some open row
+        maybe = rows.upper(stops, open_rows) > 0
+        some = np.flatnonzero(maybe.any(axis=1))
+        hit = np.zeros_like(maybe)
+        if some.size:
+            hit[some] = rows.block(stops[some], open_rows) > 0
         pos += batch
         got = hit.any(axis=0)
         witness[open_rows[got]] = stops[hit[:, got].argmax(axis=0)]
@@ -909,6 +1026,35 @@ class _Floor:
     row_view: IntArray | None = None  # each row's view in row_views (-1: none yet)
     n_searched: int = 0  # candidate stops the search added
     n_lattice: int = 0  # the first candidates: the eps_m lattice
+    delta_m: float = 0.0  # position error: each stop is the disc of this radius
+    n_too_close: int = 0  # candidates left out: their disc would not fit in the room
+    dviews: sight.ViewSet | None = None  # what each stop's whole disc sees, built on demand
+    dview_of: IntArray | None = None  # each stop's view in dviews (-1: not built yet)
+    reflex_xy: FloatArray | None = None  # the room's reflex vertices (for the disc views)
+    dviews_s: float = 0.0  # time spent building disc views
+
+    def sight_views(self, stop_idx: IntArray) -> tuple[sight.ViewSet, IntArray]:
+        """The views the guaranteed dose of stops ``stop_idx`` is computed with, and their
+        indices: at delta 0 the stops' views; else their disc views, built the first time
+        a stop's exact dose is needed (pricing bounds use the plain views: what the whole
+        disc sees, the centre sees too, so they stay upper bounds)."""
+        stop_idx = np.asarray(stop_idx, dtype=np.int64)
+        if self.delta_m <= 0:
+            return self.views, stop_idx
+        assert self.reflex_xy is not None
+        if self.dview_of is None or len(self.dview_of) < self.n_stops:
+            have = np.zeros(0, dtype=np.int64) if self.dview_of is None else self.dview_of
+            self.dview_of = np.concatenate([have, np.full(self.n_stops - len(have), -1, dtype=np.int64)])
+        missing = np.unique(stop_idx[self.dview_of[stop_idx] < 0])
+        if missing.size:
+            t0 = time.perf_counter()
+            new = sight.disc_views(self.views, self.delta_m, self.reflex_xy, which=missing)
+            base = 0 if self.dviews is None else self.dviews.n_views
+            self.dviews = new if self.dviews is None else self.dviews.concat(new)
+            self.dview_of[missing] = base + np.arange(missing.size)
+            self.dviews_s += time.perf_counter() - t0
+        assert self.dviews is not None
+        return self.dviews, self.dview_of[stop_idx]
 
     @property
     def n_stops(self) -> int:
@@ -946,6 +1092,12 @@ class _Floor:
         return self._add_stops(xy[fresh], hh[fresh], refined=False)
 
     def _add_stops(self, xy: FloatArray, spacing_m: FloatArray, *, refined: bool) -> IntArray:
+        fit = _disc_fits(self.room, xy, self.delta_m)
+        if not np.all(fit):
+            self.n_too_close += int((~fit).sum())
+            xy, spacing_m = xy[fit], spacing_m[fit]
+            if len(xy) == 0:
+                return np.zeros(0, dtype=np.int64)
         first = self.n_stops
         self.stops = np.concatenate([self.stops, xy])
         self.spacing_m = np.concatenate([self.spacing_m, spacing_m])
@@ -1008,9 +1160,12 @@ class _Floor:
             seen = sight.points_visible(self.row_views, vi[:, None], q[None, :, 0], q[None, :, 1], strict=False)
             e = np.zeros_like(d)
             fl = ~wall
-            e[fl] = self.lamp.floor_irradiance_w_m2(d[fl])
+            dl = self.delta_m
+            e[fl] = np.where(d[fl] >= self.lamp.shadow_radius_m + dl, self.lamp.floor_irradiance_w_m2(d[fl] + dl), 0.0)
             if np.any(wall):
-                e[wall] = self.lamp.wall_irradiance_w_m2(dx[wall], dy[wall], normal[wall, 0, None], normal[wall, 1, None])
+                e[wall] = robust_wall_irradiance_w_m2(
+                    self.lamp, dx[wall], dy[wall], normal[wall, 0, None], normal[wall, 1, None], dl
+                )
             e[~seen] = 0.0  # both irradiances are already zero inside the shadow radius
             score[p0 : p0 + step] = (y / self.lamp.dose_j_m2) @ e
         good = np.flatnonzero(score > SEARCH_DUAL_SHARE)
@@ -1058,7 +1213,12 @@ class _Floor:
             for u in active:  # loop over stops, vectorized over cells
                 col = self.coarse_cols.get(int(u))
                 if col is None:
-                    e = cell_irradiance(self.views, np.array([u]), self.coarse, np.arange(self.coarse.n_cells), self.lamp)[0]
+                    # A fine cell lies in its coarse piece: the disc's hull with it lies in the
+                    # hull with the piece, and it is no farther: the piece's value bounds it.
+                    e = cell_irradiance(
+                        *self.sight_views(np.array([u])), self.coarse, np.arange(self.coarse.n_cells), self.lamp,
+                        position_error_m=self.delta_m,
+                    )[0]
                     col = np.full(self.n_squares, np.inf)
                     np.minimum.at(col, self.coarse_square, e / r)
                     self.coarse_cols[int(u)] = col
@@ -1085,15 +1245,37 @@ class _Floor:
         row_idx = np.asarray(row_idx, dtype=np.int64)
         out = np.zeros((len(stop_idx), len(row_idx)))
         fl = row_idx < self.cells.n_cells
+        dl = self.delta_m
         if np.any(fl):
-            floor = cell_irradiance_bound if bound else cell_irradiance
-            out[:, fl] = floor(self.views, stop_idx, self.cells, row_idx[fl], self.lamp)
+            if bound:
+                out[:, fl] = cell_irradiance_bound(
+                    self.views, stop_idx, self.cells, row_idx[fl], self.lamp, position_error_m=dl
+                )
+            else:
+                out[:, fl] = cell_irradiance(
+                    *self.sight_views(stop_idx), self.cells, row_idx[fl], self.lamp, position_error_m=dl
+                )
         if np.any(~fl) and self.walls is not None:
-            out[:, ~fl] = wall_irradiance(self.views, stop_idx, self.walls, row_idx[~fl] - self.cells.n_cells, self.lamp)
+            out[:, ~fl] = wall_irradiance(
+                *self.sight_views(stop_idx), self.walls, row_idx[~fl] - self.cells.n_cells, self.lamp, position_error_m=dl
+            )
         return out
 
 
-def _floor(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings, progress: Progress | None) -> _Floor:
+def _disc_fits(room: shapely.Geometry, xy: FloatArray, delta_m: float) -> BoolArray:
+    """Whether the disc of ``delta_m`` around each point lies inside the room with room to
+    spare (what :func:`sight.disc_cells_clear` needs). Stops in the reachable region keep
+    the robot radius clear of walls, which :class:`PlanSettings` keeps above ``delta``;
+    this drops what the reachable region's polygonal erosion let slip closer."""
+    if delta_m <= 0 or len(xy) == 0:
+        return np.ones(len(xy), dtype=bool)
+    return sight.view_clearance_m(shapely.boundary(room), xy) > delta_m * (1 + 1e-6) + 1e-6
+
+
+def _floor(
+    room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings, progress: Progress | None,
+    *, delta_m: float = 0.0,
+) -> _Floor:
     t0 = time.perf_counter()
     m = int(math.floor(COARSE_M / settings.room_eps_m + 1e-9))
     anchor = m * settings.room_eps_m if m >= 2 else None
@@ -1101,6 +1283,9 @@ def _floor(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSe
     coarse = grids.room_cells(room, anchor, anchor, settings.room_eps_m) if anchor is not None else None
     walls = grids.wall_pieces(room, settings.room_eps_m) if settings.walls else None
     stops = grids.stop_points(reachable, settings.eps_m)
+    fit = _disc_fits(room, stops, delta_m)
+    n_too_close = int((~fit).sum())
+    stops = stops[fit]
     if len(stops) == 0:
         raise EmptyRoomError(
             f"eps_m = {settings.eps_m}: no stop-lattice point lies in the reachable region ({reachable.area:.3g} m^2)"
@@ -1109,6 +1294,7 @@ def _floor(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSe
     _notify(progress, "grids", 1.0)
     boundary = sight.Boundary.from_polygon(room)
     views = sight.build_views(boundary, stops)
+    reflex = sight.reflex_vertices(room) if delta_m > 0 else None
     t2 = time.perf_counter()
     _notify(progress, "views", 1.0)
     log.info("grids: %d room cells, %d stops (%.2f s); views %.2f s", cells.n_cells, len(stops), t1 - t0, t2 - t1)
@@ -1116,7 +1302,8 @@ def _floor(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSe
         room, boundary, cells, walls, stops, views, settings.lamp, t1 - t0, t2 - t1,
         reachable, np.full(len(stops), settings.eps_m), settings.refine_levels,
         np.zeros(len(stops), dtype=bool), set(),
-        search_m=settings.search_spacing_m,
+        search_m=settings.search_spacing_m, delta_m=float(delta_m), n_too_close=n_too_close,
+        reflex_xy=reflex,
     )
     fl.known.update(fl._key(stops))
     fl.n_lattice = len(stops)
@@ -1210,6 +1397,10 @@ def _plan_grid_lp(
         "coarse_columns": len(fl.coarse_cols),
         "tolerance_scale": scale,
         "cell_area_error_m2": abs(float(fl.cells.area_m2.sum()) - fl.cells.room_area_m2),
+        "position_error_m": fl.delta_m,
+        "stops_too_close_for_disc": fl.n_too_close,
+        "disc_views": 0 if fl.dviews is None else fl.dviews.n_views,
+        "disc_views_s": fl.dviews_s,
     }
     stats["dearest_cells"] = _dearest(fl, gen, rows)
     if fl.walls is not None:
@@ -1250,7 +1441,8 @@ def _dearest(fl: _Floor, gen: _GenResult, rows: _Rows, n: int = 3) -> list[dict[
         if gen.duals[i] <= 0:
             break
         row = int(gen.lp_rows[i])
-        seen = rows.block(np.arange(fl.n_stops), np.array([row]))[:, 0] > 0
+        maybe = np.flatnonzero(rows.upper(np.arange(fl.n_stops), np.array([row]))[:, 0] > 0)
+        seen = rows.block(maybe, np.array([row]))[:, 0] > 0 if maybe.size else np.zeros(0, dtype=bool)
         if row < fl.cells.n_cells:
             x, y = (float(v) for v in fl.cells.centre_xy[row])
             area, kind = float(fl.cells.area_m2[row]), "floor"
@@ -1293,7 +1485,7 @@ def _plan_naive(room: shapely.Geometry, reachable: shapely.Geometry, settings: P
         eps_m=settings.eps_m,
         room_eps_m=settings.room_eps_m,
         iterations=0,
-        stats={"farthest_visible_m": far, "visible_area_m2": views.polygon_area_m2(0)},
+        stats={"farthest_visible_m": far, "visible_area_m2": views.polygon_area_m2(0), "position_error_m": 0.0},
     )
 
 
@@ -1310,7 +1502,8 @@ def plan_dose(
     if settings.method == "naive":
         plan = _plan_naive(room, reachable, settings)
     elif settings.method in ("pessimistic", "point"):
-        fl = _floor(room, reachable, settings, progress)
+        delta = settings.position_error_m if settings.method == "pessimistic" else 0.0
+        fl = _floor(room, reachable, settings, progress, delta_m=delta)
         plan, _, _ = _plan_grid_lp(fl, settings, progress, method=settings.method)
     elif settings.method == "lower-bound":
         plan = _plan_lower_bound(room, reachable, settings, progress)
@@ -1371,7 +1564,8 @@ def _plan_lower_bound(
     """Row generation over room points, column generation and refinement over stop cells."""
     t0 = time.perf_counter()
     lamp = settings.lamp
-    fl = _floor(room, reachable, dataclasses.replace(settings, walls=False), progress)
+    delta = settings.position_error_m
+    fl = _floor(room, reachable, dataclasses.replace(settings, walls=False), progress, delta_m=delta)
     # The pessimistic plan's binding cells show where the hard points are: their vertices
     # are the first rows. (Any set of room points gives a valid bound.)
     pess, doseable, gen = _plan_grid_lp(fl, dataclasses.replace(settings, walls=False), progress, method="pessimistic")
@@ -1407,7 +1601,7 @@ def _plan_lower_bound(
         rv.add(pts[new])
         assert rv.views is not None
         vi = np.arange(len(row_ids), len(row_ids) + len(new))
-        blk = region_irradiance(rv.views, vi, regions, np.arange(regions.n), lamp) / r
+        blk = region_irradiance(rv.views, vi, regions, np.arange(regions.n), lamp, position_error_m=delta) / r
         a_all = np.vstack([a_all, blk])
         row_ids = np.concatenate([row_ids, new])
         in_rows[new] = True
@@ -1437,7 +1631,9 @@ def _plan_lower_bound(
             keep[split] = False
             regions, children = regions.refine(split, reachable)
             a_all = np.hstack(
-                [a_all[:, keep], region_irradiance(rv.views, np.arange(len(row_ids)), regions, children, lamp) / r]
+                [a_all[:, keep], region_irradiance(
+                    rv.views, np.arange(len(row_ids)), regions, children, lamp, position_error_m=delta
+                ) / r]
             )
             # The split cells leave the LP, fixed at zero rather than deleted (HiGHS cannot
             # warm-start after basic columns are deleted); the others are renumbered.
@@ -1467,7 +1663,7 @@ def _plan_lower_bound(
             cviews = v if cviews is None else cviews.concat(v)
             base = cviews.n_views - len(missing)
             for j, (g, k) in enumerate(missing):  # loop over used cells, vectorized over points
-                approx_cache[k] = _approx_column(cviews, base + j, regions, int(g), pts, lamp) / r
+                approx_cache[k] = _approx_column(cviews, base + j, regions, int(g), pts, lamp, delta) / r
         dose = np.zeros(len(pts))
         for g, k in zip(active, keys):
             dose += t_reg[g] * approx_cache[k]
@@ -1515,6 +1711,7 @@ def _plan_lower_bound(
             "pessimistic_s": t_dose - t0,
             "pessimistic_dwell_s": pess.total_dwell_s,
             "row_generation_converged": converged,
+            "position_error_m": delta,
         },
     )
 
@@ -1526,17 +1723,20 @@ def _region_key(regions: grids.StopCells, g: int) -> tuple[int, int, int]:
 
 
 def _approx_column(
-    views: sight.ViewSet, view: int, regions: grids.StopCells, g: int, pts: FloatArray, lamp: LampModel
+    views: sight.ViewSet, view: int, regions: grids.StopCells, g: int, pts: FloatArray, lamp: LampModel,
+    delta_m: float = 0.0,
 ) -> FloatArray:
     """A lower estimate of cell ``g``'s optimistic irradiance at ``pts``: sight from the
-    cell's centroid (a point of the cell), distances to the whole cell."""
+    cell's centroid (a point of the cell), distances to the whole cell (and the position
+    error, as in :func:`region_irradiance`)."""
     n = len(pts)
     verts = np.broadcast_to(regions.verts[g], (n,) + regions.verts.shape[1:])
     nv = np.full(n, regions.nv[g])
     dmin, dmax = sight.polygon_distances(pts[:, 0], pts[:, 1], verts, nv)
     vis = sight.points_visible(views, view, pts[:, 0], pts[:, 1], strict=False)
-    e = lamp.floor_irradiance_w_m2(np.maximum(dmin, lamp.shadow_radius_m))
-    return np.where(vis & (dmax >= lamp.shadow_radius_m), e, 0.0)
+    rs = lamp.shadow_radius_m + delta_m
+    e = lamp.floor_irradiance_w_m2(np.maximum(dmin, rs) + delta_m)
+    return np.where(vis & (dmax >= rs), e, 0.0)
 
 
 # --- branch and bound ----------------------------------------------------------------
@@ -1656,5 +1856,6 @@ def _plan_bnb(
             "relative_gap": gap,
             "triangles_evaluated": evaluated,
             "scale": scale,
+            "position_error_m": 0.0,
         },
     )

@@ -149,6 +149,9 @@ class ViewSet:
     r_end: FloatArray  # (M,) boundary distance at the end of interval k
     #: growable buffers this set's arrays are the prefix of (see :meth:`concat`)
     _store: "_ViewStore | None" = field(default=None, repr=False, compare=False)
+    #: 0: what each origin sees; r > 0: what every point of the disc of radius r around
+    #: each origin sees (:func:`disc_views`)
+    disc_radius_m: float = 0.0
 
     @property
     def n_views(self) -> int:
@@ -208,6 +211,7 @@ class _ViewStore:
     """Growable buffers behind :meth:`ViewSet.concat` (capacity doubles when full)."""
 
     def __init__(self, views: ViewSet) -> None:
+        self.disc_radius_m = views.disc_radius_m
         self.n_views = views.n_views
         self.n_entries = len(views.angle)
         self.buf: dict[str, np.ndarray] = {}
@@ -236,6 +240,10 @@ class _ViewStore:
         return b
 
     def append(self, other: ViewSet) -> ViewSet:
+        if other.disc_radius_m != self.disc_radius_m:
+            raise ValueError(
+                f"cannot join views for a disc of {other.disc_radius_m} m to views for {self.disc_radius_m} m"
+            )
         v0, e0 = self.n_views, self.n_entries
         v1, e1 = v0 + other.n_views, e0 + len(other.angle)
         view_of = v0 + np.repeat(np.arange(other.n_views, dtype=np.int64), other.count)
@@ -252,7 +260,7 @@ class _ViewStore:
         self.n_views, self.n_entries = v1, e1
         arrays = {f: self.buf[f][:v1] for f in _VIEW_FIELDS}
         arrays.update({f: self.buf[f][:e1] for f in _ENTRY_FIELDS})
-        return ViewSet(**arrays, _store=self)
+        return ViewSet(**arrays, _store=self, disc_radius_m=self.disc_radius_m)
 
 
 def build_views(boundary: Boundary, origins_xy: ArrayLike) -> ViewSet:
@@ -263,13 +271,114 @@ def build_views(boundary: Boundary, origins_xy: ArrayLike) -> ViewSet:
     ]
     if not parts:
         raise ValueError("build_views needs at least one viewpoint")
+    return _join_parts(parts, origins)
+
+
+def _join_parts(parts: list[dict[str, FloatArray | IntArray]], origins: FloatArray, disc_radius_m: float = 0.0) -> ViewSet:
     counts = np.concatenate([p["count"] for p in parts])
     start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
     cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "count"}
     view_of = np.repeat(np.arange(len(origins), dtype=np.int64), counts)
     key = (view_of % _KEY_CHUNK) * 4.0 + cat["angle"]
     entries = {f: cat[f] for f in _ENTRY_FIELDS if f != "key"}
-    return ViewSet(origin_xy=origins, start=start, count=counts.astype(np.int64), key=key, **entries)
+    return ViewSet(
+        origin_xy=origins, start=start, count=counts.astype(np.int64), key=key, disc_radius_m=disc_radius_m, **entries
+    )
+
+
+def reflex_vertices(room: shapely.Polygon | shapely.MultiPolygon) -> FloatArray:
+    """The room's reflex vertices (interior angle over pi), holes' corners included: the
+    only places where the boundary can cut into the room (and so block a segment between
+    two of its points)."""
+    oriented = shapely.orient_polygons(room, exterior_cw=False)  # interior on the left
+    out: list[FloatArray] = []
+    for ring in _rings(oriented):
+        c = np.asarray(ring.coords, dtype=np.float64)[:-1]
+        if len(c) < 3:
+            continue
+        prev = c - np.roll(c, 1, axis=0)
+        nxt = np.roll(c, -1, axis=0) - c
+        turn = prev[:, 0] * nxt[:, 1] - prev[:, 1] * nxt[:, 0]
+        out.append(c[turn < 0])
+    return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+def disc_views(views: ViewSet, radius_m: float, reflex_xy: ArrayLike, *, which: ArrayLike | None = None) -> ViewSet:
+    """Views of what *every* point of the disc ``D`` of ``radius_m`` around each view's
+    origin ``o`` sees (a stop the robot may really reach anywhere within ``radius_m``).
+
+    ``views`` are the origins' own views in the room, ``reflex_xy`` the room's reflex
+    vertices (:func:`reflex_vertices`). Each origin needs a clearance above
+    ``radius_m`` (the disc inside the room).
+
+    The region ``RV = {q : every segment from D to q lies in the room}`` is star-shaped
+    from ``o`` (if every segment to ``q`` is in the room, so is every segment to a point
+    between ``o`` and ``q``: it lies in the hull of ``D`` and the first), so a radial view
+    of ``o`` in it answers, with the planner's usual tests, whether a whole cell ``C`` is
+    in it, i.e. whether every point of ``D`` sees every point of ``C``. A point ``q`` seen
+    from ``o`` leaves ``RV`` exactly when a boundary vertex ``w`` lies inside the hull of
+    ``D`` and ``q`` (an edge cannot cut that hull without a vertex inside: it would pass
+    through the disc, which the clearance excludes, or between ``o`` and ``q``), that is
+    when ``q`` lies in the cone ``{w + s (w - p) : p in D, s > 0}`` behind ``w``, of
+    half-angle ``asin(r / |w - o|)`` about ``w - o``; only reflex vertices jut into the
+    room, and a hull holding one holds one that ``o`` sees (the boundary enters the hull
+    through a point ``o`` sees; following its edge, either the edge's end inside the
+    hull is seen or a vertex that hides the rest of it from ``o`` is, and both lie in the
+    hull), so only the reflex vertices ``o`` sees (leniently) cast cones. So ``RV`` is ``o``'s visibility polygon minus those cones, each taken as a
+    triangle that contains it out to beyond the room. Exact up to floating point;
+    :func:`disc_cells_clear` is the independent slow reference the tests compare with.
+    The returned views (of the origins ``which``, default all, in that order) carry
+    ``disc_radius_m = radius_m``.
+    """
+    idx = np.arange(views.n_views) if which is None else np.asarray(which, dtype=np.int64).reshape(-1)
+    if radius_m <= 0:
+        if which is not None:
+            raise ValueError("disc_views with radius 0 returns the views themselves: pass no 'which'")
+        return views
+    if views.disc_radius_m != 0:
+        raise ValueError("disc_views needs the origins' own views")
+    w = np.asarray(reflex_xy, dtype=np.float64).reshape(-1, 2)
+    parts: list[dict[str, FloatArray | IntArray]] = []
+    for i in idx:  # loop over stops (one polygon each), vectorized over vertices
+        o = views.origin_xy[i]
+        ring = views.polygon_ring_xy(i)
+        vis = shapely.Polygon(ring)
+        if not vis.is_valid:
+            vis = shapely.make_valid(vis)
+        reach = float(np.hypot(ring[:, 0] - o[0], ring[:, 1] - o[1]).max())
+        rel = w - o
+        dist = np.hypot(rel[:, 0], rel[:, 1])
+        near = (dist <= reach + radius_m) & (dist > radius_m)
+        near[near] = points_visible(views, i, w[near, 0], w[near, 1], strict=False)
+        rv = vis
+        if np.any(near):
+            u = rel[near] / dist[near, None]
+            alpha = np.arcsin(radius_m / dist[near])
+            far = 2.0 * (reach + radius_m) + 1.0
+            side = far / np.cos(alpha)
+            tris = []
+            for sgn in (-1.0, 1.0):
+                ca, sa = np.cos(sgn * alpha), np.sin(sgn * alpha)
+                d = np.stack([u[:, 0] * ca - u[:, 1] * sa, u[:, 0] * sa + u[:, 1] * ca], axis=1)
+                tris.append(w[near] + d * side[:, None])
+            tri = np.stack([w[near], tris[0], tris[1], w[near]], axis=1)
+            shadow = shapely.union_all(shapely.polygons(tri))
+            rv = shapely.difference(vis, shadow)
+        piece = _part_holding(rv, o)
+        parts.append(_build_chunk(Boundary.from_polygon(piece), o[None, :]))
+    if not parts:
+        raise ValueError("disc_views needs at least one viewpoint")
+    return _join_parts(parts, views.origin_xy[idx].copy(), disc_radius_m=float(radius_m))
+
+
+def _part_holding(geom: shapely.Geometry, o: FloatArray) -> shapely.Polygon:
+    """The polygon of ``geom`` holding (or nearest to) the point ``o``, without holes."""
+    polys = [g for g in shapely.get_parts(geom) if isinstance(g, shapely.Polygon) and not g.is_empty]
+    if not polys:
+        raise ValueError(f"nothing is seen from the whole disc around ({o[0]:.3f}, {o[1]:.3f})")
+    pt = shapely.Point(o)
+    best = min(polys, key=lambda g: g.distance(pt))
+    return shapely.Polygon(best.exterior)
 
 
 def _build_chunk(b: Boundary, origins: FloatArray) -> dict[str, FloatArray | IntArray]:
@@ -620,6 +729,143 @@ def cells_visible(
         ry = vv[rows, :, 1] - views.origin_xy[vi_a[rows], 1][:, None]
         ok[rows[_hull_blocked(views, vi_a[rows], rx, ry, nv_a[rows], lk, valid[rows])]] = False
     return ok
+
+
+def _ray_segment_t(
+    ax: FloatArray, ay: FloatArray, bx: FloatArray, by: FloatArray, dx: FloatArray, dy: FloatArray
+) -> FloatArray:
+    """Distance along the rays (origin, unit ``(dx, dy)``) to segments ``a``-``b`` given
+    relative to the origin (arrays broadcast together); ``-inf`` where the ray misses.
+    A segment along the ray (within rounding) is left out: where it ends, other segments
+    of the caller's (those meeting it there) give the crossing."""
+    ex, ey = bx - ax, by - ay
+    den = dx * ey - dy * ex
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (ax * ey - ay * ex) / den
+        lam = (ax * dy - ay * dx) / den
+    along = np.abs(den) <= 1e-12 * np.hypot(ex, ey)
+    hit = ~along & (lam >= -1e-12) & (lam <= 1 + 1e-12) & np.isfinite(t)
+    return np.where(hit, t, -np.inf)
+
+
+def disc_cells_clear(
+    views: ViewSet, vi: ArrayLike, verts: ArrayLike, nv: ArrayLike, radius_m: float
+) -> BoolArray:
+    """Whether every point of the disc of ``radius_m`` around view ``vi[p]``'s origin sees
+    every point of the convex cell ``verts[p, :nv[p]]`` (a stop that may really dwell
+    anywhere within ``radius_m`` of its planned point).
+
+    Preconditions (the caller's): every vertex of the cell is strictly visible from the
+    origin ``o`` (:func:`cells_visible` or :func:`lattice_cells_visible` said so), the
+    cell is farther than ``radius_m`` from ``o``, and the disc lies inside the room with
+    room to spare (the boundary is farther than ``radius_m`` from ``o`` in every
+    direction: planned stops keep the robot radius clear of walls).
+
+    Every point of the disc ``D`` sees every point of ``C`` iff every segment from ``D``
+    to ``C`` lies in the closed room, and the union of those segments is
+    ``K = conv(D u C)`` (the hull of two convex sets is the union of the segments between
+    them). ``K`` is convex and holds ``o``, so ``K`` lies in the room iff it lies in
+    ``o``'s visibility polygon, i.e. iff along every direction the ray's exit from ``K``
+    is no farther than the boundary. This is the test of :func:`cells_visible` with
+    ``K`` in place of ``conv({o} u C)``: the exit from ``K`` along a direction is the
+    farthest crossing of the ray with the cell's edges and with the tangent segments from
+    each cell vertex ``c`` to the disc (touching it at angle ``+-acos(r / |c|)`` from
+    ``c``'s direction): ``K``'s boundary is made of such segments and an arc of the disc,
+    and every such segment lies in ``K``. Where the exit is on the arc, the disc's
+    clearance makes it visible. The exit is checked at every critical angle of ``o``'s
+    view between the two outermost tangent points (elsewhere ``K`` is the disc), against
+    the nearer boundary distance on either side of the critical ray; between those
+    angles and ``K``'s vertices both radial functions are distances to a line, which
+    cannot cross twice on an interval shorter than pi (the argument of the module
+    docstring), and at ``K``'s vertices the cell's vertices are visible and the tangent
+    points lie in the disc. Exact for the disc, up to ``DIST_TOL_M``.
+    """
+    vi_a = np.asarray(vi, dtype=np.int64)
+    vv = np.asarray(verts, dtype=np.float64)
+    nv_a = np.asarray(nv, dtype=np.int64)
+    p, k = vv.shape[:2] if vv.ndim == 3 else (0, 0)
+    if p == 0:
+        return np.zeros(0, dtype=bool)
+    if radius_m <= 0:
+        return np.ones(p, dtype=bool)
+    valid = np.arange(k)[None, :] < nv_a[:, None]
+    ox, oy = views.origin_xy[vi_a, 0], views.origin_xy[vi_a, 1]
+    rx = vv[:, :, 0] - ox[:, None]
+    ry = vv[:, :, 1] - oy[:, None]
+    dist = np.hypot(rx, ry)
+    phi = np.arctan2(ry, rx)
+    # Directions are measured from the cell's mean direction: the cell (not holding o)
+    # spans less than pi, each tangent point lies less than pi/2 beyond its vertex.
+    cnt = np.maximum(nv_a, 1)
+    mx = np.where(valid, rx, 0.0).sum(axis=1) / cnt
+    my = np.where(valid, ry, 0.0).sum(axis=1) / cnt
+    phim = np.arctan2(my, mx)
+    beta = np.arccos(np.clip(radius_m / np.maximum(dist, radius_m), -1.0, 1.0))
+    # Only the part of K beyond the view's clearance t0 can meet the boundary. A point of
+    # the tangent segment from c (touching at angle +-beta from c's direction) at distance
+    # t from o lies at angle beta - acos(r / t) from c's direction: beyond t0 the segment
+    # stays within beta - acos(r / t0) of it (and within t0 entirely when |c| <= t0).
+    t0 = _clearance_lower_m(views, vi_a)
+    reach = np.arccos(np.clip(radius_m / np.maximum(t0, radius_m), -1.0, 1.0))
+    widen = np.where(dist > t0[:, None], np.maximum(beta - reach[:, None], 0.0), 0.0)
+    rel = np.mod(phi - phim[:, None] + math.pi, 2 * math.pi) - math.pi
+    lo = np.where(valid, rel - widen, np.inf).min(axis=1) - 1e-9
+    hi = np.where(valid, rel + widen, -np.inf).max(axis=1) + 1e-9
+    ang = np.stack([phim, phim + lo, phim + hi], axis=1)  # (P, 3): middle, first, last
+    qa = pseudo_angle(np.cos(ang), np.sin(ang))
+    loc = _locate(views, np.repeat(vi_a, 3), qa.ravel())
+    sh = (p, 3)
+    rows, crit = _critical_between(
+        views, vi_a, qa, loc.k.reshape(sh), loc.at_start.reshape(sh), loc.at_end.reshape(sh), np.ones(sh, dtype=bool)
+    )
+    ok = np.ones(p, dtype=bool)
+    if rows.size == 0:
+        return ok
+    far = np.where(valid, dist, 0.0).max(axis=1)
+    need = views.r_near[crit] < far[rows] * (1 + 1e-12) + DIST_TOL_M  # else: boundary beyond K
+    rows, crit = rows[need], crit[need]
+    if rows.size == 0:
+        return ok
+    ux, uy = views.dir_x[crit], views.dir_y[crit]
+    cx, cy, ph, bt = rx[rows], ry[rows], phi[rows], beta[rows]
+    j = np.arange(k)
+    nxt = np.where(j[None, :] + 1 < nv_a[rows][:, None], j[None, :] + 1, 0)
+    t_e = _ray_segment_t(
+        cx, cy, np.take_along_axis(cx, nxt, axis=1), np.take_along_axis(cy, nxt, axis=1), ux[:, None], uy[:, None]
+    )
+    t_edges = np.where(valid[rows], t_e, -np.inf).max(axis=1)
+    t_tan = np.full(len(rows), -np.inf)
+    for sign in (-1.0, 1.0):  # the two tangent points of every vertex
+        tx = radius_m * np.cos(ph + sign * bt)
+        ty = radius_m * np.sin(ph + sign * bt)
+        t = _ray_segment_t(tx, ty, cx, cy, ux[:, None], uy[:, None])
+        t_tan = np.maximum(t_tan, np.where(valid[rows], t, -np.inf).max(axis=1))
+    t_out = np.maximum(t_edges, t_tan)
+    hit = np.isfinite(t_out) & (t_out > views.r_near[crit] + DIST_TOL_M)
+    ok[rows[hit]] = False
+    return ok
+
+
+def _clearance_lower_m(views: ViewSet, vi: IntArray) -> FloatArray:
+    """A lower bound on each view's clearance (distance from its origin to the boundary):
+    the least distance from the origin to its intervals' blocking lines. The nearest
+    boundary point is visible, so it lies on the blocking edge of the interval its
+    direction falls in, no nearer than that edge's line."""
+    uniq, inv = np.unique(vi, return_inverse=True)
+    cnt = views.count[uniq]
+    idx = np.repeat(views.start[uniq] - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt) + np.arange(int(cnt.sum()))
+    owner = np.repeat(np.arange(len(uniq)), cnt)
+    o = views.origin_xy[uniq[owner]]
+    h = views.line_nx[idx] * o[:, 0] + views.line_ny[idx] * o[:, 1] - views.line_c[idx]  # inf: no line
+    out = np.full(len(uniq), np.inf)
+    np.minimum.at(out, owner, h)
+    return np.maximum(out, 0.0)[inv]
+
+
+def view_clearance_m(boundary_geom: shapely.Geometry, xy: ArrayLike) -> FloatArray:
+    """Distance from each point to the room's boundary (the radius of the free disc around it)."""
+    pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    return np.asarray(shapely.distance(boundary_geom, shapely.points(pts)), dtype=np.float64)
 
 
 def lattice_cells_visible(
