@@ -19,7 +19,7 @@ from shapely.geometry import mapping
 
 from mission.exitcodes import ExitCode
 from planning.errors import InputError
-from planning.extract import Reachable, Room, extract_room, reachable_region, room_from_polygon
+from planning.extract import Reachable, Room, extract_room, polygon_vertex_count, room_from_polygon, room_reachable
 from planning.grid import OccupancyGrid
 from planning.maploader import DEFAULT_MAX_PIXELS, load_map, load_room_geojson
 from planning.render import render_room
@@ -138,7 +138,8 @@ def run_inspect(args: argparse.Namespace) -> int:
         raise InputError(
             f"expected a map (.yaml) or a room polygon (.geojson), not {suffix or 'no suffix'}", file=source
         )
-    reachable = reachable_region(room.polygon, grid, robot_radius_m=radius_m, avoid_unknown=args.avoid_unknown)
+    # as `uvc plan` does: the free cells' exact outline eroded (clear of every non-free cell)
+    reachable = room_reachable(room, robot_radius_m=radius_m, avoid_unknown=args.avoid_unknown)
 
     out = Path(args.output)
     try:
@@ -215,6 +216,12 @@ def summary(room: Room, reachable: Reachable, *, source: Path, grid: OccupancyGr
     ]
     if room.specks_filled:
         lines.append(f"specks:     {room.specks_filled} hole(s) under the minimum area filled ({room.specks_area_m2:.3f} m^2)")
+    if grid is not None:
+        lines.append(
+            f"planned on: the free cells, {room.exact.area:.2f} m^2, {polygon_vertex_count(room.exact)} vertices,"
+            f" {len(room.exact.interiors)} hole(s) (every non-free cell, specks included; `uvc plan` doses and"
+            " blocks sight on these, the simplified room is drawn)"
+        )
     if room.fidelity is not None:
         f = room.fidelity
         lines.append(

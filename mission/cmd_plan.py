@@ -8,9 +8,21 @@ dose independently (``--no-audit`` skips it) and writes ``plan.json``,
 ``waypoints.csv``, ``dose.png`` and ``route.png`` into DIR. A summary goes to stdout,
 the progress of the long stages to stderr.
 
+A room from a map is planned on its free cells as scanned (every free cell of the
+selected region gets dose rows; sight is blocked by every occupied or unknown cell,
+specks too); the simplified outline is drawn for reference. The summary gives the
+audited coverage of the free cells, of the cells some stop can dose, and where the
+rest (not doseable) lies.
+
+Stops are robust to ``--position-error-m`` (default 0.15 m: the robot's arrival
+tolerance 0.1 m plus its localisation error 0.05 m): the dose holds wherever the robot
+stands within that distance of the planned point.
+
 ``uvc plan --compare ...`` plans the same room on the same grids with ``naive``,
-``pessimistic`` and ``lower-bound`` and prints them side by side, with each plan's
-ratio to the lower bound; with ``-o DIR`` each method's files go to ``DIR/METHOD/``.
+``pessimistic``, ``pessimistic`` at position error 0 (row ``delta=0``) and
+``lower-bound`` (at the same position error as ``pessimistic``) and prints them side
+by side, with each plan's ratio to the lower bound and what robustness costs in dwell;
+with ``-o DIR`` each row's files go to ``DIR/METHOD/`` (``DIR/delta0/`` for delta=0).
 
 Coordinates are map-frame metres; a negative one needs the ``=`` form
 (``--start=-1.5,2``). Bad input (files, fields, values, X,Y pairs) is one line on
@@ -32,6 +44,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from mission.cli import CliError
+from mission.config import SCHEMA
 from mission.exitcodes import ExitCode
 from planning.dose import METHODS, PlanSettings
 from planning.errors import InputError, PlanningError
@@ -46,8 +59,23 @@ log = logging.getLogger(__name__)
 #: Arguments argparse takes as values, not options: negative numbers and X,Y pairs.
 _NEGATIVE_VALUE = re.compile(r"^-\d+$|^-\d*\.\d+$|^-\d*\.?\d*(e[-+]?\d+)?,")
 
-#: The methods ``--compare`` runs, in the order it prints them.
-COMPARE_METHODS: tuple[str, ...] = ("naive", "pessimistic", "lower-bound")
+#: The rows ``--compare`` prints, in order: (label, method, position error 0?).
+COMPARE_ROWS: tuple[tuple[str, str, bool], ...] = (
+    ("naive", "naive", False),
+    ("pessimistic", "pessimistic", False),
+    ("delta=0", "pessimistic", True),
+    ("lower-bound", "lower-bound", False),
+)
+#: Where ``--compare -o DIR`` writes each row's files (under DIR).
+COMPARE_DIRS: dict[str, str] = {"delta=0": "delta0"}
+#: ``--position-error-m`` default: the robot's arrival tolerance plus its localisation
+#: error (the mission config's defaults, ``robot.arrival_tolerance_m`` and
+#: ``robot.localisation_error_m``; 0.1 + 0.05 m).
+DEFAULT_POSITION_ERROR_M: float = float(SCHEMA["robot"]["arrival_tolerance_m"].default) + float(
+    SCHEMA["robot"]["localisation_error_m"].default
+)
+#: Not-doseable parts named in the printed summary (plan.json lists more).
+NOT_DOSEABLE_SHOWN = 3
 
 _DEFAULTS = PlanSettings()
 #: Dearest cells (by their share of the dwell, from the LP duals) shown in the summary.
@@ -165,6 +193,18 @@ def parse_positive(text: str, option: str) -> float:
     return value
 
 
+def parse_position_error(text: str, robot_radius_m: float, option: str = "--position-error-m") -> float:
+    """A finite number >= 0 and below the robot radius; one-line :class:`InputError`."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise InputError("expected a number", field=option, value=text) from None
+    if not (math.isfinite(value) and 0 <= value < robot_radius_m):
+        raise InputError(f"must be a number >= 0 and below the robot radius ({robot_radius_m:g} m)",
+                         field=option, value=text)
+    return value
+
+
 def request_from_args(args: argparse.Namespace) -> PlanRequest:
     """The :class:`PlanRequest` the command line asks for (every value checked)."""
     source = Path(args.source)
@@ -196,6 +236,7 @@ def request_from_args(args: argparse.Namespace) -> PlanRequest:
         search=not args.no_search,
         lb_eps_m=max(_DEFAULTS.lb_eps_m, lb_min_eps_m),
         lb_min_eps_m=lb_min_eps_m,
+        position_error_m=parse_position_error(args.position_error_m, robot_radius_m),
     )
     return PlanRequest(
         room=room,
@@ -248,8 +289,13 @@ def summary_lines(result: PlanResult) -> list[str]:
     """The summary ``uvc plan`` prints (one ``label  value`` per line)."""
     s = summary(result)
     room = result.loaded.room
+    if result.loaded.is_map:
+        room_text = (f"{room.selection}: free cells {s['room_area_m2']:.2f} m^2 (simplified outline"
+                     f" {s['outline_area_m2']:.2f} m^2), reachable {s['reachable_area_m2']:.2f} m^2")
+    else:
+        room_text = f"{room.selection}: {s['room_area_m2']:.2f} m^2, reachable {s['reachable_area_m2']:.2f} m^2"
     rows: list[tuple[str, str]] = [
-        ("room", f"{room.selection}: {s['room_area_m2']:.2f} m^2, reachable {s['reachable_area_m2']:.2f} m^2"),
+        ("room", room_text),
         ("method", _method_text(s)),
     ]
     if result.dose.is_bound:
@@ -261,18 +307,46 @@ def summary_lines(result: PlanResult) -> list[str]:
             ("start", f"({start[0]:.3f}, {start[1]:.3f})" + (" (default)" if result.start_is_default else "")),
             ("stops", f"{s['stops']}"),
             ("dwell", _hours(s["dwell_s"])),
-            ("claimed coverage", f"{s['coverage_pct']:.2f} %"),
+            ("position error", _position_error_text(s)),
+            ("claimed coverage", f"{s['coverage_pct']:.2f} %" + (" of the free cells" if result.loaded.is_map else "")),
         ]
         if result.audit is not None:
             a = result.audit
             rows.append((
                 "audited coverage",
-                f"{a.coverage_pct:.2f} % (min dose ratio {a.min_ratio:.3f}, 1st percentile {a.p1_ratio:.3f},"
+                f"{a.coverage_pct:.2f} %" + (" of the free cells, sight blocked by the scan's occupied and unknown"
+                                             " cells" if result.loaded.is_map else "")
+                + f" (min dose ratio {a.min_ratio:.3f}, 1st percentile {a.p1_ratio:.3f},"
                 f" {100 * a.spacing_m:g} cm samples)",
             ))
+            if s["audited_doseable_coverage_pct"] is not None:
+                rows.append((
+                    "doseable cells",
+                    f"{s['audited_doseable_coverage_pct']:.3f} % audited of the {s['doseable_area_m2']:.2f} m^2"
+                    " some stop can dose",
+                ))
+            if s["free_outside_outline_audited_pct"] is not None:
+                rows.append((
+                    "beyond outline",
+                    f"{s['free_outside_outline_m2']:.2f} m^2 of free cells outside the simplified outline,"
+                    f" {s['free_outside_outline_audited_pct']:.2f} % of them dosed",
+                ))
+            elif s["free_outside_outline_m2"] is not None:
+                rows.append(("beyond outline", "none: the simplified outline holds every free cell"))
         else:
             rows.append(("audited coverage", "- (--no-audit)"))
     rows.append(("unreachable", f"{s['unreachable_pct']:.2f} % of the room no stop can dose"))
+    if s.get("not_doseable_part_count"):
+        parts = s["not_doseable_parts"][:NOT_DOSEABLE_SHOWN]
+        where = ", ".join(
+            f"{p['area_m2']:.2f} m^2 at ({p['x']:.2f}, {p['y']:.2f})" for p in parts
+        )
+        more = s["not_doseable_part_count"] - len(parts)
+        rows.append((
+            "not doseable",
+            f"{s['not_doseable_area_m2']:.2f} m^2 in {s['not_doseable_part_count']} part(s); largest {where}"
+            + (f" and {more} more (plan.json)" if more > 0 else ""),
+        ))
     for cell in s.get("dearest_cells", []):
         if cell["dwell_share"] < DEAREST_SHOWN_SHARE:
             break
@@ -303,6 +377,13 @@ def summary_lines(result: PlanResult) -> list[str]:
     return [f"{k:<{width}}  {v}" for k, v in rows]
 
 
+def _position_error_text(s: dict[str, Any]) -> str:
+    used, asked = s.get("position_error_m"), s["position_error_requested_m"]
+    if used is None:
+        return f"{asked:g} m requested; this planner does not use it (stops are points)"
+    return f"{used:g} m: the dose holds wherever the robot stands within it of each stop"
+
+
 @dataclass
 class CompareRow:
     method: str
@@ -311,22 +392,24 @@ class CompareRow:
 
 
 def compare_lines(rows: Sequence[CompareRow]) -> list[str]:
-    """The ``--compare`` table: one row per method, ratio to the lower bound."""
+    """The ``--compare`` table: one row per plan, its position error and ratio to the
+    lower bound; then what robustness to the position error costs in dwell."""
     bound = next(
         (r.result.dose.total_dwell_s for r in rows if r.result is not None and r.result.dose.is_bound), None
     )
-    head = ("method", "stops", "dwell s", "mission s", "claimed %", "audited %", "solve s", "/ bound")
+    head = ("method", "delta m", "stops", "dwell s", "mission s", "claimed %", "audited %", "solve s", "/ bound")
     table: list[tuple[str, ...]] = [head]
     notes: list[str] = []
     for row in rows:
         if row.result is None:
-            table.append((row.method, "-", "-", "-", "-", "-", "-", "-"))
+            table.append((row.method, "-", "-", "-", "-", "-", "-", "-", "-"))
             notes.append(f"{row.method}: failed: {row.error}")
             continue
         s = summary(row.result)
         ratio = None if not bound else s["dwell_s"] / bound
         table.append((
             row.method,
+            _fmt(s["position_error_requested_m"] if s["position_error_m"] is None else s["position_error_m"], "g"),
             "-" if row.result.dose.is_bound else str(s["stops"]),
             _fmt(s["dwell_s"], ",.0f"),
             _fmt(s.get("mission_s"), ",.0f"),
@@ -342,7 +425,24 @@ def compare_lines(rows: Sequence[CompareRow]) -> list[str]:
     ]
     if bound is None:
         notes.append("no lower bound: the ratio column is empty")
+    notes.extend(robustness_notes(rows))
     return lines + notes
+
+
+def robustness_notes(rows: Sequence[CompareRow]) -> list[str]:
+    """What the pessimistic plan's robustness to its position error costs against the
+    same plan at position error 0 (the ``delta=0`` row)."""
+    by = {r.method: r.result for r in rows}
+    robust, point = by.get("pessimistic"), by.get("delta=0")
+    if robust is None or point is None:
+        return []
+    delta = robust.request.settings.position_error_m
+    extra_s = robust.total_dwell_s - point.total_dwell_s
+    share = 100.0 * extra_s / point.total_dwell_s if point.total_dwell_s > 0 else math.nan
+    used = summary(robust)["position_error_m"]
+    caveat = "" if used is not None else " (the planner does not use the position error yet: the rows agree)"
+    return [f"robustness: position error {delta:g} m costs {extra_s:,.0f} s of dwell over delta = 0"
+            f" ({_fmt(share, '+.1f', ' %')}){caveat}"]
 
 
 def _print_files(paths: dict[str, Path], out: TextIO, indent: str = "") -> None:
@@ -383,35 +483,42 @@ def run_compare(args: argparse.Namespace) -> int:
     progress = StageProgress(sys.stderr)
     rows: list[CompareRow] = []
     written: dict[str, dict[str, Path]] = {}
+    delta = base.settings.position_error_m
     try:
         progress("room", 0.0)
         loaded: LoadedRoom = load_room(base.room)
         progress.close()
-        for method in COMPARE_METHODS:
-            request = replace(base, settings=replace(base.settings, method=method))
-            progress.prefix = f"{method}: "
+        for label, method, at_zero in COMPARE_ROWS:
+            if at_zero and delta == 0:
+                continue  # the pessimistic row is the delta = 0 plan
+            settings = replace(base.settings, method=method, **({"position_error_m": 0.0} if at_zero else {}))
+            request = replace(base, settings=settings)
+            progress.prefix = f"{label}: "
             try:
                 result = make_plan(request, progress=progress, loaded=loaded)
             except InputError:
                 raise
             except PlanningError as err:
-                log.info("%s failed", method, exc_info=True)
-                rows.append(CompareRow(method, None, str(err)))
+                log.info("%s failed", label, exc_info=True)
+                rows.append(CompareRow(label, None, str(err)))
                 continue
             finally:
                 progress.close()
-            rows.append(CompareRow(method, result))
+            rows.append(CompareRow(label, result))
             if out is not None:
-                written[method] = _write(out / method, result)
+                written[label] = _write(out / COMPARE_DIRS.get(label, label), result)
     finally:
         progress.close()
     first = next((r.result for r in rows if r.result is not None), None)
     if first is not None:
         s = summary(first)
         print(
-            f"room {first.loaded.room.selection}: {s['room_area_m2']:.2f} m^2; stops every {s['eps_m']:g} m,"
-            f" room cells {s['room_eps_m']:g} m"
+            f"room {first.loaded.room.selection}: {s['room_area_m2']:.2f} m^2"
+            + (" of free cells" if first.loaded.is_map else "")
+            + f"; stops every {s['eps_m']:g} m, room cells {s['room_eps_m']:g} m"
             + ("" if first.audit is None else f", audit {100 * first.audit.spacing_m:g} cm")
+            + f"; position error {delta:g} m"
+            + ("" if delta == 0 else " (delta=0: the pessimistic plan at 0; the lower bound at the same delta)")
         )
     for line in compare_lines(rows):
         print(line)
@@ -453,11 +560,16 @@ def register(subparsers: Any) -> None:
     dose.add_argument("--no-search", action="store_true",
                       help="stops on the --eps-m lattice only: no search for better stops on a lattice four times"
                            " finer (faster, more dwell)")
+    dose.add_argument("--position-error-m", metavar="D", default=f"{DEFAULT_POSITION_ERROR_M:g}",
+                      help=f"how far from a planned stop the robot may dwell: the dose holds anywhere within it"
+                           f" (default {DEFAULT_POSITION_ERROR_M:g} = arrival tolerance + localisation error;"
+                           " >= 0, below the robot radius)")
     dose.add_argument("--audit-spacing-m", metavar="S", default=str(PlanRequest(room=_SPEC).audit_spacing_m),
                       help="audit sample spacing (default 0.02)")
     dose.add_argument("--no-audit", action="store_true", help="skip the independent audit (and dose.png)")
     dose.add_argument("--compare", action="store_true",
-                      help="plan naive, pessimistic and lower-bound on the same grids; print them side by side")
+                      help="plan naive, pessimistic, pessimistic at position error 0 (delta=0) and lower-bound on"
+                           " the same grids; print them side by side")
     route = parser.add_argument_group("route")
     route.add_argument("--start", metavar="X,Y", help="where the robot starts (default: a point of the reachable region)")
     route.add_argument("--end", metavar="X,Y", help="where the tour ends (default: at the last stop)")

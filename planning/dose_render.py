@@ -4,6 +4,9 @@ A heat map of dose / threshold on the audit's sample grid (viridis from 0 to
 :data:`RATIO_MAX`, under-dosed cells tinted red and outlined), the room's walls,
 the stops as circles whose area is proportional to their dwell, the unreachable
 area hatched, a colour bar with the legend and the audit's figures, and a scale bar.
+For a map room (planned on its free cells) the simplified outline is drawn over the
+heat map in magenta, so the free cells beyond it show with their dose; the legend
+gives their area and the share of it dosed.
 Drawn with OpenCV (no plotting library needed); text is ASCII.
 """
 
@@ -42,6 +45,7 @@ _WHITE = (255, 255, 255)
 _BLACK = (0, 0, 0)
 _RED = (40, 40, 220)  # BGR
 _GREY = (120, 120, 120)
+_MAGENTA = (200, 0, 200)  # BGR
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
@@ -181,6 +185,7 @@ def _legend(
     max_dwell_s: float,
     n_stops: int,
     unreachable_m2: float | None,
+    beyond: tuple[float, float | None] | None = None,
 ) -> None:
     x0 = lay.width_px - LEGEND_W_PX + 10
     y = lay.map_y_px + 14
@@ -210,6 +215,14 @@ def _legend(
             cv2.line(box, (k, 13), (k + 13, 0), _GREY, 1)
         cv2.rectangle(img, (x0, y - 10), (x0 + 18, y + 2), _GREY, 1)
         _text(img, f"unreachable ({unreachable_m2:.3f} m^2)", x0 + 26, y)
+    if beyond is not None:
+        area_m2, dosed_pct = beyond
+        y += 22
+        cv2.line(img, (x0, y - 4), (x0 + 18, y - 4), _MAGENTA, 2, cv2.LINE_AA)
+        _text(img, "simplified outline", x0 + 26, y)
+        y += 18
+        dosed = "-" if dosed_pct is None else f"{dosed_pct:.2f} % dosed"
+        _text(img, f"free beyond it {area_m2:.3f} m^2, {dosed}", x0 + 26, y, 0.4)
     if n_stops:
         y += 30
         for frac in (1.0, 0.25):
@@ -256,11 +269,15 @@ def render_dose_png(
     unreachable: object | None = None,
     title: str | None = None,
     width_px: int = 1200,
+    outline: shapely.Polygon | None = None,
+    beyond_outline: tuple[float, float | None] | None = None,
 ) -> None:
     """Write ``dose.png`` for an audited plan (see the module docstring).
 
     ``unreachable`` is a (Multi)Polygon in map metres to hatch (e.g. room area no
-    stop can see), or None. The image is ``width_px`` wide; its height follows the
+    stop can see), or None. ``outline``: a map room's simplified polygon, drawn over
+    the heat map; ``beyond_outline``: (area m^2, % dosed) of the free cells outside it,
+    for the legend. The image is ``width_px`` wide; its height follows the
     room's aspect (see :func:`dose_png_layout`). File system errors propagate.
     """
     stops = np.asarray(stops_xy, dtype=np.float64).reshape(-1, 2)
@@ -269,6 +286,8 @@ def render_dose_png(
         raise InputError(
             f"must have one dwell per stop ({len(stops)})", field="dwell_s", value=len(dwell)
         )
+    if outline is not None and not isinstance(outline, shapely.Polygon):
+        raise InputError("must be a shapely Polygon", field="outline", value=type(outline).__name__)
     if unreachable is not None and not isinstance(
         unreachable, (shapely.Polygon, shapely.MultiPolygon)
     ):
@@ -287,7 +306,9 @@ def render_dose_png(
     if unreachable is not None:
         _hatch(img, lay, unreachable)
         unreachable_m2 = float(unreachable.area)
-    cv2.polylines(img, [lay.to_px(r) for r in _rings(room)], True, _BLACK, 2, cv2.LINE_AA)
+    if outline is not None:  # under the walls: it shows where it leaves the free cells' outline
+        cv2.polylines(img, [lay.to_px(r) for r in _rings(outline)], True, _MAGENTA, 2, cv2.LINE_8)
+    cv2.polylines(img, [lay.to_px(r) for r in _rings(room)], True, _BLACK, 1 if outline is not None else 2, cv2.LINE_AA)
     lit = dwell > 0
     max_dwell = float(dwell.max()) if np.any(lit) else 1.0
     centres = lay.to_px(stops[lit])
@@ -297,7 +318,8 @@ def render_dose_png(
         cv2.circle(img, (int(cx), int(cy)), int(r), _BLACK, 1, cv2.LINE_AA)
     if title:
         _text(img, title, MARGIN_PX, 24, 0.6)
-    _legend(img, lay, audit, lamp, max_dwell, int(lit.sum()), unreachable_m2)
+    _legend(img, lay, audit, lamp, max_dwell, int(lit.sum()), unreachable_m2,
+            beyond_outline if outline is not None else None)
     _scale_bar(img, lay)
     ok, buf = cv2.imencode(".png", img)
     if not ok:  # OpenCV could not encode a plain BGR image: never expected

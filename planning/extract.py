@@ -21,6 +21,8 @@ Pipeline (:func:`extract_room`):
 
 :func:`reachable_region` erodes a room by the robot radius and keeps it clear of the
 grid's occupied (and optionally unknown) cells; each separate component is reported.
+:func:`room_reachable` is the region plans use: the erosion of the room's exact outline
+(which excludes every non-free cell already).
 """
 
 from __future__ import annotations
@@ -767,6 +769,19 @@ def reachable_region(
         robot_radius_m=robot_radius_m,
         avoid_unknown=avoid_unknown,
     )
+
+
+def room_reachable(room: Room, *, robot_radius_m: float = 0.4, avoid_unknown: bool = False) -> Reachable:
+    """Where the robot's centre can go in ``room`` as planned on: its exact outline
+    (:attr:`Room.exact`) eroded by ``robot_radius_m``.
+
+    For a room extracted from a grid every cell that is not free (occupied, unknown,
+    or free but cut off by the closing) lies outside the exact outline, so the erosion
+    alone keeps the robot radius from each of them, unknown ones included whatever
+    ``avoid_unknown`` says; the grid clearance of :func:`reachable_region` (conservative
+    by up to a cell diagonal) would only take more off. A polygon room is eroded as given.
+    """
+    return reachable_region(room.exact, None, robot_radius_m=robot_radius_m, avoid_unknown=avoid_unknown)
 
 
 def _clear_of(

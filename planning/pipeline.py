@@ -3,12 +3,24 @@
 
 1. Room: a map_server YAML is loaded and its room extracted (seed / zone / largest
    region); a GeoJSON polygon is used as given.
-2. Reachable region: the room eroded by the robot radius (clear of occupied cells).
+   **What is planned on.** For a map room the plan's geometry is the *free region as
+   scanned*: the exact pixel-edge outline of the selected free cells after closing,
+   before simplification, with every non-free cell inside it a hole (specks included;
+   unknown cells block sight as occupied ones do). The dose rows cover every free cell
+   and sight is blocked by every non-free cell, so the guarantee holds on the floor as
+   scanned. The simplified polygon (:attr:`LoadedRoom.outline`) is for display and
+   fidelity only. A room given as a polygon is planned on as given.
+2. Reachable region: the planning geometry eroded by the robot radius
+   (:func:`planning.extract.room_reachable`: for a map room every non-free cell lies
+   outside it, so the erosion keeps the radius from each).
    Stops are planned only in the component the robot can drive to (the one holding
    the start; the largest without a start); other components are reported.
 3. Dose plan (:mod:`planning.dose`), stops with zero dwell dropped.
 4. Route (:mod:`planning.route`) from the start through the stops.
-5. Independent audit (:mod:`planning.audit`) of the plan's dose.
+5. Independent audit (:mod:`planning.audit`) of the plan's dose on the planning
+   geometry (for a map room: every free cell, sight blocked by the scan's non-free
+   cells), split into the cells some stop can dose (the rest, the plan's ``unseen``,
+   reported by part) and, for a map room, the free cells outside the simplified outline.
 
 ``plan_hash`` identifies a plan by its inputs (room geometry, parameters, start): a
 saved plan with the same hash is the same plan.
@@ -29,10 +41,10 @@ from typing import Any
 import numpy as np
 import shapely
 
-from planning.audit import AuditResult, audit_dose
+from planning.audit import AuditResult, CoverageBreakdown, audit_dose, coverage_breakdown
 from planning.dose import DosePlan, PlanSettings, plan_dose
 from planning.errors import GeometryError, InputError
-from planning.extract import Reachable, Room, extract_room, reachable_region, room_from_polygon
+from planning.extract import Reachable, Room, extract_room, room_from_polygon, room_reachable
 from planning.grid import OccupancyGrid
 from planning.maploader import DEFAULT_MAX_PIXELS, load_map, load_room_geojson
 from planning.route import MotionLimits, Route, plan_route
@@ -64,12 +76,25 @@ class RoomSpec:
 @dataclass(frozen=True)
 class LoadedRoom:
     room: Room
-    reachable: Reachable
+    reachable: Reachable  #: computed from :attr:`polygon`
     grid: OccupancyGrid | None
 
     @property
     def polygon(self) -> shapely.Polygon:
+        """The geometry plans are made, audited and hashed on: for a map room the free
+        cells' exact outline (every non-free cell a hole), for a polygon room the polygon."""
+        return self.room.exact
+
+    @property
+    def outline(self) -> shapely.Polygon:
+        """The simplified room polygon (display and fidelity; the same as
+        :attr:`polygon` for a polygon room)."""
         return self.room.polygon
+
+    @property
+    def is_map(self) -> bool:
+        """True when the room was extracted from a map (planned on its free cells)."""
+        return self.grid is not None
 
 
 def is_geojson(path: Path) -> bool:
@@ -99,9 +124,7 @@ def load_room(spec: RoomSpec) -> LoadedRoom:
             simplify=spec.simplify,
             tolerance_m=spec.tolerance_m,
         )
-    reachable = reachable_region(
-        room.polygon, grid, robot_radius_m=spec.robot_radius_m, avoid_unknown=spec.avoid_unknown
-    )
+    reachable = room_reachable(room, robot_radius_m=spec.robot_radius_m, avoid_unknown=spec.avoid_unknown)
     return LoadedRoom(room=room, reachable=reachable, grid=grid)
 
 
@@ -133,6 +156,8 @@ class PlanResult:
     audit: AuditResult | None
     plan_hash: str
     timings_s: dict[str, float]
+    #: the audit split by doseable cells and (map rooms) cells outside the outline
+    breakdown: CoverageBreakdown | None = None
 
     @property
     def total_dwell_s(self) -> float:
@@ -222,17 +247,22 @@ def make_plan(request: PlanRequest, *, progress: Progress | None = None,
             progress("route", 1.0)
 
     audit = None
+    breakdown = None
     if request.audit:
         t3 = time.perf_counter()
         if progress is not None:
             progress("audit", 0.0)
         audit = audit_dose(loaded.polygon, stops, dwell, request.settings.lamp, spacing_m=request.audit_spacing_m)
+        unseen = dose.unseen if isinstance(dose.unseen, (shapely.Polygon, shapely.MultiPolygon)) else None
+        breakdown = coverage_breakdown(
+            audit, not_doseable=unseen, outline=loaded.outline if loaded.is_map else None, reachable=region
+        )
         timings["audit_s"] = time.perf_counter() - t3
         if progress is not None:
             progress("audit", 1.0)
     timings["total_s"] = time.perf_counter() - t0
     return PlanResult(request, loaded, region, others, start_xy, start_default, dose, stops, dwell,
-                      route, audit, digest, timings)
+                      route, audit, digest, timings, breakdown)
 
 
 def summary(result: PlanResult) -> dict[str, Any]:
@@ -255,7 +285,12 @@ def summary(result: PlanResult) -> dict[str, Any]:
         "solve_s": d.solve_s,
         "room_area_m2": float(result.loaded.polygon.area),
         "reachable_area_m2": float(result.region.area),
+        "room_kind": "map" if result.loaded.is_map else "polygon",
+        "outline_area_m2": float(result.loaded.outline.area) if result.loaded.is_map else None,
+        "position_error_m": position_error_used_m(result),
+        "position_error_requested_m": float(result.request.settings.position_error_m),
     }
+    out.update(audit_summary(result))
     if result.route is not None:
         out["travel_s"] = result.route.travel_s
         out["route_length_m"] = result.route.length_m
@@ -266,6 +301,44 @@ def summary(result: PlanResult) -> dict[str, Any]:
     if dearest:
         out["dearest_cells"] = dearest
     return out
+
+
+#: Not-doseable parts listed in plan.json (largest first; the count gives them all).
+NOT_DOSEABLE_PARTS_LISTED = 20
+
+
+def audit_summary(result: PlanResult) -> dict[str, Any]:
+    """The map-mode and doseable-cell figures of the summary (None without an audit).
+
+    ``audited_free_coverage_pct``: for a map room the audit over every free cell of the
+    selected region, sight blocked by the scan's non-free cells (the plan's own
+    geometry, so the same figure as ``audited_coverage_pct``); None for a polygon room.
+    ``audited_doseable_coverage_pct``: the audit over the cells some candidate stop
+    can dose (the room minus the plan's ``unseen``); ``not_doseable_*``: that rest,
+    with its parts (area, centroid, distance to the reachable region), largest first.
+    ``free_outside_outline_*``: the free cells outside the simplified outline and the
+    share of them the audit finds dosed (map rooms).
+    """
+    a, b = result.audit, result.breakdown
+    is_map = result.loaded.is_map
+    out: dict[str, Any] = {
+        "audited_free_coverage_pct": a.coverage_pct if a is not None and is_map else None,
+        "audited_doseable_coverage_pct": None if b is None else b.doseable_coverage_pct,
+        "doseable_area_m2": None if b is None else b.doseable_area_m2,
+        "not_doseable_area_m2": None if b is None else b.not_doseable_area_m2,
+        "not_doseable_part_count": None if b is None else len(b.not_doseable_parts),
+        "not_doseable_parts": None if b is None else [p.to_json() for p in b.not_doseable_parts[:NOT_DOSEABLE_PARTS_LISTED]],
+        "free_outside_outline_m2": None if b is None else b.outside_outline_area_m2,
+        "free_outside_outline_audited_pct": None if b is None else b.outside_outline_coverage_pct,
+    }
+    return out
+
+
+def position_error_used_m(result: PlanResult) -> float | None:
+    """The position error the planner made its stops robust to (``stats``), or None
+    when the planner does not report one (it did not use it)."""
+    value = result.dose.stats.get("position_error_m")
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
 
 
 def search_eps_m(result: PlanResult) -> float | None:

@@ -4,10 +4,16 @@
 
     {"format": "uvc-plan/1", "plan_hash": "...",
      "parameters": {... every planning parameter, units in the names ...},
-     "room": GeoJSON Polygon (map metres), "reachable": GeoJSON (the component planned in),
+     "room": GeoJSON Polygon (map metres): the geometry planned and audited on (for a map
+             room its free cells' exact outline, every non-free cell a hole),
+     "outline": the simplified room polygon (map rooms only; display and fidelity),
+     "reachable": GeoJSON (the component planned in),
      "waypoints": [{"x": .., "y": .., "dwell_s": ..}, ...],     # plan order
      "summary": {"method", "eps_m", "room_eps_m", "dwell_s", "coverage_pct" (claimed),
-                 "audited_coverage_pct", "unreachable_pct", "lower_bound_s", "solve_s", ...},
+                 "audited_coverage_pct", "audited_free_coverage_pct" (map rooms, else null),
+                 "audited_doseable_coverage_pct", "not_doseable_area_m2", "not_doseable_parts",
+                 "free_outside_outline_m2", "unreachable_pct", "lower_bound_s", "solve_s",
+                 "position_error_m", ...},
      "route": {"start": [x, y], "order": [indices into waypoints], "legs": [{"path": [[x, y]..],
                "length_m"}, ...], "length_m", "travel_s", ...}}
 
@@ -82,6 +88,7 @@ def plan_document(result: PlanResult) -> dict[str, Any]:
         "plan_hash": result.plan_hash,
         "parameters": params,
         "room": mapping(result.loaded.polygon),
+        "outline": mapping(result.loaded.outline) if result.loaded.is_map else None,
         "reachable": mapping(result.region),
         "waypoints": [
             {"x": float(x), "y": float(y), "dwell_s": float(t)} for (x, y), t in zip(result.stops_xy, result.dwell_s)
@@ -169,12 +176,22 @@ def _write_files(out_dir: Path, result: PlanResult) -> dict[str, Path]:
             paths["dose"], result.loaded.polygon, result.audit, result.stops_xy, result.dwell_s,
             lamp=result.request.settings.lamp,
             unreachable=unseen if isinstance(unseen, (shapely.Polygon, shapely.MultiPolygon)) and not unseen.is_empty else None,
-            title=f"{result.dose.method}: {result.total_dwell_s:,.0f} s, audited {result.audit.coverage_pct:.2f} %",
+            title=f"{result.dose.method}: {result.total_dwell_s:,.0f} s, audited {result.audit.coverage_pct:.2f} %"
+                  + (" of the free cells" if result.loaded.is_map else ""),
+            outline=result.loaded.outline if result.loaded.is_map else None,
+            beyond_outline=_beyond(result),
         )
     if result.route is not None:
         paths["route"] = out_dir / "route.png"
         render_route_png(paths["route"], result.region, result.route)
     return paths
+
+
+def _beyond(result: PlanResult) -> tuple[float, float | None] | None:
+    b = result.breakdown
+    if b is None or b.outside_outline_area_m2 is None:
+        return None
+    return (b.outside_outline_area_m2, b.outside_outline_coverage_pct)
 
 
 @dataclass(frozen=True)
@@ -191,6 +208,8 @@ class SavedPlan:
     legs: list[np.ndarray]
     summary: dict[str, Any]
     parameters: dict[str, Any]
+    #: a map room's simplified outline (display only), None for a polygon room
+    outline: shapely.Polygon | None = None
 
 
 def read_plan(path: Path) -> SavedPlan:
@@ -210,9 +229,12 @@ def read_plan(path: Path) -> SavedPlan:
         route = doc.get("route")
         order = list(range(len(stops))) if route is None else [int(k) for k in route["order"]]
         legs = [] if route is None else [np.asarray(leg["path"], dtype=np.float64).reshape(-1, 2) for leg in route["legs"]]
+        outline = None if doc.get("outline") is None else shape(doc["outline"])
     except (KeyError, TypeError, ValueError) as err:
         raise InputError(f"malformed plan: {type(err).__name__}: {err}", file=path) from err
     if not room.is_valid or len(order) != len(legs) and route is not None:
         raise InputError("malformed plan: invalid room or route", file=path)
+    if outline is not None and not (isinstance(outline, shapely.Polygon) and outline.is_valid):
+        raise InputError("malformed plan: the outline is not a valid Polygon", file=path, field="outline")
     return SavedPlan(Path(path), str(doc.get("plan_hash", "")), room, reachable, stops, dwell, order, legs,
-                     dict(doc.get("summary", {})), dict(doc.get("parameters", {})))
+                     dict(doc.get("summary", {})), dict(doc.get("parameters", {})), outline)

@@ -17,7 +17,9 @@ from planning.audit import (
     MAX_CELLS,
     AuditResult,
     _ratio_stats,
+    area_parts,
     audit_dose,
+    coverage_breakdown,
     sample_room,
     visible_samples,
 )
@@ -389,3 +391,73 @@ def test_dose_png_bad_arguments_are_input_errors(tmp_path: Path) -> None:
             out, PILLAR_ROOM, audit, stops, dwell, lamp=LAMP, unreachable=shapely.Point(0, 0)
         )
     assert not out.exists()
+
+
+# -- breakdown: doseable cells, parts, free cells beyond an outline -------------------------
+
+
+def test_breakdown_splits_the_coverage_by_doseable_cells_and_outline() -> None:
+    # the pillar room, one stop: its shadow behind the pillar is what "no stop can dose"
+    stop = (1.0, 2.0)
+    audit = audit_dose(PILLAR_ROOM, [stop], [4000.0], LAMP, spacing_m=0.05)
+    vis = visibility_polygon(PILLAR_ROOM, stop)
+    not_doseable = shapely.difference(PILLAR_ROOM, vis)
+    outline = shapely.box(0.0, 0.0, 5.0, 4.0)  # leaves the strip x > 5 out
+    b = coverage_breakdown(audit, not_doseable=not_doseable, outline=outline, reachable=shapely.box(0.5, 1.5, 1.5, 2.5))
+    q, w = audit.samples_xy, audit.sample_area_m2
+    dosed = audit.dose_j_m2 >= LAMP.dose_j_m2 * (1 - 1e-9)
+    keep = ~shapely.contains_xy(not_doseable, q[:, 0], q[:, 1])
+    assert b.doseable_area_m2 == pytest.approx(w[keep].sum())
+    assert b.doseable_coverage_pct == pytest.approx(100 * w[keep & dosed].sum() / w[keep].sum())
+    assert b.doseable_coverage_pct > audit.coverage_pct  # the shadow no longer counts against it
+    beyond = q[:, 0] > 5.0
+    assert b.outside_outline_area_m2 == pytest.approx(w[beyond].sum()) and b.outside_outline_area_m2 > 0.5
+    assert b.outside_outline_coverage_pct == pytest.approx(100 * w[beyond & dosed].sum() / w[beyond].sum())
+    assert b.not_doseable_area_m2 == pytest.approx(not_doseable.area)
+    # parts largest first; the largest is the pillar's shadow, behind it from the stop
+    assert [p.area_m2 for p in b.not_doseable_parts] == sorted((p.area_m2 for p in b.not_doseable_parts), reverse=True)
+    big = b.not_doseable_parts[0]
+    assert big.x_m > 3.5 and abs(big.y_m - 2.0) < 0.2
+    assert big.distance_to_reachable_m == pytest.approx(shapely.box(0.5, 1.5, 1.5, 2.5).distance(
+        shapely.get_parts(not_doseable)[np.argmax(shapely.area(shapely.get_parts(not_doseable)))]))
+
+
+def test_breakdown_without_geometry_is_the_whole_audit() -> None:
+    audit = audit_dose(SQUARE, [(0.0, 0.0)], [CORNER_DWELL_S], LAMP, spacing_m=0.05)
+    b = coverage_breakdown(audit)
+    assert b.doseable_coverage_pct == pytest.approx(audit.coverage_pct, abs=1e-9)
+    assert b.not_doseable_area_m2 == 0.0 and b.not_doseable_parts == []
+    assert b.outside_outline_area_m2 is None and b.outside_outline_coverage_pct is None
+    # an outline holding the whole room: nothing beyond it, no share to give
+    whole = coverage_breakdown(audit, outline=SQUARE.buffer(0.1))
+    assert whole.outside_outline_area_m2 == 0.0 and whole.outside_outline_coverage_pct is None
+
+
+def test_area_parts_largest_first_with_centroids() -> None:
+    geom = shapely.MultiPolygon([shapely.box(0, 0, 1, 1), shapely.box(3, 0, 5, 2), shapely.box(0, 5, 0.5, 5.5)])
+    parts = area_parts(geom)
+    assert [p.area_m2 for p in parts] == [4.0, 1.0, 0.25]
+    assert (parts[0].x_m, parts[0].y_m) == pytest.approx((4.0, 1.0))
+    assert parts[0].distance_to_reachable_m is None
+    assert parts[0].to_json() == {"area_m2": 4.0, "x": 4.0, "y": 1.0, "distance_to_reachable_m": None}
+    assert area_parts(shapely.Polygon()) == [] and area_parts(None) == []
+    near = area_parts(geom, reachable=shapely.box(1.5, 0, 2, 1))
+    assert [p.distance_to_reachable_m for p in near] == pytest.approx([1.0, 0.5, math.hypot(1.0, 4.0)])
+
+
+def test_dose_png_draws_an_outline_and_its_legend(tmp_path: Path) -> None:
+    audit, stops, dwell = _pillar_audit()
+    outline = shapely.box(0.0, 0.0, 5.5, 4.0)
+    plain, drawn = tmp_path / "plain.png", tmp_path / "outline.png"
+    render_dose_png(plain, PILLAR_ROOM, audit, stops, dwell, lamp=LAMP)
+    render_dose_png(drawn, PILLAR_ROOM, audit, stops, dwell, lamp=LAMP, outline=outline, beyond_outline=(2.0, 97.5))
+    a, b = cv2.imread(str(plain)), cv2.imread(str(drawn))
+    magenta = np.all(b == (200, 0, 200), axis=-1)
+    assert not np.all(a == (200, 0, 200), axis=-1).any()
+    lay = dose_png_layout(PILLAR_ROOM)
+    u, v = lay.to_px(np.array([[5.5, 2.0]]))[0]
+    assert magenta[v - 2 : v + 3, u - 2 : u + 3].any()  # the outline's right edge, across the floor
+    legend = magenta[:, lay.width_px - 270 :]
+    assert legend.any()  # and its legend entry
+    with pytest.raises(InputError, match="outline = 'MultiPolygon': must be a shapely Polygon"):
+        render_dose_png(drawn, PILLAR_ROOM, audit, stops, dwell, lamp=LAMP, outline=shapely.MultiPolygon([outline]))

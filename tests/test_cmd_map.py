@@ -55,6 +55,31 @@ def test_inspect_a_map_writes_three_files(tmp_path: Path, capsys: pytest.Capture
     assert np.any(np.all(png == (200, 90, 0), axis=2))
 
 
+def test_inspect_says_what_plans_are_made_on_and_its_reachable_region(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from planning.extract import extract_room, polygon_vertex_count, room_reachable
+    from planning.maploader import load_map
+
+    code, out, err = run(["map", "inspect", str(HRI), "-o", str(tmp_path)], capsys)
+    assert code == ExitCode.OK, err
+    room = extract_room(load_map(HRI))
+    line = next(x for x in out.splitlines() if x.startswith("planned on:"))
+    assert (f"the free cells, {room.exact.area:.2f} m^2, {polygon_vertex_count(room.exact)} vertices,"
+            f" {len(room.exact.interiors)} hole(s)") in line
+    assert len(room.exact.interiors) > room.hole_count  # the specks are holes of what is planned on
+    # reachable.geojson is the region `uvc plan` puts stops in
+    reach = room_reachable(room, robot_radius_m=0.4)
+    parts = [shape(f["geometry"]) for f in json.loads((tmp_path / "reachable.geojson").read_text())["features"]]
+    assert shapely.union_all(parts).symmetric_difference(reach.region).area < 1e-9
+
+
+def test_inspect_a_room_polygon_has_no_planned_on_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, err = run(["map", "inspect", str(MAPS / "hri_lab_polygon.geojson"), "-o", str(tmp_path)], capsys)
+    assert code == ExitCode.OK, err
+    assert "planned on:" not in out
+
+
 def test_inspect_with_seed_and_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     argv = ["map", "inspect", str(MAPS / "small_house.yaml"), "--seed", "1,3.75", "--tolerance-m", "0.05",
             "--simplify", "dp", "--closing-m", "0.05", "--robot-radius-m", "0.3", "--avoid-unknown",

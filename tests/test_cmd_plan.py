@@ -31,7 +31,10 @@ from planning.errors import InputError
 from tests.conftest import MAPS, REPO
 
 HRI = MAPS / "hri_lab_polygon.geojson"
-COARSE = ["--eps-m", "0.5", "--room-eps-m", "0.2", "--audit-spacing-m", "0.05"]
+#: Stops as points (position error 0): the tests of other things than robustness keep
+#: the point planner's speed; robustness is tested on the L room below.
+POINT = ["--position-error-m", "0"]
+COARSE = ["--eps-m", "0.5", "--room-eps-m", "0.2", "--audit-spacing-m", "0.05", *POINT]
 #: Two stops of the coarse HRI plan: points of its reachable region.
 IN_REGION_A = "2.0,-3.5"
 IN_REGION_B = "2.5,-3.5"
@@ -181,6 +184,10 @@ def test_summary_printed_matches_the_plan(hri: Run) -> None:
     assert f"{s['coverage_pct']:.2f} %" in lines["claimed coverage"]
     assert f"{s['audited_coverage_pct']:.2f} %" in lines["audited coverage"]
     assert f"{s['unreachable_pct']:.2f} %" in lines["unreachable"]
+    assert f"{s['audited_doseable_coverage_pct']:.3f} %" in lines["doseable cells"]
+    assert "position error    0 m" in lines["position error"]
+    assert "beyond outline" not in lines  # a polygon room has no simplified outline
+    assert s["position_error_m"] == s["position_error_requested_m"] == 0.0
     assert f"{s['route_length_m']:.2f} m" in lines["route"] and f"{s['travel_s']:,.0f} s travel" in lines["route"]
     assert f"{s['mission_s']:,.0f} s" in lines["mission"]
     assert f"{s['solve_s']:.2f} s" in lines["solve"]
@@ -235,7 +242,7 @@ def test_closed_tour_returns_to_the_start(tmp_path: Path) -> None:
 
 def test_naive_reproduces_the_paper(tmp_path: Path) -> None:
     out = tmp_path / "naive"
-    run = run_uvc(["plan", str(HRI), "--method", "naive", "--no-audit", "-o", str(out)], out)
+    run = run_uvc(["plan", str(HRI), "--method", "naive", "--no-audit", *POINT, "-o", str(out)], out)
     assert run.code == 0, run.err
     s = load_doc(run)["summary"]
     assert s["stops"] == 1
@@ -266,6 +273,15 @@ def test_map_yaml_end_to_end(tmp_path: Path) -> None:
     assert "seed (1.5, 1.5)" in run.out
     for name in ("plan.json", "waypoints.csv", "dose.png", "route.png"):
         assert (out / name).read_bytes()
+    # planned on the free cells: the room is their exact outline, the simplified one beside it
+    outline = shape(doc["outline"])
+    assert s["room_kind"] == "map" and s["outline_area_m2"] == pytest.approx(outline.area)
+    assert s["audited_free_coverage_pct"] == s["audited_coverage_pct"]
+    assert s["audited_doseable_coverage_pct"] >= 99.85
+    lines = {line.split("  ", 1)[0]: line for line in run.out.splitlines()}
+    assert f"free cells {s['room_area_m2']:.2f} m^2 (simplified outline {outline.area:.2f} m^2)" in lines["room"]
+    assert "of the free cells" in lines["claimed coverage"] and "of the free cells" in lines["audited coverage"]
+    assert f"{s['free_outside_outline_m2']:.2f} m^2 of free cells outside the simplified outline" in lines["beyond outline"]
 
 
 def test_zone_selects_one_room_of_a_map(tmp_path: Path) -> None:
@@ -286,10 +302,13 @@ def test_compare_prints_three_methods(tmp_path: Path) -> None:
     assert run.code == 0, run.err
     lines = run.out.splitlines()
     head = next(i for i, line in enumerate(lines) if line.startswith("method"))
-    assert lines[head].split() == ["method", "stops", "dwell", "s", "mission", "s", "claimed", "%", "audited", "%",
-                                   "solve", "s", "/", "bound"]
-    rows = {line.split()[0]: line.split() for line in lines[head + 1 : head + 4]}
+    assert lines[head].split() == ["method", "delta", "m", "stops", "dwell", "s", "mission", "s", "claimed", "%",
+                                   "audited", "%", "solve", "s", "/", "bound"]
+    rows = {line.split()[0]: line.split()[1:] for line in lines[head + 1 : head + 4]}
+    # at position error 0 the pessimistic row is the delta = 0 plan: no extra row
     assert list(rows) == ["naive", "pessimistic", "lower-bound"]
+    assert lines[head + 4] == "naive:"  # the files follow, no fourth row
+    assert "position error 0 m" in run.out
     docs = {m: json.loads((out / m / "plan.json").read_text())["summary"] for m in rows}
     bound = docs["lower-bound"]["dwell_s"]
     assert docs["lower-bound"]["is_bound"] is True
@@ -309,6 +328,59 @@ def test_compare_prints_three_methods(tmp_path: Path) -> None:
     assert stages[0].startswith("room: ")  # loaded once for the three methods
     assert not any(line.startswith(("naive: room", "pessimistic: room")) for line in stages)
     assert any(line.startswith("pessimistic: grids: ") for line in stages)  # progress per method
+
+
+def test_compare_adds_a_delta_0_row_and_the_cost_of_robustness(tmp_path: Path) -> None:
+    room = tmp_path / "l_room.geojson"
+    room.write_text(json.dumps({"type": "Polygon", "coordinates": [L_ROOM]}))
+    out = tmp_path / "cmp"
+    run = run_uvc(["plan", str(room), "--compare", "--eps-m", "0.5", "--room-eps-m", "0.2", "--audit-spacing-m", "0.05",
+                   "--lb-min-eps-m", "0.2", "--position-error-m", "0.15", "-o", str(out)], out)
+    assert run.code == 0, run.err
+    lines = run.out.splitlines()
+    head = next(i for i, line in enumerate(lines) if line.startswith("method"))
+    rows = {line.split()[0]: line.split()[1:] for line in lines[head + 1 : head + 5]}
+    assert list(rows) == ["naive", "pessimistic", "delta=0", "lower-bound"]
+    docs = {m: json.loads((out / d / "plan.json").read_text()) for m, d in (
+        ("naive", "naive"), ("pessimistic", "pessimistic"), ("delta=0", "delta0"), ("lower-bound", "lower-bound"))}
+    # delta column: what each plan was made for (the planner's own figure when it gives one)
+    for m in rows:
+        used = docs[m]["summary"]["position_error_m"]
+        assert rows[m][0] == f"{docs[m]['summary']['position_error_requested_m'] if used is None else used:g}", m
+    assert rows["delta=0"][0] == "0" and rows["pessimistic"][0] == rows["lower-bound"][0] == "0.15"
+    assert docs["delta=0"]["parameters"]["position_error_m"] == 0.0
+    assert docs["pessimistic"]["parameters"]["position_error_m"] == 0.15
+    assert docs["lower-bound"]["parameters"]["position_error_m"] == 0.15
+    assert docs["delta=0"]["parameters"]["method"] == "pessimistic"
+    robust_s, point_s = docs["pessimistic"]["summary"]["dwell_s"], docs["delta=0"]["summary"]["dwell_s"]
+    assert rows["delta=0"][2] == f"{point_s:,.0f}" and rows["pessimistic"][2] == f"{robust_s:,.0f}"
+    bound = docs["lower-bound"]["summary"]["dwell_s"]
+    assert rows["delta=0"][-1] == f"{point_s / bound:.3f}"  # against the bound at the same delta as pessimistic
+    note = next(line for line in lines if line.startswith("robustness:"))
+    assert f"position error 0.15 m costs {robust_s - point_s:,.0f} s of dwell over delta = 0" in note
+    assert f"({100 * (robust_s - point_s) / point_s:+.1f} %)" in note
+    assert "position error 0.15 m (delta=0: the pessimistic plan at 0" in lines[0]
+    assert any(line.startswith("delta=0: grids: ") for line in run.err.splitlines())  # its own progress prefix
+
+
+def test_position_error_is_recorded_and_printed(tmp_path: Path) -> None:
+    room = tmp_path / "l_room.geojson"
+    room.write_text(json.dumps({"type": "Polygon", "coordinates": [L_ROOM]}))
+    out = tmp_path / "d"
+    run = run_uvc(["plan", str(room), "--eps-m", "0.5", "--room-eps-m", "0.2", "--no-audit", "-o", str(out)], out)
+    assert run.code == 0, run.err
+    doc = load_doc(run)
+    assert doc["parameters"]["position_error_m"] == 0.15  # the default: arrival 0.1 + localisation 0.05
+    s = doc["summary"]
+    assert s["position_error_requested_m"] == 0.15
+    line = next(x for x in run.out.splitlines() if x.startswith("position error"))
+    if s["position_error_m"] is None:  # a planner that does not report one has not used it
+        assert "0.15 m requested; this planner does not use it" in line
+    else:
+        assert s["position_error_m"] == 0.15 and "0.15 m: the dose holds wherever the robot stands" in line
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    assert parser.parse_args(["plan", "x.geojson"]).position_error_m == "0.15"
 
 
 def test_lower_bound_method_writes_only_plan_json(tmp_path: Path) -> None:
@@ -366,6 +438,13 @@ def test_walls_add_wall_constraints(tmp_path: Path) -> None:
         (["--zone", "z.geojson"], "--zone = 'z.geojson': a zone applies to maps"),
         (["--start", "100,100"], "start = [100.0, 100.0]: is not in the reachable region"),
         (["--seed", "100,100"], "seed = (100.0, 100.0): the seed lies outside the room polygon"),
+        (["--position-error-m", "-0.1"], "--position-error-m = '-0.1': must be a number >= 0 and below the robot"
+                                         " radius (0.4 m)"),
+        (["--position-error-m", "0.4"], "--position-error-m = '0.4': must be a number >= 0 and below the robot"),
+        (["--position-error-m", "0.3", "--robot-radius-m", "0.3"], "--position-error-m = '0.3': must be a number >= 0"
+                                                                   " and below the robot radius (0.3 m)"),
+        (["--position-error-m", "nan"], "--position-error-m = 'nan': must be a number >= 0"),
+        (["--position-error-m", "abc"], "--position-error-m = 'abc': expected a number"),
     ],
 )
 def test_bad_values_one_line_exit_3(tmp_path: Path, extra: list[str], needle: str) -> None:
@@ -539,7 +618,7 @@ def test_a_cell_that_forces_most_of_the_dwell_is_named_in_the_summary_and_plan_j
     shape_ = shapely.union(shapely.box(0, 0, 4, 4), shapely.box(1.9, 4.0, 2.1, 6.5)).buffer(0)
     room.write_text(json.dumps(shapely.geometry.mapping(shape_)))
     out = tmp_path / "slot"
-    run = run_uvc(["plan", str(room), "--room-eps-m", "0.05", "--no-audit", "-o", str(out)], out)
+    run = run_uvc(["plan", str(room), "--room-eps-m", "0.05", "--no-audit", *POINT, "-o", str(out)], out)
     assert run.code == 0, run.err
     line = next(x for x in run.out.splitlines() if x.startswith("dearest cell"))
     assert "% of the dwell" in line and "candidate stops" in line
@@ -549,7 +628,8 @@ def test_a_cell_that_forces_most_of_the_dwell_is_named_in_the_summary_and_plan_j
     # Without the search for better stops: lattice stops only, more dwell, and the
     # plan says how it was made.
     lattice_out = tmp_path / "slot-lattice"
-    lattice = run_uvc(["plan", str(room), "--room-eps-m", "0.05", "--no-audit", "--no-search", "-o", str(lattice_out)], lattice_out)
+    lattice = run_uvc(["plan", str(room), "--room-eps-m", "0.05", "--no-audit", "--no-search", *POINT, "-o", str(lattice_out)],
+                      lattice_out)
     assert lattice.code == 0, lattice.err
     with_search, without = load_doc(run), load_doc(lattice)
     assert with_search["parameters"]["search"] is True and without["parameters"]["search"] is False

@@ -23,6 +23,7 @@ from planning.extract import (
     outline_hausdorff,
     reachable_region,
     room_from_polygon,
+    room_reachable,
     trace_rings,
 )
 from planning.grid import OccupancyGrid
@@ -439,6 +440,45 @@ def test_avoid_unknown_keeps_clear_of_unknown_cells() -> None:
     assert plain.region.contains(centre)
     assert not careful.region.contains(centre)
     assert careful.avoid_unknown and careful.area_m2 < plain.area_m2
+
+
+def test_exact_outline_holds_every_non_free_cell_as_a_hole() -> None:
+    # one occupied speck, one unknown speck, one speck of free cells the closing removes
+    free = room_mask(50, 70, [(2, 48, 2, 68)])
+    occupied = ~free
+    occupied[10, 10] = True
+    free[10, 10] = False
+    free[30, 50] = False  # unknown (neither free nor occupied)
+    grid = make_grid(free, occupied)
+    room = extract_room(grid)
+    assert room.specks_filled == 2 and room.hole_count == 0
+    assert len(room.exact.interiors) == 2
+    holes = sorted(shapely.Polygon(r).centroid.coords[0] for r in room.exact.interiors)
+    want = sorted(tuple(float(v) for v in grid.cell_to_world(r, c)) for r, c in ((10, 10), (30, 50)))
+    assert holes == [pytest.approx(w) for w in want]
+    assert room.exact.area == pytest.approx(close_free(grid, room.closing_radius_m).sum() * RES**2)
+
+
+def test_room_reachable_is_the_exact_erosion_and_clears_every_non_free_cell() -> None:
+    free = room_mask(50, 70, [(2, 48, 2, 68)])
+    free[20, 30] = False  # an occupied speck (filled in the simplified room)
+    free[30, 50] = False
+    occupied = ~free
+    occupied[30, 50] = False  # ... and an unknown one
+    grid = make_grid(free, occupied)
+    room = extract_room(grid)
+    reach = room_reachable(room, robot_radius_m=0.3)
+    assert reach.region.equals(reachable_region(room.exact, robot_radius_m=0.3).region)
+    # the slow reference: the erosion of the room minus every non-free cell buffered by r
+    ref = exact_clearance(room.polygon, grid, ~free, 0.3)
+    assert reach.region.symmetric_difference(ref).area < 5e-3  # buffer arcs are chords
+    assert reach.region.difference(ref.buffer(0.003)).area < 1e-9  # never closer than about the radius
+    # the grid clearance is conservative: it keeps less than the exact erosion
+    grid_reach = reachable_region(room.exact, grid, robot_radius_m=0.3)
+    assert grid_reach.area_m2 < reach.area_m2
+    for cell in ((20, 30), (30, 50)):  # both specks, the unknown one too
+        x, y = grid.cell_to_world(*cell)
+        assert reach.region.distance(shapely.Point(float(x), float(y))) >= 0.3 - 1e-6
 
 
 def test_reachable_without_grid_is_the_erosion() -> None:
