@@ -49,8 +49,7 @@ def _moved(xy: np.ndarray, radius_m: float, rng: np.random.Generator) -> np.ndar
 
 
 def run_one(room: str, method: str, delta_m: float, trials: int, radii: list[float]) -> dict[str, Any]:
-    settings = PlanSettings(method=method, position_error_m=delta_m,
-                            **({"lb_time_budget_s": 3600.0} if method == "lower-bound" else {}))
+    settings = PlanSettings(method=method, position_error_m=delta_m)
     request = PlanRequest(room=RoomSpec(source=ROOMS[room]), settings=settings, audit=method != "lower-bound",
                           route=method != "lower-bound")
     t0 = time.perf_counter()
@@ -105,6 +104,8 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"{room} {method} delta {delta}: failed: {proc.stderr.strip().splitlines()[-1:]}")
                     continue
                 rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+                r = rows[-1]
+                print(f"# {room} {method} delta {delta:g}: {r['dwell_s']:.0f} s in {r['plan_s']:.1f} s", flush=True)
     head = f"{'room':<12} {'method':<12} {'delta m':>7} {'dwell s':>10} {'stops':>5} {'claim %':>8} {'audit %':>8}"
     head += "".join(f" {'moved ' + r:>11}" for r in args.radii.split(",")) + f" {'vs LB':>6} {'plan s':>7} {'RSS MiB':>8}"
     print(head)

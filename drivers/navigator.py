@@ -36,7 +36,12 @@ Odometry is mapped into the map frame by a fixed transform, identity unless
 :class:`SimNavigator` moves the sim robot along the path at a set speed by placing it
 (teleporting kinematics, for fast dry runs at any update rate); it fails when the
 robot's footprint would touch a wall or a block, when the e-stop is pressed, or when
-the drive is gone.
+the drive is gone. Like a real robot it does not stop exactly on the goal: it ends at a
+random point within ``arrival_error_m`` of it (uniform in the disc, drawn from a
+generator seeded by the world's ``seed`` and the goal, so a dry run is reproducible), on a last short
+straight step from the goal that keeps the footprint clear of walls and blocks (a point
+whose step would touch is redrawn, up to :data:`ARRIVAL_DRAWS` times, else the goal
+itself). When it sets off it re-localises the sim robot (undoes localisation jumps).
 """
 
 from __future__ import annotations
@@ -59,6 +64,10 @@ from drivers.sim import LinkState, SimWorld
 log = logging.getLogger(__name__)
 
 _DUPLICATE_M = 1e-6
+#: Draws of the sim navigator's arrival point before it settles for the goal itself.
+ARRIVAL_DRAWS = 16
+#: Spacing (m) of the clearance check along the last step to the arrival point.
+_ARRIVAL_STEP_M = 0.01
 
 
 @dataclass(frozen=True)
@@ -466,10 +475,20 @@ class SimNavigator(Navigator):
         speed_mps: float = 0.3,
         turn_rate_radps: float | None = 1.0,
         sample_m: float = 0.05,
+        arrival_error_m: float | None = None,
+        seed: int | None = None,
     ) -> None:
         for name, value in (("speed_mps", speed_mps), ("sample_m", sample_m)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
+        if arrival_error_m is None:
+            arrival_error_m = world.arrival_error_m
+        if not (isinstance(arrival_error_m, (int, float)) and math.isfinite(arrival_error_m) and arrival_error_m >= 0):
+            raise ValueError(f"arrival_error_m must be a number >= 0, got {arrival_error_m!r}")
+        self.arrival_error_m = float(arrival_error_m)
+        self.seed = int(world.seed if seed is None else seed)
+        #: Offset (dx, dy) of the last arrival point from its goal.
+        self.last_arrival_offset: tuple[float, float] = (0.0, 0.0)
         if turn_rate_radps is not None and not (math.isfinite(turn_rate_radps) and turn_rate_radps > 0):
             raise ValueError(f"turn_rate_radps must be a positive number or None, got {turn_rate_radps!r}")
         self.world = world
@@ -493,8 +512,15 @@ class SimNavigator(Navigator):
         if goal_heading_rad is not None and not math.isfinite(goal_heading_rad):
             raise ValueError(f"goal_heading_rad must be finite, got {goal_heading_rad!r}")
         self.world.sync()
+        jumped = any(v != 0.0 for v in self.world.localisation_offset())
+        self.world.relocalise(source="sim navigator set off")
         p = self.world.pose()
+        if jumped:
+            pts = self._from_true_pose(pts, (p.x_m, p.y_m))
         pts = _dedupe(np.vstack([[p.x_m, p.y_m], pts]))
+        end = self._arrival_point(pts[-1])
+        if end is not None:
+            pts = np.vstack([pts, end[None]])
         # knots: t, x, y, yaw (unwrapped); rotation knots keep the position
         t, yaw = 0.0, p.yaw_rad
         knots = [(t, p.x_m, p.y_m, yaw)]
@@ -522,6 +548,49 @@ class SimNavigator(Navigator):
         self.world.set_external_motion(True)
         self._status = NavStatus(NavState.RUNNING, "started", float(self._s[-1]), self._pose())
         log.info("sim navigator: start, %.2f m, %.1f s", self._s[-1], t)
+
+    def _from_true_pose(self, pts: NDArray[np.float64], here: tuple[float, float]) -> NDArray[np.float64]:
+        """The path was planned from a jumped (wrong) pose; the robot, re-localised, is at
+        ``here``: join the path at its first point reachable from here by a straight step
+        clear of walls and blocks (else keep it whole)."""
+        radius = self.world.robot.radius_m
+        start = np.asarray(here, dtype=np.float64)
+        for k in range(1, len(pts)):
+            n = max(2, int(math.ceil(float(np.hypot(*(pts[k] - start))) / _ARRIVAL_STEP_M)) + 1)
+            step = start[None] + np.linspace(0.0, 1.0, n)[:, None] * (pts[k] - start)[None]
+            if float(self.world.clearance(step).min()) >= radius:
+                return pts[k:]
+        return pts
+
+    def _arrival_point(self, goal: NDArray[np.float64]) -> NDArray[np.float64] | None:
+        """Where the robot really stops: uniform in the disc of ``arrival_error_m``
+        around ``goal``, reached from it by a straight step clear of walls and blocks
+        (None: the goal itself)."""
+        self.last_arrival_offset = (0.0, 0.0)
+        r_max = self.arrival_error_m
+        if r_max <= 0:
+            return None
+        radius = self.world.robot.radius_m
+        if float(self.world.clearance([goal])[0]) < radius:
+            return None  # the goal itself touches: no step from it that could not
+        # drawn from the seed and the goal (to the micrometre), not from a stream: the
+        # same goal gets the same arrival point however many legs (interruptions,
+        # retries, a resumed run) came before, so a dry run is reproducible
+        key = [int(round(float(v) * 1e6)) % 2**32 for v in goal]
+        rng = np.random.default_rng([self.seed % 2**32, 0x5A11, *key])
+        for _ in range(ARRIVAL_DRAWS):
+            u, theta = rng.random(2)
+            r = r_max * math.sqrt(float(u))
+            if r <= _DUPLICATE_M:
+                return None
+            off = np.array([r * math.cos(2 * math.pi * theta), r * math.sin(2 * math.pi * theta)])
+            n = max(2, int(math.ceil(r / _ARRIVAL_STEP_M)) + 1)
+            step = goal[None] + np.linspace(0.0, 1.0, n)[:, None] * off[None]
+            if float(self.world.clearance(step).min()) >= radius:
+                self.last_arrival_offset = (float(off[0]), float(off[1]))
+                return goal + off
+        log.debug("sim navigator: no clear arrival point within %.3f m of (%.2f, %.2f)", r_max, *goal)
+        return None
 
     def cancel(self) -> None:
         if self._status.state is NavState.RUNNING:

@@ -39,6 +39,11 @@ effect is undone after that long, else it lasts):
 ``driver_silent``   ``role``; ``duration_s``
 ``driver_unplug``   ``role``; ``duration_s`` (plugged back in after it)
 ``battery_set``     ``fraction`` (0..1)
+``localisation_jump`` ``dx_m``, ``dy_m`` (default 0), ``dyaw_rad`` (default 0);
+                    ``duration_s``: the robot's reported map pose (its odometry)
+                    jumps by that offset, the true pose stays; it lasts
+                    ``duration_s``, or without it until the sim navigator next sets
+                    off (the robot re-localises while driving)
 =================  =============================================================
 
 Events are numbered from 0 in file order (``event[0]``); every bad key or value is
@@ -75,6 +80,7 @@ KIND_FIELDS: dict[str, frozenset[str]] = {
     "driver_silent": frozenset({"role", "duration_s"}),
     "driver_unplug": frozenset({"role", "duration_s"}),
     "battery_set": frozenset({"fraction"}),
+    "localisation_jump": frozenset({"dx_m", "dy_m", "dyaw_rad", "duration_s"}),
 }
 
 _TOP_KEYS = frozenset({"name", "description", "event"})
@@ -125,6 +131,9 @@ class Event:
     radius_m: float | None = None
     name: str | None = None
     fraction: float | None = None
+    dx_m: float | None = None
+    dy_m: float | None = None
+    dyaw_rad: float | None = None
 
     @property
     def label(self) -> str:
@@ -141,6 +150,8 @@ class Event:
             parts.append(self.name)
         if self.fraction is not None:
             parts.append(f"fraction={self.fraction:g}")
+        if self.kind == "localisation_jump":
+            parts.append(f"by ({self.dx_m or 0.0:g}, {self.dy_m or 0.0:g}) m, {self.dyaw_rad or 0.0:g} rad")
         if self.duration_s is not None:
             parts.append(f"for {self.duration_s:g} s")
         return " ".join(parts) + f" ({self.trigger.describe()})"
@@ -276,6 +287,12 @@ def _parse_event(index: int, raw: Any, file: str | None) -> Event:
     fraction = r.number("fraction", minimum=0.0, maximum=1.0)
     if kind == "battery_set" and fraction is None:
         raise r.err("fraction", "missing")
+    dx_m = r.number("dx_m")
+    dy_m = r.number("dy_m")
+    dyaw_rad = r.number("dyaw_rad", minimum=-math.pi, maximum=math.pi)
+    if kind == "localisation_jump":
+        if dx_m is None and dy_m is None and dyaw_rad is None:
+            raise r.err("dx_m", "missing (a jump needs dx_m, dy_m or dyaw_rad)")
     return Event(
         index=index,
         kind=kind,
@@ -288,6 +305,9 @@ def _parse_event(index: int, raw: Any, file: str | None) -> Event:
         radius_m=radius_m,
         name=name,
         fraction=fraction,
+        dx_m=dx_m,
+        dy_m=dy_m,
+        dyaw_rad=dyaw_rad,
     )
 
 

@@ -21,6 +21,15 @@ refreshed after it moved ``_CACHE_MARGIN_M``; nothing is computed while it stand
 Odometry integrates the wheels' measured travel, with optional noise: each wheel's
 travel over a sub-step of length ``d`` gets Gaussian noise of standard deviation
 ``wheel_noise_m_per_sqrt_m * sqrt(d)`` (seeded). It starts at the true start pose.
+Odometry is the robot's reported map pose (what the mission journals during a dwell):
+a localisation jump (scenario ``localisation_jump``, :meth:`SimWorld.jump_localisation`)
+shifts it by an offset while the true pose stays, until it is undone after its
+``duration_s`` or :meth:`SimWorld.relocalise` is called (the sim navigator does that when
+it sets off: the robot re-localises while driving).
+
+``arrival_error_m``: the :class:`~drivers.navigator.SimNavigator` stops at a random point
+within this distance of each goal (uniform in the disc, seeded by ``seed``), as a real
+robot stops anywhere within its arrival tolerance.
 
 Battery: ``idle_w`` always, ``drive_w`` while the wheels turn (or while a
 :class:`~drivers.navigator.SimNavigator` moves the robot), ``lamp_w`` while the lamp is
@@ -270,6 +279,7 @@ class SimWorld:
         scenario: Scenario | None = None,
         scenario_t0_s: float | None = None,
         max_substep_s: float = 0.05,
+        arrival_error_m: float = 0.0,
     ) -> None:
         if not isinstance(clock, SimClock):
             raise TypeError(f"SimWorld needs a SimClock, got {type(clock).__name__}")
@@ -278,6 +288,11 @@ class SimWorld:
         if not (_is_number(battery_fraction) and 0.0 <= battery_fraction <= 1.0):
             raise ValueError(f"battery_fraction must be in [0, 1], got {battery_fraction!r}")
         _require_positive("max_substep_s", max_substep_s)
+        if not (_is_number(arrival_error_m) and math.isfinite(arrival_error_m) and arrival_error_m >= 0):
+            raise ValueError(f"arrival_error_m must be a number >= 0, got {arrival_error_m!r}")
+        #: The sim navigator stops within this distance of its goal (see the module doc).
+        self.arrival_error_m = float(arrival_error_m)
+        self.seed = seed
         self.clock = clock
         self.robot = robot
         self.battery = battery
@@ -328,6 +343,9 @@ class SimWorld:
         self._enc_m = [0.0, 0.0]
         self._noise = float(wheel_noise_m_per_sqrt_m)
         self._rng = np.random.default_rng(seed)
+        #: Localisation jumps in force: id -> (dx_m, dy_m, dyaw_rad) added to odometry.
+        self._jumps: dict[int, tuple[float, float, float]] = {}
+        self._jump_ids = itertools.count(1)
         travel_s = _MAX_SUBSTEP_TRAVEL_M / robot.max_wheel_speed_mps
         self._h_max = min(float(max_substep_s), travel_s)
         self._external_motion = False
@@ -410,6 +428,7 @@ class SimWorld:
         fraction = num("battery_fraction", 1.0, minimum=0.0, maximum=1.0)
         noise = num("wheel_noise_m_per_sqrt_m", 0.0, minimum=0.0)
         seed = r.integer("seed", 0)
+        arrival_error_m = num("arrival_error_m", 0.0, minimum=0.0)
         start = None
         if any(k in settings for k in ("start_x_m", "start_y_m", "start_yaw_rad")):
             start = (num("start_x_m", None), num("start_y_m", None), num("start_yaw_rad", 0.0))
@@ -429,6 +448,7 @@ class SimWorld:
                 wheel_noise_m_per_sqrt_m=noise,
                 seed=seed,
                 scenario=scenario,
+                arrival_error_m=arrival_error_m,
             )
         except ValueError as err:
             field = "start_x_m" if "start pose" in str(err) else None
@@ -679,13 +699,15 @@ class SimWorld:
             return Pose(self._x, self._y, _wrap(self._yaw))
 
     def odometry(self) -> Odometry:
-        """The odometry the drive's encoders give (noisy when noise is configured)."""
+        """The odometry the drive's encoders give (noisy when noise is configured), the
+        robot's reported map pose: localisation jumps in force included."""
         with self._lock:
             ml, mr = self._meas_wheel
+            jx, jy, jyaw = self._jump_sum()
             return Odometry(
-                x_m=self._ox,
-                y_m=self._oy,
-                yaw_rad=_wrap(self._oyaw),
+                x_m=self._ox + jx,
+                y_m=self._oy + jy,
+                yaw_rad=_wrap(self._oyaw + jyaw),
                 v_mps=0.5 * (ml + mr),
                 w_radps=(mr - ml) / self.robot.wheel_base_m,
                 t_s=self._t,
@@ -736,6 +758,51 @@ class SimWorld:
             self._ox = ex + c * self._x - s * self._y
             self._oy = ey + s * self._x + c * self._y
             self._oyaw = self._yaw + e_yaw
+
+    # ------------------------------------------------------------------ localisation
+    def _jump_sum(self) -> tuple[float, float, float]:
+        if not self._jumps:
+            return (0.0, 0.0, 0.0)
+        v = np.sum(np.array(list(self._jumps.values())), axis=0)
+        return (float(v[0]), float(v[1]), float(v[2]))
+
+    def localisation_offset(self) -> tuple[float, float, float]:
+        """``(dx_m, dy_m, dyaw_rad)``: how far the reported pose is jumped from the odometry."""
+        with self._lock:
+            return self._jump_sum()
+
+    def jump_localisation(self, dx_m: float, dy_m: float = 0.0, dyaw_rad: float = 0.0, *,
+                          duration_s: float | None = None, source: str = "api") -> None:
+        """The reported map pose jumps by ``(dx_m, dy_m, dyaw_rad)``; the true pose stays.
+        Undone after ``duration_s`` (None: until :meth:`relocalise`)."""
+        for name, value in (("dx_m", dx_m), ("dy_m", dy_m), ("dyaw_rad", dyaw_rad)):
+            if not (_is_number(value) and math.isfinite(value)):
+                raise ValueError(f"{name} must be a finite number, got {value!r}")
+        if duration_s is not None:
+            _require_positive("duration_s", duration_s)
+        with self._lock:
+            self._integrate(self.clock.now())
+            self._jump_now(float(dx_m), float(dy_m), float(dyaw_rad), duration_s,
+                           f"by ({dx_m:g}, {dy_m:g}) m, {dyaw_rad:g} rad", source)
+
+    def _jump_now(self, dx_m: float, dy_m: float, dyaw_rad: float, duration_s: float | None,
+                  detail: str, source: str) -> None:
+        jid = next(self._jump_ids)
+        self._jumps[jid] = (dx_m, dy_m, dyaw_rad)
+        self._record("localisation_jump", detail, source)
+        if duration_s is not None:
+            def end() -> None:
+                if self._jumps.pop(jid, None) is not None:
+                    self._record("relocalised", f"end of the jump {detail}", source)
+
+            self._schedule(self._t + duration_s, end)
+
+    def relocalise(self, *, source: str = "api") -> None:
+        """Undo every localisation jump in force (the reported pose is the odometry again)."""
+        with self._lock:
+            if self._jumps:
+                self._jumps.clear()
+                self._record("relocalised", "every localisation jump undone", source)
 
     def set_external_motion(self, active: bool) -> None:
         """Count the robot as driving (battery drain) while something other than the
@@ -1094,6 +1161,8 @@ class SimWorld:
         elif kind == "battery_set":
             assert event.fraction is not None
             self._set_battery_now(event.fraction, source)
+        elif kind == "localisation_jump":
+            self._jump_now(event.dx_m or 0.0, event.dy_m or 0.0, event.dyaw_rad or 0.0, dur, event.describe(), source)
         else:  # pragma: no cover - parse_scenario admits only the kinds above
             raise DriverError(f"sim: unknown event kind {kind!r}")
 

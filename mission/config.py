@@ -20,6 +20,21 @@ A minimal mission::
     ...
 
 See ``sim_fixtures/missions/*.toml`` for complete examples and the README for every key.
+
+Where the robot really dwells (issue 12, "as driven"):
+
+* ``robot.localisation_error_m`` (default 0.05): how far the robot's own map pose may be
+  from the truth (AMCL on a good map: about 5 cm);
+* ``planner.position_error_m`` (default ``robot.arrival_tolerance_m +
+  robot.localisation_error_m``, 0.15 m with the defaults): the radius of the disc around
+  each planned stop in which the robot may dwell. The planner plans for it
+  (``PlanSettings.position_error_m``); the run report flags a stop whose journalled dwell
+  pose lies farther than this from its planned point, and the compensation pass covers
+  what it left short. Must be below ``robot.radius_m``.
+* ``[sim] arrival_error_m`` (default ``robot.arrival_tolerance_m``): in a dry run the sim
+  navigator stops at a random point (seeded by ``[sim] seed``, uniform in the disc)
+  within this distance of each goal. Validated with the rest of ``[sim]`` by
+  :meth:`drivers.sim.SimWorld.from_settings`.
 """
 
 from __future__ import annotations
@@ -88,6 +103,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "audit_spacing_m": Key(_NUM, 0.02, _positive, "a positive number"),
         "walls": Key(bool, False),
         "plan": Key(str, None, what="a saved plan.json path"),
+        # default: robot.arrival_tolerance_m + robot.localisation_error_m (see _check_position_error)
+        "position_error_m": Key(_NUM, None, _non_negative, "a non-negative number (metres)"),
     },
     "robot": {
         "radius_m": Key(_NUM, 0.4, _non_negative, "a non-negative number"),
@@ -95,6 +112,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "max_accel_mps2": Key(_NUM, 0.3, _positive, "a positive number"),
         "max_turn_rate_radps": Key(_NUM, 0.8, _positive, "a positive number"),
         "arrival_tolerance_m": Key(_NUM, 0.1, _positive, "a positive number"),
+        "localisation_error_m": Key(_NUM, 0.05, _non_negative, "a non-negative number (metres)"),
         "nav_timeout_s": Key(_NUM, 120.0, _positive, "a positive number"),
         "nav_retries": Key(int, 2, _non_negative, "a non-negative integer"),
     },
@@ -215,6 +233,7 @@ def parse_config(doc: Mapping[str, Any], file: Path) -> MissionConfig:
     _check_room(sections, file, base)
     _check_poses(sections, file)
     _check_schedule(sections, file)
+    _check_position_error(sections, file)
     mission = sections["mission"]
     mission["run_dir"] = str((base / mission["run_dir"].format(name=mission["name"])).resolve())
     for section, key in (("planner", "plan"),):
@@ -299,6 +318,24 @@ def _check_poses(sections: dict[str, dict[str, Any]], file: Path) -> None:
         pose = sections[section]["pose"]
         if pose is not None:
             sections[section]["pose"] = _numbers(pose, 3, file, f"{section}.pose", "[x, y, yaw] (metres, radians)")
+
+
+def _check_position_error(sections: dict[str, dict[str, Any]], file: Path) -> None:
+    """``planner.position_error_m``: how far from its planned point the robot may dwell
+    (arrival tolerance plus localisation error by default); the planner needs it below
+    the robot radius."""
+    robot = sections["robot"]
+    planner = sections["planner"]
+    given = planner["position_error_m"] is not None
+    if not given:
+        planner["position_error_m"] = round(robot["arrival_tolerance_m"] + robot["localisation_error_m"], 9)
+    delta = planner["position_error_m"]
+    if not delta < robot["radius_m"]:
+        how = "" if given else " (the default: robot.arrival_tolerance_m + robot.localisation_error_m)"
+        raise ConfigError(
+            f"must be below robot.radius_m ({robot['radius_m']:g} m){how}",
+            file=file, field="planner.position_error_m", value=delta,
+        )
 
 
 def _check_schedule(sections: dict[str, dict[str, Any]], file: Path) -> None:

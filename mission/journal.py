@@ -11,7 +11,10 @@ time and at every durable event.
 includes). It is written to a temporary file, fsync'd, and renamed over the old one,
 so it is always complete. After a crash, :func:`recover` loads it and replays the
 journal lines after its ``seq``; credits carry the stop's running total, so a replay
-never counts a second twice. A torn last line (the crash hit mid-write) is dropped and
+never counts a second twice. ``pose`` lines (the robot's map pose during a dwell, see
+:class:`trees.progress.PoseRecord`) are appended to their stop's poses; the state file
+holds those before its ``seq``, so each is kept exactly once and a resumed run adds to
+them. A torn last line (the crash hit mid-write) is dropped and
 reported.
 """
 
@@ -27,7 +30,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from planning.planfile import write_json_atomic
-from trees.progress import MissionProgress, StopProgress, StopStatus
+from trees.progress import MissionProgress, PoseRecord, StopProgress, StopStatus
 
 log = logging.getLogger(__name__)
 
@@ -215,6 +218,8 @@ def _apply(progress: MissionProgress, line: dict[str, Any]) -> None:
         s.delivered_s = max(s.delivered_s, float(line["delivered_s"]))
         if s.status is StopStatus.PENDING:
             s.status = StopStatus.ACTIVE
+    elif event == "pose" and stop is not None:
+        progress.stops[stop].poses.append(PoseRecord.from_json(line))
     elif event == "stop_done" and stop is not None:
         s = progress.stops[stop]
         s.delivered_s = max(s.delivered_s, float(line["delivered_s"]))
@@ -229,6 +234,8 @@ def _apply(progress: MissionProgress, line: dict[str, Any]) -> None:
             fresh = MissionProgress.from_json(state)
             for mine, theirs in zip(progress.stops, fresh.stops):
                 mine.delivered_s = max(mine.delivered_s, theirs.delivered_s)
+                if len(theirs.poses) > len(mine.poses):
+                    mine.poses = list(theirs.poses)
             progress.lamp_on_s = max(progress.lamp_on_s, fresh.lamp_on_s)
             progress.lamp_on_driving_s = max(progress.lamp_on_driving_s, fresh.lamp_on_driving_s)
     elif event == "compensation_planned":

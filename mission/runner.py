@@ -49,7 +49,7 @@ from drivers.scenario import load_scenario
 from mission.config import ConfigError, MissionConfig
 from mission.exitcodes import ExitCode
 from mission.journal import Journal, recover
-from mission.report import write_report
+from mission.report import dwell_points, write_report
 from mission.snapshot import DriverHealthView, MissionSnapshot, MissionStatic, StopView
 from planning.compensate import compensation_stops
 from planning.dose import PlanSettings
@@ -147,13 +147,18 @@ def plan_request(cfg: MissionConfig) -> PlanRequest:
         avoid_unknown=room["avoid_unknown"],
         robot_radius_m=robot["radius_m"],
     )
-    settings = PlanSettings(
-        method=planner["method"],
-        eps_m=planner["eps_m"],
-        room_eps_m=planner["room_eps_m"],
-        lamp=lamp_model(cfg),
-        walls=planner["walls"],
-    )
+    try:
+        settings = PlanSettings(
+            method=planner["method"],
+            eps_m=planner["eps_m"],
+            room_eps_m=planner["room_eps_m"],
+            lamp=lamp_model(cfg),
+            walls=planner["walls"],
+            position_error_m=planner["position_error_m"],
+        )
+    except InputError as err:  # the config's name for the field, on one line
+        raise ConfigError(err.reason, file=cfg.path, field=f"planner.{err.field}" if err.field else "[planner]",
+                          **({"value": err.value} if err.has_value else {})) from err
     start = cfg["start"]["pose"]
     limits = MotionLimits(
         max_speed_mps=robot["max_speed_mps"],
@@ -240,6 +245,7 @@ def build_drivers(cfg: MissionConfig, clock: Clock, run_dir: Path, *, dry_run: b
         settings.setdefault("start_yaw_rad", pose[2])
         settings.setdefault("robot_radius_m", max(0.05, cfg["robot"]["radius_m"] - SIM_FOOTPRINT_MARGIN_M))
         settings.setdefault("battery_capacity_wh", cfg["safety"]["battery_wh"])
+        settings.setdefault("arrival_error_m", cfg["robot"]["arrival_tolerance_m"])
         scen = load_scenario(scenario) if scenario is not None else None
         world = SimWorld.from_settings(clock, room, settings, file=str(cfg.path), scenario=scen)
         d = sim_drivers(world)
@@ -336,6 +342,7 @@ class Mission:
         self._sim0 = 0.0
         self.report: dict[str, Any] | None = None
         self.on_tick: Callable[[], None] | None = None
+        self._fired_journalled = 0
 
     # -- start-up ---------------------------------------------------------------
     def note(self, text: str) -> None:
@@ -458,6 +465,7 @@ class Mission:
             hours_limit=lamp["hours_limit"],
         )
         navigator: Navigator
+        pose_source: Callable[[], Any] | None = None  # the sim's odometry is its map pose
         if world is not None:
             from drivers.navigator import SimNavigator
 
@@ -469,6 +477,7 @@ class Mission:
 
             navigator = DiffDriveNavigator(drivers.drive, self.clock,
                                            PursuitSettings.from_mapping(cfg.navigator, file=str(cfg.path)))
+            pose_source = navigator.pose
         start = cfg["start"]["pose"]
         dock = cfg["dock"]["pose"]
         tick_period = 1.0 / cfg["mission"]["tick_hz"]
@@ -485,8 +494,10 @@ class Mission:
             dock_xy=None if dock is None else (dock[0], dock[1]),
             start_xy=(start[0], start[1]),
             arrival_tolerance_m=cfg["robot"]["arrival_tolerance_m"],
+            position_error_m=cfg["planner"]["position_error_m"],
             nav_retries=cfg["robot"]["nav_retries"],
             tick_period_s=tick_period,
+            pose_source=pose_source,
         )
         self.ctx = ctx
         root = create_root(ctx, max_hold_s=safety["max_hold_s"])
@@ -583,6 +594,12 @@ class Mission:
             )
             if len(self.world.fired) != fired:
                 ctx.wakeups.at(ctx.clock.now() + 1e-6)  # tick at once: the hazard is seen now
+            # every scripted world event in the journal (those fired while the world
+            # stepped, before this tick, too), so a run shows what its scenario did
+            for ev in self.world.fired[self._fired_journalled:]:
+                ctx.progress.event("sim_event", durable=False, t_s=ev.t_s, kind=ev.kind, detail=ev.detail,
+                                   source=ev.source)
+            self._fired_journalled = len(self.world.fired)
         # Credits are made durable every checkpoint_s of mission time (and at every
         # durable event); a dry run, hours per second, syncs at most 4 times a wall second.
         now = ctx.clock.now()
@@ -689,6 +706,7 @@ class Mission:
                 sim_time_s=self.clock.now() - self._sim0,
                 wall_time_s=time.monotonic() - self._wall0,
                 audit_spacing_m=self.cfg["planner"]["audit_spacing_m"],
+                position_error_m=self.cfg["planner"]["position_error_m"],
                 extra={"dry_run": self.options.dry_run, "plan_source": self.prepared.source,
                        "ticks": None if self.ticker is None else self.ticker.ticks},
             )
@@ -756,18 +774,30 @@ def _bb_get(key: str) -> Any:
 def _compensator(cfg: MissionConfig) -> Callable[[MissionProgress, MissionPlan], list[tuple[float, float, float]]]:
     lamp = lamp_model(cfg)
     planner = cfg["planner"]
+    delta = planner["position_error_m"]
 
     def compensate(progress: MissionProgress, plan: MissionPlan) -> list[tuple[float, float, float]]:
         reached = [s for s in progress.stops if s.status is StopStatus.DONE]
         skipped = [s for s in progress.stops if s.status is StopStatus.SKIPPED]
+        outside_pos = [pos for pos in progress.outside_disc(delta) if progress.stops[pos].status is StopStatus.DONE]
+        outside = [progress.stops[pos] for pos in outside_pos]
+        # the dose delivered so far, at the poses where it was delivered
+        points = dwell_points(progress, plan.room)
+        faulty_pos = [pos for pos, s in enumerate(progress.stops) if s.status is StopStatus.SKIPPED] + outside_pos
+        theirs = np.isin(points.stop, faulty_pos)
         return compensation_stops(
             plan.room,
             reached_xy=np.array([[s.x_m, s.y_m] for s in reached]).reshape(-1, 2),
-            delivered_s=np.array([s.delivered_s for s in progress.stops if s.status is not StopStatus.PENDING]),
-            delivered_xy=np.array([[s.x_m, s.y_m] for s in progress.stops if s.status is not StopStatus.PENDING]).reshape(-1, 2),
+            delivered_s=points.dwell_s,
+            delivered_xy=points.xy,
             skipped_xy=np.array([[s.x_m, s.y_m] for s in skipped]).reshape(-1, 2),
+            outside_xy=np.array([[s.x_m, s.y_m] for s in outside]).reshape(-1, 2),
             lamp=lamp,
             room_eps_m=planner["room_eps_m"],
+            position_error_m=delta,
+            faulty_planned_s=np.array([s.planned_s for s in skipped + outside]),
+            faulty_pose_xy=points.xy[theirs],
+            faulty_pose_s=points.dwell_s[theirs],
         )
 
     return compensate

@@ -134,6 +134,19 @@ class PlanSettings:
     rows added per round at most; ``violation_tol``: relative dose shortfall tolerated
     before a row counts as violated; ``bnb_gap``: relative gap at which branch and bound
     stops; ``bnb_max_triangles``: its budget of triangles evaluated.
+
+    ``position_error_m`` (``delta``): how far from its planned point the robot may really
+    dwell (arrival tolerance plus localisation error). ``pessimistic`` and
+    ``lower-bound`` plan each stop as the disc of that radius (see
+    :func:`cell_irradiance`); 0 plans for a robot that stops exactly on the point. The
+    other methods plan for exact stops (``DosePlan.stats["position_error_m"]`` says what
+    a plan honours). It must stay below ``lamp.robot_radius_m``: the disc has to lie
+    inside the room, which a stop in the reachable region guarantees only then.
+    Candidate stops stay where they were (in the reachable region, the robot radius
+    from walls) and the disc is not clipped: the bound is taken over the whole disc, a
+    part of it the robot cannot enter included, so it holds wherever in the disc the
+    robot really stops (clipping to the reachable region could only make it cheaper,
+    never safer).
     """
 
     method: str = "pessimistic"
@@ -691,6 +704,10 @@ class _Rows:
     def upper(self, stop_idx: IntArray, row_idx: IntArray) -> FloatArray:
         return (self.bound or self.block)(stop_idx, row_idx)
 
+    def doses(self, stop_idx: IntArray, row_idx: IntArray) -> BoolArray:
+        """Which stops dose which rows at all (``block > 0``)."""
+        return self.block(stop_idx, row_idx) > 0
+
     def dose_ratio(self, t: FloatArray, cand: IntArray, tol: float) -> FloatArray:
         """Dose / r of rows ``cand`` under dwell ``t`` (per-stop columns, cached)."""
         if self.plan_ratio is not None:
@@ -732,7 +749,7 @@ def _doseable(
         some = np.flatnonzero(maybe.any(axis=1))
         hit = np.zeros_like(maybe)
         if some.size:
-            hit[some] = rows.block(stops[some], open_rows) > 0
+            hit[some] = rows.doses(stops[some], open_rows)
         pos += batch
         got = hit.any(axis=0)
         witness[open_rows[got]] = stops[hit[:, got].argmax(axis=0)]
@@ -1442,7 +1459,7 @@ def _dearest(fl: _Floor, gen: _GenResult, rows: _Rows, n: int = 3) -> list[dict[
             break
         row = int(gen.lp_rows[i])
         maybe = np.flatnonzero(rows.upper(np.arange(fl.n_stops), np.array([row]))[:, 0] > 0)
-        seen = rows.block(maybe, np.array([row]))[:, 0] > 0 if maybe.size else np.zeros(0, dtype=bool)
+        seen = rows.doses(maybe, np.array([row]))[:, 0] if maybe.size else np.zeros(0, dtype=bool)
         if row < fl.cells.n_cells:
             x, y = (float(v) for v in fl.cells.centre_xy[row])
             area, kind = float(fl.cells.area_m2[row]), "floor"

@@ -100,3 +100,51 @@ def test_drivers_tables_are_kept_for_the_registry(tmp_path: Path) -> None:
     assert cfg.drivers == {"lamp": {"kind": "sim"}}
     with pytest.raises(ConfigError, match="drivers.lamp"):
         load_config(write(tmp_path, BASE + "\n[drivers]\nlamp = 3\n"))
+
+
+# ---------------------------------------------------------------- as driven (issue 12)
+def test_position_error_defaults_to_arrival_tolerance_plus_localisation_error(tmp_path: Path) -> None:
+    from mission.runner import plan_request
+
+    cfg = load_config(write(tmp_path, BASE))
+    assert cfg["robot"]["localisation_error_m"] == 0.05
+    assert cfg["planner"]["position_error_m"] == 0.15
+    assert plan_request(cfg).settings.position_error_m == 0.15
+    cfg = load_config(write(tmp_path, BASE + "\n[robot]\narrival_tolerance_m = 0.2\nlocalisation_error_m = 0.02\n"))
+    assert cfg["planner"]["position_error_m"] == 0.22
+    cfg = load_config(write(tmp_path, BASE + "\n[planner]\nposition_error_m = 0\n"))
+    assert cfg["planner"]["position_error_m"] == 0.0
+    assert plan_request(cfg).settings.position_error_m == 0.0
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        ("[planner]\nposition_error_m = -0.1\n", "planner.position_error_m = -0.1: must be a non-negative number"),
+        ("[planner]\nposition_error_m = \"big\"\n", "planner.position_error_m = 'big': must be a non-negative number"),
+        ("[planner]\nposition_error_m = 0.4\n", "planner.position_error_m = 0.4: must be below robot.radius_m (0.4 m)"),
+        ("[robot]\nlocalisation_error_m = -1\n", "robot.localisation_error_m = -1.0: must be a non-negative number"),
+        (
+            "[robot]\nradius_m = 0.12\n",
+            "planner.position_error_m = 0.15: must be below robot.radius_m (0.12 m) (the default:"
+            " robot.arrival_tolerance_m + robot.localisation_error_m)",
+        ),
+    ],
+)
+def test_bad_position_errors_are_one_line(tmp_path: Path, extra: str, needle: str) -> None:
+    with pytest.raises(ConfigError) as exc:
+        load_config(write(tmp_path, BASE + "\n" + extra))
+    text = str(exc.value)
+    assert "\n" not in text and "mission.toml" in text
+    assert needle in text, text
+
+
+def test_a_planner_setting_refused_by_the_planner_names_the_config_key(tmp_path: Path) -> None:
+    from mission.runner import plan_request
+
+    cfg = load_config(write(tmp_path, BASE))
+    cfg["planner"]["position_error_m"] = 0.5  # as if the config check let it through
+    with pytest.raises(ConfigError) as exc:
+        plan_request(cfg)
+    text = str(exc.value)
+    assert text.startswith(f"{tmp_path / 'mission.toml'}: planner.position_error_m = 0.5: must be a number >= 0"), text

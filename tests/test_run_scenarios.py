@@ -115,7 +115,9 @@ def test_door_opens_mid_dwell(tmp_path: Path, run_dir: Path) -> None:
     # the lamp went off at the instant the door opened: the stop had exactly 30 s then
     opened = next(e for e in ev if e["event"] == "interrupted")
     credits = [e for e in ev if e["event"] == "credit" and e["stop"] == pos and e["t_s"] <= opened["t_s"]]
-    assert credits[-1]["delivered_s"] == pytest.approx(30.0, abs=1e-6)
+    # the tick that sees the door comes 1e-6 s after the event (the runner's wake-up),
+    # give or take the float rounding of the mission clock there
+    assert credits[-1]["delivered_s"] == pytest.approx(30.0, abs=2e-6)
     offs = [e for e in ev if e["event"] == "lamp_off" and e["t_s"] >= opened["t_s"]]
     assert offs and offs[0]["t_s"] == pytest.approx(opened["t_s"])
 

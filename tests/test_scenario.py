@@ -20,6 +20,7 @@ SHIPPED = [
     "driver_silent",
     "unreachable_stop",
     "battery_low",
+    "localisation_jump",
 ]
 
 
@@ -43,6 +44,9 @@ def test_every_shipped_scenario_is_documented() -> None:
 
 
 def test_shipped_fixture_contents() -> None:
+    jump = load_scenario(SCENARIOS / "localisation_jump.toml").events[0]
+    assert (jump.kind, jump.trigger, jump.dx_m, jump.dy_m, jump.duration_s) == (
+        "localisation_jump", Trigger(at_phase="dwell", after_s=60.0), 0.2, 0.2, None)
     door = load_scenario(SCENARIOS / "door_open_mid_dwell.toml").events[0]
     assert (door.kind, door.trigger, door.duration_s) == ("door_open", Trigger(at_stop=1, after_dwell_s=30.0), 20.0)
     block = load_scenario(SCENARIOS / "unreachable_stop.toml").events[0]
@@ -70,6 +74,8 @@ def test_every_kind_parses() -> None:
         {"kind": "driver_silent", "at_s": 1.0, "role": "lamp", "duration_s": 0.5},
         {"kind": "driver_unplug", "at_stop": 1, "after_dwell_s": 0.0, "role": "drive"},
         {"kind": "battery_set", "at_s": 3.0, "fraction": 0},
+        {"kind": "localisation_jump", "at_phase": "dwell", "after_s": 60.0, "dx_m": 0.2, "dy_m": -0.1, "duration_s": 30.0},
+        {"kind": "localisation_jump", "at_s": 2.0, "dyaw_rad": 0.5},
     ]
     scenario = parse_scenario({"name": "all", "event": events}, file="x.toml")
     assert [e.kind for e in scenario.events] == [e["kind"] for e in events]
@@ -78,6 +84,10 @@ def test_every_kind_parses() -> None:
     assert (block.x_m, block.y_m, block.radius_m, block.name) == (1.0, -2.0, 0.25, "cart")
     assert scenario.events[7].name == "block7"  # default name from the event index
     assert scenario.events[12].fraction == 0.0
+    jump = scenario.events[13]
+    assert (jump.dx_m, jump.dy_m, jump.dyaw_rad, jump.duration_s) == (0.2, -0.1, None, 30.0)
+    assert "by (0.2, -0.1) m" in jump.describe()
+    assert scenario.events[14].dyaw_rad == 0.5 and scenario.events[14].dx_m is None
     assert scenario.events[1].trigger.at_s == 1.0 and isinstance(scenario.events[1].trigger.at_s, float)
     assert all(isinstance(e, Event) and e.index == i for i, e in enumerate(scenario.events))
 
@@ -147,6 +157,13 @@ def _ev(**fields: Any) -> dict[str, Any]:
         (_ev(kind="battery_set", at_s=1.0), "s.toml: event[0].fraction: missing"),
         (_ev(kind="battery_set", at_s=1.0, fraction=1.5), "s.toml: event[0].fraction = 1.5: must be <= 1"),
         (_ev(kind="battery_set", at_s=1.0, fraction=-0.1), "s.toml: event[0].fraction = -0.1: must be >= 0"),
+        (_ev(kind="localisation_jump", at_s=1.0), "s.toml: event[0].dx_m: missing (a jump needs dx_m, dy_m or dyaw_rad)"),
+        (_ev(kind="localisation_jump", at_s=1.0, dx_m="far"), "s.toml: event[0].dx_m = 'far': must be a finite number"),
+        (_ev(kind="localisation_jump", at_s=1.0, dyaw_rad=4.0), "s.toml: event[0].dyaw_rad = 4.0: must be <= 3.14159"),
+        (_ev(kind="localisation_jump", at_s=1.0, dx_m=0.1, radius_m=0.2),
+         "s.toml: event[0].radius_m = 0.2: unknown field for kind 'localisation_jump'"),
+        (_ev(kind="block", at_s=1.0, x_m=1.0, y_m=1.0, radius_m=0.2, dx_m=0.1),
+         "s.toml: event[0].dx_m = 0.1: unknown field for kind 'block'"),
     ],
 )
 def test_bad_scenarios_are_one_line_errors(data: dict[str, Any], expected: str) -> None:

@@ -679,12 +679,14 @@ def test_world_from_settings(tmp_path: Path) -> None:
         "battery_full_v": 25.0,
         "battery_empty_v": 22.0,
         "battery_fraction": 0.8,
+        "arrival_error_m": 0.07,
         "scenario": "s.toml",
     }
     world = SimWorld.from_settings(SimClock(), ROOM, settings, file=str(tmp_path / "mission.toml"))
     assert world.pose().yaw_rad == pytest.approx(0.5)
     assert world.robot == RobotSpec(0.3, 0.4, 0.6, 1.5)
     assert world.battery.capacity_wh == 500.0 and world.battery_fraction() == pytest.approx(0.8)
+    assert world.arrival_error_m == 0.07 and world.seed == 3
     world.step(2.0)
     assert not world.door_closed
 
@@ -702,6 +704,8 @@ def test_world_from_settings(tmp_path: Path) -> None:
         ({"start_x_m": 1.0}, "m.toml: sim.start_y_m: missing"),
         ({"start_x_m": 0.1, "start_y_m": 2.0}, "m.toml: sim.start_x_m: start pose (0.1, 2) is 0.100 m from a wall"),
         ({"scenario": ""}, "m.toml: sim.scenario = '': must be a non-empty string"),
+        ({"arrival_error_m": -0.1}, "m.toml: sim.arrival_error_m = -0.1: must be >= 0"),
+        ({"arrival_error_m": "some"}, "m.toml: sim.arrival_error_m = 'some': must be a finite number"),
     ],
 )
 def test_bad_world_settings_are_one_line(settings: dict[str, object], expected: str) -> None:

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.base import Battery, Beacon, DriveBase, Driver, Lamp, Navigator, SafetyInputs
+from drivers.base import Battery, Beacon, DriveBase, Driver, Lamp, Navigator, Odometry, SafetyInputs
 from drivers.clock import Clock
 from trees.progress import MissionProgress
 
@@ -208,6 +208,10 @@ class MissionContext:
     dock_xy: tuple[float, float] | None = None
     start_xy: tuple[float, float] | None = None
     arrival_tolerance_m: float = 0.1
+    #: A stop whose journalled dwell pose lies farther than this from its planned point
+    #: dwelt outside its disc: the compensation pass covers what it left short. None:
+    #: not checked (only skipped stops trigger compensation).
+    position_error_m: float | None = None
     nav_retries: int = 2
     wakeups: Wakeups = field(default_factory=Wakeups)
     #: Human-readable event log for the console (bounded).
@@ -235,6 +239,14 @@ class MissionContext:
     avoid_discs: list[tuple[float, float, float]] = field(default_factory=list)
     #: The tick period (s) of the loop: the lamp watchdog's unit.
     tick_period_s: float = 0.05
+    #: The robot's pose in the map frame (journalled during dwells); None: the drive's
+    #: odometry (the sim, or a base whose odometry is the map frame). On hardware the
+    #: runner passes the navigator's ``pose`` (odometry through its localisation).
+    pose_source: Callable[[], Odometry] | None = None
+
+    def map_pose(self) -> Odometry:
+        """The robot's map pose now (see ``pose_source``)."""
+        return self.pose_source() if self.pose_source is not None else self.drivers.drive.odometry()
 
     def note(self, text: str) -> None:
         line = f"[{self.clock.now():10.1f}] {text}"

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -18,6 +19,52 @@ log = logging.getLogger(__name__)
 
 #: A dwell within this much of its end is complete (float sums of tick intervals).
 DWELL_EPS_S = 1e-9
+#: Consecutive dwell poses closer than this are one place (merged in :meth:`StopProgress.dwell_poses`).
+SAME_PLACE_M = 1e-3
+
+
+@dataclass(frozen=True)
+class PoseRecord:
+    """The robot's map pose during a dwell, as journalled: at ``t_s`` (mission clock),
+    when the stop had ``delivered_s`` of credited dwell. ``why``: ``lamp_on`` (the lamp
+    confirmed on at the stop), ``periodic`` (every :data:`trees.tour.POSE_PERIOD_S` of
+    credited dwell), ``moved`` (the pose changed mid-dwell), ``end`` (dwell complete),
+    ``interrupted`` (lamp off before the end: a hazard, a skip, shutdown)."""
+
+    t_s: float
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    delivered_s: float
+    why: str
+
+    def to_json(self) -> dict[str, Any]:
+        return {"t_s": self.t_s, "x": self.x_m, "y": self.y_m, "yaw": self.yaw_rad,
+                "delivered_s": self.delivered_s, "why": self.why}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> "PoseRecord":
+        return cls(t_s=float(d["t_s"]), x_m=float(d["x"]), y_m=float(d["y"]), yaw_rad=float(d.get("yaw", 0.0)),
+                   delivered_s=float(d["delivered_s"]), why=str(d.get("why", "")))
+
+
+@dataclass(frozen=True)
+class DwellPose:
+    """A place the robot dwelt at and the credited dwell spent there."""
+
+    x_m: float
+    y_m: float
+    yaw_rad: float | None
+    dwell_s: float
+    records: int = 1  # journalled pose records merged into this place
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"x": self.x_m, "y": self.y_m}
+        if self.yaw_rad is not None:
+            out["yaw"] = self.yaw_rad
+        out["dwell_s"] = self.dwell_s
+        out["records"] = self.records
+        return out
 
 
 class StopStatus(str, enum.Enum):
@@ -38,10 +85,45 @@ class StopProgress:
     attempts: int = 0
     reason: str = ""
     compensation: bool = False  # added by the compensation pass
+    #: The robot's map pose during the dwell, journalled (see :class:`PoseRecord`).
+    poses: list[PoseRecord] = field(default_factory=list)
 
     @property
     def remaining_s(self) -> float:
         return max(0.0, self.planned_s - self.delivered_s)
+
+    def dwell_poses(self) -> list[DwellPose]:
+        """The delivered dwell split over the journalled poses: the credited dwell between
+        two consecutive records is spent at the earlier one's pose (a record is made at
+        lamp-on, every few seconds of dwell and whenever the pose changes, so the pose
+        holds until the next record); what was credited after the last record, at the
+        last one's. Dwell credited before the first record (none in a run of this
+        version) goes to the first record. Consecutive records at one place are merged.
+        A stop with dwell but no record (a journal from before pose records) dwelt at its
+        planned point. Places with no dwell are left out."""
+        if self.delivered_s <= 0:
+            return []
+        if not self.poses:
+            return [DwellPose(self.x_m, self.y_m, None, self.delivered_s, 0)]
+        marks = [min(max(r.delivered_s, 0.0), self.delivered_s) for r in self.poses]
+        for k in range(1, len(marks)):  # monotone, whatever a damaged journal says
+            marks[k] = max(marks[k], marks[k - 1])
+        marks[0] = 0.0
+        marks.append(self.delivered_s)
+        out: list[DwellPose] = []
+        for k, rec in enumerate(self.poses):
+            dwell = marks[k + 1] - marks[k]
+            if out and math.hypot(rec.x_m - out[-1].x_m, rec.y_m - out[-1].y_m) < SAME_PLACE_M:
+                last = out[-1]
+                out[-1] = DwellPose(last.x_m, last.y_m, last.yaw_rad, last.dwell_s + dwell, last.records + 1)
+            else:
+                out.append(DwellPose(rec.x_m, rec.y_m, rec.yaw_rad, dwell, 1))
+        return [p for p in out if p.dwell_s > 0]
+
+    def max_offset_m(self) -> float:
+        """The largest distance from the planned point of a pose where dwell was credited
+        (0 when none)."""
+        return max((math.hypot(p.x_m - self.x_m, p.y_m - self.y_m) for p in self.dwell_poses()), default=0.0)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -54,6 +136,7 @@ class StopProgress:
             "attempts": self.attempts,
             "reason": self.reason,
             "compensation": self.compensation,
+            "poses": [p.to_json() for p in self.poses],
         }
 
     @classmethod
@@ -68,6 +151,7 @@ class StopProgress:
             attempts=int(d.get("attempts", 0)),
             reason=str(d.get("reason", "")),
             compensation=bool(d.get("compensation", False)),
+            poses=[PoseRecord.from_json(p) for p in d.get("poses", [])],
         )
 
 
@@ -130,6 +214,11 @@ class MissionProgress:
     def planned_total_s(self) -> float:
         return sum(s.planned_s for s in self.stops)
 
+    def outside_disc(self, position_error_m: float) -> list[int]:
+        """Visit positions of the stops that dwelt (in part) farther than
+        ``position_error_m`` from their planned point."""
+        return [pos for pos, s in enumerate(self.stops) if s.max_offset_m() > position_error_m + 1e-9]
+
     def open_interruption(self) -> Interruption | None:
         if self.interruptions and self.interruptions[-1].end_s is None:
             return self.interruptions[-1]
@@ -160,6 +249,18 @@ class MissionProgress:
         stop.status = StopStatus.ACTIVE
         self.event("credit", durable=durable, t_s=now_s, stop=pos, delivered_s=stop.delivered_s)
         return take
+
+    def record_pose(self, pos: int, now_s: float, x_m: float, y_m: float, yaw_rad: float, why: str, *,
+                    delivered_s: float | None = None) -> PoseRecord:
+        """Journal the robot's map pose at visit position ``pos`` during its dwell;
+        ``delivered_s`` (default: the stop's now) stamps the record with the dwell
+        credited when the pose held from."""
+        stop = self.stops[pos]
+        rec = PoseRecord(t_s=now_s, x_m=float(x_m), y_m=float(y_m), yaw_rad=float(yaw_rad),
+                         delivered_s=stop.delivered_s if delivered_s is None else float(delivered_s), why=why)
+        stop.poses.append(rec)
+        self.event("pose", durable=False, stop=pos, **rec.to_json())
+        return rec
 
     def finish_stop(self, pos: int, now_s: float) -> None:
         stop = self.stops[pos]

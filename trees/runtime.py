@@ -59,11 +59,18 @@ class MissionTicker:
         return self.tree.root.status
 
     def shutdown(self) -> None:
-        """Stop every running behaviour (their ``terminate`` runs) and force the safe state."""
+        """Force the safe state, then stop every running behaviour (their ``terminate``
+        runs: the lamp behaviour journals its lamp-off, the dwell its interruption pose).
+        Nothing is credited from here on: the lamp went off with the safe state (or
+        earlier, in a signal handler), not when ``terminate`` runs."""
+        self.ctx.drivers.safe_state()
+        if self.ctx.lamp_lost is None:
+            self.ctx.lamp_lost = "mission shut down"
         try:
-            self.tree.interrupt()
+            self.tree.interrupt()  # py_trees: only ends a tick-tock loop, stops nothing
+            self.tree.root.stop(Status.INVALID)
         except Exception:
-            log.exception("error while interrupting the tree")
+            log.exception("error while stopping the tree")
         finally:
             self.ctx.drivers.safe_state()
 

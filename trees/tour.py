@@ -31,6 +31,11 @@ BACK_OFF_M = 0.3
 #: (``MissionContext.avoid_discs``, honoured by the runner's path planner).
 BLOCKED_AHEAD_M = 0.65
 BLOCKED_RADIUS_M = 0.5
+#: During a dwell the robot's map pose is journalled at lamp-on, every this much
+#: credited dwell, at the end and on interruption (issue 12, "as driven").
+POSE_PERIOD_S = 10.0
+#: ... and at once when it moved this far from the last record (a localisation jump).
+POSE_MOVED_M = 0.02
 
 
 def _pose_xy(ctx: MissionContext) -> tuple[float, float]:
@@ -191,6 +196,13 @@ class Dwell(py_trees.behaviour.Behaviour):
     behaviour switched the lamp off in this tick, so ``terminate`` is called) is
     credited up to that instant. Remaining time is therefore exact across any number
     of interruptions.
+
+    The robot's map pose (:meth:`~trees.context.MissionContext.map_pose`) is journalled
+    (:meth:`~trees.progress.MissionProgress.record_pose`) when the lamp is confirmed on
+    at the stop, every :data:`POSE_PERIOD_S` of credited dwell (a wake-up is set for
+    it), as soon as it moved :data:`POSE_MOVED_M` from the last record, at the dwell's
+    end and when the dwell is interrupted. The report splits the stop's dwell over
+    these poses (:meth:`~trees.progress.StopProgress.dwell_poses`).
     """
 
     def __init__(self, ctx: MissionContext, name: str = "Dwell") -> None:
@@ -199,6 +211,8 @@ class Dwell(py_trees.behaviour.Behaviour):
         self.pos: int | None = None
         self._last_s: float | None = None
         self._lit = False
+        self._init_s = -math.inf
+        self._lamp_on_at: tuple[float, float] | None = None
 
     def initialise(self) -> None:
         self.pos = self.ctx.progress.next_stop()
@@ -206,6 +220,10 @@ class Dwell(py_trees.behaviour.Behaviour):
         self._lit = self._ok()
         if self.pos is not None and self.ctx.at_stop == self.pos:
             self.ctx.progress.set_phase("dwell", self._last_s)
+        self._init_s = self._last_s
+        self._lamp_on_at = None
+        if self._lit:
+            self._record_pose(self._last_s, "lamp_on")
 
     def _ok(self) -> bool:
         return self.pos is not None and self.ctx.at_stop == self.pos and lamp_confirmed_on(self.ctx) \
@@ -221,6 +239,39 @@ class Dwell(py_trees.behaviour.Behaviour):
             self.ctx.progress.credit(self.pos, now - self._last_s, now, durable=durable)
         self._last_s = now
 
+    def _record_pose(self, now: float, why: str) -> None:
+        assert self.pos is not None
+        if why == "lamp_on" and now <= self._init_s:
+            # In the tick the robot arrived, the drive's odometry is from this tick's poll,
+            # before the navigator's last step: the lamp-on pose is read in the next tick
+            # (the robot stands) and stamped with this instant.
+            self._lamp_on_at = (now, self.ctx.progress.stops[self.pos].delivered_s)
+            self.ctx.wakeups.at(now + self.ctx.tick_period_s)
+            return
+        pose = self.ctx.map_pose()
+        if self._lamp_on_at is not None:  # the lamp-on record owed since initialise comes first
+            t_s, delivered_s = self._lamp_on_at
+            self._lamp_on_at = None
+            self.ctx.progress.record_pose(self.pos, t_s, pose.x_m, pose.y_m, pose.yaw_rad, "lamp_on",
+                                          delivered_s=delivered_s)
+            if why == "lamp_on":
+                return
+        self.ctx.progress.record_pose(self.pos, now, pose.x_m, pose.y_m, pose.yaw_rad, why)
+
+    def _pose_due(self, now: float) -> str | None:
+        """Why the pose must be journalled now while the dwell goes on (None: not due)."""
+        assert self.pos is not None
+        stop = self.ctx.progress.stops[self.pos]
+        if not stop.poses:
+            return "lamp_on"
+        last = stop.poses[-1]
+        pose = self.ctx.map_pose()
+        if math.hypot(pose.x_m - last.x_m, pose.y_m - last.y_m) >= POSE_MOVED_M:
+            return "moved"
+        if stop.delivered_s >= last.delivered_s + POSE_PERIOD_S - DWELL_EPS_S:
+            return "periodic"
+        return None
+
     def update(self) -> Status:
         ctx = self.ctx
         if self.pos is None:
@@ -229,19 +280,37 @@ class Dwell(py_trees.behaviour.Behaviour):
         if stop.status is StopStatus.SKIPPED or ctx.at_stop != self.pos:
             return Status.SUCCESS  # skipped, or drifted off: the tour re-navigates
         now = ctx.clock.now()
+        was_lit = self._lit
         self._credit_to(now)
+        if self._lamp_on_at is not None and now > self._init_s:
+            self._record_pose(now, "lamp_on")
         if ctx.operator.take_skip():
+            if was_lit:
+                self._record_pose(now, "interrupted")
             ctx.progress.skip_stop(self.pos, now, "skipped by operator")
             ctx.note(f"stop {self.pos} skipped by the operator after {stop.delivered_s:.0f} s")
             self._lit = False
             return Status.SUCCESS
         self._lit = self._ok()
         if stop.remaining_s <= DWELL_EPS_S:
+            if was_lit:
+                self._record_pose(now, "end")
             ctx.progress.finish_stop(self.pos, now)
             ctx.note(f"stop {self.pos} done: {stop.delivered_s:.0f} s")
             return Status.SUCCESS
+        if self._lit and not was_lit:
+            self._record_pose(now, "lamp_on")
+        elif was_lit and not self._lit:
+            self._record_pose(now, "interrupted")
+        elif self._lit and self._lamp_on_at is None:
+            why = self._pose_due(now)
+            if why is not None:
+                self._record_pose(now, why)
         if self._lit:
-            ctx.wakeups.at(now + stop.remaining_s)
+            if self._lamp_on_at is not None:
+                ctx.wakeups.at(now + ctx.tick_period_s)
+            next_pose_s = stop.poses[-1].delivered_s + POSE_PERIOD_S - stop.delivered_s if stop.poses else 0.0
+            ctx.wakeups.at(now + min(stop.remaining_s, max(next_pose_s, 0.0)))
             self.feedback_message = f"stop {self.pos}: {stop.remaining_s:.0f} s left"
         else:
             self.feedback_message = f"stop {self.pos}: paused ({ctx.drivers.lamp.state().value})"
@@ -249,8 +318,13 @@ class Dwell(py_trees.behaviour.Behaviour):
 
     def terminate(self, new_status: Status) -> None:
         if new_status is Status.INVALID:
-            self._credit_to(self.ctx.clock.now())  # pre-empted: credit up to the lamp-off
+            was_lit = self._lit
+            now = self.ctx.clock.now()
+            self._credit_to(now)  # pre-empted: credit up to the lamp-off
+            if was_lit and self.pos is not None and self.ctx.progress.stops[self.pos].status is StopStatus.ACTIVE:
+                self._record_pose(now, "interrupted")
         self._lit = False
+        self._lamp_on_at = None
 
 
 class ForEachStop(py_trees.decorators.Decorator):
@@ -298,7 +372,8 @@ def visit_stops(ctx: MissionContext, name: str = "Tour") -> py_trees.behaviour.B
 
 
 class Compensate(py_trees.behaviour.Behaviour):
-    """After the tour: when stops were skipped, re-solve the dose over the stops that
+    """After the tour: when stops were skipped or dwelt outside their disc
+    (``ctx.position_error_m``), re-solve the dose over the stops that
     were reached, with the dose already delivered as credit, and append the extra
     dwell as new stops. Runs the solver in a worker thread (ticks do not block)."""
 
@@ -308,21 +383,33 @@ class Compensate(py_trees.behaviour.Behaviour):
         self._pool: concurrent.futures.ThreadPoolExecutor | None = None
         self._future: concurrent.futures.Future[Any] | None = None
 
+    def _wanted(self) -> tuple[int, int]:
+        """(skipped stops, stops that dwelt outside their disc)."""
+        progress = self.ctx.progress
+        skipped = sum(1 for s in progress.stops if s.status is StopStatus.SKIPPED)
+        delta = self.ctx.position_error_m
+        outside = 0 if delta is None else len(progress.outside_disc(delta))
+        return skipped, outside
+
     def initialise(self) -> None:
         progress = self.ctx.progress
-        skipped = [s for s in progress.stops if s.status is StopStatus.SKIPPED]
-        if progress.compensation_done or not skipped or self.ctx.compensate is None or self.ctx.plan is None:
+        skipped, outside = self._wanted()
+        if progress.compensation_done or not (skipped or outside) or self.ctx.compensate is None \
+                or self.ctx.plan is None:
             self._future = None
             return
         self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="compensate")
         self._future = self._pool.submit(self.ctx.compensate, progress, self.ctx.plan)
         progress.set_phase("compensation", self.ctx.clock.now())
-        self.ctx.note(f"compensation: re-planning for {len(skipped)} skipped stop(s)")
+        why = [f"{skipped} skipped stop(s)"] if skipped else []
+        if outside:
+            why.append(f"{outside} stop(s) dwelt outside their {self.ctx.position_error_m:g} m disc")
+        self.ctx.note(f"compensation: re-planning for {' and '.join(why)}")
 
     def update(self) -> Status:
         progress = self.ctx.progress
         if self._future is None:
-            if not progress.compensation_done and any(s.status is StopStatus.SKIPPED for s in progress.stops):
+            if not progress.compensation_done and any(self._wanted()):
                 progress.compensation_done = True
             return Status.SUCCESS
         if not self._future.done():
