@@ -5,9 +5,12 @@ Rows per room (each in a fresh Python process, so that its peak RSS is its own):
 
 ``naive``        one stop at the reachable region's representative point (the paper's baseline)
 ``pessimistic``  the default guaranteed plan: stops every 0.2 m and the search for better
-                 stops on a 0.05 m lattice, room cells 0.025 m
-``lower-bound``  the lower bound at the same room-cell resolution (0.025 m), given up to
-                 an hour to converge (``lb_time_budget_s``; the default is 600 s)
+                 stops on a 0.05 m lattice, room cells 0.025 m, each stop a disc of the
+                 default position error (0.15 m: arrival tolerance + localisation error)
+``delta0``       the same for a robot that stops exactly on its points (position error 0)
+``lower-bound``  the lower bound at the same room-cell resolution (0.025 m) and position
+                 error, given up to an hour to converge (``lb_time_budget_s``; the
+                 default is 600 s)
 ``coarse``       pessimistic with both grids at 0.2 m (the search as by default)
 ``lattice``      the same with stops on the 0.2 m lattice only (``search = False``): the
                  configuration of the authors' planner
@@ -71,11 +74,16 @@ ROOMS: dict[str, BenchRoom] = {
 DEFAULT_ROOMS = ("hri_polygon", "hri_lab", "tenbenham", "small_house_left", "small_house_middle", "small_house_right")
 
 DEFAULTS = PlanSettings()
+#: the default position error of ``uvc plan`` and of a mission (arrival tolerance 0.1 m +
+#: localisation error 0.05 m)
+DELTA_M = 0.15
 ROWS: dict[str, dict[str, Any]] = {
     "naive": {"method": "naive"},
-    "pessimistic": {"method": "pessimistic", "eps_m": DEFAULTS.eps_m, "room_eps_m": DEFAULTS.room_eps_m},
+    "pessimistic": {"method": "pessimistic", "eps_m": DEFAULTS.eps_m, "room_eps_m": DEFAULTS.room_eps_m,
+                    "position_error_m": DELTA_M},
+    "delta0": {"method": "pessimistic", "eps_m": DEFAULTS.eps_m, "room_eps_m": DEFAULTS.room_eps_m},
     "lower-bound": {"method": "lower-bound", "eps_m": DEFAULTS.eps_m, "room_eps_m": DEFAULTS.room_eps_m,
-                    "lb_time_budget_s": 3600.0},
+                    "lb_time_budget_s": 3600.0, "position_error_m": DELTA_M},
     "coarse": {"method": "pessimistic", "eps_m": 0.2, "room_eps_m": 0.2},
     "lattice": {"method": "pessimistic", "eps_m": 0.2, "room_eps_m": 0.2, "search": False},
 }
@@ -123,6 +131,7 @@ def run_one(room_name: str, row: str, audit_spacing_m: float, lb_min_eps_m: floa
         "mission_s": s.get("mission_s"),
         "room_area_m2": s["room_area_m2"],
         "lb_min_eps_m": result.request.settings.lb_min_eps_m if s["method"] == "lower-bound" else None,
+        "position_error_m": result.dose.stats.get("position_error_m"),
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "stats": {k: v for k, v in result.dose.stats.items() if isinstance(v, (int, float, bool, str))},
     }
@@ -150,7 +159,7 @@ def _f(value: Any, spec: str) -> str:
 
 
 def print_table(results: list[dict[str, Any]]) -> None:
-    head = ("room", "row", "eps m", "room eps m", "stops", "dwell s", "claimed %", "audited %", "solve s",
+    head = ("room", "row", "eps m", "room eps m", "delta m", "stops", "dwell s", "claimed %", "audited %", "solve s",
             "total s", "peak RSS MiB")
     table = [head]
     for r in results:
@@ -162,6 +171,7 @@ def print_table(results: list[dict[str, Any]]) -> None:
             r["room"], label,
             "-" if r["method"] == "naive" else f"{r['eps_m']:g}",
             "-" if r["method"] == "naive" else f"{r['room_eps_m']:g}",
+            _f(r.get("position_error_m"), "g"),
             "-" if r["method"] == "lower-bound" else str(r["stops"]),
             _f(r["dwell_s"], ",.0f"), _f(r["claimed_pct"], ".2f"), _f(r["audited_pct"], ".2f"),
             _f(r["solve_s"], ".2f"), _f(r["total_s"], ".2f"), _f(r["peak_rss_mib"], ",.0f"),
@@ -177,11 +187,14 @@ def print_table(results: list[dict[str, Any]]) -> None:
     for room in dict.fromkeys(r["room"] for r in results):
         lb = by.get((room, "lower-bound"))
         parts = []
-        for row in ("pessimistic", "coarse", "lattice", "naive"):
+        for row in ("pessimistic", "delta0", "coarse", "lattice", "naive"):
             r = by.get((room, row))
-            if lb is not None and r is not None and lb["dwell_s"] > 0:
+            if lb is not None and r is not None and lb["dwell_s"] > 0 and r.get("position_error_m") == lb.get("position_error_m"):
                 parts.append(f"{row} / lower bound = {r['dwell_s'] / lb['dwell_s']:.3f}")
-        for row in ("naive", "pessimistic", "coarse", "lattice"):
+        p, d0 = by.get((room, "pessimistic")), by.get((room, "delta0"))
+        if p is not None and d0 is not None and d0["dwell_s"] > 0:
+            parts.append(f"robustness costs {p['dwell_s'] - d0['dwell_s']:,.0f} s (x {p['dwell_s'] / d0['dwell_s']:.3f})")
+        for row in ("naive", "pessimistic", "delta0", "coarse", "lattice"):
             r = by.get((room, row))
             if r is not None and r["audited_pct"] is not None and r["audited_pct"] < r["claimed_pct"] - 0.2:
                 parts.append(f"AUDIT BELOW CLAIM ({row}: {r['audited_pct']:.2f} < {r['claimed_pct']:.2f})")

@@ -379,8 +379,10 @@ def summary_lines(result: PlanResult) -> list[str]:
 
 def _position_error_text(s: dict[str, Any]) -> str:
     used, asked = s.get("position_error_m"), s["position_error_requested_m"]
-    if used is None:
-        return f"{asked:g} m requested; this planner does not use it (stops are points)"
+    if used is None or (used == 0 and asked > 0):
+        return f"{asked:g} m requested; the {s['method']} method plans for exact stops (points)"
+    if used == 0:
+        return "0 m: the dose holds for a robot that stops exactly on each stop"
     return f"{used:g} m: the dose holds wherever the robot stands within it of each stop"
 
 
@@ -397,6 +399,9 @@ def compare_lines(rows: Sequence[CompareRow]) -> list[str]:
     bound = next(
         (r.result.dose.total_dwell_s for r in rows if r.result is not None and r.result.dose.is_bound), None
     )
+    bound_delta = next(
+        (summary(r.result)["position_error_m"] for r in rows if r.result is not None and r.result.dose.is_bound), None
+    )
     head = ("method", "delta m", "stops", "dwell s", "mission s", "claimed %", "audited %", "solve s", "/ bound")
     table: list[tuple[str, ...]] = [head]
     notes: list[str] = []
@@ -406,7 +411,8 @@ def compare_lines(rows: Sequence[CompareRow]) -> list[str]:
             notes.append(f"{row.method}: failed: {row.error}")
             continue
         s = summary(row.result)
-        ratio = None if not bound else s["dwell_s"] / bound
+        # a bound holds for plans made for the same position error only
+        ratio = None if not bound or s["position_error_m"] != bound_delta else s["dwell_s"] / bound
         table.append((
             row.method,
             _fmt(s["position_error_requested_m"] if s["position_error_m"] is None else s["position_error_m"], "g"),

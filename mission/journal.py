@@ -181,9 +181,12 @@ def recover(run_dir: Path) -> Recovered | None:
     state = read_state(run_dir)
     if state is None:
         return None
-    progress = MissionProgress.from_json(state)
-    seq = int(state.get("seq", 0))
-    clean = bool(state.get("clean", False))
+    try:
+        progress = MissionProgress.from_json(state)
+        seq = int(state.get("seq", 0))
+        clean = bool(state.get("clean", False))
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
+        raise JournalError(f"{Path(run_dir) / STATE}: damaged state ({type(err).__name__}: {err})") from err
     replayed = 0
     torn = False
     path = Path(run_dir) / JOURNAL
@@ -200,17 +203,21 @@ def recover(run_dir: Path) -> Recovered | None:
                     log.warning("%s: dropped a torn last line (crash during a write)", path)
                     continue
                 raise JournalError(f"{path}: line {n + 1} is not JSON") from None
-            if int(line.get("seq", 0)) <= seq:
-                continue
-            _apply(progress, line)
-            seq = int(line["seq"])
+            try:
+                if int(line.get("seq", 0)) <= seq:
+                    continue
+                _apply(progress, line)
+                seq = int(line["seq"])
+            except (KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
+                raise JournalError(f"{path}: line {n + 1} is damaged ({type(err).__name__}: {err})") from err
             replayed += 1
             clean = bool(line.get("clean", False)) if line.get("event") == "journal_closed" else False
     return Recovered(progress=progress, clean=clean, seq=seq, replayed=replayed, torn_line=torn)
 
 
 def _apply(progress: MissionProgress, line: dict[str, Any]) -> None:
-    """Replay one journal line onto a progress record (idempotent)."""
+    """Replay one journal line onto a progress record (once per line: ``recover`` skips
+    lines at or below the state's ``seq``; ``pose`` lines append)."""
     event = line.get("event")
     stop = line.get("stop")
     if event == "credit" and stop is not None:

@@ -39,7 +39,7 @@ import shapely
 from numpy.typing import NDArray
 
 from planning import grids, sight
-from planning.dose import cell_irradiance, solve_cover_lp
+from planning.dose import cell_irradiance, disc_fits, solve_cover_lp
 from planning.lamp import LampModel
 
 log = logging.getLogger(__name__)
@@ -129,7 +129,8 @@ def compensation_stops(
         # the extra dwell is delivered by a robot that again stops anywhere in the disc:
         # sight from every point of it (disc views), distances at their worst; a stop
         # that doses nothing from its point doses nothing from its disc
-        useful = np.flatnonzero(e.max(axis=1) > 0)
+        # (a stop whose disc would not fit in the room is not used: its disc views need it)
+        useful = np.flatnonzero((e.max(axis=1) > 0) & disc_fits(room, reached, position_error_m))
         e = np.zeros_like(e)
         if useful.size:
             dviews = sight.disc_views(views, position_error_m, sight.reflex_vertices(room), which=useful)

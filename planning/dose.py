@@ -1109,7 +1109,7 @@ class _Floor:
         return self._add_stops(xy[fresh], hh[fresh], refined=False)
 
     def _add_stops(self, xy: FloatArray, spacing_m: FloatArray, *, refined: bool) -> IntArray:
-        fit = _disc_fits(self.room, xy, self.delta_m)
+        fit = disc_fits(self.room, xy, self.delta_m)
         if not np.all(fit):
             self.n_too_close += int((~fit).sum())
             xy, spacing_m = xy[fit], spacing_m[fit]
@@ -1279,9 +1279,9 @@ class _Floor:
         return out
 
 
-def _disc_fits(room: shapely.Geometry, xy: FloatArray, delta_m: float) -> BoolArray:
+def disc_fits(room: shapely.Geometry, xy: FloatArray, delta_m: float) -> BoolArray:
     """Whether the disc of ``delta_m`` around each point lies inside the room with room to
-    spare (what :func:`sight.disc_cells_clear` needs). Stops in the reachable region keep
+    spare (what :func:`sight.disc_views` needs). Stops in the reachable region keep
     the robot radius clear of walls, which :class:`PlanSettings` keeps above ``delta``;
     this drops what the reachable region's polygonal erosion let slip closer."""
     if delta_m <= 0 or len(xy) == 0:
@@ -1300,7 +1300,7 @@ def _floor(
     coarse = grids.room_cells(room, anchor, anchor, settings.room_eps_m) if anchor is not None else None
     walls = grids.wall_pieces(room, settings.room_eps_m) if settings.walls else None
     stops = grids.stop_points(reachable, settings.eps_m)
-    fit = _disc_fits(room, stops, delta_m)
+    fit = disc_fits(room, stops, delta_m)
     n_too_close = int((~fit).sum())
     stops = stops[fit]
     if len(stops) == 0:

@@ -290,7 +290,8 @@ def reflex_vertices(room: shapely.Polygon | shapely.MultiPolygon) -> FloatArray:
     """The room's reflex vertices (interior angle over pi), holes' corners included: the
     only places where the boundary can cut into the room (and so block a segment between
     two of its points)."""
-    oriented = shapely.orient_polygons(room, exterior_cw=False)  # interior on the left
+    # a repeated point would make a zero-length edge and hide the turn at its corner
+    oriented = shapely.orient_polygons(shapely.remove_repeated_points(room, 0.0), exterior_cw=False)
     out: list[FloatArray] = []
     for ring in _rings(oriented):
         c = np.asarray(ring.coords, dtype=np.float64)[:-1]
@@ -299,7 +300,7 @@ def reflex_vertices(room: shapely.Polygon | shapely.MultiPolygon) -> FloatArray:
         prev = c - np.roll(c, 1, axis=0)
         nxt = np.roll(c, -1, axis=0) - c
         turn = prev[:, 0] * nxt[:, 1] - prev[:, 1] * nxt[:, 0]
-        out.append(c[turn < 0])
+        out.append(c[turn < 0])  # collinear points (turn 0) do not jut in
     return np.concatenate(out) if out else np.zeros((0, 2))
 
 

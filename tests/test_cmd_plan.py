@@ -355,7 +355,9 @@ def test_compare_adds_a_delta_0_row_and_the_cost_of_robustness(tmp_path: Path) -
     robust_s, point_s = docs["pessimistic"]["summary"]["dwell_s"], docs["delta=0"]["summary"]["dwell_s"]
     assert rows["delta=0"][2] == f"{point_s:,.0f}" and rows["pessimistic"][2] == f"{robust_s:,.0f}"
     bound = docs["lower-bound"]["summary"]["dwell_s"]
-    assert rows["delta=0"][-1] == f"{point_s / bound:.3f}"  # against the bound at the same delta as pessimistic
+    assert rows["pessimistic"][-1] == f"{robust_s / bound:.3f}"
+    # the bound is for plans at 0.15 m: no ratio for the plans made for exact stops
+    assert rows["delta=0"][-1] == "-" and rows["naive"][-1] == "-"
     note = next(line for line in lines if line.startswith("robustness:"))
     assert f"position error 0.15 m costs {robust_s - point_s:,.0f} s of dwell over delta = 0" in note
     assert f"({100 * (robust_s - point_s) / point_s:+.1f} %)" in note
@@ -374,10 +376,14 @@ def test_position_error_is_recorded_and_printed(tmp_path: Path) -> None:
     s = doc["summary"]
     assert s["position_error_requested_m"] == 0.15
     line = next(x for x in run.out.splitlines() if x.startswith("position error"))
-    if s["position_error_m"] is None:  # a planner that does not report one has not used it
-        assert "0.15 m requested; this planner does not use it" in line
-    else:
-        assert s["position_error_m"] == 0.15 and "0.15 m: the dose holds wherever the robot stands" in line
+    assert s["position_error_m"] == 0.15 and "0.15 m: the dose holds wherever the robot stands" in line
+    # a method that plans for exact stops says so instead of claiming the disc
+    out_n = tmp_path / "n"
+    run_n = run_uvc(["plan", str(room), "--method", "naive", "--no-audit", "-o", str(out_n)], out_n)
+    assert run_n.code == 0, run_n.err
+    assert load_doc(run_n)["summary"]["position_error_m"] == 0.0
+    line_n = next(x for x in run_n.out.splitlines() if x.startswith("position error"))
+    assert "0.15 m requested; the naive method plans for exact stops" in line_n
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers())
     assert parser.parse_args(["plan", "x.geojson"]).position_error_m == "0.15"

@@ -157,3 +157,25 @@ def test_sigkill_mid_run_loses_nothing_that_was_made_durable(tmp_path: Path) -> 
     assert rec is not None and rec.clean is False
     assert rec.progress.stops[0].delivered_s == pytest.approx(100.0)
     assert os.path.exists(tmp_path / "state.json")
+
+
+def test_damaged_pose_line_and_state_are_journal_errors(tmp_path: Path) -> None:
+    # A pose line missing its fields (or a state.json whose stops are damaged) is a
+    # JournalError naming the file and line, not a KeyError out of the replay.
+    journal = Journal(tmp_path)
+    progress = make_progress()
+    journal.attach(progress)
+    progress.credit(0, 1.0, 1.0, durable=True)
+    journal.close(clean=False)
+    with (tmp_path / "journal.jsonl").open("a") as fh:
+        fh.write(json.dumps({"seq": 999, "event": "pose", "stop": 0}) + "\n")
+        fh.write(json.dumps({"seq": 1000, "event": "note"}) + "\n")
+    n_lines = len((tmp_path / "journal.jsonl").read_text().splitlines())
+    with pytest.raises(JournalError, match=rf"journal.jsonl: line {n_lines - 1} is damaged"):
+        recover(tmp_path)
+    state = json.loads((tmp_path / "state.json").read_text())
+    state["stops"][0] = {"index": 0}
+    (tmp_path / "state.json").write_text(json.dumps(state))
+    (tmp_path / "journal.jsonl").unlink()
+    with pytest.raises(JournalError, match="state.json: damaged state"):
+        recover(tmp_path)

@@ -191,8 +191,11 @@ def test_robust_wall_bound_is_never_above_the_sampled_minimum(seed: int, delta: 
         min_size=0, max_size=4,
     ),
     delta=st.sampled_from([0.047, 0.153, 0.291]),  # no distance of these lattices ties with them
+    angle_deg=st.sampled_from([0.0, 17.0, 45.0]),
 )
-def test_disc_views_agree_with_the_slow_disc_reference(holes: list[tuple[float, float, float, float]], delta: float) -> None:
+def test_disc_views_agree_with_the_slow_disc_reference(
+    holes: list[tuple[float, float, float, float]], delta: float, angle_deg: float
+) -> None:
     # Two independent constructions of "the whole disc sees the whole cell": the disc
     # views (visibility polygon minus the cones behind reflex vertices) and the hull test
     # of conv(disc u cell) along the origin's own view. They must agree on every pair.
@@ -201,6 +204,7 @@ def test_disc_views_agree_with_the_slow_disc_reference(holes: list[tuple[float, 
         room = room.difference(shapely.box(x, y, x + w, y + h))
     if not isinstance(room, shapely.Polygon):
         return
+    room = shapely.affinity.rotate(room, angle_deg, origin=(0, 0))  # walls off the lattice's axes
     lamp = LampModel(shadow_radius_m=0.0)
     reach = room.buffer(-0.4)
     pts = grids.stop_points(reach, 0.5)
@@ -218,6 +222,14 @@ def test_disc_views_agree_with_the_slow_disc_reference(holes: list[tuple[float, 
     ref = sight.disc_cells_clear(views, si, verts, nv, delta) & (dmin >= delta)
     assert not np.any(fast & ~plain)
     assert np.array_equal(fast[si, ci], ref)
+
+
+def test_reflex_vertices_survive_repeated_points() -> None:
+    ell = shapely.Polygon([(0, 0), (4, 0), (4, 2), (2, 2), (2, 2), (2, 4), (0, 4)])
+    assert ell.is_valid
+    assert sight.reflex_vertices(ell).tolist() == [[2.0, 2.0]]
+    with_hole = shapely.Polygon([(0, 0), (4, 0), (4, 4), (0, 4)], holes=[[(1, 1), (1, 2), (1, 2), (2, 2), (2, 1)]])
+    assert sorted(map(tuple, sight.reflex_vertices(with_hole).tolist())) == [(1.0, 1.0), (1.0, 2.0), (2.0, 1.0), (2.0, 2.0)]
 
 
 def test_delta_zero_reproduces_the_plans_from_before() -> None:

@@ -309,8 +309,12 @@ class Dwell(py_trees.behaviour.Behaviour):
         if self._lit:
             if self._lamp_on_at is not None:
                 ctx.wakeups.at(now + ctx.tick_period_s)
-            next_pose_s = stop.poses[-1].delivered_s + POSE_PERIOD_S - stop.delivered_s if stop.poses else 0.0
-            ctx.wakeups.at(now + min(stop.remaining_s, max(next_pose_s, 0.0)))
+            wake_s = stop.remaining_s
+            if stop.poses:  # the next periodic pose (the first one waits for the tick above)
+                next_pose_s = stop.poses[-1].delivered_s + POSE_PERIOD_S - stop.delivered_s
+                wake_s = min(wake_s, max(next_pose_s, 0.0))
+            if wake_s > 0:  # a wake-up "now" would let the dry-run clock jump past the others
+                ctx.wakeups.at(now + wake_s)
             self.feedback_message = f"stop {self.pos}: {stop.remaining_s:.0f} s left"
         else:
             self.feedback_message = f"stop {self.pos}: paused ({ctx.drivers.lamp.state().value})"
@@ -322,7 +326,10 @@ class Dwell(py_trees.behaviour.Behaviour):
             now = self.ctx.clock.now()
             self._credit_to(now)  # pre-empted: credit up to the lamp-off
             if was_lit and self.pos is not None and self.ctx.progress.stops[self.pos].status is StopStatus.ACTIVE:
-                self._record_pose(now, "interrupted")
+                try:  # a record, not a safety action: it must not stop the other terminates
+                    self._record_pose(now, "interrupted")
+                except Exception:
+                    log.exception("could not record the interruption pose of stop %s", self.pos)
         self._lit = False
         self._lamp_on_at = None
 
