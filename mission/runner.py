@@ -24,6 +24,7 @@ from __future__ import annotations
 import atexit
 import datetime as _dt
 import json
+import gc
 import logging
 import math
 import os
@@ -628,6 +629,12 @@ class Mission:
             for d in ctx.drivers.all():
                 d.open()
             ctx.drivers.safe_state()
+            # Planning leaves a large heap behind. Collect it now and keep what survives out
+            # of the collector's way (gc.freeze), so that a full collection in the tick loop
+            # cannot stall it past the watchdog's limit (which would switch the lamp off).
+            # Undone when the loop ends (_shutdown).
+            gc.collect()
+            gc.freeze()
             self.watchdog.start() if self.watchdog is not None else None
             advance = self.world.step if self.world is not None else None
             max_step_s = self.cfg["mission"]["dry_run_max_step_s"]
@@ -676,6 +683,7 @@ class Mission:
         finally:
             if self.watchdog is not None:
                 self.watchdog.stop()
+            gc.unfreeze()
             if ctx is not None:
                 # The last reading before the drivers close (a closed driver reads unknown):
                 # what later snapshots, and the console's exit line, report.
