@@ -379,7 +379,7 @@ def summary_lines(result: PlanResult) -> list[str]:
 
 def _position_error_text(s: dict[str, Any]) -> str:
     used, asked = s.get("position_error_m"), s["position_error_requested_m"]
-    if used is None or (used == 0 and asked > 0):
+    if used == 0 and asked > 0:
         return f"{asked:g} m requested; the {s['method']} method plans for exact stops (points)"
     if used == 0:
         return "0 m: the dose holds for a robot that stops exactly on each stop"
@@ -415,7 +415,7 @@ def compare_lines(rows: Sequence[CompareRow]) -> list[str]:
         ratio = None if not bound or s["position_error_m"] != bound_delta else s["dwell_s"] / bound
         table.append((
             row.method,
-            _fmt(s["position_error_requested_m"] if s["position_error_m"] is None else s["position_error_m"], "g"),
+            _fmt(s["position_error_m"], "g"),
             "-" if row.result.dose.is_bound else str(s["stops"]),
             _fmt(s["dwell_s"], ",.0f"),
             _fmt(s.get("mission_s"), ",.0f"),
@@ -445,10 +445,8 @@ def robustness_notes(rows: Sequence[CompareRow]) -> list[str]:
     delta = robust.request.settings.position_error_m
     extra_s = robust.total_dwell_s - point.total_dwell_s
     share = 100.0 * extra_s / point.total_dwell_s if point.total_dwell_s > 0 else math.nan
-    used = summary(robust)["position_error_m"]
-    caveat = "" if used is not None else " (the planner does not use the position error yet: the rows agree)"
     return [f"robustness: position error {delta:g} m costs {extra_s:,.0f} s of dwell over delta = 0"
-            f" ({_fmt(share, '+.1f', ' %')}){caveat}"]
+            f" ({_fmt(share, '+.1f', ' %')})"]
 
 
 def _print_files(paths: dict[str, Path], out: TextIO, indent: str = "") -> None:

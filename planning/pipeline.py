@@ -334,11 +334,10 @@ def audit_summary(result: PlanResult) -> dict[str, Any]:
     return out
 
 
-def position_error_used_m(result: PlanResult) -> float | None:
-    """The position error the planner made its stops robust to (``stats``), or None
-    when the planner does not report one (it did not use it)."""
-    value = result.dose.stats.get("position_error_m")
-    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+def position_error_used_m(result: PlanResult) -> float:
+    """The position error the planner made its stops robust to (``stats``; 0 for the
+    methods that plan for exact stops)."""
+    return float(result.dose.stats.get("position_error_m", 0.0))
 
 
 def search_eps_m(result: PlanResult) -> float | None:
