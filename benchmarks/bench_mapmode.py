@@ -15,10 +15,10 @@ the free cells' exact outline, every non-free cell a hole) and its map-mode audi
 
 ``--outline`` adds, for comparison, the plan made on the simplified outline (today's
 construction before this change: rows on the outline, specks filled) audited on the
-same free cells. ``--position-error-m`` (default 0: the robust planner's figures are
-for its own table) is passed to the planner.
+same free cells. ``--position-error-m`` (default 0.15 m, the default of ``uvc plan`` and
+of a mission: arrival tolerance 0.1 m + localisation error 0.05 m) is passed to the planner.
 
-    python benchmarks/bench_mapmode.py [--noisy 101,202,303] [--outline] [--position-error-m 0]
+    python benchmarks/bench_mapmode.py [--noisy 101,202,303] [--outline] [--position-error-m 0.15]
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--noisy", default="101,202,303", help="noisy synthetic room seeds (comma-separated)")
     ap.add_argument("--outline", action="store_true", help="also plan on the simplified outline (comparison)")
-    ap.add_argument("--position-error-m", type=float, default=0.0)
+    ap.add_argument("--position-error-m", type=float, default=0.15)
     args = ap.parse_args(argv)
     noisy = [int(s) for s in args.noisy.split(",") if s.strip()]
     settings = PlanSettings(position_error_m=args.position_error_m)

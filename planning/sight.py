@@ -68,6 +68,8 @@ DIST_TOL_M = 1e-9
 _KEY_CHUNK = 2048
 #: Viewpoints processed together when building views (bounds temporary memory).
 _BUILD_CHUNK = 48
+#: Stops whose disc views are built together (bounds temporary memory).
+_DISC_CHUNK = 8
 
 
 def pseudo_angle(dx: ArrayLike, dy: ArrayLike) -> FloatArray:
@@ -87,7 +89,10 @@ def pseudo_angle(dx: ArrayLike, dy: ArrayLike) -> FloatArray:
 
 @dataclass(frozen=True)
 class Boundary:
-    """The room's boundary as flat arrays: vertices of every ring and the edges between them."""
+    """The room's boundary as flat arrays: vertices of every ring and the edges between them.
+
+    Internally (:func:`_build_chunk`) the arrays may also be 2-D, one row per viewpoint:
+    a boundary of its own for each (the disc views)."""
 
     vx: FloatArray
     vy: FloatArray
@@ -116,7 +121,7 @@ class Boundary:
 
     @property
     def n_vertices(self) -> int:
-        return len(self.vx)
+        return int(self.vx.shape[-1])
 
 
 def _rings(geom: shapely.Polygon | shapely.MultiPolygon) -> list[shapely.LinearRing]:
@@ -325,8 +330,18 @@ def disc_views(views: ViewSet, radius_m: float, reflex_xy: ArrayLike, *, which: 
     room, and a hull holding one holds one that ``o`` sees (the boundary enters the hull
     through a point ``o`` sees; following its edge, either the edge's end inside the
     hull is seen or a vertex that hides the rest of it from ``o`` is, and both lie in the
-    hull), so only the reflex vertices ``o`` sees (leniently) cast cones. So ``RV`` is ``o``'s visibility polygon minus those cones, each taken as a
-    triangle that contains it out to beyond the room. Exact up to floating point;
+    hull), so only the reflex vertices ``o`` sees (leniently) cast cones.
+
+    So ``RV`` is ``o``'s visibility polygon minus those cones. ``o`` lies outside every
+    cone, and a ray from ``o`` that enters a cone never leaves it (its direction is within
+    the cone's half-angle of the axis, or it misses the cone), so along each ray ``RV``
+    ends at the nearest of the visibility polygon's boundary and the cones' two edges:
+    ``RV`` is the visibility polygon of ``o`` among those segments, the cone edges
+    drawn out to beyond the farthest visible point. The segments cross each other only
+    where a cone edge meets another segment; with those crossings' directions as extra
+    critical angles the nearest segment is the same all across each elementary interval,
+    and the radial view of :func:`build_views` is exact. Its boundary, stripped of the
+    directions where nothing turns, is the view returned. Exact up to floating point;
     :func:`disc_cells_clear` is the independent slow reference the tests compare with.
     The returned views (of the origins ``which``, default all, in that order) carry
     ``disc_radius_m = radius_m``.
@@ -339,54 +354,181 @@ def disc_views(views: ViewSet, radius_m: float, reflex_xy: ArrayLike, *, which: 
     if views.disc_radius_m != 0:
         raise ValueError("disc_views needs the origins' own views")
     w = np.asarray(reflex_xy, dtype=np.float64).reshape(-1, 2)
-    parts: list[dict[str, FloatArray | IntArray]] = []
-    for i in idx:  # loop over stops (one polygon each), vectorized over vertices
-        o = views.origin_xy[i]
-        ring = views.polygon_ring_xy(i)
-        vis = shapely.Polygon(ring)
-        if not vis.is_valid:
-            vis = shapely.make_valid(vis)
-        reach = float(np.hypot(ring[:, 0] - o[0], ring[:, 1] - o[1]).max())
-        rel = w - o
-        dist = np.hypot(rel[:, 0], rel[:, 1])
-        near = (dist <= reach + radius_m) & (dist > radius_m)
-        near[near] = points_visible(views, i, w[near, 0], w[near, 1], strict=False)
-        rv = vis
-        if np.any(near):
-            u = rel[near] / dist[near, None]
-            alpha = np.arcsin(radius_m / dist[near])
-            far = 2.0 * (reach + radius_m) + 1.0
-            side = far / np.cos(alpha)
-            tris = []
-            for sgn in (-1.0, 1.0):
-                ca, sa = np.cos(sgn * alpha), np.sin(sgn * alpha)
-                d = np.stack([u[:, 0] * ca - u[:, 1] * sa, u[:, 0] * sa + u[:, 1] * ca], axis=1)
-                tris.append(w[near] + d * side[:, None])
-            tri = np.stack([w[near], tris[0], tris[1], w[near]], axis=1)
-            shadow = shapely.union_all(shapely.polygons(tri))
-            rv = shapely.difference(vis, shadow)
-        piece = _part_holding(rv, o)
-        parts.append(_build_chunk(Boundary.from_polygon(piece), o[None, :]))
+    parts = [_disc_view_chunk(views, idx[c : c + _DISC_CHUNK], w, float(radius_m)) for c in range(0, len(idx), _DISC_CHUNK)]
     if not parts:
         raise ValueError("disc_views needs at least one viewpoint")
     return _join_parts(parts, views.origin_xy[idx].copy(), disc_radius_m=float(radius_m))
 
 
-def _part_holding(geom: shapely.Geometry, o: FloatArray) -> shapely.Polygon:
-    """The polygon of ``geom`` holding (or nearest to) the point ``o``, without holes."""
-    polys = [g for g in shapely.get_parts(geom) if isinstance(g, shapely.Polygon) and not g.is_empty]
-    if not polys:
-        raise ValueError(f"nothing is seen from the whole disc around ({o[0]:.3f}, {o[1]:.3f})")
-    pt = shapely.Point(o)
-    best = min(polys, key=lambda g: g.distance(pt))
-    return shapely.Polygon(best.exterior)
+def _disc_view_chunk(views: ViewSet, ids: IntArray, w: FloatArray, radius_m: float) -> dict[str, FloatArray | IntArray]:
+    """Radial views of what the whole disc around each of views ``ids``' origins sees (see
+    :func:`disc_views`), vectorized over the stops, their boundaries and cones: each stop
+    gets a boundary of its own (its visibility polygon and its cones' edges, padded to a
+    common size with copies of a vertex and edges of length 0, which span no interval)."""
+    s_n = len(ids)
+    o = views.origin_xy[ids]
+    rings = [views.polygon_ring_xy(int(i)) - o[j] for j, i in enumerate(ids)]  # loop over stops
+    n = np.array([len(r) for r in rings], dtype=np.int64)
+    n_max = int(n.max())
+    ring = np.empty((s_n, n_max, 2))
+    for j, r in enumerate(rings):
+        ring[j, : len(r)] = r
+        ring[j, len(r) :] = r[0]
+    reach = np.hypot(ring[..., 0], ring[..., 1]).max(axis=1)
+    # the cones: reflex vertices each origin sees (leniently), beyond the disc
+    rel = w[None, :, :] - o[:, None, :]
+    dist = np.hypot(rel[..., 0], rel[..., 1])
+    si, wi = np.nonzero((dist <= reach[:, None] + radius_m) & (dist > radius_m))
+    seen = points_visible(views, ids[si], w[wi, 0], w[wi, 1], strict=False)
+    si, wi = si[seen], wi[seen]
+    m = np.bincount(si, minlength=s_n)
+    m_max = int(m.max()) if si.size else 0
+    slot = np.arange(len(si)) - np.concatenate([[0], np.cumsum(m)[:-1]])[si]
+    apex = rel[si, wi]
+    d = dist[si, wi]
+    u = apex / d[:, None]
+    alpha = np.arcsin(radius_m / d)
+    length = (reach[si] + d + 1.0)[:, None]  # beyond the farthest visible point
+    ends = []
+    for sgn in (-1.0, 1.0):
+        ca, sa = np.cos(sgn * alpha), np.sin(sgn * alpha)
+        ends.append(apex + np.stack([u[:, 0] * ca - u[:, 1] * sa, u[:, 0] * sa + u[:, 1] * ca], axis=1) * length)
+    # vertices per stop: ring (n_max), apexes, ends on one side, ends on the other (m_max each)
+    vx = np.repeat(ring[:, :1, 0], n_max + 3 * m_max, axis=1)
+    vy = np.repeat(ring[:, :1, 1], n_max + 3 * m_max, axis=1)
+    vx[:, :n_max], vy[:, :n_max] = ring[..., 0], ring[..., 1]
+    for b, pts in enumerate((apex, ends[0], ends[1])):
+        vx[si, n_max + b * m_max + slot] = pts[:, 0]
+        vy[si, n_max + b * m_max + slot] = pts[:, 1]
+    vx += o[:, 0:1]
+    vy += o[:, 1:2]
+    # edges per stop: the ring's, then each cone's two; padding (0, 0)
+    k = np.arange(n_max, dtype=np.int64)[None, :]
+    ea = np.zeros((s_n, n_max + 2 * m_max), dtype=np.int64)
+    eb = np.zeros_like(ea)
+    in_ring = k < n[:, None]
+    ea[:, :n_max] = np.where(in_ring, k, 0)
+    eb[:, :n_max] = np.where(in_ring, (k + 1) % n[:, None], 0)
+    for b in (0, 1):
+        ea[si, n_max + b * m_max + slot] = n_max + slot
+        eb[si, n_max + b * m_max + slot] = n_max + (1 + b) * m_max + slot
+    part = _crossing_envelope(vx, vy, ea, eb, o, reach)
+    return _merge_flat(part, o)
 
 
-def _build_chunk(b: Boundary, origins: FloatArray) -> dict[str, FloatArray | IntArray]:
+def _crossing_envelope(
+    vx: FloatArray, vy: FloatArray, ea: IntArray, eb: IntArray, o: FloatArray, reach_m: FloatArray
+) -> dict[str, FloatArray | IntArray]:
+    """Radial views of origins ``o`` (S, 2) among segments that may cross each other (a
+    boundary per origin: rows of ``vx``, ``vy``, ``ea``, ``eb``), out to ``reach_m`` per
+    origin (beyond it something nearer blocks every ray).
+
+    :func:`_build_chunk` takes the nearest segment at each interval's mid-ray; that is
+    right all across the interval unless a segment spanning it crosses the winner inside
+    it. Each such crossing (within reach) becomes a vertex, so a critical direction, and
+    the views are built again until no interval holds one: every change of the nearest
+    segment is a crossing of the winner with a segment spanning the interval.
+    """
+    s_n = len(o)
+    for _ in range(64):
+        pairs: dict[str, IntArray] = {}
+        part = _build_chunk(Boundary(vx, vy, ea, eb), o, pairs)
+        cnt = np.asarray(part["count"], dtype=np.int64)
+        start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+        owner = np.repeat(np.arange(s_n), cnt)
+        win = pairs["edge_of"][pairs["ivl"]]
+        other = (pairs["edge"] != win) & (win >= 0)
+        ivl, e, wn = pairs["ivl"][other], pairs["edge"][other], win[other]
+        if ivl.size == 0:
+            return part
+        v = owner[ivl]
+        ox, oy = o[v, 0], o[v, 1]
+        px, py = vx[v, ea[v, wn]] - ox, vy[v, ea[v, wn]] - oy
+        rx, ry = vx[v, eb[v, wn]] - ox - px, vy[v, eb[v, wn]] - oy - py
+        qx, qy = vx[v, ea[v, e]] - ox, vy[v, ea[v, e]] - oy
+        sx, sy = vx[v, eb[v, e]] - ox - qx, vy[v, eb[v, e]] - oy - qy
+        den = rx * sy - ry * sx
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = ((qx - px) * sy - (qy - py) * sx) / den
+            u = ((qx - px) * ry - (qy - py) * rx) / den
+        hit = np.isfinite(t) & np.isfinite(u) & (t > 0) & (t < 1) & (u > 0) & (u < 1)
+        cx, cy = px + t * rx, py + t * ry
+        hit &= np.hypot(cx, cy) <= reach_m[v] * (1 + 1e-9) + DIST_TOL_M
+        # strictly inside the interval's angular range
+        ang = np.asarray(part["angle"])
+        nxt = start[v] + (ivl - start[v] + 1) % cnt[v]
+        width = np.mod(ang[nxt] - ang[ivl], 4.0)
+        width = np.where(width <= 0, 4.0, width)
+        into = np.mod(pseudo_angle(cx, cy) - ang[ivl], 4.0)
+        hit &= (into > ANGLE_TOL) & (into < width - ANGLE_TOL)
+        if not hit.any():
+            return part
+        hv = v[hit]
+        order = np.argsort(hv, kind="stable")
+        hv = hv[order]
+        per = np.bincount(hv, minlength=s_n)
+        rank = np.arange(len(hv)) - np.concatenate([[0], np.cumsum(per)[:-1]])[hv]
+        add_x = np.repeat(vx[:, :1], int(per.max()), axis=1)
+        add_y = np.repeat(vy[:, :1], int(per.max()), axis=1)
+        add_x[hv, rank] = (cx[hit] + ox[hit])[order]
+        add_y[hv, rank] = (cy[hit] + oy[hit])[order]
+        vx = np.concatenate([vx, add_x], axis=1)
+        vy = np.concatenate([vy, add_y], axis=1)
+    raise RuntimeError("disc views did not settle")
+
+
+def _merge_flat(part: dict[str, FloatArray | IntArray], o: FloatArray) -> dict[str, FloatArray | IntArray]:
+    """The views of ``part`` without the critical directions where nothing turns (the same
+    blocking line on both sides and no step): each merged interval keeps its first entry
+    and ends where the last one did."""
+    cnt = np.asarray(part["count"], dtype=np.int64)
+    s_n = len(cnt)
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    owner = np.repeat(np.arange(s_n), cnt)
+    local = np.arange(len(owner)) - start[owner]
+    prv = start[owner] + (local - 1) % cnt[owner]
+    nx, ny, c = part["line_nx"], part["line_ny"], part["line_c"]
+    r_start = np.asarray(part["r_start"], dtype=np.float64)
+    r_end = np.asarray(part["r_end"], dtype=np.float64)
+    open_ = ~(np.isfinite(r_start) & np.isfinite(r_end))
+    if open_.any():
+        bad = o[owner[np.flatnonzero(open_)[0]]]
+        raise ValueError(f"the disc view from ({bad[0]:.3f}, {bad[1]:.3f}) is not closed")
+    same = (nx == nx[prv]) & (ny == ny[prv]) & (c == c[prv]) & (np.abs(r_start - r_end[prv]) <= DIST_TOL_M)
+    keep = ~same
+    none_kept = np.bincount(owner[keep], minlength=s_n) == 0
+    keep[start[none_kept]] = True
+    kept = np.flatnonzero(keep)
+    kv = owner[kept]
+    new_cnt = np.bincount(kv, minlength=s_n).astype(np.int64)
+    new_start = np.concatenate([[0], np.cumsum(new_cnt)[:-1]])
+    lk = np.arange(len(kept)) - new_start[kv]
+    nxt_kept = kept[new_start[kv] + (lk + 1) % new_cnt[kv]]
+    last = start[kv] + (nxt_kept - start[kv] - 1) % cnt[kv]  # the entry before the next kept one
+    out: dict[str, FloatArray | IntArray] = {"count": new_cnt}
+    for f in ("angle", "dir_x", "dir_y", "line_nx", "line_ny", "line_c", "r_start"):
+        out[f] = np.asarray(part[f])[kept]
+    out["r_end"] = r_end[last]
+    prv_k = new_start[kv] + (lk - 1) % new_cnt[kv]
+    out["r_near"] = np.minimum(out["r_end"][prv_k], out["r_start"])
+    out["r_far"] = np.maximum(out["r_end"][prv_k], out["r_start"])
+    return out
+
+
+def _build_chunk(
+    b: Boundary, origins: FloatArray, pairs_out: dict[str, IntArray] | None = None
+) -> dict[str, FloatArray | IntArray]:
+    """Radial views of ``origins`` among the edges of ``b`` (which must not cross each
+    other). ``pairs_out``, if given, receives every (interval, edge) pair where the edge
+    spans the interval (``ivl``, ``edge``) and each interval's blocking edge
+    (``edge_of``, -1 for none)."""
     s_n = len(origins)
     n = b.n_vertices
-    rx = b.vx[None, :] - origins[:, 0:1]  # (S, n)
-    ry = b.vy[None, :] - origins[:, 1:2]
+    per_view = b.vx.ndim == 2  # each origin has its own boundary (rows of b's arrays)
+    vxa = b.vx if per_view else b.vx[None, :]
+    vya = b.vy if per_view else b.vy[None, :]
+    rx = vxa - origins[:, 0:1]  # (S, n)
+    ry = vya - origins[:, 1:2]
     pa = pseudo_angle(rx, ry)
     order = np.argsort(pa, axis=1, kind="stable")
     sa = np.take_along_axis(pa, order, axis=1)
@@ -421,12 +563,17 @@ def _build_chunk(b: Boundary, origins: FloatArray) -> dict[str, FloatArray | Int
     mx = ux * ch - uy * sh
     my = ux * sh + uy * ch
     # (interval, edge) pairs: edge spans the intervals from its ccw-first endpoint's group.
-    ea, eb = b.edge_a, b.edge_b
-    ax, ay, bx, by = rx[:, ea], ry[:, ea], rx[:, eb], ry[:, eb]
+    if per_view:
+        ea, eb = b.edge_a, b.edge_b
+        ax, ay = np.take_along_axis(rx, ea, axis=1), np.take_along_axis(ry, ea, axis=1)
+        bx, by = np.take_along_axis(rx, eb, axis=1), np.take_along_axis(ry, eb, axis=1)
+    else:
+        ea, eb = np.broadcast_to(b.edge_a, (s_n, len(b.edge_a))), np.broadcast_to(b.edge_b, (s_n, len(b.edge_b)))
+        ax, ay, bx, by = rx[:, b.edge_a], ry[:, b.edge_a], rx[:, b.edge_b], ry[:, b.edge_b]
     cr = ax * by - ay * bx
     lab = np.hypot(ax, ay) * np.hypot(bx, by)
     forward = cr > 0
-    ia, ib = pos[:, ea], pos[:, eb]
+    ia, ib = np.take_along_axis(pos, ea, axis=1), np.take_along_axis(pos, eb, axis=1)
     st = np.where(forward, ia, ib)
     en = np.where(forward, ib, ia)
     span = (en - st) % m[:, None]
@@ -451,13 +598,16 @@ def _build_chunk(b: Boundary, origins: FloatArray) -> dict[str, FloatArray | Int
     win = np.flatnonzero((t == best[pair_ivl]) & np.isfinite(t))
     edge_of = np.full(total, -1, dtype=np.int64)
     edge_of[pair_ivl[win]] = pair_edge[win]
+    if pairs_out is not None:
+        pairs_out.update(ivl=pair_ivl, edge=pair_edge, edge_of=edge_of)
     # The interval's blocking line, oriented so the origin's side is positive.
     has = edge_of >= 0
     e = np.where(has, edge_of, 0)
-    lax = b.vx[ea[e]]
-    lay = b.vy[ea[e]]
-    lex = b.vx[eb[e]] - lax
-    ley = b.vy[eb[e]] - lay
+    e_a, e_b = ea[view_of, e], eb[view_of, e]
+    lax = vxa[view_of if per_view else 0, e_a]
+    lay = vya[view_of if per_view else 0, e_a]
+    lex = vxa[view_of if per_view else 0, e_b] - lax
+    ley = vya[view_of if per_view else 0, e_b] - lay
     ln = np.hypot(lex, ley)
     ln[ln == 0] = 1.0
     nx, ny = -ley / ln, lex / ln
