@@ -18,7 +18,11 @@ construction before this change: rows on the outline, specks filled) audited on 
 same free cells. ``--position-error-m`` (default 0.15 m, the default of ``uvc plan`` and
 of a mission: arrival tolerance 0.1 m + localisation error 0.05 m) is passed to the planner.
 
+``--max-cell-dwell-s S`` leaves out the cells no single stop could dose within S seconds
+(``planner.max_cell_dwell_s``); ``left out`` then gives their area, not claimed.
+
     python benchmarks/bench_mapmode.py [--noisy 101,202,303] [--outline] [--position-error-m 0.15]
+                                       [--max-cell-dwell-s 7200] [--rooms hri_lab,tenbenham]
 """
 
 from __future__ import annotations
@@ -75,16 +79,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--noisy", default="101,202,303", help="noisy synthetic room seeds (comma-separated)")
     ap.add_argument("--outline", action="store_true", help="also plan on the simplified outline (comparison)")
     ap.add_argument("--position-error-m", type=float, default=0.15)
+    ap.add_argument("--max-cell-dwell-s", type=float, default=None)
+    ap.add_argument("--rooms", default=None, help="only these rooms (comma-separated names as printed)")
     args = ap.parse_args(argv)
     noisy = [int(s) for s in args.noisy.split(",") if s.strip()]
-    settings = PlanSettings(position_error_m=args.position_error_m)
+    settings = PlanSettings(position_error_m=args.position_error_m, max_cell_dwell_s=args.max_cell_dwell_s)
+    only = None if args.rooms is None else {r.strip() for r in args.rooms.split(",")}
     head = (f"{'room':<16} {'free m2':>8} {'dwell s':>11} {'stops':>5} {'claim %':>8} {'free %':>7} "
-            f"{'doseable %':>10} {'not doseable':>16} {'largest part':>24} {'beyond':>16} {'plan s':>7} {'total s':>7}")
+            f"{'doseable %':>10} {'not doseable':>16} {'largest part':>24} {'beyond':>16} {'left out m2':>11} {'plan s':>7}"
+            f" {'total s':>7}")
     print(f"position error {args.position_error_m:g} m, room cells {settings.room_eps_m:g} m, stops {settings.eps_m:g} m,"
-          " audit 2 cm")
+          f" audit 2 cm, max cell dwell {args.max_cell_dwell_s if args.max_cell_dwell_s is not None else 'none'}")
     print(head)
     with tempfile.TemporaryDirectory() as tmp:
         for name, spec in cases(Path(tmp), noisy):
+            if only is not None and name not in only:
+                continue
             t0 = time.perf_counter()
             result = make_plan(PlanRequest(room=spec, settings=settings))
             total_s = time.perf_counter() - t0
@@ -96,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"({s['free_outside_outline_audited_pct'] if s['free_outside_outline_audited_pct'] is not None else float('nan'):.1f} %)")
             print(f"{name:<16} {s['room_area_m2']:>8.2f} {s['dwell_s']:>11,.0f} {s['stops']:>5} {s['coverage_pct']:>8.2f}"
                   f" {s['audited_free_coverage_pct']:>7.2f} {s['audited_doseable_coverage_pct']:>10.3f} {nd:>16}"
-                  f" {largest:>24} {beyond:>16} {result.timings_s['dose_s']:>7.1f} {total_s:>7.1f}", flush=True)
+                  f" {largest:>24} {beyond:>16} {s.get('left_out_area_m2', 0.0):>11.3f}"
+                  f" {result.timings_s['dose_s']:>7.1f} {total_s:>7.1f}", flush=True)
             if args.outline:
                 print(outline_row(spec, settings, result.dose.unseen), flush=True)
     return 0

@@ -237,6 +237,7 @@ def request_from_args(args: argparse.Namespace) -> PlanRequest:
         lb_eps_m=max(_DEFAULTS.lb_eps_m, lb_min_eps_m),
         lb_min_eps_m=lb_min_eps_m,
         position_error_m=parse_position_error(args.position_error_m, robot_radius_m),
+        max_cell_dwell_s=None if args.max_cell_dwell_s is None else parse_positive(args.max_cell_dwell_s, "--max-cell-dwell-s"),
     )
     return PlanRequest(
         room=room,
@@ -347,6 +348,16 @@ def summary_lines(result: PlanResult) -> list[str]:
             f"{s['not_doseable_area_m2']:.2f} m^2 in {s['not_doseable_part_count']} part(s); largest {where}"
             + (f" and {more} more (plan.json)" if more > 0 else ""),
         ))
+    if s.get("left_out_area_m2"):
+        parts = s["left_out_parts"][:NOT_DOSEABLE_SHOWN]
+        where = ", ".join(f"{p['area_m2']:.3f} m^2 at ({p['x']:.2f}, {p['y']:.2f})" for p in parts)
+        rows.append((
+            "left out",
+            f"{s['left_out_area_m2']:.3f} m^2 no single stop could dose within {s['max_cell_dwell_s']:g} s"
+            f" (--max-cell-dwell-s), not claimed; largest {where}",
+        ))
+    elif "max_cell_dwell_s" in s:
+        rows.append(("left out", f"none: every cell is dosed within {s['max_cell_dwell_s']:g} s from some stop"))
     for cell in s.get("dearest_cells", []):
         if cell["dwell_share"] < DEAREST_SHOWN_SHARE:
             break
@@ -568,6 +579,9 @@ def register(subparsers: Any) -> None:
                       help=f"how far from a planned stop the robot may dwell: the dose holds anywhere within it"
                            f" (default {DEFAULT_POSITION_ERROR_M:g} = arrival tolerance + localisation error;"
                            " >= 0, below the robot radius)")
+    dose.add_argument("--max-cell-dwell-s", metavar="S", default=None,
+                      help="leave out (and report) the cells no single stop could dose within S seconds: on a scan,"
+                           " a nook seen whole only from far can otherwise force days of dwell (default: no limit)")
     dose.add_argument("--audit-spacing-m", metavar="S", default=str(PlanRequest(room=_SPEC).audit_spacing_m),
                       help="audit sample spacing (default 0.02)")
     dose.add_argument("--no-audit", action="store_true", help="skip the independent audit (and dose.png)")

@@ -105,6 +105,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "plan": Key(str, None, what="a saved plan.json path"),
         # default: robot.arrival_tolerance_m + robot.localisation_error_m (see _check_position_error)
         "position_error_m": Key(_NUM, None, _non_negative, "a non-negative number (metres)"),
+        # default: no limit (PlanSettings.max_cell_dwell_s)
+        "max_cell_dwell_s": Key(_NUM, None, _positive, "a positive number of seconds"),
     },
     "robot": {
         "radius_m": Key(_NUM, 0.4, _non_negative, "a non-negative number"),

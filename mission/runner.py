@@ -156,6 +156,7 @@ def plan_request(cfg: MissionConfig) -> PlanRequest:
             lamp=lamp_model(cfg),
             walls=planner["walls"],
             position_error_m=planner["position_error_m"],
+            max_cell_dwell_s=planner["max_cell_dwell_s"],
         )
     except InputError as err:  # the config's name for the field, on one line
         raise ConfigError(err.reason, file=cfg.path, field=f"planner.{err.field}" if err.field else "[planner]",

@@ -135,6 +135,14 @@ class PlanSettings:
     before a row counts as violated; ``bnb_gap``: relative gap at which branch and bound
     stops; ``bnb_max_triangles``: its budget of triangles evaluated.
 
+    ``max_cell_dwell_s`` (``pessimistic``; default None: no limit): a floor cell that no
+    candidate stop alone could dose within this dwell is not a constraint of the plan:
+    on a scan, a cell in a nook seen whole only from a few distant stops can otherwise
+    force days of dwell by itself. Such cells are reported (``stats["costly_cells"]``,
+    ``"costly_area_m2"``, ``"costly_parts"``) and are in the claim only where the plan
+    doses them anyway. Only cells that bind the plan are tested (by LP duality the
+    others cost nothing), each against its exact value from every candidate stop.
+
     ``position_error_m`` (``delta``): how far from its planned point the robot may really
     dwell (arrival tolerance plus localisation error). ``pessimistic`` and
     ``lower-bound`` plan each stop as the disc of that radius (see
@@ -168,6 +176,7 @@ class PlanSettings:
     search_batch: int = 200
     seed: int = 0
     position_error_m: float = 0.0
+    max_cell_dwell_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -197,6 +206,11 @@ class PlanSettings:
             raise InputError("must be a LampModel", field="lamp", value=self.lamp)
         if not isinstance(self.walls, bool):
             raise InputError("must be true or false", field="walls", value=self.walls)
+        cap = self.max_cell_dwell_s
+        if cap is not None and not (
+            isinstance(cap, (int, float)) and not isinstance(cap, bool) and math.isfinite(cap) and cap > 0
+        ):
+            raise InputError("must be a positive number of seconds, or None (no limit)", field="max_cell_dwell_s", value=cap)
         delta = self.position_error_m
         if not (
             isinstance(delta, (int, float)) and not isinstance(delta, bool) and math.isfinite(delta)
@@ -238,6 +252,8 @@ class DosePlan:
     room_eps_m: float
     iterations: int
     stats: dict[str, Any]
+    #: floor cells left out of the plan by ``max_cell_dwell_s`` and not dosed anyway
+    left_out: shapely.Geometry = field(default_factory=shapely.Polygon)
 
 
 # --- the LP --------------------------------------------------------------------------
@@ -1380,13 +1396,39 @@ def _plan_grid_lp(
         refine=method == "pessimistic" and settings.refine_levels > 0,
         search=method == "pessimistic" and fl.search_m is not None,
     )
+    n_cells = fl.cells.n_cells
+    live = doseable.copy()  # the rows the plan holds to the dose
+    costly = np.zeros(rows.n_rows, dtype=bool)
+    cap = settings.max_cell_dwell_s if method == "pessimistic" else None
+    passes = 0
+    while cap is not None:
+        binding = gen.lp_rows[(gen.duals > 0) & (gen.lp_rows < n_cells)]
+        new = _costly_rows(rows, fl.n_stops, np.flatnonzero(gen.t > 0), binding, cap)
+        if new.size == 0:
+            break
+        passes += 1
+        costly[new] = True
+        live[new] = False
+        if not np.any(live):
+            raise InfeasibleError(f"no room cell can be dosed within max_cell_dwell_s = {cap:g} s from any candidate stop")
+        log.info("%d binding cell(s) need more than %g s from any one stop: left out, planning again", new.size, cap)
+        # the stops found so far stay candidates; their columns are cached
+        again = gen.lp_rows[live[gen.lp_rows]]
+        if again.size == 0:
+            again = _initial_rows(fl.cells, live, rows.n_rows, fl.room)
+        if again.size == 0:
+            again = np.flatnonzero(live)[:1]
+        gen = _generate(rows, fl, live, witness, again, settings, progress, method, refine=False, search=False)
     # Make every constrained row hold exactly: absorb HiGHS's feasibility tolerance.
-    worst = float(gen.dose_ratio[doseable].min())
+    worst = float(gen.dose_ratio[live].min())
     scale = max(1.0, 1.0 / worst) if worst > 0 else 1.0
     t = gen.t * scale
     keep = np.flatnonzero(t > 0)
-    n_cells = fl.cells.n_cells
-    floor_ok = doseable[:n_cells]
+    costly_idx = np.flatnonzero(costly)
+    dosed_anyway = np.zeros(rows.n_rows, dtype=bool)
+    if costly_idx.size:
+        dosed_anyway[costly_idx] = rows.dose_ratio(t, costly_idx, settings.violation_tol)[costly_idx] >= 1.0 - 1e-9
+    floor_ok = (live | dosed_anyway)[:n_cells]
     claimed = 100.0 * float(fl.cells.area_m2[floor_ok].sum()) / fl.cells.room_area_m2
     unseen, unseen_pct = _unseen(fl, doseable)
     stats: dict[str, Any] = {
@@ -1420,6 +1462,17 @@ def _plan_grid_lp(
         "disc_views_s": fl.dviews_s,
     }
     stats["dearest_cells"] = _dearest(fl, gen, rows)
+    if cap is not None:
+        left = costly_idx[~dosed_anyway[costly_idx]]
+        stats.update({
+            "max_cell_dwell_s": cap,
+            "costly_passes": passes,
+            "costly_cells": int(costly_idx.size),
+            "costly_area_m2": float(fl.cells.area_m2[costly_idx].sum()),
+            "costly_dosed_anyway_m2": float(fl.cells.area_m2[costly_idx[dosed_anyway[costly_idx]]].sum()),
+            "costly_parts": _parts(fl, left),
+        })
+    left_out = shapely.union_all(fl.cells.geometries(left)) if cap is not None and left.size else shapely.Polygon()
     if fl.walls is not None:
         wall_ok = doseable[n_cells:]
         stats["walls"] = True
@@ -1441,8 +1494,44 @@ def _plan_grid_lp(
         room_eps_m=settings.room_eps_m,
         iterations=gen.rounds,
         stats=stats,
+        left_out=left_out,
     )
-    return plan, doseable, gen
+    return plan, live, gen
+
+
+#: Parts of a cell set listed in a plan's stats, largest first.
+PARTS_LISTED = 10
+
+
+def _costly_rows(rows: _Rows, n_stops: int, used: IntArray, cand: IntArray, cap_s: float) -> IntArray:
+    """The rows of ``cand`` that no candidate stop alone doses within ``cap_s``: whose exact
+    dose ratio per second is below ``1 / cap_s`` from every stop. The stops in use settle
+    most rows; the rest are tested against every stop whose upper bound could pass."""
+    thr = 1.0 / cap_s
+    if cand.size == 0:
+        return cand
+    ok = np.zeros(len(cand), dtype=bool)
+    if used.size:
+        ok |= rows.block(used, cand).max(axis=0) >= thr
+    rest = np.flatnonzero(~ok)
+    if rest.size:
+        maybe = rows.upper(np.arange(n_stops), cand[rest]) >= thr
+        stops = np.flatnonzero(maybe.any(axis=1))
+        step = max(1, PAIR_BLOCK // max(1, rest.size))
+        for s0 in range(0, len(stops), step):  # blocks of stops, vectorized over rows
+            ok[rest] |= (rows.block(stops[s0 : s0 + step], cand[rest]) >= thr).any(axis=0)
+    return cand[~ok]
+
+
+def _parts(fl: _Floor, cells_idx: IntArray) -> list[dict[str, Any]]:
+    """The connected parts of some room cells: area and centroid, largest first."""
+    if cells_idx.size == 0:
+        return []
+    geom = shapely.union_all(fl.cells.geometries(cells_idx))
+    parts = sorted(shapely.get_parts(geom), key=lambda g: -g.area)
+    return [
+        {"area_m2": float(g.area), "x": float(g.centroid.x), "y": float(g.centroid.y)} for g in parts[:PARTS_LISTED]
+    ]
 
 
 def _dearest(fl: _Floor, gen: _GenResult, rows: _Rows, n: int = 3) -> list[dict[str, Any]]:

@@ -300,6 +300,12 @@ def summary(result: PlanResult) -> dict[str, Any]:
     dearest = d.stats.get("dearest_cells")
     if dearest:
         out["dearest_cells"] = dearest
+    if "max_cell_dwell_s" in d.stats:
+        # cells no single stop could dose within the limit, not dosed anyway: not claimed
+        st = d.stats
+        out["max_cell_dwell_s"] = st["max_cell_dwell_s"]
+        out["left_out_area_m2"] = st["costly_area_m2"] - st["costly_dosed_anyway_m2"]
+        out["left_out_parts"] = st["costly_parts"]
     return out
 
 
