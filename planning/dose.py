@@ -1427,7 +1427,7 @@ def _plan_grid_lp(
     costly_idx = np.flatnonzero(costly)
     dosed_anyway = np.zeros(rows.n_rows, dtype=bool)
     if costly_idx.size:
-        dosed_anyway[costly_idx] = rows.dose_ratio(t, costly_idx, settings.violation_tol)[costly_idx] >= 1.0 - 1e-9
+        dosed_anyway[costly_idx] = rows.dose_ratio(t, costly_idx, settings.violation_tol)[costly_idx] >= 1.0
     floor_ok = (live | dosed_anyway)[:n_cells]
     claimed = 100.0 * float(fl.cells.area_m2[floor_ok].sum()) / fl.cells.room_area_m2
     unseen, unseen_pct = _unseen(fl, doseable)
