@@ -1,9 +1,18 @@
-"""``uvc run MISSION.toml [--dry-run] [--headless] [--resume] [-o RUNDIR]``."""
+"""``uvc run MISSION.toml [--dry-run] [--headless] [--resume] [-o RUNDIR]``.
+
+A run that is not ``--headless`` needs a person at the terminal to confirm the room is
+clear before each arming: without a terminal on stdin (cron, ``</dev/null``) that
+confirmation cannot come, so the run is refused at once (exit 12) with the command that
+runs it headless under the unattended policy; it never waits in silence. If stdin closes
+while the run waits for an answer, the run stops (lamp off, resumable) and is refused the
+same way.
+"""
 
 from __future__ import annotations
 
 import argparse
 import logging
+import shlex
 import sys
 import threading
 from pathlib import Path
@@ -31,8 +40,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _prompt_confirmations(mission: object, stop: threading.Event) -> None:
-    """Interactive ``uvc run``: ask on the terminal when the mission waits for it."""
+def _prompt_confirmations(mission: object, stop: threading.Event, lost: threading.Event) -> None:
+    """Interactive ``uvc run``: ask on the terminal when the mission waits for it. When
+    stdin ends, nobody can answer any more: ``lost`` is set and the mission stopped."""
     from mission.runner import Mission
 
     assert isinstance(mission, Mission)
@@ -42,10 +52,24 @@ def _prompt_confirmations(mission: object, stop: threading.Event) -> None:
             continue
         try:
             answer = input("Is the room clear and the door shut? Type 'yes' to arm the lamp: ")
-        except EOFError:
+        except (EOFError, OSError):
+            log.warning("stdin closed: nobody can confirm the room is clear; stopping the run (lamp off)")
+            lost.set()
+            mission.request_stop()
             return
         if answer.strip().lower() == "yes":
             ctx.operator.send("arm")
+
+
+def _headless_remedy(args: argparse.Namespace, mission_file: Path, *, resume: bool = False) -> str:
+    """The headless command for this run (the remedy when nobody can confirm)."""
+    parts = ["uvc", "run", str(mission_file), *(["--dry-run"] if args.dry_run else []), "--headless"]
+    if args.run_dir is not None:
+        parts += ["-o", str(args.run_dir)]
+    if args.resume or resume:
+        parts.append("--resume")
+    how = "safety.unattended = true" + (' and safety.unattended_resume = "resume"' if args.resume or resume else "")
+    return f"`{shlex.join(parts)}` (needs {how} in {mission_file}), or run it from a terminal or `uvc console`"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,6 +84,12 @@ def run(args: argparse.Namespace) -> int:
         from mission.cli import CliError
 
         raise CliError("--scenario and --speed need --dry-run", ExitCode.USAGE)
+    if not args.headless and not _stdin_is_terminal():
+        # nobody can answer the confirmation: refuse now, before anything is journalled
+        print("uvc: refused: no terminal on stdin to confirm the room is clear, and the run is not --headless;"
+              f" run it headless under the unattended policy: {_headless_remedy(args, args.mission)}",
+              file=sys.stderr)
+        return ExitCode.REFUSED
     options = RunOptions(dry_run=args.dry_run, headless=args.headless, resume=args.resume,
                          ack_unclean=args.ack_unclean, run_dir=args.run_dir, speed=args.speed,
                          scenario=args.scenario)
@@ -77,22 +107,40 @@ def run(args: argparse.Namespace) -> int:
             if h is not handler and isinstance(h, logging.StreamHandler) and h.level == logging.NOTSET:
                 h.setLevel(logging.WARNING)
     stop_prompt = threading.Event()
+    stdin_lost = threading.Event()
     try:
         try:
             mission.prepare()
         except RunRefused as err:
             print(f"uvc: refused: {err}", file=sys.stderr)
             return err.code
-        if not args.headless and sys.stdin.isatty():
-            threading.Thread(target=_prompt_confirmations, args=(mission, stop_prompt), daemon=True).start()
+        if not args.headless:
+            threading.Thread(target=_prompt_confirmations, args=(mission, stop_prompt, stdin_lost),
+                             daemon=True).start()
         result = mission.run()
     finally:
         stop_prompt.set()
         root.removeHandler(handler)
         handler.close()
+    if stdin_lost.is_set() and result.report is None:
+        print("uvc: refused: stdin closed while the run waited for the operator's confirmation (lamp off);"
+              f" resume it headless with {_headless_remedy(args, args.mission, resume=True)}",
+              file=sys.stderr)
+        return ExitCode.REFUSED
     if result.report is not None:
         print(report_summary(result.report))
         print(f"report: {result.run_dir / 'report.json'}")
-    else:
-        print(f"outcome: {result.outcome} (no report; resume with --resume)")
+    elif result.outcome.startswith("interrupted"):
+        print(f"outcome: {result.outcome} (no report; resume with `{mission.command('--resume')}`)")
+    else:  # the mission ended but its report was not written: a bug, said as one
+        print(f"uvc: error: the mission ended ({result.outcome}) but its report could not be written;"
+              f" see {args.log_file or run_dir / 'run.log'}", file=sys.stderr)
+        return ExitCode.INTERNAL
     return result.code
+
+
+def _stdin_is_terminal() -> bool:
+    try:
+        return sys.stdin is not None and sys.stdin.isatty()
+    except (AttributeError, ValueError):  # closed or replaced stdin
+        return False

@@ -16,6 +16,19 @@ never counts a second twice. ``pose`` lines (the robot's map pose during a dwell
 holds those before its ``seq``, so each is kept exactly once and a resumed run adds to
 them. A torn last line (the crash hit mid-write) is dropped and
 reported.
+
+Each journal opens with a ``journal_opened`` line holding the whole progress at that
+moment, so the journal alone can rebuild the run when ``state.json`` is lost or damaged.
+``seq`` continues across a resume (the resumed run's journal appends after the last
+line), so a later recovery skips exactly the lines its state file already holds.
+
+Damage (a line that is not JSON or cannot be replayed, a ``state.json`` that cannot be
+read) never stops a run directory for good: :func:`recover` keeps everything before the
+first damaged line and reports the damage; :func:`set_aside` then renames the damaged
+files (``NAME.damaged-STAMP``, never deleted), rewrites the journal as the lines that
+were recovered plus a ``journal_repaired`` line saying what was lost, and writes a new
+``state.json`` from what is known. The lines after a damaged one are not replayed (they
+stay in the damaged copy): the dose they recorded is owed again, never credited twice.
 """
 
 from __future__ import annotations
@@ -79,6 +92,9 @@ class Journal:
         that has started always leaves one behind."""
         self.progress = progress
         progress.sink = self
+        # the whole progress as this journal starts: the base a recovery rebuilds from
+        # when the state file is lost or damaged
+        self.record("journal_opened", {"state": progress.to_json()}, durable=False)
         self.sync(wait=True)
 
     # -- ProgressSink ------------------------------------------------------------
@@ -158,61 +174,223 @@ class Journal:
 
 
 @dataclass(frozen=True)
+class Damage:
+    """A damaged file found by :func:`recover`: ``file`` (``journal.jsonl`` or
+    ``state.json``), the 1-based ``line`` of the journal (None for the state file), what
+    is wrong, and how many journal lines from there on were not replayed."""
+
+    file: str
+    line: int | None
+    reason: str
+    dropped_lines: int = 0
+    #: a torn last line: the crash cut the write (expected after a kill; nothing after it)
+    torn: bool = False
+
+    def describe(self) -> str:
+        where = self.file if self.line is None else f"{self.file} line {self.line}"
+        lost = f"; {self.dropped_lines} line(s) from there on not replayed" if self.dropped_lines else ""
+        return f"{where}: {self.reason}{lost}"
+
+
+@dataclass(frozen=True)
 class Recovered:
-    progress: MissionProgress
+    """What a run directory tells of its last run. ``progress`` is None when nothing can
+    be known (the state file is damaged and the journal holds no ``journal_opened``
+    line to rebuild from): only a fresh start is possible then."""
+
+    progress: MissionProgress | None
     clean: bool
     seq: int
     replayed: int
     torn_line: bool
+    #: damage found now (empty for an intact run directory); see :func:`set_aside`
+    damage: tuple[Damage, ...] = ()
+    #: ``journal_repaired`` lines of the journal: damage found and set aside before
+    repairs: tuple[dict[str, Any], ...] = ()
+    #: the error the last run ended with (``run_ended`` / ``start_failed``), if any
+    last_error: str | None = None
+    #: the journal lines recovered (their text, in order), for :func:`set_aside`
+    good_lines: tuple[str, ...] = ()
 
 
 def read_state(run_dir: Path) -> dict[str, Any] | None:
+    """The state file's document (None when there is none); a file that cannot be read
+    or is not a JSON object is a :class:`JournalError`."""
     path = Path(run_dir) / STATE
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        doc = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         return None
-    except (OSError, json.JSONDecodeError) as err:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise JournalError(f"{path}: unreadable state file: {err}") from err
+    if not isinstance(doc, dict):
+        raise JournalError(f"{path}: unreadable state file: not a JSON object")
+    return doc
+
+
+_DAMAGE = (KeyError, TypeError, ValueError, IndexError, AttributeError)
+
+
+def _state_progress(state: dict[str, Any], path: Path) -> tuple[MissionProgress, int, bool]:
+    try:
+        progress = MissionProgress.from_json(state)
+        return progress, int(state.get("seq", 0)), bool(state.get("clean", False))
+    except _DAMAGE as err:
+        raise JournalError(f"{path}: damaged state ({type(err).__name__}: {err})") from err
 
 
 def recover(run_dir: Path) -> Recovered | None:
-    """The progress of the last run in ``run_dir`` (None when there was none)."""
-    state = read_state(run_dir)
-    if state is None:
-        return None
+    """The progress of the last run in ``run_dir`` (None when there was none).
+
+    Never raises for damaged content: the state file and the journal lines before the
+    first damaged one are replayed, the damage is listed in ``Recovered.damage`` (see
+    the module docstring). Changes nothing on disk."""
+    run_dir = Path(run_dir)
+    state_path = run_dir / STATE
+    path = run_dir / JOURNAL
+    damage: list[Damage] = []
+    progress: MissionProgress | None = None
+    seq = 0
+    clean = False
     try:
-        progress = MissionProgress.from_json(state)
-        seq = int(state.get("seq", 0))
-        clean = bool(state.get("clean", False))
-    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
-        raise JournalError(f"{Path(run_dir) / STATE}: damaged state ({type(err).__name__}: {err})") from err
+        state = read_state(run_dir)
+        if state is not None:
+            progress, seq, clean = _state_progress(state, state_path)
+    except JournalError as err:
+        state = None
+        damage.append(Damage(file=STATE, line=None, reason=str(err).split(": ", 1)[-1]))
+    if state is None and not damage and not path.exists():
+        return None
+    if state is None and not damage:
+        damage.append(Damage(file=STATE, line=None, reason="missing (the journal is there)"))
     replayed = 0
     torn = False
-    path = Path(run_dir) / JOURNAL
+    repairs: list[dict[str, Any]] = []
+    last_error: str | None = None
+    good: list[str] = []
     if path.exists():
-        lines = path.read_text(encoding="utf-8").split("\n")
+        try:
+            lines = path.read_bytes().decode("utf-8", errors="replace").split("\n")
+        except OSError as err:
+            lines = []
+            damage.append(Damage(file=JOURNAL, line=None, reason=f"unreadable: {err}"))
+        if lines and lines[-1] == "":
+            lines.pop()  # the newline that ends the last line
         for n, text in enumerate(lines):
             if not text.strip():
                 continue
+            reason: str | None = None
             try:
                 line = json.loads(text)
-            except json.JSONDecodeError:
-                if n >= len(lines) - 2:  # the last written line, cut by the crash
+                if not isinstance(line, dict):
+                    raise ValueError("not a JSON object")
+                line_seq = int(line.get("seq", 0))
+            except (json.JSONDecodeError, ValueError, TypeError) as err:
+                reason = "is not JSON" if isinstance(err, json.JSONDecodeError) else f"is damaged ({err})"
+            else:
+                try:
+                    if line.get("event") == "journal_opened" and line_seq > seq:
+                        progress = MissionProgress.from_json(line["state"])  # the whole progress then
+                    elif line_seq > seq and progress is not None:
+                        _apply(progress, line)
+                except _DAMAGE as err:
+                    reason = f"is damaged ({type(err).__name__}: {err})"
+            if reason is not None:
+                dropped = 1 + sum(1 for t in lines[n + 1:] if t.strip() and _seq_of(t, default=seq + 1) > seq)
+                last = n == len(lines) - 1
+                if last and reason == "is not JSON":
                     torn = True
                     log.warning("%s: dropped a torn last line (crash during a write)", path)
-                    continue
-                raise JournalError(f"{path}: line {n + 1} is not JSON") from None
-            try:
-                if int(line.get("seq", 0)) <= seq:
-                    continue
-                _apply(progress, line)
-                seq = int(line["seq"])
-            except (KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
-                raise JournalError(f"{path}: line {n + 1} is damaged ({type(err).__name__}: {err})") from err
+                    damage.append(Damage(file=JOURNAL, line=n + 1, reason="torn last line (a crash cut the write)",
+                                         dropped_lines=0, torn=True))
+                else:
+                    damage.append(Damage(file=JOURNAL, line=n + 1, reason=reason, dropped_lines=dropped))
+                break
+            good.append(text)
+            if line.get("event") == "journal_repaired":
+                repairs.append({k: v for k, v in line.items() if k not in ("wall",)})
+            if line.get("event") in ("run_ended", "start_failed") and line.get("error"):
+                last_error = str(line["error"])
+            if line_seq <= seq:
+                continue
+            seq = line_seq
             replayed += 1
             clean = bool(line.get("clean", False)) if line.get("event") == "journal_closed" else False
-    return Recovered(progress=progress, clean=clean, seq=seq, replayed=replayed, torn_line=torn)
+    if state is None and not good and not any(d.file == JOURNAL for d in damage) and not state_path.exists():
+        return None  # a journal created but never written to: no run started here
+    if progress is None:
+        clean = False
+    return Recovered(progress=progress, clean=clean, seq=seq, replayed=replayed, torn_line=torn,
+                     damage=tuple(damage), repairs=tuple(repairs), last_error=last_error, good_lines=tuple(good))
+
+
+def _seq_of(text: str, *, default: int) -> int:
+    try:
+        return int(json.loads(text).get("seq", default))
+    except (json.JSONDecodeError, ValueError, TypeError, AttributeError):
+        return default
+
+
+def _aside(path: Path) -> Path:
+    """Rename ``path`` to ``NAME.damaged-STAMP`` beside it (a free name; never overwrites)."""
+    stamp = time.strftime("%Y%m%dT%H%M%S")
+    dest = path.with_name(f"{path.name}.damaged-{stamp}")
+    k = 1
+    while dest.exists():
+        k += 1
+        dest = path.with_name(f"{path.name}.damaged-{stamp}-{k}")
+    os.replace(path, dest)
+    return dest
+
+
+def set_aside(run_dir: Path, rec: Recovered) -> Recovered:
+    """Keep the damaged files of ``rec`` aside and make the run directory whole again
+    from what is known (see the module docstring). Returns the recovery of the repaired
+    directory; logs one warning per damaged file."""
+    run_dir = Path(run_dir)
+    if not rec.damage:
+        return rec
+    kept: dict[str, str] = {}
+    for name in sorted({d.file for d in rec.damage}):
+        src = run_dir / name
+        if src.exists():
+            kept[name] = str(_aside(src))
+    seq = rec.seq
+    lines = list(rec.good_lines)
+    if lines:
+        last = json.loads(lines[-1])
+        seq = max(seq, int(last.get("seq", 0)))
+    for d in rec.damage:
+        seq += 1
+        entry = {"seq": seq, "wall": round(time.time(), 3), "event": "journal_repaired", "file": d.file,
+                 "line": d.line, "reason": d.reason, "dropped_lines": d.dropped_lines, "torn": d.torn,
+                 "kept_as": kept.get(d.file)}
+        lines.append(json.dumps(entry, separators=(",", ":")))
+        how = "kept as " + kept[d.file] if d.file in kept else "nothing to keep"
+        if d.torn:
+            log.warning("%s: %s; %s", run_dir / d.file, d.reason, how)
+        else:
+            log.warning("%s: %s; recovered what precedes it, %s", run_dir / d.file, d.describe(), how)
+    tmp = run_dir / f".{JOURNAL}.{os.getpid()}.repair.tmp"
+    with tmp.open("w", encoding="utf-8") as fh:
+        fh.write("".join(t + "\n" for t in lines))
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, run_dir / JOURNAL)
+    if rec.progress is not None:
+        doc = rec.progress.to_json()
+        doc["clean"] = rec.clean
+        doc["seq"] = seq
+        write_json_atomic(run_dir / STATE, doc)
+    again = recover(run_dir)
+    if rec.progress is None:
+        # nothing known (no state, no base line): the repaired journal says what was lost
+        repairs = () if again is None else again.repairs
+        return Recovered(progress=None, clean=False, seq=seq, replayed=0, torn_line=rec.torn_line,
+                         repairs=repairs, last_error=rec.last_error, good_lines=tuple(lines))
+    if again is None or again.damage:  # cannot happen: both files were just written whole
+        raise JournalError(f"{run_dir}: the repaired journal does not read back")
+    return again
 
 
 def _apply(progress: MissionProgress, line: dict[str, Any]) -> None:

@@ -10,7 +10,13 @@ Order of start-up (each step can refuse with a one-line reason and an exit code)
 2. the time window (``REFUSED``);
 3. the previous run: after an unclean end, a new start is refused unless ``resume``
    (continue it) or ``ack_unclean`` (start afresh); a resumed run keeps the lamp off
-   until an operator confirms, or the unattended resume policy allows it;
+   until an operator confirms, or the unattended resume policy allows it. A previous
+   run that ended before any dose was credited (a failed start: a driver that would
+   not open, a bad driver table, an unreadable lamp-hours file...) owes nothing a
+   resume would keep, so a plain start archives it and starts afresh. A damaged
+   journal line or state file is set aside (:func:`mission.journal.set_aside`) and the
+   run directory recovered from what precedes it. Every refusal names the command
+   that gets past it;
 4. room and plan (a saved plan is used only when its hash matches the inputs);
 5. drivers (sim in a dry run), the tree, the watchdog, signal handlers.
 
@@ -29,6 +35,7 @@ import logging
 import math
 import os
 import re
+import shlex
 import signal
 import threading
 import time
@@ -49,7 +56,7 @@ from drivers.registry import DriverContext, create
 from drivers.scenario import load_scenario
 from mission.config import ConfigError, MissionConfig
 from mission.exitcodes import ExitCode
-from mission.journal import Journal, recover
+from mission.journal import Journal, Recovered, recover, set_aside
 from mission.report import dwell_points, write_report
 from mission.snapshot import DriverHealthView, MissionSnapshot, MissionStatic, StopView
 from planning.compensate import compensation_stops
@@ -58,7 +65,7 @@ from planning.errors import InputError
 from planning.geodesic import GeodesicGraph
 from planning.lamp import LampModel
 from planning.pipeline import PlanRequest, RoomSpec, load_room, make_plan, plan_hash
-from planning.planfile import read_plan, write_plan
+from planning.planfile import check_plan_room, read_plan, write_plan
 from planning.route import MotionLimits
 from trees.build import create_root
 from trees.context import Drivers, MissionContext, MissionPlan, Operator, SafetyPolicy
@@ -198,6 +205,7 @@ def prepare_plan(cfg: MissionConfig, run_dir: Path, *, log_note: Callable[[str],
                 " re-plan with `uvc plan` or remove planner.plan",
                 file=cfg.path, field="planner.plan", value=saved_path,
             )
+        check_plan_room(saved, loaded.polygon)
         source = "saved"
     elif cache.exists():
         try:
@@ -205,12 +213,22 @@ def prepare_plan(cfg: MissionConfig, run_dir: Path, *, log_note: Callable[[str],
         except InputError as err:
             log.warning("ignoring an unreadable cached plan: %s", err)
         else:
-            if candidate.plan_hash == digest:
-                saved, source = candidate, "cache"
+            try:
+                check_plan_room(candidate, loaded.polygon)
+            except InputError as err:
+                log.warning("ignoring a cached plan made for another room: %s", err)
+            else:
+                if candidate.plan_hash == digest:
+                    saved, source = candidate, "cache"
     if saved is None:
         log_note(f"planning {Path(request.room.source).name} ({request.settings.method}, "
                  f"eps {request.settings.eps_m} m, room cells {request.settings.room_eps_m} m)")
-        result = make_plan(request, loaded=loaded)
+        try:
+            result = make_plan(request, loaded=loaded)
+        except InputError as err:
+            if err.file is None and err.field in ("start", "start_xy"):  # the config's start pose
+                raise ConfigError(err.reason, file=cfg.path, field="start.pose", value=cfg["start"]["pose"]) from err
+            raise
         write_plan(cache.parent, result)
         saved = read_plan(cache)
     order = saved.order
@@ -344,6 +362,12 @@ class Mission:
         self.report: dict[str, Any] | None = None
         self.on_tick: Callable[[], None] | None = None
         self._fired_journalled = 0
+        #: the journal's last seq when resuming (the resumed run continues it)
+        self._resume_seq = 0
+        #: damage found in this run directory's journal or state and set aside
+        #: (``journal_repaired`` lines, see :func:`mission.journal.set_aside`); in the report
+        self.journal_recovery: list[dict[str, Any]] = []
+        self._damage_note = ""
 
     # -- start-up ---------------------------------------------------------------
     def note(self, text: str) -> None:
@@ -372,38 +396,89 @@ class Mission:
         if not window.allows(now):
             raise RunRefused(window.explain(now), ExitCode.REFUSED)
 
-    def _progress(self, plan: MissionPlan) -> MissionProgress:
+    def command(self, *flags: str) -> str:
+        """The ``uvc run`` command line of this mission and run directory with ``flags``
+        added: the remedy a refusal names."""
+        parts = ["uvc", "run", str(self.cfg.path)]
+        parts += [f for f, on in (("--dry-run", self.options.dry_run), ("--headless", self.options.headless)) if on]
+        return shlex.join([*parts, "-o", str(self.run_dir), *flags])
+
+    def _recover(self) -> Recovered | None:
+        """The previous run of this run directory; damaged files are set aside first
+        (renamed, never deleted) and the directory recovered from what precedes the
+        damage (see :mod:`mission.journal`)."""
         rec = recover(self.run_dir)
-        unclean = rec is not None and not rec.clean
-        if self.options.resume:
-            if rec is None or rec.clean or rec.progress.outcome is not None:
-                raise RunRefused(f"{self.run_dir}: nothing to resume (no interrupted run)", ExitCode.REFUSED)
-            if rec.progress.plan_hash != plan.plan_hash:
+        if rec is not None and rec.damage:
+            found = [d for d in rec.damage if not d.torn]
+            rec = set_aside(self.run_dir, rec)  # logs a warning per damaged file
+            if found:
+                self._damage_note = "; ".join(d.describe() for d in found) + " (set aside, see journal_repaired)"
+        if rec is not None:
+            self.journal_recovery = [dict(r) for r in rec.repairs]
+        return rec
+
+    def _progress(self, plan: MissionPlan) -> MissionProgress:
+        rec = self._recover()
+        if rec is not None and rec.progress is None:
+            # the state file is damaged and the journal holds no base to rebuild it from
+            if not self.options.ack_unclean:
                 raise RunRefused(
-                    f"{self.run_dir}: the interrupted run used plan {rec.progress.plan_hash}, the inputs now give"
-                    f" {plan.plan_hash}; start afresh with --ack-unclean", ExitCode.REFUSED)
+                    f"{self.run_dir}: the previous run's state file is damaged and its journal cannot rebuild it"
+                    " (both kept aside, see journal.jsonl); nothing can be resumed; start afresh with"
+                    f" `{self.command('--ack-unclean')}`", ExitCode.REFUSED)
+            self._archive(f"unknown-{_dt.datetime.now():%Y%m%dT%H%M%S}")
+            return self._fresh_progress(plan)
+        progress_was = None if rec is None else rec.progress
+        unclean = rec is not None and not rec.clean
+        # a run that credited no dose (a failed start, or stopped before its first dwell)
+        # owes nothing a resume would keep: a fresh start delivers the same plan
+        nothing_delivered = progress_was is not None and progress_was.outcome is None and not any(
+            s.delivered_s > 0 or s.status in (StopStatus.DONE, StopStatus.SKIPPED) for s in progress_was.stops)
+        if self.options.resume:
+            if rec is None or progress_was is None or rec.clean or progress_was.outcome is not None:
+                raise RunRefused(f"{self.run_dir}: nothing to resume (no interrupted run); start a new run with"
+                                 f" `{self.command()}`", ExitCode.REFUSED)
+            if progress_was.plan_hash != plan.plan_hash:
+                raise RunRefused(
+                    f"{self.run_dir}: the interrupted run used plan {progress_was.plan_hash}, the inputs now give"
+                    f" {plan.plan_hash}; start afresh with `{self.command('--ack-unclean')}`", ExitCode.REFUSED)
             if self.options.headless and not (
                 self.cfg["safety"]["unattended"] and self.cfg["safety"]["unattended_resume"] == "resume"
             ):
                 raise RunRefused(
                     "resuming an interrupted run unattended needs safety.unattended = true and"
-                    " safety.unattended_resume = \"resume\"; resume from the console instead", ExitCode.REFUSED)
-            progress = rec.progress
+                    f" safety.unattended_resume = \"resume\" in {self.cfg.path}; or resume it attended, from a"
+                    f" terminal: `uvc run {shlex.quote(str(self.cfg.path))} -o {shlex.quote(str(self.run_dir))}"
+                    " --resume`", ExitCode.REFUSED)
+            progress = progress_was
             progress.resumed += 1
             for stop in progress.stops:
                 if stop.status is StopStatus.ACTIVE:
                     stop.status = StopStatus.PENDING
             owed = sum(s.remaining_s for s in progress.stops if s.status is StopStatus.PENDING)
+            self._resume_seq = rec.seq
             self.note(f"resuming run {progress.run_id}: {owed:.0f} s of dwell still owed; lamp off until confirmed")
             return progress
-        if unclean and not self.options.ack_unclean:
-            assert rec is not None
+        if unclean and nothing_delivered and not self.options.ack_unclean:
+            assert progress_was is not None and rec is not None
+            why = f" ({rec.last_error})" if rec.last_error else ""
+            self.note(f"the previous run {progress_was.run_id} ended before any dose was delivered{why}:"
+                      " nothing to resume, starting afresh (its files are archived)")
+        elif unclean and not self.options.ack_unclean:
+            assert rec is not None and progress_was is not None
+            why = f", {rec.last_error}" if rec.last_error else ""
+            if self._damage_note:
+                why += f"; damaged: {self._damage_note}"
             raise RunRefused(
-                f"{self.run_dir}: the previous run {rec.progress.run_id} ended uncleanly"
-                f" ({rec.progress.delivered_total_s:.0f} s of {rec.progress.planned_total_s:.0f} s delivered);"
-                " continue it with --resume or start afresh with --ack-unclean", ExitCode.REFUSED)
-        if rec is not None:
-            self._archive(rec.progress.run_id)
+                f"{self.run_dir}: the previous run {progress_was.run_id} ended uncleanly"
+                f" ({progress_was.delivered_total_s:.0f} s of {progress_was.planned_total_s:.0f} s delivered{why});"
+                f" continue it with `{self.command('--resume')}` or start afresh with"
+                f" `{self.command('--ack-unclean')}`", ExitCode.REFUSED)
+        if rec is not None and progress_was is not None:
+            self._archive(progress_was.run_id)
+        return self._fresh_progress(plan)
+
+    def _fresh_progress(self, plan: MissionPlan) -> MissionProgress:
         run_id = _dt.datetime.now().strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:6]
         stops = [
             StopProgress(index=k, x_m=float(x), y_m=float(y), planned_s=float(t))
@@ -428,19 +503,36 @@ class Mission:
                 self._check_window()
             if self.options.headless and not self.cfg["safety"]["unattended"]:
                 raise RunRefused(
-                    "a headless run needs safety.unattended = true (nobody is there to confirm the room is clear)",
+                    "a headless run needs safety.unattended = true (nobody is there to confirm the room is clear):"
+                    f" set it in {self.cfg.path}, or run attended from a terminal:"
+                    f" `uvc run {shlex.quote(str(self.cfg.path))} -o {shlex.quote(str(self.run_dir))}`",
                     ExitCode.REFUSED)
             self.prepared = prepare_plan(self.cfg, self.run_dir, log_note=self.note)
             plan = self.prepared.mission_plan
             progress = self._progress(plan)
-            self.journal = Journal(self.run_dir)
+            # a resumed run's journal continues the interrupted one's, seq included
+            self.journal = Journal(self.run_dir, seq=self._resume_seq)
             self.journal.attach(progress)
             progress.event("run_started", t_s=self.clock.now(), dry_run=self.options.dry_run,
                            resumed=progress.resumed, plan_source=self.prepared.source, pid=os.getpid())
             self._build(plan, progress)
-        except BaseException:
-            self._release()
+        except BaseException as err:
+            self._start_failed(err)
             raise
+
+    def _start_failed(self, error: BaseException) -> None:
+        """A start-up step failed after the run was journalled: record why and close the
+        journal (the lamp was never on; a run that credited nothing leaves the run
+        directory startable), then release the lock."""
+        try:
+            if self.journal is not None and self.journal.progress is not None:
+                self.journal.progress.event("start_failed", t_s=self.clock.now(),
+                                            error=f"{type(error).__name__}: {error}")
+                self.journal.close(clean=False)
+        except Exception:  # the original error is the one to report
+            log.exception("could not journal the failed start")
+        finally:
+            self._release()
 
     def _build(self, plan: MissionPlan, progress: MissionProgress) -> None:
         cfg = self.cfg
@@ -716,7 +808,8 @@ class Mission:
                 audit_spacing_m=self.cfg["planner"]["audit_spacing_m"],
                 position_error_m=self.cfg["planner"]["position_error_m"],
                 extra={"dry_run": self.options.dry_run, "plan_source": self.prepared.source,
-                       "ticks": None if self.ticker is None else self.ticker.ticks},
+                       "ticks": None if self.ticker is None else self.ticker.ticks,
+                       "journal_recovery": self.journal_recovery},
             )
         except Exception:
             log.exception("could not write the report")

@@ -27,6 +27,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
+import math
 import os
 import threading
 from dataclasses import asdict, dataclass
@@ -212,29 +213,154 @@ class SavedPlan:
     outline: shapely.Polygon | None = None
 
 
-def read_plan(path: Path) -> SavedPlan:
+#: A stop may lie this far outside the reachable region or the room (float noise).
+STOP_TOLERANCE_M = 1e-6
+#: A saved room differing from the mission's by more than this area is another room.
+ROOM_MATCH_M2 = 1e-6
+
+
+def _number(value: Any, path: Path, field: str, *, minimum: float | None = None, what: str = "a finite number") -> float:
+    """``value`` as a finite float (at least ``minimum``), else a one-line InputError."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InputError(f"must be {what}", file=path, field=field, value=value)
+    if minimum is not None and value < minimum:
+        raise InputError(f"must be {what}", file=path, field=field, value=value)
+    return float(value)
+
+
+def _geometry(doc: dict[str, Any], key: str, path: Path, kinds: tuple[type, ...]) -> shapely.Geometry:
+    raw = doc.get(key)
+    if not isinstance(raw, dict):
+        raise InputError("must be a GeoJSON geometry", file=path, field=key, value=raw)
     try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+        geom = shape(raw)
+    except Exception as err:  # shapely raises many kinds for a malformed GeoJSON
+        raise InputError(f"is not a readable GeoJSON geometry ({type(err).__name__}: {err})", file=path,
+                         field=key, value=raw.get("type")) from err
+    names = " or ".join(k.__name__ for k in kinds)
+    if not isinstance(geom, kinds) or geom.is_empty:
+        raise InputError(f"must be a non-empty {names}", file=path, field=key, value=geom.geom_type)
+    coords = shapely.get_coordinates(geom)
+    if not np.isfinite(coords).all():
+        raise InputError("has a coordinate that is not a finite number", file=path, field=key, value=geom.geom_type)
+    if not geom.is_valid:
+        raise InputError(f"is not a valid {geom.geom_type} ({shapely.is_valid_reason(geom)})", file=path, field=key,
+                         value=geom.geom_type)
+    return geom
+
+
+def read_plan(path: Path) -> SavedPlan:
+    """Read ``plan.json`` back and validate it in full: a plan's hash covers the inputs
+    it was made from, not its contents, so an edited or damaged file must not reach the
+    robot. Every problem is an :class:`InputError` naming the file, the field and the
+    value: the room and reachable region valid geometries; every waypoint's ``x``, ``y``
+    finite and inside the reachable region and the room, its ``dwell_s`` finite and
+    non-negative; the route's order a permutation of the waypoints, one finite leg per
+    stop; the summary figures the mission reads finite."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputError("no such file", file=path) from None
-    except (OSError, json.JSONDecodeError) as err:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise InputError(f"not a readable plan: {err}", file=path) from err
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise InputError(f"not a {FORMAT} plan", file=path, field="format", value=doc.get("format") if isinstance(doc, dict) else None)
-    try:
-        room = shape(doc["room"])
-        reachable = shape(doc["reachable"])
-        stops = np.array([[w["x"], w["y"]] for w in doc["waypoints"]], dtype=np.float64).reshape(-1, 2)
-        dwell = np.array([w["dwell_s"] for w in doc["waypoints"]], dtype=np.float64)
-        route = doc.get("route")
-        order = list(range(len(stops))) if route is None else [int(k) for k in route["order"]]
-        legs = [] if route is None else [np.asarray(leg["path"], dtype=np.float64).reshape(-1, 2) for leg in route["legs"]]
-        outline = None if doc.get("outline") is None else shape(doc["outline"])
-    except (KeyError, TypeError, ValueError) as err:
-        raise InputError(f"malformed plan: {type(err).__name__}: {err}", file=path) from err
-    if not room.is_valid or len(order) != len(legs) and route is not None:
-        raise InputError("malformed plan: invalid room or route", file=path)
-    if outline is not None and not (isinstance(outline, shapely.Polygon) and outline.is_valid):
-        raise InputError("malformed plan: the outline is not a valid Polygon", file=path, field="outline")
-    return SavedPlan(Path(path), str(doc.get("plan_hash", "")), room, reachable, stops, dwell, order, legs,
-                     dict(doc.get("summary", {})), dict(doc.get("parameters", {})), outline)
+    plan_hash = doc.get("plan_hash")
+    if not isinstance(plan_hash, str) or not plan_hash:
+        raise InputError("must be the plan's hash (a string)", file=path, field="plan_hash", value=plan_hash)
+    room = _geometry(doc, "room", path, (shapely.Polygon,))
+    reachable = _geometry(doc, "reachable", path, (shapely.Polygon, shapely.MultiPolygon))
+    outline = None
+    if doc.get("outline") is not None:
+        outline = _geometry(doc, "outline", path, (shapely.Polygon,))
+
+    waypoints = doc.get("waypoints")
+    if not isinstance(waypoints, list):
+        raise InputError("must be a list of {x, y, dwell_s}", file=path, field="waypoints", value=waypoints)
+    rows = []
+    for k, w in enumerate(waypoints):
+        if not isinstance(w, dict):
+            raise InputError("must be an object {x, y, dwell_s}", file=path, field=f"waypoints[{k}]", value=w)
+        for key in ("x", "y", "dwell_s"):
+            if key not in w:
+                raise InputError("is missing", file=path, field=f"waypoints[{k}].{key}")
+        rows.append((
+            _number(w["x"], path, f"waypoints[{k}].x", what="a finite number (metres)"),
+            _number(w["y"], path, f"waypoints[{k}].y", what="a finite number (metres)"),
+            _number(w["dwell_s"], path, f"waypoints[{k}].dwell_s", minimum=0.0,
+                    what="a finite, non-negative number of seconds"),
+        ))
+    arr = np.array(rows, dtype=np.float64).reshape(-1, 3)
+    stops, dwell = arr[:, :2].copy(), arr[:, 2].copy()
+    if len(stops):
+        points = shapely.points(stops)
+        for geom, what in ((reachable, "reachable region"), (room, "room")):
+            far = shapely.distance(geom, points) > STOP_TOLERANCE_M
+            if far.any():
+                k = int(np.flatnonzero(far)[0])
+                away = float(shapely.distance(geom, points[k]))
+                raise InputError(
+                    f"lies outside the plan's {what} ({away:.3f} m from it)"
+                    + (f"; {int(far.sum())} waypoints do" if far.sum() > 1 else ""),
+                    file=path, field=f"waypoints[{k}]", value=[float(stops[k, 0]), float(stops[k, 1])],
+                )
+
+    route = doc.get("route")
+    order: list[int] = list(range(len(stops)))
+    legs: list[np.ndarray] = []
+    if route is not None:
+        if not isinstance(route, dict):
+            raise InputError("must be an object", file=path, field="route", value=route)
+        raw_order = route.get("order")
+        if not isinstance(raw_order, list) or any(isinstance(k, bool) or not isinstance(k, int) for k in raw_order):
+            raise InputError("must be a list of waypoint indices", file=path, field="route.order", value=raw_order)
+        if sorted(raw_order) != list(range(len(stops))):
+            raise InputError(f"must list each of the {len(stops)} waypoints once", file=path, field="route.order",
+                             value=raw_order)
+        order = list(raw_order)
+        raw_legs = route.get("legs")
+        if not isinstance(raw_legs, list) or len(raw_legs) != len(order):
+            raise InputError(f"must be one leg per stop ({len(order)})", file=path, field="route.legs",
+                             value=len(raw_legs) if isinstance(raw_legs, list) else raw_legs)
+        for k, leg in enumerate(raw_legs):
+            try:
+                xy = np.asarray(leg["path"], dtype=np.float64).reshape(-1, 2)
+            except (KeyError, TypeError, ValueError) as err:
+                raise InputError(f"must be a list of [x, y] ({type(err).__name__})", file=path,
+                                 field=f"route.legs[{k}].path") from err
+            if not len(xy) or not np.isfinite(xy).all():
+                raise InputError("must be a non-empty list of finite [x, y]", file=path, field=f"route.legs[{k}].path")
+            legs.append(xy)
+
+    summary = doc.get("summary", {})
+    if not isinstance(summary, dict):
+        raise InputError("must be an object", file=path, field="summary", value=summary)
+    for key, lo, hi in (("coverage_pct", 0.0, 100.0), ("audited_coverage_pct", 0.0, 100.0), ("travel_s", 0.0, None)):
+        value = summary.get(key)
+        if value is not None:
+            v = _number(value, path, f"summary.{key}", minimum=lo, what="a finite number" + (
+                f" within [{lo:g}, {hi:g}]" if hi is not None else ", at least 0"))
+            if hi is not None and v > hi:
+                raise InputError(f"must be a finite number within [{lo:g}, {hi:g}]", file=path,
+                                 field=f"summary.{key}", value=value)
+    parameters = doc.get("parameters", {})
+    if not isinstance(parameters, dict):
+        raise InputError("must be an object", file=path, field="parameters", value=parameters)
+    return SavedPlan(path, plan_hash, room, reachable, stops, dwell, order, legs,
+                     dict(summary), dict(parameters), outline)
+
+
+def check_plan_room(saved: SavedPlan, room: shapely.Geometry) -> None:
+    """The saved plan was made on ``room`` (the mission's room as loaded now), else an
+    :class:`InputError` naming the plan file and by how much the rooms differ."""
+    a = shapely.set_precision(saved.room, 1e-6)
+    b = shapely.set_precision(room, 1e-6)
+    if shapely.to_wkb(a) == shapely.to_wkb(b):
+        return
+    differ = float(shapely.symmetric_difference(a, b).area)
+    if differ > ROOM_MATCH_M2:
+        raise InputError(
+            f"is not the mission's room (they differ by {differ:.3g} m^2); re-plan with `uvc plan`",
+            file=saved.path, field="room", value=f"{saved.room.area:.3f} m^2",
+        )

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mission.journal import Journal, JournalError, recover
+from mission.journal import Journal, recover
 from trees.progress import MissionProgress, StopProgress, StopStatus
 
 
@@ -78,7 +78,9 @@ def test_torn_last_line_is_dropped(tmp_path: Path) -> None:
     assert rec.progress.stops[2].delivered_s == 25.0
 
 
-def test_corrupt_middle_line_is_an_error(tmp_path: Path) -> None:
+def test_corrupt_middle_line_is_reported_not_fatal(tmp_path: Path) -> None:
+    # a damaged line is reported (file, line) and what precedes it is kept; recover
+    # itself changes nothing on disk (mission.journal.set_aside does the repair)
     journal = Journal(tmp_path)
     progress = make_progress()
     journal.attach(progress)
@@ -87,8 +89,11 @@ def test_corrupt_middle_line_is_an_error(tmp_path: Path) -> None:
     lines = (tmp_path / "journal.jsonl").read_text().splitlines()
     lines.insert(0, "garbage")
     (tmp_path / "journal.jsonl").write_text("\n".join(lines) + "\n")
-    with pytest.raises(JournalError, match="line 1"):
-        recover(tmp_path)
+    rec = recover(tmp_path)
+    assert rec is not None and rec.progress is not None
+    assert [(d.file, d.line, d.torn) for d in rec.damage] == [("journal.jsonl", 1, False)]
+    assert rec.progress.stops[0].delivered_s == 1.0  # the state file holds it
+    assert (tmp_path / "journal.jsonl").read_text().splitlines()[0] == "garbage"
 
 
 def test_no_previous_run(tmp_path: Path) -> None:
@@ -159,9 +164,9 @@ def test_sigkill_mid_run_loses_nothing_that_was_made_durable(tmp_path: Path) -> 
     assert os.path.exists(tmp_path / "state.json")
 
 
-def test_damaged_pose_line_and_state_are_journal_errors(tmp_path: Path) -> None:
-    # A pose line missing its fields (or a state.json whose stops are damaged) is a
-    # JournalError naming the file and line, not a KeyError out of the replay.
+def test_damaged_pose_line_and_state_are_reported(tmp_path: Path) -> None:
+    # A pose line missing its fields (or a state.json whose stops are damaged) is damage
+    # naming the file and line, not a KeyError out of the replay.
     journal = Journal(tmp_path)
     progress = make_progress()
     journal.attach(progress)
@@ -171,11 +176,14 @@ def test_damaged_pose_line_and_state_are_journal_errors(tmp_path: Path) -> None:
         fh.write(json.dumps({"seq": 999, "event": "pose", "stop": 0}) + "\n")
         fh.write(json.dumps({"seq": 1000, "event": "note"}) + "\n")
     n_lines = len((tmp_path / "journal.jsonl").read_text().splitlines())
-    with pytest.raises(JournalError, match=rf"journal.jsonl: line {n_lines - 1} is damaged"):
-        recover(tmp_path)
+    rec = recover(tmp_path)
+    assert rec is not None and rec.progress is not None
+    assert [(d.file, d.line) for d in rec.damage] == [("journal.jsonl", n_lines - 1)]
+    assert "damaged (KeyError" in rec.damage[0].reason and rec.damage[0].dropped_lines == 2
     state = json.loads((tmp_path / "state.json").read_text())
     state["stops"][0] = {"index": 0}
     (tmp_path / "state.json").write_text(json.dumps(state))
     (tmp_path / "journal.jsonl").unlink()
-    with pytest.raises(JournalError, match="state.json: damaged state"):
-        recover(tmp_path)
+    rec = recover(tmp_path)
+    assert rec is not None and rec.progress is None  # nothing left to rebuild from
+    assert rec.damage[0].file == "state.json" and "damaged state" in rec.damage[0].reason
