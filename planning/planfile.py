@@ -336,14 +336,10 @@ def read_plan(path: Path) -> SavedPlan:
     summary = doc.get("summary", {})
     if not isinstance(summary, dict):
         raise InputError("must be an object", file=path, field="summary", value=summary)
-    for key, lo, hi in (("coverage_pct", 0.0, 100.0), ("audited_coverage_pct", 0.0, 100.0), ("travel_s", 0.0, None)):
+    for key in ("coverage_pct", "audited_coverage_pct", "travel_s"):  # the figures a mission reads
         value = summary.get(key)
         if value is not None:
-            v = _number(value, path, f"summary.{key}", minimum=lo, what="a finite number" + (
-                f" within [{lo:g}, {hi:g}]" if hi is not None else ", at least 0"))
-            if hi is not None and v > hi:
-                raise InputError(f"must be a finite number within [{lo:g}, {hi:g}]", file=path,
-                                 field=f"summary.{key}", value=value)
+            _number(value, path, f"summary.{key}", minimum=0.0, what="a finite, non-negative number")
     parameters = doc.get("parameters", {})
     if not isinstance(parameters, dict):
         raise InputError("must be an object", file=path, field="parameters", value=parameters)
