@@ -394,7 +394,8 @@ class Mission:
         window = TimeWindow.from_config(self.cfg["schedule"])
         now = self.options.now or _dt.datetime.now()
         if not window.allows(now):
-            raise RunRefused(window.explain(now), ExitCode.REFUSED)
+            raise RunRefused(f"{window.explain(now)}; run `{self.command()}` then, or change schedule.not_before /"
+                             f" schedule.not_after in {self.cfg.path}", ExitCode.REFUSED)
 
     def command(self, *flags: str) -> str:
         """The ``uvc run`` command line of this mission and run directory with ``flags``
@@ -424,7 +425,8 @@ class Mission:
             if not self.options.ack_unclean:
                 raise RunRefused(
                     f"{self.run_dir}: the previous run's state file is damaged and its journal cannot rebuild it"
-                    " (both kept aside, see journal.jsonl); nothing can be resumed; start afresh with"
+                    " (kept aside: see the journal_repaired lines of journal.jsonl); nothing can be resumed;"
+                    " start afresh with"
                     f" `{self.command('--ack-unclean')}`", ExitCode.REFUSED)
             self._archive(f"unknown-{_dt.datetime.now():%Y%m%dT%H%M%S}")
             return self._fresh_progress(plan)

@@ -12,6 +12,7 @@ exist, as an unplugged USB cable leaves them.
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import os
 import pty
@@ -226,6 +227,19 @@ def test_headless_refusal_names_the_key_and_the_attended_command(
     assert "safety.unattended = true" in err and str(mission) in err
     (attended,) = commands_in(err)
     assert "--headless" not in attended and str(tmp_path / "run") in attended
+    assert not (tmp_path / "run" / "journal.jsonl").exists()
+
+
+def test_time_window_refusal_names_the_command_and_the_keys(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    now = dt.datetime.now()
+    a, b = ((now + dt.timedelta(hours=h)).strftime("%H:%M") for h in (2, 3))
+    mission = tiny_mission(tmp_path / "m")
+    mission.write_text(mission.read_text() + f'\n[schedule]\nnot_before = "{a}"\nnot_after = "{b}"\n')
+    assert run(mission, tmp_path / "run") == ExitCode.REFUSED
+    err = capsys.readouterr().err.strip()
+    assert f"opens at {a}" in err and "schedule.not_before" in err and str(mission) in err
+    (cmd,) = commands_in(err)
+    assert cmd[:3] == ["uvc", "run", str(mission)] and "--headless" in cmd
     assert not (tmp_path / "run" / "journal.jsonl").exists()
 
 
