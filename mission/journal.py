@@ -283,7 +283,7 @@ def recover(run_dir: Path) -> Recovered | None:
             try:
                 line = json.loads(text)
                 if not isinstance(line, dict):
-                    raise ValueError("not a JSON object")
+                    raise TypeError("not a JSON object")
                 line_seq = int(line.get("seq", 0))
             except (json.JSONDecodeError, ValueError, TypeError) as err:
                 reason = "is not JSON" if isinstance(err, json.JSONDecodeError) else f"is damaged ({err})"
