@@ -16,8 +16,10 @@ Each ``[[event]]`` has a ``kind`` and exactly one trigger:
 * ``at_s``: seconds after the scenario's origin on the sim clock (the world's start);
 * ``at_stop`` (0-based stop index in visiting order, as the mission reports it with
   :meth:`drivers.sim.SimWorld.notify`), optionally with ``after_dwell_s`` (fires once
-  the mission reports that much delivered dwell at that stop) or ``after_s`` (seconds
-  after the mission first reported that stop);
+  the mission reports that much delivered dwell at that stop), ``at_dwell_frac``
+  (``0 <= f < 1``: fires once the delivered dwell there reaches ``f`` times the stop's
+  own planned dwell, and some dwell was delivered; so a file works on any plan) or
+  ``after_s`` (seconds after the mission first reported that stop);
 * ``at_phase`` (a phase name the mission reports, e.g. ``"countdown"``), optionally with
   ``after_s`` (seconds into that phase; cancelled if the phase ends sooner and armed
   again the next time the phase starts).
@@ -48,6 +50,10 @@ effect is undone after that long, else it lasts):
 
 Events are numbered from 0 in file order (``event[0]``); every bad key or value is
 rejected with a one-line :class:`ScenarioError` naming the file, the field and the value.
+A trigger that the run never meets (a dwell shorter than ``after_dwell_s``, a stop the
+plan does not have, a phase never reached) leaves its event unfired; the world lists
+those with the reason (:meth:`drivers.sim.SimWorld.unfired`), the run report warns, and
+``uvc run --strict`` exits non-zero.
 """
 
 from __future__ import annotations
@@ -84,7 +90,7 @@ KIND_FIELDS: dict[str, frozenset[str]] = {
 }
 
 _TOP_KEYS = frozenset({"name", "description", "event"})
-_TRIGGER_EXTRA = frozenset({"after_dwell_s", "after_s"})
+_TRIGGER_EXTRA = frozenset({"after_dwell_s", "at_dwell_frac", "after_s"})
 
 
 class ScenarioError(DriverConfigError):
@@ -101,6 +107,22 @@ class Trigger:
     at_phase: str | None = None
     after_dwell_s: float | None = None
     after_s: float | None = None
+    #: fraction (0 <= f < 1) of the stop's planned dwell (with ``at_stop``)
+    at_dwell_frac: float | None = None
+
+    @property
+    def on_dwell(self) -> bool:
+        """Fires on the dwell delivered at its stop (``after_dwell_s`` or ``at_dwell_frac``)."""
+        return self.at_stop is not None and (self.after_dwell_s is not None or self.at_dwell_frac is not None)
+
+    def dwell_threshold_s(self, planned_s: float | None) -> float | None:
+        """The delivered dwell at its stop at which it fires (None: not a dwell trigger,
+        or a fraction of a dwell not known)."""
+        if self.after_dwell_s is not None:
+            return self.after_dwell_s
+        if self.at_dwell_frac is not None and planned_s is not None:
+            return self.at_dwell_frac * planned_s
+        return None
 
     def describe(self) -> str:
         if self.at_s is not None:
@@ -111,6 +133,8 @@ class Trigger:
             base = f"in phase {self.at_phase!r}"
         if self.after_dwell_s is not None:
             return f"{base} after {self.after_dwell_s:g} s of dwell"
+        if self.at_dwell_frac is not None:
+            return f"{base} at {self.at_dwell_frac:g} of its planned dwell"
         if self.after_s is not None:
             return f"{base} after {self.after_s:g} s"
         return base
@@ -322,10 +346,17 @@ def _parse_trigger(r: _EventReader) -> Trigger:
     at_phase = r.text("at_phase")
     after_dwell_s = r.number("after_dwell_s", minimum=0.0)
     after_s = r.number("after_s", minimum=0.0)
+    at_dwell_frac = r.number("at_dwell_frac", minimum=0.0)
+    if at_dwell_frac is not None and not at_dwell_frac < 1.0:
+        raise r.err("at_dwell_frac", "must be < 1 (a fraction of the stop's planned dwell; at 1 the stop is done)")
     if after_dwell_s is not None and at_stop is None:
         raise r.err("after_dwell_s", "only allowed with at_stop")
+    if at_dwell_frac is not None and at_stop is None:
+        raise r.err("at_dwell_frac", "only allowed with at_stop")
     if after_s is not None and at_s is not None:
         raise r.err("after_s", "only allowed with at_stop or at_phase")
-    if after_dwell_s is not None and after_s is not None:
-        raise r.err("after_s", "give either after_dwell_s or after_s, not both")
-    return Trigger(at_s=at_s, at_stop=at_stop, at_phase=at_phase, after_dwell_s=after_dwell_s, after_s=after_s)
+    given = [k for k in ("after_dwell_s", "at_dwell_frac", "after_s") if k in r.raw]
+    if len(given) > 1:
+        raise r.err(given[1], f"give either {given[0]} or {given[1]}, not both")
+    return Trigger(at_s=at_s, at_stop=at_stop, at_phase=at_phase, after_dwell_s=after_dwell_s, after_s=after_s,
+                   at_dwell_frac=at_dwell_frac)

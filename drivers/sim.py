@@ -254,6 +254,11 @@ class _Segments:
         return np.sqrt(ex * ex + ey * ey)
 
 
+#: Dwell (s) a trigger may be short of its threshold and still fire: the float rounding
+#: of a dry run's tick landed on it.
+_DWELL_EPS_S = 1e-6
+
+
 # ----------------------------------------------------------------------------------
 class SimWorld:
     """The simulated room, robot and devices on a :class:`SimClock`.
@@ -385,6 +390,13 @@ class SimWorld:
         self._phase_gen = 0
         self._phase_waiting: list[Event] = []
         self._done: set[tuple[int, int]] = set()
+        #: What the run showed of each stop and phase, to say why an event never fired:
+        #: stop -> (most dwell reported, planned dwell); phase -> (times entered, longest s)
+        self._dwell_seen: dict[int, tuple[float, float | None]] = {}
+        self._phase_seen: dict[str, tuple[int, float]] = {}
+        self._phase_since_s = 0.0
+        #: Events that fired but could not take effect: (scenario id, index) -> why.
+        self._no_effect: dict[tuple[int, int], str] = {}
         self._scenarios: list[tuple[int, Event]] = []
         self._scenario_ids = itertools.count()
         if scenario is not None:
@@ -1038,7 +1050,7 @@ class SimWorld:
 
     def _arm_stop(self, sid: int, event: Event) -> None:
         trig = event.trigger
-        if trig.after_dwell_s is not None:
+        if trig.on_dwell:
             self._dwell_waiting.append(event)
         elif trig.after_s is not None:
             self._schedule(self._t + trig.after_s, self._once(sid, event))
@@ -1058,11 +1070,13 @@ class SimWorld:
                 self._apply(event, f"{event.label} (deferred until the stops were known)")
 
     def notify(
-        self, *, stop_index: int | None = None, dwell_elapsed_s: float | None = None, phase: str | None = None
+        self, *, stop_index: int | None = None, dwell_elapsed_s: float | None = None, phase: str | None = None,
+        dwell_planned_s: float | None = None,
     ) -> None:
         """The mission's progress: the stop it is working on (0-based, visiting order;
-        travelling to it or dwelling at it), the dwell delivered there so far, and the
-        phase it is in (free names, e.g. ``"preflight"``, ``"countdown"``, ``"dwell"``).
+        travelling to it or dwelling at it), the dwell delivered there so far and the
+        dwell planned there (for ``at_dwell_frac`` triggers), and the phase it is in
+        (free names, e.g. ``"preflight"``, ``"countdown"``, ``"dwell"``).
         Events triggered by progress fire now."""
         with self._lock:
             self._integrate(self.clock.now())
@@ -1076,13 +1090,28 @@ class SimWorld:
                         self._stop_waiting.remove(event)
                         self._arm_stop(self._sid_of(event), event)
             if dwell_elapsed_s is not None and self._stop_index is not None:
+                seen, planned = self._dwell_seen.get(self._stop_index, (0.0, None))
+                self._dwell_seen[self._stop_index] = (
+                    max(seen, float(dwell_elapsed_s)), planned if dwell_planned_s is None else float(dwell_planned_s))
                 for event in list(self._dwell_waiting):
                     trig = event.trigger
-                    assert trig.after_dwell_s is not None
-                    if trig.at_stop == self._stop_index and dwell_elapsed_s >= trig.after_dwell_s:
-                        self._dwell_waiting.remove(event)
-                        self._once(self._sid_of(event), event)()
+                    if trig.at_stop != self._stop_index:
+                        continue
+                    due = trig.dwell_threshold_s(dwell_planned_s)
+                    # a dry run lands its tick on the threshold: allow the clock's float rounding
+                    if due is None or dwell_elapsed_s < due - _DWELL_EPS_S:
+                        continue
+                    if trig.at_dwell_frac is not None and not dwell_elapsed_s > 0:
+                        continue  # a fraction of a dwell fires in the dwell, never on the way there
+                    self._dwell_waiting.remove(event)
+                    self._once(self._sid_of(event), event)()
             if phase is not None and phase != self._phase:
+                if self._phase is not None:
+                    count, longest = self._phase_seen.get(self._phase, (0, 0.0))
+                    self._phase_seen[self._phase] = (count, max(longest, self._t - self._phase_since_s))
+                count, longest = self._phase_seen.get(phase, (0, 0.0))
+                self._phase_seen[phase] = (count + 1, longest)
+                self._phase_since_s = self._t
                 self._phase = phase
                 self._phase_gen += 1
                 gen = self._phase_gen
@@ -1110,6 +1139,61 @@ class SimWorld:
         """Scenario events that have not fired (yet)."""
         with self._lock:
             return [ev for sid, ev in self._scenarios if (sid, ev.index) not in self._done]
+
+    def dwell_triggers_s(self, stop_index: int, planned_s: float | None) -> list[float]:
+        """Delivered dwell at visit position ``stop_index`` (planned ``planned_s``) at which
+        a pending event fires: a dry run lands a tick there."""
+        with self._lock:
+            out = []
+            for event in self._dwell_waiting:
+                if event.trigger.at_stop == stop_index:
+                    due = event.trigger.dwell_threshold_s(planned_s)
+                    if due is not None:
+                        out.append(due)
+            return out
+
+    def unfired(self) -> list[tuple[Event, str]]:
+        """Scenario events that never took effect, each with the reason (what the run
+        showed of its trigger): not fired yet, or fired on a stop the plan does not have."""
+        with self._lock:
+            out = []
+            n_stops = None if self._stops_xy is None else len(self._stops_xy)
+            for sid, ev in self._scenarios:
+                key = (sid, ev.index)
+                if key in self._no_effect:
+                    out.append((ev, self._no_effect[key]))
+                elif key not in self._done:
+                    out.append((ev, self._why_not(ev, n_stops)))
+            return out
+
+    def _why_not(self, event: Event, n_stops: int | None) -> str:
+        trig = event.trigger
+        if trig.at_s is not None:
+            return f"due at {trig.at_s:g} s, the world ended at {self._t - self.t0_s:.0f} s"
+        if trig.at_stop is not None:
+            k = trig.at_stop
+            if k not in self._stops_seen:
+                if n_stops is not None and k >= n_stops:
+                    return f"the plan has {n_stops} stops (0..{n_stops - 1}), no stop {k}"
+                return f"the mission never worked on stop {k}"
+            if trig.on_dwell:
+                seen, planned = self._dwell_seen.get(k, (0.0, None))
+                due = trig.dwell_threshold_s(planned)
+                if due is None:
+                    return f"the mission never reported stop {k}'s planned dwell (at_dwell_frac needs it)"
+                if planned is not None and due >= planned:
+                    return (f"stop {k} has {planned:.1f} s of dwell planned, the trigger needs {due:.1f} s"
+                            " (at_dwell_frac fires on any plan)")
+                return f"stop {k}'s dwell never reached {due:.1f} s (at most {seen:.1f} s reported)"
+            return f"stop {k} was left before {trig.after_s:g} s"
+        phase = trig.at_phase
+        count, longest = self._phase_seen.get(phase or "", (0, 0.0))
+        if phase == self._phase:
+            longest = max(longest, self._t - self._phase_since_s)
+        if count == 0:
+            seen = ", ".join(sorted(self._phase_seen)) or "none"
+            return f"the mission never entered phase {phase!r} (phases seen: {seen})"
+        return f"phase {phase!r} was entered {count} time(s), never for {trig.after_s:g} s (at most {longest:.1f} s)"
 
     def _apply(self, event: Event, source: str) -> None:
         kind = event.kind
@@ -1142,6 +1226,10 @@ class SimWorld:
                     return
                 if event.stop >= len(self._stops_xy):
                     self._record("block_skipped", f"{event.describe()}: the plan has {len(self._stops_xy)} stops", source)
+                    for sid, ev in self._scenarios:
+                        if ev is event:
+                            self._no_effect[(sid, event.index)] = (
+                                f"names stop {event.stop}, the plan has {len(self._stops_xy)} stops")
                     log.warning("sim: %s names stop %d but the plan has %d", event.label, event.stop, len(self._stops_xy))
                     return
                 x, y = (float(v) for v in self._stops_xy[event.stop])

@@ -1,4 +1,4 @@
-"""``uvc run MISSION.toml [--dry-run] [--headless] [--resume] [-o RUNDIR]``."""
+"""``uvc run MISSION.toml [--dry-run] [--headless] [--resume] [--scenario F [--strict]] [-o RUNDIR]``."""
 
 from __future__ import annotations
 
@@ -25,6 +25,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ack-unclean", action="store_true",
                    help="start afresh although the previous run ended uncleanly (its files are archived)")
     p.add_argument("--scenario", type=Path, help="dry run: a scenario TOML scripting events")
+    p.add_argument("--strict", action="store_true",
+                   help="with --scenario: exit 13 when a scripted event never took effect (tests, CI)")
     p.add_argument("--speed", type=float, help="dry run: sim seconds per wall second (default: as fast as possible)")
     p.add_argument("-o", "--run-dir", type=Path, help="run directory (default: the config's mission.run_dir)")
     p.add_argument("--log-file", type=Path, help="also log to this file (default: RUN_DIR/run.log)")
@@ -60,6 +62,10 @@ def run(args: argparse.Namespace) -> int:
         from mission.cli import CliError
 
         raise CliError("--scenario and --speed need --dry-run", ExitCode.USAGE)
+    if args.strict and args.scenario is None:
+        from mission.cli import CliError
+
+        raise CliError("--strict needs --scenario (it checks that every scripted event took effect)", ExitCode.USAGE)
     options = RunOptions(dry_run=args.dry_run, headless=args.headless, resume=args.resume,
                          ack_unclean=args.ack_unclean, run_dir=args.run_dir, speed=args.speed,
                          scenario=args.scenario)
@@ -95,4 +101,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"report: {result.run_dir / 'report.json'}")
     else:
         print(f"outcome: {result.outcome} (no report; resume with --resume)")
+    unfired = ((result.report or {}).get("scenario") or {}).get("unfired") or []
+    if args.strict and unfired and result.code in (ExitCode.OK, ExitCode.PARTIAL):
+        print(f"uvc: --strict: {len(unfired)} scenario event(s) never took effect"
+              f" (first: {unfired[0]['event']}: {unfired[0]['why']})", file=sys.stderr)
+        return ExitCode.SCENARIO
     return result.code

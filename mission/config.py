@@ -105,6 +105,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "plan": Key(str, None, what="a saved plan.json path"),
         # default: robot.arrival_tolerance_m + robot.localisation_error_m (see _check_position_error)
         "position_error_m": Key(_NUM, None, _non_negative, "a non-negative number (metres)"),
+        # the compensation pass's cap on extra dwell; default: COMPENSATION_PLAN_FRACTION of
+        # the plan's dwell (mission.runner); the battery's reach caps it too; 0: no pass
+        "compensation_max_s": Key(_NUM, None, _non_negative, "a non-negative number (seconds)"),
     },
     "robot": {
         "radius_m": Key(_NUM, 0.4, _non_negative, "a non-negative number"),

@@ -15,5 +15,6 @@ class ExitCode(IntEnum):
     PARTIAL = 10  #: a mission ended with stops skipped or dose short of the plan
     ABORTED = 11  #: a mission aborted: for safety (hazard held too long, lamp fault), by the operator, preflight
     REFUSED = 12  #: a mission refused to start: unclean previous run, outside its time window, no confirmation possible
+    SCENARIO = 13  #: ``uvc run --strict``: a scripted scenario event never took effect (the run tested nothing)
     BUSY = 75  #: another run of this mission holds its lock (EX_TEMPFAIL: try later)
     INTERRUPTED = 130  #: stopped by SIGINT before finishing (lamp off, motors stopped)

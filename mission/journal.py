@@ -249,6 +249,8 @@ def _apply(progress: MissionProgress, line: dict[str, Any]) -> None:
         if not progress.compensation_done:
             progress.stops.extend(StopProgress.from_json(d) for d in line.get("stops", []))
             progress.compensation_done = True
+            summary = line.get("summary")
+            progress.compensation_summary = summary if isinstance(summary, dict) else None
     elif event == "finished":
         progress.outcome = line.get("outcome")
     elif event == "phase":

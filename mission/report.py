@@ -26,7 +26,7 @@ import shapely
 from numpy.typing import NDArray
 
 from planning.planfile import write_json_atomic
-from planning.audit import audit_dose, sample_room
+from planning.audit import DOSE_REL_TOL, audit_dose, sample_room
 from planning.dose_render import render_dose_png
 from planning.errors import InputError
 from planning.lamp import LampModel
@@ -38,6 +38,22 @@ log = logging.getLogger(__name__)
 #: A dwell pose must be this far inside the room to be audited (the audit refuses
 #: points on a wall; a pose there is a localisation fault).
 POSE_INSIDE_M = 1e-3
+#: Under-dosed parts listed one by one in the report (the rest are summed).
+MAX_PARTS = 20
+
+CAUSE_UNREACHABLE = "unreachable"
+CAUSE_INTERRUPTED = "interrupted"
+CAUSE_OUTSIDE_DISC = "outside disc"
+CAUSE_NOT_DOSEABLE = "not doseable"
+CAUSE_AS_DRIVEN = "as driven"
+#: What each cause means, for the report's reader.
+CAUSE_TEXT = {
+    CAUSE_UNREACHABLE: "stops that would have dosed it were skipped (unreachable)",
+    CAUSE_INTERRUPTED: "the mission ended before the dwell that would have dosed it",
+    CAUSE_OUTSIDE_DISC: "stops that would have dosed it dwelt outside their disc",
+    CAUSE_NOT_DOSEABLE: "the plan itself does not dose it (no stop position can)",
+    CAUSE_AS_DRIVEN: "short at the poses where the robot really dwelt",
+}
 
 
 @dataclass(frozen=True)
@@ -64,6 +80,123 @@ def dwell_points(progress: MissionProgress, room: shapely.Geometry) -> DwellPoin
     for pos, x, y, t in out:
         log.warning("stop %d: %.1f s of dwell at (%.3f, %.3f), outside the room: credited nothing", pos, t, x, y)
     return DwellPoints(xy=arr[inside, :2], dwell_s=arr[inside, 2], stop=owner[inside], outside_room=out)
+
+
+def _fault_dose(room: shapely.Polygon, progress: MissionProgress, positions: list[int], dwell_s: list[float],
+                lamp: LampModel, samples: Any, spacing_m: float) -> NDArray[np.float64] | None:
+    """Dose at every audit sample from ``dwell_s`` at the planned points of the stops at
+    ``positions`` (what they would have given); None when there is none."""
+    keep = [(pos, t) for pos, t in zip(positions, dwell_s) if t > 0]
+    if not keep:
+        return None
+    xy = np.array([[progress.stops[pos].x_m, progress.stops[pos].y_m] for pos, _ in keep], dtype=np.float64)
+    try:
+        return audit_dose(room, xy, np.array([t for _, t in keep]), lamp, spacing_m=spacing_m,
+                          samples=samples).dose_j_m2
+    except InputError as err:  # a planned point the audit refuses: that cause is not told apart
+        log.warning("cannot attribute under-dosed area to %d stop(s): %s", len(keep), err)
+        return None
+
+
+def under_dosed_breakdown(room: shapely.Polygon, progress: MissionProgress, audit: Any, at_planned: Any,
+                          samples: Any, lamp: LampModel, outside: list[int], outcome: str) -> dict[str, Any]:
+    """What the delivered dose left under-dosed, and why: the under-dosed audit samples
+    split into connected parts (area, centroid, bounding box, least dose ratio), each
+    sample given the cause whose missing dose reaches it, in this order: stops skipped
+    (unreachable), dwell never delivered (the mission ended first), stops dwelt outside
+    their disc; else, when the dwell delivered at the planned points leaves it short
+    too, the plan itself does not dose it (not doseable); else it is short at the
+    as-driven dwell poses. The compensation pass's own account (its budget and what it
+    left) is in the report beside this (``compensation``)."""
+    threshold = audit.threshold_j_m2
+    ratio = audit.dose_j_m2 / threshold
+    under = np.flatnonzero(ratio < 1.0 - DOSE_REL_TOL)
+    area = audit.sample_area_m2
+    out: dict[str, Any] = {"area_m2": float(area[under].sum()), "min_dose_ratio": audit.min_ratio,
+                           "causes": {}, "parts": []}
+    if under.size == 0:
+        return out
+    spacing = audit.spacing_m
+    stops = progress.stops
+    skipped = [pos for pos, st in enumerate(stops) if st.status is StopStatus.SKIPPED]
+    unfinished = [pos for pos, st in enumerate(stops)
+                  if st.status in (StopStatus.PENDING, StopStatus.ACTIVE) and st.remaining_s > 0]
+    cause = np.full(under.size, CAUSE_AS_DRIVEN, dtype=object)
+    decided = np.zeros(under.size, dtype=bool)
+    for name, positions, dwell in (
+        (CAUSE_UNREACHABLE, skipped, [stops[p].planned_s for p in skipped]),
+        (CAUSE_INTERRUPTED, unfinished, [stops[p].remaining_s for p in unfinished]),
+        (CAUSE_OUTSIDE_DISC, outside, [stops[p].planned_s for p in outside]),
+    ):
+        dose = _fault_dose(room, progress, positions, dwell, lamp, samples, spacing)
+        if dose is None:
+            continue
+        hit = ~decided & (dose[under] > 0)
+        cause[hit] = name
+        decided |= hit
+    if at_planned is not None:
+        hit = ~decided & (at_planned.dose_j_m2[under] < threshold * (1.0 - DOSE_REL_TOL))
+        cause[hit] = CAUSE_NOT_DOSEABLE
+        decided |= hit
+    for name in CAUSE_TEXT:
+        got = float(area[under][cause == name].sum())
+        if got > 0:
+            out["causes"][name] = {"area_m2": got, "why": CAUSE_TEXT[name]}
+    if CAUSE_UNREACHABLE in out["causes"]:
+        reasons = sorted({stops[p].reason for p in skipped if stops[p].reason})
+        out["causes"][CAUSE_UNREACHABLE]["stops"] = skipped
+        out["causes"][CAUSE_UNREACHABLE]["reasons"] = reasons[:5]
+    if CAUSE_INTERRUPTED in out["causes"]:
+        out["causes"][CAUSE_INTERRUPTED]["stops"] = unfinished
+        out["causes"][CAUSE_INTERRUPTED]["outcome"] = outcome
+    # the parts: the under-dosed geometry's pieces, each sample given to the nearest
+    parts = shapely.get_parts(audit.under_dosed)
+    parts = parts[(shapely.get_type_id(parts) == 3) & (shapely.area(parts) > 0)] if len(parts) else parts
+    if len(parts) == 0:
+        return out
+    owner = shapely.STRtree(parts).query_nearest(shapely.points(audit.samples_xy[under]), return_distance=False)[1]
+    part_area = np.bincount(owner, weights=area[under], minlength=len(parts))
+    centres = shapely.get_coordinates(shapely.centroid(parts))
+    bounds = shapely.bounds(parts)
+    order = np.argsort(-part_area, kind="stable")
+    for k in order[:MAX_PARTS]:
+        mine = owner == k
+        if not mine.any():
+            continue
+        by_cause: dict[str, float] = {}
+        for name in CAUSE_TEXT:
+            got = float(area[under][mine & (cause == name)].sum())
+            if got > 0:
+                by_cause[name] = got
+        out["parts"].append({
+            "area_m2": float(part_area[k]), "x": float(centres[k, 0]), "y": float(centres[k, 1]),
+            "bbox": [float(v) for v in bounds[k]], "min_dose_ratio": float(ratio[under][mine].min()),
+            "causes": sorted(by_cause, key=lambda c: -by_cause[c]),
+        })
+    if len(order) > MAX_PARTS:
+        out["more_parts"] = int(len(order) - MAX_PARTS)
+        out["more_parts_area_m2"] = float(part_area[order[MAX_PARTS:]].sum())
+    return out
+
+
+def _where(part: dict[str, Any]) -> str:
+    return f"{part['area_m2']:.3f} m^2 at ({part['x']:.2f}, {part['y']:.2f})"
+
+
+def honest_outcome(not_dosed: dict[str, Any]) -> str:
+    """The outcome of a mission that ran to its end but left floor under-dosed: never a
+    plain ``complete``. When the plan itself could not dose what is short (it said so
+    when planned: ``not_doseable_parts``), the mission did all it could:
+    ``complete except not doseable: ...`` (exit 0); else ``partial: ...`` (exit 10)."""
+    causes = not_dosed["causes"]
+    total = not_dosed["area_m2"]
+    parts = not_dosed["parts"]
+    largest = f"; largest {_where(parts[0])}" if parts else ""
+    n = len(parts) + int(not_dosed.get("more_parts", 0))
+    if set(causes) == {CAUSE_NOT_DOSEABLE}:
+        return f"complete except not doseable: {total:.3f} m^2 in {n} part(s) no stop can dose{largest}"
+    why = ", ".join(f"{name} {c['area_m2']:.3f} m^2" for name, c in sorted(causes.items(), key=lambda kv: -kv[1]["area_m2"]))
+    return f"partial: {total:.3f} m^2 under-dosed in {n} part(s) ({why}){largest}"
 
 
 def write_report(
@@ -96,15 +229,9 @@ def write_report(
         at_planned = None
     outside = [] if position_error_m is None else progress.outside_disc(position_error_m)
     outcome = progress.outcome or "interrupted"
-    if (
-        outcome == "complete"
-        and planned_coverage_pct is not None
-        and audit.coverage_pct < planned_coverage_pct - 0.2
-    ):
-        outcome = (
-            f"partial: delivered dose covers {audit.coverage_pct:.2f} % of the floor,"
-            f" less than the planned {planned_coverage_pct:.2f} %"
-        )
+    not_dosed = under_dosed_breakdown(room, progress, audit, at_planned, samples, lamp, outside, outcome)
+    if outcome == "complete" and not_dosed["area_m2"] > 0:
+        outcome = honest_outcome(not_dosed)
     under = audit.under_dosed
     report: dict[str, Any] = {
         "run_id": progress.run_id,
@@ -139,6 +266,8 @@ def write_report(
         "lamp_warmup_s": progress.warmup_s_total,
         "resumed": progress.resumed,
         "planned_coverage_pct": planned_coverage_pct,
+        "not_dosed": not_dosed,
+        "compensation": progress.compensation_summary,
         "audit": {
             "spacing_m": audit.spacing_m,
             "audited_coverage_pct": audit.coverage_pct,
@@ -159,6 +288,7 @@ def write_report(
     }
     if extra:
         report.update(extra)
+    report["warnings"] = report_warnings(report)
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(run_dir / "report.json", report, indent=1)
     try:
@@ -169,6 +299,15 @@ def write_report(
     except Exception:  # the image is a convenience; the report stands without it
         log.exception("could not render dose.png")
     return report
+
+
+def report_warnings(report: dict[str, Any]) -> list[str]:
+    """One line per thing the reader must not miss (printed by the summary)."""
+    out = []
+    scenario = report.get("scenario") or {}
+    for ev in scenario.get("unfired", []):
+        out.append(f"scenario {ev['what']} never took effect: {ev['why']}")
+    return out
 
 
 def report_summary(report: dict[str, Any]) -> str:
@@ -185,5 +324,24 @@ def report_summary(report: dict[str, Any]) -> str:
         f"lamp on {report['lamp_on_s']:.0f} s ({report['lamp_on_driving_s']:.0f} s while driving)",
         f"mission time {report['sim_time_s']:.0f} s in {report['wall_time_s']:.1f} s wall",
     ]
+    nd = report.get("not_dosed") or {}
+    if nd.get("area_m2"):
+        lines.append(f"not dosed: {nd['area_m2']:.3f} m^2 (least dose ratio {nd['min_dose_ratio']:.2f}):"
+                     + "; ".join(f" {name} {c['area_m2']:.3f} m^2 ({c['why']})" for name, c in nd["causes"].items()))
+        for part in nd["parts"][:5]:
+            x0, y0, x1, y1 = part["bbox"]
+            lines.append(f"  {_where(part)}, x {x0:.2f}..{x1:.2f}, y {y0:.2f}..{y1:.2f}: {', '.join(part['causes'])}")
+        more = len(nd["parts"]) - 5 + int(nd.get("more_parts", 0))
+        if more > 0:
+            lines.append(f"  and {more} smaller part(s) (report.json: not_dosed)")
+    comp = report.get("compensation")
+    if comp and comp.get("left"):
+        left = sum(p["area_m2"] for p in comp["left"])
+        budget = comp.get("budget_s")
+        lines.append(f"compensation: {comp['extra_s']:.0f} s extra covered {comp['covered_m2']:.3f} m^2 of"
+                     f" {comp['short_m2']:.3f} m^2; {left:.3f} m^2 left"
+                     + (f" (budget {budget:.0f} s: {comp['budget_from']}; covering all would take"
+                        f" {comp['needed_s']:.0f} s)" if budget is not None else ""))
+    lines.extend(f"warning: {w}" for w in report.get("warnings", []))
     return "\n".join(lines)
 

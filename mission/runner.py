@@ -52,7 +52,7 @@ from mission.exitcodes import ExitCode
 from mission.journal import Journal, recover
 from mission.report import dwell_points, write_report
 from mission.snapshot import DriverHealthView, MissionSnapshot, MissionStatic, StopView
-from planning.compensate import compensation_stops
+from planning.compensate import CompensationPlan, plan_compensation
 from planning.dose import PlanSettings
 from planning.errors import InputError
 from planning.geodesic import GeodesicGraph
@@ -75,6 +75,13 @@ SIM_FOOTPRINT_MARGIN_M = 0.05
 DRY_RUN_DRIVE_STEP_S = 0.5
 #: A pose this close outside the reachable region is joined to it by a straight step.
 SNAP_TO_REGION_M = 0.15
+#: Default cap of the compensation pass's extra dwell (``planner.compensation_max_s``):
+#: this fraction of the plan's dwell.
+COMPENSATION_PLAN_FRACTION = 0.25
+#: Share of the battery's reach (above the reserve, after the rest of the plan) the
+#: compensation pass may plan as dwell: the rest is for driving to its stops, warm-ups
+#: after interruptions and the way home.
+COMPENSATION_BATTERY_SHARE = 0.8
 
 
 class RunRefused(Exception):
@@ -113,7 +120,7 @@ class RunResult:
 def exit_code_for(outcome: str | None) -> ExitCode:
     if outcome is None or outcome.startswith("interrupted"):
         return ExitCode.INTERRUPTED
-    if outcome == "complete":
+    if outcome == "complete" or outcome.startswith("complete except not doseable"):
         return ExitCode.OK
     if outcome.startswith("partial"):
         return ExitCode.PARTIAL
@@ -491,7 +498,7 @@ class Mission:
             plan=plan,
             navigator=navigator,
             path_to=make_path_to(plan.reachable, avoid=lambda: ctx.avoid_discs),
-            compensate=_compensator(cfg),
+            compensate=_compensator(cfg, reach_s=lambda: ctx.battery_reach_s),
             dock_xy=None if dock is None else (dock[0], dock[1]),
             start_xy=(start[0], start[1]),
             arrival_tolerance_m=cfg["robot"]["arrival_tolerance_m"],
@@ -574,11 +581,10 @@ class Mission:
             times.append(ctx.clock.now() + ctx.tick_period_s)
         pos = ctx.progress.next_stop()
         if pos is not None and ctx.at_stop == pos:
-            delivered = ctx.progress.stops[pos].delivered_s
-            for event in world.pending():
-                trig = event.trigger
-                if trig.at_stop == pos and trig.after_dwell_s is not None and trig.after_dwell_s > delivered:
-                    times.append(ctx.clock.now() + trig.after_dwell_s - delivered)
+            stop = ctx.progress.stops[pos]
+            for due_s in world.dwell_triggers_s(pos, stop.planned_s):
+                if due_s > stop.delivered_s:
+                    times.append(ctx.clock.now() + due_s - stop.delivered_s)
         return min(times) if times else None
 
     def _after_tick(self) -> None:
@@ -591,6 +597,7 @@ class Mission:
             self.world.notify(
                 stop_index=pos,
                 dwell_elapsed_s=None if pos is None else ctx.progress.stops[pos].delivered_s,
+                dwell_planned_s=None if pos is None else ctx.progress.stops[pos].planned_s,
                 phase=phase,
             )
             if len(self.world.fired) != fired:
@@ -716,10 +723,25 @@ class Mission:
                 audit_spacing_m=self.cfg["planner"]["audit_spacing_m"],
                 position_error_m=self.cfg["planner"]["position_error_m"],
                 extra={"dry_run": self.options.dry_run, "plan_source": self.prepared.source,
-                       "ticks": None if self.ticker is None else self.ticker.ticks},
+                       "ticks": None if self.ticker is None else self.ticker.ticks,
+                       **({"scenario": self._scenario_summary()} if self.world is not None else {})},
             )
         except Exception:
             log.exception("could not write the report")
+
+    def _scenario_summary(self) -> dict[str, Any]:
+        """The scenario's events for the report: which fired, and why the others did not
+        (a scripted event that never fires tested nothing: the report warns)."""
+        world = self.world
+        unfired = world.unfired()
+        for event, why in unfired:
+            log.warning("scenario: %s never took effect: %s", event.describe(), why)
+        path = self.options.scenario
+        return {
+            "file": None if path is None else str(path),
+            "fired": [{"t_s": ev.t_s, "kind": ev.kind, "detail": ev.detail} for ev in world.fired],
+            "unfired": [{"event": event.label, "what": event.describe(), "why": why} for event, why in unfired],
+        }
 
     def _release(self) -> None:
         if self.lock is not None:
@@ -779,12 +801,31 @@ def _bb_get(key: str) -> Any:
         return None
 
 
-def _compensator(cfg: MissionConfig) -> Callable[[MissionProgress, MissionPlan], list[tuple[float, float, float]]]:
+def compensation_budget(cfg: MissionConfig, progress: MissionProgress,
+                        reach_s: float | None) -> tuple[float, str]:
+    """The compensation pass's cap on extra dwell and what sets it: the smaller of
+    ``planner.compensation_max_s`` (default :data:`COMPENSATION_PLAN_FRACTION` of the
+    plan's dwell) and :data:`COMPENSATION_BATTERY_SHARE` of the battery's reach."""
+    given = cfg["planner"]["compensation_max_s"]
+    plan_s = sum(s.planned_s for s in progress.stops if not s.compensation)
+    if given is None:
+        budget, why = COMPENSATION_PLAN_FRACTION * plan_s, (
+            f"{COMPENSATION_PLAN_FRACTION:g} x the plan's {plan_s:.0f} s (planner.compensation_max_s)")
+    else:
+        budget, why = float(given), "planner.compensation_max_s"
+    if reach_s is not None and COMPENSATION_BATTERY_SHARE * reach_s < budget:
+        budget, why = COMPENSATION_BATTERY_SHARE * reach_s, (
+            f"{COMPENSATION_BATTERY_SHARE:g} x the battery's reach of {reach_s:.0f} s")
+    return budget, why
+
+
+def _compensator(cfg: MissionConfig, reach_s: Callable[[], float | None] = lambda: None,
+                 ) -> Callable[[MissionProgress, MissionPlan], CompensationPlan]:
     lamp = lamp_model(cfg)
     planner = cfg["planner"]
     delta = planner["position_error_m"]
 
-    def compensate(progress: MissionProgress, plan: MissionPlan) -> list[tuple[float, float, float]]:
+    def compensate(progress: MissionProgress, plan: MissionPlan) -> CompensationPlan:
         reached = [s for s in progress.stops if s.status is StopStatus.DONE]
         skipped = [s for s in progress.stops if s.status is StopStatus.SKIPPED]
         outside_pos = [pos for pos in progress.outside_disc(delta) if progress.stops[pos].status is StopStatus.DONE]
@@ -793,7 +834,8 @@ def _compensator(cfg: MissionConfig) -> Callable[[MissionProgress, MissionPlan],
         points = dwell_points(progress, plan.room)
         faulty_pos = [pos for pos, s in enumerate(progress.stops) if s.status is StopStatus.SKIPPED] + outside_pos
         theirs = np.isin(points.stop, faulty_pos)
-        return compensation_stops(
+        budget_s, budget_from = compensation_budget(cfg, progress, reach_s())
+        return plan_compensation(
             plan.room,
             reached_xy=np.array([[s.x_m, s.y_m] for s in reached]).reshape(-1, 2),
             delivered_s=points.dwell_s,
@@ -806,6 +848,8 @@ def _compensator(cfg: MissionConfig) -> Callable[[MissionProgress, MissionPlan],
             faulty_planned_s=np.array([s.planned_s for s in skipped + outside]),
             faulty_pose_xy=points.xy[theirs],
             faulty_pose_s=points.dwell_s[theirs],
+            max_extra_s=budget_s,
+            budget_from=budget_from,
         )
 
     return compensate

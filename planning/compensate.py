@@ -27,11 +27,25 @@ compensation must stay bounded (issue 13). Without the planned dwell of the faul
 the need is ``r - D(v)`` on the cells they see whole from their planned points. Cells no
 reached stop can dose stay under-dosed; the mission's report audits the delivered dose
 and says where.
+
+**The budget** (issue 13: one 0.3 m obstacle made the pass plan 5.9x the whole plan's
+dwell for 2.75 m^2, and the mission then aborted on its own compensation). The extra
+dwell is capped at ``max_extra_s`` (the mission gives the smaller of
+``planner.compensation_max_s`` and the battery's reach). A cell ``v`` alone costs at
+least ``c(v) = n(v) / max_u E_delta(u, v)`` seconds, whatever stops cover it, so cells
+dearer than the budget are left at once; when the LP over the rest still exceeds the
+budget, the cells are taken cheapest first: a bisection on the cost threshold ``T``
+finds the largest set ``{v : c(v) <= T}`` whose cover LP fits (the LP's optimum only
+grows as cells are added). What stays short is returned as parts (area, centroid,
+bounding box) with the cause: ``over budget`` or ``no reached stop can dose it``.
 """
 
 from __future__ import annotations
 
 import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.sparse
@@ -48,6 +62,103 @@ log = logging.getLogger(__name__)
 STOP_BLOCK = 16
 #: Extra dwell below this is LP round-off (seconds).
 MIN_EXTRA_S = 1e-6
+#: Bisection steps on the cost threshold when the cover LP exceeds the budget.
+BUDGET_BISECTION_STEPS = 14
+
+CAUSE_OVER_BUDGET = "over budget"
+CAUSE_OUT_OF_SIGHT = "no reached stop can dose it"
+
+
+@dataclass
+class CompensationPlan:
+    """What the compensation pass planned and what it left (see the module doc)."""
+
+    #: extra ``(x, y, dwell_s)`` at reached stops
+    stops: list[tuple[float, float, float]] = field(default_factory=list)
+    #: the cap on the extra dwell (s; inf: none) and what set it
+    budget_s: float = math.inf
+    budget_from: str = ""
+    #: the extra dwell covering every cell a reached stop can dose (s), and the planned extra
+    needed_s: float = 0.0
+    extra_s: float = 0.0
+    #: under-dosed area the faulty stops left (m^2), and how much of it the extra dwell covers
+    short_m2: float = 0.0
+    covered_m2: float = 0.0
+    #: what stays short: ``{"area_m2", "x", "y", "bbox": [x0, y0, x1, y1], "cause"}``, largest first
+    left: list[dict[str, Any]] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "budget_s": None if math.isinf(self.budget_s) else self.budget_s,
+            "budget_from": self.budget_from,
+            "needed_s": self.needed_s,
+            "extra_s": self.extra_s,
+            "short_m2": self.short_m2,
+            "covered_m2": self.covered_m2,
+            "left": self.left,
+        }
+
+
+def _left_parts(room: shapely.Geometry, cells: grids.RoomCells, idx: NDArray[np.int64], cause: str) -> list[dict[str, Any]]:
+    """The connected parts of cells ``idx`` (their lattice squares cut to the room)."""
+    if idx.size == 0:
+        return []
+    half = cells.spacing_m / 2.0
+    c = cells.centre_xy[idx]
+    # the squares of neighbouring cells touch: a hair of growth makes the union connected
+    grow = 1e-9
+    squares = shapely.box(c[:, 0] - half - grow, c[:, 1] - half - grow, c[:, 0] + half + grow, c[:, 1] + half + grow)
+    union = shapely.intersection(shapely.union_all(squares), room)
+    parts = shapely.get_parts(union)
+    parts = parts[(shapely.get_type_id(parts) == 3) & (shapely.area(parts) > 0)]
+    if len(parts) == 0:
+        return []
+    # each part's area is the area of its cells (not of the grown squares)
+    owner = shapely.STRtree(parts).query_nearest(shapely.points(c), return_distance=False)[1]
+    areas = np.bincount(owner, weights=cells.area_m2[idx], minlength=len(parts))
+    centres = shapely.get_coordinates(shapely.centroid(parts))
+    bounds = shapely.bounds(parts)
+    return [
+        {"area_m2": float(areas[k]), "x": float(centres[k, 0]), "y": float(centres[k, 1]),
+         "bbox": [float(v) for v in bounds[k]], "cause": cause}
+        for k in np.argsort(-areas, kind="stable") if areas[k] > 0
+    ]
+
+
+def _fit_budget(e: NDArray[np.float64], need: NDArray[np.float64], budget_s: float) -> tuple[NDArray[np.int64], Any, float]:
+    """Columns of ``e`` (cells) to cover within ``budget_s``, their LP, and the LP's
+    optimum over every column (``needed_s``). See the module doc."""
+    n = e.shape[1]
+
+    def lp_for(cols: NDArray[np.int64]) -> Any:
+        a = scipy.sparse.csc_matrix((e[:, cols] / need[cols][None, :]).T)
+        return solve_cover_lp(a)
+
+    every = np.arange(n)
+    full = lp_for(every)
+    if full.objective <= budget_s:
+        return every, full, float(full.objective)
+    cost = need / e.max(axis=0)  # the least dwell that covers each cell on its own
+    order = np.argsort(cost, kind="stable")
+    fits = int(np.searchsorted(cost[order], budget_s, side="right"))  # the cells not dearer than the budget
+    best: tuple[NDArray[np.int64], Any] = (order[:0], None)
+    lo, hi = 0, fits  # prefix lengths: lo fits, hi is unknown
+    if hi > 0:
+        lp = lp_for(order[:hi])
+        if lp.objective <= budget_s:
+            return order[:hi], lp, float(full.objective)
+        for _ in range(BUDGET_BISECTION_STEPS):
+            if hi - lo <= 1:
+                break
+            mid = (lo + hi) // 2
+            lp = lp_for(order[:mid])
+            if lp.objective <= budget_s:
+                lo, best = mid, (order[:mid], lp)
+            else:
+                hi = mid
+    if best[1] is None and lo > 0:
+        best = (order[:lo], lp_for(order[:lo]))
+    return best[0], best[1], float(full.objective)
 
 
 def delivered_dose(
@@ -83,6 +194,31 @@ def compensation_stops(
     faulty_pose_xy: NDArray[np.float64] | None = None,
     faulty_pose_s: NDArray[np.float64] | None = None,
 ) -> list[tuple[float, float, float]]:
+    """The extra stops of :func:`plan_compensation` with no budget (see there)."""
+    return plan_compensation(
+        room, reached_xy=reached_xy, delivered_xy=delivered_xy, delivered_s=delivered_s, skipped_xy=skipped_xy,
+        lamp=lamp, room_eps_m=room_eps_m, outside_xy=outside_xy, position_error_m=position_error_m,
+        faulty_planned_s=faulty_planned_s, faulty_pose_xy=faulty_pose_xy, faulty_pose_s=faulty_pose_s,
+    ).stops
+
+
+def plan_compensation(
+    room: shapely.Polygon,
+    *,
+    reached_xy: NDArray[np.float64],
+    delivered_xy: NDArray[np.float64],
+    delivered_s: NDArray[np.float64],
+    skipped_xy: NDArray[np.float64],
+    lamp: LampModel,
+    room_eps_m: float,
+    outside_xy: NDArray[np.float64] | None = None,
+    position_error_m: float = 0.0,
+    faulty_planned_s: NDArray[np.float64] | None = None,
+    faulty_pose_xy: NDArray[np.float64] | None = None,
+    faulty_pose_s: NDArray[np.float64] | None = None,
+    max_extra_s: float = math.inf,
+    budget_from: str = "",
+) -> CompensationPlan:
     """Extra ``(x, y, dwell_s)`` at reached stops covering what the skipped stops
     (``skipped_xy``) and those that dwelt outside their disc (``outside_xy``), their
     planned points, left short (see the module doc).
@@ -91,14 +227,18 @@ def compensation_stops(
     (the dwell poses) and how long at each. ``faulty_planned_s``: the planned dwell of
     the faulty stops (skipped first, then outside, as given); ``faulty_pose_xy`` /
     ``faulty_pose_s``: the part of the delivered dwell that was theirs. Given, the need
-    is what they failed to deliver; else everything short on the cells they see."""
+    is what they failed to deliver; else everything short on the cells they see.
+    ``max_extra_s``: the budget of extra dwell (``budget_from`` says what set it)."""
+    if not max_extra_s >= 0:
+        raise ValueError(f"max_extra_s must be >= 0, got {max_extra_s!r}")
+    result = CompensationPlan(budget_s=float(max_extra_s), budget_from=budget_from)
     reached = np.asarray(reached_xy, dtype=np.float64).reshape(-1, 2)
     faulty = np.vstack([
         np.asarray(skipped_xy, dtype=np.float64).reshape(-1, 2),
         np.zeros((0, 2)) if outside_xy is None else np.asarray(outside_xy, dtype=np.float64).reshape(-1, 2),
     ])
     if len(reached) == 0 or len(faulty) == 0:
-        return []
+        return result
     r = lamp.dose_j_m2
     cells = grids.room_cells(room, room_eps_m)
     have = delivered_dose(room, cells, np.asarray(delivered_xy).reshape(-1, 2), np.asarray(delivered_s), lamp)
@@ -122,7 +262,8 @@ def compensation_stops(
     short = np.flatnonzero(need > 1e-9 * r)
     if short.size == 0:
         log.info("compensation: the faulty stops left nothing short")
-        return []
+        return result
+    result.short_m2 = float(cells.area_m2[short].sum())
     views = sight.build_views(boundary, reached)
     e = cell_irradiance(views, np.arange(len(reached)), cells, short, lamp)  # (R, S), from the points
     if position_error_m > 0:
@@ -137,16 +278,34 @@ def compensation_stops(
             e[useful] = cell_irradiance(dviews, np.arange(useful.size), cells, short, lamp,
                                         position_error_m=position_error_m)
     coverable = np.flatnonzero(e.max(axis=0) > 0)
+    blind = np.setdiff1d(np.arange(short.size), coverable)
+    left = _left_parts(room, cells, short[blind], CAUSE_OUT_OF_SIGHT)
     if coverable.size == 0:
         log.warning("compensation: no reached stop can dose the %d under-dosed cells", short.size)
-        return []
+        result.left = left
+        return result
     # rows scaled to 1: E(u, v) / n(v)
-    a = scipy.sparse.csc_matrix((e[:, coverable] / need[short[coverable]][None, :]).T)
-    lp = solve_cover_lp(a)
-    uncovered = float(cells.area_m2[short].sum() - cells.area_m2[short[coverable]].sum())
+    ec = e[:, coverable]
+    nc = need[short[coverable]]
+    chosen, lp, result.needed_s = _fit_budget(ec, nc, result.budget_s)
+    dropped = np.setdiff1d(np.arange(coverable.size), chosen)
+    left += _left_parts(room, cells, short[coverable[dropped]], CAUSE_OVER_BUDGET)
+    result.left = sorted(left, key=lambda part: -part["area_m2"])
+    result.covered_m2 = float(cells.area_m2[short[coverable[chosen]]].sum())
+    uncovered = result.short_m2 - result.covered_m2
+    if lp is None:
+        log.warning("compensation: no under-dosed cell can be covered within the budget of %.0f s (%s);"
+                    " %.0f s would cover what the reached stops see", result.budget_s, budget_from or "given",
+                    result.needed_s)
+        return result
+    result.extra_s = float(lp.objective)
     log.info(
-        "compensation: %d under-dosed cells (%.2f m^2), %.2f m^2 beyond the reached stops' sight; %.0f s extra",
-        short.size, float(cells.area_m2[short].sum()), uncovered, lp.objective,
+        "compensation: %d under-dosed cells (%.2f m^2); %.0f s extra covers %.2f m^2 (budget %s, all %.0f s);"
+        " %.2f m^2 left",
+        short.size, result.short_m2, lp.objective, result.covered_m2,
+        "none" if math.isinf(result.budget_s) else f"{result.budget_s:.0f} s ({budget_from or 'given'})",
+        result.needed_s, uncovered,
     )
     keep = np.flatnonzero(lp.t > MIN_EXTRA_S)
-    return [(float(reached[i, 0]), float(reached[i, 1]), float(lp.t[i])) for i in keep]
+    result.stops = [(float(reached[i, 0]), float(reached[i, 1]), float(lp.t[i])) for i in keep]
+    return result

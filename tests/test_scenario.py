@@ -48,15 +48,15 @@ def test_shipped_fixture_contents() -> None:
     assert (jump.kind, jump.trigger, jump.dx_m, jump.dy_m, jump.duration_s) == (
         "localisation_jump", Trigger(at_phase="dwell", after_s=60.0), 0.2, 0.2, None)
     door = load_scenario(SCENARIOS / "door_open_mid_dwell.toml").events[0]
-    assert (door.kind, door.trigger, door.duration_s) == ("door_open", Trigger(at_stop=1, after_dwell_s=30.0), 20.0)
+    assert (door.kind, door.trigger, door.duration_s) == ("door_open", Trigger(at_stop=1, at_dwell_frac=0.5), 20.0)
     block = load_scenario(SCENARIOS / "unreachable_stop.toml").events[0]
     assert (block.kind, block.stop, block.radius_m, block.name, block.trigger.at_s) == ("block", 1, 0.3, "cart", 0.0)
     silent = load_scenario(SCENARIOS / "driver_silent.toml").events[0]
     assert (silent.kind, silent.role, silent.duration_s) == ("driver_silent", "safety", 5.0)
     motion = load_scenario(SCENARIOS / "motion_in_countdown.toml").events[0]
-    assert motion.trigger == Trigger(at_phase="countdown", after_s=3.0)
+    assert motion.trigger == Trigger(at_phase="countdown", after_s=1.0)
     battery = load_scenario(SCENARIOS / "battery_low.toml").events[0]
-    assert (battery.kind, battery.fraction) == ("battery_set", 0.12)
+    assert (battery.kind, battery.fraction, battery.trigger) == ("battery_set", 0.08, Trigger(at_stop=2, at_dwell_frac=0.5))
 
 
 def test_every_kind_parses() -> None:

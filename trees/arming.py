@@ -7,6 +7,7 @@ guard pre-empts the mission, and the next pass arms from the start again).
 from __future__ import annotations
 
 import logging
+import math
 
 import py_trees
 from py_trees.common import Access, Status
@@ -17,13 +18,37 @@ from trees.lamp import LampInterlock
 log = logging.getLogger(__name__)
 
 
-def _remaining_energy_fraction(ctx: MissionContext) -> float:
-    """Battery fraction the rest of the mission needs (dwell owed + travel estimate)."""
-    progress = ctx.progress
-    owed_s = sum(s.remaining_s for s in progress.stops if s.status.value in ("pending", "active"))
+def _owed_plan_s(ctx: MissionContext) -> float:
+    """Dwell still owed at the plan's own stops (not the compensation pass's)."""
+    return sum(s.remaining_s for s in ctx.progress.stops
+               if s.status.value in ("pending", "active") and not s.compensation)
+
+
+def _overhead_s(ctx: MissionContext) -> float:
+    """Powered seconds the rest of the mission needs besides dwell (warm-up, travel)."""
     travel_s = float(ctx.plan.extra.get("travel_s", 0.0)) if ctx.plan is not None else 0.0
-    energy_wh = (owed_s + ctx.policy.warmup_s + travel_s) * ctx.policy.power_w / 3600.0
+    return ctx.policy.warmup_s + travel_s
+
+
+def _remaining_energy_fraction(ctx: MissionContext) -> float:
+    """Battery fraction the rest of the plan needs (dwell owed + travel estimate).
+
+    The compensation pass's extra stops are not counted: their dwell is bounded by the
+    battery's reach when it is planned (:func:`battery_reach_s`), and what the battery
+    cannot give of it ends at the battery guard (lamp off, dock, partial), never in a
+    preflight abort of the mission's own making (issue 13)."""
+    energy_wh = (_owed_plan_s(ctx) + _overhead_s(ctx)) * ctx.policy.power_w / 3600.0
     return energy_wh / ctx.policy.battery_wh
+
+
+def battery_reach_s(ctx: MissionContext, fraction: float) -> float:
+    """Dwell (s) a battery at ``fraction`` can still give above the reserve, after what
+    the rest of the plan needs (the preflight's own accounting)."""
+    policy = ctx.policy
+    if policy.power_w <= 0:
+        return math.inf
+    spare = fraction - policy.battery_reserve_fraction - _remaining_energy_fraction(ctx)
+    return max(0.0, spare * policy.battery_wh * 3600.0 / policy.power_w)
 
 
 class Preflight(py_trees.behaviour.Behaviour):

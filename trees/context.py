@@ -201,8 +201,15 @@ class MissionContext:
     path_to: Callable[[tuple[float, float], tuple[float, float]], np.ndarray | None] | None = None
     #: Runs the planner (may take seconds: called from a worker thread).
     make_plan: Callable[[], MissionPlan] | None = None
-    #: Re-plans extra stops for skipped area (worker thread), see trees.tour.Compensate.
-    compensate: Callable[[MissionProgress, MissionPlan], list[tuple[float, float, float]]] | None = None
+    #: Re-plans extra stops for skipped area (worker thread), see trees.tour.Compensate:
+    #: a list of ``(x, y, dwell_s)``, or an object with ``stops`` (that list) and
+    #: ``to_json()`` (the summary journalled with them, e.g.
+    #: :class:`planning.compensate.CompensationPlan`).
+    compensate: Callable[[MissionProgress, MissionPlan], Any] | None = None
+    #: The dwell (s) the battery can still give when the compensation pass is planned
+    #: (set by :class:`trees.tour.Compensate` before it calls ``compensate``; None: no
+    #: battery reading). The compensation budget takes it into account.
+    battery_reach_s: float | None = None
     #: Writes the report when the mission ends (mission layer).
     on_finished: Callable[[MissionProgress], None] | None = None
     dock_xy: tuple[float, float] | None = None

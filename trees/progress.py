@@ -190,6 +190,9 @@ class MissionProgress:
     phase: str = "start"
     outcome: str | None = None
     compensation_done: bool = False
+    #: What the compensation pass planned and left (budget, extra dwell, the parts it
+    #: leaves under-dosed with their cause); None before it ran.
+    compensation_summary: dict[str, Any] | None = None
     resumed: int = 0
     #: Stops before this position are done or skipped (statuses only move forward:
     #: pending -> active -> done / skipped), so the search starts here.
@@ -299,13 +302,16 @@ class MissionProgress:
             current.end_s = now_s
             self.event("interruption_cleared", t_s=now_s, cause=current.cause)
 
-    def add_compensation_stops(self, stops: list[StopProgress], now_s: float) -> None:
+    def add_compensation_stops(self, stops: list[StopProgress], now_s: float,
+                               summary: dict[str, Any] | None = None) -> None:
         self.stops.extend(stops)
         self.compensation_done = True
+        self.compensation_summary = summary
         self.event(
             "compensation_planned",
             t_s=now_s,
             stops=[s.to_json() for s in stops],
+            **({"summary": summary} if summary is not None else {}),
         )
 
     def finish(self, outcome: str, now_s: float) -> None:
@@ -329,6 +335,7 @@ class MissionProgress:
             "phase": self.phase,
             "outcome": self.outcome,
             "compensation_done": self.compensation_done,
+            "compensation_summary": self.compensation_summary,
             "resumed": self.resumed,
         }
 
@@ -348,6 +355,8 @@ class MissionProgress:
             phase=str(d.get("phase", "start")),
             outcome=d.get("outcome"),
             compensation_done=bool(d.get("compensation_done", False)),
+            compensation_summary=d.get("compensation_summary") if isinstance(d.get("compensation_summary"), dict)
+            else None,
             resumed=int(d.get("resumed", 0)),
         )
         return progress

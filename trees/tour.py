@@ -15,9 +15,10 @@ from typing import Any
 
 import numpy as np
 import py_trees
-from py_trees.common import Status
+from py_trees.common import Access, Status
 
 from drivers.base import NavState
+from trees.arming import battery_reach_s
 from trees.context import MissionContext, MissionPlan
 from trees.progress import DWELL_EPS_S, StopProgress, StopStatus
 from trees.sensors import lamp_confirmed_on
@@ -387,6 +388,8 @@ class Compensate(py_trees.behaviour.Behaviour):
     def __init__(self, ctx: MissionContext, name: str = "Compensation plan") -> None:
         super().__init__(name)
         self.ctx = ctx
+        self.bb = self.attach_blackboard_client(name=name)
+        self.bb.register_key(key="battery", access=Access.READ)
         self._pool: concurrent.futures.ThreadPoolExecutor | None = None
         self._future: concurrent.futures.Future[Any] | None = None
 
@@ -400,11 +403,23 @@ class Compensate(py_trees.behaviour.Behaviour):
 
     def initialise(self) -> None:
         progress = self.ctx.progress
+        if self._future is not None and not progress.compensation_done:
+            # pre-empted while solving (a hazard, the watchdog): the solve goes on, its
+            # result is taken when it is done; solving again would start from scratch
+            # each time the mission re-arms
+            progress.set_phase("compensation", self.ctx.clock.now())
+            return
         skipped, outside = self._wanted()
         if progress.compensation_done or not (skipped or outside) or self.ctx.compensate is None \
                 or self.ctx.plan is None:
             self._future = None
             return
+        try:
+            battery = self.bb.battery
+        except KeyError:  # no reading yet
+            battery = None
+        fraction = getattr(battery, "fraction", None)
+        self.ctx.battery_reach_s = None if fraction is None else battery_reach_s(self.ctx, fraction)
         self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="compensate")
         self._future = self._pool.submit(self.ctx.compensate, progress, self.ctx.plan)
         progress.set_phase("compensation", self.ctx.clock.now())
@@ -424,6 +439,7 @@ class Compensate(py_trees.behaviour.Behaviour):
             self.ctx.waiting_on_worker = True
             return Status.RUNNING
         now = self.ctx.clock.now()
+        summary: dict[str, Any] | None = None
         try:
             extra = self._future.result()
         except Exception as err:  # a planning failure leaves the area under-dosed, reported
@@ -431,21 +447,37 @@ class Compensate(py_trees.behaviour.Behaviour):
             self.ctx.note(f"compensation failed: {err}")
             progress.event("compensation_failed", t_s=now, reason=str(err))
             extra = []
+        if hasattr(extra, "stops"):
+            summary = extra.to_json()
+            extra = extra.stops
+        self._release_pool()
         base = len(progress.stops)
         stops = [
             StopProgress(index=base + i, x_m=float(x), y_m=float(y), planned_s=float(t), compensation=True)
             for i, (x, y, t) in enumerate(extra)
             if t > 0
         ]
-        progress.add_compensation_stops(stops, now)
-        self.ctx.note(f"compensation: {len(stops)} extra stop(s), {sum(s.planned_s for s in stops):.0f} s")
+        progress.add_compensation_stops(stops, now, summary=summary)
+        note = f"compensation: {len(stops)} extra stop(s), {sum(s.planned_s for s in stops):.0f} s"
+        if summary is not None and summary.get("left"):
+            left_m2 = sum(part["area_m2"] for part in summary["left"])
+            budget = summary.get("budget_s")
+            note += (f"; {left_m2:.2f} m^2 left under-dosed"
+                     + (f" (budget {budget:.0f} s, {summary.get('budget_from', '')})" if budget is not None else ""))
+        self.ctx.note(note)
         self._future = None
         return Status.SUCCESS
 
-    def terminate(self, new_status: Status) -> None:
+    def _release_pool(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=False, cancel_futures=True)
             self._pool = None
+
+    def terminate(self, new_status: Status) -> None:
+        # pre-empted mid-solve: the worker keeps solving (see initialise); done or not
+        # started: nothing to keep
+        if self._future is None or self._future.done() and self.ctx.progress.compensation_done:
+            self._release_pool()
 
 
 class LoadPlan(py_trees.behaviour.Behaviour):
