@@ -602,11 +602,12 @@ def test_shipped_scenarios_run_in_the_hri_lab() -> None:
     for path in sorted((FIXTURES / "scenarios").glob("*.toml")):
         world = SimWorld.from_settings(SimClock(), room, {"scenario": str(path)}, file=None)
         world.set_stops([[1.0, -2.1], [0.0, 0.0], [1.0, 0.0]])
-        for k in range(3):
+        # the HRI Lab plan's first dwells (issue 13: its stops 1 and 2 dwell 3.9 s and 20.8 s)
+        for k, planned_s in enumerate((79.0, 3.9, 20.8)):
             world.notify(stop_index=k, phase="countdown" if k == 0 else "dwell")
             for _ in range(40):
                 world.step(5.0)
-                world.notify(stop_index=k, dwell_elapsed_s=5.0 * _)
+                world.notify(stop_index=k, dwell_elapsed_s=min(5.0 * _, planned_s), dwell_planned_s=planned_s)
         assert world.pending() == [], path.name
 
 
