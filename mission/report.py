@@ -26,7 +26,7 @@ import shapely
 from numpy.typing import NDArray
 
 from planning.planfile import write_json_atomic
-from planning.audit import DOSE_REL_TOL, audit_dose, sample_room
+from planning.audit import DOSE_REL_TOL, MIN_RATIO_AREA_M2, audit_dose, sample_room
 from planning.dose_render import render_dose_png
 from planning.errors import InputError
 from planning.lamp import LampModel
@@ -110,8 +110,10 @@ def under_dosed_breakdown(room: shapely.Polygon, progress: MissionProgress, audi
     left) is in the report beside this (``compensation``)."""
     threshold = audit.threshold_j_m2
     ratio = audit.dose_j_m2 / threshold
-    under = np.flatnonzero(ratio < 1.0 - DOSE_REL_TOL)
     area = audit.sample_area_m2
+    # numerical slivers of clipped cells (their point sits on a wall) are left out, as
+    # the audit's minimum leaves them out
+    under = np.flatnonzero((ratio < 1.0 - DOSE_REL_TOL) & (area >= MIN_RATIO_AREA_M2))
     out: dict[str, Any] = {"area_m2": float(area[under].sum()), "min_dose_ratio": audit.min_ratio,
                            "causes": {}, "parts": []}
     if under.size == 0:
