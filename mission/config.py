@@ -107,6 +107,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "position_error_m": Key(_NUM, None, _non_negative, "a non-negative number (metres)"),
         # default: no limit (PlanSettings.max_cell_dwell_s)
         "max_cell_dwell_s": Key(_NUM, None, _positive, "a positive number of seconds"),
+        # the compensation pass's cap on extra dwell; default: COMPENSATION_PLAN_FRACTION of
+        # the plan's dwell (mission.runner); the battery's reach caps it too; 0: no pass
+        "compensation_max_s": Key(_NUM, None, _non_negative, "a non-negative number (seconds)"),
     },
     "robot": {
         "radius_m": Key(_NUM, 0.4, _non_negative, "a non-negative number"),
