@@ -75,6 +75,10 @@ from trees.watchdog import LampWatchdog
 
 log = logging.getLogger(__name__)
 
+#: A dry run's lamp watchdog trips only on stalls of at least this much wall time (see
+#: :class:`trees.watchdog.LampWatchdog`); a robot's trips at ``safety.watchdog_periods``.
+DRY_RUN_WATCHDOG_MIN_S = 1.0
+
 #: In a dry run the sim robot's footprint is this much smaller than the planning
 #: radius: planned legs graze the reachable region's edge.
 SIM_FOOTPRINT_MARGIN_M = 0.05
@@ -605,6 +609,7 @@ class Mission:
         self.ctx = ctx
         root = create_root(ctx, max_hold_s=safety["max_hold_s"])
         self.watchdog = LampWatchdog(drivers, tick_period, periods=safety["watchdog_periods"],
+                                     min_limit_s=DRY_RUN_WATCHDOG_MIN_S if self.options.dry_run else 0.0,
                                      on_trip=self._on_watchdog)
         self.ticker = MissionTicker(root, ctx, watchdog=self.watchdog)
 

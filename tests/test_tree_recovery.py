@@ -353,3 +353,25 @@ def test_dry_run_does_not_skip_mission_time_while_the_planner_thread_works() -> 
         assert rig.progress.outcome == "partial: 1 stop(s) skipped"
         assert solve_t and max(solve_t) - min(solve_t) < 1.0  # not 5 s per tick for 0.5 s of solving
         assert rig.progress.stops[3].delivered_s == 3.0
+
+
+def test_a_dry_runs_watchdog_waits_its_minimum_and_a_robots_does_not() -> None:
+    # A 0.3 s stall of wall time (what a loaded 2-core machine does to a dry run), the
+    # wall clock injected: the robot's watchdog (3 periods of 0.05 s) trips, a dry run's
+    # (at least 1 s) does not, and trips once the stall passes its minimum.
+    from mission.runner import DRY_RUN_WATCHDOG_MIN_S
+
+    for min_limit_s, trips_at_0_3_s in ((0.0, 1), (DRY_RUN_WATCHDOG_MIN_S, 0)):
+        with make_rig() as rig:
+            _dwell_until(rig, 0, 1.0)
+            assert rig.lamp_on()
+            now = [100.0]
+            watchdog = LampWatchdog(rig.drivers, 0.05, periods=3.0, min_limit_s=min_limit_s, wall=lambda: now[0])
+            with watchdog:
+                now[0] += 0.3
+                time.sleep(0.1)
+                assert watchdog.trips == trips_at_0_3_s
+                if min_limit_s:
+                    now[0] += 0.75
+                    time.sleep(0.1)
+                    assert watchdog.trips == 1 and not rig.lamp_on()

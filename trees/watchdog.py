@@ -5,6 +5,9 @@ comes for more than ``periods`` tick periods of *wall* time (a behaviour blocked
 loop hung), the watchdog switches the lamp off and stops the motors from its own
 thread (the drivers' safety commands do not wait behind a hung operation), and
 reports it. Wall time is right here even in a dry run: a stall is a real-time event.
+``min_limit_s`` keeps the limit at least that long: a dry run (no lamp to burn) uses it so
+that a loaded machine's scheduling stalls (0.16-0.32 s measured on a 2-core machine
+running tests) do not interrupt it; a robot keeps ``periods`` tick periods.
 """
 
 from __future__ import annotations
@@ -27,13 +30,14 @@ class LampWatchdog:
         tick_period_s: float,
         *,
         periods: float = 3.0,
+        min_limit_s: float = 0.0,
         on_trip: Callable[[float], None] | None = None,
         wall: Callable[[], float] = time.monotonic,
     ) -> None:
         if tick_period_s <= 0:
             raise ValueError(f"tick_period_s must be positive, got {tick_period_s}")
         self.drivers = drivers
-        self.limit_s = periods * tick_period_s
+        self.limit_s = max(periods * tick_period_s, min_limit_s)
         self.on_trip = on_trip
         self._wall = wall
         self._last_kick = wall()
