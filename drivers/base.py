@@ -260,13 +260,15 @@ class Lamp(Driver):
         """Switch the lamp off. Always records the intent; raises if the device could not
         be told (the caller escalates)."""
         self._accumulate()
+        was = self._commanded
         self._commanded = LampState.OFF
         self._on_since_s = None
         if not self.is_open:
             return
         with self._io(safety=True):
             self._off()
-        log.info("%s: lamp OFF commanded", self.name)
+        # the safe state repeats OFF every tick of a hazard hold: log the change only
+        log.log(logging.INFO if was is not LampState.OFF else logging.DEBUG, "%s: lamp OFF commanded", self.name)
 
     def commanded(self) -> LampState:
         return self._commanded

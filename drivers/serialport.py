@@ -138,16 +138,20 @@ class SerialPort:
     def _connect(self) -> None:
         s = self.settings
         try:
+            # exclusive: pyserial takes an flock on a local port, so a second process (a
+            # second run on this robot, a terminal program) cannot open it as well; the
+            # option is ignored for socket:// and other URL handlers
             port = self._opener(
                 self.url,
                 baudrate=s.baudrate,
                 timeout=_READ_SLICE_S,
                 write_timeout=s.write_timeout_s,
+                exclusive=True,
             )
         except ValueError as err:  # malformed URL or parameters
-            raise DriverDisconnected(f"{self.url}: cannot open: {err}") from err
+            raise DriverDisconnected(f"{self.url}: cannot open: {open_error_text(err, self.url)}") from err
         except TRANSPORT_ERRORS as err:
-            raise DriverDisconnected(f"{self.url}: cannot open: {err}") from err
+            raise DriverDisconnected(f"{self.url}: cannot open: {open_error_text(err, self.url)}") from err
         self._serial = port
         self._rx.clear()
         self.bytes_written = 0
@@ -363,6 +367,26 @@ def shared_port(shared: dict[str, Any], url: str, clock: Clock, settings: PortSe
             value=url,
         )
     return port
+
+
+def open_error_text(err: BaseException, url: str) -> str:
+    """Why opening ``url`` failed, without the path again: pyserial wraps the OS error
+    as ``[Errno 2] could not open port URL: [Errno 2] No such file or directory: 'URL'``;
+    the caller's message already starts with the URL."""
+    if "exclusively lock" in str(err):
+        return ("in use by another process (the port is opened exclusively: another uvc run or"
+                " `uvc drivers check` on this robot, or a terminal program, has it open)")
+    cause: BaseException | None = err
+    seen = 0
+    while cause is not None and seen < 8:  # the innermost OS error names the reason
+        if isinstance(cause, OSError) and not isinstance(cause, serial.SerialException) and cause.strerror:
+            return cause.strerror
+        cause = cause.__cause__ or cause.__context__
+        seen += 1
+    text = " ".join(str(err).split())
+    for noise in (f"could not open port {url}: ", f": '{url}'", f"{url}: "):
+        text = text.replace(noise, "")
+    return text
 
 
 # -- helpers for the drivers' from_config and command paths -------------------------

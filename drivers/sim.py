@@ -1235,7 +1235,9 @@ def _world_from(context: DriverContext, role: str) -> SimWorld:
     field = f"drivers.{role}.kind"
     if not isinstance(world, SimWorld):
         raise DriverConfigError(
-            "sim drivers need a SimWorld in context.shared['sim_world']", file=context.config_file, field=field, value="sim"
+            "the sim driver runs only in a dry run (uvc run --dry-run, uvc console --dry-run);"
+            " to run on the robot, configure its real driver for this role", file=context.config_file, field=field,
+            value="sim"
         )
     if world.clock is not context.clock:
         raise DriverConfigError(

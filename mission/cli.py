@@ -10,11 +10,17 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
+import signal
 import sys
+import threading
 from collections.abc import Sequence
+from types import FrameType
+from typing import Any
 
 from drivers.errors import DriverConfigError, DriverError
 from mission.exitcodes import ExitCode
+from planning import interrupt
 from planning.errors import InputError, PlanningError
 
 log = logging.getLogger("uvc")
@@ -57,14 +63,56 @@ def _setup_logging(verbosity: int) -> None:
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
 
 
+def _raise_interrupted(signum: int, frame: FrameType | None) -> None:
+    """SIGINT / SIGTERM outside the mission loop (loading, planning, writing files): stop
+    every solve in progress and unwind the main thread (the mission loop installs its
+    own handlers, which put the robot in its safe state and end the loop instead)."""
+    interrupt.request_stop(signum)
+    raise interrupt.Interrupted(signum)
+
+
+def _install_interrupt_handlers() -> list[tuple[int, Any]]:
+    if threading.current_thread() is not threading.main_thread():
+        return []
+    return [(sig, signal.signal(sig, _raise_interrupted)) for sig in (signal.SIGINT, signal.SIGTERM)]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _setup_logging(args.verbose)
+    previous = _install_interrupt_handlers()
+    try:
+        code = _dispatch(args)
+    finally:
+        for sig, handler in previous:
+            signal.signal(sig, handler)
+        interrupt.clear()
+    if argv is None and code == ExitCode.INTERRUPTED:
+        _exit_now(code)
+    return code
+
+
+def _exit_now(code: int) -> None:
+    """Leave at once after an interrupt (run as a program, not called in-process): the
+    lamp is off, the journal closed and the locks released by now; what is left is the
+    interpreter's teardown of a planning heap (0.4-1.5 s seen under load) and the join of
+    worker threads still computing (a compensation solve), which a stop must not wait for."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    logging.shutdown()
+    os._exit(int(code))
+
+
+def _dispatch(args: argparse.Namespace) -> int:
     try:
         code = args.func(args)
-    except KeyboardInterrupt:
-        print("uvc: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as err:
+        signum = err.signum if isinstance(err, interrupt.Interrupted) else signal.SIGINT
+        print(f"uvc: interrupted by {interrupt.signal_name(signum)}", file=sys.stderr)
         return ExitCode.INTERRUPTED
     except CliError as err:
         print(f"uvc: error: {err}", file=sys.stderr)

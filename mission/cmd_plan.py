@@ -33,12 +33,13 @@ exit code 4.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import re
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, TextIO
@@ -48,6 +49,7 @@ from mission.config import SCHEMA
 from mission.exitcodes import ExitCode
 from planning.dose import METHODS, PlanSettings
 from planning.errors import InputError, PlanningError
+from planning.grids import GridTooLarge
 from planning.lamp import LampModel
 from planning.pipeline import LoadedRoom, PlanRequest, PlanResult, RoomSpec, load_room, make_plan, summary
 from planning.planfile import write_plan
@@ -237,6 +239,7 @@ def request_from_args(args: argparse.Namespace) -> PlanRequest:
         lb_eps_m=max(_DEFAULTS.lb_eps_m, lb_min_eps_m),
         lb_min_eps_m=lb_min_eps_m,
         position_error_m=parse_position_error(args.position_error_m, robot_radius_m),
+        max_grid_mib=None if args.max_grid_mib is None else parse_positive(args.max_grid_mib, "--max-grid-mib"),
     )
     return PlanRequest(
         room=room,
@@ -455,6 +458,20 @@ def _print_files(paths: dict[str, Path], out: TextIO, indent: str = "") -> None:
         print(f"{indent}  {name:<10} {path}", file=out)
 
 
+#: The options that set the planner's grid spacings, by PlanSettings field.
+_GRID_OPTIONS = {"eps_m": "--eps-m", "room_eps_m": "--room-eps-m", "search_eps_m": "--eps-m",
+                 "lb_min_eps_m": "--lb-min-eps-m"}
+
+
+@contextlib.contextmanager
+def _option_names() -> Iterator[None]:
+    """A grid too large for the memory cap, told with the command line's option names."""
+    try:
+        yield
+    except GridTooLarge as err:
+        raise err.renamed(_GRID_OPTIONS, "--max-grid-mib") from None
+
+
 # ------------------------------------------------------------------ the command
 def run_plan(args: argparse.Namespace) -> int:
     if args.compare:
@@ -466,7 +483,8 @@ def run_plan(args: argparse.Namespace) -> int:
     _prepare_out_dir(out)
     progress = StageProgress(sys.stderr)
     try:
-        result = make_plan(request, progress=progress)
+        with _option_names():
+            result = make_plan(request, progress=progress)
         progress("write", 0.0)
         paths = _write(out, result)
     finally:
@@ -499,7 +517,8 @@ def run_compare(args: argparse.Namespace) -> int:
             request = replace(base, settings=settings)
             progress.prefix = f"{label}: "
             try:
-                result = make_plan(request, progress=progress, loaded=loaded)
+                with _option_names():
+                    result = make_plan(request, progress=progress, loaded=loaded)
             except InputError:
                 raise
             except PlanningError as err:
@@ -568,6 +587,9 @@ def register(subparsers: Any) -> None:
                       help=f"how far from a planned stop the robot may dwell: the dose holds anywhere within it"
                            f" (default {DEFAULT_POSITION_ERROR_M:g} = arrival tolerance + localisation error;"
                            " >= 0, below the robot radius)")
+    dose.add_argument("--max-grid-mib", metavar="MIB",
+                      help="refuse spacings whose grids would take more memory than this while built (default: a"
+                           " quarter of this machine's memory); checked before anything is allocated")
     dose.add_argument("--audit-spacing-m", metavar="S", default=str(PlanRequest(room=_SPEC).audit_spacing_m),
                       help="audit sample spacing (default 0.02)")
     dose.add_argument("--no-audit", action="store_true", help="skip the independent audit (and dose.png)")

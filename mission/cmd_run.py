@@ -65,6 +65,11 @@ def run(args: argparse.Namespace) -> int:
                          scenario=args.scenario)
     mission = Mission(cfg, options)
     run_dir = mission.run_dir
+    if args.dry_run:  # the robot's driver tables, checked before the (long) planning
+        from drivers.clock import SimClock
+        from mission.runner import check_driver_tables
+
+        check_driver_tables(cfg, SimClock(), run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     handler = logging.FileHandler(args.log_file or run_dir / "run.log")
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))

@@ -40,6 +40,7 @@ Where the robot really dwells (issue 12, "as driven"):
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -75,6 +76,9 @@ class Key:
 
 
 _NUM = (int, float)
+#: What a robot id may hold: it names the robot's lock file.
+_ROBOT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+_ROBOT_ID_BAD = re.compile(r"[^A-Za-z0-9._-]+")
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "mission": {
@@ -105,8 +109,16 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "plan": Key(str, None, what="a saved plan.json path"),
         # default: robot.arrival_tolerance_m + robot.localisation_error_m (see _check_position_error)
         "position_error_m": Key(_NUM, None, _non_negative, "a non-negative number (metres)"),
+        # memory cap of one planning grid (MiB); default a quarter of the machine's memory
+        "max_grid_mib": Key(_NUM, None, _positive, "a positive number of MiB"),
     },
     "robot": {
+        # the robot's lock (one run at a time per robot, whatever the run directory):
+        # default id the mission name; lock folder UVC_LOCK_DIR, else this, else
+        # /run/lock/uvc (see mission.runlock.robot_lock_path)
+        "id": Key(str, None, lambda v: _ROBOT_ID.fullmatch(v) is not None,
+                  "1-64 letters, digits, '.', '_' or '-', starting with a letter or digit"),
+        "lock_dir": Key(str, None, lambda v: bool(v.strip()), "a folder path"),
         "radius_m": Key(_NUM, 0.4, _non_negative, "a non-negative number"),
         "max_speed_mps": Key(_NUM, 0.3, _positive, "a positive number"),
         "max_accel_mps2": Key(_NUM, 0.3, _positive, "a positive number"),
@@ -236,6 +248,11 @@ def parse_config(doc: Mapping[str, Any], file: Path) -> MissionConfig:
     _check_position_error(sections, file)
     mission = sections["mission"]
     mission["run_dir"] = str((base / mission["run_dir"].format(name=mission["name"])).resolve())
+    robot = sections["robot"]
+    if robot["id"] is None:  # one robot per mission unless the config names it
+        robot["id"] = _ROBOT_ID_BAD.sub("_", mission["name"]).strip("._-")[:64] or "robot"
+    if robot["lock_dir"] is not None:
+        robot["lock_dir"] = str((base / robot["lock_dir"]).resolve())
     for section, key in (("planner", "plan"),):
         if sections[section][key] is not None:
             sections[section][key] = str(_existing(base, sections[section][key], file, f"{section}.{key}"))

@@ -52,6 +52,12 @@ from mission.exitcodes import ExitCode
 log = logging.getLogger(__name__)
 
 LOCK_NAME = ".lock"
+#: Where the robots' locks live unless ``UVC_LOCK_DIR`` or ``robot.lock_dir`` says
+#: otherwise: a local, world-writable folder for lock files (Debian's /run/lock is a
+#: tmpfs, emptied at boot, which suits files that are never deleted while up).
+DEFAULT_LOCK_DIR = Path("/run/lock/uvc")
+#: The environment variable that overrides the lock folder (tests use a tmp folder).
+LOCK_DIR_ENV = "UVC_LOCK_DIR"
 #: Exit code of a start refused because another run holds the lock (EX_TEMPFAIL).
 BUSY_EXIT: int = int(ExitCode.BUSY)
 #: How long a contender waits for a new holder to finish writing its details.
@@ -84,6 +90,22 @@ class RunLockError(CliError):
 
     def __init__(self, message: str) -> None:
         super().__init__(message, ExitCode.INPUT)
+
+
+def robot_lock_dir(configured: str | None = None) -> Path:
+    """The folder of the robots' locks: ``$UVC_LOCK_DIR``, else ``robot.lock_dir``, else
+    :data:`DEFAULT_LOCK_DIR`. Every process that may drive one robot must agree on it
+    (the same user, the same host, no diverging overrides)."""
+    env = os.environ.get(LOCK_DIR_ENV, "").strip()
+    if env:
+        return Path(env)
+    if configured:
+        return Path(configured)
+    return DEFAULT_LOCK_DIR
+
+
+def robot_lock_name(robot_id: str) -> str:
+    return f"robot-{robot_id}.lock"
 
 
 class RunBusy(CliError):
@@ -151,7 +173,9 @@ class RunLock:
         *,
         name: str = LOCK_NAME,
         command: Sequence[str] | None = None,
+        what: str = "run lock",
     ) -> None:
+        self.what = what
         self.run_dir = Path(run_dir)
         self.path = self.run_dir / name
         self.command = list(sys.argv if command is None else command)
@@ -170,7 +194,7 @@ class RunLock:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         except OSError as err:
-            raise RunLockError(f"{self.path}: cannot open the run lock: {err.strerror or err}") from err
+            raise RunLockError(f"{self.path}: cannot open the {self.what}: {err.strerror or err}") from err
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as err:
@@ -183,7 +207,7 @@ class RunLock:
             self._write_details(fd)
         except OSError as err:
             os.close(fd)  # closing releases the lock
-            raise RunLockError(f"{self.path}: cannot write the run lock: {err.strerror or err}") from err
+            raise RunLockError(f"{self.path}: cannot write the {self.what}: {err.strerror or err}") from err
         self._fd = fd
         if self.stale is not None:
             log.warning("%s: the previous run (%s) ended without releasing its lock", self.path, self.stale.describe())
@@ -224,7 +248,7 @@ class RunLock:
         try:
             os.ftruncate(fd, 0)
         except OSError as err:  # the lock still goes with the close below
-            log.warning("%s: cannot empty the run lock: %s", self.path, err)
+            log.warning("%s: cannot empty the %s: %s", self.path, self.what, err)
         finally:
             os.close(fd)
         log.info("%s: lock released", self.path)

@@ -45,16 +45,18 @@ from shapely.ops import nearest_points
 
 from drivers.base import Battery, Beacon, DriveBase, Lamp, LampState, Navigator, SafetyInputs
 from drivers.clock import Clock, MonotonicClock, SimClock
-from drivers.registry import DriverContext, create
+from drivers.registry import DriverContext, create, resolve
 from drivers.scenario import load_scenario
 from mission.config import ConfigError, MissionConfig
 from mission.exitcodes import ExitCode
 from mission.journal import Journal, recover
 from mission.report import dwell_points, write_report
 from mission.snapshot import DriverHealthView, MissionSnapshot, MissionStatic, StopView
+from planning import interrupt
 from planning.compensate import compensation_stops
 from planning.dose import PlanSettings
 from planning.errors import InputError
+from planning.grids import GridTooLarge
 from planning.geodesic import GeodesicGraph
 from planning.lamp import LampModel
 from planning.pipeline import PlanRequest, RoomSpec, load_room, make_plan, plan_hash
@@ -110,6 +112,11 @@ class RunResult:
     notes: list[str] = field(default_factory=list)
 
 
+def signal_cause(signum: int) -> str:
+    """The cause journalled for a run stopped by a signal."""
+    return f"stopped by {interrupt.signal_name(signum)} (lamp off, motors stopped)"
+
+
 def exit_code_for(outcome: str | None) -> ExitCode:
     if outcome is None or outcome.startswith("interrupted"):
         return ExitCode.INTERRUPTED
@@ -156,6 +163,7 @@ def plan_request(cfg: MissionConfig) -> PlanRequest:
             lamp=lamp_model(cfg),
             walls=planner["walls"],
             position_error_m=planner["position_error_m"],
+            max_grid_mib=planner["max_grid_mib"],
         )
     except InputError as err:  # the config's name for the field, on one line
         raise ConfigError(err.reason, file=cfg.path, field=f"planner.{err.field}" if err.field else "[planner]",
@@ -210,7 +218,11 @@ def prepare_plan(cfg: MissionConfig, run_dir: Path, *, log_note: Callable[[str],
     if saved is None:
         log_note(f"planning {Path(request.room.source).name} ({request.settings.method}, "
                  f"eps {request.settings.eps_m} m, room cells {request.settings.room_eps_m} m)")
-        result = make_plan(request, loaded=loaded)
+        try:
+            result = make_plan(request, loaded=loaded)
+        except GridTooLarge as err:  # told with the config's names
+            raise err.renamed({k: f"planner.{k}" for k in ("eps_m", "room_eps_m")} | {"search_eps_m": "planner.eps_m"},
+                              "planner.max_grid_mib", file=str(cfg.path)) from None
         write_plan(cache.parent, result)
         saved = read_plan(cache)
     order = saved.order
@@ -237,6 +249,8 @@ def build_drivers(cfg: MissionConfig, clock: Clock, run_dir: Path, *, dry_run: b
     """The drivers (not opened) and, in a dry run, the sim world."""
     if dry_run:
         from drivers.sim import SimWorld, sim_drivers
+
+        check_driver_tables(cfg, clock, run_dir)
 
         assert isinstance(clock, SimClock)
         settings = dict(cfg.sim)
@@ -267,6 +281,18 @@ def build_drivers(cfg: MissionConfig, clock: Clock, run_dir: Path, *, dry_run: b
     drivers = Drivers(drive=built["drive"], lamp=built["lamp"], safety=built["safety"],
                       battery=built.get("battery"), beacon=built.get("beacon"))
     return drivers, None
+
+
+def check_driver_tables(cfg: MissionConfig, clock: Clock, run_dir: Path) -> None:
+    """A dry run drives the sim in place of the configured drivers; their tables are
+    still checked, as a run on the robot would (role, kind, every setting; nothing is
+    opened), so a typo does not wait for the first night on the robot."""
+    context = DriverContext(clock=clock, config_file=str(cfg.path), state_dir=run_dir)
+    for role, table in cfg.drivers.items():
+        if table.get("kind") == "sim":
+            resolve(role, "sim", config_file=str(cfg.path))  # the role must exist
+            continue
+        create(role, table, context)
 
 
 def make_path_to(
@@ -329,6 +355,7 @@ class Mission:
         self.clock: Clock = SimClock() if options.dry_run else MonotonicClock()
         self.notes: list[str] = []
         self.lock: Any = None
+        self.robot_lock: Any = None  #: the robot's lock (mission.runlock), held with ``lock``
         self.journal: Journal | None = None
         self.ticker: MissionTicker | None = None
         self.watchdog: LampWatchdog | None = None
@@ -344,6 +371,8 @@ class Mission:
         self.report: dict[str, Any] | None = None
         self.on_tick: Callable[[], None] | None = None
         self._fired_journalled = 0
+        #: The signal (SIGINT / SIGTERM) that stopped the loop, if one did.
+        self._signal: int | None = None
 
     # -- start-up ---------------------------------------------------------------
     def note(self, text: str) -> None:
@@ -354,7 +383,9 @@ class Mission:
             log.info(text)
 
     def _take_lock(self) -> None:
-        from mission.runlock import RunBusy, RunLock
+        """The run directory's lock, then the robot's (one run per robot, whatever the
+        run directory: two runs must never drive one robot and one lamp)."""
+        from mission.runlock import LOCK_DIR_ENV, RunBusy, RunLock, RunLockError, robot_lock_dir, robot_lock_name
 
         self.run_dir.mkdir(parents=True, exist_ok=True)
         lock = RunLock(self.run_dir)
@@ -363,6 +394,23 @@ class Mission:
         except RunBusy as err:
             raise RunRefused(str(err), ExitCode.BUSY) from err
         self.lock = lock
+        robot_id = self.cfg["robot"]["id"]
+        robot = RunLock(robot_lock_dir(self.cfg["robot"]["lock_dir"]), name=robot_lock_name(robot_id),
+                        what=f"lock of robot {robot_id}")
+        try:
+            robot.acquire()
+        except RunBusy as err:
+            self._release()
+            raise RunRefused(
+                f"robot {robot_id} is busy: another run holds its lock ({err.path}): {err.holder.describe()};"
+                " wait for it to end (a robot runs one mission at a time)", ExitCode.BUSY) from err
+        except RunLockError as err:
+            self._release()
+            raise RunLockError(f"{err}; set robot.lock_dir or {LOCK_DIR_ENV} to a writable local folder") from err
+        except BaseException:
+            self._release()
+            raise
+        self.robot_lock = robot
 
     def _check_window(self) -> None:
         from mission.window import TimeWindow
@@ -541,14 +589,36 @@ class Mission:
         old = []
 
         def handler(signum: int, frame: Any) -> None:
-            if self.ctx is not None:
-                self.ctx.drivers.safe_state()  # at once, before the loop notices
-            self._stop.set()
             self._signal = signum
+            ctx = self.ctx
+            if ctx is not None:
+                # The cause first: a tick that sees the lamp off after this (the handler may
+                # run mid-tick) must not take it for a watchdog trip or a device reset.
+                if ctx.lamp_lost is None:
+                    ctx.lamp_lost = signal_cause(signum)
+                ctx.drivers.safe_state()  # at once, before the loop notices
+            interrupt.request_stop(signum)  # a compensation solve on its worker thread ends too
+            self._stop.set()
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             old.append((sig, signal.signal(sig, handler)))
         return old
+
+    def _journal_signal(self, signum: int) -> None:
+        """The signal in the journal with its real cause; a dwell or hold it cut short is
+        an interruption with that cause (ended with the run, at shutdown)."""
+        ctx = self.ctx
+        if ctx is None:
+            return
+        now = self.clock.now()
+        progress = ctx.progress
+        try:
+            progress.event("signal", t_s=now, signal=interrupt.signal_name(signum), phase=progress.phase,
+                           stop=ctx.at_stop)
+            if progress.outcome is None and progress.phase not in ("start", "finished"):
+                progress.interrupt(signal_cause(signum), now, ctx.at_stop)
+        except Exception:
+            log.exception("could not journal the signal")
 
     def request_stop(self) -> None:
         """Ask the loop to end (lamp off first); safe from any thread."""
@@ -660,10 +730,16 @@ class Mission:
             error = err
             raise
         finally:
-            for sig, prev in old_signals:
-                signal.signal(sig, prev)
-            self.shutdown(error=error)
-        outcome = ctx.progress.outcome or "interrupted"
+            try:
+                if self._signal is not None:
+                    self._journal_signal(self._signal)
+                self.shutdown(error=error)
+            finally:
+                # restored after the shutdown: a second signal meanwhile must not unwind it
+                for sig, prev in old_signals:
+                    signal.signal(sig, prev)
+        outcome = ctx.progress.outcome or (
+            "interrupted" if self._signal is None else f"interrupted by {interrupt.signal_name(self._signal)}")
         code = exit_code_for(ctx.progress.outcome)
         return RunResult(outcome=self.report["outcome"] if self.report else outcome,
                          code=exit_code_for(self.report["outcome"]) if self.report else code,
@@ -722,6 +798,9 @@ class Mission:
             log.exception("could not write the report")
 
     def _release(self) -> None:
+        if self.robot_lock is not None:
+            self.robot_lock.release()
+            self.robot_lock = None
         if self.lock is not None:
             self.lock.release()
             self.lock = None

@@ -74,7 +74,7 @@ import scipy.sparse
 import shapely
 from numpy.typing import NDArray
 
-from planning import grids, sight
+from planning import grids, interrupt, sight
 from planning.errors import GeometryError, InputError, PlanningError, RoomError
 from planning.lamp import LampModel
 
@@ -168,6 +168,10 @@ class PlanSettings:
     search_batch: int = 200
     seed: int = 0
     position_error_m: float = 0.0
+    #: Cap on the memory one grid may take while it is built (MiB); None: a quarter of
+    #: this machine's memory (:func:`grids.default_max_grid_bytes`). Checked before any
+    #: grid is allocated (:func:`check_grids`); it does not change the plan.
+    max_grid_mib: float | None = None
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -197,6 +201,12 @@ class PlanSettings:
             raise InputError("must be a LampModel", field="lamp", value=self.lamp)
         if not isinstance(self.walls, bool):
             raise InputError("must be true or false", field="walls", value=self.walls)
+        cap = self.max_grid_mib
+        if cap is not None and not (
+            isinstance(cap, (int, float)) and not isinstance(cap, bool) and math.isfinite(cap) and cap > 0
+        ):
+            raise InputError("must be a positive number of MiB, or None (a quarter of the machine's memory)",
+                             field="max_grid_mib", value=cap)
         delta = self.position_error_m
         if not (
             isinstance(delta, (int, float)) and not isinstance(delta, bool) and math.isfinite(delta)
@@ -316,6 +326,25 @@ class CoverLP:
         self.n_rows = 0
         self.n_cols = 0
         self.cold_restarts = 0
+        # a solve can be stopped (SIGINT / SIGTERM): see _run and planning.interrupt
+        self._cancel = False
+        self.h.cbSimplexInterrupt.subscribe(self._interrupt_event)
+        self.h.cbIpmInterrupt.subscribe(self._interrupt_event)
+
+    def _interrupt_event(self, event: Any) -> None:
+        if self._cancel:
+            event.interrupt()
+
+    def _run(self) -> None:
+        """``Highs.run`` on a helper thread, so that a signal (or
+        :func:`planning.interrupt.request_stop`) stops the solve within a fraction of a
+        second instead of when it ends; see :func:`planning.interrupt.run_interruptible`."""
+        self._cancel = False
+
+        def cancel() -> None:
+            self._cancel = True
+
+        interrupt.run_interruptible(self.h.run, cancel, name="highs-solve")
 
     def add_rows(self, block: FloatArray | scipy.sparse.spmatrix) -> None:
         """Rows ``block`` (new rows x current columns), each ``>= 1``."""
@@ -355,14 +384,14 @@ class CoverLP:
         if self.n_rows == 0 or self.n_cols == 0:
             raise InfeasibleError(f"cover LP with {self.n_rows} rows and {self.n_cols} columns")
         t0 = time.perf_counter()
-        self.h.run()
+        self._run()
         status = self.h.getModelStatus()
         if status not in (highspy.HighsModelStatus.kOptimal, highspy.HighsModelStatus.kInfeasible):
             # A basis HiGHS could not use (seen when basic columns had been deleted, which
             # retire_cols now avoids): once more from scratch before giving up.
             log.debug("cover LP: HiGHS %s from the last basis; solving from scratch", self.h.modelStatusToString(status))
             self.h.clearSolver()
-            self.h.run()
+            self._run()
             status = self.h.getModelStatus()
             self.cold_restarts += 1
         dt = time.perf_counter() - t0
@@ -1516,6 +1545,7 @@ def plan_dose(
     """Plan stops and dwell times for ``room`` with stops in ``reachable`` (see module doc)."""
     t0 = time.perf_counter()
     room, reachable = _validate(room, reachable)
+    check_grids(room, reachable, settings)
     if settings.method == "naive":
         plan = _plan_naive(room, reachable, settings)
     elif settings.method in ("pessimistic", "point"):
@@ -1527,6 +1557,29 @@ def plan_dose(
     else:
         plan = _plan_bnb(room, reachable, settings, progress)
     return _with_time(plan, time.perf_counter() - t0)
+
+
+def check_grids(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings) -> None:
+    """Refuse settings whose grids would not fit in memory, before any is allocated
+    (:class:`grids.GridTooLarge`, an InputError naming the spacing and the estimate)."""
+    est: list[grids.GridEstimate] = []
+    if settings.method != "naive":
+        est.append(grids.estimate_grid("room cells", "room_eps_m", room.bounds, settings.room_eps_m,
+                                       grids.ROOM_SQUARE_BYTES))
+    if settings.method in ("pessimistic", "point", "bnb"):
+        est.append(grids.estimate_grid("candidate stops", "eps_m", reachable.bounds, settings.eps_m,
+                                       grids.STOP_POINT_BYTES, pad=2))
+        if settings.search_spacing_m is not None:
+            own = settings.search_eps_m is not None
+            est.append(grids.estimate_grid(
+                "stop search" if own else "stop search (eps_m / 4)", "search_eps_m" if own else "eps_m",
+                reachable.bounds, settings.search_spacing_m, grids.STOP_POINT_BYTES, pad=2,
+                value=None if own else settings.eps_m))
+    if settings.method == "lower-bound":
+        est.append(grids.estimate_grid("lower-bound stop cells", "lb_min_eps_m", reachable.bounds,
+                                       settings.lb_min_eps_m, grids.ROOM_SQUARE_BYTES, pad=2))
+    cap = None if settings.max_grid_mib is None else int(settings.max_grid_mib * 1024**2)
+    grids.check_grid_memory(est, cap)
 
 
 def _with_time(plan: DosePlan, solve_s: float) -> DosePlan:

@@ -25,11 +25,14 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
 import shapely
 from numpy.typing import NDArray
+
+from planning.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +46,106 @@ CONVEX_REL_TOL = 1e-9
 #: cell's edges (seen at 1e-17 m^2): their points lie on neighbouring cells, which are
 #: constrained, so they would only add rows that cost dwell and cover nothing.
 MIN_PIECE_AREA_M2 = 1e-12
+
+
+# -- memory, checked before a grid is allocated -------------------------------------
+#: Peak bytes per lattice square of :func:`room_cells` (index, coordinate and mask
+#: arrays over the bounding box's lattice, boxes of the cut squares), and per lattice
+#: point of :func:`stop_points`, measured on the HRI Lab at 0.01-0.0025 m (about 200 and
+#: 46 bytes).
+ROOM_SQUARE_BYTES = 200
+STOP_POINT_BYTES = 48
+#: Default cap: a quarter of this machine's memory (2 GiB where it cannot be read).
+DEFAULT_MAX_GRID_FRACTION = 0.25
+FALLBACK_MAX_GRID_BYTES = 2 * 1024**3
+
+
+def physical_memory_bytes() -> int | None:
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def default_max_grid_bytes() -> int:
+    total = physical_memory_bytes()
+    return FALLBACK_MAX_GRID_BYTES if not total else int(total * DEFAULT_MAX_GRID_FRACTION)
+
+
+def format_bytes(n: float) -> str:
+    for unit, size in (("EiB", 1024**6), ("PiB", 1024**5), ("TiB", 1024**4), ("GiB", 1024**3), ("MiB", 1024**2)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{n / 1024:.3g} KiB"
+
+
+@dataclass(frozen=True)
+class GridEstimate:
+    """A grid about to be built: its lattice size and the memory it would take."""
+
+    what: str  #: e.g. "room cells"
+    field: str  #: the setting that sets its spacing
+    spacing_m: float
+    nx: float  #: lattice size (floats: an absurd spacing gives sizes no int array holds)
+    ny: float
+    bytes_per: int
+    #: The setting's value when the spacing derives from it (the stop search: eps_m / 4).
+    value: float | None = None
+
+    @property
+    def points(self) -> float:
+        return self.nx * self.ny
+
+    @property
+    def bytes(self) -> float:
+        return self.points * self.bytes_per
+
+
+def estimate_grid(what: str, field: str, bounds: tuple[float, float, float, float], spacing_m: float,
+                  bytes_per: int, *, pad: int = 0, value: float | None = None) -> GridEstimate:
+    """The lattice of ``spacing_m`` over ``bounds`` (``pad`` extra lines each way),
+    counted in floating point, so that no size overflows."""
+    minx, miny, maxx, maxy = bounds
+    nx = max(1.0, math.ceil((maxx - minx) / spacing_m + 1.0) if math.isfinite((maxx - minx) / spacing_m)
+             else math.inf) + 2 * pad
+    ny = max(1.0, math.ceil((maxy - miny) / spacing_m + 1.0) if math.isfinite((maxy - miny) / spacing_m)
+             else math.inf) + 2 * pad
+    return GridEstimate(what, field, float(spacing_m), float(nx), float(ny), bytes_per, value)
+
+
+class GridTooLarge(InputError):
+    """A grid would take more memory than the cap (``field``: the spacing's setting)."""
+
+    def __init__(self, estimate: GridEstimate, cap_bytes: int, *, cap_field: str = "max_grid_mib",
+                 field: str | None = None, file: str | None = None) -> None:
+        self.estimate = estimate
+        self.cap_bytes = cap_bytes
+        e = estimate
+        super().__init__(
+            f"the {e.what} grid would have {e.points:.3g} points ({e.nx:.3g} x {e.ny:.3g}), about"
+            f" {format_bytes(e.bytes)} of memory, more than the cap of {format_bytes(cap_bytes)} ({cap_field});"
+            " use a coarser spacing or raise the cap",
+            file=file, field=e.field if field is None else field, value=e.spacing_m if e.value is None else e.value,
+        )
+
+    def renamed(self, fields: dict[str, str], cap_field: str, *, file: str | None = None) -> "GridTooLarge":
+        """The same error with the caller's names for the settings (``--eps-m``,
+        ``planner.eps_m``) and its file."""
+        return GridTooLarge(self.estimate, self.cap_bytes, cap_field=cap_field,
+                            field=fields.get(self.estimate.field, self.estimate.field), file=file)
+
+
+def check_grid_memory(estimates: list[GridEstimate], cap_bytes: int | None = None) -> None:
+    """Raise :class:`GridTooLarge` for the first grid whose build would take more than
+    ``cap_bytes`` at its peak (default :func:`default_max_grid_bytes`). The grids are
+    built one after the other, and most of a build's peak is freed when it ends, so
+    each is held to the cap on its own."""
+    cap = default_max_grid_bytes() if cap_bytes is None else int(cap_bytes)
+    for e in estimates:
+        if not e.bytes <= cap:
+            raise GridTooLarge(e, cap)
+    for e in estimates:
+        log.debug("%s grid: %.3g points, about %s", e.what, e.points, format_bytes(e.bytes))
 
 
 def _lattice(bounds: tuple[float, float, float, float], spacing_m: float) -> tuple[float, float, int, int]:

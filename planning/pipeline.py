@@ -190,7 +190,9 @@ def plan_hash(request: PlanRequest, room: shapely.Polygon, start_xy: tuple[float
     h = hashlib.sha256()
     h.update(shapely.to_wkb(shapely.set_precision(room, 1e-6), output_dimension=2))
     params = {
-        "settings": {k: (asdict(v) if hasattr(v, "__dataclass_fields__") else v) for k, v in asdict(request.settings).items()},
+        # the memory cap refuses settings, it never changes a plan: not part of the digest
+        "settings": {k: (asdict(v) if hasattr(v, "__dataclass_fields__") else v)
+                     for k, v in asdict(request.settings).items() if k != "max_grid_mib"},
         "robot_radius_m": request.room.robot_radius_m,
         "avoid_unknown": request.room.avoid_unknown,
         "start": [round(start_xy[0], 6), round(start_xy[1], 6)],

@@ -19,6 +19,7 @@ import numpy as np
 
 from drivers.base import Battery, Beacon, DriveBase, Driver, Lamp, Navigator, Odometry, SafetyInputs
 from drivers.clock import Clock
+from trees.faultlog import RepeatLog
 from trees.progress import MissionProgress
 
 log = logging.getLogger(__name__)
@@ -31,17 +32,22 @@ class Drivers:
     safety: SafetyInputs
     battery: Battery | None = None
     beacon: Beacon | None = None
+    #: Failures of the safe-state commands, logged once per change of state with a
+    #: count (they repeat every tick while a device is gone); see trees.faultlog.
+    faults: RepeatLog = field(default_factory=lambda: RepeatLog(log), repr=False, compare=False)
 
     def all(self) -> list[Driver]:
         return [d for d in (self.lamp, self.safety, self.drive, self.battery, self.beacon) if d is not None]
 
     def safe_state(self) -> None:
         """Lamp off and motors stopped, whatever else fails. Never raises."""
-        for action in (self.lamp.off, self.drive.stop):
+        for name, action in (("lamp off", self.lamp.off), ("motor stop", self.drive.stop)):
             try:
                 action()
-            except Exception:  # keep going: the other half must still happen
-                log.exception("safe-state command failed")
+            except Exception as err:  # keep going: the other half must still happen
+                self.faults.failed(name, err)
+            else:
+                self.faults.succeeded(name)
         self.set_beacon(False)
 
     def set_beacon(self, on: bool) -> None:
@@ -49,10 +55,13 @@ class Drivers:
         health, which the sensors behaviour turns into a hazard."""
         if self.beacon is None:
             return
+        name = "beacon on" if on else "beacon off"
         try:
             self.beacon.set(on)
-        except Exception:
-            log.exception("beacon %s failed", "on" if on else "off")
+        except Exception as err:
+            self.faults.failed(name, err)
+        else:
+            self.faults.succeeded(name)
 
 
 @dataclass(frozen=True)
@@ -243,6 +252,10 @@ class MissionContext:
     #: odometry (the sim, or a base whose odometry is the map frame). On hardware the
     #: runner passes the navigator's ``pose`` (odometry through its localisation).
     pose_source: Callable[[], Odometry] | None = None
+
+    def __post_init__(self) -> None:
+        # repeated safe-state failures are timed on the mission clock (sim seconds in a dry run)
+        self.drivers.faults.now = self.clock.now
 
     def map_pose(self) -> Odometry:
         """The robot's map pose now (see ``pose_source``)."""

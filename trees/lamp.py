@@ -146,8 +146,9 @@ class KeepLampOn(py_trees.decorators.Decorator):
         was_on = self._on_since_s is not None
         try:
             lamp.off()
-        except DriverError:
-            log.exception("lamp off failed in terminate; forcing safe state")
+        except DriverError as err:  # one line: the safe state below counts its repeats
+            log.error("lamp off failed in terminate (%s: %s); forcing safe state", type(err).__name__, err)
+            log.debug("lamp off failed in terminate", exc_info=True)
             self.ctx.drivers.safe_state()
         self.ctx.lamp_held = False
         self.ctx.warming = False

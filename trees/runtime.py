@@ -73,6 +73,13 @@ class MissionTicker:
             log.exception("error while stopping the tree")
         finally:
             self.ctx.drivers.safe_state()
+            self.ctx.drivers.faults.flush()  # the counts of faults still repeating
+            # an interruption still open (a signal cut a dwell short) ends with the run, so a
+            # resumed run starts with none open
+            try:
+                self.ctx.progress.clear_interruption(self.ctx.clock.now())
+            except Exception:
+                log.exception("could not journal the end of the interruption")
 
     def done(self) -> bool:
         return self.status in (Status.SUCCESS, Status.FAILURE) or self.ctx.progress.outcome is not None
