@@ -15,5 +15,5 @@ class ExitCode(IntEnum):
     PARTIAL = 10  #: a mission ended with stops skipped or dose short of the plan
     ABORTED = 11  #: a mission aborted: for safety (hazard held too long, lamp fault), by the operator, preflight
     REFUSED = 12  #: a mission refused to start: unclean previous run, outside its time window, no confirmation possible
-    BUSY = 75  #: another run of this mission holds its lock (EX_TEMPFAIL: try later)
-    INTERRUPTED = 130  #: stopped by SIGINT before finishing (lamp off, motors stopped)
+    BUSY = 75  #: another run holds the run directory's or the robot's lock (EX_TEMPFAIL: try later)
+    INTERRUPTED = 130  #: stopped by SIGINT / SIGTERM at any stage (lamp off, motors stopped)

@@ -738,6 +738,8 @@ class Mission:
                 # restored after the shutdown: a second signal meanwhile must not unwind it
                 for sig, prev in old_signals:
                     signal.signal(sig, prev)
+                if self._signal is not None:
+                    interrupt.clear()  # the solves of whatever this process does next may run
         outcome = ctx.progress.outcome or (
             "interrupted" if self._signal is None else f"interrupted by {interrupt.signal_name(self._signal)}")
         code = exit_code_for(ctx.progress.outcome)
