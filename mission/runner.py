@@ -56,8 +56,8 @@ from planning import interrupt
 from planning.compensate import compensation_stops
 from planning.dose import PlanSettings
 from planning.errors import InputError
-from planning.grids import GridTooLarge
 from planning.geodesic import GeodesicGraph
+from planning.grids import GridTooLarge
 from planning.lamp import LampModel
 from planning.pipeline import PlanRequest, RoomSpec, load_room, make_plan, plan_hash
 from planning.planfile import read_plan, write_plan

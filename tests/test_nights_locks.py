@@ -23,7 +23,16 @@ from drivers.serialport import PortSettings, SerialPort
 from mission.config import ConfigError, load_config
 from mission.exitcodes import ExitCode
 
-from .nights_rig import copy_plan, credited, env, spawn, stop, uvc, wait_for, write_mission
+from .nights_rig import (
+    copy_plan,
+    credited,
+    env,
+    spawn,
+    stop,
+    uvc,
+    wait_for,
+    write_mission,
+)
 
 
 @pytest.fixture(scope="module")

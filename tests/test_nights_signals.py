@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import signal
 import subprocess
-import threading
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -20,7 +20,17 @@ import pytest
 from mission.exitcodes import ExitCode
 
 from .conftest import MAPS
-from .nights_rig import copy_plan, credited, env, journal, spawn, stop, uvc, wait_for, write_mission
+from .nights_rig import (
+    copy_plan,
+    credited,
+    env,
+    journal,
+    spawn,
+    stop,
+    uvc,
+    wait_for,
+    write_mission,
+)
 
 #: The bound on how long a stop may take after the signal (wall seconds).
 STOP_WITHIN_S = 2.0
@@ -88,7 +98,7 @@ def test_sigterm_while_the_run_plans_exits_130_within_2_s(tmp_path: Path) -> Non
                  what="the planning to start")
         time.sleep(3.0)
         assert proc.poll() is None, "planned too fast for this test"
-        took, out, err = _stopped_within(proc, signal.SIGTERM)
+        took, _out, err = _stopped_within(proc, signal.SIGTERM)
     finally:
         stop(proc)
     assert proc.returncode == ExitCode.INTERRUPTED, err

@@ -655,7 +655,10 @@ def test_bad_sim_driver_settings_are_one_line(settings: dict[str, object], expec
 def test_sim_drivers_need_the_world_on_the_same_clock() -> None:
     with pytest.raises(DriverConfigError) as info:
         create("drive", {"kind": "sim"}, _ctx(None))
-    assert str(info.value) == "m.toml: drivers.drive.kind = 'sim': sim drivers need a SimWorld in context.shared['sim_world']"
+    assert str(info.value) == (
+        "m.toml: drivers.drive.kind = 'sim': the sim driver runs only in a dry run (uvc run --dry-run,"
+        " uvc console --dry-run); to run on the robot, configure its real driver for this role"
+    )
     with pytest.raises(DriverConfigError, match="another clock"):
         create("safety", {"kind": "sim"}, _ctx(_world(), clock=SimClock()))
 
