@@ -439,7 +439,7 @@ class _RingFit:
         self.sizes = sizes
         self.offsets = np.concatenate([[0], np.cumsum(2 * sizes)[:-1]])
         doubled = np.vstack([np.vstack([r, r]) for r in rings])
-        m = self.m = len(doubled)
+        self.m = len(doubled)
         ring_of = np.repeat(np.arange(len(rings)), 2 * sizes)
         limit = (self.offsets + 2 * sizes)[ring_of]
         cap = sizes[ring_of] + 1  # a run may close the ring: n edges, n + 1 points
