@@ -16,6 +16,7 @@ coverage.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -99,14 +100,16 @@ def _fault_dose(room: shapely.Polygon, progress: MissionProgress, positions: lis
 
 
 def under_dosed_breakdown(room: shapely.Polygon, progress: MissionProgress, audit: Any, at_planned: Any,
-                          samples: Any, lamp: LampModel, outside: list[int], outcome: str) -> dict[str, Any]:
+                          samples: Any, lamp: LampModel, outside: list[int], outcome: str,
+                          not_doseable: shapely.Geometry | None = None) -> dict[str, Any]:
     """What the delivered dose left under-dosed, and why: the under-dosed audit samples
     split into connected parts (area, centroid, bounding box, least dose ratio), each
     sample given the cause whose missing dose reaches it, in this order: stops skipped
     (unreachable), dwell never delivered (the mission ended first), stops dwelt outside
-    their disc; else, when the dwell delivered at the planned points leaves it short
-    too, the plan itself does not dose it (not doseable); else it is short at the
-    as-driven dwell poses. The compensation pass's own account (its budget and what it
+    their disc; else, when its sample cell meets the region the plan said it does not
+    dose (``not_doseable``, from plan.json: never claimed), or when the dwell delivered
+    at the planned points leaves it short too, the plan itself does not dose it (not
+    doseable); else it is short at the as-driven dwell poses. The compensation pass's own account (its budget and what it
     left) is in the report beside this (``compensation``)."""
     threshold = audit.threshold_j_m2
     ratio = audit.dose_j_m2 / threshold
@@ -135,6 +138,12 @@ def under_dosed_breakdown(room: shapely.Polygon, progress: MissionProgress, audi
             continue
         hit = ~decided & (dose[under] > 0)
         cause[hit] = name
+        decided |= hit
+    if not_doseable is not None and not not_doseable.is_empty:
+        near = not_doseable.buffer(spacing * math.sqrt(0.5))  # the sample's cell meets it
+        xy = audit.samples_xy[under]
+        hit = ~decided & shapely.intersects_xy(near, xy[:, 0], xy[:, 1])
+        cause[hit] = CAUSE_NOT_DOSEABLE
         decided |= hit
     if at_planned is not None:
         hit = ~decided & (at_planned.dose_j_m2[under] < threshold * (1.0 - DOSE_REL_TOL))
@@ -212,6 +221,7 @@ def write_report(
     wall_time_s: float,
     audit_spacing_m: float = 0.02,
     position_error_m: float | None = None,
+    not_doseable: shapely.Geometry | None = None,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Audit the delivered dose at the dwell poses and write ``report.json``
@@ -231,7 +241,7 @@ def write_report(
         at_planned = None
     outside = [] if position_error_m is None else progress.outside_disc(position_error_m)
     outcome = progress.outcome or "interrupted"
-    not_dosed = under_dosed_breakdown(room, progress, audit, at_planned, samples, lamp, outside, outcome)
+    not_dosed = under_dosed_breakdown(room, progress, audit, at_planned, samples, lamp, outside, outcome, not_doseable)
     if outcome == "complete" and not_dosed["area_m2"] > 0:
         outcome = honest_outcome(not_dosed)
     under = audit.under_dosed

@@ -265,6 +265,7 @@ def prepare_plan(cfg: MissionConfig, run_dir: Path, *, log_note: Callable[[str],
         room=saved.room,
         reachable=saved.reachable,
         extra={"travel_s": float(saved.summary.get("travel_s") or 0.0), "summary": saved.summary},
+        not_doseable=saved.not_doseable,
     )
     coverage = saved.summary.get("audited_coverage_pct")
     claimed = saved.summary.get("coverage_pct")
@@ -899,6 +900,7 @@ class Mission:
                 wall_time_s=time.monotonic() - self._wall0,
                 audit_spacing_m=self.cfg["planner"]["audit_spacing_m"],
                 position_error_m=self.cfg["planner"]["position_error_m"],
+                not_doseable=plan.not_doseable,
                 extra={"dry_run": self.options.dry_run, "plan_source": self.prepared.source,
                        "ticks": None if self.ticker is None else self.ticker.ticks,
                        "journal_recovery": self.journal_recovery,

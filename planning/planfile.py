@@ -91,6 +91,8 @@ def plan_document(result: PlanResult) -> dict[str, Any]:
         "room": mapping(result.loaded.polygon),
         "outline": mapping(result.loaded.outline) if result.loaded.is_map else None,
         "reachable": mapping(result.region),
+        # the room the plan does not dose (no candidate stop can): not part of its claim
+        "not_doseable": _not_doseable(result),
         "waypoints": [
             {"x": float(x), "y": float(y), "dwell_s": float(t)} for (x, y), t in zip(result.stops_xy, result.dwell_s)
         ],
@@ -188,6 +190,12 @@ def _write_files(out_dir: Path, result: PlanResult) -> dict[str, Path]:
     return paths
 
 
+def _not_doseable(result: PlanResult) -> dict[str, Any] | None:
+    unseen = result.dose.unseen
+    parts = [g for g in shapely.get_parts(unseen) if isinstance(g, shapely.Polygon) and not g.is_empty]
+    return mapping(shapely.MultiPolygon(parts)) if parts else None
+
+
 def _beyond(result: PlanResult) -> tuple[float, float | None] | None:
     b = result.breakdown
     if b is None or b.outside_outline_area_m2 is None:
@@ -211,6 +219,8 @@ class SavedPlan:
     parameters: dict[str, Any]
     #: a map room's simplified outline (display only), None for a polygon room
     outline: shapely.Polygon | None = None
+    #: the room the plan does not dose (not claimed); None: none, or a plan from before
+    not_doseable: shapely.Geometry | None = None
 
 
 #: A stop may lie this far outside the reachable region or the room (float noise).
@@ -274,6 +284,9 @@ def read_plan(path: Path) -> SavedPlan:
     outline = None
     if doc.get("outline") is not None:
         outline = _geometry(doc, "outline", path, (shapely.Polygon,))
+    not_doseable = None
+    if doc.get("not_doseable") is not None:
+        not_doseable = _geometry(doc, "not_doseable", path, (shapely.Polygon, shapely.MultiPolygon))
 
     waypoints = doc.get("waypoints")
     if not isinstance(waypoints, list):
@@ -344,7 +357,7 @@ def read_plan(path: Path) -> SavedPlan:
     if not isinstance(parameters, dict):
         raise InputError("must be an object", file=path, field="parameters", value=parameters)
     return SavedPlan(path, plan_hash, room, reachable, stops, dwell, order, legs,
-                     dict(summary), dict(parameters), outline)
+                     dict(summary), dict(parameters), outline, not_doseable)
 
 
 def check_plan_room(saved: SavedPlan, room: shapely.Geometry) -> None:

@@ -174,6 +174,7 @@ class MissionPlan:
     room: Any = None  # shapely Polygon
     reachable: Any = None  # shapely (Multi)Polygon
     extra: dict[str, Any] = field(default_factory=dict)
+    not_doseable: Any = None  # shapely geometry: the room the plan does not dose (not claimed), or None
 
 
 class Wakeups:
