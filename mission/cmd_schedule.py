@@ -1,4 +1,4 @@
-"""``uvc schedule MISSION.toml --cron "0 2 * * *" [--install | --systemd DIR] [--uvc PATH]``.
+"""``uvc schedule MISSION.toml --cron "0 2 * * *" [--install | --systemd DIR] [--uvc PATH] [--dry-run]``.
 
 Validates the cron expression and the mission file, then prints a crontab entry (a
 marker comment and the line) that runs ``UVC run /abs/MISSION.toml --headless`` at those
@@ -12,6 +12,8 @@ itself takes its :class:`~mission.runlock.RunLock` on ``RUN_DIR/.lock``. They mu
 files: ``flock(1)`` keeps its descriptor open in the child, and the run's own lock opens
 the file again (a second open file description), which would conflict with ``flock(1)``'s
 and make every run report itself busy. A start refused by either lock exits 75 (BUSY).
+``--dry-run`` schedules a rehearsal: the line runs ``uvc run ... --headless --dry-run``
+(the simulated robot and clock), the same lock, log and time window.
 All paths are absolute, since cron runs with a minimal ``PATH`` and ``$HOME`` as working
 folder. ``cron.log`` only grows: rotate it with logrotate if the mission runs for years.
 
@@ -395,10 +397,13 @@ class Schedule:
     run_dir: Path
     invocation: Invocation
     flock: str
+    #: a rehearsal: the line runs the mission on the simulated robot (``uvc run --dry-run``)
+    dry_run: bool = False
 
     @property
     def run_argv(self) -> list[str]:
-        return [*self.invocation.argv, "run", str(self.mission_file), "--headless"]
+        return [*self.invocation.argv, "run", str(self.mission_file), "--headless",
+                *(["--dry-run"] if self.dry_run else [])]
 
     @property
     def locked_argv(self) -> list[str]:
@@ -430,7 +435,7 @@ class Schedule:
         return [self.marker, self.crontab_line()]
 
 
-def build_schedule(mission_path: str | Path, cron_text: str, uvc: str | None) -> Schedule:
+def build_schedule(mission_path: str | Path, cron_text: str, uvc: str | None, *, dry_run: bool = False) -> Schedule:
     cron = parse_cron(cron_text)
     config = load_config(mission_path)
     mission_file = _no_newline(str(Path(mission_path).absolute()), "MISSION")
@@ -440,7 +445,7 @@ def build_schedule(mission_path: str | Path, cron_text: str, uvc: str | None) ->
     for arg in invocation.argv:
         _no_newline(arg, "--uvc")
     _check_window(cron, config)
-    return Schedule(cron, config, Path(mission_file), run_dir, invocation, _tool("flock"))
+    return Schedule(cron, config, Path(mission_file), run_dir, invocation, _tool("flock"), dry_run=dry_run)
 
 
 def _check_window(cron: CronExpr, config: MissionConfig) -> None:
@@ -561,7 +566,8 @@ def systemd_units(schedule: Schedule) -> dict[str, str]:
     service = (
         header
         + "\n[Unit]\n"
-        f"Description=UVC disinfection mission {schedule.config.name} (headless)\n"
+        f"Description=UVC disinfection mission {schedule.config.name}"
+        f" (headless{', dry run on the simulated robot' if schedule.dry_run else ''})\n"
         "\n[Service]\n"
         "Type=oneshot\n"
         + workdir
@@ -633,11 +639,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "--systemd", type=Path, metavar="DIR", help="write uvc-mission-NAME.service and .timer into DIR instead"
     )
     parser.add_argument("--uvc", metavar="PATH", help="the uvc executable to run (default: uvc on PATH)")
+    parser.add_argument(
+        "--dry-run", action="store_true",
+        help="a rehearsal: the scheduled run uses the simulated robot and clock (uvc run --dry-run)",
+    )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    schedule = build_schedule(args.mission, args.cron, args.uvc)
+    schedule = build_schedule(args.mission, args.cron, args.uvc, dry_run=args.dry_run)
     ambiguity = schedule.cron.day_rule_ambiguity()
     if ambiguity is not None and args.systemd is None:
         print(f"uvc: warning: {ambiguity}; cron here reads it as Vixie cron/cronie do", file=sys.stderr)

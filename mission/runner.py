@@ -10,7 +10,13 @@ Order of start-up (each step can refuse with a one-line reason and an exit code)
 2. the time window (``REFUSED``);
 3. the previous run: after an unclean end, a new start is refused unless ``resume``
    (continue it) or ``ack_unclean`` (start afresh); a resumed run keeps the lamp off
-   until an operator confirms, or the unattended resume policy allows it. A previous
+   until an operator confirms, or the unattended resume policy allows it. Under that
+   explicit policy (``safety.unattended = true``, ``safety.unattended_resume =
+   "resume"``) a plain headless start (the cron line, which has no ``--resume``)
+   resumes the interrupted run by itself, journalled as such (``run_started.resume``),
+   the lamp armed again as for any resume. A previous run that finished but was stopped
+   before its journal was closed owes nothing: it is archived (its report rebuilt from
+   the journal when it was not written) and a plain start runs afresh. A previous
    run that ended before any dose was credited (a failed start: a driver that would
    not open, a bad driver table, an unreadable lamp-hours file...) owes nothing a
    resume would keep, so a plain start archives it and starts afresh. A damaged
@@ -365,6 +371,8 @@ class Mission:
         self._fired_journalled = 0
         #: the journal's last seq when resuming (the resumed run continues it)
         self._resume_seq = 0
+        #: how this run resumed an interrupted one (journalled in ``run_started``); None: a fresh run
+        self._resumed: dict[str, Any] | None = None
         #: damage found in this run directory's journal or state and set aside
         #: (``journal_repaired`` lines, see :func:`mission.journal.set_aside`); in the report
         self.journal_recovery: list[dict[str, Any]] = []
@@ -398,12 +406,21 @@ class Mission:
             raise RunRefused(f"{window.explain(now)}; run `{self.command()}` then, or change schedule.not_before /"
                              f" schedule.not_after in {self.cfg.path}", ExitCode.REFUSED)
 
-    def command(self, *flags: str) -> str:
+    def command(self, *flags: str, headless: bool | None = None) -> str:
         """The ``uvc run`` command line of this mission and run directory with ``flags``
-        added: the remedy a refusal names."""
+        added: the remedy a refusal names. ``headless`` (default: as this run) says
+        whether it has ``--headless``."""
+        headless = self.options.headless if headless is None else headless
         parts = ["uvc", "run", str(self.cfg.path)]
-        parts += [f for f, on in (("--dry-run", self.options.dry_run), ("--headless", self.options.headless)) if on]
+        parts += [f for f, on in (("--dry-run", self.options.dry_run), ("--headless", headless)) if on]
         return shlex.join([*parts, "-o", str(self.run_dir), *flags])
+
+    @property
+    def resumes_unattended(self) -> bool:
+        """The explicit unattended resume policy: a headless run may resume an interrupted
+        run by itself (``safety.unattended = true`` and ``safety.unattended_resume = "resume"``)."""
+        safety = self.cfg["safety"]
+        return bool(self.options.headless and safety["unattended"] and safety["unattended_resume"] == "resume")
 
     def _recover(self) -> Recovered | None:
         """The previous run of this run directory; damaged files are set aside first
@@ -437,22 +454,29 @@ class Mission:
         # owes nothing a resume would keep: a fresh start delivers the same plan
         nothing_delivered = progress_was is not None and progress_was.outcome is None and not any(
             s.delivered_s > 0 or s.status in (StopStatus.DONE, StopStatus.SKIPPED) for s in progress_was.stops)
-        if self.options.resume:
+        # a run that finished (its outcome is journalled) but was stopped before its
+        # journal was closed (killed while it wrote its report): nothing left to resume
+        finished_unclosed = unclean and progress_was is not None and progress_was.outcome is not None
+        # under the explicit unattended policy a plain headless start (the cron line)
+        # resumes an interrupted run that delivered dose, as --resume would
+        auto = (unclean and not self.options.resume and not self.options.ack_unclean and not nothing_delivered
+                and not finished_unclosed and self.resumes_unattended)
+        if self.options.resume or auto:
             if rec is None or progress_was is None or rec.clean or progress_was.outcome is not None:
                 raise RunRefused(f"{self.run_dir}: nothing to resume (no interrupted run); start a new run with"
                                  f" `{self.command()}`", ExitCode.REFUSED)
             if progress_was.plan_hash != plan.plan_hash:
+                what = "" if not auto else (
+                    f" (the interrupted run {progress_was.run_id} cannot be resumed under"
+                    " safety.unattended_resume: its plan is not the one the inputs give now)")
                 raise RunRefused(
                     f"{self.run_dir}: the interrupted run used plan {progress_was.plan_hash}, the inputs now give"
-                    f" {plan.plan_hash}; start afresh with `{self.command('--ack-unclean')}`", ExitCode.REFUSED)
-            if self.options.headless and not (
-                self.cfg["safety"]["unattended"] and self.cfg["safety"]["unattended_resume"] == "resume"
-            ):
+                    f" {plan.plan_hash}{what}; start afresh with `{self.command('--ack-unclean')}`", ExitCode.REFUSED)
+            if self.options.headless and not self.resumes_unattended:
                 raise RunRefused(
                     "resuming an interrupted run unattended needs safety.unattended = true and"
                     f" safety.unattended_resume = \"resume\" in {self.cfg.path}; or resume it attended, from a"
-                    f" terminal: `uvc run {shlex.quote(str(self.cfg.path))} -o {shlex.quote(str(self.run_dir))}"
-                    " --resume`", ExitCode.REFUSED)
+                    f" terminal: `{self.command('--resume', headless=False)}`", ExitCode.REFUSED)
             progress = progress_was
             progress.resumed += 1
             for stop in progress.stops:
@@ -460,9 +484,32 @@ class Mission:
                     stop.status = StopStatus.PENDING
             owed = sum(s.remaining_s for s in progress.stops if s.status is StopStatus.PENDING)
             self._resume_seq = rec.seq
-            self.note(f"resuming run {progress.run_id}: {owed:.0f} s of dwell still owed; lamp off until confirmed")
+            self._resumed = {
+                "by": "unattended policy" if auto else "--resume",
+                "owed_s": owed,
+                "delivered_s": progress.delivered_total_s,
+                "previous_error": rec.last_error,
+            }
+            if auto:
+                # said in the cron log too (warnings reach stderr): the night after a fault
+                why = f" ({rec.last_error})" if rec.last_error else ""
+                text = (f"the previous run {progress.run_id} ended uncleanly{why} with"
+                        f" {progress.delivered_total_s:.0f} s of {progress.planned_total_s:.0f} s delivered:"
+                        f" resuming it automatically (safety.unattended_resume = \"resume\"): {owed:.0f} s of"
+                        " dwell still owed; lamp off until armed again (preflight, clear time, countdown)")
+                self.notes.append(text)
+                log.warning(text)
+            else:
+                self.note(f"resuming run {progress.run_id}: {owed:.0f} s of dwell still owed;"
+                          " lamp off until confirmed")
             return progress
-        if unclean and nothing_delivered and not self.options.ack_unclean:
+        if finished_unclosed and not self.options.ack_unclean:
+            assert progress_was is not None
+            text = (f"the previous run {progress_was.run_id} finished ({progress_was.outcome}) but was stopped"
+                    " before its journal was closed: nothing to resume, starting afresh (its files are archived)")
+            self.notes.append(text)
+            log.warning(text)
+        elif unclean and nothing_delivered and not self.options.ack_unclean:
             assert progress_was is not None and rec is not None
             why = f" ({rec.last_error})" if rec.last_error else ""
             self.note(f"the previous run {progress_was.run_id} ended before any dose was delivered{why}:"
@@ -472,14 +519,49 @@ class Mission:
             why = f", {rec.last_error}" if rec.last_error else ""
             if self._damage_note:
                 why += f"; damaged: {self._damage_note}"
+            if self.options.headless:
+                # without the unattended resume policy a headless run cannot resume it
+                how = (f" continue it attended, from a terminal, with `{self.command('--resume', headless=False)}`"
+                       f" (or let the headless run resume it by itself: safety.unattended_resume = \"resume\" in"
+                       f" {self.cfg.path}) or start afresh with `{self.command('--ack-unclean')}`")
+            else:
+                how = (f" continue it with `{self.command('--resume')}` or start afresh with"
+                       f" `{self.command('--ack-unclean')}`")
             raise RunRefused(
                 f"{self.run_dir}: the previous run {progress_was.run_id} ended uncleanly"
                 f" ({progress_was.delivered_total_s:.0f} s of {progress_was.planned_total_s:.0f} s delivered{why});"
-                f" continue it with `{self.command('--resume')}` or start afresh with"
-                f" `{self.command('--ack-unclean')}`", ExitCode.REFUSED)
+                + how, ExitCode.REFUSED)
         if rec is not None and progress_was is not None:
             self._archive(progress_was.run_id)
+            if finished_unclosed:
+                self._report_archived(progress_was, plan)
         return self._fresh_progress(plan)
+
+    def _report_archived(self, progress: MissionProgress, plan: MissionPlan) -> None:
+        """The report of a run that finished but was stopped before its report was
+        written (``history/RUN_ID/report.json``), rebuilt from its journal."""
+        dest = self.run_dir / "history" / progress.run_id
+        path = dest / "report.json"
+        try:
+            if path.exists() and json.loads(path.read_text(encoding="utf-8")).get("run_id") == progress.run_id:
+                return
+        except (OSError, ValueError):
+            pass  # a torn report: written again below
+        assert plan.room is not None and self.prepared is not None
+        try:
+            write_report(
+                dest, progress, room=plan.room, lamp=lamp_model(self.cfg),
+                planned_coverage_pct=self.prepared.planned_coverage_pct, sim_time_s=0.0, wall_time_s=0.0,
+                audit_spacing_m=self.cfg["planner"]["audit_spacing_m"],
+                position_error_m=self.cfg["planner"]["position_error_m"],
+                extra={"sim_time_s": None, "wall_time_s": None, "dry_run": self.options.dry_run,
+                       "rebuilt": "the run was stopped before it wrote this report; rebuilt from its journal"
+                                  " by the next run"},
+            )
+        except Exception as err:  # the new run goes on; the archived journal holds the run
+            log.warning("could not rebuild the report of the finished run %s: %s", progress.run_id, err)
+        else:
+            self.note(f"rebuilt the missing report of run {progress.run_id}: {path}")
 
     def _fresh_progress(self, plan: MissionPlan) -> MissionProgress:
         run_id = _dt.datetime.now().strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:6]
@@ -517,7 +599,8 @@ class Mission:
             self.journal = Journal(self.run_dir, seq=self._resume_seq)
             self.journal.attach(progress)
             progress.event("run_started", t_s=self.clock.now(), dry_run=self.options.dry_run,
-                           resumed=progress.resumed, plan_source=self.prepared.source, pid=os.getpid())
+                           resumed=progress.resumed, plan_source=self.prepared.source, pid=os.getpid(),
+                           **({"resume": self._resumed} if self._resumed is not None else {}))
             self._build(plan, progress)
         except BaseException as err:
             self._start_failed(err)
@@ -812,7 +895,7 @@ class Mission:
                 position_error_m=self.cfg["planner"]["position_error_m"],
                 extra={"dry_run": self.options.dry_run, "plan_source": self.prepared.source,
                        "ticks": None if self.ticker is None else self.ticker.ticks,
-                       "journal_recovery": self.journal_recovery},
+                       "journal_recovery": self.journal_recovery, "resume": self._resumed},
             )
         except Exception:
             log.exception("could not write the report")

@@ -128,11 +128,13 @@ def _damage_line(run: Path, k: int) -> tuple[str, list[str]]:
 
 # ---------------------------------------------------------------- a damaged journal line
 def test_damaged_line_plain_run_refuses_naming_the_damage_and_the_commands(
-    killed: tuple[Path, Path], run_dir: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, killed: tuple[Path, Path], run_dir: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    # without the unattended resume policy (under it the plain run resumes: bench_soak's corrupt nights)
+    refuse = tiny_mission(tmp_path / "refuse", replace={'unattended_resume = "resume"': 'unattended_resume = "refuse"'})
     n = len(lines_of(run_dir))
     damaged, before = _damage_line(run_dir, n // 2)
-    assert run(killed[0], run_dir) == ExitCode.REFUSED
+    assert run(refuse, run_dir) == ExitCode.REFUSED
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "Traceback" not in err
     assert f"journal.jsonl line {n // 2 + 1}: is not JSON" in err and "internal error" not in err

@@ -196,22 +196,27 @@ def _unclean_run_with_dose(run_dir: Path, delivered_s: float = 10.0) -> float:
 
 
 def test_refusal_after_an_unclean_end_names_the_commands_and_they_work(
-    tiny: tuple[Path, Path], run_dir: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, tiny: tuple[Path, Path], run_dir: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    # without the unattended resume policy (under it the plain run resumes: tests/test_nights_cron.py)
+    refuse = tiny_mission(tmp_path / "refuse", replace={'unattended_resume = "resume"': 'unattended_resume = "refuse"'})
     planned = _unclean_run_with_dose(run_dir)
-    assert run(tiny[0], run_dir) == ExitCode.REFUSED
+    assert run(refuse, run_dir) == ExitCode.REFUSED
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "10 s of" in err
+    assert f'safety.unattended_resume = "resume" in {refuse}' in err
     cmds = commands_in(err)
     assert [c[-1] for c in cmds] == ["--resume", "--ack-unclean"]
     resume = cmds[0]
-    assert resume[:3] == ["uvc", "run", str(tiny[0])] and resume[resume.index("-o") + 1] == str(run_dir)
-    # the command it names, typed as it is, continues the run
-    assert main(resume[1:]) == ExitCode.OK
+    assert resume[:3] == ["uvc", "run", str(refuse)] and resume[resume.index("-o") + 1] == str(run_dir)
+    # headless, a resume needs the policy: the attended one is named (tests/test_nights_cron.py types it)
+    assert "--headless" not in resume and "--headless" in cmds[1]
+    # the mission with the policy: its headless --resume continues the run
+    assert run(tiny[0], run_dir, "--resume") == ExitCode.OK
     rep = report(run_dir)
     assert rep["resumed"] == 1 and rep["delivered_dwell_s"] == pytest.approx(planned)
     # nothing left to resume: the refusal names the plain command, and that runs
-    assert main(resume[1:]) == ExitCode.REFUSED
+    assert run(tiny[0], run_dir, "--resume") == ExitCode.REFUSED
     err = capsys.readouterr().err
     (plain,) = commands_in(err)
     assert "--resume" not in plain and "nothing to resume" in err

@@ -236,7 +236,7 @@ def _credited(run: Path, pos: int, min_s: float) -> bool:
     return False
 
 
-def test_busy_then_sigkill_mid_dwell_then_resume_delivers_the_dose_once(run_dir: Path) -> None:
+def test_busy_then_sigkill_mid_dwell_then_resume_delivers_the_dose_once(tmp_path: Path, run_dir: Path) -> None:
     pos = long_stop(run_dir)
     proc = _spawn(run_dir, "--speed", "40")
     try:
@@ -253,9 +253,13 @@ def test_busy_then_sigkill_mid_dwell_then_resume_delivers_the_dose_once(run_dir:
     assert proc.returncode == -signal.SIGKILL
     state = json.loads((run_dir / "state.json").read_text())
     assert state["clean"] is False
-    # a new start without --resume refuses
-    code, _ = run(run_dir)
-    assert code == ExitCode.REFUSED
+    # without the unattended resume policy a new start without --resume refuses (under
+    # the test room's policy it resumes by itself: tests/test_nights_cron.py)
+    text = MISSION.read_text().replace('unattended_resume = "resume"', 'unattended_resume = "refuse"')
+    text = text.replace('"../maps/test_room.geojson"', json.dumps(str(FIXTURES / "maps" / "test_room.geojson")))
+    refuse = tmp_path / "refuse.toml"
+    refuse.write_text(text)
+    assert main(["run", str(refuse), "--dry-run", "--headless", "-o", str(run_dir)]) == ExitCode.REFUSED
     # the resumed run delivers what was still owed, no second counted twice
     code, report = run(run_dir, "--resume")
     assert code == ExitCode.OK, report
