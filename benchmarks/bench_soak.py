@@ -83,8 +83,8 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from mission.cmd_schedule import CRON_LOG, Invocation, Schedule, build_schedule  # noqa: E402
-from mission.config import load_config  # noqa: E402
+from mission.cmd_schedule import CRON_LOG, Invocation, Schedule, build_schedule
+from mission.config import load_config
 
 FIXTURE = REPO / "sim_fixtures" / "missions" / "test_room.toml"
 ROOM = REPO / "sim_fixtures" / "maps" / "test_room.geojson"
@@ -741,11 +741,11 @@ def worst(result: Soak) -> str:
     over = max(n.over_credit_s for n in nights)
     logs = sorted(n.log_bytes for n in nights)
     lines = [
-        f"nights: {len(nights)} in {result.wall_s:.0f} s wall; final clean night:"
-        f" {'exit ' + str(result.probe.code) if result.probe else 'not run'}",
+        (f"nights: {len(nights)} in {result.wall_s:.0f} s wall; final clean night:"
+         f" {'exit ' + str(result.probe.code) if result.probe else 'not run'}"),
         f"longest night: {longest.wall_s:.1f} s (night {longest.n}, {longest.kind}: {longest.detail})",
-        f"log volume per night: median {statistics.median(logs) / 1024:.0f} KiB, largest"
-        f" {loudest.log_bytes / 1024:.0f} KiB (night {loudest.n}, {loudest.kind}: {loudest.detail})",
+        (f"log volume per night: median {statistics.median(logs) / 1024:.0f} KiB, largest"
+         f" {loudest.log_bytes / 1024:.0f} KiB (night {loudest.n}, {loudest.kind}: {loudest.detail})"),
         f"longest run of nights refused, failed or busy: {best}",
         f"largest credited dwell above a stop's plan: {over:.6f} s",
         f"nights resumed under the unattended policy: {sum(n.resumed for n in nights)}",

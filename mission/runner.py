@@ -558,7 +558,7 @@ class Mission:
                        "rebuilt": "the run was stopped before it wrote this report; rebuilt from its journal"
                                   " by the next run"},
             )
-        except Exception as err:  # the new run goes on; the archived journal holds the run
+        except Exception as err:  # noqa: BLE001 - the new run goes on; the archived journal holds the run
             log.warning("could not rebuild the report of the finished run %s: %s", progress.run_id, err)
         else:
             self.note(f"rebuilt the missing report of run {progress.run_id}: {path}")

@@ -27,7 +27,13 @@ from typing import Any
 
 import pytest
 
-from benchmarks.bench_soak import cron_environment, cron_schedule, plan_once, run_night, uvc_process
+from benchmarks.bench_soak import (
+    cron_environment,
+    cron_schedule,
+    plan_once,
+    run_night,
+    uvc_process,
+)
 from mission.cli import main
 from mission.cmd_schedule import CRON_LOG, Schedule
 from mission.exitcodes import ExitCode

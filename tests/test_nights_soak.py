@@ -15,7 +15,15 @@ from typing import Any
 
 import pytest
 
-from benchmarks.bench_soak import check_dose, check_lamp, check_remedy, documented_codes, soak, table, worst
+from benchmarks.bench_soak import (
+    check_dose,
+    check_lamp,
+    check_remedy,
+    documented_codes,
+    soak,
+    table,
+    worst,
+)
 from mission.exitcodes import ExitCode
 
 NIGHTS = ["sigkill:dwell", "corrupt_state", "unplug:safety", "sigterm:dwell", "corrupt_journal", "startup_fail"]
