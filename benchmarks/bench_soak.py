@@ -435,7 +435,7 @@ def check_remedy(code: int, text: str, *, signalled: str | None) -> str | None:
         return None
     if code in (10, 11):
         outcome = [t for t in lines if t.startswith("outcome: ")]
-        if not outcome or not re.match(r"outcome: (partial|aborted)\S*: \S", outcome[-1]):
+        if not outcome or not re.match(r"outcome: (partial|aborted)\b[^:]*: \S", outcome[-1]):
             return f"exit {code} without an outcome that says why: {outcome[-1:] or 'none'}"
         return None
     if code == 130:
@@ -772,6 +772,8 @@ def main(argv: list[str] | None = None) -> int:
         bad = [f for f in faults if f.partition(":")[0] not in FAULTS]
         if bad:
             parser.error(f"unknown fault kind(s) {', '.join(bad)} (one of {', '.join(FAULTS)})")
+    # a SIGTERM ends the bench through its finally blocks (the night running is killed)
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     tmp = None
     work = args.work
     if work is None:

@@ -114,6 +114,9 @@ def test_check_remedy_wants_a_way_forward() -> None:
     assert check_remedy(3, "uvc: error: /r/lamp_hours.sim.json: lamp_hours: unreadable\n", signalled=None) is None
     assert check_remedy(3, "uvc: error: something\n", signalled=None) is not None
     assert check_remedy(11, "outcome: aborted: hazard held 120 s\n", signalled=None) is None
+    assert check_remedy(11, "outcome: aborted for safety: hazard did not clear within 120 s: door open\n",
+                        signalled=None) is None
+    assert check_remedy(10, "outcome: partial: battery low\n", signalled=None) is None
     assert check_remedy(11, "outcome: aborted\n", signalled=None) is not None
     assert check_remedy(0, "Traceback (most recent call last):\n", signalled=None) is not None
     assert check_remedy(130, "outcome: interrupted (no report; resume with `uvc run m --resume`)\n",
