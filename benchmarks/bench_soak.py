@@ -50,9 +50,10 @@ journal:
   more than the journal (or the damaged copy it set aside) had credited;
 * ``log``: ``cron.log`` and ``run.log`` grew by at most ``--max-log-kb`` this night.
 
-It prints one row per fault kind (nights, exit codes, nights resumed the next night,
-failed checks, worst wall time and log volume), the worst figures, and every failure;
-it exits 1 when a check failed.
+It prints one row per fault kind (nights, exit codes, nights that found damage and set
+it aside, nights that resumed an interrupted run, nights after which the next night
+resumed, failed checks, worst wall time and log volume), the worst figures, and every
+failure; it exits 1 when a check failed.
 
     python benchmarks/bench_soak.py [--nights 200] [--seed 13] [--faults K,K,...] [--work DIR]
 """
@@ -586,6 +587,7 @@ class Night:
     log_bytes: int
     message: str
     resumed: bool  # this night resumed an interrupted run
+    repaired: bool  # this night found damage and set it aside (journal_repaired)
     failures: dict[str, str] = field(default_factory=dict)
     over_credit_s: float = 0.0
 
@@ -629,10 +631,11 @@ def one_night(n: int, kind: str, schedule: Schedule, home: Path, rng: random.Ran
         signalled = signal.Signals(fault.signal_after_s[0]).name
     lines = [line for line in read_lines(run_dir / "journal.jsonl") if float(line.get("wall", 0.0)) >= wall0 - 1e-3]
     resumed = any(line.get("event") == "run_started" and line.get("resume") for line in lines)
+    repaired = any(line.get("event") == "journal_repaired" and not line.get("torn") for line in lines)
     night = Night(n=n, kind=fault.kind, detail=fault.detail + ("" if fault.signal_after_s is None or signalled else
                                                          " (the night ended first)"),
                   code=result.code, wall_s=result.wall_s, signal_at_s=result.signal_at_s, log_bytes=log_bytes,
-                  message=_message(out), resumed=resumed)
+                  message=_message(out), resumed=resumed, repaired=repaired)
     code = result.code
     if code is None:
         night.failures["code"] = f"hung: killed after {NIGHT_TIMEOUT_S:.0f} s"
@@ -703,7 +706,8 @@ def soak(work: Path, nights: int, seed: int, *, faults: Sequence[str] | None = N
 
 # ------------------------------------------------------------------ the table
 def table(result: Soak) -> str:
-    rows = [("fault", "nights", "exit codes", "resumed next", *CHECKS, "worst wall s", "worst log KiB")]
+    rows = [("fault", "nights", "exit codes", "repaired", "resumed", "next resumed", *CHECKS, "worst wall s",
+             "worst log KiB")]
     by_kind: dict[str, list[Night]] = {}
     for night in result.nights:
         by_kind.setdefault(night.kind, []).append(night)
@@ -714,7 +718,8 @@ def table(result: Soak) -> str:
         nxt = sum(1 for n in group if n.n < len(nights) and nights[n.n].resumed)
         fails = [str(sum(1 for n in group if c in n.failures)) for c in CHECKS]
         return (name, str(len(group)), " ".join(f"{c}x{k}" for c, k in sorted(codes.items(), key=lambda x: x[0])),
-                str(nxt), *fails, f"{max(n.wall_s for n in group):.1f}",
+                str(sum(n.repaired for n in group)), str(sum(n.resumed for n in group)), str(nxt), *fails,
+                f"{max(n.wall_s for n in group):.1f}",
                 f"{max(n.log_bytes for n in group) / 1024:.0f}")
 
     for kind in FAULTS:

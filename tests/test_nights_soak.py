@@ -36,10 +36,10 @@ def test_six_nights_one_of_each_fault_end_cleanly_and_the_schedule_goes_on(tmp_p
     killed, damaged_state, unplugged, termed, damaged_line, failed_start = result.nights
     assert killed.code == 128 + 9 and killed.signal_at_s is not None
     # the cron line after the kill: the state file damaged too, rebuilt, and the dose owed resumed
-    assert damaged_state.resumed and damaged_state.code == ExitCode.OK
+    assert damaged_state.repaired and damaged_state.resumed and damaged_state.code == ExitCode.OK
     assert unplugged.kind == "unplug" and unplugged.code in (ExitCode.OK, ExitCode.PARTIAL, ExitCode.ABORTED)
     assert termed.code == ExitCode.INTERRUPTED and termed.signal_at_s is not None
-    assert damaged_line.resumed and damaged_line.code == ExitCode.OK
+    assert damaged_line.repaired and damaged_line.resumed and damaged_line.code == ExitCode.OK
     assert failed_start.code in (ExitCode.INPUT, ExitCode.DRIVER) and not failed_start.resumed
     assert result.probe is not None and result.probe.code == ExitCode.OK and not result.probe.resumed
     reports = json.loads((tmp_path / "runs" / "test_room" / "report.json").read_text())
