@@ -50,10 +50,10 @@ journal:
   more than the journal (or the damaged copy it set aside) had credited;
 * ``log``: ``cron.log`` and ``run.log`` grew by at most ``--max-log-kb`` this night.
 
-It prints one row per fault kind (nights, exit codes, nights that found damage and set
-it aside, nights that resumed an interrupted run, nights after which the next night
-resumed, failed checks, worst wall time and log volume), the worst figures, and every
-failure; it exits 1 when a check failed.
+It prints one row per fault kind (nights, exit codes, nights that set a damaged file
+aside (a torn last line included), nights that resumed an interrupted run, nights after
+which the next night resumed, failed checks, worst wall time and log volume), the worst
+figures, and every failure; it exits 1 when a check failed.
 
     python benchmarks/bench_soak.py [--nights 200] [--seed 13] [--faults K,K,...] [--work DIR]
 """
@@ -587,7 +587,8 @@ class Night:
     log_bytes: int
     message: str
     resumed: bool  # this night resumed an interrupted run
-    repaired: bool  # this night found damage and set it aside (journal_repaired)
+    repaired: bool  # this night set a damaged file aside (a torn last line included)
+    rebuilt: bool  # this night archived a run stopped after it finished (its report rebuilt)
     failures: dict[str, str] = field(default_factory=dict)
     over_credit_s: float = 0.0
 
@@ -620,6 +621,7 @@ def one_night(n: int, kind: str, schedule: Schedule, home: Path, rng: random.Ran
     (schedule.mission_file.parent / SCENARIO).write_text(fault.scenario, encoding="utf-8")
     cron_log, run_log = run_dir / CRON_LOG, run_dir / "run.log"
     sizes = (_size(cron_log), _size(run_log))
+    damaged0 = len(list(run_dir.glob("*.damaged-*")))
     wall0 = time.time()
     result = run_night(schedule, home, signal_after_s=fault.signal_after_s)
     if fault.undo is not None:
@@ -631,11 +633,13 @@ def one_night(n: int, kind: str, schedule: Schedule, home: Path, rng: random.Ran
         signalled = signal.Signals(fault.signal_after_s[0]).name
     lines = [line for line in read_lines(run_dir / "journal.jsonl") if float(line.get("wall", 0.0)) >= wall0 - 1e-3]
     resumed = any(line.get("event") == "run_started" and line.get("resume") for line in lines)
-    repaired = any(line.get("event") == "journal_repaired" and not line.get("torn") for line in lines)
+    repaired = len(list(run_dir.glob("*.damaged-*"))) > damaged0
+    rebuilt = "but was stopped before its journal was closed" in out
     night = Night(n=n, kind=fault.kind, detail=fault.detail + ("" if fault.signal_after_s is None or signalled else
                                                          " (the night ended first)"),
                   code=result.code, wall_s=result.wall_s, signal_at_s=result.signal_at_s, log_bytes=log_bytes,
-                  message=_message(out), resumed=resumed, repaired=repaired)
+                  message=_message(out), resumed=resumed, repaired=repaired,
+                  rebuilt=rebuilt)
     code = result.code
     if code is None:
         night.failures["code"] = f"hung: killed after {NIGHT_TIMEOUT_S:.0f} s"
@@ -754,6 +758,8 @@ def worst(result: Soak) -> str:
         f"longest run of nights refused, failed or busy: {best}",
         f"largest credited dwell above a stop's plan: {over:.6f} s",
         f"nights resumed under the unattended policy: {sum(n.resumed for n in nights)}",
+        (f"nights after a run stopped once it had finished (archived, report rebuilt):"
+         f" {sum(n.rebuilt for n in nights)}"),
         f"failed checks: {len(result.failures)}",
     ]
     return "\n".join(lines)
