@@ -65,7 +65,8 @@ def test_a_signal_mid_dwell_is_journalled_as_itself_and_the_run_resumes(tmp_path
         stop(proc)
     assert proc.returncode == ExitCode.INTERRUPTED, err
     assert took < STOP_WITHIN_S, f"{took:.2f} s"
-    assert f"outcome: interrupted by {sig.name} (no report; resume with --resume)" in out, out
+    assert f"outcome: interrupted by {sig.name} (no report; resume with `uvc run " in out, out
+    assert "--resume`)" in out, out
     ev = journal(run_dir)
     names = [e["event"] for e in ev]
     # the signal with its own cause, and nothing blamed on the watchdog or a device
