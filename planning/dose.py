@@ -75,6 +75,7 @@ import shapely
 from numpy.typing import NDArray
 
 from planning import grids, sight
+from planning.audit import area_parts
 from planning.errors import GeometryError, InputError, PlanningError, RoomError
 from planning.lamp import LampModel
 
@@ -1388,9 +1389,7 @@ def _plan_grid_lp(
     t1 = time.perf_counter()
     if not np.any(doseable):
         raise InfeasibleError("no room cell can be dosed from any candidate stop (all shadowed or hidden)")
-    start = _initial_rows(fl.cells, doseable, rows.n_rows, fl.room)
-    if start.size == 0:
-        start = np.flatnonzero(doseable)[:1]
+    start = _start_rows(fl, rows, doseable)
     gen = _generate(
         rows, fl, doseable, witness, start, settings, progress, method,
         refine=method == "pessimistic" and settings.refine_levels > 0,
@@ -1415,9 +1414,7 @@ def _plan_grid_lp(
         # the stops found so far stay candidates; their columns are cached
         again = gen.lp_rows[live[gen.lp_rows]]
         if again.size == 0:
-            again = _initial_rows(fl.cells, live, rows.n_rows, fl.room)
-        if again.size == 0:
-            again = np.flatnonzero(live)[:1]
+            again = _start_rows(fl, rows, live)
         gen = _generate(rows, fl, live, witness, again, settings, progress, method, refine=False, search=False)
     # Make every constrained row hold exactly: absorb HiGHS's feasibility tolerance.
     worst = float(gen.dose_ratio[live].min())
@@ -1462,17 +1459,19 @@ def _plan_grid_lp(
         "disc_views_s": fl.dviews_s,
     }
     stats["dearest_cells"] = _dearest(fl, gen, rows)
+    left_out: shapely.Geometry = shapely.Polygon()
     if cap is not None:
         left = costly_idx[~dosed_anyway[costly_idx]]
+        if left.size:
+            left_out = shapely.union_all(fl.cells.geometries(left))
         stats.update({
             "max_cell_dwell_s": cap,
             "costly_passes": passes,
             "costly_cells": int(costly_idx.size),
             "costly_area_m2": float(fl.cells.area_m2[costly_idx].sum()),
             "costly_dosed_anyway_m2": float(fl.cells.area_m2[costly_idx[dosed_anyway[costly_idx]]].sum()),
-            "costly_parts": _parts(fl, left),
+            "costly_parts": [p.to_json() for p in area_parts(left_out, reachable=fl.reachable)[:PARTS_LISTED]],
         })
-    left_out = shapely.union_all(fl.cells.geometries(left)) if cap is not None and left.size else shapely.Polygon()
     if fl.walls is not None:
         wall_ok = doseable[n_cells:]
         stats["walls"] = True
@@ -1523,15 +1522,11 @@ def _costly_rows(rows: _Rows, n_stops: int, used: IntArray, cand: IntArray, cap_
     return cand[~ok]
 
 
-def _parts(fl: _Floor, cells_idx: IntArray) -> list[dict[str, Any]]:
-    """The connected parts of some room cells: area and centroid, largest first."""
-    if cells_idx.size == 0:
-        return []
-    geom = shapely.union_all(fl.cells.geometries(cells_idx))
-    parts = sorted(shapely.get_parts(geom), key=lambda g: -g.area)
-    return [
-        {"area_m2": float(g.area), "x": float(g.centroid.x), "y": float(g.centroid.y)} for g in parts[:PARTS_LISTED]
-    ]
+def _start_rows(fl: _Floor, rows: _Rows, live: BoolArray) -> IntArray:
+    """The first rows of a cover LP over the ``live`` rows (:func:`_initial_rows`, or one
+    live row when the coarse subgrid holds none)."""
+    start = _initial_rows(fl.cells, live, rows.n_rows, fl.room)
+    return start if start.size else np.flatnonzero(live)[:1]
 
 
 def _dearest(fl: _Floor, gen: _GenResult, rows: _Rows, n: int = 3) -> list[dict[str, Any]]:
