@@ -47,7 +47,9 @@ journal:
   lamp off (unless SIGKILLed);
 * ``dose``: no dose is credited twice: per stop, no credited dwell above the plan's,
   credits never decrease within a run session, and a resumed session starts from no
-  more than the journal (or the damaged copy it set aside) had credited;
+  more than the journal, the damaged copy it set aside or the state file the night found
+  (written after the journal line, it can hold a credit whose line was then damaged) had
+  credited;
 * ``log``: ``cron.log`` and ``run.log`` grew by at most ``--max-log-kb`` this night.
 
 It prints one row per fault kind (nights, exit codes, nights that set a damaged file
@@ -460,9 +462,23 @@ def _stop_plan(lines: list[dict[str, Any]]) -> dict[int, float]:
     return planned
 
 
-def check_dose(run_dir: Path) -> tuple[str | None, float]:
+def state_before(run_dir: Path) -> dict[str, Any] | None:
+    """``state.json`` as the night finds it, when it reads as a state (the runner writes it
+    atomically after the journal line, so it can hold a credit whose journal line a fault
+    damaged); None otherwise."""
+    try:
+        doc = json.loads((run_dir / "state.json").read_bytes())
+        stops = [float(s["delivered_s"]) for s in doc["stops"]]
+        return {"run_id": doc["run_id"], "stops": [{"delivered_s": d} for d in stops]}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+
+
+def check_dose(run_dir: Path, states: Sequence[dict[str, Any]] = ()) -> tuple[str | None, float]:
     """No dose credited twice in the run directory's current run (see the module
-    docstring); returns (failure or None, the largest credited dwell above a stop's plan)."""
+    docstring); returns (failure or None, the largest credited dwell above a stop's plan).
+    ``states``: the state files each night found before it started (:func:`state_before`),
+    records of credit as durable as the journal's."""
     lines = read_lines(run_dir / "journal.jsonl")
     if not lines:
         return None, 0.0
@@ -479,14 +495,19 @@ def check_dose(run_dir: Path) -> tuple[str | None, float]:
         for line in copied:
             if line.get("event") in ("credit", "stop_done") and isinstance(line.get("stop"), int):
                 damaged_max[line["stop"]] = max(damaged_max.get(line["stop"], 0.0), float(line["delivered_s"]))
+    docs: list[Any] = list(states)
     for copy in run_dir.glob("state.json.damaged-*"):
         try:
-            doc = json.loads(copy.read_bytes())
+            docs.append(json.loads(copy.read_bytes()))
+        except ValueError:
+            continue
+    for doc in docs:
+        try:
             if doc["run_id"] not in run_ids:
                 continue
             for k, s in enumerate(doc["stops"]):
                 damaged_max[k] = max(damaged_max.get(k, 0.0), float(s["delivered_s"]))
-        except (ValueError, KeyError, TypeError, AttributeError):
+        except (KeyError, TypeError, AttributeError, ValueError):
             continue
     worst = 0.0
     seen: dict[int, float] = {}  # the largest credit the journal shows so far, per stop
@@ -614,9 +635,15 @@ def _message(text: str) -> str:
 
 
 def one_night(n: int, kind: str, schedule: Schedule, home: Path, rng: random.Random, *, night_wall_s: float,
-              documented: set[int], max_log_bytes: int, hazard_s: float) -> Night:
+              documented: set[int], max_log_bytes: int, hazard_s: float,
+              states: list[dict[str, Any]] | None = None) -> Night:
+    """One night; ``states`` collects the state file each night found (see :func:`check_dose`)."""
     run_dir = schedule.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
+    states = [] if states is None else states
+    found = state_before(run_dir)
+    if found is not None:
+        states.append(found)
     fault = draw_fault(kind, rng, run_dir, night_wall_s)
     (schedule.mission_file.parent / SCENARIO).write_text(fault.scenario, encoding="utf-8")
     cron_log, run_log = run_dir / CRON_LOG, run_dir / "run.log"
@@ -655,7 +682,7 @@ def one_night(n: int, kind: str, schedule: Schedule, home: Path, rng: random.Ran
     why = check_lamp(lines, killed=signalled == "SIGKILL", hazard_s=hazard_s)
     if why is not None:
         night.failures["lamp"] = why
-    why, night.over_credit_s = check_dose(run_dir)
+    why, night.over_credit_s = check_dose(run_dir, states)
     if why is not None:
         night.failures["dose"] = why
     if log_bytes > max_log_bytes:
@@ -682,13 +709,14 @@ def soak(work: Path, nights: int, seed: int, *, faults: Sequence[str] | None = N
     home = work / "home"
     rng = random.Random(seed)
     documented = documented_codes()
+    states: list[dict[str, Any]] = []
     walls: list[float] = []
     done: list[Night] = []
     kinds = list(faults) if faults is not None else rng.choices(FAULTS, weights=WEIGHTS, k=nights)
     for n, kind in enumerate(kinds, start=1):
         est = statistics.median(walls) if walls else 8.0
         night = one_night(n, kind, schedule, home, rng, night_wall_s=est, documented=documented,
-                          max_log_bytes=int(max_log_kb * 1024), hazard_s=hazard_s)
+                          max_log_bytes=int(max_log_kb * 1024), hazard_s=hazard_s, states=states)
         if done:
             why = _blocked(night)
             if why is not None:
@@ -701,7 +729,7 @@ def soak(work: Path, nights: int, seed: int, *, faults: Sequence[str] | None = N
     probe = None
     if done:
         probe = one_night(len(done) + 1, "clean", schedule, home, rng, night_wall_s=8.0, documented=documented,
-                          max_log_bytes=int(max_log_kb * 1024), hazard_s=hazard_s)
+                          max_log_bytes=int(max_log_kb * 1024), hazard_s=hazard_s, states=states)
         why = _blocked(probe)
         if why is not None:
             done[-1].failures["next"] = f"the next night: {why}"

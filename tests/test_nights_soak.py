@@ -100,6 +100,16 @@ def test_check_dose_catches_a_second_credited_twice(tmp_path: Path) -> None:
     (tmp_path / "run" / "journal.jsonl.damaged-1").write_text(
         json.dumps(_opened(0.0)) + "\n" + json.dumps({"event": "credit", "stop": 0, "delivered_s": 8.0}) + "\n")
     assert check_dose(tmp_path / "run")[0] is None
+    # ... or the state file the night found (its credit line then cut short) held it
+    cut = [_opened(0.0), {"event": "credit", "stop": 0, "delivered_s": 4.0},
+           {"event": "journal_repaired", "file": "journal.jsonl"}, _opened(9.0)]
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    (fresh / "journal.jsonl").write_text("".join(json.dumps(line) + "\n" for line in cut))
+    assert "resumed from 9.000 s" in (check_dose(fresh)[0] or "")
+    assert check_dose(fresh, [{"run_id": "r", "stops": [{"delivered_s": 9.0}]}])[0] is None
+    assert "resumed from 9.000 s" in (check_dose(fresh, [{"run_id": "other", "stops": [{"delivered_s": 9.0}]}])[0]
+                                      or "")
     over = [_opened(0.0), {"event": "credit", "stop": 0, "delivered_s": 12.0}]
     why, above = check_dose(_journal(tmp_path, over))
     assert "credited 12.000 s of 10.000 s" in (why or "") and above == pytest.approx(2.0)
