@@ -179,27 +179,10 @@ def delivered_dose(
     return dose
 
 
-def compensation_stops(
-    room: shapely.Polygon,
-    *,
-    reached_xy: NDArray[np.float64],
-    delivered_xy: NDArray[np.float64],
-    delivered_s: NDArray[np.float64],
-    skipped_xy: NDArray[np.float64],
-    lamp: LampModel,
-    room_eps_m: float,
-    outside_xy: NDArray[np.float64] | None = None,
-    position_error_m: float = 0.0,
-    faulty_planned_s: NDArray[np.float64] | None = None,
-    faulty_pose_xy: NDArray[np.float64] | None = None,
-    faulty_pose_s: NDArray[np.float64] | None = None,
-) -> list[tuple[float, float, float]]:
-    """The extra stops of :func:`plan_compensation` with no budget (see there)."""
-    return plan_compensation(
-        room, reached_xy=reached_xy, delivered_xy=delivered_xy, delivered_s=delivered_s, skipped_xy=skipped_xy,
-        lamp=lamp, room_eps_m=room_eps_m, outside_xy=outside_xy, position_error_m=position_error_m,
-        faulty_planned_s=faulty_planned_s, faulty_pose_xy=faulty_pose_xy, faulty_pose_s=faulty_pose_s,
-    ).stops
+def compensation_stops(room: shapely.Polygon, **kw: Any) -> list[tuple[float, float, float]]:
+    """The extra stops of :func:`plan_compensation` (same keyword arguments; no budget unless
+    ``max_extra_s`` is given)."""
+    return plan_compensation(room, **kw).stops
 
 
 def plan_compensation(
