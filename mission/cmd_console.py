@@ -115,8 +115,10 @@ def run_console(args: argparse.Namespace) -> int:
     if snap is not None:
         print(f"uvc console: {controller.static.name}: {snap.outcome or 'stopped'} at t={snap.t_s:.0f} s, "
               f"lamp {snap.lamp_state}", file=sys.stderr)
-    if app.return_code:  # a signal ended the console (128 + signal number)
-        return app.return_code
+    ended_by = app.ended_by_signal
+    if ended_by is not None:  # SIGHUP (the terminal closed) or SIGTERM: the README's 130
+        print(f"uvc: interrupted by {ended_by}", file=sys.stderr)
+        return int(ExitCode.INTERRUPTED)
     from mission.runner import exit_code_for
 
     return int(exit_code_for(snap.outcome if snap is not None else None))

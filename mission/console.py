@@ -42,6 +42,7 @@ from textual.screen import ModalScreen
 from textual.widget import Widget
 from textual.widgets import Button, Footer, Label, Static
 
+from mission.exitcodes import ExitCode
 from mission.snapshot import MissionController, MissionSnapshot, MissionStatic, StopView
 
 log = logging.getLogger(__name__)
@@ -729,6 +730,8 @@ class ConsoleApp(App[None]):
         self.quit_pending = False
         self.message = ""
         self._shutdown_done = False
+        #: the signal (name) that ended the console, if one did
+        self.ended_by_signal: str | None = None
 
     # ------------------------------------------------------------ layout
     def compose(self) -> ComposeResult:
@@ -908,11 +911,12 @@ class ConsoleApp(App[None]):
 
     def _on_signal(self, sig: signal.Signals) -> None:
         log.warning("console: %s: shutting the mission down", signal.Signals(sig).name)
+        self.ended_by_signal = signal.Signals(sig).name
         self.shutdown_controller()
-        self.exit(return_code=128 + int(sig))
+        self.exit(return_code=int(ExitCode.INTERRUPTED))
 
 
-def create_app(controller: MissionController, *, start: bool = True, refresh_s: float = REFRESH_S) -> App[None]:
+def create_app(controller: MissionController, *, start: bool = True, refresh_s: float = REFRESH_S) -> ConsoleApp:
     """The console over ``controller``; the app starts the controller when it mounts
     (``start=False`` when the caller already did)."""
     return ConsoleApp(controller, start=start, refresh_s=refresh_s)

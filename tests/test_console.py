@@ -422,7 +422,7 @@ def test_closing_the_terminal_switches_the_lamp_off(tmp_path: Path, sig: signal.
                     os.read(master, 65536)
                 except OSError:
                     break
-        assert proc.wait(timeout=5.0) == 128 + int(sig)
+        assert proc.wait(timeout=5.0) == ExitCode.INTERRUPTED  # the README's 130, whatever the signal
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -701,3 +701,52 @@ async def test_real_runner_door_opening_shows_within_one_second(small_mission: P
         await pilot.press("q")  # the lamp is off: quitting is allowed
         await settle(pilot, timeout_s=10.0, until=lambda: not app.is_running)
     assert c.finished()  # type: ignore[attr-defined]
+
+
+def test_uvc_console_ended_by_sigterm_exits_130_with_one_line(tmp_path: Path) -> None:
+    """The real ``uvc console`` dry run in a pty: SIGTERM (or the terminal closing) ends
+    it with the README's 130 and the line naming the signal (it exited 143: 128 + 15,
+    a code the README does not list), the controller shut down, the lamp never on."""
+    from .nights_rig import journal, write_mission
+
+    mission = write_mission(tmp_path / "m.toml")
+    run_dir = tmp_path / "run"
+    master, slave = pty.openpty()
+    os.set_blocking(master, False)
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 100, 0, 0))
+    env = {**os.environ, "PYTHONPATH": str(REPO), "TERM": "xterm-256color"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mission", "console", str(mission), "--dry-run", "-o", str(run_dir)],
+        stdin=slave, stdout=slave, stderr=slave, cwd=tmp_path, env=env, start_new_session=True,
+    )
+    os.close(slave)
+    seen = b""
+    try:
+        seen = _read_until(master, b"\x1b[?1049h", 120.0)  # Textual took the screen: the app runs
+        seen += _read_until(master, b"beacon", 20.0)  # the safety panel drawn
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + 10.0
+        while proc.poll() is None and time.monotonic() < deadline:  # keep the pty drained
+            if select.select([master], [], [], 0.05)[0]:
+                try:
+                    seen += os.read(master, 65536)
+                except OSError:
+                    break
+        code = proc.wait(timeout=5.0)
+        try:
+            while select.select([master], [], [], 0.2)[0]:
+                seen += os.read(master, 65536)
+        except OSError:
+            pass
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        os.close(master)
+    text = seen.decode("utf-8", errors="replace")
+    assert code == ExitCode.INTERRUPTED, text[-600:]
+    assert "uvc: interrupted by SIGTERM" in text, text[-600:]
+    assert "Traceback" not in text
+    names = [e["event"] for e in journal(run_dir)] if (run_dir / "journal.jsonl").exists() else []
+    assert "lamp_on" not in names, names
