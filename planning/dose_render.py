@@ -131,7 +131,7 @@ def _text(img: NDArray[np.uint8], text: str, x: int, y: int, scale: float = 0.45
     cv2.putText(img, text, (x, y), _FONT, scale, _BLACK, 1, cv2.LINE_AA)
 
 
-def _nice_length_m(target_m: float) -> float:
+def nice_length_m(target_m: float) -> float:
     """1, 2 or 5 times a power of ten, the largest not above ``target_m``."""
     exp = math.floor(math.log10(target_m))
     for m in (5.0, 2.0, 1.0):
@@ -248,7 +248,7 @@ def _legend(
 
 
 def _scale_bar(img: NDArray[np.uint8], lay: DoseFigureLayout) -> None:
-    length_m = _nice_length_m(lay.map_w_px / lay.px_per_m / 5.0)
+    length_m = nice_length_m(lay.map_w_px / lay.px_per_m / 5.0)
     length_px = int(round(length_m * lay.px_per_m))
     x0 = lay.map_x_px
     y = lay.map_y_px + lay.map_h_px + 20

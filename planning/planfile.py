@@ -186,7 +186,7 @@ def _write_files(out_dir: Path, result: PlanResult) -> dict[str, Path]:
         )
     if result.route is not None:
         paths["route"] = out_dir / "route.png"
-        render_route_png(paths["route"], result.region, result.route)
+        render_route_png(paths["route"], result.region, result.route, title=f"{result.dose.method} plan")
     return paths
 
 

@@ -30,6 +30,7 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 
+from planning.dose_render import nice_length_m
 from planning.errors import InputError
 from planning.geodesic import GeodesicGraph, Region, as_points_xy
 from planning.tour import plan_tour
@@ -308,13 +309,53 @@ _END = (0, 0, 200)
 _UNREACHABLE = (0, 0, 255)
 
 
-def render_route_image(
-    region: Region, route: Route, *, px_per_m: float = 50.0, max_px: int = 4000, margin_px: int = 20
-) -> NDArray[np.uint8]:
-    """BGR image of the region (free area, walls), the legs, the numbered stops.
+#: Bands around the map: the title above, the scale bar below, the legend on the right (px).
+_TITLE_H_PX = 34
+_FOOT_H_PX = 36
+_LEGEND_W_PX = 250
+_LABEL_FONT = cv2.FONT_HERSHEY_SIMPLEX
+#: Where a stop's number may go, tried in order (offsets of the label's lower-left corner
+#: from the stop, in units of the stop's radius; the label's own size is added for left /
+#: above placements).
+_LABEL_SPOTS = ((1.0, -1.0), (1.0, 1.0), (-1.0, -1.0), (-1.0, 1.0), (0.0, -1.6), (0.0, 1.6))
 
-    The map frame's y axis points up in the image. The scale is reduced if the image
-    would exceed ``max_px`` on a side.
+
+def place_labels(
+    anchors_px: NDArray[np.int64], sizes_px: NDArray[np.int64], radius_px: int, shape: tuple[int, int],
+    taken: NDArray[np.bool_] | None = None,
+) -> list[tuple[int, int, int, int] | None]:
+    """Boxes ``(x0, y0, x1, y1)`` (pixels, exclusive ends) for labels of ``sizes_px``
+    (w, h) beside ``anchors_px``, in order, none over another, a stop dot (``taken``,
+    the image's occupied pixels, updated) or off the image; None for a label that fits
+    nowhere near its stop (it is left out rather than drawn over another)."""
+    h, w = shape
+    occupied = np.zeros((h, w), dtype=bool) if taken is None else taken
+    out: list[tuple[int, int, int, int] | None] = []
+    for (cx, cy), (tw, th) in zip(anchors_px.tolist(), sizes_px.tolist()):
+        box = None
+        for dx, dy in _LABEL_SPOTS:
+            x0 = int(cx + dx * radius_px) - (tw if dx < 0 else (tw // 2 if dx == 0 else 0))
+            y1 = int(cy + dy * radius_px) + (th if dy > 0 else 0)
+            x1, y0 = x0 + tw, y1 - th
+            if x0 < 0 or y0 < 0 or x1 > w or y1 > h or occupied[y0:y1, x0:x1].any():
+                continue
+            box = (x0, y0, x1, y1)
+            occupied[y0:y1, x0:x1] = True
+            break
+        out.append(box)
+    return out
+
+
+def render_route_image(
+    region: Region, route: Route, *, px_per_m: float = 50.0, max_px: int = 4000, margin_px: int = 20,
+    title: str | None = None,
+) -> NDArray[np.uint8]:
+    """BGR image of the region (free area, walls), the legs and the numbered stops, with
+    a title (``title`` then the route's figures), a legend and a scale bar.
+
+    The map frame's y axis points up in the image. The scale is reduced if the map
+    would exceed ``max_px`` on a side. A stop's number (its rank in the tour) is drawn
+    only where it overlaps no other number or stop; the legend says how many are shown.
     """
     if not (math.isfinite(px_per_m) and px_per_m > 0):
         raise InputError("must be a positive number", field="px_per_m", value=px_per_m)
@@ -322,13 +363,16 @@ def render_route_image(
         [region, shapely.points(np.asarray(route.start_xy)), *shapely.points(route.stops_xy)]
     )
     scale = min(px_per_m, (max_px - 2 * margin_px) / max(x1 - x0, y1 - y0, 1e-9))
-    width = int(math.ceil((x1 - x0) * scale)) + 2 * margin_px
-    height = int(math.ceil((y1 - y0) * scale)) + 2 * margin_px
+    map_w = int(math.ceil((x1 - x0) * scale)) + 2 * margin_px
+    map_h = int(math.ceil((y1 - y0) * scale)) + 2 * margin_px
+    top = _TITLE_H_PX
+    width = map_w + _LEGEND_W_PX
+    height = top + max(map_h, 300) + _FOOT_H_PX
 
     def px(xy: ArrayLike) -> NDArray[np.int32]:
         a = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         col = (a[:, 0] - x0) * scale + margin_px
-        row = (y1 - a[:, 1]) * scale + margin_px
+        row = (y1 - a[:, 1]) * scale + margin_px + top
         return np.round(np.column_stack((col, row))).astype(np.int32)
 
     img = np.full((height, width, 3), _BG, dtype=np.uint8)
@@ -342,14 +386,20 @@ def render_route_image(
     if route.final_leg is not None:
         cv2.polylines(img, [px(route.final_leg.path_xy)], False, _FINAL_LEG, thick, cv2.LINE_AA)
     radius = max(3, int(round(scale * 0.08)))
-    font = max(0.3, scale / 120.0)
-    for rank, k in enumerate(route.order):
-        c = px(route.stops_xy[k])[0]
+    font = max(0.3, min(0.6, scale / 120.0))
+    order = np.asarray(route.order, dtype=np.int64)
+    centres = px(route.stops_xy[order]) if order.size else np.zeros((0, 2), np.int32)
+    taken = np.zeros((height, width), dtype=bool)
+    taken[:, map_w:] = True  # the legend panel
+    for c in centres:
         cv2.circle(img, (int(c[0]), int(c[1])), radius, _STOP, -1, cv2.LINE_AA)
-        cv2.putText(
-            img, str(rank + 1), (int(c[0]) + radius, int(c[1]) - radius),
-            cv2.FONT_HERSHEY_SIMPLEX, font, _WALL, 1, cv2.LINE_AA,
-        )
+        taken[max(0, c[1] - radius):c[1] + radius + 1, max(0, c[0] - radius):c[0] + radius + 1] = True
+    texts = [str(rank + 1) for rank in range(order.size)]
+    sizes = np.array([cv2.getTextSize(t, _LABEL_FONT, font, 1)[0] for t in texts], dtype=np.int64).reshape(-1, 2)
+    boxes = place_labels(centres.astype(np.int64), sizes + 1, radius, (height, width), taken)
+    for t, box in zip(texts, boxes):
+        if box is not None:
+            cv2.putText(img, t, (box[0], box[3] - 1), _LABEL_FONT, font, _WALL, 1, cv2.LINE_AA)
     for k in route.unreachable:
         c = px(route.stops_xy[k])[0]
         cv2.drawMarker(img, (int(c[0]), int(c[1])), _UNREACHABLE, cv2.MARKER_TILTED_CROSS, 2 * radius + 2, 2)
@@ -358,14 +408,61 @@ def render_route_image(
     if route.end_xy is not None:
         e = px(route.end_xy)[0]
         cv2.drawMarker(img, (int(e[0]), int(e[1])), _END, cv2.MARKER_SQUARE, 3 * radius, 2)
+    # title
+    figures = (f"{len(route.order)} stops, {route.length_m:,.1f} m, {route.travel_s:,.0f} s travel"
+               + (f", {len(route.unreachable)} unreachable" if route.unreachable else ""))
+    _label(img, (f"{title}: " if title else "route: ") + figures, 10, 22, 0.55)
+    # scale bar, below the map
+    bar_m = nice_length_m(max(map_w - 2 * margin_px, 1) / scale / 5.0)
+    bar_px = int(round(bar_m * scale))
+    yb = top + max(map_h, 300) + _FOOT_H_PX // 2
+    cv2.line(img, (margin_px, yb), (margin_px + bar_px, yb), _WALL, 3)
+    for xe in (margin_px, margin_px + bar_px):
+        cv2.line(img, (xe, yb - 6), (xe, yb + 6), _WALL, 1)
+    _label(img, f"{bar_m:g} m", margin_px + bar_px + 8, yb + 5)
+    # legend
+    lx, ly = map_w + 12, top + 24
+    shown = sum(b is not None for b in boxes)
+
+    def entry(text: str) -> None:
+        nonlocal ly
+        _label(img, text, lx + 34, ly + 5)
+        ly += 26
+
+    cv2.circle(img, (lx + 12, ly), 5, _STOP, -1, cv2.LINE_AA)
+    entry("stop (number: tour order)")
+    if shown < len(boxes):
+        _label(img, f"{shown} of {len(boxes)} numbers shown (no room)", lx + 34, ly - 6, 0.38)
+        ly += 14
+    cv2.drawMarker(img, (lx + 12, ly), _START, cv2.MARKER_TRIANGLE_UP, 14, 2)
+    entry("start")
+    if route.end_xy is not None:
+        cv2.drawMarker(img, (lx + 12, ly), _END, cv2.MARKER_SQUARE, 12, 2)
+        entry("end")
+    cv2.line(img, (lx, ly), (lx + 24, ly), _LEG, 2, cv2.LINE_AA)
+    entry("leg between stops")
+    if route.final_leg is not None:
+        cv2.line(img, (lx, ly), (lx + 24, ly), _FINAL_LEG, 2, cv2.LINE_AA)
+        entry("back to start" if route.closed else "to the end")
+    if route.unreachable:
+        cv2.drawMarker(img, (lx + 12, ly), _UNREACHABLE, cv2.MARKER_TILTED_CROSS, 12, 2)
+        entry("unreachable stop")
+    cv2.rectangle(img, (lx, ly - 8), (lx + 24, ly + 6), _FREE, -1)
+    cv2.rectangle(img, (lx, ly - 8), (lx + 24, ly + 6), _WALL, 1)
+    entry("reachable floor")
     return img
 
 
+def _label(img: NDArray[np.uint8], text: str, x: int, y: int, size: float = 0.45) -> None:
+    cv2.putText(img, text, (x, y), _LABEL_FONT, size, _WALL, 1, cv2.LINE_AA)
+
+
 def render_route_png(
-    path: str | Path, region: Region, route: Route, *, px_per_m: float = 50.0, max_px: int = 4000
+    path: str | Path, region: Region, route: Route, *, px_per_m: float = 50.0, max_px: int = 4000,
+    title: str | None = None,
 ) -> NDArray[np.uint8]:
     """Write :func:`render_route_image` to ``path`` (PNG); returns the image."""
-    img = render_route_image(region, route, px_per_m=px_per_m, max_px=max_px)
+    img = render_route_image(region, route, px_per_m=px_per_m, max_px=max_px, title=title)
     target = Path(path)
     ok = False
     if target.parent.is_dir():

@@ -258,11 +258,13 @@ def test_render_route_png(tmp_path: Path) -> None:
     out = tmp_path / "route.png"
     img = render_route_png(out, region, route, px_per_m=20.0)
     back = cv2.imread(str(out))
-    assert back is not None and back.shape == img.shape == (8 * 20 + 40, 10 * 20 + 40, 3)
+    # the map (8 x 10 m at 20 px/m, 20 px margins) under a 34 px title, over a 36 px scale
+    # band (the map area at least 300 px high), a 250 px legend on its right
+    assert back is not None and back.shape == img.shape == (34 + 300 + 36, 10 * 20 + 40 + 250, 3)
     np.testing.assert_array_equal(back, img)
 
     def pixel(x: float, y: float) -> tuple[int, ...]:
-        return tuple(int(c) for c in img[int(round((8 - y) * 20 + 20)), int(round(x * 20 + 20))])
+        return tuple(int(c) for c in img[int(round((8 - y) * 20 + 20 + 34)), int(round(x * 20 + 20))])
 
     assert pixel(5.0, 4.0) == (255, 255, 255)  # inside the hole: background
     assert pixel(1.0, 7.0) == (225, 240, 225)  # free floor
@@ -278,3 +280,53 @@ def test_render_route_png_errors(tmp_path: Path) -> None:
         render_route_png(tmp_path / "missing" / "route.png", region, route)
     with pytest.raises(InputError, match="px_per_m = 0.0: must be a positive number"):
         render_route_png(tmp_path / "route.png", region, route, px_per_m=0.0)
+
+
+def _ink(img: np.ndarray, rows: slice, cols: slice) -> int:
+    """Pixels that are neither background nor free floor in a part of the image."""
+    part = img[rows, cols].reshape(-1, 3)
+    bg = np.all(part == (255, 255, 255), axis=1) | np.all(part == (225, 240, 225), axis=1)
+    return int(np.count_nonzero(~bg))
+
+
+def test_route_png_has_a_title_a_legend_and_a_scale_bar(tmp_path: Path) -> None:
+    region = box(0, 0, 10, 8).difference(box(4, 2, 6, 6))
+    route = plan_route(region, np.array([[8.0, 4.0], [2.0, 4.0]]), [5.0, 1.0])
+    img = render_route_png(tmp_path / "route.png", region, route, px_per_m=20.0, title="test room")
+    h, w = img.shape[:2]
+    map_w = 10 * 20 + 40
+    assert _ink(img, slice(0, 34), slice(0, w)) > 200  # the title's text
+    assert _ink(img, slice(34, h - 36), slice(map_w, w)) > 500  # the legend: markers and text
+    # the scale bar: 2 m (a fifth of the 10 m map, rounded to 1-2-5) is 40 px at 20 px/m
+    row = img[h - 18, 20:map_w]
+    dark = np.flatnonzero(np.all(row == (60, 60, 60), axis=1))
+    run = dark[: np.argmax(np.diff(np.append(dark, 10**6)) > 1) + 1]  # the bar: the first dark run
+    assert run.size and run[0] <= 1 and 40 <= run[-1] - run[0] <= 43  # 40 px, the line's caps
+    plain = render_route_png(tmp_path / "plain.png", region, route, px_per_m=20.0)
+    assert not np.array_equal(plain[:34], img[:34])  # the title is what was asked for
+
+
+def test_stop_numbers_never_overlap_on_a_dense_route() -> None:
+    """422 stops on a small image (the HRI Lab plan's count): numbers that would overlap
+    another number or stop are left out, the rest are drawn apart."""
+    from planning.route import place_labels
+
+    rng = np.random.default_rng(3)
+    anchors = rng.integers(10, 650, size=(422, 2))
+    sizes = np.tile([22, 10], (422, 1))
+    taken = np.zeros((660, 660), dtype=bool)
+    for x, y in anchors:
+        taken[y - 3:y + 4, x - 3:x + 4] = True
+    dots = taken.copy()
+    boxes = place_labels(anchors, sizes, 3, (660, 660), taken)
+    placed = [b for b in boxes if b is not None]
+    assert 50 < len(placed) < 422
+    cover = np.zeros((660, 660), dtype=np.int64)
+    for x0, y0, x1, y1 in placed:
+        assert 0 <= x0 < x1 <= 660 and 0 <= y0 < y1 <= 660
+        cover[y0:y1, x0:x1] += 1
+    assert cover.max() == 1  # no two numbers share a pixel
+    assert not (cover.astype(bool) & dots).any()  # no number over a stop
+    # a sparse route gets every number
+    sparse = place_labels(np.array([[100, 100], [300, 300]]), np.array([[22, 10], [22, 10]]), 3, (660, 660))
+    assert all(b is not None for b in sparse)
