@@ -112,6 +112,8 @@ def test_missing_device_and_bad_url_cannot_open() -> None:
     with pytest.raises(DriverDisconnected, match="cannot open") as err:
         PortClient(SerialPort("/nonexistent/ttyUSB7", SimClock())).open()
     assert isinstance(err.value.__cause__, serial.SerialException)
+    # the path once (pyserial's own text repeats it: "[Errno 2] could not open port P: ... 'P'")
+    assert str(err.value).count("/nonexistent/ttyUSB7") == 1, str(err.value)
     with pytest.raises(DriverDisconnected, match="nosuch://x: cannot open") as err:
         PortClient(SerialPort("nosuch://x", SimClock())).open()
     assert isinstance(err.value.__cause__, ValueError)
