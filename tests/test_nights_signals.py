@@ -191,7 +191,8 @@ def test_ctrl_c_during_a_long_highs_solve_acts_at_once(tmp_path: Path) -> None:
         took, out, err = _stopped_within(proc, signal.SIGINT)
     finally:
         stop(proc)
-    assert took < STOP_WITHIN_S, f"{took:.2f} s"
+    # (seen once in a full CI run: 36 s, not reproduced since; the child's output says more)
+    assert took < STOP_WITHIN_S, f"{took:.2f} s, exit {proc.returncode}: {out!r} {err[-1500:]!r}"
     assert "solved" not in out and "KeyboardInterrupt" in err, (out, err)
 
 
