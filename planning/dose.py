@@ -134,7 +134,10 @@ class PlanSettings:
     ``max_rounds``: constraint-generation rounds before giving up; ``rows_per_round``:
     rows added per round at most; ``violation_tol``: relative dose shortfall tolerated
     before a row counts as violated; ``bnb_gap``: relative gap at which branch and bound
-    stops; ``bnb_max_triangles``: its budget of triangles evaluated.
+    stops; ``bnb_max_triangles``: its budget of triangles evaluated;
+    ``lb_time_budget_s``: the lower bound's wall time, checked each time its pricing
+    converges (inside a round too): the best bound so far is returned, valid, with
+    ``stats["stopped_at_time_budget"]`` set.
 
     ``max_cell_dwell_s`` (``pessimistic``; default None: no limit): a floor cell that no
     candidate stop alone could dose within this dwell is not a constraint of the plan:
@@ -1733,8 +1736,9 @@ def _plan_lower_bound(
     finest_half = settings.lb_min_eps_m / 2 * (1 + 1e-9)
     rv = _RowViews(fl.boundary)
     start = np.arange(len(first_pts))
-    deadline = t0 + settings.lb_time_budget_s
+    deadline = t0 + settings.lb_time_budget_s  # checked after each round's pricing converges
     converged = False
+    out_of_time = False
     in_rows = np.zeros(len(pts), dtype=bool)
     row_ids = np.zeros(0, dtype=np.int64)
     a_all = np.zeros((0, regions.n))
@@ -1776,6 +1780,9 @@ def _plan_lower_bound(
                 enter = enter[np.argsort(reduced[enter])[:500]]
                 continue
             best_bound = max(best_bound, lp.objective)  # optimal over every cell of the cover
+            if time.perf_counter() > deadline:
+                out_of_time = True  # this bound is valid; the cells are not refined further
+                break
             t_sel = np.zeros(regions.n)
             t_sel[sel] = lp.t
             split = np.flatnonzero((t_sel > 0) & (regions.half_m > finest_half))
@@ -1803,6 +1810,8 @@ def _plan_lower_bound(
             rc = 1.0 - lp.duals @ sub
             enter = children[np.union1d(cover, np.flatnonzero(rc < -1e-9))]
         assert lp is not None
+        if out_of_time:
+            break  # the deadline passed inside the round: no row generation for a next one
         t_reg = np.zeros(regions.n)
         t_reg[sel] = lp.t
         active = np.flatnonzero(t_reg > 0)
@@ -1829,6 +1838,7 @@ def _plan_lower_bound(
         )
         _notify(progress, "lower-bound", 1.0 - len(short) / max(1, len(pts)))
         if converged or time.perf_counter() > deadline:
+            out_of_time = not converged
             break  # every round's bound is valid; more rows only tighten it
         new = short[np.argsort(dose[short], kind="stable")[: settings.rows_per_round]]
     assert lp is not None
@@ -1865,6 +1875,7 @@ def _plan_lower_bound(
             "pessimistic_s": t_dose - t0,
             "pessimistic_dwell_s": pess.total_dwell_s,
             "row_generation_converged": converged,
+            "stopped_at_time_budget": out_of_time,
             "position_error_m": delta,
         },
     )

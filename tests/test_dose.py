@@ -128,6 +128,20 @@ def test_lower_bound_is_below_every_plan() -> None:
     assert lb.claimed_coverage_pct == pytest.approx(pess.claimed_coverage_pct)
 
 
+def test_a_lower_bound_out_of_time_stops_inside_its_round_and_stays_a_bound() -> None:
+    """The time budget is checked each time the pricing converges, not only between
+    rounds (a round at delta 0.15 on the HRI Lab ran for over 90 min past its budget)."""
+    reach = SMALL.buffer(-0.4)
+    base = PlanSettings(method="lower-bound", eps_m=0.25, room_eps_m=0.1, lb_eps_m=0.5, lb_min_eps_m=0.125)
+    full = plan_dose(SMALL, reach, base)
+    cut = plan_dose(SMALL, reach, dataclasses.replace(base, lb_time_budget_s=1e-6))
+    assert full.stats["stopped_at_time_budget"] is False and full.stats["row_generation_converged"]
+    assert cut.stats["stopped_at_time_budget"] is True and not cut.stats["row_generation_converged"]
+    assert cut.iterations == 1  # the first converged pricing of round 1, cells not refined
+    assert cut.stats["finest_stop_cell_m"] == pytest.approx(0.5)
+    assert 0 < cut.lower_bound_s <= full.lower_bound_s * (1 + 1e-9)
+
+
 def test_the_search_finds_better_stops_off_the_lattice() -> None:
     # The plan with search keeps every stop of the lattice plan as a candidate, so it can
     # only be cheaper; its stops off the lattice come from the finer search lattice and
