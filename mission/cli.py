@@ -19,6 +19,7 @@ from types import FrameType
 from typing import Any
 
 from drivers.errors import DriverConfigError, DriverError
+from mission.errors import CliError
 from mission.exitcodes import ExitCode
 from planning import interrupt
 from planning.errors import InputError, PlanningError
@@ -35,14 +36,6 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "mission.cmd_drivers",
     "mission.cmd_schedule",
 )
-
-
-class CliError(Exception):
-    """An error the command line reports as one line with a given exit code."""
-
-    def __init__(self, message: str, code: ExitCode) -> None:
-        super().__init__(" ".join(message.split()))
-        self.code = code
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -24,7 +24,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from mission.cli import CliError
+from mission.errors import CliError, RunRefused
 from mission.exitcodes import ExitCode
 from mission.snapshot import MissionController
 
@@ -61,7 +61,7 @@ def build_controller(mission: Path, *, dry_run: bool, speed: float | None, resum
                                 run_dir=run_dir, scenario=scenario)
     try:
         return runner.ThreadedMission(runner.Mission(cfg, options))  # type: ignore[no-any-return]
-    except runner.RunRefused as err:
+    except RunRefused as err:
         raise CliError(f"refused: {err}", err.code) from err
 
 

@@ -25,7 +25,7 @@ from drivers.base import Battery, DriveBase, Driver, Health, Lamp, SafetyInputs
 from drivers.clock import Clock, MonotonicClock, SimClock
 from drivers.errors import DriverConfigError, DriverError
 from drivers.registry import ROLES, DriverContext, create
-from mission.cli import CliError
+from mission.errors import CliError
 from mission.exitcodes import ExitCode
 
 log = logging.getLogger(__name__)

@@ -44,7 +44,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, TextIO
 
-from mission.cli import CliError
+from mission.errors import CliError
 from mission.config import SCHEMA
 from mission.exitcodes import ExitCode
 from planning.dose import METHODS, PlanSettings

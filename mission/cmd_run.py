@@ -18,6 +18,7 @@ import threading
 from pathlib import Path
 
 from mission.config import load_config
+from mission.errors import CliError, RunRefused
 from mission.exitcodes import ExitCode
 from mission.report import report_summary
 
@@ -75,20 +76,14 @@ def _headless_remedy(args: argparse.Namespace, mission_file: Path, *, resume: bo
 
 
 def run(args: argparse.Namespace) -> int:
-    from mission.runner import Mission, RunOptions, RunRefused
+    from mission.runner import Mission, RunOptions
 
     cfg = load_config(args.mission)
     if args.speed is not None and not (args.speed > 0):
-        from mission.cli import CliError
-
         raise CliError(f"--speed must be a positive number, got {args.speed}", ExitCode.USAGE)
     if (args.scenario is not None or args.speed is not None) and not args.dry_run:
-        from mission.cli import CliError
-
         raise CliError("--scenario and --speed need --dry-run", ExitCode.USAGE)
     if args.strict and args.scenario is None:
-        from mission.cli import CliError
-
         raise CliError("--strict needs --scenario (it checks that every scripted event took effect)", ExitCode.USAGE)
     if not args.headless and not _stdin_is_terminal():
         # nobody can answer the confirmation: refuse now, before anything is journalled

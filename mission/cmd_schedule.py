@@ -51,8 +51,8 @@ from datetime import date, datetime, timedelta
 from pathlib import Path
 
 import mission
-from mission.cli import CliError
-from mission.config import ConfigError, MissionConfig, load_config
+from mission.config import MissionConfig, load_config
+from mission.errors import CliError, ConfigError
 from mission.exitcodes import ExitCode
 from mission.window import TimeWindow
 
@@ -368,8 +368,8 @@ def resolve_uvc(given: str | None) -> Invocation:
     root = Path(mission.__file__).resolve().parent.parent
     if importlib.util.find_spec("mission.__main__") is not None:
         return Invocation([sys.executable, "-m", "mission"], root)
-    # ``-m mission.cli`` would import mission.cli twice (as __main__ and as mission.cli),
-    # so errors raised as mission.cli.CliError would escape __main__.main's handler.
+    # not ``-m mission.cli``: that would load mission/cli.py twice (as __main__ and as
+    # mission.cli, when anything imports it).
     code = "import sys; from mission.cli import main; sys.exit(main())"
     return Invocation([sys.executable, "-c", code], root)
 

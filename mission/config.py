@@ -47,11 +47,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from planning.errors import InputError
-
-
-class ConfigError(InputError):
-    """A mission TOML is missing, unreadable, or has a bad key or value."""
+from mission.errors import ConfigError
 
 
 # ------------------------------------------------------------------------- checks

@@ -46,7 +46,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-from mission.cli import CliError
+from mission.errors import CliError
 from mission.exitcodes import ExitCode
 
 log = logging.getLogger(__name__)

@@ -60,7 +60,8 @@ from drivers.base import Battery, Beacon, DriveBase, Lamp, LampState, Navigator,
 from drivers.clock import Clock, MonotonicClock, SimClock
 from drivers.registry import DriverContext, create, resolve
 from drivers.scenario import load_scenario
-from mission.config import ConfigError, MissionConfig
+from mission.config import MissionConfig
+from mission.errors import ConfigError, RunRefused
 from mission.exitcodes import ExitCode
 from mission.journal import Journal, Recovered, recover, set_aside
 from mission.report import dwell_points, write_report
@@ -101,14 +102,6 @@ COMPENSATION_PLAN_FRACTION = 0.25
 #: compensation pass may plan as dwell: the rest is for driving to its stops, warm-ups
 #: after interruptions and the way home.
 COMPENSATION_BATTERY_SHARE = 0.8
-
-
-class RunRefused(Exception):
-    """The mission must not start now (busy, outside its window, unclean previous run)."""
-
-    def __init__(self, message: str, code: ExitCode) -> None:
-        super().__init__(" ".join(message.split()))
-        self.code = code
 
 
 @dataclass

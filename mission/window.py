@@ -29,7 +29,7 @@ from datetime import datetime, time, timedelta
 from pathlib import Path
 from typing import Any
 
-from mission.config import ConfigError
+from mission.errors import ConfigError
 
 log = logging.getLogger(__name__)
 

@@ -31,7 +31,7 @@ from mission.cmd_schedule import (
     systemd_quote,
     unit_name,
 )
-from mission.config import ConfigError
+from mission.errors import ConfigError
 from mission.exitcodes import ExitCode
 
 from .conftest import MAPS, REPO

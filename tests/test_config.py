@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from mission.config import ConfigError, load_config
+from mission.config import load_config
+from mission.errors import ConfigError
 
 from .conftest import MAPS
 

@@ -30,7 +30,7 @@ from textual.pilot import Pilot
 from textual.widgets import Button, Static
 
 from mission import cmd_console
-from mission.cli import CliError
+from mission.errors import CliError
 from mission.console import (
     ArmConfirmScreen,
     ConfirmScreen,

@@ -106,7 +106,8 @@ def test_uvc_plan_reports_what_the_limit_left_out(tmp_path: Path) -> None:
 
 
 def test_the_config_key_reaches_the_planner(tmp_path: Path) -> None:
-    from mission.config import ConfigError, load_config
+    from mission.config import load_config
+    from mission.errors import ConfigError
     from mission.runner import plan_request
     from tests.test_config import BASE, write
 

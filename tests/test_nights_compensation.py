@@ -16,7 +16,8 @@ import pytest
 from shapely.geometry import Polygon
 
 from mission.cli import main
-from mission.config import ConfigError, load_config
+from mission.config import load_config
+from mission.errors import ConfigError
 from mission.exitcodes import ExitCode
 from mission.report import honest_outcome
 from mission.runner import COMPENSATION_BATTERY_SHARE, COMPENSATION_PLAN_FRACTION, compensation_budget, exit_code_for

@@ -20,7 +20,8 @@ import serial
 from drivers.clock import SimClock
 from drivers.errors import DriverDisconnected
 from drivers.serialport import PortSettings, SerialPort
-from mission.config import ConfigError, load_config
+from mission.config import load_config
+from mission.errors import ConfigError
 from mission.exitcodes import ExitCode
 
 from .nights_rig import (

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from mission.cli import CliError
+from mission.errors import CliError
 from mission.exitcodes import ExitCode
 from mission.runlock import BUSY_EXIT, LOCK_NAME, LockHolder, RunBusy, RunLock, RunLockError, read_holder
 

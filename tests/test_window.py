@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from mission.config import ConfigError
+from mission.errors import ConfigError
 from mission.window import TimeWindow, parse_hhmm
 
 NIGHT = TimeWindow(time(22, 0), time(6, 0))
