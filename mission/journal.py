@@ -42,7 +42,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from planning.planfile import write_json_atomic
+from planning.atomicfile import write_json_atomic
 from trees.progress import MissionProgress, PoseRecord, StopProgress, StopStatus
 
 log = logging.getLogger(__name__)

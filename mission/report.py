@@ -26,7 +26,7 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 
-from planning.planfile import write_json_atomic
+from planning.atomicfile import write_json_atomic
 from planning.audit import DOSE_REL_TOL, MIN_RATIO_AREA_M2, audit_dose, sample_room
 from planning.dose_render import render_dose_png
 from planning.errors import InputError

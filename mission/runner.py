@@ -754,7 +754,7 @@ class Mission:
             raise ConfigError(f"unreadable lamp-hours counter: {err}", file=path, field="lamp_hours") from err
 
     def _save_lamp_hours(self, hours: float) -> None:
-        from planning.planfile import write_json_atomic
+        from planning.atomicfile import write_json_atomic
 
         try:
             write_json_atomic(self.lamp_hours_path, {"lamp_hours": hours, "updated": _dt.datetime.now().isoformat()})

@@ -28,8 +28,6 @@ import csv
 import json
 import logging
 import math
-import os
-import threading
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -38,6 +36,7 @@ import numpy as np
 import shapely
 from shapely.geometry import mapping, shape
 
+from planning.atomicfile import write_json_atomic
 from planning.dose_render import render_dose_png
 from planning.errors import InputError
 from planning.pipeline import PlanResult, finite_or_none, summary
@@ -102,32 +101,6 @@ def plan_document(result: PlanResult) -> dict[str, Any]:
     if result.route is not None:
         doc["route"] = result.route.to_json()
     return _clean(doc)
-
-
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def write_json_atomic(path: Path, doc: dict[str, Any], *, indent: int | None = None) -> None:
-    """Write ``doc`` as JSON so that ``path`` is always complete: a temporary file
-    (unique per process and thread) is fsync'd and renamed over it, then the folder is
-    fsync'd. ``indent`` for files people read (the C encoder is used without it)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-    with tmp.open("w", encoding="utf-8") as fh:
-        fh.write(json.dumps(doc, indent=indent))
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
 
 
 def write_waypoints_csv(path: Path, result: PlanResult) -> None:

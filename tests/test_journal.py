@@ -187,3 +187,18 @@ def test_damaged_pose_line_and_state_are_reported(tmp_path: Path) -> None:
     rec = recover(tmp_path)
     assert rec is not None and rec.progress is None  # nothing left to rebuild from
     assert rec.damage[0].file == "state.json" and "damaged state" in rec.damage[0].reason
+
+
+#: What importing the journal must not load: the LP solver, OpenCV and the dose planner
+#: (2.2 s when ``write_json_atomic`` came from ``planning.planfile``).
+HEAVY_MODULES = ("highspy", "cv2", "planning.dose")
+
+
+@pytest.mark.parametrize("module", ["mission.journal", "mission.errors", "planning.atomicfile"])
+def test_importing_the_journal_loads_nothing_of_the_planner(module: str) -> None:
+    script = f"import {module}, sys; print(sorted(m for m in {HEAVY_MODULES!r} if m in sys.modules))"
+    repo = Path(__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, cwd=repo,
+                          env={**os.environ, "PYTHONPATH": str(repo)}, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]", f"import {module} loaded {proc.stdout.strip()}"
