@@ -21,6 +21,7 @@ from mission.config import load_config
 from mission.errors import CliError, RunRefused
 from mission.exitcodes import ExitCode
 from mission.report import report_summary
+from trees.progress import Outcome
 
 log = logging.getLogger(__name__)
 
@@ -136,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
     if result.report is not None:
         print(report_summary(result.report))
         print(f"report: {result.run_dir / 'report.json'}")
-    elif result.outcome.startswith("interrupted"):
+    elif result.kind is Outcome.INTERRUPTED:
         print(f"outcome: {result.outcome} (no report; resume with `{mission.command('--resume')}`)")
     else:  # the mission ended but its report was not written: a bug, said as one
         print(f"uvc: error: the mission ended ({result.outcome}) but its report could not be written;"

@@ -44,6 +44,7 @@ from textual.widgets import Button, Footer, Label, Static
 
 from mission.exitcodes import ExitCode
 from mission.snapshot import MissionController, MissionSnapshot, MissionStatic, StopView
+from trees.progress import Outcome
 
 log = logging.getLogger(__name__)
 
@@ -607,7 +608,7 @@ def status_text(static: MissionStatic, snap: MissionSnapshot | None) -> Text:
             if snap.current_stop is not None and snap.stops else "")
     t.append(f" {snap.phase}{stop} · t {fmt_s(snap.t_s)} ")
     if snap.finished:
-        good = snap.outcome == "complete"
+        good = Outcome.of(snap.outcome) is Outcome.COMPLETE
         t.append(f" {str(snap.outcome).upper()} ", Style(color="black", bgcolor="green3" if good else "yellow", bold=True))
     elif snap.paused:
         t.append(" PAUSED ", Style(color="black", bgcolor="yellow", bold=True))

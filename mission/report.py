@@ -31,7 +31,7 @@ from planning.audit import DOSE_REL_TOL, MIN_RATIO_AREA_M2, audit_dose, sample_r
 from planning.dose_render import render_dose_png
 from planning.errors import InputError
 from planning.lamp import LampModel
-from trees.progress import MissionProgress, StopStatus
+from trees.progress import MissionProgress, Outcome, StopStatus
 
 log = logging.getLogger(__name__)
 
@@ -205,9 +205,9 @@ def honest_outcome(not_dosed: dict[str, Any]) -> str:
     largest = f"; largest {_where(parts[0])}" if parts else ""
     n = len(parts) + int(not_dosed.get("more_parts", 0))
     if set(causes) == {CAUSE_NOT_DOSEABLE}:
-        return f"complete except not doseable: {total:.3f} m^2 in {n} part(s) no stop can dose{largest}"
+        return Outcome.COMPLETE_EXCEPT_NOT_DOSEABLE.text(f"{total:.3f} m^2 in {n} part(s) no stop can dose{largest}")
     why = ", ".join(f"{name} {c['area_m2']:.3f} m^2" for name, c in sorted(causes.items(), key=lambda kv: -kv[1]["area_m2"]))
-    return f"partial: {total:.3f} m^2 under-dosed in {n} part(s) ({why}){largest}"
+    return Outcome.PARTIAL.text(f"{total:.3f} m^2 under-dosed in {n} part(s) ({why}){largest}")
 
 
 def write_report(
@@ -240,9 +240,9 @@ def write_report(
         log.warning("no audit at the planned points: %s", err)
         at_planned = None
     outside = [] if position_error_m is None else progress.outside_disc(position_error_m)
-    outcome = progress.outcome or "interrupted"
+    outcome = progress.outcome or Outcome.INTERRUPTED.text()
     not_dosed = under_dosed_breakdown(room, progress, audit, at_planned, samples, lamp, outside, outcome, not_doseable)
-    if outcome == "complete" and not_dosed["area_m2"] > 0:
+    if Outcome.of(outcome) is Outcome.COMPLETE and not_dosed["area_m2"] > 0:
         outcome = honest_outcome(not_dosed)
     under = audit.under_dosed
     report: dict[str, Any] = {

@@ -78,7 +78,7 @@ from planning.planfile import check_plan_room, read_plan, write_plan
 from planning.route import MotionLimits
 from trees.build import create_root
 from trees.context import Drivers, MissionContext, MissionPlan, Operator, SafetyPolicy
-from trees.progress import MissionProgress, StopProgress, StopStatus
+from trees.progress import MissionProgress, Outcome, StopProgress, StopStatus
 from trees.runtime import LoopStats, MissionTicker, run_until_done
 from trees.watchdog import LampWatchdog
 
@@ -128,20 +128,34 @@ class RunResult:
     stats: LoopStats | None = None
     notes: list[str] = field(default_factory=list)
 
+    @property
+    def kind(self) -> Outcome | None:
+        """The kind of :attr:`outcome` (None for a text of no known kind)."""
+        return Outcome.of(self.outcome)
+
 
 def signal_cause(signum: int) -> str:
     """The cause journalled for a run stopped by a signal."""
     return f"stopped by {interrupt.signal_name(signum)} (lamp off, motors stopped)"
 
 
+#: The exit code of each kind of outcome (the README's table).
+OUTCOME_EXIT_CODES: dict[Outcome, ExitCode] = {
+    Outcome.COMPLETE: ExitCode.OK,
+    Outcome.COMPLETE_EXCEPT_NOT_DOSEABLE: ExitCode.OK,
+    Outcome.PARTIAL: ExitCode.PARTIAL,
+    Outcome.ABORTED: ExitCode.ABORTED,
+    Outcome.INTERRUPTED: ExitCode.INTERRUPTED,
+}
+
+
 def exit_code_for(outcome: str | None) -> ExitCode:
-    if outcome is None or outcome.startswith("interrupted"):
+    """The exit code of an outcome text: no outcome yet is an interrupted run; a text of
+    no known kind counts as aborted."""
+    if outcome is None:
         return ExitCode.INTERRUPTED
-    if outcome == "complete" or outcome.startswith("complete except not doseable"):
-        return ExitCode.OK
-    if outcome.startswith("partial"):
-        return ExitCode.PARTIAL
-    return ExitCode.ABORTED
+    kind = Outcome.of(outcome)
+    return ExitCode.ABORTED if kind is None else OUTCOME_EXIT_CODES[kind]
 
 
 # ---------------------------------------------------------------------------- plan
@@ -924,7 +938,8 @@ class Mission:
                 if self._signal is not None:
                     interrupt.clear()  # the solves of whatever this process does next may run
         outcome = ctx.progress.outcome or (
-            "interrupted" if self._signal is None else f"interrupted by {interrupt.signal_name(self._signal)}")
+            Outcome.INTERRUPTED.text() if self._signal is None
+            else Outcome.INTERRUPTED.text(f"by {interrupt.signal_name(self._signal)}", sep=" "))
         code = exit_code_for(ctx.progress.outcome)
         return RunResult(outcome=self.report["outcome"] if self.report else outcome,
                          code=exit_code_for(self.report["outcome"]) if self.report else code,

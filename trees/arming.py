@@ -14,6 +14,7 @@ from py_trees.common import Access, Status
 
 from trees.context import MissionContext
 from trees.lamp import LampInterlock
+from trees.progress import Outcome
 
 log = logging.getLogger(__name__)
 
@@ -95,7 +96,7 @@ class Preflight(py_trees.behaviour.Behaviour):
     def _fail(self, now: float, reason: str) -> Status:
         self.feedback_message = reason
         self.ctx.note(f"preflight refused: {reason}")
-        self.ctx.progress.finish(f"aborted: preflight: {reason}", now)
+        self.ctx.progress.finish(Outcome.ABORTED.text(f"preflight: {reason}"), now)
         return Status.FAILURE
 
 

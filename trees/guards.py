@@ -17,6 +17,7 @@ from py_trees.common import Access, Status
 
 from trees.context import MissionContext
 from trees.lamp import LampInterlock
+from trees.progress import Outcome
 from trees.tour import ReturnHome
 
 log = logging.getLogger(__name__)
@@ -73,13 +74,13 @@ class HoldSafe(py_trees.behaviour.Behaviour):
         if self.bb.abort:
             # An abort under a hazard ends the run where the robot stands (lamp off).
             if self.ctx.progress.outcome is None:
-                self.ctx.progress.finish("aborted by operator", now)
+                self.ctx.progress.finish(Outcome.ABORTED.text("by operator", sep=" "), now)
             return Status.RUNNING
         if now - self._since_s > self.max_hold_s:
             reason = f"hazard did not clear within {self.max_hold_s:.0f} s: {self.feedback_message}"
             if self.ctx.progress.outcome is None:
                 self.ctx.note(f"abort: {reason}")
-                self.ctx.progress.finish(f"aborted for safety: {reason}", now)
+                self.ctx.progress.finish(Outcome.ABORTED.text(f"for safety: {reason}", sep=" "), now)
             return Status.RUNNING
         self.ctx.wakeups.at(self._since_s + self.max_hold_s + 1e-6)
         return Status.RUNNING
@@ -104,7 +105,7 @@ class Idle(py_trees.behaviour.Behaviour):
     def update(self) -> Status:
         self.ctx.drivers.safe_state()
         if self.ctx.progress.outcome is None:
-            self.ctx.progress.finish("aborted: the mission failed", self.ctx.clock.now())
+            self.ctx.progress.finish(Outcome.ABORTED.text("the mission failed"), self.ctx.clock.now())
         self.feedback_message = self.ctx.progress.outcome or "idle"
         return Status.RUNNING
 
@@ -133,7 +134,7 @@ def battery_guard(ctx: MissionContext) -> py_trees.behaviour.Behaviour:
         memory=False,
         children=[
             BlackboardFlag("battery_low", "Battery low?"),
-            GoToDock(ctx, "partial: battery low, returned to dock", "Battery low: lamp off, dock"),
+            GoToDock(ctx, Outcome.PARTIAL.text("battery low, returned to dock"), "Battery low: lamp off, dock"),
         ],
     )
 
@@ -142,5 +143,5 @@ def abort_guard(ctx: MissionContext) -> py_trees.behaviour.Behaviour:
     return py_trees.composites.Sequence(
         "Abort guard",
         memory=False,
-        children=[BlackboardFlag("abort", "Abort?"), GoToDock(ctx, "aborted by operator", "Abort: lamp off, return")],
+        children=[BlackboardFlag("abort", "Abort?"), GoToDock(ctx, Outcome.ABORTED.text("by operator", sep=" "), "Abort: lamp off, return")],
     )

@@ -67,6 +67,41 @@ class DwellPose:
         return out
 
 
+class Outcome(enum.StrEnum):
+    """How a mission ended. The outcome journalled and reported is a text that starts
+    with its kind, then the details (``"partial: 2 stop(s) skipped"``, ``"aborted by
+    operator"``, ``"interrupted by SIGTERM"``): build it with :meth:`text`, read the kind
+    back with :meth:`of` (``mission.runner.exit_code_for`` maps kinds to exit codes)."""
+
+    COMPLETE = "complete"  #: every stop dosed as planned
+    #: everything the plan could dose was dosed; the rest no stop can dose (the plan said so)
+    COMPLETE_EXCEPT_NOT_DOSEABLE = "complete except not doseable"
+    PARTIAL = "partial"  #: stops skipped, dose short, or back to the dock on a low battery
+    ABORTED = "aborted"  #: for safety, by the operator, preflight, no plan, a failed tree
+    INTERRUPTED = "interrupted"  #: stopped (a signal, a crash) before the mission's end
+
+    def text(self, detail: str | None = None, *, sep: str = ": ") -> str:
+        """The outcome text: the kind, then ``sep`` and ``detail`` when given
+        (``Outcome.PARTIAL.text("2 stop(s) skipped")`` is ``"partial: 2 stop(s) skipped"``;
+        ``sep=" "`` for ``"aborted by operator"``)."""
+        return str(self.value) if detail is None else f"{self.value}{sep}{detail}"
+
+    @classmethod
+    def of(cls, text: str | None) -> Outcome | None:
+        """The kind an outcome text starts with (the whole text, or the kind followed by
+        ``:`` or a blank); None for None or a text that starts with no kind."""
+        if text is None:
+            return None
+        for kind in _OUTCOMES_LONGEST_FIRST:
+            if text == kind.value or text.startswith((f"{kind.value}:", f"{kind.value} ")):
+                return kind
+        return None
+
+
+#: "complete except not doseable: ..." must not be read as "complete".
+_OUTCOMES_LONGEST_FIRST: tuple[Outcome, ...] = tuple(sorted(Outcome, key=lambda kind: -len(kind.value)))
+
+
 class StopStatus(str, enum.Enum):
     PENDING = "pending"
     ACTIVE = "active"  # robot at the stop, dwell in progress (possibly paused)
@@ -315,6 +350,7 @@ class MissionProgress:
         )
 
     def finish(self, outcome: str, now_s: float) -> None:
+        """End the mission with ``outcome``, a text from :meth:`Outcome.text`."""
         self.outcome = outcome
         self.event("finished", t_s=now_s, outcome=outcome)
         self.set_phase("finished", now_s)

@@ -20,7 +20,7 @@ from py_trees.common import Access, Status
 from drivers.base import NavState
 from trees.arming import battery_reach_s
 from trees.context import MissionContext, MissionPlan
-from trees.progress import DWELL_EPS_S, StopProgress, StopStatus
+from trees.progress import DWELL_EPS_S, Outcome, StopProgress, StopStatus
 from trees.sensors import lamp_confirmed_on
 
 log = logging.getLogger(__name__)
@@ -501,7 +501,7 @@ class LoadPlan(py_trees.behaviour.Behaviour):
             return Status.SUCCESS
         if self._future is None:
             self.feedback_message = "no planner"
-            self.ctx.progress.finish("aborted: no plan", self.ctx.clock.now())
+            self.ctx.progress.finish(Outcome.ABORTED.text("no plan"), self.ctx.clock.now())
             return Status.FAILURE
         if not self._future.done():
             self.feedback_message = "planning"
@@ -512,7 +512,7 @@ class LoadPlan(py_trees.behaviour.Behaviour):
         except Exception as err:
             self.feedback_message = f"planning failed: {err}"
             self.ctx.note(self.feedback_message)
-            self.ctx.progress.finish(f"aborted: planning failed: {err}", self.ctx.clock.now())
+            self.ctx.progress.finish(Outcome.ABORTED.text(f"planning failed: {err}"), self.ctx.clock.now())
             return Status.FAILURE
         finally:
             self._future = None
@@ -589,7 +589,7 @@ class Report(py_trees.behaviour.Behaviour):
         progress = self.ctx.progress
         if progress.outcome is None:
             skipped = [s for s in progress.stops if s.status is StopStatus.SKIPPED]
-            outcome = "complete" if not skipped else f"partial: {len(skipped)} stop(s) skipped"
+            outcome = Outcome.COMPLETE.text() if not skipped else Outcome.PARTIAL.text(f"{len(skipped)} stop(s) skipped")
             progress.finish(outcome, self.ctx.clock.now())
         if self.ctx.on_finished is not None:
             self.ctx.on_finished(progress)
