@@ -16,12 +16,16 @@ import shlex
 import sys
 import threading
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from mission.config import load_config
 from mission.errors import CliError, RunRefused
 from mission.exitcodes import ExitCode
 from mission.report import report_summary
 from trees.progress import Outcome
+
+if TYPE_CHECKING:  # the runner is imported when a run starts (see run)
+    from mission.runner import Mission
 
 log = logging.getLogger(__name__)
 
@@ -44,12 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _prompt_confirmations(mission: object, stop: threading.Event, lost: threading.Event) -> None:
+def _prompt_confirmations(mission: Mission, stop: threading.Event, lost: threading.Event) -> None:
     """Interactive ``uvc run``: ask on the terminal when the mission waits for it. When
     stdin ends, nobody can answer any more: ``lost`` is set and the mission stopped."""
-    from mission.runner import Mission
-
-    assert isinstance(mission, Mission)
     while not stop.wait(0.2):
         ctx = mission.ctx
         if ctx is None or not ctx.operator.awaiting_confirmation:

@@ -224,7 +224,8 @@ def prepare_plan(cfg: MissionConfig, run_dir: Path, *, log_note: Callable[[str],
     request = plan_request(cfg)
     loaded = load_room(request.room)
     start = request.start_xy
-    assert start is not None
+    if start is None:  # plan_request always sets it from start.pose
+        raise RuntimeError("the plan request has no start position")
     digest = plan_hash(request, loaded.polygon, start)
     saved_path = cfg["planner"]["plan"]
     cache = run_dir / "plan" / "plan.json"
@@ -295,7 +296,8 @@ def build_drivers(cfg: MissionConfig, clock: Clock, run_dir: Path, *, dry_run: b
 
         check_driver_tables(cfg, clock, run_dir)
 
-        assert isinstance(clock, SimClock)
+        if not isinstance(clock, SimClock):
+            raise TypeError(f"a dry run needs the sim clock, not {type(clock).__name__}")
         settings = dict(cfg.sim)
         pose = cfg["start"]["pose"]
         settings.setdefault("start_x_m", pose[0])
@@ -570,18 +572,21 @@ class Mission:
                           " lamp off until confirmed")
             return progress
         if finished_unclosed and not self.options.ack_unclean:
-            assert progress_was is not None
+            if progress_was is None:  # finished_unclosed says there is one
+                raise RuntimeError(f"{self.run_dir}: a finished previous run without its progress")
             text = (f"the previous run {progress_was.run_id} finished ({progress_was.outcome}) but was stopped"
                     " before its journal was closed: nothing to resume, starting afresh (its files are archived)")
             self.notes.append(text)
             log.warning(text)
         elif unclean and nothing_delivered and not self.options.ack_unclean:
-            assert progress_was is not None and rec is not None
+            if progress_was is None or rec is None:  # nothing_delivered says there is one
+                raise RuntimeError(f"{self.run_dir}: an unclean previous run without its progress")
             why = f" ({rec.last_error})" if rec.last_error else ""
             self.note(f"the previous run {progress_was.run_id} ended before any dose was delivered{why}:"
                       " nothing to resume, starting afresh (its files are archived)")
         elif unclean and not self.options.ack_unclean:
-            assert rec is not None and progress_was is not None
+            if rec is None or progress_was is None:  # unclean says there is one (with progress: see above)
+                raise RuntimeError(f"{self.run_dir}: an unclean previous run without its progress")
             why = f", {rec.last_error}" if rec.last_error else ""
             if self._damage_note:
                 why += f"; damaged: {self._damage_note}"
@@ -613,7 +618,8 @@ class Mission:
                 return
         except (OSError, ValueError):
             pass  # a torn report: written again below
-        assert plan.room is not None and self.prepared is not None
+        if plan.room is None or self.prepared is None:
+            raise RuntimeError("the finished run's report needs the room and the prepared plan")
         try:
             write_report(
                 dest, progress, room=plan.room, lamp=lamp_model(self.cfg),
@@ -688,7 +694,8 @@ class Mission:
 
     def _build(self, plan: MissionPlan, progress: MissionProgress) -> None:
         cfg = self.cfg
-        assert plan.room is not None
+        if plan.room is None:
+            raise RuntimeError("the mission plan has no room")
         drivers, world = build_drivers(cfg, self.clock, self.run_dir, dry_run=self.options.dry_run,
                                        room=plan.room, scenario=self.options.scenario)
         self.world = world
@@ -832,7 +839,8 @@ class Mission:
         if t is not None:
             times.append(t)
         ctx = self.ctx
-        assert ctx is not None
+        if ctx is None:
+            raise RuntimeError("the mission is not prepared (call prepare() first)")
         from drivers.sim import LinkState
 
         if any(world.link(role) is not LinkState.OK for role in ("drive", "lamp", "safety", "battery", "beacon")):
@@ -849,7 +857,8 @@ class Mission:
 
     def _after_tick(self) -> None:
         ctx = self.ctx
-        assert ctx is not None and self.ticker is not None and self.journal is not None
+        if ctx is None or self.ticker is None or self.journal is None:
+            raise RuntimeError("the mission is not prepared (call prepare() first)")
         if self.world is not None:
             pos = ctx.progress.next_stop()
             phase = ctx.progress.phase
@@ -883,7 +892,8 @@ class Mission:
         """Prepare (if not yet), run to the end, shut down, report. Blocking."""
         if self.ticker is None:
             self.prepare()
-        assert self.ticker is not None and self.ctx is not None
+        if self.ticker is None or self.ctx is None:  # prepare() sets both or raises
+            raise RuntimeError("the mission is not prepared (prepare() did not finish)")
         old_signals = self._install_signals()
         atexit.register(self.shutdown)
         ctx = self.ctx
@@ -981,7 +991,8 @@ class Mission:
 
     def _write_report(self) -> None:
         ctx = self.ctx
-        assert ctx is not None and self.prepared is not None
+        if ctx is None or self.prepared is None:
+            raise RuntimeError("the mission is not prepared (call prepare() first)")
         plan = self.prepared.mission_plan
         try:
             self.report = write_report(
@@ -1024,7 +1035,8 @@ class Mission:
 
     # -- for user interfaces ------------------------------------------------------
     def static(self) -> MissionStatic:
-        assert self.prepared is not None
+        if self.prepared is None:
+            raise RuntimeError("the mission is not prepared (call prepare() first)")
         plan = self.prepared.mission_plan
         room = plan.room
         rings = tuple(tuple((float(x), float(y)) for x, y in ring.coords) for ring in [room.exterior, *room.interiors])
@@ -1034,7 +1046,8 @@ class Mission:
 
     def snapshot(self, seq: int) -> MissionSnapshot:
         ctx = self.ctx
-        assert ctx is not None and self.ticker is not None
+        if ctx is None or self.ticker is None:
+            raise RuntimeError("the mission is not prepared (call prepare() first)")
         reading = ctx.drivers.safety.read()
         battery = ctx.drivers.battery.read() if ctx.drivers.battery is not None else None
         pose = ctx.drivers.drive.odometry()
