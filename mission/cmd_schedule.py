@@ -47,8 +47,10 @@ import subprocess
 import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from datetime import date, datetime, timedelta
+from datetime import datetime
 from pathlib import Path
+
+from croniter import CroniterBadDateError, croniter
 
 import mission
 from mission.config import MissionConfig, load_config
@@ -61,15 +63,22 @@ log = logging.getLogger(__name__)
 CRON_LOCK = ".cron.lock"
 CRON_LOG = "cron.log"
 MARKER_PREFIX = "# uvc-schedule: "
-#: How far :meth:`CronExpr.next_after` looks ahead (Feb 29 on a given weekday recurs within 28 years).
-SEARCH_HORIZON_DAYS = 28 * 366 + 7
 CRONTAB_TIMEOUT_S = 30.0
 
-# ------------------------------------------------------------------ cron parsing
+# ------------------------------------------------------------------ cron expressions
+# croniter computes what an expression means (its values, when it fires next). This
+# file checks only that the text is in the grammar of the cron that will run the line
+# (Vixie cron / cronie), field by field, so that a mistake is one line naming the field
+# and the value: croniter accepts a superset that cron refuses or reads otherwise
+# ('L', 'W', '#', '?', 'H', seconds and years, '5/10', wrapping ranges such as
+# 'fri-mon', macros) and reads '5-5' as every minute, where cron reads minute 5.
 _MONTHS = {name.lower(): i for i, name in enumerate(calendar.month_abbr) if name}
 _WEEKDAYS = {"sun": 0, "mon": 1, "tue": 2, "wed": 3, "thu": 4, "fri": 5, "sat": 6}
 #: systemd's weekday names, indexed by cron day-of-week (0 = Sunday).
 _SYSTEMD_DAYS = ("Sun", "Mon", "Tue", "Wed", "Thu", "Fri", "Sat")
+#: Where the search for a first firing starts when an expression is checked: croniter
+#: looks 50 years ahead, and a Feb 29 on each weekday comes by 2024.
+_NEVER_FIRES_BASE = datetime(2000, 1, 1)
 
 
 @dataclass(frozen=True)
@@ -111,8 +120,11 @@ def _number(spec: CronField, token: str, item: str) -> int:
     return value
 
 
-def _parse_field(spec: CronField, text: str) -> frozenset[int]:
-    values: set[int] = set()
+def _check_field(spec: CronField, text: str) -> str:
+    """One field checked against cron's grammar (a list of ``*``, ``N`` or ``N-M``, each
+    but ``N`` with an optional ``/STEP``); returned in numbers, as croniter is to read it
+    (names as numbers, ``N-N`` as ``N``, ``*`` in a list as the whole range)."""
+    items: list[str] = []
     for item in text.split(","):
         if not item:
             raise _error(spec, text, "empty list item")
@@ -123,23 +135,32 @@ def _parse_field(spec: CronField, text: str) -> frozenset[int]:
                 raise _error(spec, item, f"step {step_text!r} must be a positive integer")
             step = int(step_text)
         if body == "*":
-            lo, hi = spec.lo, (6 if spec.name == "day-of-week" else spec.hi)
+            lo, hi, numeric = spec.lo, max(spec.full), "*"
         elif "-" in body:
             first, _, last = body.partition("-")
             lo, hi = _number(spec, first, item), _number(spec, last, item)
             if lo > hi:
                 raise _error(spec, item, f"range start {first} is after its end {last}")
+            numeric = f"{lo}-{hi}" if lo < hi else str(lo)
         else:
             if slash:
                 raise _error(spec, item, f"a step needs a range or '*' (e.g. '{body}-{spec.hi}/{step}')")
             lo = hi = _number(spec, body, item)
+            numeric = str(lo)
         if slash and step > hi - lo:
             raise _error(spec, item, f"step {step} does not fit in {lo}-{hi} (it would fire only at {lo})")
-        values.update(range(lo, hi + 1, step))
-    if spec.name == "day-of-week" and 7 in values:  # 7 is Sunday too
-        values.discard(7)
-        values.add(0)
-    return frozenset(values)
+        items.append(f"{numeric}/{step}" if slash else numeric)
+    if len(items) > 1 and "*" in items:
+        # croniter reads a list holding '*' as a bare '*', which changes its day rule
+        items = [f"{spec.lo}-{max(spec.full)}" if i == "*" else i for i in items]
+    return ",".join(items)
+
+
+def _values(spec: CronField, expanded: Sequence[int | str]) -> frozenset[int]:
+    """A field's values from :meth:`croniter.expand` (``['*']`` for all of them)."""
+    if list(expanded) == ["*"]:
+        return spec.full
+    return frozenset(int(v) for v in expanded)
 
 
 def _compress(values: Sequence[int], fmt: str, sep: str = "..") -> str:
@@ -192,14 +213,19 @@ def _runs_named(ordered: list[int], names: list[str]) -> list[str]:
 
 @dataclass(frozen=True)
 class CronExpr:
-    """A parsed five-field cron expression with Vixie cron / cronie semantics.
+    """A checked five-field cron expression with Vixie cron / cronie semantics; croniter
+    expands it and computes its firings.
 
     Day rule: when the day-of-month or the day-of-week field *starts with* ``*``, a day
     must match both; otherwise a day matching either field fires (the classic OR).
+    croniter is told which (``day_or``): its own rule (OR unless a field is exactly
+    ``*``) differs for e.g. ``*/2``.
     """
 
     text: str
     fields: tuple[str, str, str, str, str]
+    #: the expression in numbers, as croniter reads it (see :func:`_check_field`)
+    numeric: str
     minutes: frozenset[int]
     hours: frozenset[int]
     days: frozenset[int]
@@ -222,9 +248,16 @@ class CronExpr:
                 f"expected 5 fields (minute hour day-of-month month day-of-week), got {len(parts)}",
                 field="--cron", value=text,
             )
-        sets = [_parse_field(spec, part) for spec, part in zip(FIELDS, parts, strict=True)]
-        expr = cls(stripped, (parts[0], parts[1], parts[2], parts[3], parts[4]), *sets)
-        expr._check_can_fire()
+        numeric = " ".join(_check_field(spec, part) for spec, part in zip(FIELDS, parts, strict=True))
+        expanded, _ = croniter.expand(numeric)
+        sets = [_values(spec, values) for spec, values in zip(FIELDS, expanded, strict=True)]
+        expr = cls(stripped, (parts[0], parts[1], parts[2], parts[3], parts[4]), numeric, *sets)
+        if expr.next_after(_NEVER_FIRES_BASE) is None:
+            # only both day fields ANDed can never fire: a day-of-week always comes round
+            raise ConfigError(
+                "never fires: no chosen day-of-month exists in the chosen months",
+                field="--cron", value=stripped,
+            )
         return expr
 
     # ------------------------------------------------------------ semantics
@@ -241,53 +274,32 @@ class CronExpr:
         """Vixie/cronie: AND the two day fields if either starts with ``*``, else OR."""
         return self.dom_star or self.dow_star
 
-    def day_matches(self, day: date) -> bool:
-        if day.month not in self.months:
-            return False
-        dom_ok = day.day in self.days
-        dow_ok = (day.isoweekday() % 7) in self.weekdays
-        return (dom_ok and dow_ok) if self.days_anded else (dom_ok or dow_ok)
+    def _iterator(self, start: datetime) -> croniter:
+        return croniter(self.numeric, start, day_or=not self.days_anded)
 
     def matches(self, when: datetime) -> bool:
-        return when.minute in self.minutes and when.hour in self.hours and self.day_matches(when.date())
+        """Whether the expression fires in the minute of ``when``."""
+        return bool(croniter.match(self.numeric, when, day_or=not self.days_anded))
 
     def next_after(self, when: datetime) -> datetime | None:
         """The first firing strictly after ``when`` (naive local time), or ``None``."""
-        start = when.replace(second=0, microsecond=0) + timedelta(minutes=1)
-        hours, minutes = sorted(self.hours), sorted(self.minutes)
-        day = start.date()
-        for _ in range(SEARCH_HORIZON_DAYS):
-            if self.day_matches(day):
-                for hour in hours:
-                    for minute in minutes:
-                        candidate = datetime(day.year, day.month, day.day, hour, minute)
-                        if candidate >= start:
-                            return candidate
-            day += timedelta(days=1)
-        return None
+        times = self.next_times(when, 1)
+        return times[0] if times else None
 
     def next_times(self, when: datetime, count: int) -> list[datetime]:
+        """The next ``count`` firings after ``when`` (fewer when it stops firing)."""
+        found = self._iterator(when)
         out: list[datetime] = []
-        current: datetime | None = when
-        while len(out) < count and current is not None:
-            current = self.next_after(current)
-            if current is not None:
-                out.append(current)
+        while len(out) < count:
+            try:
+                out.append(found.get_next(datetime))
+            except CroniterBadDateError:  # no firing in croniter's 50 years
+                break
         return out
 
     def minutes_of_day(self) -> list[int]:
         """Every time of day (minutes after midnight) the expression fires at."""
         return sorted(h * 60 + m for h in self.hours for m in self.minutes)
-
-    def _check_can_fire(self) -> None:
-        """Refuse an expression that can never fire (e.g. '0 0 30 2 *')."""
-        if self.days_anded and self.weekdays == FIELDS[4].full:
-            longest = {m: (29 if m == 2 else calendar.monthrange(2001, m)[1]) for m in self.months}
-            if not any(d <= longest[m] for m in self.months for d in self.days):
-                raise ConfigError(
-                    "never fires: no chosen day-of-month exists in the chosen months",
-                    field="--cron", value=self.text,
-                )
 
     # ------------------------------------------------------------- systemd
     def day_rule_ambiguity(self) -> str | None:

@@ -146,6 +146,14 @@ def test_parse_sets_names_and_sunday_seven() -> None:
         ("0 2 * * * echo %x", "without '%'"),
         ("0 2 30 2 *", "--cron = '0 2 30 2 *': never fires: no chosen day-of-month exists in the chosen months"),
         ("0 2 31 4,6,9,11 *", "never fires"),
+        # both day fields ANDed (day-of-week starts with '*'): never either (accepted before croniter)
+        ("0 2 30 2 */2", "--cron = '0 2 30 2 */2': never fires: no chosen day-of-month exists in the chosen months"),
+        # croniter accepts these; the cron that runs the line does not
+        ("0 2 * * ?", "--cron day-of-week = '?': '?' is not a number"),
+        ("H 2 * * *", "--cron minute = 'H': 'H' is not a number"),
+        ("0 2 15W * *", "--cron day-of-month = '15W': '15W' is not a number"),
+        ("0 2 * * 5L", "--cron day-of-week = '5L': '5L' is not a number"),
+        ("0 0 2 * * * 2030", "expected 5 fields (minute hour day-of-month month day-of-week), got 7"),
     ],
 )
 def test_bad_cron_is_one_line_naming_field_and_value(expr: str, needle: str) -> None:
@@ -164,6 +172,23 @@ def test_bad_cron_through_uvc_exits_3_with_one_line(
     assert code == ExitCode.INPUT == 3
     assert out == ""
     assert err == "uvc: error: --cron hour = '25': 25 is out of range 0-23\n"
+
+
+def test_cron_reads_as_the_cron_that_runs_the_line() -> None:
+    """croniter computes the firings, read as Vixie cron / cronie read the line, where
+    croniter's own reading differs: an equal range is one value (croniter: the whole
+    field), a list holding '*' keeps cron's day rule (croniter: a bare '*')."""
+    assert parse_cron("5-5 2 * * *").minutes == {5}
+    assert parse_cron("0 2 * * 7-7").weekdays == {0}
+    assert parse_cron("0 2 * JAN-JAN *").months == {1}
+    # neither day field starts with '*': either day fires, and day-of-month is every day
+    every_day = parse_cron("0 2 1-5,* * 1")
+    assert not every_day.days_anded and every_day.days == set(range(1, 32))
+    assert every_day.next_times(datetime(2026, 12, 14, 3, 0), 3) == [
+        datetime(2026, 12, 15, 2, 0), datetime(2026, 12, 16, 2, 0), datetime(2026, 12, 17, 2, 0),
+    ]
+    with pytest.raises(ConfigError, match=r"write '\*' for '1-5,\*'"):  # other crons read it otherwise
+        every_day.to_on_calendar()
 
 
 def test_feb_29_still_fires() -> None:
