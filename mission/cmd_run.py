@@ -16,10 +16,16 @@ import shlex
 import sys
 import threading
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from mission.config import load_config
+from mission.errors import CliError, RunRefused
 from mission.exitcodes import ExitCode
 from mission.report import report_summary
+from trees.progress import Outcome
+
+if TYPE_CHECKING:  # the runner is imported when a run starts (see run)
+    from mission.runner import Mission
 
 log = logging.getLogger(__name__)
 
@@ -42,12 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _prompt_confirmations(mission: object, stop: threading.Event, lost: threading.Event) -> None:
+def _prompt_confirmations(mission: Mission, stop: threading.Event, lost: threading.Event) -> None:
     """Interactive ``uvc run``: ask on the terminal when the mission waits for it. When
     stdin ends, nobody can answer any more: ``lost`` is set and the mission stopped."""
-    from mission.runner import Mission
-
-    assert isinstance(mission, Mission)
     while not stop.wait(0.2):
         ctx = mission.ctx
         if ctx is None or not ctx.operator.awaiting_confirmation:
@@ -75,20 +78,14 @@ def _headless_remedy(args: argparse.Namespace, mission_file: Path, *, resume: bo
 
 
 def run(args: argparse.Namespace) -> int:
-    from mission.runner import Mission, RunOptions, RunRefused
+    from mission.runner import Mission, RunOptions
 
     cfg = load_config(args.mission)
     if args.speed is not None and not (args.speed > 0):
-        from mission.cli import CliError
-
         raise CliError(f"--speed must be a positive number, got {args.speed}", ExitCode.USAGE)
     if (args.scenario is not None or args.speed is not None) and not args.dry_run:
-        from mission.cli import CliError
-
         raise CliError("--scenario and --speed need --dry-run", ExitCode.USAGE)
     if args.strict and args.scenario is None:
-        from mission.cli import CliError
-
         raise CliError("--strict needs --scenario (it checks that every scripted event took effect)", ExitCode.USAGE)
     if not args.headless and not _stdin_is_terminal():
         # nobody can answer the confirmation: refuse now, before anything is journalled
@@ -141,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
     if result.report is not None:
         print(report_summary(result.report))
         print(f"report: {result.run_dir / 'report.json'}")
-    elif result.outcome.startswith("interrupted"):
+    elif result.kind is Outcome.INTERRUPTED:
         print(f"outcome: {result.outcome} (no report; resume with `{mission.command('--resume')}`)")
     else:  # the mission ended but its report was not written: a bug, said as one
         print(f"uvc: error: the mission ended ({result.outcome}) but its report could not be written;"

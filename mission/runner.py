@@ -60,7 +60,8 @@ from drivers.base import Battery, Beacon, DriveBase, Lamp, LampState, Navigator,
 from drivers.clock import Clock, MonotonicClock, SimClock
 from drivers.registry import DriverContext, create, resolve
 from drivers.scenario import load_scenario
-from mission.config import ConfigError, MissionConfig
+from mission.config import MissionConfig
+from mission.errors import ConfigError, RunRefused
 from mission.exitcodes import ExitCode
 from mission.journal import Journal, Recovered, recover, set_aside
 from mission.report import dwell_points, write_report
@@ -77,7 +78,7 @@ from planning.planfile import check_plan_room, read_plan, write_plan
 from planning.route import MotionLimits
 from trees.build import create_root
 from trees.context import Drivers, MissionContext, MissionPlan, Operator, SafetyPolicy
-from trees.progress import MissionProgress, StopProgress, StopStatus
+from trees.progress import MissionProgress, Outcome, StopProgress, StopStatus
 from trees.runtime import LoopStats, MissionTicker, run_until_done
 from trees.watchdog import LampWatchdog
 
@@ -101,14 +102,6 @@ COMPENSATION_PLAN_FRACTION = 0.25
 #: compensation pass may plan as dwell: the rest is for driving to its stops, warm-ups
 #: after interruptions and the way home.
 COMPENSATION_BATTERY_SHARE = 0.8
-
-
-class RunRefused(Exception):
-    """The mission must not start now (busy, outside its window, unclean previous run)."""
-
-    def __init__(self, message: str, code: ExitCode) -> None:
-        super().__init__(" ".join(message.split()))
-        self.code = code
 
 
 @dataclass
@@ -135,20 +128,34 @@ class RunResult:
     stats: LoopStats | None = None
     notes: list[str] = field(default_factory=list)
 
+    @property
+    def kind(self) -> Outcome | None:
+        """The kind of :attr:`outcome` (None for a text of no known kind)."""
+        return Outcome.of(self.outcome)
+
 
 def signal_cause(signum: int) -> str:
     """The cause journalled for a run stopped by a signal."""
     return f"stopped by {interrupt.signal_name(signum)} (lamp off, motors stopped)"
 
 
+#: The exit code of each kind of outcome (the README's table).
+OUTCOME_EXIT_CODES: dict[Outcome, ExitCode] = {
+    Outcome.COMPLETE: ExitCode.OK,
+    Outcome.COMPLETE_EXCEPT_NOT_DOSEABLE: ExitCode.OK,
+    Outcome.PARTIAL: ExitCode.PARTIAL,
+    Outcome.ABORTED: ExitCode.ABORTED,
+    Outcome.INTERRUPTED: ExitCode.INTERRUPTED,
+}
+
+
 def exit_code_for(outcome: str | None) -> ExitCode:
-    if outcome is None or outcome.startswith("interrupted"):
+    """The exit code of an outcome text: no outcome yet is an interrupted run; a text of
+    no known kind counts as aborted."""
+    if outcome is None:
         return ExitCode.INTERRUPTED
-    if outcome == "complete" or outcome.startswith("complete except not doseable"):
-        return ExitCode.OK
-    if outcome.startswith("partial"):
-        return ExitCode.PARTIAL
-    return ExitCode.ABORTED
+    kind = Outcome.of(outcome)
+    return ExitCode.ABORTED if kind is None else OUTCOME_EXIT_CODES[kind]
 
 
 # ---------------------------------------------------------------------------- plan
@@ -217,7 +224,8 @@ def prepare_plan(cfg: MissionConfig, run_dir: Path, *, log_note: Callable[[str],
     request = plan_request(cfg)
     loaded = load_room(request.room)
     start = request.start_xy
-    assert start is not None
+    if start is None:  # plan_request always sets it from start.pose
+        raise RuntimeError("the plan request has no start position")
     digest = plan_hash(request, loaded.polygon, start)
     saved_path = cfg["planner"]["plan"]
     cache = run_dir / "plan" / "plan.json"
@@ -288,7 +296,8 @@ def build_drivers(cfg: MissionConfig, clock: Clock, run_dir: Path, *, dry_run: b
 
         check_driver_tables(cfg, clock, run_dir)
 
-        assert isinstance(clock, SimClock)
+        if not isinstance(clock, SimClock):
+            raise TypeError(f"a dry run needs the sim clock, not {type(clock).__name__}")
         settings = dict(cfg.sim)
         pose = cfg["start"]["pose"]
         settings.setdefault("start_x_m", pose[0])
@@ -563,18 +572,21 @@ class Mission:
                           " lamp off until confirmed")
             return progress
         if finished_unclosed and not self.options.ack_unclean:
-            assert progress_was is not None
+            if progress_was is None:  # finished_unclosed says there is one
+                raise RuntimeError(f"{self.run_dir}: a finished previous run without its progress")
             text = (f"the previous run {progress_was.run_id} finished ({progress_was.outcome}) but was stopped"
                     " before its journal was closed: nothing to resume, starting afresh (its files are archived)")
             self.notes.append(text)
             log.warning(text)
         elif unclean and nothing_delivered and not self.options.ack_unclean:
-            assert progress_was is not None and rec is not None
+            if progress_was is None or rec is None:  # nothing_delivered says there is one
+                raise RuntimeError(f"{self.run_dir}: an unclean previous run without its progress")
             why = f" ({rec.last_error})" if rec.last_error else ""
             self.note(f"the previous run {progress_was.run_id} ended before any dose was delivered{why}:"
                       " nothing to resume, starting afresh (its files are archived)")
         elif unclean and not self.options.ack_unclean:
-            assert rec is not None and progress_was is not None
+            if rec is None or progress_was is None:  # unclean says there is one (with progress: see above)
+                raise RuntimeError(f"{self.run_dir}: an unclean previous run without its progress")
             why = f", {rec.last_error}" if rec.last_error else ""
             if self._damage_note:
                 why += f"; damaged: {self._damage_note}"
@@ -606,7 +618,8 @@ class Mission:
                 return
         except (OSError, ValueError):
             pass  # a torn report: written again below
-        assert plan.room is not None and self.prepared is not None
+        if plan.room is None or self.prepared is None:
+            raise RuntimeError("the finished run's report needs the room and the prepared plan")
         try:
             write_report(
                 dest, progress, room=plan.room, lamp=lamp_model(self.cfg),
@@ -681,7 +694,8 @@ class Mission:
 
     def _build(self, plan: MissionPlan, progress: MissionProgress) -> None:
         cfg = self.cfg
-        assert plan.room is not None
+        if plan.room is None:
+            raise RuntimeError("the mission plan has no room")
         drivers, world = build_drivers(cfg, self.clock, self.run_dir, dry_run=self.options.dry_run,
                                        room=plan.room, scenario=self.options.scenario)
         self.world = world
@@ -761,7 +775,7 @@ class Mission:
             raise ConfigError(f"unreadable lamp-hours counter: {err}", file=path, field="lamp_hours") from err
 
     def _save_lamp_hours(self, hours: float) -> None:
-        from planning.planfile import write_json_atomic
+        from planning.atomicfile import write_json_atomic
 
         try:
             write_json_atomic(self.lamp_hours_path, {"lamp_hours": hours, "updated": _dt.datetime.now().isoformat()})
@@ -825,7 +839,8 @@ class Mission:
         if t is not None:
             times.append(t)
         ctx = self.ctx
-        assert ctx is not None
+        if ctx is None:
+            raise RuntimeError("the mission is not prepared (call prepare() first)")
         from drivers.sim import LinkState
 
         if any(world.link(role) is not LinkState.OK for role in ("drive", "lamp", "safety", "battery", "beacon")):
@@ -842,7 +857,8 @@ class Mission:
 
     def _after_tick(self) -> None:
         ctx = self.ctx
-        assert ctx is not None and self.ticker is not None and self.journal is not None
+        if ctx is None or self.ticker is None or self.journal is None:
+            raise RuntimeError("the mission is not prepared (call prepare() first)")
         if self.world is not None:
             pos = ctx.progress.next_stop()
             phase = ctx.progress.phase
@@ -876,7 +892,8 @@ class Mission:
         """Prepare (if not yet), run to the end, shut down, report. Blocking."""
         if self.ticker is None:
             self.prepare()
-        assert self.ticker is not None and self.ctx is not None
+        if self.ticker is None or self.ctx is None:  # prepare() sets both or raises
+            raise RuntimeError("the mission is not prepared (prepare() did not finish)")
         old_signals = self._install_signals()
         atexit.register(self.shutdown)
         ctx = self.ctx
@@ -931,7 +948,8 @@ class Mission:
                 if self._signal is not None:
                     interrupt.clear()  # the solves of whatever this process does next may run
         outcome = ctx.progress.outcome or (
-            "interrupted" if self._signal is None else f"interrupted by {interrupt.signal_name(self._signal)}")
+            Outcome.INTERRUPTED.text() if self._signal is None
+            else Outcome.INTERRUPTED.text(f"by {interrupt.signal_name(self._signal)}", sep=" "))
         code = exit_code_for(ctx.progress.outcome)
         return RunResult(outcome=self.report["outcome"] if self.report else outcome,
                          code=exit_code_for(self.report["outcome"]) if self.report else code,
@@ -973,7 +991,8 @@ class Mission:
 
     def _write_report(self) -> None:
         ctx = self.ctx
-        assert ctx is not None and self.prepared is not None
+        if ctx is None or self.prepared is None:
+            raise RuntimeError("the mission is not prepared (call prepare() first)")
         plan = self.prepared.mission_plan
         try:
             self.report = write_report(
@@ -1016,7 +1035,8 @@ class Mission:
 
     # -- for user interfaces ------------------------------------------------------
     def static(self) -> MissionStatic:
-        assert self.prepared is not None
+        if self.prepared is None:
+            raise RuntimeError("the mission is not prepared (call prepare() first)")
         plan = self.prepared.mission_plan
         room = plan.room
         rings = tuple(tuple((float(x), float(y)) for x, y in ring.coords) for ring in [room.exterior, *room.interiors])
@@ -1026,7 +1046,8 @@ class Mission:
 
     def snapshot(self, seq: int) -> MissionSnapshot:
         ctx = self.ctx
-        assert ctx is not None and self.ticker is not None
+        if ctx is None or self.ticker is None:
+            raise RuntimeError("the mission is not prepared (call prepare() first)")
         reading = ctx.drivers.safety.read()
         battery = ctx.drivers.battery.read() if ctx.drivers.battery is not None else None
         pose = ctx.drivers.drive.odometry()
