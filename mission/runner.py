@@ -103,6 +103,10 @@ COMPENSATION_PLAN_FRACTION = 0.25
 COMPENSATION_BATTERY_SHARE = 0.8
 
 
+#: The steps of :meth:`Mission.prepare`, in order (what its ``on_stage`` is told).
+PREPARE_STAGES: tuple[str, ...] = ("lock", "plan", "previous run", "drivers")
+
+
 class RunRefused(Exception):
     """The mission must not start now (busy, outside its window, unclean previous run)."""
 
@@ -213,7 +217,11 @@ class PreparedPlan:
     source: str  # "saved", "cache" or "planned"
 
 
-def prepare_plan(cfg: MissionConfig, run_dir: Path, *, log_note: Callable[[str], None] = log.info) -> PreparedPlan:
+def prepare_plan(cfg: MissionConfig, run_dir: Path, *, log_note: Callable[[str], None] = log.info,
+                 progress: Callable[[str, float], None] | None = None) -> PreparedPlan:
+    """The mission's plan: the saved one (``planner.plan``), the run directory's cached
+    one when its hash matches the inputs, or a new one (``progress`` gets the planner's
+    stages, as for :func:`planning.pipeline.make_plan`)."""
     request = plan_request(cfg)
     loaded = load_room(request.room)
     start = request.start_xy
@@ -250,7 +258,7 @@ def prepare_plan(cfg: MissionConfig, run_dir: Path, *, log_note: Callable[[str],
         log_note(f"planning {Path(request.room.source).name} ({request.settings.method}, "
                  f"eps {request.settings.eps_m} m, room cells {request.settings.room_eps_m} m)")
         try:
-            result = make_plan(request, loaded=loaded)
+            result = make_plan(request, loaded=loaded, progress=progress)
         except GridTooLarge as err:  # told with the config's names
             raise err.renamed({k: f"planner.{k}" for k in ("eps_m", "room_eps_m")} | {"search_eps_m": "planner.eps_m"},
                               "planner.max_grid_mib", file=str(cfg.path)) from None
@@ -639,8 +647,18 @@ class Mission:
             if src.exists():
                 os.replace(src, dest / name)
 
-    def prepare(self) -> None:
-        """Everything before the first tick (lock, window, recovery, plan, drivers, tree)."""
+    def prepare(self, *, on_stage: Callable[[str], None] | None = None,
+                plan_progress: Callable[[str, float], None] | None = None) -> None:
+        """Everything before the first tick (lock, window, recovery, plan, drivers, tree).
+
+        ``on_stage`` is told each step as it starts (:data:`PREPARE_STAGES`; it may raise
+        to stop the start-up, e.g. :class:`planning.interrupt.Interrupted`: what was taken
+        is released); ``plan_progress`` gets the planner's stages when a plan is made."""
+        def stage(name: str) -> None:
+            if on_stage is not None:
+                on_stage(name)
+
+        stage("lock")
         self._take_lock()
         try:
             if self.options.headless:
@@ -651,8 +669,10 @@ class Mission:
                     f" set it in {self.cfg.path}, or run attended from a terminal:"
                     f" `uvc run {shlex.quote(str(self.cfg.path))} -o {shlex.quote(str(self.run_dir))}`",
                     ExitCode.REFUSED)
-            self.prepared = prepare_plan(self.cfg, self.run_dir, log_note=self.note)
+            stage("plan")
+            self.prepared = prepare_plan(self.cfg, self.run_dir, log_note=self.note, progress=plan_progress)
             plan = self.prepared.mission_plan
+            stage("previous run")
             progress = self._progress(plan)
             # a resumed run's journal continues the interrupted one's, seq included
             self.journal = Journal(self.run_dir, seq=self._resume_seq)
@@ -660,6 +680,7 @@ class Mission:
             progress.event("run_started", t_s=self.clock.now(), dry_run=self.options.dry_run,
                            resumed=progress.resumed, plan_source=self.prepared.source, pid=os.getpid(),
                            **({"resume": self._resumed} if self._resumed is not None else {}))
+            stage("drivers")
             self._build(plan, progress)
         except BaseException as err:
             self._start_failed(err)
