@@ -45,7 +45,30 @@ class CliError(Exception):
         self.code = code
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: The module of each subcommand. ``uvc COMMAND ...`` imports only that one: all of them
+#: import planning's modules, over a second (two under load) that ``uvc console`` would
+#: otherwise spend before its first screen.
+SUBCOMMAND_OF: dict[str, str] = {
+    "map": "mission.cmd_map",
+    "plan": "mission.cmd_plan",
+    "run": "mission.cmd_run",
+    "console": "mission.cmd_console",
+    "tree": "mission.cmd_tree",
+    "drivers": "mission.cmd_drivers",
+    "schedule": "mission.cmd_schedule",
+}
+
+
+def _modules_for(argv: Sequence[str]) -> tuple[str, ...]:
+    """The subcommand modules to import for ``argv``: the named command's alone when it
+    is one of :data:`SUBCOMMAND_MODULES`, else all (``uvc --help``, a typo)."""
+    command = next((a for a in argv if not a.startswith("-")), None)  # uvc's own options take no value
+    module = SUBCOMMAND_OF.get(command) if command is not None else None
+    return (module,) if module in SUBCOMMAND_MODULES else SUBCOMMAND_MODULES
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The ``uvc`` parser; given the command line, with only the subcommand it names."""
     parser = argparse.ArgumentParser(
         prog="uvc", description="Plan and run UVC-disinfection missions."
     )
@@ -53,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
         "-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)"
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in SUBCOMMAND_MODULES:
+    for name in SUBCOMMAND_MODULES if argv is None else _modules_for(argv):
         importlib.import_module(name).register(sub)
     return parser
 
@@ -78,7 +101,7 @@ def _install_interrupt_handlers() -> list[tuple[int, Any]]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     _setup_logging(args.verbose)
     previous = _install_interrupt_handlers()
