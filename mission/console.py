@@ -21,6 +21,7 @@ terminal closes, SIGTERM) calls ``controller.shutdown()``, which switches the la
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import math
 import re
@@ -28,9 +29,8 @@ import signal
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
-import numpy as np
 from rich.style import Style
 from rich.text import Text
 from textual import events
@@ -44,6 +44,9 @@ from textual.widgets import Button, Footer, Label, Static
 
 from mission.exitcodes import ExitCode
 from mission.snapshot import MissionController, MissionSnapshot, MissionStatic, StopView
+
+if TYPE_CHECKING:
+    import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -69,8 +72,23 @@ class SizedView(Widget):
 
 
 # ============================================================================ the map
-# Braille: a character cell holds 2 x 4 dots; bit of dot (row dy, column dx).
-_BRAILLE_BITS = np.array([[0x01, 0x08], [0x02, 0x10], [0x04, 0x20], [0x40, 0x80]], dtype=np.uint8)
+# numpy is imported where the map is drawn, not with this module: the console's first
+# screen (the preparation) needs none of it, and is on the terminal 0.2 s sooner.
+
+
+@functools.cache
+def _braille_bits() -> np.ndarray:
+    """Braille: a character cell holds 2 x 4 dots; the bit of dot (row dy, column dx)."""
+    import numpy as np
+
+    return np.array([[0x01, 0x08], [0x02, 0x10], [0x04, 0x20], [0x40, 0x80]], dtype=np.uint8)
+
+
+@functools.cache
+def _braille_chars() -> np.ndarray:
+    import numpy as np
+
+    return np.array([" "] + [chr(0x2800 + i) for i in range(1, 256)])
 
 
 class BrailleCanvas:
@@ -79,6 +97,8 @@ class BrailleCanvas:
     Every drawing call is vectorized over all its dots (one numpy pass per call)."""
 
     def __init__(self, cols: int, rows: int, styles: Sequence[Style]) -> None:
+        import numpy as np
+
         self.cols, self.rows = max(1, cols), max(1, rows)
         self.width_px, self.height_px = 2 * self.cols, 4 * self.rows
         self.styles = list(styles)  # index = priority; 0 = nothing drawn
@@ -96,6 +116,8 @@ class BrailleCanvas:
     def dots(self, px: np.ndarray, py: np.ndarray, layer: int | np.ndarray) -> None:
         """Set the dots at pixel coordinates (rounded; out-of-canvas ones are dropped);
         ``layer`` is one priority or one per dot."""
+        import numpy as np
+
         px = np.rint(np.asarray(px, dtype=float)).astype(np.int64).ravel()
         py = np.rint(np.asarray(py, dtype=float)).astype(np.int64).ravel()
         layers = np.broadcast_to(np.asarray(layer, dtype=np.int16), px.shape) if np.ndim(layer) == 0 \
@@ -103,12 +125,14 @@ class BrailleCanvas:
         keep = (px >= 0) & (px < self.width_px) & (py >= 0) & (py < self.height_px)
         px, py, layers = px[keep], py[keep], layers[keep]
         rows, cols = py // 4, px // 2
-        np.bitwise_or.at(self.bits, (rows, cols), _BRAILLE_BITS[py % 4, px % 2])
+        np.bitwise_or.at(self.bits, (rows, cols), _braille_bits()[py % 4, px % 2])
         np.maximum.at(self.layer, (rows, cols), layers)
 
     def segments(self, a: np.ndarray, b: np.ndarray, layer: int, *, dotted: bool = False) -> None:
         """Straight segments from the (M, 2) pixel points ``a`` to ``b``, sampled at
         about one dot per pixel (every other dot when ``dotted``), all in one pass."""
+        import numpy as np
+
         a = np.asarray(a, dtype=float).reshape(-1, 2)
         b = np.asarray(b, dtype=float).reshape(-1, 2)
         if not len(a):
@@ -125,6 +149,8 @@ class BrailleCanvas:
 
     def polylines(self, lines: Sequence[np.ndarray], layer: int, *, dotted: bool = False) -> None:
         """Every segment of every (N, 2) pixel polyline."""
+        import numpy as np
+
         parts = [np.asarray(p, dtype=float).reshape(-1, 2) for p in lines]
         parts = [p for p in parts if len(p) > 1]
         if parts:
@@ -135,6 +161,8 @@ class BrailleCanvas:
               layers: np.ndarray, cross: np.ndarray) -> None:
         """Outline circles, each filled from the centre out so that the filled area is its
         ``fill_fraction`` of the disc; ``cross`` draws an X through it. Arrays, one per disc."""
+        import numpy as np
+
         cx, cy = np.asarray(cx, dtype=float), np.asarray(cy, dtype=float)
         if not cx.size:
             return
@@ -160,7 +188,9 @@ class BrailleCanvas:
             self.overlay[(row, col)] = (char, style)
 
     def to_text(self) -> Text:
-        chars = _BRAILLE_CHARS[self.bits]
+        import numpy as np
+
+        chars = _braille_chars()[self.bits]
         runs = self.layer.astype(np.int32)
         for i, (r, c) in enumerate(self.overlay):
             runs[r, c] = -1 - i  # each overlaid character is a run of its own
@@ -179,8 +209,6 @@ class BrailleCanvas:
                 text.append("\n")
         return text
 
-
-_BRAILLE_CHARS = np.array([" "] + [chr(0x2800 + i) for i in range(1, 256)])
 
 
 # Layers of the map, lowest priority first (index 0 is "nothing").
@@ -210,12 +238,16 @@ class MapFrame:
 
     @classmethod
     def fit(cls, points: np.ndarray, width_px: int, height_px: int, margin_px: float = 2.0) -> MapFrame:
+        import numpy as np
+
         lo, hi = points.min(axis=0), points.max(axis=0)
         span = np.maximum(hi - lo, 1e-6)
         scale = max(min((width_px - 1 - 2 * margin_px) / span[0], (height_px - 1 - 2 * margin_px) / span[1]), 1e-6)
         return cls(lo, hi, float(scale), ((width_px - 1 - span[0] * scale) / 2, (height_px - 1 - span[1] * scale) / 2))
 
     def to_px(self, xy: np.ndarray) -> np.ndarray:
+        import numpy as np
+
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
         return np.column_stack((self.off_px[0] + (xy[:, 0] - self.lo[0]) * self.scale_px_per_m,
                                 self.off_px[1] + (self.hi[1] - xy[:, 1]) * self.scale_px_per_m))
@@ -223,6 +255,8 @@ class MapFrame:
 
 def map_base(static: MissionStatic, cols: int, rows: int) -> tuple[BrailleCanvas, MapFrame] | None:
     """What does not change during a run, drawn once per pane size: walls and route."""
+    import numpy as np
+
     canvas = BrailleCanvas(cols, rows, _MAP_STYLES)
     rings = [np.asarray(ring, dtype=float) for ring in static.room_rings if len(ring) > 1]
     legs = [np.asarray(leg, dtype=float) for leg in static.legs if len(leg) > 1]
@@ -239,6 +273,8 @@ def draw_map(static: MissionStatic, snap: MissionSnapshot | None, cols: int, row
     """The room, route, stops (coloured by status, sized by dwell, filled in by the dwell
     delivered) and robot drawn into ``cols`` x ``rows`` cells; ``base`` is
     :func:`map_base` for this size (drawn here when not given)."""
+    import numpy as np
+
     base = base if base is not None else map_base(static, cols, rows)
     if base is None:
         return Text("(no room)")
