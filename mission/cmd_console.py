@@ -7,6 +7,14 @@ is shut), ``p`` pause, ``r`` resume, ``x`` abort, ``s`` skip the current stop, `
 (refused while the lamp is on). Whatever ends the console (quit, an exception, the
 terminal closing, SIGTERM), the mission is shut down: lamp off, motors stopped.
 
+The console is on the screen at once: the preparation (lock, plan, previous run, drivers:
+a plan can take a minute) runs on a worker thread while the console shows its steps and
+the planner's stage with a progress bar; the panes take over when it is done. A failed
+preparation ends the console with the one line and exit code ``uvc run`` gives (busy 75,
+refused 12, bad input 3, planning 4, driver 5); ``q`` or a signal meanwhile stops it (the
+planning cancelled, the locks released, nothing started) and exits 130, as an interrupted
+run does.
+
 ``--dry-run`` runs on the sim drivers and the sim clock, in real time; ``--speed N`` runs
 that clock N times faster so a person can watch an accelerated mission, and ``--scenario``
 scripts events (dry runs only). ``--resume``, ``--ack-unclean`` and ``-o`` are as for
@@ -18,17 +26,28 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
+import importlib.util
 import logging
+import signal
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mission.cli import CliError
 from mission.exitcodes import ExitCode
 from mission.snapshot import MissionController
 
+if TYPE_CHECKING:
+    from mission.config import MissionConfig
+
 log = logging.getLogger(__name__)
+
+#: Once the console ended during the preparation, how long it waits for the preparation
+#: to stop (its locks released) before it exits anyway (the README: 130 within 2 s; the
+#: locks are ``flock`` s, which the exit releases whatever the thread was doing).
+STOP_WAIT_S = 1.5
+NO_RUNNER = "uvc console: the mission runner (mission.runner) is not available in this build"
 
 
 def _speed(text: str) -> float:
@@ -43,24 +62,30 @@ def _speed(text: str) -> float:
 
 def build_controller(mission: Path, *, dry_run: bool, speed: float | None, resume: bool = False,
                      ack_unclean: bool = False, run_dir: Path | None = None,
-                     scenario: Path | None = None) -> MissionController:
+                     scenario: Path | None = None, cfg: MissionConfig | None = None,
+                     on_stage: Callable[[str], None] | None = None,
+                     plan_progress: Callable[[str, float], None] | None = None) -> MissionController:
     """The mission loop the console drives: :class:`mission.runner.ThreadedMission`, prepared
     (lock, time window, previous run, plan, drivers, tree) but not started. The runner is
-    imported here, so this module and the console import without it."""
+    imported here, so this module and the console import without it. ``cfg`` is the
+    mission's config when already loaded; ``on_stage`` and ``plan_progress`` are told the
+    steps and the planner's stages (:meth:`mission.runner.Mission.prepare`)."""
     try:
         runner = importlib.import_module("mission.runner")
     except ImportError as err:
         if err.name not in ("mission.runner", None):
             raise
-        raise CliError("uvc console: the mission runner (mission.runner) is not available in this build",
-                       ExitCode.INTERNAL) from err
-    from mission.config import load_config
+        raise CliError(NO_RUNNER, ExitCode.INTERNAL) from err
+    if cfg is None:
+        from mission.config import load_config
 
-    cfg = load_config(mission)
+        cfg = load_config(mission)
     options = runner.RunOptions(dry_run=dry_run, speed=speed, resume=resume, ack_unclean=ack_unclean,
                                 run_dir=run_dir, scenario=scenario)
     try:
-        return runner.ThreadedMission(runner.Mission(cfg, options))  # type: ignore[no-any-return]
+        prepared = runner.Mission(cfg, options)
+        prepared.prepare(on_stage=on_stage, plan_progress=plan_progress)
+        return runner.ThreadedMission(prepared)  # type: ignore[no-any-return]
     except runner.RunRefused as err:
         raise CliError(f"refused: {err}", err.code) from err
 
@@ -100,28 +125,69 @@ def run_console(args: argparse.Namespace) -> int:
     # A person watches a console dry run: real time unless --speed says otherwise (a dry
     # run of ``uvc run`` goes as fast as it can instead).
     speed = args.speed if args.speed is not None else (1.0 if args.dry_run else None)
-    print(f"uvc console: preparing {args.mission} (lock, previous run, plan, drivers)…", file=sys.stderr)
-    controller = build_controller(Path(args.mission), dry_run=args.dry_run, speed=speed, resume=args.resume,
-                                  ack_unclean=args.ack_unclean, run_dir=args.run_dir, scenario=args.scenario)
-    from mission.console import create_app  # Textual is only imported for the console
+    if importlib.util.find_spec("mission.runner") is None:  # found, not imported: that takes a second
+        raise CliError(NO_RUNNER, ExitCode.INTERNAL)
+    mission = Path(args.mission)
+    from mission.config import load_config
 
-    app = create_app(controller)
+    cfg = load_config(mission)  # a bad config is one line before the console takes the screen
+    run_dir = Path(args.run_dir) if args.run_dir is not None else cfg.run_dir
+    print(f"uvc console: preparing {args.mission} (lock, plan, previous run, drivers)…", file=sys.stderr)
+    from mission.console import create_app  # Textual is only imported for the console
+    from mission.preparation import Preparation
+
+    def prepare(prep: Preparation) -> MissionController:
+        return build_controller(mission, dry_run=args.dry_run, speed=speed, resume=args.resume,
+                                ack_unclean=args.ack_unclean, run_dir=args.run_dir, scenario=args.scenario,
+                                cfg=cfg, on_stage=prep.stage, plan_progress=prep.progress)
+
+    preparation = Preparation(prepare, name=cfg.name, dry_run=args.dry_run)
+    app = create_app(preparation=preparation)
+    # The app's loop handles SIGHUP / SIGTERM / SIGINT while it runs and leaves them at
+    # their defaults when it closes; the command line's handlers are back for what follows.
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
-        with logging_off_the_terminal(controller.static.run_dir):
+        _make_run_dir(run_dir)
+        with logging_off_the_terminal(str(run_dir)):
             app.run()
     finally:
-        controller.shutdown()  # idempotent; the app already did, unless it never started
+        for sig, handler in handlers.items():
+            if handler is not None:
+                signal.signal(sig, handler)
+        app.shutdown_controller()  # idempotent; the app already did, unless it never started
+        if preparation.started and not preparation.wait(STOP_WAIT_S):
+            log.warning("uvc console: the preparation did not stop within %.1f s; leaving it", STOP_WAIT_S)
+        if app.controller is not None:
+            app.controller.shutdown()  # idempotent
+    if app.preparation_error is not None:  # one line and its exit code, as before the console
+        raise app.preparation_error
+    ended_by = app.ended_by_signal
+    controller = app.controller
+    if controller is None:  # ended while preparing: nothing was started, the lamp never on
+        if ended_by is not None:
+            print(f"uvc: interrupted by {ended_by}", file=sys.stderr)
+        else:
+            print(f"uvc console: {cfg.name}: quit while preparing; nothing started, lamp off", file=sys.stderr)
+        return int(ExitCode.INTERRUPTED)
     snap = controller.latest()
     if snap is not None:
         print(f"uvc console: {controller.static.name}: {snap.outcome or 'stopped'} at t={snap.t_s:.0f} s, "
               f"lamp {snap.lamp_state}", file=sys.stderr)
-    ended_by = app.ended_by_signal
     if ended_by is not None:  # SIGHUP (the terminal closed) or SIGTERM: the README's 130
         print(f"uvc: interrupted by {ended_by}", file=sys.stderr)
         return int(ExitCode.INTERRUPTED)
     from mission.runner import exit_code_for
 
     return int(exit_code_for(snap.outcome if snap is not None else None))
+
+
+def _make_run_dir(run_dir: Path) -> None:
+    """The run directory made (as the lock makes it first thing) so that the log of the
+    preparation goes to its ``console.log``; one that cannot be made is the lock's to report."""
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        log.debug("cannot make %s yet: %s", run_dir, err)
 
 
 def register(subparsers: Any) -> None:

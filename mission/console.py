@@ -14,6 +14,14 @@ and the door shut), ``p`` pause, ``r`` resume, ``x`` abort (confirmed), ``s`` sk
 current stop, ``q`` quit (refused while the lamp is on; after an abort the console quits
 by itself once the lamp reads off).
 
+Preparation: the console is built over a :class:`~mission.preparation.Preparation` (the
+lock, the plan, the previous run and the drivers made on a worker thread: a plan can take a
+minute) and shows its steps and the planner's stage with a progress bar until the
+controller is ready; the panes then take over and the controller is started. Only ``q``
+(or ``ctrl+q`` / ``ctrl+c``) works meanwhile: it stops the preparation (the planning is
+cancelled, the locks released; the lamp was never on). A failed preparation ends the app;
+:attr:`ConsoleApp.preparation_error` is what failed, for the command line to report.
+
 Safety: leaving the app by any path (quit, an exception in the UI, SIGHUP when the
 terminal closes, SIGTERM) calls ``controller.shutdown()``, which switches the lamp off.
 """
@@ -22,6 +30,7 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import importlib
 import logging
 import math
 import re
@@ -39,10 +48,12 @@ from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
 from textual.geometry import Size
 from textual.screen import ModalScreen
+from textual.timer import Timer
 from textual.widget import Widget
-from textual.widgets import Button, Footer, Label, Static
+from textual.widgets import Button, Footer, Label, ProgressBar, Static
 
 from mission.exitcodes import ExitCode
+from mission.preparation import Preparation, PreparationView
 from mission.snapshot import MissionController, MissionSnapshot, MissionStatic, StopView
 
 if TYPE_CHECKING:
@@ -652,6 +663,70 @@ def status_text(static: MissionStatic, snap: MissionSnapshot | None) -> Text:
     return t
 
 
+# ============================================================================ preparation
+_STAGE_MARK = {"done": ("✓", STATUS_STYLE["done"]), "active": ("▸", STATUS_STYLE["active"]),
+               "pending": (" ", STATUS_STYLE["pending"])}
+_STAGE_LABEL = {"lock": "lock", "plan": "plan", "previous run": "previous run", "drivers": "drivers and tree"}
+
+
+def preparation_status_text(name: str, dry_run: bool, view: PreparationView | None) -> Text:
+    """The status bar while the mission is prepared."""
+    t = Text(no_wrap=True, overflow="ellipsis")
+    t.append(f" {name} ", Style(bold=True, reverse=True))
+    if dry_run:
+        t.append(" DRY RUN ", Style(color="black", bgcolor="cyan", bold=True))
+    if view is not None and view.stopping:
+        t.append("  stopping the preparation…")
+        return t
+    t.append("  preparing")
+    if view is not None and view.current is not None:
+        t.append(f" · {view.current}")
+        if view.detail:
+            t.append(f" · {view.detail}")
+    t.append(" · lamp off")
+    return t
+
+
+def preparation_lines(view: PreparationView) -> Text:
+    """One line per step: a mark (done, running, to come), its name, its time; the running
+    step of the plan names the planner's stage."""
+    text = Text(no_wrap=True, overflow="ellipsis")
+    for i, stage in enumerate(view.stages):
+        mark, style = _STAGE_MARK.get(stage.status, _STAGE_MARK["pending"])
+        if i:
+            text.append("\n")
+        text.append(f" {mark} ", style)
+        label = _STAGE_LABEL.get(stage.name, stage.name)
+        text.append(f"{label:<17}", Style(bold=True) if stage.status == "active" else style)
+        if stage.seconds is not None:
+            text.append(f"{stage.seconds:6.1f} s")
+        if stage.status == "active" and stage.name == "plan" and view.detail:
+            text.append(f"  planner: {view.detail}", Style(color="cyan"))
+    return text
+
+
+class PreparationPane(Vertical):
+    """The steps of the preparation and a progress bar of the planner's current stage."""
+
+    def compose(self) -> ComposeResult:
+        with Vertical(id="prep-box") as box:
+            box.border_title = "Preparing the mission"
+            yield Static(id="prep-stages")
+            yield ProgressBar(total=1.0, show_eta=False, id="prep-bar")
+            yield Static("The lamp stays off. q stops the preparation and quits.", id="prep-hint")
+
+    def show(self, view: PreparationView) -> None:
+        if not self.query("#prep-bar"):
+            return  # not composed yet: the next refresh shows it
+        self.query_one("#prep-stages", Static).update(preparation_lines(view))
+        bar = self.query_one("#prep-bar", ProgressBar)
+        fraction = view.fraction if view.current == "plan" and view.fraction is not None else 0.0
+        if bar.progress != fraction:
+            bar.update(progress=fraction)
+        if view.stopping:
+            self.query_one("#prep-hint", Static).update("Stopping the preparation…")
+
+
 # ============================================================================ modals
 class ConfirmScreen(ModalScreen[bool]):
     """A yes/no question; dismisses with True only on "yes" (``y`` or its button)."""
@@ -752,13 +827,23 @@ class ConsoleApp(App[None]):
         Binding("s", "skip", "Skip stop"),
         Binding("q", "quit", "Quit"),
         Binding("ctrl+q", "quit", "Quit", show=False, priority=True),
+        Binding("ctrl+c", "quit", "Quit", show=False, priority=True),
     ]
 
-    def __init__(self, controller: MissionController, *, start: bool = True,
-                 refresh_s: float = REFRESH_S) -> None:
+    def __init__(self, controller: MissionController | None = None, *, preparation: Preparation | None = None,
+                 start: bool = True, refresh_s: float = REFRESH_S) -> None:
         super().__init__()
-        self.controller = controller
-        self.static = controller.static
+        if (controller is None) == (preparation is None):
+            raise ValueError("the console runs over a controller or over its preparation (one of them)")
+        self.controller: MissionController | None = controller
+        self.static: MissionStatic | None = controller.static if controller is not None else None
+        #: the controller being prepared, until it is ready (then it is the controller)
+        self.preparation = preparation
+        if preparation is not None:
+            # py_trees reads sys.stdout (its encoding, whether it is a terminal) when it is
+            # imported: here, not by the runner on the preparation's thread, once the app
+            # runs and sys.stdout is Textual's capture (which has no encoding).
+            importlib.import_module("py_trees")
         self.start_controller = start
         self.refresh_s = refresh_s
         self.snap: MissionSnapshot | None = None
@@ -766,11 +851,26 @@ class ConsoleApp(App[None]):
         self.quit_pending = False
         self.message = ""
         self._shutdown_done = False
+        self._prep_seen: tuple[int, str] | None = None
+        self._taking_over = False
+        self._timer: Timer | None = None
         #: the signal (name) that ended the console, if one did
         self.ended_by_signal: str | None = None
+        #: the operator quit before the preparation was done
+        self.quit_while_preparing = False
+        #: what made the preparation fail (the app ended; the command line reports it)
+        self.preparation_error: BaseException | None = None
+
+    @property
+    def preparing(self) -> bool:
+        """The controller is still being prepared (the preparation pane is shown)."""
+        return self.controller is None
 
     # ------------------------------------------------------------ layout
     def compose(self) -> ComposeResult:
+        if self.static is None:
+            yield from self._compose_preparation()
+            return
         # The panes are built here and kept: the 10 Hz refresh updates them directly.
         self.status_bar = Static(status_text(self.static, None), id="status")
         self.map_view = MapView(self.static, id="map")
@@ -800,12 +900,28 @@ class ConsoleApp(App[None]):
         yield self.message_bar
         yield Footer()
 
+    def _compose_preparation(self) -> ComposeResult:
+        prep = self.preparation
+        assert prep is not None
+        self.status_bar = Static(preparation_status_text(prep.name, prep.dry_run, None), id="status")
+        self.prep_pane = PreparationPane(id="prep")
+        self.message_bar = Static("", id="message")
+        yield self.status_bar
+        yield self.prep_pane
+        yield self.message_bar
+        yield Footer()
+
     def on_mount(self) -> None:
         self._apply_size()
+        self._install_signal_handlers()
+        if self.controller is None:
+            # the worker starts once the preparation pane is on the screen
+            self.call_after_refresh(self._start_preparation)
+            self._timer = self.set_interval(self.refresh_s, self.poll_preparation)
+            return
         if self.start_controller:
             self.controller.start()
-        self._install_signal_handlers()
-        self.set_interval(self.refresh_s, self.poll_snapshot)
+        self._timer = self.set_interval(self.refresh_s, self.poll_snapshot)
         self.poll_snapshot()
 
     def on_resize(self, event: events.Resize) -> None:
@@ -815,9 +931,63 @@ class ConsoleApp(App[None]):
         w, h = size if size is not None else self.size
         self.screen_stack[0].set_class(w < COMPACT_BELOW[0] or h < COMPACT_BELOW[1], "-compact")
 
+    # ------------------------------------------------------------ preparation
+    def _start_preparation(self) -> None:
+        if self.preparation is not None and not self._shutdown_done:
+            self.preparation.start()
+
+    async def poll_preparation(self) -> None:
+        """Show the preparation's progress; when the controller is ready, the panes take
+        over; when the preparation failed, the app ends."""
+        prep = self.preparation
+        if prep is None or self.controller is not None or self._taking_over:
+            return
+        view = prep.view()
+        seen = (view.seq, f"{view.elapsed_s:.1f}")
+        if seen != self._prep_seen:
+            self._prep_seen = seen
+            self.status_bar.update(preparation_status_text(prep.name, prep.dry_run, view))
+            self.prep_pane.show(view)
+        if not view.finished or prep.stopping:
+            return
+        if prep.error is not None:
+            self.preparation_error = prep.error
+            log.info("console: the preparation failed: %s: %s", type(prep.error).__name__, prep.error)
+            code = getattr(prep.error, "code", None)  # CliError's; the command line maps the others
+            self.exit(return_code=int(code) if isinstance(code, int) else int(ExitCode.INTERNAL))
+            return
+        controller = prep.take()
+        if controller is not None:
+            await self._take_over(controller)
+
+    async def _take_over(self, controller: MissionController) -> None:
+        """The controller is ready: the panes replace the preparation pane, and the
+        controller starts."""
+        self._taking_over = True
+        self.controller = controller
+        self.static = controller.static
+        await self.recompose()
+        self._apply_size()
+        self.refresh_bindings()
+        if self.start_controller:
+            controller.start()
+        self.poll_snapshot()
+        self.call_later(self._poll_snapshots_from_now_on)
+
+    def _poll_snapshots_from_now_on(self) -> None:
+        if self._timer is not None:
+            self._timer.stop()  # the preparation's (not from its own callback: that would cancel it)
+        self._timer = self.set_interval(self.refresh_s, self.poll_snapshot)
+
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        """While the mission is prepared, only quitting works (the others are hidden)."""
+        return not (self.controller is None and action in ("arm", "pause", "resume", "abort", "skip"))
+
     # ------------------------------------------------------------ telemetry
     def poll_snapshot(self) -> None:
         """Read the latest snapshot; redraw only when it is a new one."""
+        if self.controller is None:
+            return
         snap = self.controller.latest()
         if snap is not None and (self.snap is None or snap.seq != self.snap.seq):
             self.snap = snap
@@ -826,6 +996,7 @@ class ConsoleApp(App[None]):
             self.exit()
 
     def show(self, snap: MissionSnapshot) -> None:
+        assert self.static is not None
         self.status_bar.update(status_text(self.static, snap))
         self.map_view.show(snap)
         self.lamp.show(snap)
@@ -844,6 +1015,8 @@ class ConsoleApp(App[None]):
         self.message_bar.update(Text(f" {message} ", style))
 
     def _lamp_lit(self) -> bool:
+        if self.controller is None:
+            return False  # still preparing: nothing can have switched the lamp on
         snap = self.controller.latest()
         return snap is not None and snap.lamp_on
 
@@ -852,13 +1025,16 @@ class ConsoleApp(App[None]):
 
     # ------------------------------------------------------------ commands
     def _send(self, command: str, message: str) -> None:
+        if self.controller is None:
+            self.say("Still preparing the mission: only q works now.", warning=True)
+            return
         self.controller.send(command)
         self.say(message)
 
     def action_arm(self) -> None:
         if self._modal_open():
             return
-        snap = self.controller.latest()
+        snap = self.controller.latest() if self.controller is not None else None
         if snap is None or snap.finished:
             self.say("Nothing to arm: the mission is not running.", warning=True)
             return
@@ -884,7 +1060,7 @@ class ConsoleApp(App[None]):
         self._send("skip", "Skip sent: moving on to the next stop.")
 
     def action_abort(self) -> None:
-        if self._modal_open():
+        if self._modal_open() or self.controller is None:
             return
 
         def answered(yes: bool | None) -> None:
@@ -907,6 +1083,11 @@ class ConsoleApp(App[None]):
         )
 
     async def action_quit(self) -> None:
+        if self.controller is None:  # preparing: stop it first, so that nothing is started
+            self.quit_while_preparing = True
+            self.shutdown_controller()
+            self.exit()
+            return
         if not self._lamp_lit():
             self.exit()
             return
@@ -917,10 +1098,20 @@ class ConsoleApp(App[None]):
         self.say("Quit refused: the lamp is on. Press p to pause or x to abort first.", warning=True)
 
     # ------------------------------------------------------------ never leave the lamp on
-    def shutdown_controller(self) -> None:
+    def shutdown_controller(self, signum: int | None = None) -> None:
+        """Stop the preparation (if it still runs) and shut the controller down (if it is
+        ready): lamp off, motors stopped, locks released. Idempotent."""
         if self._shutdown_done:
             return
         self._shutdown_done = True
+        if self.preparation is not None:
+            try:
+                # a controller it builds after this, or built and nobody took, it shuts down
+                self.preparation.stop(signum)
+            except Exception:
+                log.exception("stopping the preparation failed")
+        if self.controller is None:
+            return
         try:
             self.controller.shutdown()
         except Exception:
@@ -935,11 +1126,12 @@ class ConsoleApp(App[None]):
         super()._handle_exception(error)
 
     def _install_signal_handlers(self) -> None:
-        """SIGHUP (the terminal closed) and SIGTERM: lamp off, then leave the app."""
+        """SIGHUP (the terminal closed), SIGTERM and SIGINT (``kill -INT``; the terminal
+        sends ctrl+c as a key): lamp off, or the preparation stopped, then leave the app."""
         if self.is_headless or threading.current_thread() is not threading.main_thread():
             return
         loop = asyncio.get_running_loop()
-        for sig in (signal.SIGHUP, signal.SIGTERM):
+        for sig in (signal.SIGHUP, signal.SIGTERM, signal.SIGINT):
             try:
                 loop.add_signal_handler(sig, self._on_signal, sig)
             except (NotImplementedError, RuntimeError, ValueError):  # pragma: no cover
@@ -948,13 +1140,15 @@ class ConsoleApp(App[None]):
     def _on_signal(self, sig: signal.Signals) -> None:
         log.warning("console: %s: shutting the mission down", signal.Signals(sig).name)
         self.ended_by_signal = signal.Signals(sig).name
-        self.shutdown_controller()
+        self.shutdown_controller(int(sig))
         self.exit(return_code=int(ExitCode.INTERRUPTED))
 
 
-def create_app(controller: MissionController, *, start: bool = True, refresh_s: float = REFRESH_S) -> ConsoleApp:
-    """The console over ``controller``; the app starts the controller when it mounts
-    (``start=False`` when the caller already did)."""
-    return ConsoleApp(controller, start=start, refresh_s=refresh_s)
+def create_app(controller: MissionController | None = None, *, preparation: Preparation | None = None,
+               start: bool = True, refresh_s: float = REFRESH_S) -> ConsoleApp:
+    """The console over ``controller``, or over the ``preparation`` that makes it; the
+    app starts the controller when it mounts, or when it is ready (``start=False`` when
+    the caller already did)."""
+    return ConsoleApp(controller, preparation=preparation, start=start, refresh_s=refresh_s)
 
 

@@ -31,8 +31,10 @@ import math
 import queue
 import sys
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from mission.snapshot import DriverHealthView, MissionSnapshot, MissionStatic, StopView
 
@@ -423,6 +425,98 @@ class ScriptedController:
             awaiting_confirmation=s.awaiting_confirmation, paused=s.paused,
             tree_text=self._tree_text(), events=tuple(self._events[-20:]),
         )
+
+
+# ------------------------------------------------------------------ a preparation held by the test
+class ManualClock:
+    """A clock the test (or :class:`HeldPreparation`) moves: the times shown stay fixed."""
+
+    def __init__(self, t: float = 100.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class LockedController(ScriptedController):
+    """A scripted controller holding the run directory's lock until it is shut down (as
+    the runner's does)."""
+
+    lock: object | None = None
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        lock, self.lock = self.lock, None
+        if lock is not None:
+            lock.release()  # type: ignore[attr-defined]
+
+
+class HeldPreparation:
+    """A ``prepare`` callable for :class:`mission.preparation.Preparation` standing in for
+    the runner's, held where the test wants it.
+
+    It takes ``RUN_DIR``'s lock (:class:`mission.runlock.RunLock`), reports the steps and
+    some planner stages (moving ``clock`` by fixed amounts, when given), then "solves": a
+    blocking call run as HiGHS is, through :func:`planning.interrupt.run_interruptible`,
+    until the test sets :attr:`release` or a stop cancels it (:attr:`cancelled`). Then it
+    raises ``fail``, or finishes the steps and returns a :class:`LockedController`. Like
+    the runner, it releases the lock when a step raises.
+    """
+
+    def __init__(self, run_dir: Path, *, fail: BaseException | None = None,
+                 clock: ManualClock | None = None) -> None:
+        self.run_dir = run_dir
+        self.fail = fail
+        self.clock = clock
+        self.controller = LockedController()
+        self.solving = threading.Event()  #: the solve started (the preparation pane shows the planner's stage)
+        self.release = threading.Event()  #: set by the test: the solve ends
+        self.cancelled = threading.Event()  #: a stop cancelled the solve
+        self.returned = threading.Event()  #: the controller was returned
+        self.lock: object | None = None
+
+    def _advance(self, seconds: float) -> None:
+        if self.clock is not None:
+            self.clock.t += seconds
+
+    def _cancel(self) -> None:
+        self.cancelled.set()
+        self.release.set()
+
+    def __call__(self, prep: Any) -> ScriptedController:
+        """As the ``prepare`` of a :class:`mission.preparation.Preparation`."""
+        return self.run(prep.stage, prep.progress)
+
+    def run(self, on_stage: Callable[[str], None], plan_progress: Callable[[str, float], None]) -> ScriptedController:
+        """As ``build_controller`` is told the steps and the planner's stages."""
+        from mission.runlock import RunLock
+        from planning import interrupt
+
+        on_stage("lock")
+        lock = RunLock(self.run_dir)
+        lock.acquire()
+        self.lock = lock
+        try:
+            self._advance(0.2)
+            on_stage("plan")
+            for stage, seconds in (("room", 0.4), ("grids", 1.1), ("views", 3.5)):
+                self._advance(seconds)
+                plan_progress(stage, 1.0)
+            self._advance(7.3)
+            plan_progress("doseable", 0.45)
+            self.solving.set()
+            interrupt.run_interruptible(lambda: self.release.wait(60.0), self._cancel, name="held-solve")
+            if self.fail is not None:
+                raise self.fail
+            plan_progress("route", 1.0)
+            on_stage("previous run")
+            on_stage("drivers")
+        except BaseException:
+            lock.release()
+            raise
+        self.controller.lock = lock
+        self.returned.set()
+        return self.controller
 
 
 def main() -> None:  # pragma: no cover - exercised through a pty by the console tests

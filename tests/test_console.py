@@ -21,15 +21,19 @@ import subprocess
 import struct
 import sys
 import termios
+import threading
 import time
+from collections.abc import Callable, Coroutine, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from rich.console import Console
 from textual.pilot import Pilot
-from textual.widgets import Button, Static
+from textual.widgets import Button, ProgressBar, Static
 
-from mission import cmd_console
+from drivers.errors import DriverError
+from mission import cli, cmd_console
 from mission.cli import CliError
 from mission.console import (
     ArmConfirmScreen,
@@ -46,9 +50,13 @@ from mission.console import (
     window,
 )
 from mission.exitcodes import ExitCode
-from mission.snapshot import MissionSnapshot
+from mission.preparation import Preparation
+from mission.runlock import RunBusy, RunLock
+from mission.snapshot import MissionController, MissionSnapshot
+from planning import interrupt
+from planning.errors import InputError, PlanningError
 from tests.conftest import REPO
-from tests.console_controller import COUNTDOWN_S, WARMUP_S, ScriptedController
+from tests.console_controller import COUNTDOWN_S, WARMUP_S, HeldPreparation, ManualClock, ScriptedController
 
 #: Steps (1 s each) from "arm" to the first dwell: countdown, warm-up, drive to stop 1.
 TO_FIRST_DWELL = int(COUNTDOWN_S + WARMUP_S) + 4
@@ -380,6 +388,192 @@ async def test_an_exception_in_the_ui_shuts_the_mission_down_lamp_off() -> None:
     assert snap is not None and snap.lamp_commanded == "off" and not snap.lamp_on
 
 
+# ============================================================================ preparation
+def held_console(run_dir: Path, *, fail: BaseException | None = None,
+                 clock: ManualClock | None = None) -> tuple[ConsoleApp, Preparation, HeldPreparation]:
+    """The console over a preparation the test holds in its planning (see HeldPreparation)."""
+    held = HeldPreparation(run_dir, fail=fail, clock=clock)
+    prep = Preparation(held, name="demo-room", dry_run=True, clock=clock if clock is not None else time.monotonic)
+    return ConsoleApp(preparation=prep), prep, held
+
+
+def lock_is_free(run_dir: Path) -> bool:
+    lock = RunLock(run_dir)
+    try:
+        lock.acquire()
+    except RunBusy:
+        return False
+    lock.release()
+    return True
+
+
+@pytest.fixture
+def no_stop_left_behind() -> Iterator[None]:
+    """A preparation asks every solve of the process to stop while it stops: it must
+    clear that request when it ended, or the next plan made here would be cancelled."""
+    yield
+    assert not interrupt.stop_requested()
+    interrupt.clear()
+
+
+@pytest.mark.asyncio
+async def test_the_preparation_shows_at_once_and_the_panes_take_over_when_it_is_done(
+        tmp_path: Path, no_stop_left_behind: None) -> None:
+    run_dir = tmp_path / "run"
+    app, prep, held = held_console(run_dir)
+    async with app.run_test(size=(100, 30)) as pilot:
+        await shows(pilot, "Preparing the mission")
+        assert app.query_one(ProgressBar) is not None
+        await settle(pilot, until=held.solving.is_set)  # the plan is being made...
+        await shows(pilot, "planner: doseable")  # ...and the console shows which stage, how far
+        await shows(pilot, "45%")
+        assert app.query_one(ProgressBar).progress == pytest.approx(0.45)
+        assert "✓ lock" in screen_text(app)
+        assert app.preparing and not held.returned.is_set() and not held.controller.started
+        assert not lock_is_free(run_dir)  # the preparation holds it
+        # only quitting works meanwhile: the mission's keys are not offered, and do nothing
+        assert " a Arm " not in screen_text(app) and "q Quit" in screen_text(app)
+        await pilot.press("a", "p", "x", "s")
+        await pilot.pause(0.2)
+        assert not isinstance(app.screen, ConfirmScreen) and held.controller.commands == []
+        assert app.is_running
+        held.release.set()  # the plan is made
+        await shows(pilot, "press a to arm")
+        assert app.controller is held.controller and held.controller.started and not app.preparing
+        assert prep.view().finished and prep.take() is None  # the console took it
+        await shows(pilot, "Preparing the mission", present=False)
+        await shows(pilot, " a Arm ")
+        assert held.controller.shutdown_calls == 0
+        # the console as before: arm dialog, quit
+        await pilot.press("a")
+        await settle(pilot, until=lambda: isinstance(app.screen, ArmConfirmScreen))
+        await pilot.press("n")
+        await pilot.press("q")
+        await settle(pilot, until=lambda: not app.is_running)
+    assert held.controller.shutdown_calls == 1
+    assert not app.quit_while_preparing and app.preparation_error is None
+    assert lock_is_free(run_dir)
+
+
+@pytest.mark.asyncio
+@pytest.mark.parametrize("key", ["q", "ctrl+c", "ctrl+q"])
+async def test_quitting_while_preparing_stops_it_and_releases_the_lock(
+        tmp_path: Path, key: str, no_stop_left_behind: None) -> None:
+    run_dir = tmp_path / "run"
+    app, prep, held = held_console(run_dir)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await settle(pilot, until=held.solving.is_set)
+        assert not lock_is_free(run_dir)
+        await pilot.press(key)
+        await settle(pilot, until=lambda: not app.is_running)
+    assert app.quit_while_preparing
+    assert prep.wait(5.0), "the preparation did not stop"
+    assert held.cancelled.is_set()  # the solve was cancelled (as HiGHS is), not waited for
+    assert isinstance(prep.error, interrupt.Interrupted) and prep.error.signum is None
+    assert app.preparation_error is None and app.controller is None
+    assert not held.returned.is_set() and not held.controller.started
+    assert lock_is_free(run_dir)  # released by the step that saw the stop
+
+
+@pytest.mark.asyncio
+async def test_a_signal_while_preparing_stops_it_and_ends_the_console_with_130(
+        tmp_path: Path, no_stop_left_behind: None) -> None:
+    run_dir = tmp_path / "run"
+    app, prep, held = held_console(run_dir)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await settle(pilot, until=held.solving.is_set)
+        app._on_signal(signal.SIGTERM)  # what the loop's handler calls (not installed in a headless test)
+        await settle(pilot, until=lambda: not app.is_running)
+    assert app.return_code == ExitCode.INTERRUPTED and app.ended_by_signal == "SIGTERM"
+    assert prep.wait(5.0) and held.cancelled.is_set()
+    assert isinstance(prep.error, interrupt.Interrupted) and prep.error.signum == signal.SIGTERM
+    assert not app.quit_while_preparing and app.controller is None and not held.controller.started
+    assert lock_is_free(run_dir)
+
+
+@pytest.mark.asyncio
+@pytest.mark.parametrize("error", [
+    CliError("refused: robot demo is busy", ExitCode.BUSY),
+    PlanningError("nothing reachable from the start pose"),
+    DriverError("lamp: /dev/ttyUSB0: cannot open"),
+], ids=["busy", "planning", "driver"])
+async def test_a_failed_preparation_ends_the_console_with_its_error(
+        tmp_path: Path, error: Exception, no_stop_left_behind: None) -> None:
+    run_dir = tmp_path / "run"
+    app, prep, held = held_console(run_dir, fail=error)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await settle(pilot, until=held.solving.is_set)
+        held.release.set()
+        await settle(pilot, until=lambda: not app.is_running)  # it ends by itself
+    assert app.preparation_error is error and prep.error is error
+    assert not held.returned.is_set() and not held.controller.started and app.controller is None
+    assert lock_is_free(run_dir)
+
+
+def test_a_controller_finished_after_the_stop_is_shut_down_by_the_preparation(
+        no_stop_left_behind: None) -> None:
+    """The operator quits just as the last step ends: the controller nobody will run is
+    shut down (its locks released), whether it comes after the stop or before it."""
+    c = ScriptedController()
+    go = threading.Event()
+
+    def prepare(prep: Preparation) -> MissionController:
+        prep.stage("drivers")
+        go.wait(10.0)  # a step that looks at no stop request
+        return c
+
+    prep = Preparation(prepare)
+    prep.start()
+    prep.stop()
+    go.set()
+    assert prep.wait(5.0)
+    assert prep.take() is None and prep.error is None
+    assert c.shutdown_calls == 1
+    # built, not yet taken, then stopped
+    c2 = ScriptedController()
+    prep2 = Preparation(lambda p: c2)
+    prep2.start()
+    assert prep2.wait(5.0)
+    prep2.stop()
+    assert prep2.take() is None and c2.shutdown_calls == 1
+    # stopped before it started: it never starts
+    prep3 = Preparation(lambda p: pytest.fail("started after the stop"))  # type: ignore[arg-type, return-value]
+    prep3.stop()
+    prep3.start()
+    assert prep3.done() and isinstance(prep3.error, interrupt.Interrupted)
+
+
+def test_preparation_view_times_the_steps() -> None:
+    clock = ManualClock(10.0)
+    seen = []
+
+    def prepare(prep: Preparation) -> MissionController:
+        prep.stage("lock")
+        clock.t += 0.5
+        prep.stage("plan")
+        prep.progress("doseable", 0.25)
+        clock.t += 2.0
+        seen.append(prep.view())
+        prep.progress("doseable", float("nan"))
+        seen.append(prep.view())
+        return ScriptedController()
+
+    prep = Preparation(prepare, clock=clock)
+    before = prep.view()
+    assert [s.status for s in before.stages] == ["pending"] * 4 and before.current is None
+    prep.start()
+    assert prep.wait(5.0)
+    during = seen[0]
+    assert [(s.name, s.status, s.seconds) for s in during.stages] == [
+        ("lock", "done", 0.5), ("plan", "active", 2.0), ("previous run", "pending", None), ("drivers", "pending", None)]
+    assert (during.current, during.detail, during.fraction, during.elapsed_s) == ("plan", "doseable", 0.25, 2.5)
+    assert seen[1].fraction == 0.0
+    after = prep.view()
+    assert after.finished and after.stages[1].status == "done"
+    assert isinstance(prep.take(), ScriptedController)
+    assert prep.take() is None  # taken once
+
+
 def _read_until(fd: int, needle: bytes, timeout_s: float) -> bytes:
     buf = b""
     deadline = time.monotonic() + timeout_s
@@ -568,6 +762,87 @@ def test_logging_goes_to_the_run_dir_while_the_console_runs(tmp_path: Path) -> N
     assert "during the console" in (tmp_path / "console.log").read_text()
 
 
+# ------------------------------------------------------------ uvc console over its preparation
+PilotScript = Callable[[Pilot[object]], Coroutine[Any, Any, None]]
+
+
+@pytest.fixture
+def headless_console(monkeypatch: pytest.MonkeyPatch) -> list[PilotScript]:
+    """``uvc console`` in this process: the terminal checks pass, and the app runs headless
+    (no terminal to draw on), driven by the pilot script appended to the returned list."""
+    monkeypatch.setattr(sys, "stdin", _Tty(True))
+    monkeypatch.setattr(sys, "__stderr__", _Tty(True))
+    scripts: list[PilotScript] = []
+    real_run = ConsoleApp.run
+
+    def run(self: ConsoleApp, **_: object) -> None:
+        real_run(self, headless=True, size=(100, 30), auto_pilot=scripts[0] if scripts else None)
+
+    monkeypatch.setattr(ConsoleApp, "run", run)
+    return scripts
+
+
+@pytest.mark.parametrize(("error", "code"), [
+    (CliError("refused: robot demo is busy: another run holds its lock", ExitCode.BUSY), ExitCode.BUSY),
+    (CliError("refused: the previous run ended uncleanly; use --resume", ExitCode.REFUSED), ExitCode.REFUSED),
+    (InputError("no such file", file="room.geojson"), ExitCode.INPUT),
+    (PlanningError("nothing reachable from the start pose"), ExitCode.PLANNING),
+    (DriverError("lamp: /dev/ttyUSB0: cannot open"), ExitCode.DRIVER),
+], ids=["busy", "refused", "input", "planning", "driver"])
+def test_uvc_console_reports_a_failed_preparation_as_before(
+        small_mission: Path, headless_console: list[PilotScript], monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str], error: Exception, code: ExitCode, no_stop_left_behind: None) -> None:
+    """The preparation fails on its thread while the console shows it: the console ends and
+    ``uvc console`` gives the one line and the exit code it gave before the console drew."""
+    held = HeldPreparation(small_mission.parent / "run", fail=error)
+    held.release.set()
+
+    def build_controller(mission: Path, *, on_stage: Callable[[str], None],
+                         plan_progress: Callable[[str, float], None], **_: object) -> MissionController:
+        return held.run(on_stage, plan_progress)
+
+    monkeypatch.setattr(cmd_console, "build_controller", build_controller)
+    got = cli._dispatch(_parse(["console", str(small_mission), "--dry-run"]))
+    err = capsys.readouterr().err
+    assert got == code
+    assert err.strip().splitlines()[-1] == f"uvc: error: {error}"
+    assert "Traceback" not in err
+    assert lock_is_free(small_mission.parent / "run")
+
+
+@pytest.mark.parametrize("how", ["quit", "SIGTERM"])
+def test_uvc_console_ended_while_preparing_exits_130_with_one_line(
+        small_mission: Path, headless_console: list[PilotScript], monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str], how: str, no_stop_left_behind: None) -> None:
+    run_dir = small_mission.parent / "run"
+    held = HeldPreparation(run_dir)
+
+    def build_controller(mission: Path, *, on_stage: Callable[[str], None],
+                         plan_progress: Callable[[str, float], None], **_: object) -> MissionController:
+        return held.run(on_stage, plan_progress)
+
+    async def end_it(pilot: Pilot[object]) -> None:
+        await settle(pilot, until=held.solving.is_set)  # type: ignore[arg-type]
+        assert not lock_is_free(run_dir)
+        if how == "quit":
+            await pilot.press("q")
+        else:
+            app = pilot.app
+            assert isinstance(app, ConsoleApp)
+            app._on_signal(signal.SIGTERM)
+
+    headless_console.append(end_it)
+    monkeypatch.setattr(cmd_console, "build_controller", build_controller)
+    got = cli._dispatch(_parse(["console", str(small_mission), "--dry-run"]))
+    err = capsys.readouterr().err
+    assert got == ExitCode.INTERRUPTED
+    last = err.strip().splitlines()[-1]
+    assert last == ("uvc console: small-room: quit while preparing; nothing started, lamp off" if how == "quit"
+                    else "uvc: interrupted by SIGTERM")
+    assert held.cancelled.is_set() and not held.controller.started
+    assert lock_is_free(run_dir)  # released before uvc console returned
+
+
 # ============================================================================ on the real runner
 SMALL_ROOM_GEOJSON = """{"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {},
  "geometry": {"type": "Polygon", "coordinates": [[[0, 0], [4, 0], [4, 3], [0, 3], [0, 0]]]}}]}
@@ -701,6 +976,44 @@ async def test_real_runner_door_opening_shows_within_one_second(small_mission: P
         await pilot.press("q")  # the lamp is off: quitting is allowed
         await settle(pilot, timeout_s=10.0, until=lambda: not app.is_running)
     assert c.finished()  # type: ignore[attr-defined]
+
+
+@pytest.mark.slow
+@pytest.mark.asyncio
+async def test_real_runner_prepared_under_the_console(small_mission: Path, no_stop_left_behind: None) -> None:
+    """The runner's preparation on the console's worker: its steps and the planner's
+    stages are shown, then the panes over the real mission; quitting releases the lock."""
+    steps: list[str] = []
+    stages: list[str] = []
+
+    def prepare(prep: Preparation) -> MissionController:
+        def on_stage(name: str) -> None:
+            steps.append(name)
+            prep.stage(name)
+
+        def plan_progress(stage: str, fraction: float) -> None:
+            if not stages or stages[-1] != stage:
+                stages.append(stage)
+            prep.progress(stage, fraction)
+
+        return cmd_console.build_controller(small_mission, dry_run=True, speed=10.0, on_stage=on_stage,
+                                            plan_progress=plan_progress)
+
+    prep = Preparation(prepare, name="small-room", dry_run=True)
+    app = ConsoleApp(preparation=prep)
+    async with app.run_test(size=(100, 30)) as pilot:
+        await shows(pilot, "Preparing the mission")
+        await settle(pilot, timeout_s=60.0, until=lambda: not app.preparing or not app.is_running)
+        assert app.is_running, f"the preparation failed: {prep.error!r}"
+        await settle(pilot, timeout_s=10.0, until=lambda: app.snap is not None and app.snap.awaiting_confirmation)
+        await shows(pilot, "press a to arm")
+        await shows(pilot, "small-room")
+        await pilot.press("q")
+        await settle(pilot, timeout_s=10.0, until=lambda: not app.is_running)
+    assert steps == ["lock", "plan", "previous run", "drivers"]
+    assert stages[0] == "grids" and "audit" in stages, stages  # the planner's, as `uvc plan` prints them
+    assert app.controller is not None and app.controller.finished()
+    assert lock_is_free(small_mission.parent / "run")
 
 
 def test_uvc_console_ended_by_sigterm_exits_130_with_one_line(tmp_path: Path) -> None:

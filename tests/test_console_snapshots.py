@@ -9,13 +9,14 @@ regenerate with ``pytest tests/test_console_snapshots.py --snapshot-update`` and
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 from textual.pilot import Pilot
 
 from mission.console import ConsoleApp
-from tests.console_controller import ScriptedController
-from tests.test_console import TO_FIRST_DWELL
+from tests.console_controller import ManualClock, ScriptedController
+from tests.test_console import TO_FIRST_DWELL, held_console, settle, shows
 
 SnapCompare = Callable[..., bool]
 
@@ -69,3 +70,17 @@ def test_main_screen_80x24_door_open(snap_compare: SnapCompare) -> None:
 def test_arm_confirmation_modal(snap_compare: SnapCompare, size: tuple[int, int]) -> None:
     assert snap_compare(ConsoleApp(ScriptedController()), terminal_size=size, press=["a"],
                         run_before=_settle)
+
+
+@pytest.mark.parametrize("size", [(80, 24), (100, 30)], ids=["80x24", "100x30"])
+def test_preparation_while_planning(snap_compare: SnapCompare, size: tuple[int, int], tmp_path: Path) -> None:
+    """The console's first screen: lock taken, the plan being made (the planner in its
+    "doseable" stage, 45 % done), previous run and drivers to come; times on a fixed clock."""
+    app, _prep, held = held_console(tmp_path / "run", clock=ManualClock())
+
+    async def planning(pilot: Pilot[None]) -> None:
+        await settle(pilot, until=held.solving.is_set)
+        await shows(pilot, "45%")
+        await _settle(pilot)
+
+    assert snap_compare(app, terminal_size=size, run_before=planning)
