@@ -15,6 +15,7 @@ import io
 import logging
 import os
 import pty
+import re
 import select
 import signal
 import subprocess
@@ -1063,3 +1064,108 @@ def test_uvc_console_ended_by_sigterm_exits_130_with_one_line(tmp_path: Path) ->
     assert "Traceback" not in text
     names = [e["event"] for e in journal(run_dir)] if (run_dir / "journal.jsonl").exists() else []
     assert "lamp_on" not in names, names
+
+
+def _spawn_console_in_pty(mission: Path, run_dir: Path, cwd: Path) -> tuple[subprocess.Popen[bytes], int]:
+    """The real ``uvc console MISSION --dry-run`` on a 100x30 pty; returns the process and
+    the pty's master end (non-blocking)."""
+    master, slave = pty.openpty()
+    os.set_blocking(master, False)
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 100, 0, 0))
+    env = {**os.environ, "PYTHONPATH": str(REPO), "TERM": "xterm-256color"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mission", "console", str(mission), "--dry-run", "-o", str(run_dir)],
+        stdin=slave, stdout=slave, stderr=slave, cwd=cwd, env=env, start_new_session=True,
+    )
+    os.close(slave)
+    return proc, master
+
+
+def _drain_until_exit(proc: subprocess.Popen[bytes], master: int, timeout_s: float) -> bytes:
+    """Read the pty until the process ends (a full pty would block its last writes)."""
+    seen = b""
+    deadline = time.monotonic() + timeout_s
+    while proc.poll() is None and time.monotonic() < deadline:
+        if select.select([master], [], [], 0.05)[0]:
+            try:
+                seen += os.read(master, 65536)
+            except OSError:
+                break
+    try:
+        while select.select([master], [], [], 0.2)[0]:
+            seen += os.read(master, 65536)
+    except OSError:
+        pass
+    return seen
+
+
+#: The console's first screen, from the start of the process (issue 14: within 2 s).
+FIRST_SCREEN_WITHIN_S = 2.0
+
+
+def test_uvc_console_draws_at_once_while_it_plans_and_sigterm_then_exits_130(tmp_path: Path) -> None:
+    """The real ``uvc console`` dry run of a mission that must plan (the test room at the
+    default grids: tens of seconds) is on the screen within 2 s of its start, showing the
+    preparation while the plan is made (it used to print a line and draw nothing until
+    the plan was done). SIGTERM meanwhile: 130 within 2 s with the one line, the planning
+    stopped, the lock released, nothing started."""
+    from .nights_rig import write_mission
+
+    mission = write_mission(tmp_path / "m.toml", {"planner": {"eps_m": None, "room_eps_m": None}})
+    run_dir = tmp_path / "run"
+    t0 = time.monotonic()
+    proc, master = _spawn_console_in_pty(mission, run_dir, tmp_path)
+    seen = b""
+    try:
+        seen = _read_until(master, b"Preparing the mission", 30.0)  # the preparation pane's title
+        first_screen_s = time.monotonic() - t0
+        print(f"uvc console: first screen {first_screen_s:.2f} s after the start")
+        seen += _read_until(master, b"planner:", 60.0)  # the planner's stage: it is planning
+        assert proc.poll() is None
+        assert not (run_dir / "plan" / "plan.json").exists(), "planned too fast for this test"
+        t1 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        seen += _drain_until_exit(proc, master, 10.0)
+        code = proc.wait(timeout=5.0)
+        stop_s = time.monotonic() - t1
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        os.close(master)
+    text = seen.decode("utf-8", errors="replace")
+    assert code == ExitCode.INTERRUPTED, text[-600:]
+    assert first_screen_s < FIRST_SCREEN_WITHIN_S, f"the first screen came {first_screen_s:.2f} s after the start"
+    assert stop_s < 2.0, f"stopped {stop_s:.2f} s after SIGTERM"
+    assert text.rstrip().endswith("uvc: interrupted by SIGTERM"), text[-600:]  # after the screen is restored
+    assert text.rindex("uvc: interrupted by SIGTERM") > text.rindex("\x1b[?1049l")
+    assert "Traceback" not in text
+    assert not (run_dir / "plan" / "plan.json").exists()
+    assert not (run_dir / "journal.jsonl").exists()  # nothing started: the next run is not refused
+    assert (run_dir / ".lock").read_text() == ""  # released
+
+
+def test_uvc_console_busy_exits_75_with_one_line_after_the_screen(tmp_path: Path) -> None:
+    """Another run holds the run directory: the console (already on the screen) ends, and
+    ``uvc console`` exits 75 with the line it gave before it drew anything."""
+    from .nights_rig import write_mission
+
+    mission = write_mission(tmp_path / "m.toml")
+    run_dir = tmp_path / "run"
+    with RunLock(run_dir, command=["uvc", "run", "other"]):
+        proc, master = _spawn_console_in_pty(mission, run_dir, tmp_path)
+        try:
+            seen = _drain_until_exit(proc, master, 60.0)
+            code = proc.wait(timeout=5.0)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            os.close(master)
+    text = seen.decode("utf-8", errors="replace")
+    assert code == ExitCode.BUSY, text[-600:]
+    assert "\x1b[?1049h" in text  # the console was on the screen
+    tail = text[text.rindex("\x1b[?1049l"):]  # what follows the screen's restoration
+    lines = [line for line in re.sub(r"\x1b\[[0-9;?<>]*[a-zA-Z]", "", tail).splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("uvc: error: refused: ") and "uvc run other" in lines[0], lines
+    assert "Traceback" not in text
