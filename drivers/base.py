@@ -24,9 +24,9 @@ import enum
 import logging
 import math
 import threading
+from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from contextlib import contextmanager
-from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, ClassVar
@@ -137,7 +137,7 @@ class Driver(ABC):
             log.warning("%s: error while closing", self.name, exc_info=True)
         log.info("%s (%s) closed", self.name, self.kind)
 
-    def __enter__(self) -> "Driver":
+    def __enter__(self) -> Driver:
         self.open()
         return self
 

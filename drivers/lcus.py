@@ -25,7 +25,8 @@ from typing import Any, ClassVar
 from drivers.base import SILENT_PERIODS, Lamp, LampState
 from drivers.clock import Clock
 from drivers.errors import DriverConfigError, DriverDisconnected, DriverError, DriverProtocolError, DriverTimeout
-from drivers.numato import ADC_MAX, DEFAULT_BAUDRATE as NUMATO_BAUDRATE, MAX_INDEX, NumatoLink
+from drivers.numato import ADC_MAX, MAX_INDEX, NumatoLink
+from drivers.numato import DEFAULT_BAUDRATE as NUMATO_BAUDRATE
 from drivers.registry import DriverContext, SettingsReader
 from drivers.serialport import PortClient, PortSettings, SerialPort, note_failure, read_serial_config, shared_port
 
@@ -119,7 +120,7 @@ class LcusLamp(Lamp):
         self._frame_on = False
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "LcusLamp":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> LcusLamp:
         reader = SettingsReader(role, settings, context)
         cfg = read_serial_config(reader, baudrate=DEFAULT_BAUDRATE)
         channel = reader.get("channel", int, 1, check=lambda v: 1 <= v <= MAX_CHANNEL, what=f"an integer 1..{MAX_CHANNEL}")

@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from drivers.base import DriveBase, NavState, NavStatus, Navigator, Odometry
+from drivers.base import DriveBase, Navigator, NavState, NavStatus, Odometry
 from drivers.clock import Clock
 from drivers.errors import DriverConfigError, DriverError
 from drivers.sim import LinkState, SimWorld
@@ -102,7 +102,7 @@ class PursuitSettings:
             raise ValueError(f"{problem[0]} {problem[1]}, got {getattr(self, problem[0])!r}")
 
     @classmethod
-    def from_mapping(cls, settings: Mapping[str, Any], *, file: str | None = None, section: str = "navigator") -> "PursuitSettings":
+    def from_mapping(cls, settings: Mapping[str, Any], *, file: str | None = None, section: str = "navigator") -> PursuitSettings:
         """From a config table; a bad key or value raises a one-line DriverConfigError."""
         names = {f.name: f for f in fields(cls)}
         values: dict[str, Any] = {}

@@ -224,7 +224,7 @@ class NumatoLamp(Lamp):
         self._read_s: float | None = None
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "NumatoLamp":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> NumatoLamp:
         reader = SettingsReader(role, settings, context)
         port, timeout_s, period_s = _port_for(reader, context)
         relay = _index_setting(reader, "relay")
@@ -346,7 +346,7 @@ class NumatoSafety(SafetyInputs):
         self._values: dict[str, tuple[bool, float] | None] = {name: None for name in SAFETY_INPUTS}
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "NumatoSafety":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> NumatoSafety:
         reader = SettingsReader(role, settings, context)
         port, timeout_s, period_s = _port_for(reader, context)
         gpios = {
@@ -438,7 +438,7 @@ class NumatoBeacon(Beacon):
         self._lit = False
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "NumatoBeacon":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> NumatoBeacon:
         reader = SettingsReader(role, settings, context)
         port, timeout_s, period_s = _port_for(reader, context)
         relay = _index_setting(reader, "relay", None)

@@ -68,7 +68,7 @@ class _Listener(can.Listener):
     """The Notifier's listener: hands frames to the link, and implements ``on_error``
     so an exception does not stop delivery."""
 
-    def __init__(self, link: "CanLink") -> None:
+    def __init__(self, link: CanLink) -> None:
         self._link = link
 
     def on_message_received(self, msg: can.Message) -> None:
@@ -357,7 +357,7 @@ class ODriveDrive(DriveBase):
 
     # -- configuration ------------------------------------------------------------
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "ODriveDrive":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> ODriveDrive:
         r = SettingsReader(role, settings, context)
         link = _link_settings(r)
         left_node = r.get("left_node", int, 0, check=_node, what=f"a node id 0..{cs.MAX_NODE}")
@@ -719,7 +719,7 @@ class ODriveBattery(Battery):
         )
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "ODriveBattery":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> ODriveBattery:
         r = SettingsReader(role, settings, context)
         link = _link_settings(r)
         kwargs = dict(

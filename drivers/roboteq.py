@@ -242,7 +242,7 @@ class RoboteqDrive(DriveBase):
         self.sent: deque[str] = deque(maxlen=64)
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "RoboteqDrive":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> RoboteqDrive:
         r = SettingsReader(role, settings, context)
         port, timeout_s, period_s = _port_for(r, context, 0.05)
         num = "a positive number"
@@ -420,7 +420,7 @@ class RoboteqBattery(Battery):
         self._reading_now = BatteryReading()
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "RoboteqBattery":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> RoboteqBattery:
         r = SettingsReader(role, settings, context)
         port, timeout_s, period_s = _port_for(r, context, 1.0)
         empty = r.get("empty_volts", float, check=_positive, what="a positive number")

@@ -116,7 +116,7 @@ class SerialPort:
     def users(self) -> int:
         return self._users
 
-    def acquire(self, client: "PortClient") -> None:
+    def acquire(self, client: PortClient) -> None:
         """Register a client; the first one connects (raises DriverDisconnected)."""
         with self.lock:
             if self._users == 0:
@@ -125,7 +125,7 @@ class SerialPort:
             self._users += 1
             self._clients.append(client)
 
-    def release(self, client: "PortClient") -> None:
+    def release(self, client: PortClient) -> None:
         """Unregister a client; the last one closes the port."""
         with self.lock:
             if client in self._clients:

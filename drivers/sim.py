@@ -220,7 +220,7 @@ class _Segments:
     def __len__(self) -> int:
         return len(self.ax)
 
-    def subset(self, mask: NDArray[np.bool_]) -> "_Segments":
+    def subset(self, mask: NDArray[np.bool_]) -> _Segments:
         out = object.__new__(_Segments)
         for name in self.__slots__:
             setattr(out, name, getattr(self, name)[mask])
@@ -414,7 +414,7 @@ class SimWorld:
         file: str | None = None,
         section: str = "sim",
         scenario: Scenario | None = None,
-    ) -> "SimWorld":
+    ) -> SimWorld:
         """Build a world from a config table (e.g. a mission's ``[sim]``); every bad
         key or value raises a one-line :class:`DriverConfigError` naming
         ``section.key``. ``scenario`` (a path, relative to ``file``'s folder) loads a
@@ -1385,7 +1385,7 @@ class SimDrive(DriveBase):
         self._enc = world.encoder_travel_m()
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "SimDrive":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> SimDrive:
         reader = SettingsReader(role, settings, context)
         period_s = _period(reader, 0.05)
         counts = reader.get("counts_per_m", float, 10000.0, check=lambda v: math.isfinite(v) and v > 0, what="a positive number")
@@ -1457,7 +1457,7 @@ class SimLamp(Lamp):
         self._read: bool | None = None
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "SimLamp":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> SimLamp:
         reader = SettingsReader(role, settings, context)
         period_s = _period(reader, 0.1)
         hours = reader.get("lamp_hours", float, 0.0, check=lambda v: math.isfinite(v) and v >= 0, what="a number >= 0")
@@ -1542,7 +1542,7 @@ class SimSafety(_SampledInput, SafetyInputs):
         self._last = SafetyReading()
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "SimSafety":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> SimSafety:
         reader = SettingsReader(role, settings, context)
         period_s = _period(reader, 0.1)
         reader.finish()
@@ -1577,7 +1577,7 @@ class SimBattery(_SampledInput, Battery):
         self._last = BatteryReading()
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "SimBattery":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> SimBattery:
         reader = SettingsReader(role, settings, context)
         period_s = _period(reader, 1.0)
         reader.finish()
@@ -1602,7 +1602,7 @@ class SimBeacon(Beacon):
         self._link = _Link(world, role, name)
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "SimBeacon":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> SimBeacon:
         reader = SettingsReader(role, settings, context)
         period_s = _period(reader, 0.5)
         reader.finish()

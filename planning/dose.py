@@ -845,7 +845,7 @@ class _GenResult:
 
 def _generate(
     rows: _Rows,
-    stops: "_Floor",
+    stops: _Floor,
     doseable: BoolArray,
     witness: IntArray,
     start: IntArray,

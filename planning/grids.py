@@ -128,7 +128,7 @@ class GridTooLarge(InputError):
             file=file, field=e.field if field is None else field, value=e.spacing_m if e.value is None else e.value,
         )
 
-    def renamed(self, fields: dict[str, str], cap_field: str, *, file: str | None = None) -> "GridTooLarge":
+    def renamed(self, fields: dict[str, str], cap_field: str, *, file: str | None = None) -> GridTooLarge:
         """The same error with the caller's names for the settings (``--eps-m``,
         ``planner.eps_m``) and its file."""
         return GridTooLarge(self.estimate, self.cap_bytes, cap_field=cap_field,
@@ -447,7 +447,7 @@ class StopCells:
         flat = verts[np.arange(verts.shape[1])[None, :] < nv[:, None]]
         return shapely.polygons(shapely.linearrings(flat, indices=np.repeat(np.arange(len(idx)), nv)))
 
-    def refine(self, idx: IntArray, reachable: shapely.Geometry) -> tuple["StopCells", IntArray]:
+    def refine(self, idx: IntArray, reachable: shapely.Geometry) -> tuple[StopCells, IntArray]:
         """Split cells ``idx`` in four; returns the new cover and the indices of the children."""
         idx = np.unique(np.asarray(idx, dtype=np.int64))
         keep = np.ones(self.n, dtype=bool)

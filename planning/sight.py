@@ -100,7 +100,7 @@ class Boundary:
     edge_b: IntArray  # index of each edge's second vertex
 
     @classmethod
-    def from_polygon(cls, room: shapely.Polygon | shapely.MultiPolygon) -> "Boundary":
+    def from_polygon(cls, room: shapely.Polygon | shapely.MultiPolygon) -> Boundary:
         xs: list[FloatArray] = []
         ys: list[FloatArray] = []
         ea: list[IntArray] = []
@@ -153,7 +153,7 @@ class ViewSet:
     r_start: FloatArray  # (M,) boundary distance at the start of interval k
     r_end: FloatArray  # (M,) boundary distance at the end of interval k
     #: growable buffers this set's arrays are the prefix of (see :meth:`concat`)
-    _store: "_ViewStore | None" = field(default=None, repr=False, compare=False)
+    _store: _ViewStore | None = field(default=None, repr=False, compare=False)
     #: 0: what each origin sees; r > 0: what every point of the disc of radius r around
     #: each origin sees (:func:`disc_views`)
     disc_radius_m: float = 0.0
@@ -165,7 +165,7 @@ class ViewSet:
     def nbytes(self) -> int:
         return sum(getattr(self, f).nbytes for f in _VIEW_FIELDS + _ENTRY_FIELDS)
 
-    def concat(self, other: "ViewSet") -> "ViewSet":
+    def concat(self, other: ViewSet) -> ViewSet:
         """The views of ``self`` followed by those of ``other``.
 
         Sets grown view by view (the planner adds candidate stops in many small steps)

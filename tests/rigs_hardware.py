@@ -34,7 +34,8 @@ from typing import Any
 
 from drivers.base import Driver
 from drivers.clock import MonotonicClock
-from drivers.numato import DEFAULT_BAUDRATE as NUMATO_BAUDRATE, NumatoLink
+from drivers.numato import DEFAULT_BAUDRATE as NUMATO_BAUDRATE
+from drivers.numato import NumatoLink
 from drivers.registry import DriverContext, create
 from drivers.roboteq import RoboteqDrive, RoboteqLink
 from drivers.serialport import PortClient, PortSettings, SerialPort, shared_port

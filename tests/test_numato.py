@@ -16,7 +16,14 @@ from drivers.errors import DriverConfigError, DriverDisconnected, DriverError, D
 from drivers.fakes import NumatoModel, PtyDevice
 from drivers.numato import NumatoBeacon, NumatoLamp, NumatoSafety
 from drivers.registry import DriverContext, create
-from tests.rigs_serial import LAMP_RELAY, REPLY_TIMEOUT_S, SerialLampRig, SerialSafetyRig, numato_lamp_rig, numato_safety_rig
+from tests.rigs_serial import (
+    LAMP_RELAY,
+    REPLY_TIMEOUT_S,
+    SerialLampRig,
+    SerialSafetyRig,
+    numato_lamp_rig,
+    numato_safety_rig,
+)
 
 
 # -- codec ---------------------------------------------------------------------------

@@ -11,14 +11,13 @@ import cv2
 import numpy as np
 import pytest
 import shapely
-from shapely import affinity
 import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
+from shapely import affinity
 
 from planning.grid import OccupancyGrid
-
 from sim_fixtures import synthetic as syn
 from sim_fixtures.synthetic import FREE, OCCUPIED, UNKNOWN, SyntheticMap
 

@@ -9,8 +9,8 @@ import pytest
 from py_trees.common import Status
 
 from drivers.base import LampState
-from trees.context import SafetyPolicy
 from tests.tree_rig import DT_S, DWELL_S, FAST_POLICY, TickRecord, TreeRig, clean_blackboard, make_rig
+from trees.context import SafetyPolicy
 
 __all__ = ["clean_blackboard"]
 

@@ -14,9 +14,9 @@ from py_trees.common import Status
 
 from drivers.base import LampState
 from drivers.clock import SimClock
+from tests.tree_rig import DT_S, DWELL_S, FAST_POLICY, START_XY, STOPS_XY, TickRecord, clean_blackboard, make_rig
 from trees.context import Operator
 from trees.runtime import run_until_done
-from tests.tree_rig import DT_S, DWELL_S, FAST_POLICY, START_XY, STOPS_XY, TickRecord, clean_blackboard, make_rig
 
 __all__ = ["clean_blackboard"]
 

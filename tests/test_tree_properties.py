@@ -22,8 +22,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from drivers.base import LampState
-from trees.context import SafetyPolicy
 from tests.tree_rig import DT_S, clean_blackboard, make_rig
+from trees.context import SafetyPolicy
 
 __all__ = ["clean_blackboard"]
 

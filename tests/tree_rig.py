@@ -189,7 +189,7 @@ class TreeRig:
     def tick_n(self, n: int) -> list[TickRecord]:
         return [self.tick() for _ in range(n)]
 
-    def tick_until(self, cond: Callable[["TreeRig"], bool], *, max_ticks: int = 20000, what: str = "") -> TickRecord:
+    def tick_until(self, cond: Callable[[TreeRig], bool], *, max_ticks: int = 20000, what: str = "") -> TickRecord:
         """Tick until ``cond(rig)`` holds after a tick; fail the test after ``max_ticks``."""
         for _ in range(max_ticks):
             record = self.tick()
@@ -258,7 +258,7 @@ class TreeRig:
         for driver in self.drivers.all():
             driver.close()
 
-    def __enter__(self) -> "TreeRig":
+    def __enter__(self) -> TreeRig:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -43,7 +43,7 @@ class PoseRecord:
                 "delivered_s": self.delivered_s, "why": self.why}
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> "PoseRecord":
+    def from_json(cls, d: dict[str, Any]) -> PoseRecord:
         return cls(t_s=float(d["t_s"]), x_m=float(d["x"]), y_m=float(d["y"]), yaw_rad=float(d.get("yaw", 0.0)),
                    delivered_s=float(d["delivered_s"]), why=str(d.get("why", "")))
 
@@ -140,7 +140,7 @@ class StopProgress:
         }
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> "StopProgress":
+    def from_json(cls, d: dict[str, Any]) -> StopProgress:
         return cls(
             index=int(d["index"]),
             x_m=float(d["x"]),
@@ -340,7 +340,7 @@ class MissionProgress:
         }
 
     @classmethod
-    def from_json(cls, d: dict[str, Any], sink: ProgressSink | None = None) -> "MissionProgress":
+    def from_json(cls, d: dict[str, Any], sink: ProgressSink | None = None) -> MissionProgress:
         progress = cls(
             run_id=str(d["run_id"]),
             plan_hash=str(d["plan_hash"]),

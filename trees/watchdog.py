@@ -63,7 +63,7 @@ class LampWatchdog:
             self._thread.join(timeout=1.0)
             self._thread = None
 
-    def __enter__(self) -> "LampWatchdog":
+    def __enter__(self) -> LampWatchdog:
         self.start()
         return self
 

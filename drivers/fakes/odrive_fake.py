@@ -87,7 +87,7 @@ class ODriveFake:
         self._thread: threading.Thread | None = None
 
     # -- lifecycle --------------------------------------------------------------
-    def start(self) -> "ODriveFake":
+    def start(self) -> ODriveFake:
         if self._thread is not None:
             return self
         self._bus = can.Bus(interface=self.interface, channel=self.channel)
@@ -105,7 +105,7 @@ class ODriveFake:
             self._bus.shutdown()
             self._bus = None
 
-    def __enter__(self) -> "ODriveFake":
+    def __enter__(self) -> ODriveFake:
         return self.start()
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
@@ -154,7 +154,7 @@ class ODriveFake:
             raise RuntimeError("the fake is not started")
         bus.send(msg)
 
-    def wait_until(self, predicate: Callable[["ODriveFake"], bool], timeout_s: float = 2.0) -> bool:
+    def wait_until(self, predicate: Callable[[ODriveFake], bool], timeout_s: float = 2.0) -> bool:
         """Real-time wait (for tests) until ``predicate(self)``; returns whether it held."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:

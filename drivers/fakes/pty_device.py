@@ -69,7 +69,7 @@ class PtyDevice:
     def slave_name(self) -> str:
         return self._slave_name
 
-    def start(self) -> "PtyDevice":
+    def start(self) -> PtyDevice:
         if self._thread is not None:
             return self
         self._plug()
@@ -95,7 +95,7 @@ class PtyDevice:
                 pass
         self._wake_r = self._wake_w = -1
 
-    def __enter__(self) -> "PtyDevice":
+    def __enter__(self) -> PtyDevice:
         return self.start()
 
     def __exit__(
