@@ -330,13 +330,17 @@ def encode_heartbeat(node: int, heartbeat: Heartbeat, firmware: Firmware) -> Fra
             if not (isinstance(value, int) and 0 <= value <= 0xFF):
                 raise ValueError(f"{what} must be a u8 on firmware 0.6, got {value!r}")
         payload = _pad(
-            struct.pack("<IBBB", error, heartbeat.axis_state, heartbeat.procedure_result, int(heartbeat.trajectory_done))
+            struct.pack(
+                "<IBBB", error, heartbeat.axis_state, heartbeat.procedure_result, int(heartbeat.trajectory_done)
+            )
         )
     return Frame(arbitration_id(node, Cmd.HEARTBEAT), payload)
 
 
 def encode_encoder_estimates(node: int, pos_turns: float, vel_turns_s: float) -> Frame:
-    return Frame(arbitration_id(node, Cmd.GET_ENCODER_ESTIMATES), struct.pack("<ff", float(pos_turns), float(vel_turns_s)))
+    return Frame(
+        arbitration_id(node, Cmd.GET_ENCODER_ESTIMATES), struct.pack("<ff", float(pos_turns), float(vel_turns_s))
+    )
 
 
 def encode_vbus_voltage(node: int, volts: float, firmware: Firmware, current_a: float = 0.0) -> Frame:
@@ -360,7 +364,9 @@ def encode_error_reply(node: int, reply: ErrorReply, firmware: Firmware) -> Fram
 def _need(data: bytes, size: int, what: str) -> bytes:
     data = bytes(data)
     if len(data) < size:
-        raise DriverProtocolError(f"CANSimple {what}: {len(data)} data bytes, expected at least {size} ({data.hex(' ') or 'empty'})")
+        raise DriverProtocolError(
+            f"CANSimple {what}: {len(data)} data bytes, expected at least {size} ({data.hex(' ') or 'empty'})"
+        )
     return data
 
 

@@ -123,27 +123,39 @@ class LcusLamp(Lamp):
     def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> LcusLamp:
         reader = SettingsReader(role, settings, context)
         cfg = read_serial_config(reader, baudrate=DEFAULT_BAUDRATE)
-        channel = reader.get("channel", int, 1, check=lambda v: 1 <= v <= MAX_CHANNEL, what=f"an integer 1..{MAX_CHANNEL}")
-        port = shared_port(context.shared, cfg.url, context.clock, cfg.port, config_file=context.config_file, field=f"drivers.{role}.url")
+        channel = reader.get(
+            "channel", int, 1, check=lambda v: 1 <= v <= MAX_CHANNEL, what=f"an integer 1..{MAX_CHANNEL}"
+        )
+        port = shared_port(
+            context.shared, cfg.url, context.clock, cfg.port, config_file=context.config_file,
+            field=f"drivers.{role}.url"
+        )
         sensor_url = reader.get("sensor_url", str, None, check=lambda v: bool(v.strip()), what="a non-empty serial URL")
         counts = lambda v: 0 <= v <= ADC_MAX  # noqa: E731
-        sensor_adc = reader.get("sensor_adc", int, None, check=lambda v: 0 <= v <= MAX_INDEX, what=f"an integer 0..{MAX_INDEX}")
+        sensor_adc = reader.get(
+            "sensor_adc", int, None, check=lambda v: 0 <= v <= MAX_INDEX, what=f"an integer 0..{MAX_INDEX}"
+        )
         if (sensor_url is None) != (sensor_adc is None):
             key = "sensor_adc" if sensor_url is not None else "sensor_url"
             raise DriverConfigError(
-                "missing (sensor_url and sensor_adc go together)", file=context.config_file, field=f"drivers.{role}.{key}"
+                "missing (sensor_url and sensor_adc go together)", file=context.config_file,
+                field=f"drivers.{role}.{key}"
             )
         sensor_port = None
         on_counts, off_counts, scale = 0, None, 1.0
         if sensor_url is not None:
             on_counts = reader.get("sensor_on_counts", int, check=counts, what=f"ADC counts 0..{ADC_MAX}")
             off_counts = reader.get(
-                "sensor_off_counts", int, on_counts, check=lambda v: 0 <= v <= on_counts, what="ADC counts 0..sensor_on_counts"
+                "sensor_off_counts", int, on_counts, check=lambda v: 0 <= v <= on_counts,
+                what="ADC counts 0..sensor_on_counts"
             )
             scale = reader.get("sensor_scale", float, 1.0, check=lambda v: v > 0, what="a positive number")
-            sensor_settings = PortSettings(NUMATO_BAUDRATE, cfg.port.write_timeout_s, cfg.port.reconnect_min_s, cfg.port.reconnect_max_s)
+            sensor_settings = PortSettings(
+                NUMATO_BAUDRATE, cfg.port.write_timeout_s, cfg.port.reconnect_min_s, cfg.port.reconnect_max_s
+            )
             sensor_port = shared_port(
-                context.shared, sensor_url, context.clock, sensor_settings, config_file=context.config_file, field=f"drivers.{role}.sensor_url"
+                context.shared, sensor_url, context.clock, sensor_settings, config_file=context.config_file,
+                field=f"drivers.{role}.sensor_url"
             )
         reader.finish()
         return cls(

@@ -51,6 +51,7 @@ import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
@@ -102,7 +103,9 @@ class PursuitSettings:
             raise ValueError(f"{problem[0]} {problem[1]}, got {getattr(self, problem[0])!r}")
 
     @classmethod
-    def from_mapping(cls, settings: Mapping[str, Any], *, file: str | None = None, section: str = "navigator") -> PursuitSettings:
+    def from_mapping(
+        cls, settings: Mapping[str, Any], *, file: str | None = None, section: str = "navigator"
+    ) -> PursuitSettings:
         """From a config table; a bad key or value raises a one-line DriverConfigError."""
         names = {f.name: f for f in fields(cls)}
         values: dict[str, Any] = {}
@@ -534,7 +537,7 @@ class SimNavigator(Navigator):
                 yaw += delta
                 knots.append((t, knots[-1][1], knots[-1][2], yaw))
 
-        for a, b in zip(pts[:-1], pts[1:]):
+        for a, b in pairwise(pts):
             rotate_to(math.atan2(b[1] - a[1], b[0] - a[0]))
             t += math.hypot(*(b - a)) / self.speed_mps
             knots.append((t, float(b[0]), float(b[1]), yaw))
@@ -600,7 +603,10 @@ class SimNavigator(Navigator):
     def _at(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
         assert self._knots is not None
         k = self._knots
-        return (np.interp(t, k[:, 0], k[:, 1]), np.interp(t, k[:, 0], k[:, 2]), np.interp(t, k[:, 0], k[:, 3]), np.interp(t, k[:, 0], self._s))
+        return (
+            np.interp(t, k[:, 0], k[:, 1]), np.interp(t, k[:, 0], k[:, 2]), np.interp(t, k[:, 0], k[:, 3]),
+            np.interp(t, k[:, 0], self._s)
+        )
 
     def update(self) -> NavStatus:
         if self._status.state is not NavState.RUNNING or self._knots is None:

@@ -189,7 +189,8 @@ def _level_setting(reader: SettingsReader, key: str) -> int:
 def _port_for(reader: SettingsReader, context: DriverContext) -> tuple[SerialPort, float, float]:
     cfg = read_serial_config(reader, baudrate=DEFAULT_BAUDRATE)
     port = shared_port(
-        context.shared, cfg.url, context.clock, cfg.port, config_file=context.config_file, field=f"drivers.{reader.role}.url"
+        context.shared, cfg.url, context.clock, cfg.port, config_file=context.config_file,
+        field=f"drivers.{reader.role}.url"
     )
     return port, cfg.timeout_s, cfg.period_s
 
@@ -250,7 +251,8 @@ class NumatoLamp(Lamp):
         self._store(state)
         if state != on:
             raise DriverFault(
-                f"{self.name}: relay {self.relay} reads back {'on' if state else 'off'} after 'relay {'on' if on else 'off'}'"
+                f"{self.name}: relay {self.relay} reads back {'on' if state else 'off'}"
+                f" after 'relay {'on' if on else 'off'}'"
             )
 
     def _store(self, state: bool) -> None:
@@ -360,12 +362,14 @@ class NumatoSafety(SafetyInputs):
             "estop_pressed": _level_setting(reader, "estop_pressed_level"),
         }
         seen: dict[int, str] = {}
-        for key, index in zip(("door_closed_gpio", "motion_gpio", "estop_gpio"), gpios.values()):
+        for key, index in zip(("door_closed_gpio", "motion_gpio", "estop_gpio"), gpios.values(), strict=True):
             if index in seen:
                 raise reader._err(key, index, f"same GPIO as {seen[index]}")
             seen[index] = key
         reader.finish()
-        return cls(role, context.clock, port=port, gpios=gpios, true_levels=levels, timeout_s=timeout_s, period_s=period_s)
+        return cls(
+            role, context.clock, port=port, gpios=gpios, true_levels=levels, timeout_s=timeout_s, period_s=period_s
+        )
 
     @property
     def port(self) -> SerialPort:

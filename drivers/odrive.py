@@ -37,6 +37,7 @@ import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import Any, ClassVar
 
 import can
@@ -272,7 +273,9 @@ def _link_settings(reader: SettingsReader) -> dict[str, Any]:
 
 
 def _firmware(reader: SettingsReader) -> cs.Firmware:
-    value = reader.get("firmware", str, "0.6", check=lambda v: v in {f.value for f in cs.Firmware}, what='"0.5" or "0.6"')
+    value = reader.get(
+        "firmware", str, "0.6", check=lambda v: v in {f.value for f in cs.Firmware}, what='"0.5" or "0.6"'
+    )
     return cs.Firmware(value)
 
 
@@ -311,7 +314,9 @@ class ODriveDrive(DriveBase):
         firmware: cs.Firmware = cs.Firmware.V0_6,
         input_mode: cs.InputMode = cs.InputMode.PASSTHROUGH,
     ) -> None:
-        super().__init__(name, clock, period_s=period_s, wheel_base_m=wheel_base_m, max_wheel_speed_mps=max_wheel_speed_mps)
+        super().__init__(
+            name, clock, period_s=period_s, wheel_base_m=wheel_base_m, max_wheel_speed_mps=max_wheel_speed_mps
+        )
         for what, node in (("left_node", left_node), ("right_node", right_node)):
             if not (isinstance(node, int) and _node(node)):
                 raise ValueError(f"{what} must be 0..{cs.MAX_NODE}, got {node!r}")
@@ -320,19 +325,26 @@ class ODriveDrive(DriveBase):
         for what, sign in (("left_sign", left_sign), ("right_sign", right_sign)):
             if sign not in (1, -1):
                 raise ValueError(f"{what} must be 1 or -1, got {sign!r}")
-        positives = (("wheel_diameter_m", wheel_diameter_m), ("gear_ratio", gear_ratio), ("heartbeat_period_s", heartbeat_period_s))
+        positives = (
+            ("wheel_diameter_m", wheel_diameter_m), ("gear_ratio", gear_ratio),
+            ("heartbeat_period_s", heartbeat_period_s)
+        )
         for what, value in positives:
             if not _positive(value):
                 raise ValueError(f"{what} must be positive, got {value!r}")
         if not (math.isfinite(watchdog_timeout_s) and watchdog_timeout_s >= 0):
-            raise ValueError(f"watchdog_timeout_s must be >= 0 (0 = disabled on the ODrive), got {watchdog_timeout_s!r}")
+            raise ValueError(
+                f"watchdog_timeout_s must be >= 0 (0 = disabled on the ODrive), got {watchdog_timeout_s!r}"
+            )
         if watchdog_timeout_s and period_s * SILENT_PERIODS > watchdog_timeout_s:
             raise ValueError(
                 f"period_s = {period_s!r} is not well inside watchdog_timeout_s = {watchdog_timeout_s!r} "
                 f"(setpoints are re-sent every period; need period_s <= watchdog_timeout_s / {SILENT_PERIODS})"
             )
         if watchdog_timeout_s == 0:
-            log.warning("%s: the ODrive axis watchdog is declared disabled: a hung controller will not stop the wheels", name)
+            log.warning(
+                "%s: the ODrive axis watchdog is declared disabled: a hung controller will not stop the wheels", name
+            )
         self.left_node, self.right_node = left_node, right_node
         self.left_sign, self.right_sign = left_sign, right_sign
         self.wheel_diameter_m = float(wheel_diameter_m)
@@ -364,7 +376,8 @@ class ODriveDrive(DriveBase):
         right_node = r.get("right_node", int, 1, check=_node, what=f"a node id 0..{cs.MAX_NODE}")
         if left_node == right_node:
             raise DriverConfigError(
-                "must differ from left_node", file=context.config_file, field=f"drivers.{role}.right_node", value=right_node
+                "must differ from left_node", file=context.config_file, field=f"drivers.{role}.right_node",
+                value=right_node
             )
         sign_check = {"check": lambda v: v in (1, -1), "what": "1 or -1"}
         left_sign = r.get("left_sign", int, 1, **sign_check)
@@ -384,7 +397,8 @@ class ODriveDrive(DriveBase):
             what=f"0 (disabled) or at least {SILENT_PERIODS} x period_s ({SILENT_PERIODS * period_s:g} s)",
         )
         input_mode = r.get(
-            "input_mode", str, "passthrough", check=lambda v: v in ("passthrough", "vel_ramp"), what='"passthrough" or "vel_ramp"'
+            "input_mode", str, "passthrough", check=lambda v: v in ("passthrough", "vel_ramp"),
+            what='"passthrough" or "vel_ramp"'
         )
         kwargs = dict(
             left_node=left_node,
@@ -475,7 +489,9 @@ class ODriveDrive(DriveBase):
         elif cmd == cs.Cmd.GET_ENCODER_ESTIMATES:
             est = cs.decode_encoder_estimates(data)
             if not (math.isfinite(est.pos_turns) and math.isfinite(est.vel_turns_s)):
-                raise DriverProtocolError(f"node {node}: non-finite encoder estimate {est.pos_turns!r}, {est.vel_turns_s!r}")
+                raise DriverProtocolError(
+                    f"node {node}: non-finite encoder estimate {est.pos_turns!r}, {est.vel_turns_s!r}"
+                )
             with self._lock:
                 axis = self._axes[node]
                 axis.pos_turns, axis.vel_turns_s, axis.estimate_s = est.pos_turns, est.vel_turns_s, t_s
@@ -505,7 +521,8 @@ class ODriveDrive(DriveBase):
             if ref is not None and now - ref > SILENT_PERIODS * self.heartbeat_period_s:
                 what = "heartbeat silent" if axis.heartbeat_s is not None else "no heartbeat since open"
                 faults.append(
-                    f"{self._label(axis.node)}: {what} for {now - ref:.3f} s (> {SILENT_PERIODS} x {self.heartbeat_period_s:g} s)"
+                    f"{self._label(axis.node)}: {what} for {now - ref:.3f} s"
+                    f" (> {SILENT_PERIODS} x {self.heartbeat_period_s:g} s)"
                 )
         return faults
 
@@ -665,8 +682,8 @@ def valid_curve(curve: Any) -> bool:
         if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in point):
             return False
         points.append((float(point[0]), float(point[1])))
-    volts_ok = all(b[0] > a[0] for a, b in zip(points, points[1:]))
-    fractions_ok = all(0.0 <= p[1] <= 1.0 for p in points) and all(b[1] >= a[1] for a, b in zip(points, points[1:]))
+    volts_ok = all(b[0] > a[0] for a, b in pairwise(points))
+    fractions_ok = all(0.0 <= p[1] <= 1.0 for p in points) and all(b[1] >= a[1] for a, b in pairwise(points))
     return volts_ok and fractions_ok
 
 
@@ -674,7 +691,7 @@ def curve_fraction(curve: Sequence[tuple[float, float]], volts: float) -> float:
     """Piecewise-linear fraction at ``volts``, held at the curve's ends."""
     if volts <= curve[0][0]:
         return curve[0][1]
-    for (v0, f0), (v1, f1) in zip(curve, curve[1:]):
+    for (v0, f0), (v1, f1) in pairwise(curve):
         if volts <= v1:
             return f0 + (f1 - f0) * (volts - v0) / (v1 - v0)
     return curve[-1][1]

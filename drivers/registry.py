@@ -87,7 +87,8 @@ def resolve(role: str, kind: str, *, config_file: str | None = None) -> type[Dri
         cls = getattr(module, class_name)
     except (ImportError, AttributeError) as err:
         raise DriverConfigError(
-            f"driver {target} failed to load: {type(err).__name__}: {err}", file=config_file, field=field_name, value=kind
+            f"driver {target} failed to load: {type(err).__name__}: {err}", file=config_file, field=field_name,
+            value=kind
         ) from err
     if not (isinstance(cls, type) and issubclass(cls, Driver)):
         raise DriverConfigError(f"{target} is not a Driver class", file=config_file, field=field_name, value=kind)
@@ -105,7 +106,9 @@ def create(role: str, settings: Mapping[str, Any], context: DriverContext) -> Dr
     rest = {k: v for k, v in settings.items() if k != "kind"}
     factory = getattr(cls, "from_config", None)
     if factory is None:
-        raise DriverConfigError(f"{cls.__name__} has no from_config", file=context.config_file, field=f"drivers.{role}.kind", value=kind)
+        raise DriverConfigError(
+            f"{cls.__name__} has no from_config", file=context.config_file, field=f"drivers.{role}.kind", value=kind
+        )
     return factory(role, rest, context)
 
 
@@ -121,7 +124,9 @@ class SettingsReader:
     def _err(self, key: str, value: Any, reason: str) -> DriverConfigError:
         return DriverConfigError(reason, file=self.context.config_file, field=f"drivers.{self.role}.{key}", value=value)
 
-    def get(self, key: str, kind: type | tuple[type, ...], default: Any = ..., *, check: Any = None, what: str = "") -> Any:
+    def get(
+        self, key: str, kind: type | tuple[type, ...], default: Any = ..., *, check: Any = None, what: str = ""
+    ) -> Any:
         self._used.add(key)
         if key not in self.settings:
             if default is ...:

@@ -162,7 +162,8 @@ class RoboteqLink:
 def _port_for(reader: SettingsReader, context: DriverContext, period_s: float) -> tuple[SerialPort, float, float]:
     cfg = read_serial_config(reader, baudrate=DEFAULT_BAUDRATE, period_s=period_s)
     port = shared_port(
-        context.shared, cfg.url, context.clock, cfg.port, config_file=context.config_file, field=f"drivers.{reader.role}.url"
+        context.shared, cfg.url, context.clock, cfg.port, config_file=context.config_file,
+        field=f"drivers.{reader.role}.url"
     )
     return port, cfg.timeout_s, cfg.period_s
 
@@ -209,7 +210,9 @@ class RoboteqDrive(DriveBase):
         timeout_s: float = 0.05,
         period_s: float = 0.05,
     ) -> None:
-        super().__init__(name, clock, period_s=period_s, wheel_base_m=wheel_base_m, max_wheel_speed_mps=max_wheel_speed_mps)
+        super().__init__(
+            name, clock, period_s=period_s, wheel_base_m=wheel_base_m, max_wheel_speed_mps=max_wheel_speed_mps
+        )
         if not _positive(wheel_diameter_m):
             raise ValueError(f"wheel_diameter_m must be positive, got {wheel_diameter_m!r}")
         if not counts_per_rev > 0:
@@ -257,7 +260,9 @@ class RoboteqDrive(DriveBase):
             left_invert=r.get("left_invert", bool, False),
             right_invert=r.get("right_invert", bool, False),
             command=r.get("command", str, "speed", check=lambda v: v in ("speed", "go"), what="'speed' or 'go'"),
-            watchdog_ms=r.get("watchdog_ms", int, 500, check=lambda v: 1 <= v <= WATCHDOG_MAX_MS, what=f"1..{WATCHDOG_MAX_MS} ms"),
+            watchdog_ms=r.get(
+                "watchdog_ms", int, 500, check=lambda v: 1 <= v <= WATCHDOG_MAX_MS, what=f"1..{WATCHDOG_MAX_MS} ms"
+            ),
             echo=r.get("echo", bool, True),
         )
         if kwargs["left_channel"] == kwargs["right_channel"]:
@@ -427,7 +432,10 @@ class RoboteqBattery(Battery):
         full = r.get("full_volts", float, check=lambda v: _positive(v) and v > empty, what="volts above empty_volts")
         echo = r.get("echo", bool, True)
         r.finish()
-        return cls(role, context.clock, port=port, empty_volts=empty, full_volts=full, echo=echo, timeout_s=timeout_s, period_s=period_s)
+        return cls(
+            role, context.clock, port=port, empty_volts=empty, full_volts=full, echo=echo, timeout_s=timeout_s,
+            period_s=period_s
+        )
 
     @property
     def port(self) -> SerialPort:

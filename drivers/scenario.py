@@ -237,7 +237,9 @@ class _EventReader:
             return ScenarioError(reason, file=self.file, field=field, value=self.raw[key])
         return ScenarioError(reason, file=self.file, field=field)
 
-    def number(self, key: str, *, minimum: float | None = None, positive: bool = False, maximum: float | None = None) -> float | None:
+    def number(
+        self, key: str, *, minimum: float | None = None, positive: bool = False, maximum: float | None = None
+    ) -> float | None:
         if key not in self.raw:
             return None
         value = self.raw[key]

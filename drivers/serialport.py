@@ -351,7 +351,9 @@ class PortClient:
             yield self.port
 
 
-def shared_port(shared: dict[str, Any], url: str, clock: Clock, settings: PortSettings, *, config_file: str | None, field: str) -> SerialPort:
+def shared_port(
+    shared: dict[str, Any], url: str, clock: Clock, settings: PortSettings, *, config_file: str | None, field: str
+) -> SerialPort:
     """The :class:`SerialPort` for ``url`` in a driver context's ``shared`` table,
     created on first use. Two drivers on one URL must agree on its settings."""
     table: dict[str, SerialPort] = shared.setdefault(SHARED_KEY, {})
@@ -411,7 +413,10 @@ def read_serial_config(reader: Any, *, baudrate: int, timeout_s: float = 0.05, p
     poll_s = reader.get("period_s", float, period_s, check=positive, what="a positive number of seconds")
     write_s = reader.get("write_timeout_s", float, 0.2, check=positive, what="a positive number of seconds")
     rmin = reader.get("reconnect_min_s", float, 0.2, check=positive, what="a positive number of seconds")
-    rmax = reader.get("reconnect_max_s", float, 5.0, check=lambda v: positive(v) and v >= rmin, what="seconds, at least reconnect_min_s")
+    rmax = reader.get(
+        "reconnect_max_s", float, 5.0, check=lambda v: positive(v) and v >= rmin,
+        what="seconds, at least reconnect_min_s"
+    )
     return SerialConfig(url, PortSettings(baud, write_s, rmin, rmax), reply_s, poll_s)
 
 

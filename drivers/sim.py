@@ -338,7 +338,8 @@ class SimWorld:
             clearance = self._clearance_at(x, y)
             if clearance < robot.radius_m:
                 raise ValueError(
-                    f"start pose ({x:g}, {y:g}) is {clearance:.3f} m from a wall, closer than the robot radius {robot.radius_m:g} m"
+                    f"start pose ({x:g}, {y:g}) is {clearance:.3f} m from a wall,"
+                    f" closer than the robot radius {robot.radius_m:g} m"
                 )
         self._x, self._y, self._yaw = x, y, yaw
         self._ox, self._oy, self._oyaw = x, y, yaw
@@ -673,7 +674,9 @@ class SimWorld:
                 if mask.any():
                     out = np.minimum(out, w.subset(mask).dist_points(pts[:, 0], pts[:, 1]).min(axis=1))
             if len(self._discs) and len(pts):
-                d = np.hypot(pts[:, 0, None] - self._discs[:, 0], pts[:, 1, None] - self._discs[:, 1]) - self._discs[:, 2]
+                d = np.hypot(
+                    pts[:, 0, None] - self._discs[:, 0], pts[:, 1, None] - self._discs[:, 1]
+                ) - self._discs[:, 2]
                 out = np.minimum(out, d.min(axis=1))
             return out
 
@@ -1225,12 +1228,16 @@ class SimWorld:
                     self._record("block_deferred", f"{event.describe()}: waits for the mission's stops", source)
                     return
                 if event.stop >= len(self._stops_xy):
-                    self._record("block_skipped", f"{event.describe()}: the plan has {len(self._stops_xy)} stops", source)
+                    self._record(
+                        "block_skipped", f"{event.describe()}: the plan has {len(self._stops_xy)} stops", source
+                    )
                     for sid, ev in self._scenarios:
                         if ev is event:
                             self._no_effect[(sid, event.index)] = (
                                 f"names stop {event.stop}, the plan has {len(self._stops_xy)} stops")
-                    log.warning("sim: %s names stop %d but the plan has %d", event.label, event.stop, len(self._stops_xy))
+                    log.warning(
+                        "sim: %s names stop %d but the plan has %d", event.label, event.stop, len(self._stops_xy)
+                    )
                     return
                 x, y = (float(v) for v in self._stops_xy[event.stop])
             else:
@@ -1276,7 +1283,8 @@ class _TableReader:
         return DriverConfigError(reason, file=self.file, field=field)
 
     def number(
-        self, key: str, default: float | None, *, positive: bool = False, minimum: float | None = None, maximum: float | None = None
+        self, key: str, default: float | None, *, positive: bool = False, minimum: float | None = None,
+        maximum: float | None = None
     ) -> float:
         self.used.add(key)
         if key not in self.settings:
@@ -1329,7 +1337,8 @@ def _world_from(context: DriverContext, role: str) -> SimWorld:
         )
     if world.clock is not context.clock:
         raise DriverConfigError(
-            "the SimWorld runs on another clock than the drivers' context", file=context.config_file, field=field, value="sim"
+            "the SimWorld runs on another clock than the drivers' context", file=context.config_file, field=field,
+            value="sim"
         )
     return world
 
@@ -1369,7 +1378,9 @@ class SimDrive(DriveBase):
 
     kind = "sim"
 
-    def __init__(self, name: str, world: SimWorld, *, period_s: float = 0.05, role: str = "drive", counts_per_m: float = 10000.0) -> None:
+    def __init__(
+        self, name: str, world: SimWorld, *, period_s: float = 0.05, role: str = "drive", counts_per_m: float = 10000.0
+    ) -> None:
         super().__init__(
             name,
             world.clock,
@@ -1388,7 +1399,9 @@ class SimDrive(DriveBase):
     def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> SimDrive:
         reader = SettingsReader(role, settings, context)
         period_s = _period(reader, 0.05)
-        counts = reader.get("counts_per_m", float, 10000.0, check=lambda v: math.isfinite(v) and v > 0, what="a positive number")
+        counts = reader.get(
+            "counts_per_m", float, 10000.0, check=lambda v: math.isfinite(v) and v > 0, what="a positive number"
+        )
         reader.finish()
         return cls(role, _world_from(context, role), period_s=period_s, role=role, counts_per_m=counts)
 
@@ -1461,7 +1474,9 @@ class SimLamp(Lamp):
         reader = SettingsReader(role, settings, context)
         period_s = _period(reader, 0.1)
         hours = reader.get("lamp_hours", float, 0.0, check=lambda v: math.isfinite(v) and v >= 0, what="a number >= 0")
-        current = reader.get("current_a", float, None, check=lambda v: math.isfinite(v) and v > 0, what="a positive number")
+        current = reader.get(
+            "current_a", float, None, check=lambda v: math.isfinite(v) and v > 0, what="a positive number"
+        )
         reader.finish()
         return cls(role, _world_from(context, role), period_s=period_s, lamp_hours=hours, current_a=current, role=role)
 
@@ -1486,7 +1501,9 @@ class SimLamp(Lamp):
             self._set_disconnected(str(err))
             raise
         if state is LinkState.SILENT:
-            err = DriverTimeout(f"{self.name}: no answer to 'lamp {'on' if on else 'off'}' ({self.world.link_reason(self._link.role)})")
+            err = DriverTimeout(
+                f"{self.name}: no answer to 'lamp {'on' if on else 'off'}' ({self.world.link_reason(self._link.role)})"
+            )
             self._set_fault(str(err))
             raise err
         self.world.set_lamp(on)

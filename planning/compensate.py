@@ -99,7 +99,9 @@ class CompensationPlan:
         }
 
 
-def _left_parts(room: shapely.Geometry, cells: grids.RoomCells, idx: NDArray[np.int64], cause: str) -> list[dict[str, Any]]:
+def _left_parts(
+    room: shapely.Geometry, cells: grids.RoomCells, idx: NDArray[np.int64], cause: str
+) -> list[dict[str, Any]]:
     """The connected parts of cells ``idx`` (their lattice squares cut to the room)."""
     if idx.size == 0:
         return []
@@ -125,7 +127,9 @@ def _left_parts(room: shapely.Geometry, cells: grids.RoomCells, idx: NDArray[np.
     ]
 
 
-def _fit_budget(e: NDArray[np.float64], need: NDArray[np.float64], budget_s: float) -> tuple[NDArray[np.int64], Any, float]:
+def _fit_budget(
+    e: NDArray[np.float64], need: NDArray[np.float64], budget_s: float
+) -> tuple[NDArray[np.int64], Any, float]:
     """Columns of ``e`` (cells) to cover within ``budget_s``, their LP, and the LP's
     optimum over every column (``needed_s``). See the module doc."""
     n = e.shape[1]

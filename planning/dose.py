@@ -190,7 +190,8 @@ class PlanSettings:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise InputError("must be a positive number", field=name, value=value)
-        if not (isinstance(self.refine_levels, int) and not isinstance(self.refine_levels, bool) and 0 <= self.refine_levels <= 6):
+        levels = self.refine_levels
+        if not (isinstance(levels, int) and not isinstance(levels, bool) and 0 <= levels <= 6):
             raise InputError("must be an integer from 0 to 6", field="refine_levels", value=self.refine_levels)
         for name in ("max_rounds", "rows_per_round", "bnb_max_triangles", "search_batch"):
             value = getattr(self, name)
@@ -203,7 +204,8 @@ class PlanSettings:
             and math.isfinite(self.search_eps_m) and 0 < self.search_eps_m <= self.eps_m
         ):
             raise InputError(
-                "must be a positive number no larger than eps_m, or None (eps_m / 4)", field="search_eps_m", value=self.search_eps_m
+                "must be a positive number no larger than eps_m, or None (eps_m / 4)", field="search_eps_m",
+                value=self.search_eps_m
             )
         if self.lb_min_eps_m > self.lb_eps_m:
             raise InputError("must not exceed lb_eps_m", field="lb_min_eps_m", value=self.lb_min_eps_m)
@@ -215,7 +217,9 @@ class PlanSettings:
         if cap is not None and not (
             isinstance(cap, (int, float)) and not isinstance(cap, bool) and math.isfinite(cap) and cap > 0
         ):
-            raise InputError("must be a positive number of seconds, or None (no limit)", field="max_cell_dwell_s", value=cap)
+            raise InputError(
+                "must be a positive number of seconds, or None (no limit)", field="max_cell_dwell_s", value=cap
+            )
         mib = self.max_grid_mib
         if mib is not None and not (
             isinstance(mib, (int, float)) and not isinstance(mib, bool) and math.isfinite(mib) and mib > 0
@@ -406,7 +410,9 @@ class CoverLP:
         if status not in (highspy.HighsModelStatus.kOptimal, highspy.HighsModelStatus.kInfeasible):
             # A basis HiGHS could not use (seen when basic columns had been deleted, which
             # retire_cols now avoids): once more from scratch before giving up.
-            log.debug("cover LP: HiGHS %s from the last basis; solving from scratch", self.h.modelStatusToString(status))
+            log.debug(
+                "cover LP: HiGHS %s from the last basis; solving from scratch", self.h.modelStatusToString(status)
+            )
             self.h.clearSolver()
             self._run()
             status = self.h.getModelStatus()
@@ -1320,7 +1326,8 @@ class _Floor:
                 )
         if np.any(~fl) and self.walls is not None:
             out[:, ~fl] = wall_irradiance(
-                *self.sight_views(stop_idx), self.walls, row_idx[~fl] - self.cells.n_cells, self.lamp, position_error_m=dl
+                *self.sight_views(stop_idx), self.walls, row_idx[~fl] - self.cells.n_cells, self.lamp,
+                position_error_m=dl
             )
         return out
 
@@ -1403,7 +1410,8 @@ def _plan_grid_lp(
     r = fl.lamp.dose_j_m2
     if method == "pessimistic":
         rows = _Rows(
-            fl.n_rows, lambda s_idx, r_idx: fl.block(s_idx, r_idx) / r, np.concatenate([fl.cells.area_m2, np.zeros(fl.n_rows - fl.cells.n_cells)]),
+            fl.n_rows, lambda s_idx, r_idx: fl.block(s_idx, r_idx) / r,
+            np.concatenate([fl.cells.area_m2, np.zeros(fl.n_rows - fl.cells.n_cells)]),
             plan_ratio=fl.plan_dose_ratio,
             bound=lambda s_idx, r_idx: fl.block(s_idx, r_idx, bound=True) / r,
         )
@@ -1438,7 +1446,9 @@ def _plan_grid_lp(
         costly[new] = True
         live[new] = False
         if not np.any(live):
-            raise InfeasibleError(f"no room cell can be dosed within max_cell_dwell_s = {cap:g} s from any candidate stop")
+            raise InfeasibleError(
+                f"no room cell can be dosed within max_cell_dwell_s = {cap:g} s from any candidate stop"
+            )
         log.info("%d binding cell(s) need more than %g s from any one stop: left out, planning again", new.size, cap)
         # the stops found so far stay candidates; their columns are cached
         again = gen.lp_rows[live[gen.lp_rows]]
@@ -1808,7 +1818,7 @@ def _plan_lower_bound(
         active = np.flatnonzero(t_reg > 0)
         # Row generation: approximate dose (never above the optimistic one) at every candidate.
         keys = [_region_key(regions, g) for g in active]
-        missing = [(g, k) for g, k in zip(active, keys) if k not in approx_cache]
+        missing = [(g, k) for g, k in zip(active, keys, strict=True) if k not in approx_cache]
         if missing:
             cent = shapely.get_coordinates(
                 shapely.centroid(regions.geometries(np.array([g for g, _ in missing])))
@@ -1819,7 +1829,7 @@ def _plan_lower_bound(
             for j, (g, k) in enumerate(missing):  # loop over used cells, vectorized over points
                 approx_cache[k] = _approx_column(cviews, base + j, regions, int(g), pts, lamp, delta) / r
         dose = np.zeros(len(pts))
-        for g, k in zip(active, keys):
+        for g, k in zip(active, keys, strict=True):
             dose += t_reg[g] * approx_cache[k]
         short = np.flatnonzero((dose < 1.0 - settings.violation_tol) & ~in_rows)
         converged = short.size == 0

@@ -331,7 +331,9 @@ def _select_seed(
         raise ZoneError("the seed must be finite numbers", file=source, field="seed", value=value)
     row, col = (int(a) for a in grid.world_to_cell(x, y))
     if not grid.contains_cell(row, col):
-        raise ZoneError(f"the seed is outside the map ({_map_bounds_text(grid)})", file=source, field="seed", value=value)
+        raise ZoneError(
+            f"the seed is outside the map ({_map_bounds_text(grid)})", file=source, field="seed", value=value
+        )
     if not free_closed[row, col]:
         if grid.occupied[row, col]:
             what = "an occupied cell"

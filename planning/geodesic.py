@@ -538,7 +538,7 @@ class GeodesicGraph:
         Polygons of a multipolygon are separate free sets: free if free for one of them.
         """
         bd = self._boundary
-        seg, place, comp, fwd, bwd = (np.concatenate(c) for c in zip(*contacts))
+        seg, place, comp, fwd, bwd = (np.concatenate(c) for c in zip(*contacts, strict=True))
         n_places = int(bd.place.max()) + 1
         n_comps = int(bd.component.max()) + 1
         # all rings of a polygon at the point

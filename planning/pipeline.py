@@ -335,7 +335,9 @@ def audit_summary(result: PlanResult) -> dict[str, Any]:
         "doseable_area_m2": None if b is None else b.doseable_area_m2,
         "not_doseable_area_m2": None if b is None else b.not_doseable_area_m2,
         "not_doseable_part_count": None if b is None else len(b.not_doseable_parts),
-        "not_doseable_parts": None if b is None else [p.to_json() for p in b.not_doseable_parts[:NOT_DOSEABLE_PARTS_LISTED]],
+        "not_doseable_parts": (
+            None if b is None else [p.to_json() for p in b.not_doseable_parts[:NOT_DOSEABLE_PARTS_LISTED]]
+        ),
         "free_outside_outline_m2": None if b is None else b.outside_outline_area_m2,
         "free_outside_outline_audited_pct": None if b is None else b.outside_outline_coverage_pct,
     }

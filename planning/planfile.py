@@ -94,7 +94,8 @@ def plan_document(result: PlanResult) -> dict[str, Any]:
         # the room the plan does not dose (no candidate stop can): not part of its claim
         "not_doseable": _not_doseable(result),
         "waypoints": [
-            {"x": float(x), "y": float(y), "dwell_s": float(t)} for (x, y), t in zip(result.stops_xy, result.dwell_s)
+            {"x": float(x), "y": float(y), "dwell_s": float(t)}
+            for (x, y), t in zip(result.stops_xy, result.dwell_s, strict=True)
         ],
         "summary": summary(result),
         "timings_s": result.timings_s,
@@ -178,7 +179,9 @@ def _write_files(out_dir: Path, result: PlanResult) -> dict[str, Path]:
         render_dose_png(
             paths["dose"], result.loaded.polygon, result.audit, result.stops_xy, result.dwell_s,
             lamp=result.request.settings.lamp,
-            unreachable=unseen if isinstance(unseen, (shapely.Polygon, shapely.MultiPolygon)) and not unseen.is_empty else None,
+            unreachable=(
+                unseen if isinstance(unseen, (shapely.Polygon, shapely.MultiPolygon)) and not unseen.is_empty else None
+            ),
             title=f"{result.dose.method}: {result.total_dwell_s:,.0f} s, audited {result.audit.coverage_pct:.2f} %"
                   + (" of the free cells" if result.loaded.is_map else ""),
             outline=result.loaded.outline if result.loaded.is_map else None,
@@ -229,7 +232,9 @@ STOP_TOLERANCE_M = 1e-6
 ROOM_MATCH_M2 = 1e-6
 
 
-def _number(value: Any, path: Path, field: str, *, minimum: float | None = None, what: str = "a finite number") -> float:
+def _number(
+    value: Any, path: Path, field: str, *, minimum: float | None = None, what: str = "a finite number"
+) -> float:
     """``value`` as a finite float (at least ``minimum``), else a one-line InputError."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise InputError(f"must be {what}", file=path, field=field, value=value)
@@ -275,7 +280,10 @@ def read_plan(path: Path) -> SavedPlan:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise InputError(f"not a readable plan: {err}", file=path) from err
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise InputError(f"not a {FORMAT} plan", file=path, field="format", value=doc.get("format") if isinstance(doc, dict) else None)
+        raise InputError(
+            f"not a {FORMAT} plan", file=path, field="format",
+            value=doc.get("format") if isinstance(doc, dict) else None
+        )
     plan_hash = doc.get("plan_hash")
     if not isinstance(plan_hash, str) or not plan_hash:
         raise InputError("must be the plan's hash (a string)", file=path, field="plan_hash", value=plan_hash)

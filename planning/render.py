@@ -144,14 +144,17 @@ def _cv_points(pts: NDArray[np.float64]) -> NDArray[np.int32]:
 
 
 def _polyline(
-    canvas: NDArray[np.uint8], coords: NDArray[np.float64], to_canvas: Transform, colour: tuple[int, int, int], width: int
+    canvas: NDArray[np.uint8], coords: NDArray[np.float64], to_canvas: Transform, colour: tuple[int, int, int],
+    width: int
 ) -> None:
     if len(coords) < 2:
         return
     cv2.polylines(canvas, [_cv_points(to_canvas(coords[:, :2]))], True, colour, width, cv2.LINE_AA, _SHIFT)
 
 
-def _fill(canvas: NDArray[np.uint8], polygon: shapely.Polygon, to_canvas: Transform, colour: tuple[int, int, int]) -> None:
+def _fill(
+    canvas: NDArray[np.uint8], polygon: shapely.Polygon, to_canvas: Transform, colour: tuple[int, int, int]
+) -> None:
     rings = [polygon.exterior, *polygon.interiors]
     pts = [_cv_points(to_canvas(np.asarray(r.coords)[:, :2])) for r in rings]
     cv2.fillPoly(canvas, pts, colour, cv2.LINE_AA, _SHIFT)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -251,7 +252,7 @@ def plan_route(
             arrival_heading_rad=math.nan if heading is None else heading,
         )
 
-    legs = [make_leg(a, b) for a, b in zip(nodes[:-1], nodes[1:])]
+    legs = [make_leg(a, b) for a, b in pairwise(nodes)]
     final_leg = None
     if i_end is not None:
         final_leg = make_leg(nodes[-1], i_end)
@@ -331,7 +332,7 @@ def place_labels(
     h, w = shape
     occupied = np.zeros((h, w), dtype=bool) if taken is None else taken
     out: list[tuple[int, int, int, int] | None] = []
-    for (cx, cy), (tw, th) in zip(anchors_px.tolist(), sizes_px.tolist()):
+    for (cx, cy), (tw, th) in zip(anchors_px.tolist(), sizes_px.tolist(), strict=True):
         box = None
         for dx, dy in _LABEL_SPOTS:
             x0 = int(cx + dx * radius_px) - (tw if dx < 0 else (tw // 2 if dx == 0 else 0))
@@ -397,7 +398,7 @@ def render_route_image(
     texts = [str(rank + 1) for rank in range(order.size)]
     sizes = np.array([cv2.getTextSize(t, _LABEL_FONT, font, 1)[0] for t in texts], dtype=np.int64).reshape(-1, 2)
     boxes = place_labels(centres.astype(np.int64), sizes + 1, radius, (height, width), taken)
-    for t, box in zip(texts, boxes):
+    for t, box in zip(texts, boxes, strict=True):
         if box is not None:
             cv2.putText(img, t, (box[0], box[3] - 1), _LABEL_FONT, font, _WALL, 1, cv2.LINE_AA)
     for k in route.unreachable:

@@ -279,7 +279,9 @@ def build_views(boundary: Boundary, origins_xy: ArrayLike) -> ViewSet:
     return _join_parts(parts, origins)
 
 
-def _join_parts(parts: list[dict[str, FloatArray | IntArray]], origins: FloatArray, disc_radius_m: float = 0.0) -> ViewSet:
+def _join_parts(
+    parts: list[dict[str, FloatArray | IntArray]], origins: FloatArray, disc_radius_m: float = 0.0
+) -> ViewSet:
     counts = np.concatenate([p["count"] for p in parts])
     start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
     cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "count"}
@@ -354,7 +356,9 @@ def disc_views(views: ViewSet, radius_m: float, reflex_xy: ArrayLike, *, which: 
     if views.disc_radius_m != 0:
         raise ValueError("disc_views needs the origins' own views")
     w = np.asarray(reflex_xy, dtype=np.float64).reshape(-1, 2)
-    parts = [_disc_view_chunk(views, idx[c : c + _DISC_CHUNK], w, float(radius_m)) for c in range(0, len(idx), _DISC_CHUNK)]
+    parts = [
+        _disc_view_chunk(views, idx[c : c + _DISC_CHUNK], w, float(radius_m)) for c in range(0, len(idx), _DISC_CHUNK)
+    ]
     if not parts:
         raise ValueError("disc_views needs at least one viewpoint")
     return _join_parts(parts, views.origin_xy[idx].copy(), disc_radius_m=float(radius_m))

@@ -29,15 +29,16 @@ Per ring, in the room's axes:
   from the outline: past a corner (a run may go back along its axis), or where the lines
   of two close parts of the room (a thin wall's two sides) cross and making the area
   valid drops the part between them. The rings are checked along their edges (long
-  edges along an axis too); the fit point nearest such a place becomes a forced break (no run passes over one) and the rings are fitted again; only the rings that got one are refitted and
-  only the outline near them checked. A forced break lies on both its lines' runs, so it
-  ends within ``tol * sqrt(2)`` of their corner, unless making the area valid deletes
-  that corner (a fold of a thin part). The tests hold the outlines of ``hri_lab`` and
-  ``tenbenham`` at 0.05, 0.1 and 0.2 m, of ``small_house`` at 0.1, 0.15 and 0.2 m, and of
-  random rooms that lost no hole or piece, within ``tol * sqrt(2)``. A ring that still strays past that (a fold the breaks cannot
-  undo) is fitted again at half the tolerance, up to :data:`_MAX_HALVINGS` times; what
-  strays after that, the Hausdorff distance that extraction reports shows, and extraction
-  warns.
+  edges along an axis too); the fit point nearest such a place becomes a forced break
+  (no run passes over one) and the rings are fitted again; only the rings that got one
+  are refitted and only the outline near them checked. A forced break lies on both its
+  lines' runs, so it ends within ``tol * sqrt(2)`` of their corner, unless making the
+  area valid deletes that corner (a fold of a thin part). The tests hold the outlines of
+  ``hri_lab`` and ``tenbenham`` at 0.05, 0.1 and 0.2 m, of ``small_house`` at 0.1, 0.15
+  and 0.2 m, and of random rooms that lost no hole or piece, within ``tol * sqrt(2)``. A
+  ring that still strays past that (a fold the breaks cannot undo) is fitted again at
+  half the tolerance, up to :data:`_MAX_HALVINGS` times; what strays after that, the
+  Hausdorff distance that extraction reports shows, and extraction warns.
 
 The shell and every hole are simplified alike, the room is rebuilt as shell minus holes
 and made valid; if it falls into pieces the largest is kept and the others are reported
@@ -282,7 +283,7 @@ def _fit_rings(
     stray = np.zeros(len(every))  # how far each place strayed when last checked
     for _ in range(_MAX_REPAIRS + 1):
         fit.force({slot[i]: f for i, f in forced.items()})
-        for i, ring in zip(todo, fit.best_rings([slot[i] for i in todo])):
+        for i, ring in zip(todo, fit.best_rings([slot[i] for i in todo]), strict=True):
             out[i] = ring
         shape = compose(out)
         fitted = np.array([r is not None for r in out])
@@ -301,7 +302,11 @@ def _fit_rings(
             had = forced.get(int(r), np.zeros(0, dtype=np.int64))
             d = np.where(np.isin(idx, had), -np.inf, d)  # a forced break cannot be forced again
             cuts = np.nonzero(np.diff(idx) > 1)[0] + 1
-            worst = [i[np.argmax(x)] for i, x in zip(np.split(idx, cuts), np.split(d, cuts)) if np.isfinite(x).any()]
+            worst = [
+                i[np.argmax(x)]
+                for i, x in zip(np.split(idx, cuts), np.split(d, cuts), strict=True)
+                if np.isfinite(x).any()
+            ]
             new = np.setdiff1d(np.asarray(worst, dtype=np.int64), had)
             if len(new):
                 forced[int(r)] = np.union1d(had, new)
@@ -322,12 +327,12 @@ def _fit_rings(
         whole = list(out)
 
         def compose_stuck(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
-            for i, ring in zip(stuck, fitted):
+            for i, ring in zip(stuck, fitted, strict=True):
                 whole[i] = ring
             return compose(whole)
 
         finer, shape = _fit_rings([rings[i] for i in stuck], tol / 2, compose_stuck, halvings + 1)
-        for i, ring in zip(stuck, finer):
+        for i, ring in zip(stuck, finer, strict=True):
             out[i] = ring
     return out, shape
 
@@ -365,7 +370,9 @@ def _far_points(
     a, b = every[edge], every[nxt[edge]]
     pieces = np.maximum(2, np.ceil(np.hypot(*(b - a).T) / (tol / 2.0)).astype(np.int64))
     owner = np.repeat(np.arange(len(edge)), pieces - 1)
-    t = (np.arange(int((pieces - 1).sum())) - np.repeat(np.cumsum(pieces - 1) - (pieces - 1), pieces - 1) + 1) / pieces[owner]
+    t = (
+        np.arange(int((pieces - 1).sum())) - np.repeat(np.cumsum(pieces - 1) - (pieces - 1), pieces - 1) + 1
+    ) / pieces[owner]
     mid = a[owner] + (b - a)[owner] * t[:, None]
     close = np.zeros(len(mid), dtype=bool)
     close[tree.query(shapely.points(mid), predicate="dwithin", distance=reach)[0]] = True
@@ -479,7 +486,7 @@ class _RingFit:
         when it collapses."""
         rings = np.arange(len(self.rings)) if which is None else np.asarray(which, dtype=np.int64)
         sizes, offsets = self.sizes[rings], self.offsets[rings]
-        first = np.concatenate([np.arange(o, o + n) for o, n in zip(offsets, sizes)])
+        first = np.concatenate([np.arange(o, o + n) for o, n in zip(offsets, sizes, strict=True)])
         first_ring = np.repeat(np.arange(len(rings)), sizes)
         longest = np.zeros(len(rings), dtype=np.int64)
         for ends in self.ends:
@@ -499,7 +506,9 @@ class _RingFit:
             at = [self.forced[int(rings[k])] for k in pinned]
             at = [f[np.linspace(0, len(f) - 1, min(len(f), _TIE_CANDIDATES)).round().astype(np.int64)] for f in at]
             start_ring = np.concatenate([start_ring[keep], np.repeat(pinned, [len(f) for f in at])])
-            starts = np.concatenate([starts[keep], np.concatenate([offsets[k] + f for k, f in zip(pinned, at)])])
+            starts = np.concatenate(
+                [starts[keep], np.concatenate([offsets[k] + f for k, f in zip(pinned, at, strict=True)])]
+            )
         goals = starts + sizes[start_ring]
         counts = [self._count(starts, goals, o) for o in (0, 1)]
         out: list[NDArray[np.float64] | None] = []

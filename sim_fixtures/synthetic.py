@@ -597,7 +597,9 @@ def _place_islands(room: _RoomPlan, count: int, resolution_m: float, rng: np.ran
     kernel = np.ones((2 * clearance + 1, 2 * clearance + 1), dtype=np.uint8)
     box, interior = _room_window(room)
     shape = interior.shape
-    allowed = ~cv2.dilate((~interior).astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=1).astype(bool)
+    allowed = ~cv2.dilate(
+        (~interior).astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=1
+    ).astype(bool)
     rows, cols = np.nonzero(allowed)
     if rows.size == 0:
         return
@@ -640,7 +642,9 @@ def _single_room_plan(
     return _Plan(height, width, [_RoomPlan(rects)])
 
 
-def _rectangle_rects(lo_m: float, hi_m: float) -> Callable[[np.random.Generator, float], list[tuple[int, int, int, int]]]:
+def _rectangle_rects(
+    lo_m: float, hi_m: float
+) -> Callable[[np.random.Generator, float], list[tuple[int, int, int, int]]]:
     def rects(rng: np.random.Generator, resolution_m: float) -> list[tuple[int, int, int, int]]:
         h = _uniform_px(rng, lo_m, hi_m, resolution_m)
         w = _uniform_px(rng, lo_m, hi_m, resolution_m)

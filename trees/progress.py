@@ -350,7 +350,8 @@ class MissionProgress:
             lamp_on_driving_s=float(d.get("lamp_on_driving_s", 0.0)),
             warmup_s_total=float(d.get("warmup_s_total", 0.0)),
             interruptions=[
-                Interruption(i["cause"], i["start_s"], i.get("end_s"), i.get("stop")) for i in d.get("interruptions", [])
+                Interruption(i["cause"], i["start_s"], i.get("end_s"), i.get("stop"))
+                for i in d.get("interruptions", [])
             ],
             phase=str(d.get("phase", "start")),
             outcome=d.get("outcome"),

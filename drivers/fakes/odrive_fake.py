@@ -108,7 +108,9 @@ class ODriveFake:
     def __enter__(self) -> ODriveFake:
         return self.start()
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
     # -- test hooks ---------------------------------------------------------------
