@@ -80,7 +80,9 @@ def _helper(port: SerialPort) -> Iterator[PortClient]:
 
 
 def _numato_sense_port(context: DriverContext, url: str) -> SerialPort:
-    return shared_port(context.shared, url, context.clock, PortSettings(NUMATO_BAUDRATE), config_file=None, field="UVC_HW_NUMATO_URL")
+    return shared_port(
+        context.shared, url, context.clock, PortSettings(NUMATO_BAUDRATE), config_file=None, field="UVC_HW_NUMATO_URL"
+    )
 
 
 def _register_numato(url: str) -> None:
@@ -114,7 +116,10 @@ def _register_numato(url: str) -> None:
     @contextmanager
     def numato_safety() -> Iterator[SafetyRig]:
         context = DriverContext(clock=MonotonicClock())
-        settings = {"kind": "numato", "url": url, "door_closed_gpio": inputs[0], "motion_gpio": inputs[1], "estop_gpio": inputs[2]}
+        settings = {
+            "kind": "numato", "url": url, "door_closed_gpio": inputs[0], "motion_gpio": inputs[1],
+            "estop_gpio": inputs[2]
+        }
         driver: Any = create("safety", settings, context)
         with _helper(driver.port) as client:
             link = NumatoLink(client, 0.2)

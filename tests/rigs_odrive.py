@@ -102,7 +102,9 @@ def odrive_rig(
 
     def wheel_speeds() -> tuple[float, float]:
         left, right = fake.axis(driver.left_node), fake.axis(driver.right_node)
-        return driver.wheel_mps(driver.left_node, left.vel_turns_s), driver.wheel_mps(driver.right_node, right.vel_turns_s)
+        return (
+            driver.wheel_mps(driver.left_node, left.vel_turns_s), driver.wheel_mps(driver.right_node, right.vel_turns_s)
+        )
 
     def unplug() -> None:
         bus = driver.link.bus

@@ -109,7 +109,9 @@ def _devices(*models: Any, names: tuple[str, ...]) -> Iterator[list[PtyDevice]]:
     """Fakes on ptys behind symlinks; on exit, checks no pty descriptor leaked."""
     before = pty_descriptors()
     with tempfile.TemporaryDirectory(prefix="uvc-rig-") as folder:
-        devices = [PtyDevice(m, link_path=Path(folder) / name, name=name) for m, name in zip(models, names)]
+        devices = [
+            PtyDevice(m, link_path=Path(folder) / name, name=name) for m, name in zip(models, names, strict=True)
+        ]
         try:
             for d in devices:
                 d.start()
@@ -136,7 +138,9 @@ def numato_lamp_rig() -> Iterator[SerialLampRig]:
     model = NumatoModel()
     with _devices(model, names=("numato-lamp",)) as (device,):
         clock = SimClock()
-        settings = {"kind": "numato", "url": device.url, "relay": LAMP_RELAY, "timeout_s": REPLY_TIMEOUT_S, "period_s": 0.1}
+        settings = {
+            "kind": "numato", "url": device.url, "relay": LAMP_RELAY, "timeout_s": REPLY_TIMEOUT_S, "period_s": 0.1
+        }
         driver = create("lamp", settings, DriverContext(clock=clock))
         rig = SerialLampRig(
             driver=driver,  # type: ignore[arg-type]

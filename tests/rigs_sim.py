@@ -29,7 +29,9 @@ def sim_lamp_rig() -> Iterator[LampRig]:
         lamp.poll()
 
     try:
-        yield LampRig(driver=lamp, energised=lambda: world.lamp_energised, pump=pump, unplug=lambda: world.unplug("lamp"))
+        yield LampRig(
+            driver=lamp, energised=lambda: world.lamp_energised, pump=pump, unplug=lambda: world.unplug("lamp")
+        )
     finally:
         lamp.close()
         assert not lamp.is_open

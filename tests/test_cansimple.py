@@ -60,7 +60,9 @@ def test_arbitration_id_layout_and_range() -> None:
 
 
 @given(node=nodes, vel=finite_f32, torque=finite_f32)
-def test_set_input_vel_decodes_with_dbc(dbc: cantools.database.can.Database, node: int, vel: float, torque: float) -> None:
+def test_set_input_vel_decodes_with_dbc(
+    dbc: cantools.database.can.Database, node: int, vel: float, torque: float
+) -> None:
     frame = cs.encode_set_input_vel(node, vel, torque)
     assert frame.node == node and len(frame.data) == 8
     name, signals = dbc_decode(dbc, frame)
@@ -82,7 +84,9 @@ def test_set_controller_mode_decodes_with_dbc(
     dbc: cantools.database.can.Database, node: int, control: cs.ControlMode, input_mode: cs.InputMode
 ) -> None:
     frame = cs.encode_set_controller_mode(node, control, input_mode)
-    assert dbc_decode(dbc, frame) == ("Set_Controller_Mode", {"Control_Mode": int(control), "Input_Mode": int(input_mode)})
+    assert dbc_decode(dbc, frame) == (
+        "Set_Controller_Mode", {"Control_Mode": int(control), "Input_Mode": int(input_mode)}
+    )
     assert cs.decode_set_controller_mode(frame.data) == (control, input_mode)
 
 
@@ -94,7 +98,9 @@ def test_set_controller_mode_decodes_with_dbc(
         (cs.encode_get_error, "Get_Motor_Error"),  # 0x003 is named for 0.5.x in the DBC
     ],
 )
-def test_requests_are_remote_frames_with_the_dbc_id(dbc: cantools.database.can.Database, encode: object, name: str) -> None:
+def test_requests_are_remote_frames_with_the_dbc_id(
+    dbc: cantools.database.can.Database, encode: object, name: str
+) -> None:
     frame = encode(7)  # type: ignore[operator]
     assert frame.rtr and frame.data == b"" and frame.length == 8
     assert frame.node == 7
@@ -160,7 +166,10 @@ def test_error_reply_layouts(dbc: cantools.database.can.Database) -> None:
 @pytest.mark.parametrize(
     ("decode", "data", "what"),
     [
-        (lambda d: cs.decode_heartbeat(d, V06), b"\x00\x00\x00", r"Heartbeat \(0.6\): 3 data bytes, expected at least 7 \(00 00 00\)"),
+        (
+            lambda d: cs.decode_heartbeat(d, V06), b"\x00\x00\x00",
+            r"Heartbeat \(0.6\): 3 data bytes, expected at least 7 \(00 00 00\)"
+        ),
         (lambda d: cs.decode_heartbeat(d, V05), bytes(7), r"Heartbeat \(0.5\): 7 data bytes, expected at least 8"),
         (cs.decode_encoder_estimates, bytes(4), "Get_Encoder_Estimates: 4 data bytes"),
         (lambda d: cs.decode_vbus_voltage(d, V06), bytes(4), r"Get_Vbus_Voltage \(0.6\): 4 data bytes"),

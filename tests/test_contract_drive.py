@@ -30,7 +30,7 @@ def rig(request: pytest.FixtureRequest) -> Iterator[DriveRig]:
 
 
 def _close(a: tuple[float, float], b: tuple[float, float]) -> bool:
-    return all(abs(x - y) <= SPEED_TOL_MPS for x, y in zip(a, b))
+    return all(abs(x - y) <= SPEED_TOL_MPS for x, y in zip(a, b, strict=True))
 
 
 def test_open_and_close_are_idempotent(rig: DriveRig) -> None:

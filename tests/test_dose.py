@@ -78,7 +78,7 @@ def _reference_cell_dose(room: shapely.Geometry, plan: DosePlan, cell: shapely.P
     tolerant = room.buffer(1e-9, join_style="mitre")
     total = 0.0
     coords = np.asarray(cell.exterior.coords)[:-1]
-    for xy, t in zip(plan.stops_xy, plan.dwell_s):
+    for xy, t in zip(plan.stops_xy, plan.dwell_s, strict=True):
         if shapely.Point(xy).distance(cell) < lamp.shadow_radius_m:
             continue
         if not sight.cell_visible_reference(tolerant, xy, cell):
@@ -98,7 +98,7 @@ def test_pessimistic_never_over_claims() -> None:
     geoms = cells.geometries(np.arange(cells.n_cells))
     unseen = plan.unseen.buffer(1e-9)
     claimed = 0.0
-    for g, a in zip(geoms, cells.area_m2):
+    for g, a in zip(geoms, cells.area_m2, strict=True):
         if unseen.covers(g):
             continue
         claimed += a
@@ -111,7 +111,7 @@ def test_pessimistic_never_over_claims() -> None:
     pts = pts[shapely.contains_xy(SMALL, pts[:, 0], pts[:, 1]) & ~shapely.intersects_xy(unseen, pts[:, 0], pts[:, 1])]
     for p in pts[:150]:
         got = 0.0
-        for xy, t in zip(plan.stops_xy, plan.dwell_s):
+        for xy, t in zip(plan.stops_xy, plan.dwell_s, strict=True):
             if sight.segment_visible_reference(SMALL.buffer(1e-9), xy, p):
                 got += t * float(lamp.floor_irradiance_w_m2(np.hypot(*(p - xy))))
         assert got >= lamp.dose_j_m2 * (1 - 1e-9)

@@ -115,7 +115,7 @@ def test_segment_visibility_matches_shapely(case: tuple[shapely.Geometry, np.nda
     region, u, v = case
     graph = GeodesicGraph(region, clearance_m=0.0)
     fast = graph.segments_visible(u, v)
-    slow = np.array([region.covers(LineString([a, b])) if np.any(a != b) else True for a, b in zip(u, v)])
+    slow = np.array([region.covers(LineString([a, b])) if np.any(a != b) else True for a, b in zip(u, v, strict=True)])
     assert fast.tolist() == slow.tolist()
 
 

@@ -170,11 +170,17 @@ def test_silent_sensor_makes_the_state_unknown_after_three_periods(sensed: Seria
         ({"sensor_url": "/dev/ttyACM0", "sensor_adc": 1}, "drivers.lamp.sensor_on_counts"),
         ({"sensor_url": "/dev/ttyACM0", "sensor_adc": 1, "sensor_on_counts": 100, "sensor_off_counts": 200},
          "drivers.lamp.sensor_off_counts = 200"),
-        ({"sensor_url": "/dev/ttyACM0", "sensor_adc": 1, "sensor_on_counts": 2000}, "drivers.lamp.sensor_on_counts = 2000"),
+        (
+            {"sensor_url": "/dev/ttyACM0", "sensor_adc": 1, "sensor_on_counts": 2000},
+            "drivers.lamp.sensor_on_counts = 2000"
+        ),
         ({"relay": 1}, "drivers.lamp.relay = 1"),
     ],
 )
 def test_bad_settings_are_one_line_errors(settings: dict[str, Any], field: str) -> None:
     with pytest.raises(DriverConfigError) as err:
-        create("lamp", {"kind": "lcus", "url": "/dev/ttyUSB0"} | settings, DriverContext(clock=SimClock(), config_file="bench.toml"))
+        create(
+            "lamp", {"kind": "lcus", "url": "/dev/ttyUSB0"} | settings,
+            DriverContext(clock=SimClock(), config_file="bench.toml")
+        )
     assert str(err.value).startswith(f"bench.toml: {field}") and "\n" not in str(err.value)

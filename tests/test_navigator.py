@@ -73,7 +73,8 @@ class PathMaker:
         va, vb = self._visible(a), self._visible(b)
         starts = np.flatnonzero(va)
         dist, pred = dijkstra(self.graph, indices=starts, return_predecessors=True)
-        total = np.hypot(*(self.nodes[starts] - a).T)[:, None] + dist + np.where(vb, np.hypot(*(self.nodes - b).T), np.inf)
+        to_end = np.where(vb, np.hypot(*(self.nodes - b).T), np.inf)
+        total = np.hypot(*(self.nodes[starts] - a).T)[:, None] + dist + to_end
         k, end = np.unravel_index(int(np.argmin(total)), total.shape)
         assert math.isfinite(total[k, end]), "no path"
         chain = [int(end)]
@@ -129,7 +130,7 @@ def _tour(room: Polygon, n_stops: int, seed: int, **world_kw: Any) -> dict[str, 
         assert maker.free.covers(LineString(path)) if len(path) > 1 else True
         track: list[float] = []
 
-        def watch() -> None:
+        def watch(track: list[float] = track, path: NDArray[np.float64] = path) -> None:
             p = world.pose()
             track.append(_dist_to_polyline(p.x_m, p.y_m, path))
 
@@ -173,7 +174,8 @@ def test_arrives_on_odometry_with_noisy_wheels() -> None:
     stops = _stops(maker.free, 4, seed=11)
     # a slimmer robot than the paths allow for: the odometry drifts away from the truth
     world = SimWorld(
-        SimClock(), room, start_pose=(*stops[0], 0.0), robot=RobotSpec(radius_m=0.3), wheel_noise_m_per_sqrt_m=0.001, seed=2
+        SimClock(), room, start_pose=(*stops[0], 0.0), robot=RobotSpec(radius_m=0.3), wheel_noise_m_per_sqrt_m=0.001,
+        seed=2
     )
     with SimDrive("drive", world) as drive:
         nav = DiffDriveNavigator(drive)
@@ -287,7 +289,9 @@ def test_no_progress_fails_within_the_progress_timeout() -> None:
 
 
 def test_drive_unplugged_or_e_stop_fails_with_the_drive_s_reason() -> None:
-    for hazard, expected in (("unplug", "drive disconnected: drive: device unplugged"), ("estop", "drive fault: e-stop pressed")):
+    for hazard, expected in (
+        ("unplug", "drive disconnected: drive: device unplugged"), ("estop", "drive fault: e-stop pressed")
+    ):
         world = SimWorld(SimClock(), PILLARS, start_pose=(1.0, 0.7, 0.0))
         with SimDrive("drive", world) as drive:
             nav = DiffDriveNavigator(drive)
@@ -344,7 +348,9 @@ def test_bad_paths_are_rejected(path: Any, message: str) -> None:
 # ----------------------------------------------------------------------------------
 # settings
 def test_settings_from_a_config_table() -> None:
-    s = PursuitSettings.from_mapping({"lookahead_m": 0.5, "max_speed_mps": 0.2, "poll_drive": False, "stall_timeout_s": 3})
+    s = PursuitSettings.from_mapping(
+        {"lookahead_m": 0.5, "max_speed_mps": 0.2, "poll_drive": False, "stall_timeout_s": 3}
+    )
     assert (s.lookahead_m, s.max_speed_mps, s.poll_drive, s.stall_timeout_s) == (0.5, 0.2, False, 3.0)
 
 
@@ -356,7 +362,10 @@ def test_settings_from_a_config_table() -> None:
         ({"lookahead_m": True}, "m.toml: navigator.lookahead_m = True: must be a number"),
         ({"poll_drive": 1}, "m.toml: navigator.poll_drive = 1: must be true or false"),
         ({"max_speed_mps": -0.3}, "m.toml: navigator.max_speed_mps = -0.3: must be a positive number"),
-        ({"arrival_tolerance_m": float("nan")}, "m.toml: navigator.arrival_tolerance_m = nan: must be a positive number"),
+        (
+            {"arrival_tolerance_m": float("nan")},
+            "m.toml: navigator.arrival_tolerance_m = nan: must be a positive number"
+        ),
         ({"arrival_tolerance_m": 2.0}, "m.toml: navigator.arrival_tolerance_m = 2.0: must be at most 1 m"),
         ({"min_speed_mps": 0.5}, "m.toml: navigator.min_speed_mps = 0.5: must not exceed max_speed_mps (0.3)"),
         ({"min_turn_radps": 2.0}, "m.toml: navigator.min_turn_radps = 2.0: must not exceed max_turn_radps (1)"),
@@ -472,14 +481,16 @@ def _planned_route(room: Polygon, n_stops: int, seed: int, region_m: float = PAT
     ("room_name", "region_m", "footprint_m", "seed"),
     [("hri_lab", 0.45, 0.4, 21), ("pillars", 0.45, 0.4, 21), ("hri_lab", 0.4, 0.38, 5), ("hri_lab", 0.4, 0.38, 8)],
 )
-def test_drives_a_planned_route_to_every_stop_within_0_1_m(room_name: str, region_m: float, footprint_m: float, seed: int) -> None:
+def test_drives_a_planned_route_to_every_stop_within_0_1_m(
+    room_name: str, region_m: float, footprint_m: float, seed: int
+) -> None:
     room = _hri_room() if room_name == "hri_lab" else PILLARS
     route = _planned_route(room, 10, seed=seed, region_m=region_m)
     start = route.start_xy
     world = SimWorld(SimClock(), room, start_pose=(start[0], start[1], 0.0), robot=RobotSpec(radius_m=footprint_m))
     with SimDrive("drive", world) as drive:
         nav = DiffDriveNavigator(drive)
-        for k, leg in zip(route.order, route.legs):
+        for k, leg in zip(route.order, route.legs, strict=True):
             goal = route.stops_xy[k]
             nav.start(leg.path_xy)
             status, _ = _drive(world, nav, 60.0 + 10.0 * leg.length_m)
@@ -495,7 +506,7 @@ def test_sim_navigator_drives_a_planned_route_with_coarse_ticks() -> None:
     route = _planned_route(room, 10, seed=21)
     world = SimWorld(SimClock(), room, start_pose=(route.start_xy[0], route.start_xy[1], 0.0))
     nav = SimNavigator(world, speed_mps=0.3, turn_rate_radps=0.8)
-    for k, leg in zip(route.order, route.legs):
+    for k, leg in zip(route.order, route.legs, strict=True):
         nav.start(leg.path_xy)
         while (status := nav.update()).state is NavState.RUNNING:
             world.step(1.0)

@@ -424,14 +424,22 @@ def test_beacon_is_re_set_after_a_reconnect() -> None:
         ("lamp", {"url": "/dev/null", "relay": 1, "rely": 2}, "drivers.lamp.rely = 2"),
         ("lamp", {"url": "/dev/null", "relay": 1, "timeout_s": 0}, "drivers.lamp.timeout_s = 0"),
         ("lamp", {"url": "", "relay": 1}, "drivers.lamp.url = ''"),
-        ("safety", {"url": "/dev/null", "door_closed_gpio": 1, "motion_gpio": 1, "estop_gpio": 2}, "drivers.safety.motion_gpio = 1"),
-        ("safety", {"url": "/dev/null", "door_closed_gpio": 0, "motion_gpio": 1, "estop_gpio": 2, "motion_level": 2}, "drivers.safety.motion_level = 2"),
+        (
+            "safety", {"url": "/dev/null", "door_closed_gpio": 1, "motion_gpio": 1, "estop_gpio": 2},
+            "drivers.safety.motion_gpio = 1"
+        ),
+        (
+            "safety", {"url": "/dev/null", "door_closed_gpio": 0, "motion_gpio": 1, "estop_gpio": 2, "motion_level": 2},
+            "drivers.safety.motion_level = 2"
+        ),
         ("safety", {"url": "/dev/null", "door_closed_gpio": 0, "motion_gpio": 1}, "drivers.safety.estop_gpio"),
         ("beacon", {"url": "/dev/null", "relay": 1, "gpio": 2}, "drivers.beacon.relay = 1"),
         ("beacon", {"url": "/dev/null"}, "drivers.beacon.gpio = None"),
     ],
 )
-def test_bad_settings_are_one_line_errors_naming_file_field_value(role: str, settings: dict[str, Any], field: str) -> None:
+def test_bad_settings_are_one_line_errors_naming_file_field_value(
+    role: str, settings: dict[str, Any], field: str
+) -> None:
     context = DriverContext(clock=SimClock(), config_file="bench.toml")
     with pytest.raises(DriverConfigError) as err:
         create(role, {"kind": "numato"} | settings, context)
@@ -445,13 +453,18 @@ def test_two_drivers_on_one_url_must_agree_on_port_settings() -> None:
     with pytest.raises(DriverConfigError, match="drivers.safety.url = '/dev/ttyACM0': another driver"):
         create(
             "safety",
-            {"kind": "numato", "url": "/dev/ttyACM0", "baudrate": 9600, "door_closed_gpio": 0, "motion_gpio": 1, "estop_gpio": 2},
+            {
+                "kind": "numato", "url": "/dev/ttyACM0", "baudrate": 9600, "door_closed_gpio": 0, "motion_gpio": 1,
+                "estop_gpio": 2
+            },
             context,
         )
 
 
 def test_open_of_a_missing_device_raises_disconnected() -> None:
-    lamp = create("lamp", {"kind": "numato", "url": "/nonexistent/ttyACM9", "relay": 0}, DriverContext(clock=SimClock()))
+    lamp = create(
+        "lamp", {"kind": "numato", "url": "/nonexistent/ttyACM9", "relay": 0}, DriverContext(clock=SimClock())
+    )
     with pytest.raises(DriverDisconnected, match="cannot open") as err:
         lamp.open()
     assert isinstance(err.value.__cause__, serial.SerialException)

@@ -96,7 +96,7 @@ def test_every_frame_sent_decodes_with_the_dbc_to_the_intended_values() -> None:
         frames = fake.received()
 
     left_vel = 0.2 / WHEEL_CIRCUMFERENCE_M * GEAR  # turns/s of the left motor
-    right_vel = -(-0.1) / WHEEL_CIRCUMFERENCE_M * GEAR  # mirrored right motor
+    right_vel = -(-0.1 / WHEEL_CIRCUMFERENCE_M * GEAR)  # mirrored right motor
     per_node: dict[int, list[tuple[str, Any]]] = {0: [], 1: []}
     for msg in frames:
         assert not msg.is_extended_id and not msg.is_error_frame
@@ -144,7 +144,9 @@ def test_battery_request_is_an_rtr_frame_the_dbc_names() -> None:
     dbc = cantools.database.load_file(str(DBC_PATH))
     channel = new_channel()
     with ODriveFake(channel, nodes=(3,), heartbeat_period_s=HB) as fake:
-        battery = ODriveBattery("battery", MonotonicClock(), interface="virtual", channel=channel, node=3, curve=[[40, 0.0], [50, 1.0]])
+        battery = ODriveBattery(
+            "battery", MonotonicClock(), interface="virtual", channel=channel, node=3, curve=[[40, 0.0], [50, 1.0]]
+        )
         with battery:
             battery.poll()
             wait_for(lambda: fake.received())
@@ -444,7 +446,8 @@ def test_a_listener_exception_is_a_fault_and_does_not_silence_the_bus() -> None:
         assert all(t.is_alive() for t in notifier_threads) and notifier_threads
         reason = drive.health().reason
         assert drive.health().state is Health.FAULT
-        assert "listener error: DriverProtocolError: CANSimple Heartbeat (0.6): 3 data bytes, expected at least 7" in reason
+        expected = "listener error: DriverProtocolError: CANSimple Heartbeat (0.6): 3 data bytes, expected at least 7"
+        assert expected in reason
         drive.clear_errors()
         wait_for(lambda: drive.health().state is Health.OK, poll=rig.pump)
 
@@ -452,7 +455,8 @@ def test_a_listener_exception_is_a_fault_and_does_not_silence_the_bus() -> None:
 def test_a_non_finite_encoder_estimate_is_a_listener_fault() -> None:
     with odrive_rig() as rig:
         fake = started(rig)
-        fake.send_raw(can.Message(arbitration_id=0x029, data=cs.encode_encoder_estimates(1, math.nan, 0.0).data, is_extended_id=False))
+        estimate = cs.encode_encoder_estimates(1, math.nan, 0.0)
+        fake.send_raw(can.Message(arbitration_id=0x029, data=estimate.data, is_extended_id=False))
         wait_for(lambda: rig.driver.link.listener_errors == 1)
         assert "non-finite encoder estimate" in rig.driver.health().reason
 
@@ -546,8 +550,9 @@ def test_from_config_reads_every_setting() -> None:
     ctx = DriverContext(clock=SimClock(), config_file="robot.toml")
     drive = create(
         "drive",
-        settings(left_node=4, right_node=5, invert_right=True, gear_ratio=10, wheel_base_m=0.45, max_wheel_speed_mps=0.4,
-                 period_s=0.05, heartbeat_period_s=0.1, watchdog_timeout_s=0.2, firmware="0.5", input_mode="vel_ramp", bitrate=500000),
+        settings(left_node=4, right_node=5, invert_right=True, gear_ratio=10, wheel_base_m=0.45,
+                 max_wheel_speed_mps=0.4, period_s=0.05, heartbeat_period_s=0.1, watchdog_timeout_s=0.2,
+                 firmware="0.5", input_mode="vel_ramp", bitrate=500000),
         ctx,
     )
     assert isinstance(drive, ODriveDrive)
@@ -569,11 +574,20 @@ def test_from_config_reads_every_setting() -> None:
         ({"left_node": 64}, "robot.toml: drivers.drive.left_node = 64: must be a node id 0..63"),
         ({"left_node": 1}, "robot.toml: drivers.drive.right_node = 1: must differ from left_node"),
         ({"right_sign": 2}, "robot.toml: drivers.drive.right_sign = 2: must be 1 or -1"),
-        ({"right_sign": -1, "invert_right": True}, "robot.toml: drivers.drive.invert_right = True: give either right_sign or invert_right, not both"),
+        (
+            {"right_sign": -1, "invert_right": True},
+            "robot.toml: drivers.drive.invert_right = True: give either right_sign or invert_right, not both"
+        ),
         ({"invert_right": "yes"}, "robot.toml: drivers.drive.invert_right = 'yes': must be bool"),
-        ({"watchdog_timeout_s": 0.1}, "robot.toml: drivers.drive.watchdog_timeout_s = 0.1: must be 0 (disabled) or at least 3 x period_s (0.15 s)"),
+        (
+            {"watchdog_timeout_s": 0.1},
+            "robot.toml: drivers.drive.watchdog_timeout_s = 0.1: must be 0 (disabled) or at least 3 x period_s (0.15 s)"
+        ),
         ({"firmware": "0.7"}, "robot.toml: drivers.drive.firmware = '0.7': must be \"0.5\" or \"0.6\""),
-        ({"input_mode": "trap_traj"}, "robot.toml: drivers.drive.input_mode = 'trap_traj': must be \"passthrough\" or \"vel_ramp\""),
+        (
+            {"input_mode": "trap_traj"},
+            "robot.toml: drivers.drive.input_mode = 'trap_traj': must be \"passthrough\" or \"vel_ramp\""
+        ),
         ({"bitrate": 0}, "robot.toml: drivers.drive.bitrate = 0: must be a positive integer"),
         ({"node": 3}, "robot.toml: drivers.drive.node = 3: unknown setting"),
     ],
@@ -617,7 +631,10 @@ CURVE = [[42.0, 0.0], [46.0, 0.5], [50.4, 1.0]]
 def test_battery_reads_vbus_and_maps_it_through_the_curve(firmware: cs.Firmware) -> None:
     channel = new_channel()
     with ODriveFake(channel, nodes=(0,), firmware=firmware, heartbeat_period_s=HB, vbus_v=44.0) as fake:
-        battery = ODriveBattery("battery", MonotonicClock(), interface="virtual", channel=channel, curve=CURVE, period_s=0.02, firmware=firmware)
+        battery = ODriveBattery(
+            "battery", MonotonicClock(), interface="virtual", channel=channel, curve=CURVE, period_s=0.02,
+            firmware=firmware
+        )
         with battery:
             assert battery.read().volts is None
             wait_for(lambda: battery.read().volts is not None, poll=battery.poll)
@@ -651,7 +668,9 @@ def test_battery_silence_is_a_fault() -> None:
 def test_battery_listener_errors_are_latched_faults() -> None:
     channel = new_channel()
     with ODriveFake(channel, nodes=(0,), heartbeat_period_s=HB) as fake:
-        battery = ODriveBattery("battery", MonotonicClock(), interface="virtual", channel=channel, curve=CURVE, period_s=0.02)
+        battery = ODriveBattery(
+            "battery", MonotonicClock(), interface="virtual", channel=channel, curve=CURVE, period_s=0.02
+        )
         with battery:
             fake.send_raw(can.Message(arbitration_id=0x017, data=b"\x00\x00", is_extended_id=False))
             wait_for(lambda: battery.link.listener_errors == 1)
@@ -664,9 +683,15 @@ def test_battery_listener_errors_are_latched_faults() -> None:
 
 def test_battery_from_config() -> None:
     ctx = DriverContext(clock=SimClock(), config_file="robot.toml")
-    battery = create("battery", {"kind": "odrive-can", "interface": "virtual", "channel": "can0", "node": 2, "curve": CURVE}, ctx)
+    battery = create(
+        "battery", {"kind": "odrive-can", "interface": "virtual", "channel": "can0", "node": 2, "curve": CURVE}, ctx
+    )
     assert isinstance(battery, ODriveBattery) and battery.node == 2 and battery.curve[1] == (46.0, 0.5)
-    with pytest.raises(DriverConfigError, match=r"robot.toml: drivers.battery.curve = \[\[42, 1.0\], \[40, 0.0\]\]: must be a list of \[volts, fraction\] pairs"):
+    with pytest.raises(
+        DriverConfigError,
+        match=r"robot.toml: drivers.battery.curve = \[\[42, 1.0\], \[40, 0.0\]\]: "
+        r"must be a list of \[volts, fraction\] pairs",
+    ):
         create("battery", {"kind": "odrive-can", "channel": "can0", "curve": [[42, 1.0], [40, 0.0]]}, ctx)
     with pytest.raises(DriverConfigError, match="drivers.battery.curve: missing"):
         create("battery", {"kind": "odrive-can", "channel": "can0"}, ctx)
@@ -674,7 +699,10 @@ def test_battery_from_config() -> None:
 
 @pytest.mark.parametrize(
     "curve",
-    [[], [[42, 0.0]], [[42, 0.0], [42, 1.0]], [[42, 0.5], [44, 0.4]], [[42, 0.0], [44, 1.5]], [[42, 0.0], [44]], [[42, 0.0], [44, True]], [[42, 0.0], [math.inf, 1.0]], "42:0"],
+    [
+        [], [[42, 0.0]], [[42, 0.0], [42, 1.0]], [[42, 0.5], [44, 0.4]], [[42, 0.0], [44, 1.5]], [[42, 0.0], [44]],
+        [[42, 0.0], [44, True]], [[42, 0.0], [math.inf, 1.0]], "42:0"
+    ],
 )
 def test_invalid_curves(curve: Any) -> None:
     assert not valid_curve(curve)

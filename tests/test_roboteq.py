@@ -84,7 +84,9 @@ def test_count_delta_crosses_the_32_bit_wrap() -> None:
 # -- the fake ------------------------------------------------------------------------
 def test_fake_echoes_and_answers() -> None:
     model = RoboteqModel(SimClock(), counts_per_rev=100)
-    assert model.feed(b"!S 1 60\r?S\r?V 2\r?FF\r?X\r") == [b"!S 1 60\r+\r", b"?S\rS=60:0\r", b"?V 2\rV=240\r", b"?FF\rFF=0\r", b"?X\r-\r"]
+    assert model.feed(b"!S 1 60\r?S\r?V 2\r?FF\r?X\r") == [
+        b"!S 1 60\r+\r", b"?S\rS=60:0\r", b"?V 2\rV=240\r", b"?FF\rFF=0\r", b"?X\r-\r"
+    ]
 
 
 def test_fake_encoder_integrates_speed_over_the_clock() -> None:

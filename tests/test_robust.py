@@ -102,7 +102,7 @@ def test_robust_cell_bound_is_never_above_the_sampled_minimum(seed: int, delta: 
     e0 = dose.cell_irradiance(views, np.array([0]), cells, idx, LAMP)[0]
     assert np.all(e <= e0 + 1e-15)  # robustness never adds dose
     disc = _disc_points(o, delta)
-    for c, value in zip(cells.geometries(idx), e):
+    for c, value in zip(cells.geometries(idx), e, strict=True):
         if value <= 0:
             continue
         true_min = _true_min(room, disc, _cell_points(c), LAMP)
@@ -142,7 +142,9 @@ def test_robust_value_in_the_open_is_the_farthest_pair() -> None:
     e = dose.cell_irradiance(dviews, np.array([0]), cells, np.array([cell]), LAMP, position_error_m=0.1)[0, 0]
     far = math.hypot(2.1, 1.1) + 0.1
     assert e == pytest.approx(float(LAMP.floor_irradiance_w_m2(far)), rel=1e-12)
-    true_min = _true_min(room, _disc_points(o[0], 0.1, n_ring=720), _cell_points(cells.geometries(np.array([cell]))[0]), LAMP)
+    true_min = _true_min(
+        room, _disc_points(o[0], 0.1, n_ring=720), _cell_points(cells.geometries(np.array([cell]))[0]), LAMP
+    )
     assert e <= true_min and true_min == pytest.approx(e, rel=1e-4)
 
 
@@ -170,7 +172,7 @@ def test_robust_wall_bound_is_never_above_the_sampled_minimum(seed: int, delta: 
     idx = rng.choice(walls.n, size=min(10, walls.n), replace=False)
     e = dose.wall_irradiance(views, np.array([0]), walls, idx, LAMP, position_error_m=delta)[0]
     disc = _disc_points(o, delta)
-    for w, value in zip(idx, e):
+    for w, value in zip(idx, e, strict=True):
         if value <= 0:
             continue
         a, b = walls.a_xy[w], walls.b_xy[w]
@@ -229,7 +231,9 @@ def test_reflex_vertices_survive_repeated_points() -> None:
     assert ell.is_valid
     assert sight.reflex_vertices(ell).tolist() == [[2.0, 2.0]]
     with_hole = shapely.Polygon([(0, 0), (4, 0), (4, 4), (0, 4)], holes=[[(1, 1), (1, 2), (1, 2), (2, 2), (2, 1)]])
-    assert sorted(map(tuple, sight.reflex_vertices(with_hole).tolist())) == [(1.0, 1.0), (1.0, 2.0), (2.0, 1.0), (2.0, 2.0)]
+    assert sorted(
+        map(tuple, sight.reflex_vertices(with_hole).tolist())
+    ) == [(1.0, 1.0), (1.0, 2.0), (2.0, 1.0), (2.0, 2.0)]
 
 
 def test_delta_zero_reproduces_the_plans_from_before() -> None:
@@ -238,7 +242,9 @@ def test_delta_zero_reproduces_the_plans_from_before() -> None:
     pess = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1))
     assert pess.total_dwell_s == pytest.approx(2897.0746807575088, rel=1e-12)
     assert len(pess.stops_xy) == 177 and float(pess.stops_xy.sum()) == pytest.approx(599.75, abs=1e-9)
-    lb = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1, method="lower-bound", lb_eps_m=0.25, lb_min_eps_m=0.125))
+    lb = plan_dose(
+        SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1, method="lower-bound", lb_eps_m=0.25, lb_min_eps_m=0.125)
+    )
     assert lb.total_dwell_s == pytest.approx(2476.2216678637847, rel=1e-12)
     walls = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1, walls=True))
     assert walls.total_dwell_s == pytest.approx(4591.0797745231375, rel=1e-12)

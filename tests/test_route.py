@@ -111,7 +111,7 @@ def test_route_in_room_with_holes(closed: bool, with_end: bool) -> None:
         assert route.final_leg is None
     assert route.length_m <= route.nearest_neighbour_m + 1e-9
     # heading on arrival = direction of the leg's last segment
-    for leg, heading in zip(route.legs, route.arrival_heading_rad):
+    for leg, heading in zip(route.legs, route.arrival_heading_rad, strict=True):
         dx, dy = leg.path_xy[-1] - leg.path_xy[-2]
         assert heading == pytest.approx(math.atan2(dy, dx)) and leg.arrival_heading_rad == heading
     # each leg's time: its own polyline, starting from the previous arrival heading
@@ -204,7 +204,7 @@ def test_json_form() -> None:
     assert doc["start"] == list(route.start_xy) and doc["end"] == pytest.approx(pts[7].tolist())
     assert doc["order"] == route.order and doc["closed"] is False
     assert len(doc["legs"]) == 6
-    for leg_doc, leg in zip(doc["legs"], route.legs):
+    for leg_doc, leg in zip(doc["legs"], route.legs, strict=True):
         assert leg_doc["path"] == leg.path_xy.tolist()
         assert leg_doc["length_m"] == leg.length_m
     assert doc["final_leg"]["path"][-1] == pytest.approx(pts[7].tolist())

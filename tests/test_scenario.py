@@ -56,7 +56,9 @@ def test_shipped_fixture_contents() -> None:
     motion = load_scenario(SCENARIOS / "motion_in_countdown.toml").events[0]
     assert motion.trigger == Trigger(at_phase="countdown", after_s=1.0)
     battery = load_scenario(SCENARIOS / "battery_low.toml").events[0]
-    assert (battery.kind, battery.fraction, battery.trigger) == ("battery_set", 0.08, Trigger(at_stop=2, at_dwell_frac=0.5))
+    assert (battery.kind, battery.fraction, battery.trigger) == (
+        "battery_set", 0.08, Trigger(at_stop=2, at_dwell_frac=0.5)
+    )
 
 
 def test_every_kind_parses() -> None:
@@ -74,7 +76,10 @@ def test_every_kind_parses() -> None:
         {"kind": "driver_silent", "at_s": 1.0, "role": "lamp", "duration_s": 0.5},
         {"kind": "driver_unplug", "at_stop": 1, "after_dwell_s": 0.0, "role": "drive"},
         {"kind": "battery_set", "at_s": 3.0, "fraction": 0},
-        {"kind": "localisation_jump", "at_phase": "dwell", "after_s": 60.0, "dx_m": 0.2, "dy_m": -0.1, "duration_s": 30.0},
+        {
+            "kind": "localisation_jump", "at_phase": "dwell", "after_s": 60.0, "dx_m": 0.2, "dy_m": -0.1,
+            "duration_s": 30.0
+        },
         {"kind": "localisation_jump", "at_s": 2.0, "dyaw_rad": 0.5},
     ]
     scenario = parse_scenario({"name": "all", "event": events}, file="x.toml")
@@ -121,9 +126,15 @@ def _ev(**fields: Any) -> dict[str, Any]:
         ({"event": [5]}, "s.toml: event[0] = 5: must be a table"),
         (_ev(at_s=1.0), "s.toml: event[0].kind: missing"),
         (_ev(kind="flood", at_s=1.0), "s.toml: event[0].kind = 'flood': unknown kind"),
-        (_ev(kind="door_open", at_s=1.0, role="lamp"), "s.toml: event[0].role = 'lamp': unknown field for kind 'door_open'"),
+        (
+            _ev(kind="door_open", at_s=1.0, role="lamp"),
+            "s.toml: event[0].role = 'lamp': unknown field for kind 'door_open'"
+        ),
         (_ev(kind="door_open"), "s.toml: event[0].at_s: missing trigger (one of at_s, at_stop, at_phase)"),
-        (_ev(kind="door_open", at_s=1.0, at_stop=2), "s.toml: event[0].at_stop = 2: only one trigger allowed, at_s is given too"),
+        (
+            _ev(kind="door_open", at_s=1.0, at_stop=2),
+            "s.toml: event[0].at_stop = 2: only one trigger allowed, at_s is given too"
+        ),
         (_ev(kind="door_open", at_s=-1.0), "s.toml: event[0].at_s = -1.0: must be >= 0"),
         (_ev(kind="door_open", at_s="soon"), "s.toml: event[0].at_s = 'soon': must be a finite number"),
         (_ev(kind="door_open", at_s=float("nan")), "s.toml: event[0].at_s = nan: must be a finite number"),
@@ -131,20 +142,38 @@ def _ev(**fields: Any) -> dict[str, Any]:
         (_ev(kind="door_open", at_stop=-1), "s.toml: event[0].at_stop = -1: must be an integer >= 0"),
         (_ev(kind="door_open", at_stop=1.5), "s.toml: event[0].at_stop = 1.5: must be an integer >= 0"),
         (_ev(kind="door_open", at_phase=""), "s.toml: event[0].at_phase = '': must be a non-empty string"),
-        (_ev(kind="door_open", at_s=1.0, after_dwell_s=3.0), "s.toml: event[0].after_dwell_s = 3.0: only allowed with at_stop"),
-        (_ev(kind="door_open", at_phase="x", after_dwell_s=3.0), "s.toml: event[0].after_dwell_s = 3.0: only allowed with at_stop"),
-        (_ev(kind="door_open", at_s=1.0, after_s=3.0), "s.toml: event[0].after_s = 3.0: only allowed with at_stop or at_phase"),
+        (
+            _ev(kind="door_open", at_s=1.0, after_dwell_s=3.0),
+            "s.toml: event[0].after_dwell_s = 3.0: only allowed with at_stop"
+        ),
+        (
+            _ev(kind="door_open", at_phase="x", after_dwell_s=3.0),
+            "s.toml: event[0].after_dwell_s = 3.0: only allowed with at_stop"
+        ),
+        (
+            _ev(kind="door_open", at_s=1.0, after_s=3.0),
+            "s.toml: event[0].after_s = 3.0: only allowed with at_stop or at_phase"
+        ),
         (
             _ev(kind="door_open", at_stop=1, after_s=3.0, after_dwell_s=1.0),
             "s.toml: event[0].after_s = 3.0: give either after_dwell_s or after_s, not both",
         ),
         (_ev(kind="door_open", at_stop=1, after_s=-3.0), "s.toml: event[0].after_s = -3.0: must be >= 0"),
         (_ev(kind="door_open", at_s=1.0, duration_s=0), "s.toml: event[0].duration_s = 0: must be > 0"),
-        (_ev(kind="driver_silent", at_s=1.0), "s.toml: event[0].role: missing (one of drive, lamp, safety, battery, beacon)"),
+        (
+            _ev(kind="driver_silent", at_s=1.0),
+            "s.toml: event[0].role: missing (one of drive, lamp, safety, battery, beacon)"
+        ),
         (_ev(kind="driver_unplug", at_s=1.0, role="wheels"), "s.toml: event[0].role = 'wheels': unknown role"),
         (_ev(kind="driver_unplug", at_s=1.0, role=7), "s.toml: event[0].role = 7: must be a non-empty string"),
-        (_ev(kind="block", at_s=1.0, y_m=1.0, radius_m=0.2), "s.toml: event[0].x_m: missing (a block needs x_m and y_m, or stop)"),
-        (_ev(kind="block", at_s=1.0, x_m=1.0, radius_m=0.2), "s.toml: event[0].y_m: missing (a block needs x_m and y_m, or stop)"),
+        (
+            _ev(kind="block", at_s=1.0, y_m=1.0, radius_m=0.2),
+            "s.toml: event[0].x_m: missing (a block needs x_m and y_m, or stop)"
+        ),
+        (
+            _ev(kind="block", at_s=1.0, x_m=1.0, radius_m=0.2),
+            "s.toml: event[0].y_m: missing (a block needs x_m and y_m, or stop)"
+        ),
         (_ev(kind="block", at_s=1.0, x_m=1.0, y_m=1.0), "s.toml: event[0].radius_m: missing"),
         (_ev(kind="block", at_s=1.0, x_m=1.0, y_m=1.0, radius_m=-0.2), "s.toml: event[0].radius_m = -0.2: must be > 0"),
         (
@@ -152,12 +181,21 @@ def _ev(**fields: Any) -> dict[str, Any]:
             "s.toml: event[0].stop = 2: give either x_m and y_m or stop, not both",
         ),
         (_ev(kind="block", at_s=1.0, stop=-2, radius_m=0.2), "s.toml: event[0].stop = -2: must be an integer >= 0"),
-        (_ev(kind="block", at_s=1.0, stop=1, radius_m=0.2, name=""), "s.toml: event[0].name = '': must be a non-empty string"),
-        (_ev(kind="block", at_s=1.0, x_m=float("inf"), y_m=0.0, radius_m=0.2), "s.toml: event[0].x_m = inf: must be a finite number"),
+        (
+            _ev(kind="block", at_s=1.0, stop=1, radius_m=0.2, name=""),
+            "s.toml: event[0].name = '': must be a non-empty string"
+        ),
+        (
+            _ev(kind="block", at_s=1.0, x_m=float("inf"), y_m=0.0, radius_m=0.2),
+            "s.toml: event[0].x_m = inf: must be a finite number"
+        ),
         (_ev(kind="battery_set", at_s=1.0), "s.toml: event[0].fraction: missing"),
         (_ev(kind="battery_set", at_s=1.0, fraction=1.5), "s.toml: event[0].fraction = 1.5: must be <= 1"),
         (_ev(kind="battery_set", at_s=1.0, fraction=-0.1), "s.toml: event[0].fraction = -0.1: must be >= 0"),
-        (_ev(kind="localisation_jump", at_s=1.0), "s.toml: event[0].dx_m: missing (a jump needs dx_m, dy_m or dyaw_rad)"),
+        (
+            _ev(kind="localisation_jump", at_s=1.0),
+            "s.toml: event[0].dx_m: missing (a jump needs dx_m, dy_m or dyaw_rad)"
+        ),
         (_ev(kind="localisation_jump", at_s=1.0, dx_m="far"), "s.toml: event[0].dx_m = 'far': must be a finite number"),
         (_ev(kind="localisation_jump", at_s=1.0, dyaw_rad=4.0), "s.toml: event[0].dyaw_rad = 4.0: must be <= 3.14159"),
         (_ev(kind="localisation_jump", at_s=1.0, dx_m=0.1, radius_m=0.2),

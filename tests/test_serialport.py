@@ -199,7 +199,9 @@ def test_shared_ports_are_one_object_per_url() -> None:
     shared: dict[str, object] = {}
     clock = SimClock()
     a = shared_port(shared, "/dev/ttyACM0", clock, PortSettings(19200), config_file="m.toml", field="drivers.lamp.url")
-    b = shared_port(shared, "/dev/ttyACM0", clock, PortSettings(19200), config_file="m.toml", field="drivers.safety.url")
+    b = shared_port(
+        shared, "/dev/ttyACM0", clock, PortSettings(19200), config_file="m.toml", field="drivers.safety.url"
+    )
     c = shared_port(shared, "/dev/ttyACM1", clock, PortSettings(19200), config_file="m.toml", field="drivers.drive.url")
     assert a is b and a is not c
     with pytest.raises(DriverConfigError, match=r"^m.toml: drivers.safety.url = '/dev/ttyACM0': another driver"):

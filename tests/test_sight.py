@@ -59,7 +59,7 @@ def test_points_visible_matches_reference_with_holes() -> None:
     tx = np.tile(targets[:, 0], len(origins))
     ty = np.tile(targets[:, 1], len(origins))
     fast = sight.points_visible(views, vi, tx, ty)
-    slow = np.array([_tolerant_segment(origins[v], np.array([x, y])) for v, x, y in zip(vi, tx, ty)])
+    slow = np.array([_tolerant_segment(origins[v], np.array([x, y])) for v, x, y in zip(vi, tx, ty, strict=True)])
     assert np.array_equal(fast, slow)
     assert 0.2 < fast.mean() < 0.95  # the holes and the corner hide a real share
 
@@ -132,7 +132,7 @@ def test_cells_visible_matches_hull_reference(size: float) -> None:
     vi = np.repeat(np.arange(len(origins)), len(cells))
     ci = np.tile(np.arange(len(cells)), len(origins))
     fast = sight.cells_visible(views, vi, verts[ci], nv[ci])
-    slow = np.array([_tolerant_cell(origins[v], cells[c]) for v, c in zip(vi, ci)])
+    slow = np.array([_tolerant_cell(origins[v], cells[c]) for v, c in zip(vi, ci, strict=True)])
     assert np.array_equal(fast, slow)
     assert fast.any() and not fast.all()
 
@@ -178,7 +178,7 @@ def test_regions_seen_never_denies_sight() -> None:
     gi = np.tile(np.arange(len(regions)), len(pts))
     seen = sight.regions_seen(views, vi, verts[gi], nv[gi])
     # Reference: a dense sample of each region; any visible sample means "seen".
-    for v, g, s in zip(vi, gi, seen):
+    for v, g, s in zip(vi, gi, seen, strict=True):
         minx, miny, maxx, maxy = regions[g].bounds
         gx, gy = np.meshgrid(np.linspace(minx, maxx, 12), np.linspace(miny, maxy, 12))
         sample = np.stack([gx.ravel(), gy.ravel()], axis=1)

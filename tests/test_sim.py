@@ -619,7 +619,9 @@ def _ctx(world: SimWorld | None, clock: SimClock | None = None) -> DriverContext
 
 
 @pytest.mark.parametrize(
-    ("role", "cls"), [("drive", SimDrive), ("lamp", SimLamp), ("safety", SimSafety), ("battery", SimBattery), ("beacon", SimBeacon)]
+    ("role", "cls"), [
+        ("drive", SimDrive), ("lamp", SimLamp), ("safety", SimSafety), ("battery", SimBattery), ("beacon", SimBeacon)
+    ]
 )
 def test_registry_builds_every_sim_driver(role: str, cls: type) -> None:
     world = _world()
@@ -642,7 +644,10 @@ def test_registry_reads_lamp_and_drive_settings() -> None:
     ("settings", "expected"),
     [
         ({"kind": "sim", "period": 0.1}, "m.toml: drivers.lamp.period = 0.1: unknown setting"),
-        ({"kind": "sim", "period_s": -1.0}, "m.toml: drivers.lamp.period_s = -1.0: must be a positive number of seconds"),
+        (
+            {"kind": "sim", "period_s": -1.0},
+            "m.toml: drivers.lamp.period_s = -1.0: must be a positive number of seconds"
+        ),
         ({"kind": "sim", "lamp_hours": -1}, "m.toml: drivers.lamp.lamp_hours = -1.0: must be a number >= 0"),
         ({"kind": "sim", "current_a": "lots"}, "m.toml: drivers.lamp.current_a = 'lots': must be a positive number"),
     ],

@@ -34,8 +34,8 @@ def feasible(perp: np.ndarray, along: np.ndarray, tol: float) -> bool:
     """A run: perpendicular span <= 2 tol, no going back along the axis by more than tol."""
     if perp.max() - perp.min() > 2 * tol + 1e-9:
         return False
-    down = max((along[k] - along[l] for k in range(len(along)) for l in range(k + 1, len(along))), default=0.0)
-    up = max((along[l] - along[k] for k in range(len(along)) for l in range(k + 1, len(along))), default=0.0)
+    down = max((along[k] - along[j] for k in range(len(along)) for j in range(k + 1, len(along))), default=0.0)
+    up = max((along[j] - along[k] for k in range(len(along)) for j in range(k + 1, len(along))), default=0.0)
     return min(down, up) <= tol + 1e-9
 
 

@@ -134,7 +134,7 @@ def test_seeds_lie_in_the_true_free_region(kind: Kind) -> None:
         assert len(m.seeds_xy) == len(m.room_polygons) >= 1
         xs, ys = np.array(m.seeds_xy).T
         assert shapely.contains_xy(m.free_polygon, xs, ys).all()
-        for (x, y), room in zip(m.seeds_xy, m.room_polygons):
+        for (x, y), room in zip(m.seeds_xy, m.room_polygons, strict=True):
             assert room.contains(shapely.Point(x, y))
             assert room.exterior.distance(shapely.Point(x, y)) > 0.5
         for r, c in seed_cells(m):

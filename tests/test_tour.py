@@ -156,7 +156,9 @@ def test_deterministic() -> None:
 
 def test_degenerate_sizes() -> None:
     d = np.array([[0.0, 2.0, 3.0], [2.0, 0.0, 1.0], [3.0, 1.0, 0.0]])
-    assert plan_tour(d[:1, :1]) == Tour(order=[], length_m=0.0, nearest_neighbour_m=0.0, construction="nearest_neighbour")
+    assert plan_tour(d[:1, :1]) == Tour(
+        order=[], length_m=0.0, nearest_neighbour_m=0.0, construction="nearest_neighbour"
+    )
     assert plan_tour(d[:2, :2], end=1).order == [] and plan_tour(d[:2, :2], end=1).length_m == 2.0
     one = plan_tour(d[:2, :2])
     assert one.order == [1] and one.length_m == 2.0

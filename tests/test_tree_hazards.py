@@ -259,7 +259,8 @@ def test_battery_low_switches_the_lamp_off_and_docks() -> None:
         assert end.status is Status.SUCCESS
         assert rig.progress.outcome == "partial: battery low, returned to dock"
         assert all(not r.lamp_energised for r in rig.history if r.index >= hit.index)
-        assert rig.world.pose().x_m == pytest.approx(1.0, abs=0.1) and rig.world.pose().y_m == pytest.approx(1.0, abs=0.1)
+        pose = rig.world.pose()
+        assert pose.x_m == pytest.approx(1.0, abs=0.1) and pose.y_m == pytest.approx(1.0, abs=0.1)
         assert rig.progress.stops[1].delivered_s == 1.0 + DT_S and rig.progress.stops[2].delivered_s == 0.0
 
 

@@ -8,6 +8,7 @@ the tick the last dwell ends, return to the dock, report.
 from __future__ import annotations
 
 import math
+from itertools import pairwise
 
 import pytest
 from py_trees.common import Status
@@ -96,7 +97,7 @@ def test_nominal_mission_tick_by_tick() -> None:
             arrived = h[n1]  # first Dwell tick
             assert arrived.index == d0
             assert arrived.delivered_s[k] == 0.0
-            for prev, cur in zip(dwell_ticks[:-1], dwell_ticks[1:]):
+            for prev, cur in pairwise(dwell_ticks):
                 assert cur.delivered_s[k] - prev.delivered_s[k] == DT_S
                 assert cur.lamp_energised
             # the dwell ends in the tick the planned time is reached, and the tour moves on then
@@ -251,5 +252,5 @@ def test_dwell_is_exact_with_tick_periods_not_exact_in_binary(dt_s: float) -> No
         done_t = [f["t_s"] for f in rig.sink.of("stop_done")]
         dwell_t = [f["t_s"] for f in rig.sink.of("phase") if f["phase"] == "dwell"]
         assert len(done_t) == len(dwell_t) == 3
-        for planned, t0, t1 in zip(DWELL_S, dwell_t, done_t):
+        for planned, t0, t1 in zip(DWELL_S, dwell_t, done_t, strict=True):
             assert planned - 1e-9 <= t1 - t0 < planned + dt_s

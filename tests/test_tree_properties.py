@@ -58,7 +58,9 @@ def _inputs_at(tick: int, pulses: list[tuple[int, int, str]]) -> dict[str, bool]
     return inputs
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+)
 @given(pulses=pulses)
 def test_random_hazard_sequences_keep_the_lamp_safe_and_the_dwell_monotone(pulses: list[tuple[int, int, str]]) -> None:
     py_trees.blackboard.Blackboard.clear()
@@ -93,7 +95,7 @@ def test_random_hazard_sequences_keep_the_lamp_safe_and_the_dwell_monotone(pulse
                 assert record.tip in ("Hold safe", "Finished: idle")
             # dwell: monotone, bounded, credited only at the stop with the lamp on
             delivered = list(record.delivered_s)
-            for k, (d, p, before) in enumerate(zip(delivered, planned, prev_delivered)):
+            for k, (d, p, before) in enumerate(zip(delivered, planned, prev_delivered, strict=True)):
                 assert before <= d <= p
                 if d > before:
                     assert lit_before and at_stop == k, f"credit at stop {k} without the lamp on there"

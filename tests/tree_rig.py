@@ -23,6 +23,7 @@ import logging
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
@@ -273,7 +274,7 @@ def make_plan(stops_xy: tuple[tuple[float, float], ...] = STOPS_XY, dwell_s: tup
     stops = np.asarray(stops_xy, dtype=float)
     points = [start_xy, *[(float(x), float(y)) for x, y in stops]]
     legs: list[np.ndarray] = []
-    for a, b in zip(points[:-1], points[1:]):
+    for a, b in pairwise(points):
         leg = paths(a, b)
         if leg is None:
             raise ValueError(f"rig plan: no path from {a} to {b}")
@@ -339,7 +340,7 @@ def make_rig(
         plan_hash=plan.plan_hash,
         stops=[
             StopProgress(index=i, x_m=float(x), y_m=float(y), planned_s=float(t))
-            for i, ((x, y), t) in enumerate(zip(plan.stops_xy, plan.dwell_s))
+            for i, ((x, y), t) in enumerate(zip(plan.stops_xy, plan.dwell_s, strict=True))
         ],
         sink=sink,
     )
