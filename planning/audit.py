@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
+from shapely.geometry.base import BaseGeometry
 
 from planning.errors import InputError
 from planning.lamp import LampModel
@@ -457,9 +458,9 @@ def audit_dose(
         )
     outside = np.flatnonzero(~shapely.contains_xy(room, stops[:, 0], stops[:, 1]))
     if len(outside):
-        k = int(outside[0])
+        first = int(outside[0])
         raise InputError(
-            "lies outside the room", field=f"stops_xy[{k}]", value=tuple(stops[k].tolist())
+            "lies outside the room", field=f"stops_xy[{first}]", value=tuple(stops[first].tolist())
         )
     sx, sy = samples.xy[:, 0], samples.xy[:, 1]
 
@@ -500,9 +501,9 @@ def audit_dose(
             )
         bad = np.flatnonzero(~np.isfinite(extra) | (extra < 0))
         if len(bad):
-            k = int(bad[0])
+            first = int(bad[0])
             raise InputError(
-                "must be finite and >= 0", field=f"extra_dose_j_m2[{k}]", value=float(extra[k])
+                "must be finite and >= 0", field=f"extra_dose_j_m2[{first}]", value=float(extra[first])
             )
         cov_x, min_x, p1_x = _ratio_stats((dose + extra) / threshold, samples.area_m2, room_area)
 
@@ -584,7 +585,7 @@ class CoverageBreakdown:
 
 
 def area_parts(
-    geom: shapely.Geometry | None, *, reachable: shapely.Geometry | None = None
+    geom: BaseGeometry | None, *, reachable: BaseGeometry | None = None
 ) -> list[AreaPart]:
     """The polygon parts of ``geom`` (a union, so its parts are its connected pieces)
     with area and centroid, largest first, each with its distance to ``reachable``."""
@@ -621,9 +622,9 @@ def _covered_pct(audit: AuditResult, select: NDArray[np.bool_]) -> tuple[float |
 def coverage_breakdown(
     audit: AuditResult,
     *,
-    not_doseable: shapely.Geometry | None = None,
+    not_doseable: BaseGeometry | None = None,
     outline: shapely.Polygon | None = None,
-    reachable: shapely.Geometry | None = None,
+    reachable: BaseGeometry | None = None,
 ) -> CoverageBreakdown:
     """Split ``audit``'s coverage: over the samples outside ``not_doseable`` (the floor
     no stop can dose, e.g. :attr:`planning.dose.DosePlan.unseen`), and over the samples

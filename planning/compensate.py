@@ -51,6 +51,7 @@ import numpy as np
 import scipy.sparse
 import shapely
 from numpy.typing import NDArray
+from shapely.geometry.base import BaseGeometry
 
 from planning import grids, sight
 from planning.dose import cell_irradiance, disc_fits, solve_cover_lp
@@ -100,7 +101,7 @@ class CompensationPlan:
 
 
 def _left_parts(
-    room: shapely.Geometry, cells: grids.RoomCells, idx: NDArray[np.int64], cause: str
+    room: BaseGeometry, cells: grids.RoomCells, idx: NDArray[np.int64], cause: str
 ) -> list[dict[str, Any]]:
     """The connected parts of cells ``idx`` (their lattice squares cut to the room)."""
     if idx.size == 0:

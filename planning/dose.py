@@ -73,6 +73,7 @@ import numpy as np
 import scipy.sparse
 import shapely
 from numpy.typing import NDArray
+from shapely.geometry.base import BaseGeometry
 
 from planning import grids, interrupt, sight
 from planning.audit import area_parts
@@ -84,6 +85,10 @@ log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
+#: a room or reachable region, as :func:`plan_dose` takes them
+Region = shapely.Polygon | shapely.MultiPolygon
+#: LP rows or columns, dense or sparse
+_Matrix = FloatArray | scipy.sparse.csr_matrix | scipy.sparse.csc_matrix
 Progress = Callable[[str, float], None]
 
 METHODS = ("pessimistic", "lower-bound", "point", "naive", "bnb")
@@ -258,7 +263,7 @@ class DosePlan:
     dwell_s: FloatArray
     total_dwell_s: float
     claimed_coverage_pct: float
-    unseen: shapely.Geometry
+    unseen: BaseGeometry
     unseen_pct: float
     is_bound: bool
     lower_bound_s: float | None
@@ -268,7 +273,7 @@ class DosePlan:
     iterations: int
     stats: dict[str, Any]
     #: floor cells left out of the plan by ``max_cell_dwell_s`` and not dosed anyway
-    left_out: shapely.Geometry = field(default_factory=shapely.Polygon)
+    left_out: BaseGeometry = field(default_factory=shapely.Polygon)
 
 
 # --- the LP --------------------------------------------------------------------------
@@ -282,7 +287,7 @@ class LPResult:
     solve_s: float
 
 
-def solve_cover_lp(a_rows: FloatArray | scipy.sparse.spmatrix, required: float = 1.0) -> LPResult:
+def solve_cover_lp(a_rows: _Matrix, required: float = 1.0) -> LPResult:
     """Minimize ``sum t`` subject to ``a_rows @ t >= required``, ``t >= 0`` (HiGHS).
 
     Raises :class:`InfeasibleError` when HiGHS proves infeasibility and
@@ -294,7 +299,7 @@ def solve_cover_lp(a_rows: FloatArray | scipy.sparse.spmatrix, required: float =
         raise InfeasibleError(f"cover LP with {n_rows} rows and {n_cols} columns")
     model = CoverLP()
     model.add_cols(scipy.sparse.csc_matrix((0, n_cols)))
-    model.add_rows(a / float(required))
+    model.add_rows(scipy.sparse.csr_matrix(a / float(required)))  # scipy-stubs: a quotient of any sparse kind
     return model.solve()
 
 
@@ -367,7 +372,7 @@ class CoverLP:
 
         interrupt.run_interruptible(self.h.run, cancel, name="highs-solve")
 
-    def add_rows(self, block: FloatArray | scipy.sparse.spmatrix) -> None:
+    def add_rows(self, block: _Matrix) -> None:
         """Rows ``block`` (new rows x current columns), each ``>= 1``."""
         n = block.shape[0]
         if n == 0:
@@ -375,7 +380,7 @@ class CoverLP:
         self.h.addRows(n, np.ones(n), np.full(n, highspy.kHighsInf), *_highs_sparse(scipy.sparse.csr_matrix(block)))
         self.n_rows += n
 
-    def add_cols(self, block: FloatArray | scipy.sparse.spmatrix) -> None:
+    def add_cols(self, block: _Matrix) -> None:
         """Columns ``block`` (current rows x new columns), cost 1, ``t >= 0``."""
         n = block.shape[1]
         if n == 0:
@@ -810,7 +815,7 @@ def _doseable(
     return witness >= 0, witness
 
 
-def _initial_rows(cells: grids.RoomCells, doseable: BoolArray, n_rows: int, room: shapely.Geometry) -> IntArray:
+def _initial_rows(cells: grids.RoomCells, doseable: BoolArray, n_rows: int, room: BaseGeometry) -> IntArray:
     """A coarse subgrid (about 0.8 m) of the cells, the pieces at room vertices, every
     tenth wall piece."""
     k = max(1, int(round(0.8 / cells.spacing_m)))
@@ -1051,7 +1056,7 @@ def _greedy_cover(blk: FloatArray, chosen: BoolArray) -> IntArray:
     return np.array(picked, dtype=np.int64)
 
 
-def _validate(room: object, reachable: object) -> tuple[shapely.Polygon | shapely.MultiPolygon, shapely.Geometry]:
+def _validate(room: object, reachable: object) -> tuple[Region, Region]:
     if not isinstance(room, (shapely.Polygon, shapely.MultiPolygon)):
         raise RoomError("must be a shapely Polygon or MultiPolygon", field="room", value=type(room).__name__)
     if not room.is_valid:
@@ -1078,7 +1083,7 @@ class _Floor:
     lamp: LampModel
     grid_s: float
     views_s: float
-    reachable: shapely.Geometry
+    reachable: Region
     spacing_m: FloatArray  # lattice spacing each stop was created at
     refine_levels: int
     refined: BoolArray  # stop already has its children
@@ -1332,7 +1337,7 @@ class _Floor:
         return out
 
 
-def disc_fits(room: shapely.Geometry, xy: FloatArray, delta_m: float) -> BoolArray:
+def disc_fits(room: BaseGeometry, xy: FloatArray, delta_m: float) -> BoolArray:
     """Whether the disc of ``delta_m`` around each point lies inside the room with room to
     spare (what :func:`sight.disc_views` needs). Stops in the reachable region keep
     the robot radius clear of walls, which :class:`PlanSettings` keeps above ``delta``;
@@ -1343,7 +1348,7 @@ def disc_fits(room: shapely.Geometry, xy: FloatArray, delta_m: float) -> BoolArr
 
 
 def _floor(
-    room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings, progress: Progress | None,
+    room: Region, reachable: Region, settings: PlanSettings, progress: Progress | None,
     *, delta_m: float = 0.0,
 ) -> _Floor:
     t0 = time.perf_counter()
@@ -1390,7 +1395,7 @@ def _floor(
     return fl
 
 
-def _unseen(fl: _Floor, doseable: BoolArray) -> tuple[shapely.Geometry, float]:
+def _unseen(fl: _Floor, doseable: BoolArray) -> tuple[BaseGeometry, float]:
     bad = np.flatnonzero(~doseable[: fl.cells.n_cells])
     if bad.size == 0:
         return shapely.Polygon(), 0.0
@@ -1498,7 +1503,7 @@ def _plan_grid_lp(
         "disc_views_s": fl.dviews_s,
     }
     stats["dearest_cells"] = _dearest(fl, gen, rows)
-    left_out: shapely.Geometry = shapely.Polygon()
+    left_out: BaseGeometry = shapely.Polygon()
     if cap is not None:
         left = costly_idx[~dosed_anyway[costly_idx]]
         if left.size:
@@ -1599,7 +1604,7 @@ def _dearest(fl: _Floor, gen: _GenResult, rows: _Rows, n: int = 3) -> list[dict[
     return out
 
 
-def _plan_naive(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings) -> DosePlan:
+def _plan_naive(room: Region, reachable: Region, settings: PlanSettings) -> DosePlan:
     lamp = settings.lamp
     p = reachable.representative_point()
     xy = np.array([[p.x, p.y]])
@@ -1653,7 +1658,7 @@ def plan_dose(
     return _with_time(plan, time.perf_counter() - t0)
 
 
-def check_grids(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings) -> None:
+def check_grids(room: Region, reachable: Region, settings: PlanSettings) -> None:
     """Refuse settings whose grids would not fit in memory, before any is allocated
     (:class:`grids.GridTooLarge`, an InputError naming the spacing and the estimate)."""
     est: list[grids.GridEstimate] = []
@@ -1707,7 +1712,8 @@ def _lb_points(cells: grids.RoomCells, doseable: BoolArray, spacing_m: float) ->
     n[n == 0] = 1.0
     moved = pts + d / n[:, None] * NUDGE_M
     _, first = np.unique(np.round(pts / 1e-9).astype(np.int64), axis=0, return_index=True)
-    return moved[np.sort(first)]
+    out: FloatArray = moved[np.sort(first)]
+    return out
 
 
 @dataclass
@@ -1723,7 +1729,7 @@ class _RowViews:
 
 
 def _plan_lower_bound(
-    room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings, progress: Progress | None
+    room: Region, reachable: Region, settings: PlanSettings, progress: Progress | None
 ) -> DosePlan:
     """Row generation over room points, column generation and refinement over stop cells."""
     t0 = time.perf_counter()
@@ -1817,7 +1823,7 @@ def _plan_lower_bound(
         t_reg[sel] = lp.t
         active = np.flatnonzero(t_reg > 0)
         # Row generation: approximate dose (never above the optimistic one) at every candidate.
-        keys = [_region_key(regions, g) for g in active]
+        keys = [_region_key(regions, int(g)) for g in active]
         missing = [(g, k) for g, k in zip(active, keys, strict=True) if k not in approx_cache]
         if missing:
             cent = shapely.get_coordinates(
@@ -1912,7 +1918,8 @@ def _circumscribed_disc(xy: FloatArray, radius_m: float, sides: int = 64) -> NDA
     rr = radius_m / math.cos(math.pi / sides)
     ring = np.stack([np.cos(ang), np.sin(ang)], axis=1) * rr
     pts = xy[:, None, :] + ring[None]
-    return shapely.polygons(pts)
+    discs: NDArray[np.object_] = shapely.polygons(pts)
+    return discs
 
 
 def _split_longest(tri: FloatArray) -> FloatArray:
@@ -1952,7 +1959,7 @@ def _bnb_bounds(
 
 
 def _plan_bnb(
-    room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings, progress: Progress | None
+    room: Region, reachable: Region, settings: PlanSettings, progress: Progress | None
 ) -> DosePlan:
     """The point plan, scaled so that the certified dimmest point of its dosed region gets the dose."""
     lamp = settings.lamp

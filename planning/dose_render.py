@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
+from shapely.geometry.base import BaseGeometry
 
 from planning.audit import AuditResult
 from planning.errors import InputError
@@ -114,10 +115,11 @@ def _colour(ratio: NDArray[np.float64]) -> NDArray[np.uint8]:
     bgr = lut[np.round(level * 255).astype(np.int64), 0].astype(np.float64)
     under = ratio < 1.0
     bgr[under] = 0.4 * bgr[under] + 0.6 * np.array(_RED, dtype=np.float64)
-    return np.round(bgr).astype(np.uint8)
+    out: NDArray[np.uint8] = np.round(bgr).astype(np.uint8)
+    return out
 
 
-def _rings(geom: object) -> list[NDArray[np.float64]]:
+def _rings(geom: BaseGeometry) -> list[NDArray[np.float64]]:
     """All rings (exterior and holes) of the polygons in ``geom``."""
     out: list[NDArray[np.float64]] = []
     for poly in shapely.get_parts(geom):
@@ -133,11 +135,11 @@ def _text(img: NDArray[np.uint8], text: str, x: int, y: int, scale: float = 0.45
 
 def nice_length_m(target_m: float) -> float:
     """1, 2 or 5 times a power of ten, the largest not above ``target_m``."""
-    exp = math.floor(math.log10(target_m))
+    power = 10.0 ** math.floor(math.log10(target_m))
     for m in (5.0, 2.0, 1.0):
-        if m * 10**exp <= target_m:
-            return m * 10**exp
-    return 10**exp
+        if m * power <= target_m:
+            return m * power
+    return power
 
 
 def _heat_map(img: NDArray[np.uint8], lay: DoseFigureLayout, audit: AuditResult) -> None:
@@ -157,14 +159,14 @@ def _heat_map(img: NDArray[np.uint8], lay: DoseFigureLayout, audit: AuditResult)
     sub[...] = flat.reshape(sub.shape)
 
 
-def _hatch(img: NDArray[np.uint8], lay: DoseFigureLayout, geom: object) -> None:
+def _hatch(img: NDArray[np.uint8], lay: DoseFigureLayout, geom: BaseGeometry) -> None:
     rings = [lay.to_px(r) for r in _rings(geom)]
     if not rings:
         return
     mask = np.zeros(img.shape[:2], dtype=np.uint8)
     cv2.fillPoly(mask, rings, 255)  # even-odd over all rings: holes stay empty
     lines = np.zeros_like(mask)
-    h, w = mask.shape
+    h, w = img.shape[:2]
     for k in range(-h, w, 8):
         cv2.line(lines, (k, h), (k + h, 0), 255, 1)
     sel = (mask > 0) & (lines > 0)
@@ -174,7 +176,8 @@ def _hatch(img: NDArray[np.uint8], lay: DoseFigureLayout, geom: object) -> None:
 
 def _stop_radius_px(dwell_s: NDArray[np.float64], max_dwell_s: float) -> NDArray[np.int64]:
     frac = np.sqrt(np.clip(dwell_s / max_dwell_s, 0.0, 1.0))  # circle area ~ dwell
-    return np.round(STOP_MIN_R_PX + (STOP_MAX_R_PX - STOP_MIN_R_PX) * frac).astype(np.int64)
+    radius: NDArray[np.int64] = np.round(STOP_MIN_R_PX + (STOP_MAX_R_PX - STOP_MIN_R_PX) * frac).astype(np.int64)
+    return radius
 
 
 def _legend(

@@ -31,6 +31,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
+from typing import cast
 
 import cv2
 import numpy as np
@@ -39,6 +40,7 @@ from numpy.typing import NDArray
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from shapely import affinity
+from shapely.geometry.base import BaseGeometry
 
 from planning.errors import GeometryError, InputError, RoomError, ZoneError
 from planning.grid import OccupancyGrid
@@ -174,9 +176,11 @@ def extract_room(
     if zone is not None:
         mask, offset, selection = _select_zone(grid, free_closed, zone, zone_file, min_cells)
     else:
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(
+        n, labels_mat, stats_mat, _ = cv2.connectedComponentsWithStats(
             free_closed.view(np.uint8), connectivity=4, ltype=cv2.CV_32S
         )
+        labels = cast(NDArray[np.int32], labels_mat)  # ltype=CV_32S
+        stats = cast(NDArray[np.int32], stats_mat)
         if seed_xy is not None:
             label = _select_seed(grid, free_closed, labels, stats, seed_xy, closing_radius_m, min_cells)
             selection = f"seed ({seed_xy[0]:g}, {seed_xy[1]:g})"
@@ -197,7 +201,7 @@ def extract_room(
     specks_area = float(hole_cells[speck].sum()) * cell_m2
     unsimplified = exact
     if n_specks:
-        holes = shapely.get_interior_ring(exact, np.nonzero(~speck)[0])
+        holes = cast(NDArray[np.object_], shapely.get_interior_ring(exact, np.nonzero(~speck)[0]))
         unsimplified = shapely.polygons(exact.exterior, holes=holes)
 
     result = simplify_room(unsimplified, mode=simplify, tolerance_m=tolerance_m, other_axes_rad=(grid.origin_yaw_rad,))
@@ -227,8 +231,8 @@ def extract_room(
             f"free area to simplification ({simplify}, tolerance {tolerance_m:g} m); "
             "use a smaller tolerance or another mode"
         )
-    for w in warnings:
-        log.info(w)
+    for warning in warnings:
+        log.info(warning)
     return Room(
         polygon=polygon,
         exact=exact,
@@ -258,7 +262,7 @@ class _StageClock:
         self.last = now
 
 
-def room_from_polygon(polygon: shapely.Geometry, *, source: str) -> Room:
+def room_from_polygon(polygon: BaseGeometry, *, source: str) -> Room:
     """A room given directly as a polygon in map metres (e.g. GeoJSON): validated, used as is."""
     if isinstance(polygon, shapely.MultiPolygon) and len(polygon.geoms) == 1:
         polygon = polygon.geoms[0]
@@ -307,7 +311,8 @@ def close_free(grid: OccupancyGrid, closing_radius_m: float) -> NDArray[np.bool_
     padded = cv2.copyMakeBorder(nonfree, k, k, k, k, cv2.BORDER_CONSTANT, value=1)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
     closed = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kernel, borderType=cv2.BORDER_REPLICATE)
-    return closed[k:-k, k:-k] == 0
+    free: NDArray[np.bool_] = closed[k:-k, k:-k] == 0
+    return free
 
 
 def _map_bounds_text(grid: OccupancyGrid) -> str:
@@ -433,7 +438,7 @@ def _select_zone(
     return labels[y0 : y0 + h, x0 : x0 + w] == best, (c0 + x0, r0 + y0), selection
 
 
-def rasterize_polygon(polygon_px: shapely.Geometry, window: tuple[int, int, int, int]) -> NDArray[np.bool_]:
+def rasterize_polygon(polygon_px: BaseGeometry, window: tuple[int, int, int, int]) -> NDArray[np.bool_]:
     """Cells of ``window = (row0, col0, row1, col1)`` whose centre lies inside the polygon.
 
     ``polygon_px`` (a Polygon or MultiPolygon) is in pixel-edge coordinates; it is first
@@ -449,7 +454,8 @@ def rasterize_polygon(polygon_px: shapely.Geometry, window: tuple[int, int, int,
 
     def ring_pts(ring: shapely.LinearRing) -> NDArray[np.int32]:
         xy = np.asarray(ring.coords)[:, :2] - origin
-        return np.round(xy * scale).astype(np.int32).reshape(-1, 1, 2)
+        px: NDArray[np.int32] = np.round(xy * scale).astype(np.int32).reshape(-1, 1, 2)
+        return px
 
     for part in shapely.get_parts(clipped):
         if not isinstance(part, shapely.Polygon) or part.is_empty:
@@ -499,11 +505,11 @@ def measure_fidelity(
     else:
         other = outline
         inter = shapely.intersection(polygon, outline).area
-        ref_holes = shapely.get_interior_ring(reference, np.arange(shapely.get_num_interior_rings(reference)))
-        out_holes = shapely.get_interior_ring(outline, np.arange(shapely.get_num_interior_rings(outline)))
+        ref_holes = _interior_rings(reference)
+        out_holes = _interior_rings(outline)
         filled_rings = ref_holes[~np.isin(_first_points(ref_holes), _first_points(out_holes))]
         if len(filled_rings):
-            specks = shapely.polygons(filled_rings)
+            specks = cast(NDArray[np.object_], shapely.polygons(filled_rings))  # an array of rings in
             shapely.prepare(polygon)
             inside = shapely.contains(polygon, specks)
             inter -= float(shapely.area(specks[inside]).sum())
@@ -522,13 +528,19 @@ def measure_fidelity(
     )
 
 
+def _interior_rings(polygon: shapely.Polygon) -> NDArray[np.object_]:
+    """The holes of ``polygon``, an array of LinearRings."""
+    holes = shapely.get_interior_ring(polygon, np.arange(shapely.get_num_interior_rings(polygon)))
+    return cast(NDArray[np.object_], holes)  # an array of indices in, an array out
+
+
 def _first_points(rings: NDArray[np.object_]) -> NDArray[np.complex128]:
     """Each ring's first vertex as a complex number (an identity for rings of one polygon)."""
     xy = shapely.get_coordinates(shapely.get_point(rings, 0)) if len(rings) else np.zeros((0, 2))
     return xy[:, 0] + 1j * xy[:, 1]
 
 
-def outline_hausdorff(a: shapely.Geometry, b: shapely.Geometry, *, step_m: float | None = None) -> float:
+def outline_hausdorff(a: BaseGeometry, b: BaseGeometry, *, step_m: float | None = None) -> float:
     """The Hausdorff distance between the outlines (all rings) of ``a`` and ``b``.
 
     Discrete: every vertex of each outline, plus points at most ``step_m`` apart along
@@ -547,7 +559,7 @@ def outline_hausdorff(a: shapely.Geometry, b: shapely.Geometry, *, step_m: float
     return max(_directed_outline_distance(la, lb, step_m), _directed_outline_distance(lb, la, step_m))
 
 
-def _directed_outline_distance(src: shapely.Geometry, dst: shapely.Geometry, step_m: float) -> float:
+def _directed_outline_distance(src: BaseGeometry, dst: BaseGeometry, step_m: float) -> float:
     dist = outline_distances(shapely.get_coordinates(shapely.segmentize(src, step_m)), dst)
     return float(dist.max()) if len(dist) else 0.0
 
@@ -695,14 +707,15 @@ def mask_boundary(mask: NDArray[np.bool_], offset: tuple[int, int] = (0, 0)) -> 
         return shapely.MultiLineString()
     coords = np.vstack(rings) + np.array(offset, dtype=np.float64)
     index = np.repeat(np.arange(len(rings)), [len(r) for r in rings])
-    return shapely.multilinestrings(shapely.linestrings(coords, indices=index))
+    lines = cast(NDArray[np.object_], shapely.linestrings(coords, indices=index))  # one per index
+    return cast(shapely.MultiLineString, shapely.multilinestrings(lines))  # all of them, one geometry
 
 
 def _linearrings(rings: list[NDArray[np.float64]]) -> NDArray[np.object_]:
     """LinearRings from closed coordinate arrays, built in one call."""
     coords = np.vstack(rings)
     index = np.repeat(np.arange(len(rings)), [len(r) for r in rings])
-    return shapely.linearrings(coords, indices=index)
+    return cast(NDArray[np.object_], shapely.linearrings(coords, indices=index))  # one per index
 
 
 def mask_polygons(mask: NDArray[np.bool_], offset: tuple[int, int] = (0, 0)) -> shapely.MultiPolygon:
@@ -717,7 +730,7 @@ def mask_polygons(mask: NDArray[np.bool_], offset: tuple[int, int] = (0, 0)) -> 
     shell_i = np.nonzero(areas > 0)[0]
     hole_i = np.nonzero(areas < 0)[0]
     ring_geoms = _linearrings([rings[i] + off for i in shell_i] + [rings[i] + off for i in hole_i])
-    shells = shapely.polygons(ring_geoms[: len(shell_i)])
+    shells = cast(NDArray[np.object_], shapely.polygons(ring_geoms[: len(shell_i)]))  # an array of rings in
     owner = np.zeros(len(hole_i), dtype=np.int64)
     if len(hole_i):
         probe = shapely.points([rings[i][0] + off for i in hole_i])
@@ -729,7 +742,7 @@ def mask_polygons(mask: NDArray[np.bool_], offset: tuple[int, int] = (0, 0)) -> 
         owner[hit_hole[order][first]] = hit_shell[order][first]
     group = np.concatenate([np.arange(len(shell_i)), owner])
     order = np.argsort(group, kind="stable")  # each group: its shell first, then its holes
-    polygons = shapely.polygons(ring_geoms[order], indices=group[order])
+    polygons = cast(NDArray[np.object_], shapely.polygons(ring_geoms[order], indices=group[order]))  # one per group
     return shapely.MultiPolygon(list(polygons))
 
 
@@ -751,7 +764,7 @@ def reachable_region(
     """
     if not (math.isfinite(robot_radius_m) and robot_radius_m > 0):
         raise InputError("must be a positive number", field="robot_radius_m", value=robot_radius_m)
-    region = shapely.buffer(room, -robot_radius_m, quad_segs=8)
+    region: BaseGeometry = shapely.buffer(room, -robot_radius_m, quad_segs=8)
     if grid is not None and not region.is_empty:
         blocked = grid.occupied | grid.unknown if avoid_unknown else grid.occupied
         region = _clear_of(region, room, grid, blocked, robot_radius_m)
@@ -787,12 +800,12 @@ def room_reachable(room: Room, *, robot_radius_m: float = 0.4, avoid_unknown: bo
 
 
 def _clear_of(
-    region: shapely.Geometry,
+    region: BaseGeometry,
     room: shapely.Polygon,
     grid: OccupancyGrid,
     blocked: NDArray[np.bool_],
     radius_m: float,
-) -> shapely.Geometry:
+) -> BaseGeometry:
     """``region`` minus every point closer than ``radius_m`` to a ``blocked`` cell.
 
     Only blocked cells near the room's bounding box matter (a point of the eroded room is

@@ -50,6 +50,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -622,7 +623,7 @@ class GeodesicGraph:
         snapped = np.zeros(k, dtype=bool)
         if not np.all(inside):
             out = np.flatnonzero(~inside)
-            geoms = shapely.points(pts[out])
+            geoms = cast(NDArray[np.object_], shapely.points(pts[out]))  # an array of points in
             gap = shapely.distance(self.region, geoms)
             near = gap <= SNAP_M
             if np.any(near):
@@ -715,7 +716,8 @@ class GeodesicGraph:
         self.snapped: NDArray[np.bool_] = snapped
         #: points of the last :meth:`distances` call outside the region (unreachable)
         self.outside: NDArray[np.bool_] = ~valid
-        return geo.copy()
+        geodesic: FloatArray = geo.copy()
+        return geodesic
 
     def path(self, i: int, j: int) -> FloatArray:
         """(m, 2) polyline of a shortest path from point ``i`` to point ``j``.

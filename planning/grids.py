@@ -27,10 +27,12 @@ import logging
 import math
 import os
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import shapely
 from numpy.typing import NDArray
+from shapely.geometry.base import BaseGeometry
 
 from planning.errors import InputError
 
@@ -228,7 +230,7 @@ class RoomCells:
         k = verts.shape[1]
         ring_idx = np.repeat(np.arange(len(nv)), nv)
         flat = verts[np.arange(k)[None, :] < nv[:, None]]
-        return shapely.polygons(shapely.linearrings(flat, indices=ring_idx))
+        return cast(NDArray[np.object_], shapely.polygons(shapely.linearrings(flat, indices=ring_idx)))  # one per cell
 
 
 def room_cells(
@@ -267,8 +269,7 @@ def room_cells(
     hit = np.zeros(len(cand), dtype=bool)
     hit[hit_box] = True
     cut_code = cand[hit]
-    ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    ii, jj = ii.ravel(), jj.ravel()
+    ii, jj = (g.ravel() for g in np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij"))
     lx, ly = x0 + at(ii), y0 + at(jj)
     hx, hy = x0 + at(ii + 1), y0 + at(jj + 1)
     cut = np.zeros(nx * ny, dtype=bool)
@@ -354,7 +355,7 @@ def _squares_near_edges(
 
 
 def _clip_to_room(
-    room: shapely.Geometry,
+    room: BaseGeometry,
     boxes: NDArray[np.object_],
     ii: IntArray,
     jj: IntArray,
@@ -380,7 +381,7 @@ def _edges_of(lines: NDArray[np.object_]) -> NDArray[np.object_]:
     coords, idx = shapely.get_coordinates(lines, return_index=True)
     same = idx[1:] == idx[:-1]
     a, b = coords[:-1][same], coords[1:][same]
-    return shapely.linestrings(np.stack([a, b], axis=1))
+    return cast(NDArray[np.object_], shapely.linestrings(np.stack([a, b], axis=1)))  # one per pair
 
 
 def _convex_pieces(geoms: NDArray[np.object_]) -> tuple[NDArray[np.object_], IntArray]:
@@ -405,7 +406,7 @@ def _convex_pieces(geoms: NDArray[np.object_]) -> tuple[NDArray[np.object_], Int
 
 
 def stop_points(
-    reachable: shapely.Geometry, spacing_m: float, offset_xy: tuple[float, float] = (0.0, 0.0)
+    reachable: BaseGeometry, spacing_m: float, offset_xy: tuple[float, float] = (0.0, 0.0)
 ) -> FloatArray:
     """Lattice points (spacing ``spacing_m``, shifted by ``offset_xy``) in the closed
     reachable region, (n, 2)."""
@@ -445,9 +446,10 @@ class StopCells:
         idx = np.arange(self.n) if idx is None else np.asarray(idx, dtype=np.int64)
         verts, nv = self.verts[idx], self.nv[idx]
         flat = verts[np.arange(verts.shape[1])[None, :] < nv[:, None]]
-        return shapely.polygons(shapely.linearrings(flat, indices=np.repeat(np.arange(len(idx)), nv)))
+        rings = shapely.linearrings(flat, indices=np.repeat(np.arange(len(idx)), nv))
+        return cast(NDArray[np.object_], shapely.polygons(rings))  # one per hull
 
-    def refine(self, idx: IntArray, reachable: shapely.Geometry) -> tuple[StopCells, IntArray]:
+    def refine(self, idx: IntArray, reachable: BaseGeometry) -> tuple[StopCells, IntArray]:
         """Split cells ``idx`` in four; returns the new cover and the indices of the children."""
         idx = np.unique(np.asarray(idx, dtype=np.int64))
         keep = np.ones(self.n, dtype=bool)
@@ -474,7 +476,7 @@ def _pad(verts: FloatArray, k: int) -> FloatArray:
     return np.concatenate([verts, extra], axis=1)
 
 
-def _clip_squares(centre_xy: FloatArray, half_m: FloatArray, reachable: shapely.Geometry) -> StopCells:
+def _clip_squares(centre_xy: FloatArray, half_m: FloatArray, reachable: BaseGeometry) -> StopCells:
     boxes = shapely.box(
         centre_xy[:, 0] - half_m, centre_xy[:, 1] - half_m, centre_xy[:, 0] + half_m, centre_xy[:, 1] + half_m
     )
@@ -490,7 +492,7 @@ def _clip_squares(centre_xy: FloatArray, half_m: FloatArray, reachable: shapely.
     return StopCells(centre_xy=centre_xy[sel], half_m=half_m[sel], verts=verts, nv=nv)
 
 
-def stop_cells(reachable: shapely.Geometry, spacing_m: float) -> StopCells:
+def stop_cells(reachable: BaseGeometry, spacing_m: float) -> StopCells:
     """Squares of side ``spacing_m`` centred on the stop lattice, clipped to ``reachable``."""
     if reachable.is_empty:
         return StopCells(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 3, 2)), np.zeros(0, dtype=np.int64))

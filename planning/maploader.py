@@ -44,7 +44,7 @@ import struct
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -299,9 +299,10 @@ def _check_png_chunks(data: bytes, path: Path) -> None:
 def _read_png(data: bytes, path: Path) -> NDArray[np.uint8]:
     _check_png_chunks(data, path)
     buf = np.frombuffer(data, dtype=np.uint8)
-    image = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
-    if image is None:
+    decoded = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    if decoded is None:
         raise MapError("corrupt PNG: cannot decode the pixel data", file=path)
+    image = cast(NDArray[Any], decoded)  # of 8 or 16 bits
     if image.dtype == np.uint16:
         image = (image >> 8).astype(np.uint8)
     elif image.dtype != np.uint8:
@@ -464,7 +465,12 @@ def _geometry_polygons(geom: Any, file: Path, field: str) -> list[Polygon]:
         raise RoomError(
             f"invalid polygon: {shapely.is_valid_reason(shp)}", file=file, field=f"{field}.coordinates"
         )
-    parts = list(shp.geoms) if isinstance(shp, MultiPolygon) else [shp]
+    if isinstance(shp, MultiPolygon):
+        parts = list(shp.geoms)
+    elif isinstance(shp, Polygon):
+        parts = [shp]
+    else:  # shape() makes what the type says
+        raise RoomError("must be a Polygon or MultiPolygon", file=file, field=f"{field}.type", value=shp.geom_type)
     for part in parts:
         if part.area <= 0:
             raise RoomError("has zero area", file=file, field=field)

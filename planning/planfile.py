@@ -32,11 +32,13 @@ import os
 import threading
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar, cast
 
 import numpy as np
 import shapely
+from numpy.typing import NDArray
 from shapely.geometry import mapping, shape
+from shapely.geometry.base import BaseGeometry
 
 from planning.dose_render import render_dose_png
 from planning.errors import InputError
@@ -102,7 +104,8 @@ def plan_document(result: PlanResult) -> dict[str, Any]:
     }
     if result.route is not None:
         doc["route"] = result.route.to_json()
-    return _clean(doc)
+    cleaned: dict[str, Any] = _clean(doc)
+    return cleaned
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -213,7 +216,7 @@ class SavedPlan:
     path: Path
     plan_hash: str
     room: shapely.Polygon
-    reachable: shapely.Geometry
+    reachable: BaseGeometry
     stops_xy: np.ndarray
     dwell_s: np.ndarray
     order: list[int]
@@ -223,7 +226,7 @@ class SavedPlan:
     #: a map room's simplified outline (display only), None for a polygon room
     outline: shapely.Polygon | None = None
     #: the room the plan does not dose (not claimed); None: none, or a plan from before
-    not_doseable: shapely.Geometry | None = None
+    not_doseable: BaseGeometry | None = None
 
 
 #: A stop may lie this far outside the reachable region or the room (float noise).
@@ -243,7 +246,10 @@ def _number(
     return float(value)
 
 
-def _geometry(doc: dict[str, Any], key: str, path: Path, kinds: tuple[type, ...]) -> shapely.Geometry:
+_G = TypeVar("_G", bound=BaseGeometry)
+
+
+def _geometry(doc: dict[str, Any], key: str, path: Path, kinds: tuple[type[_G], ...]) -> _G:
     raw = doc.get(key)
     if not isinstance(raw, dict):
         raise InputError("must be a GeoJSON geometry", file=path, field=key, value=raw)
@@ -315,7 +321,7 @@ def read_plan(path: Path) -> SavedPlan:
     arr = np.array(rows, dtype=np.float64).reshape(-1, 3)
     stops, dwell = arr[:, :2].copy(), arr[:, 2].copy()
     if len(stops):
-        points = shapely.points(stops)
+        points = cast(NDArray[np.object_], shapely.points(stops))  # (n, 2) in, n points out
         for geom, what in ((reachable, "reachable region"), (room, "room")):
             far = shapely.distance(geom, points) > STOP_TOLERANCE_M
             if far.any():
@@ -368,7 +374,7 @@ def read_plan(path: Path) -> SavedPlan:
                      dict(summary), dict(parameters), outline, not_doseable)
 
 
-def check_plan_room(saved: SavedPlan, room: shapely.Geometry) -> None:
+def check_plan_room(saved: SavedPlan, room: BaseGeometry) -> None:
     """The saved plan was made on ``room`` (the mission's room as loaded now), else an
     :class:`InputError` naming the plan file and by how much the rooms differ."""
     a = shapely.set_precision(saved.room, 1e-6)

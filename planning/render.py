@@ -13,11 +13,13 @@ import logging
 import math
 from collections.abc import Callable
 from pathlib import Path
+from typing import cast
 
 import cv2
 import numpy as np
 import shapely
 from numpy.typing import NDArray
+from shapely.geometry.base import BaseGeometry
 
 from planning.errors import InputError
 from planning.grid import OccupancyGrid
@@ -47,7 +49,7 @@ def render_room(
     room: shapely.Polygon,
     *,
     grid: OccupancyGrid | None = None,
-    reachable: shapely.Geometry | None = None,
+    reachable: BaseGeometry | None = None,
     seed_xy: tuple[float, float] | None = None,
     margin_m: float = 1.0,
 ) -> tuple[int, int]:
@@ -61,7 +63,7 @@ def render_room(
         for part in shapely.get_parts(reachable):
             if isinstance(part, shapely.Polygon):
                 _fill(overlay, part, to_canvas, REACHABLE_BGR)
-        canvas = cv2.addWeighted(overlay, REACHABLE_ALPHA, canvas, 1.0 - REACHABLE_ALPHA, 0.0)
+        canvas = cast(NDArray[np.uint8], cv2.addWeighted(overlay, REACHABLE_ALPHA, canvas, 1.0 - REACHABLE_ALPHA, 0.0))
     thickness = max(1, int(round(min(canvas.shape[:2]) / 400)))
     _polyline(canvas, np.asarray(room.exterior.coords), to_canvas, ROOM_BGR, thickness + 1)
     for hole in room.interiors:
@@ -104,8 +106,8 @@ def _grid_canvas(
     zoom = min(zoom, MAX_SIDE_PX / side)
     width, height = max(1, int(round((c1 - c0) * zoom))), max(1, int(round((r1 - r0) * zoom)))
     interp = cv2.INTER_NEAREST if zoom >= 1 else cv2.INTER_AREA
-    grey = cv2.resize(grey, (width, height), interpolation=interp)
-    canvas = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+    grey = cast(NDArray[np.uint8], cv2.resize(grey, (width, height), interpolation=interp))
+    canvas = cast(NDArray[np.uint8], cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR))
     zx, zy = width / (c1 - c0), height / (r1 - r0)
 
     def to_canvas(pts: NDArray[np.float64]) -> NDArray[np.float64]:

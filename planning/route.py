@@ -24,7 +24,7 @@ import math
 from dataclasses import dataclass, field
 from itertools import pairwise
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -180,7 +180,8 @@ class Route:
 
 def _point(value: Any, field: str) -> FloatArray:
     pts = as_points_xy(np.asarray(value, dtype=np.float64).reshape(1, -1), field=field)
-    return pts[0]
+    point: FloatArray = pts[0]
+    return point
 
 
 def plan_route(
@@ -218,8 +219,9 @@ def plan_route(
     dist = graph.distances(points)
     if graph.outside[0]:
         raise InputError("is outside the reachable region", field="start_xy", value=start.tolist())
-    i_end = n + 1 if end is not None else None
-    if i_end is not None:
+    i_end = None
+    if end is not None:
+        i_end = n + 1
         if graph.outside[i_end]:
             raise InputError("is outside the reachable region", field="end_xy", value=end.tolist())
         if not np.isfinite(dist[0, i_end]):
@@ -360,9 +362,9 @@ def render_route_image(
     """
     if not (math.isfinite(px_per_m) and px_per_m > 0):
         raise InputError("must be a positive number", field="px_per_m", value=px_per_m)
-    x0, y0, x1, y1 = shapely.total_bounds(
-        [region, shapely.points(np.asarray(route.start_xy)), *shapely.points(route.stops_xy)]
-    )
+    start_point = cast(shapely.Point, shapely.points(np.asarray(route.start_xy)))  # one xy in, one point out
+    stop_points = cast(NDArray[np.object_], shapely.points(route.stops_xy))  # (n, 2) in, n points out
+    x0, y0, x1, y1 = shapely.total_bounds([region, start_point, *stop_points])
     scale = min(px_per_m, (max_px - 2 * margin_px) / max(x1 - x0, y1 - y0, 1e-9))
     map_w = int(math.ceil((x1 - x0) * scale)) + 2 * margin_px
     map_h = int(math.ceil((y1 - y0) * scale)) + 2 * margin_px

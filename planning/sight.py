@@ -49,16 +49,20 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
+from shapely.geometry.base import BaseGeometry
 
 log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
+#: a chunk of views as arrays by field name (the ViewSet fields and "count")
+_Part = dict[str, NDArray[Any]]
 
 #: Pseudo-angles (range [0, 4) per turn) closer than this are the same direction.
 ANGLE_TOL = 1e-10
@@ -280,14 +284,14 @@ def build_views(boundary: Boundary, origins_xy: ArrayLike) -> ViewSet:
 
 
 def _join_parts(
-    parts: list[dict[str, FloatArray | IntArray]], origins: FloatArray, disc_radius_m: float = 0.0
+    parts: list[_Part], origins: FloatArray, disc_radius_m: float = 0.0
 ) -> ViewSet:
     counts = np.concatenate([p["count"] for p in parts])
     start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
     cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "count"}
     view_of = np.repeat(np.arange(len(origins), dtype=np.int64), counts)
     key = (view_of % _KEY_CHUNK) * 4.0 + cat["angle"]
-    entries = {f: cat[f] for f in _ENTRY_FIELDS if f != "key"}
+    entries: dict[str, Any] = {f: cat[f] for f in _ENTRY_FIELDS if f != "key"}
     return ViewSet(
         origin_xy=origins, start=start, count=counts.astype(np.int64), key=key, disc_radius_m=disc_radius_m, **entries
     )
@@ -364,7 +368,7 @@ def disc_views(views: ViewSet, radius_m: float, reflex_xy: ArrayLike, *, which: 
     return _join_parts(parts, views.origin_xy[idx].copy(), disc_radius_m=float(radius_m))
 
 
-def _disc_view_chunk(views: ViewSet, ids: IntArray, w: FloatArray, radius_m: float) -> dict[str, FloatArray | IntArray]:
+def _disc_view_chunk(views: ViewSet, ids: IntArray, w: FloatArray, radius_m: float) -> _Part:
     """Radial views of what the whole disc around each of views ``ids``' origins sees (see
     :func:`disc_views`), vectorized over the stops, their boundaries and cones: each stop
     gets a boundary of its own (its visibility polygon and its cones' edges, padded to a
@@ -422,7 +426,7 @@ def _disc_view_chunk(views: ViewSet, ids: IntArray, w: FloatArray, radius_m: flo
 
 def _crossing_envelope(
     vx: FloatArray, vy: FloatArray, ea: IntArray, eb: IntArray, o: FloatArray, reach_m: FloatArray
-) -> dict[str, FloatArray | IntArray]:
+) -> _Part:
     """Radial views of origins ``o`` (S, 2) among segments that may cross each other (a
     boundary per origin: rows of ``vx``, ``vy``, ``ea``, ``eb``), out to ``reach_m`` per
     origin (beyond it something nearer blocks every ray).
@@ -481,7 +485,7 @@ def _crossing_envelope(
     raise RuntimeError("disc views did not settle")
 
 
-def _merge_flat(part: dict[str, FloatArray | IntArray], o: FloatArray) -> dict[str, FloatArray | IntArray]:
+def _merge_flat(part: _Part, o: FloatArray) -> _Part:
     """The views of ``part`` without the critical directions where nothing turns (the same
     blocking line on both sides and no step): each merged interval keeps its first entry
     and ends where the last one did."""
@@ -509,7 +513,7 @@ def _merge_flat(part: dict[str, FloatArray | IntArray], o: FloatArray) -> dict[s
     lk = np.arange(len(kept)) - new_start[kv]
     nxt_kept = kept[new_start[kv] + (lk + 1) % new_cnt[kv]]
     last = start[kv] + (nxt_kept - start[kv] - 1) % cnt[kv]  # the entry before the next kept one
-    out: dict[str, FloatArray | IntArray] = {"count": new_cnt}
+    out: _Part = {"count": new_cnt}
     for f in ("angle", "dir_x", "dir_y", "line_nx", "line_ny", "line_c", "r_start"):
         out[f] = np.asarray(part[f])[kept]
     out["r_end"] = r_end[last]
@@ -521,7 +525,7 @@ def _merge_flat(part: dict[str, FloatArray | IntArray], o: FloatArray) -> dict[s
 
 def _build_chunk(
     b: Boundary, origins: FloatArray, pairs_out: dict[str, IntArray] | None = None
-) -> dict[str, FloatArray | IntArray]:
+) -> _Part:
     """Radial views of ``origins`` among the edges of ``b`` (which must not cross each
     other). ``pairs_out``, if given, receives every (interval, edge) pair where the edge
     spans the interval (``ivl``, ``edge``) and each interval's blocking edge
@@ -872,7 +876,7 @@ def cells_visible(
     )
     vis = np.ones((p, k), dtype=bool)
     vis[valid] = vis_v
-    ok = np.all(vis, axis=1)
+    ok: BoolArray = np.all(vis, axis=1)
     rows = np.flatnonzero(ok)
     if rows.size:
         last = np.maximum(nv_a - 1, 0)[:, None]
@@ -1014,10 +1018,11 @@ def _clearance_lower_m(views: ViewSet, vi: IntArray) -> FloatArray:
     h = views.line_nx[idx] * o[:, 0] + views.line_ny[idx] * o[:, 1] - views.line_c[idx]  # inf: no line
     out = np.full(len(uniq), np.inf)
     np.minimum.at(out, owner, h)
-    return np.maximum(out, 0.0)[inv]
+    clearance: FloatArray = np.maximum(out, 0.0)[inv]
+    return clearance
 
 
-def view_clearance_m(boundary_geom: shapely.Geometry, xy: ArrayLike) -> FloatArray:
+def view_clearance_m(boundary_geom: BaseGeometry, xy: ArrayLike) -> FloatArray:
     """Distance from each point to the room's boundary (the radius of the free disc around it)."""
     pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     return np.asarray(shapely.distance(boundary_geom, shapely.points(pts)), dtype=np.float64)
@@ -1077,7 +1082,7 @@ def regions_seen(views: ViewSet, vi: ArrayLike, verts: ArrayLike, nv: ArrayLike)
     p, k = vv.shape[:2]
     valid = np.arange(k)[None, :] < nv_a[:, None]
     vis, loc = _classify(views, np.repeat(vi_a, k), vv[:, :, 0].ravel(), vv[:, :, 1].ravel(), "lenient")
-    seen = np.any(vis.reshape(p, k) & valid, axis=1)
+    seen: BoolArray = np.any(vis.reshape(p, k) & valid, axis=1)
     ox, oy = views.origin_xy[vi_a, 0], views.origin_xy[vi_a, 1]
     rows = np.flatnonzero(~seen)
     if rows.size == 0:
@@ -1089,8 +1094,10 @@ def regions_seen(views: ViewSet, vi: ArrayLike, verts: ArrayLike, nv: ArrayLike)
     if rows.size == 0:
         return seen
     sh = (p, k)
-    lk = [a.reshape(sh)[rows] for a in (loc.qa, loc.k, loc.at_start, loc.at_end)]
-    r_rows, crit = _critical_between(views, vi_a[rows], lk[0], lk[1], lk[2], lk[3], valid[rows])
+    r_rows, crit = _critical_between(
+        views, vi_a[rows], loc.qa.reshape(sh)[rows], loc.k.reshape(sh)[rows], loc.at_start.reshape(sh)[rows],
+        loc.at_end.reshape(sh)[rows], valid[rows],
+    )
     if r_rows.size == 0:
         return seen
     need = views.r_far[crit] >= near[r_rows] - DIST_TOL_M
@@ -1109,7 +1116,7 @@ def regions_seen(views: ViewSet, vi: ArrayLike, verts: ArrayLike, nv: ArrayLike)
 # --- slow references (tests) ---------------------------------------------------------
 
 
-def segment_visible_reference(room: shapely.Geometry, p_xy: ArrayLike, q_xy: ArrayLike) -> bool:
+def segment_visible_reference(room: BaseGeometry, p_xy: ArrayLike, q_xy: ArrayLike) -> bool:
     """Reference: the closed segment p-q lies in the closed room."""
     p = np.asarray(p_xy, dtype=float)
     q = np.asarray(q_xy, dtype=float)
@@ -1118,7 +1125,7 @@ def segment_visible_reference(room: shapely.Geometry, p_xy: ArrayLike, q_xy: Arr
     return bool(room.covers(shapely.LineString([p, q])))
 
 
-def cell_visible_reference(room: shapely.Geometry, o_xy: ArrayLike, cell: shapely.Geometry) -> bool:
+def cell_visible_reference(room: BaseGeometry, o_xy: ArrayLike, cell: BaseGeometry) -> bool:
     """Reference: ``conv({o} u cell)`` lies in the closed room."""
     hull = shapely.convex_hull(shapely.union(cell, shapely.Point(np.asarray(o_xy, dtype=float))))
     return bool(room.covers(hull))

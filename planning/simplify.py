@@ -51,11 +51,13 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import shapely
 from numpy.typing import NDArray
 from shapely import affinity
+from shapely.geometry.base import BaseGeometry
 
 from planning.errors import GeometryError
 
@@ -100,6 +102,7 @@ def simplify_room(
         raise ValueError(f"tolerance_m must be positive, got {tolerance_m}")
     angle_rad = 0.0
     collapsed = 0  # holes whose rectilinear ring collapsed
+    raw: BaseGeometry
     if mode == "dp":
         raw = shapely.simplify(polygon, tolerance_m, preserve_topology=True)
     else:
@@ -144,7 +147,7 @@ def rectilinear_axis_angle(polygon: shapely.Polygon) -> float:
     return (angle + math.pi / 4) % (math.pi / 2) - math.pi / 4
 
 
-def largest_polygon(geom: shapely.Geometry) -> tuple[shapely.Polygon | None, int, float]:
+def largest_polygon(geom: BaseGeometry) -> tuple[shapely.Polygon | None, int, float]:
     """The largest polygon of ``geom`` made valid, how many other pieces, and their area."""
     if not geom.is_valid:
         geom = shapely.make_valid(geom)
@@ -159,7 +162,7 @@ def largest_polygon(geom: shapely.Geometry) -> tuple[shapely.Polygon | None, int
     return kept, len(parts) - 1, float(areas.sum() - areas[best])
 
 
-def _polygonal(geom: shapely.Geometry) -> shapely.Geometry:
+def _polygonal(geom: BaseGeometry) -> BaseGeometry:
     """The polygonal part of ``geom`` (GeometryCollections from make_valid hold lines too)."""
     if isinstance(geom, (shapely.Polygon, shapely.MultiPolygon)):
         return geom
@@ -187,19 +190,19 @@ _BIG = 1e300
 
 def _rectilinear_polygon(
     polygon: shapely.Polygon, tolerance_m: float, angle_rad: float
-) -> tuple[shapely.Geometry, int]:
+) -> tuple[BaseGeometry, int]:
     """The fitted room in map axes, and how many of its holes collapsed."""
     deg = math.degrees(angle_rad)
     local = affinity.rotate(polygon, -deg, origin=(0.0, 0.0))
     rings = [np.asarray(local.exterior.coords)] + [np.asarray(r.coords) for r in local.interiors]
 
-    def in_map_frame(shape: shapely.Geometry) -> shapely.Geometry:
+    def in_map_frame(shape: BaseGeometry) -> BaseGeometry:
         back = affinity.rotate(shape, deg, origin=(0.0, 0.0))
         if not back.is_valid:  # rounding in the rotation can pinch a sliver into a bow-tie
             back = _polygonal(shapely.make_valid(back))
         return back
 
-    def compose(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
+    def compose(fitted: list[NDArray[np.float64] | None]) -> BaseGeometry:
         # checked as it will be in the map frame: what making it valid there drops counts
         area = _shell_minus_holes(fitted)
         back = affinity.rotate(area, deg, origin=(0.0, 0.0))
@@ -209,7 +212,7 @@ def _rectilinear_polygon(
     return in_map_frame(shape), sum(r is None for r in fitted[1:])
 
 
-def _shell_minus_holes(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
+def _shell_minus_holes(fitted: list[NDArray[np.float64] | None]) -> BaseGeometry:
     """The polygonal area of fitted rings: the first is the shell, the others holes."""
     if fitted[0] is None:
         return shapely.Polygon()
@@ -221,7 +224,7 @@ def _shell_minus_holes(fitted: list[NDArray[np.float64] | None]) -> shapely.Geom
     return shell
 
 
-def _ring_lines(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
+def _ring_lines(fitted: list[NDArray[np.float64] | None]) -> BaseGeometry:
     """The fitted rings as closed lines, each on its own."""
     rings = [shapely.LinearRing(r) for r in fitted if r is not None]
     return shapely.MultiLineString(rings) if rings else shapely.MultiLineString()
@@ -247,9 +250,9 @@ def rectilinear_rings(rings: list[NDArray[np.float64]], tolerance_m: float) -> l
 def _fit_rings(
     rings: list[NDArray[np.float64]],
     tol: float,
-    compose: Callable[[list[NDArray[np.float64] | None]], shapely.Geometry],
+    compose: Callable[[list[NDArray[np.float64] | None]], BaseGeometry],
     halvings: int = 0,
-) -> tuple[list[NDArray[np.float64] | None], shapely.Geometry]:
+) -> tuple[list[NDArray[np.float64] | None], BaseGeometry]:
     """Fewest-segment covers of ``rings``, with forced breaks where points end too far.
 
     ``compose`` turns the fitted rings into the result (lines, or an area whose boundary
@@ -326,7 +329,7 @@ def _fit_rings(
         log.debug("%d ring(s) stray past %g m; fitted again at %g m", len(stuck), tol * CORNER_ALLOWANCE, tol / 2)
         whole = list(out)
 
-        def compose_stuck(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
+        def compose_stuck(fitted: list[NDArray[np.float64] | None]) -> BaseGeometry:
             for i, ring in zip(stuck, fitted, strict=True):
                 whole[i] = ring
             return compose(whole)
@@ -338,7 +341,7 @@ def _fit_rings(
 
 
 def _far_points(
-    every: NDArray[np.float64], nxt: NDArray[np.int64], cand: NDArray[np.int64], lines: shapely.Geometry, tol: float
+    every: NDArray[np.float64], nxt: NDArray[np.int64], cand: NDArray[np.int64], lines: BaseGeometry, tol: float
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """Where the rings' points ``every`` (``nxt``: each one's successor on its ring) stray
     farther than ``tol`` from ``lines``, looking at the points ``cand`` and the edges from
@@ -385,7 +388,7 @@ def _far_points(
     )
 
 
-def outline_distances(points_xy: NDArray[np.float64], lines: shapely.Geometry) -> NDArray[np.float64]:
+def outline_distances(points_xy: NDArray[np.float64], lines: BaseGeometry) -> NDArray[np.float64]:
     """The distance of each point ``(n, 2)`` to the nearest segment of ``lines``.
 
     Through an STR tree of the segments, so long outlines stay fast; ``inf`` when
@@ -398,7 +401,7 @@ def outline_distances(points_xy: NDArray[np.float64], lines: shapely.Geometry) -
     return np.asarray(dist, dtype=np.float64)
 
 
-def outline_segments(lines: shapely.Geometry) -> NDArray[np.object_]:
+def outline_segments(lines: BaseGeometry) -> NDArray[np.object_]:
     """Every segment of (multi)line ``lines`` as its own two-point LineString."""
     parts = shapely.get_parts(lines)
     counts = shapely.get_num_coordinates(parts)
@@ -406,7 +409,7 @@ def outline_segments(lines: shapely.Geometry) -> NDArray[np.object_]:
     keep = np.ones(len(coords), dtype=bool)
     keep[np.cumsum(counts) - 1] = False  # no segment from a part's last point
     i = np.nonzero(keep)[0]
-    return shapely.linestrings(np.stack([coords[i], coords[i + 1]], axis=1))
+    return cast(NDArray[np.object_], shapely.linestrings(np.stack([coords[i], coords[i + 1]], axis=1)))  # one per pair
 
 
 def _densify_closed(coords: NDArray[np.float64], tol: float) -> NDArray[np.float64]:
@@ -429,7 +432,8 @@ def _densify_closed(coords: NDArray[np.float64], tol: float) -> NDArray[np.float
     seg = np.repeat(np.arange(len(coords)), pieces)
     first = np.cumsum(pieces) - pieces
     t = (np.arange(int(pieces.sum())) - np.repeat(first, pieces)) / np.repeat(pieces, pieces)
-    return coords[seg] + delta[seg] * t[:, None]
+    dense: NDArray[np.float64] = coords[seg] + delta[seg] * t[:, None]
+    return dense
 
 
 class _RingFit:

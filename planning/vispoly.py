@@ -286,7 +286,8 @@ def _clean_ring(pts: NDArray[np.float64], px: float, py: float) -> NDArray[np.fl
         # a ray that slips exactly through a vertex tip goes out and comes back
         back = np.hypot(*(np.roll(pts, -1, axis=0) - np.roll(pts, 1, axis=0)).T) <= 1e-12
         if not np.any(back):
-            return pts
+            clean: NDArray[np.float64] = pts
+            return clean
         drop = back | np.roll(back, 1)  # the spike's tip and its return point
         pts = pts[~drop]
     return pts
@@ -307,17 +308,18 @@ def visibility_polygon(room: shapely.Polygon, point_xy: tuple[float, float]) -> 
     fixed = shapely.make_valid(poly)
     parts = shapely.get_parts(fixed)
     parts = shapely.get_parts(parts)  # collections may hold multi-polygons
-    parts = [g for g in parts if isinstance(g, shapely.Polygon) and g.area > 0]
-    if not parts:
+    polygons = [g for g in parts if isinstance(g, shapely.Polygon) and g.area > 0]
+    if not polygons:
         raise GeometryError(f"visibility polygon of ({px}, {py}) degenerated to no area")
-    merged = shapely.union_all(parts)
+    merged = shapely.union_all(polygons)
     if isinstance(merged, shapely.Polygon):
         return merged
     # pieces touching at points: keep the largest (an audit then under-counts)
+    pieces = [g for g in shapely.get_parts(merged) if isinstance(g, shapely.Polygon)]  # a union of polygons
     log.warning(
         "visibility polygon of (%g, %g) is split in %d pieces; keeping the largest",
         px,
         py,
-        len(merged.geoms),
+        len(pieces),
     )
-    return max(merged.geoms, key=lambda g: g.area)
+    return max(pieces, key=lambda g: g.area)
