@@ -401,7 +401,7 @@ def decode_error_reply(data: bytes, firmware: Firmware) -> ErrorReply:
 
 def decode_set_axis_state(data: bytes) -> int:
     (state,) = struct.unpack_from("<I", _need(data, 4, "Set_Axis_State"))
-    return state
+    return int(state)
 
 
 def decode_set_controller_mode(data: bytes) -> tuple[int, int]:

@@ -591,7 +591,8 @@ class SimNavigator(Navigator):
             step = goal[None] + np.linspace(0.0, 1.0, n)[:, None] * off[None]
             if float(self.world.clearance(step).min()) >= radius:
                 self.last_arrival_offset = (float(off[0]), float(off[1]))
-                return goal + off
+                arrival: NDArray[np.float64] = goal + off
+                return arrival
         log.debug("sim navigator: no clear arrival point within %.3f m of (%.2f, %.2f)", r_max, *goal)
         return None
 

@@ -183,7 +183,8 @@ def _index_setting(reader: SettingsReader, key: str, default: Any = ...) -> Any:
 
 
 def _level_setting(reader: SettingsReader, key: str) -> int:
-    return reader.get(key, int, 1, check=lambda v: v in (0, 1), what="0 or 1")
+    level: int = reader.get(key, int, 1, check=lambda v: v in (0, 1), what="0 or 1")
+    return level
 
 
 def _port_for(reader: SettingsReader, context: DriverContext) -> tuple[SerialPort, float, float]:

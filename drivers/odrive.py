@@ -379,7 +379,7 @@ class ODriveDrive(DriveBase):
                 "must differ from left_node", file=context.config_file, field=f"drivers.{role}.right_node",
                 value=right_node
             )
-        sign_check = {"check": lambda v: v in (1, -1), "what": "1 or -1"}
+        sign_check: dict[str, Any] = {"check": lambda v: v in (1, -1), "what": "1 or -1"}
         left_sign = r.get("left_sign", int, 1, **sign_check)
         right_sign = r.get("right_sign", int, None, **sign_check)
         invert_right = r.get("invert_right", bool, None)
@@ -390,7 +390,7 @@ class ODriveDrive(DriveBase):
             )
         if right_sign is None:
             right_sign = -1 if invert_right else 1
-        pos = {"check": _positive, "what": "a positive number"}
+        pos: dict[str, Any] = {"check": _positive, "what": "a positive number"}
         period_s = r.get("period_s", float, 0.05, **pos)
         watchdog_timeout_s = r.get(
             "watchdog_timeout_s", float, 0.5, check=lambda v: v == 0 or v >= SILENT_PERIODS * period_s,

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import importlib
 import logging
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -104,7 +104,7 @@ def create(role: str, settings: Mapping[str, Any], context: DriverContext) -> Dr
         raise DriverConfigError("must be a string", file=context.config_file, field=f"drivers.{role}.kind", value=kind)
     cls = resolve(role, kind, config_file=context.config_file)
     rest = {k: v for k, v in settings.items() if k != "kind"}
-    factory = getattr(cls, "from_config", None)
+    factory: Callable[[str, Mapping[str, Any], DriverContext], Driver] | None = getattr(cls, "from_config", None)
     if factory is None:
         raise DriverConfigError(
             f"{cls.__name__} has no from_config", file=context.config_file, field=f"drivers.{role}.kind", value=kind

@@ -406,7 +406,9 @@ def read_serial_config(reader: Any, *, baudrate: int, timeout_s: float = 0.05, p
     """Read ``url``, ``baudrate``, ``timeout_s`` (reply timeout), ``period_s`` (poll
     period), ``write_timeout_s``, ``reconnect_min_s`` and ``reconnect_max_s`` from a
     :class:`drivers.registry.SettingsReader`."""
-    positive = lambda v: v > 0 and v == v and v != float("inf")  # noqa: E731 - finite and > 0
+    def positive(v: float) -> bool:  # finite and > 0
+        return v > 0 and v == v and v != float("inf")
+
     url = reader.get("url", str, check=lambda v: bool(v.strip()), what="a non-empty serial URL or device path")
     baud = reader.get("baudrate", int, baudrate, check=lambda v: v > 0, what="a positive integer")
     reply_s = reader.get("timeout_s", float, timeout_s, check=positive, what="a positive number of seconds")

@@ -454,7 +454,7 @@ class SimWorld:
             return cls(
                 clock,
                 room,
-                start_pose=start,  # type: ignore[arg-type]
+                start_pose=start,
                 robot=RobotSpec(**robot_kw),
                 battery=BatterySpec(**bat),
                 battery_fraction=fraction,
@@ -1194,8 +1194,8 @@ class SimWorld:
         if phase == self._phase:
             longest = max(longest, self._t - self._phase_since_s)
         if count == 0:
-            seen = ", ".join(sorted(self._phase_seen)) or "none"
-            return f"the mission never entered phase {phase!r} (phases seen: {seen})"
+            phases = ", ".join(sorted(self._phase_seen)) or "none"
+            return f"the mission never entered phase {phase!r} (phases seen: {phases})"
         return f"phase {phase!r} was entered {count} time(s), never for {trig.after_s:g} s (at most {longest:.1f} s)"
 
     def _apply(self, event: Event, source: str) -> None:
@@ -1501,11 +1501,11 @@ class SimLamp(Lamp):
             self._set_disconnected(str(err))
             raise
         if state is LinkState.SILENT:
-            err = DriverTimeout(
+            timeout = DriverTimeout(
                 f"{self.name}: no answer to 'lamp {'on' if on else 'off'}' ({self.world.link_reason(self._link.role)})"
             )
-            self._set_fault(str(err))
-            raise err
+            self._set_fault(str(timeout))
+            raise timeout
         self.world.set_lamp(on)
         self._read = self.world.lamp_energised
         self._seen()

@@ -57,7 +57,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -65,6 +65,7 @@ import shapely
 from numpy.typing import NDArray
 from shapely.affinity import affine_transform
 from shapely.geometry import Polygon
+from shapely.geometry.base import BaseGeometry
 from shapely.geometry.polygon import orient
 
 log = logging.getLogger(__name__)
@@ -202,7 +203,7 @@ def _room_window(room: _RoomPlan) -> tuple[Rect, NDArray[np.bool_]]:
     return box, mask
 
 
-def _as_polygon(geom: shapely.Geometry) -> Polygon:
+def _as_polygon(geom: BaseGeometry) -> Polygon:
     if isinstance(geom, Polygon) and geom.is_valid and not geom.is_empty:
         return geom
     raise ValueError(f"plan does not give one valid polygon (got {geom.geom_type})")
@@ -328,7 +329,7 @@ def _closing_radius_px(resolution_m: float) -> int:
 
 def _distance_to(mask: NDArray[np.bool_]) -> NDArray[np.float32]:
     """Chessboard distance of every cell to the nearest cell of ``mask``."""
-    return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_C, 3)
+    return cast(NDArray[np.float32], cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_C, 3))  # CV_32F
 
 
 def _render_clean(free: NDArray[np.bool_], islands: NDArray[np.bool_]) -> NDArray[np.uint8]:

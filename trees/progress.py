@@ -307,12 +307,8 @@ class MissionProgress:
         self.stops.extend(stops)
         self.compensation_done = True
         self.compensation_summary = summary
-        self.event(
-            "compensation_planned",
-            t_s=now_s,
-            stops=[s.to_json() for s in stops],
-            **({"summary": summary} if summary is not None else {}),
-        )
+        extra: dict[str, Any] = {"summary": summary} if summary is not None else {}
+        self.event("compensation_planned", t_s=now_s, stops=[s.to_json() for s in stops], **extra)
 
     def finish(self, outcome: str, now_s: float) -> None:
         self.outcome = outcome
