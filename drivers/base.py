@@ -29,7 +29,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
 from drivers.clock import Clock
 from drivers.errors import DriverDisconnected, DriverError, DriverTimeout
@@ -137,7 +137,7 @@ class Driver(ABC):
             log.warning("%s: error while closing", self.name, exc_info=True)
         log.info("%s (%s) closed", self.name, self.kind)
 
-    def __enter__(self) -> Driver:
+    def __enter__(self) -> Self:
         self.open()
         return self
 

@@ -101,7 +101,7 @@ def run_until_done(
     max_step_s: float = 5.0,
     drive_step_s: float | None = None,
     speed: float | None = None,
-    advance: Callable[[float], None] | None = None,
+    advance: Callable[[float], object] | None = None,
     next_event_s: Callable[[], float | None] | None = None,
     on_tick: Callable[[], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
