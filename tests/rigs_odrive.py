@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 from typing import Any
 
 import can.interfaces.virtual
@@ -49,6 +50,14 @@ def assert_released(channel: str, timeout_s: float = 2.0) -> None:
         time.sleep(0.01)
 
 
+@dataclass
+class ODriveRig(DriveRig):
+    """The rig of the ODrive tests: an ODrive driver, and ``extra`` always given."""
+
+    driver: ODriveDrive
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
 def make_drive(channel: str, clock: Clock, **overrides: Any) -> ODriveDrive:
     settings: dict[str, Any] = dict(
         interface="virtual",
@@ -77,7 +86,7 @@ def odrive_rig(
     nodes: tuple[int, ...] | None = None,
     start_fake: bool = True,
     **overrides: Any,
-) -> Iterator[DriveRig]:
+) -> Iterator[ODriveRig]:
     """A rig with knobs for the ODrive tests; ``extra`` holds ``fake``, ``clock``,
     ``channel`` and ``silence`` (the fake stops sending, the bus stays up)."""
     channel = new_channel()
@@ -113,7 +122,7 @@ def odrive_rig(
 
     # extra["silence"]: the contract suite's "device stops answering, bus stays up"
     extra = {"fake": fake, "clock": clock, "channel": channel, "silence": fake.go_silent}
-    rig = DriveRig(driver, wheel_speeds, pump, unplug, extra=extra)
+    rig = ODriveRig(driver, wheel_speeds, pump, unplug, extra=extra)
     try:
         yield rig
     finally:
@@ -124,7 +133,7 @@ def odrive_rig(
 
 @register(DRIVE_RIGS, "odrive-can")
 @contextmanager
-def odrive_can_rig() -> Iterator[DriveRig]:
+def odrive_can_rig() -> Iterator[ODriveRig]:
     # ODrive's own 100 ms heartbeat for the contract suite: a 60 ms silence limit
     # faulted spuriously when both cores were busy (seen once with 8 test runs at once)
     with odrive_rig(heartbeat_period_s=0.1) as rig:

@@ -79,8 +79,8 @@ def test_extra_dwell_is_planned_for_a_robot_that_again_stops_within_the_disc() -
     actual[0] += (-0.6, 0.6)
     kw = dict(reached_xy=STOPS, delivered_xy=actual, delivered_s=dwell, skipped_xy=np.zeros((0, 2)),
               outside_xy=STOPS[:1], lamp=LAMP, room_eps_m=EPS_M)
-    exact = sum(t for *_, t in compensation_stops(ROOM, **kw))  # type: ignore[arg-type]
-    robust = sum(t for *_, t in compensation_stops(ROOM, position_error_m=0.15, **kw))  # type: ignore[arg-type]
+    exact = sum(t for *_, t in compensation_stops(ROOM, **kw))
+    robust = sum(t for *_, t in compensation_stops(ROOM, position_error_m=0.15, **kw))
     assert robust > exact * (1 + 1e-3)
 
 
@@ -101,8 +101,8 @@ def test_with_the_faulty_stops_planned_dwell_only_what_they_failed_to_deliver_is
     base = dict(reached_xy=STOPS, delivered_xy=actual, delivered_s=short, skipped_xy=np.zeros((0, 2)),
                 outside_xy=STOPS[:1], lamp=LAMP, room_eps_m=EPS_M)
     lost = dict(faulty_planned_s=dwell[:1], faulty_pose_xy=actual[:1], faulty_pose_s=short[:1])
-    owed = compensation_stops(ROOM, **base, **lost)  # type: ignore[arg-type]
-    everything = compensation_stops(ROOM, **base)  # type: ignore[arg-type]
+    owed = compensation_stops(ROOM, **base, **lost)
+    everything = compensation_stops(ROOM, **base)
     assert 0 < sum(t for *_, t in owed) < sum(t for *_, t in everything)
     # the extra dwell gives back, on every cell, what stop 0 was counted on for (up to the
     # lethal dose), and no more is asked for: stop 1's own 10 % is not the faulty stop's doing

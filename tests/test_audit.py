@@ -27,6 +27,7 @@ from planning.dose_render import dose_png_layout, render_dose_png
 from planning.errors import InputError
 from planning.lamp import LampModel
 from planning.vispoly import visibility_polygon
+from tests.shapes import as_polygon
 
 REPO = Path(__file__).resolve().parents[1]
 LAMP = LampModel()
@@ -95,7 +96,7 @@ def test_half_dwell_doses_the_annulus_clipped_to_the_square() -> None:
 def test_p1_ratio_is_area_weighted() -> None:
     ratio = np.array([0.0, 1.0, 2.0])
     c, lo, p1 = _ratio_stats(ratio, np.array([0.005, 0.5, 0.495]), 1.0)
-    assert (c, lo, p1) == (pytest.approx(99.5), 0.0, 1.0)
+    assert c == pytest.approx(99.5) and (lo, p1) == (0.0, 1.0)
     _, _, p1 = _ratio_stats(ratio, np.array([0.02, 0.49, 0.49]), 1.0)
     assert p1 == 0.0
 
@@ -184,7 +185,7 @@ def test_scan_conversion_with_holes_and_vertices_on_centre_lines() -> None:
 
 def _hri_lab() -> shapely.Polygon:
     data = json.loads((REPO / "sim_fixtures/maps/hri_lab_polygon.geojson").read_text())
-    return shapely.geometry.shape(data["features"][0]["geometry"])
+    return as_polygon(shapely.geometry.shape(data["features"][0]["geometry"]))
 
 
 def test_samples_tile_the_hri_lab() -> None:
@@ -210,7 +211,7 @@ def test_samples_tile_the_hri_lab() -> None:
 
 def test_cell_split_by_a_thin_wall_gives_one_sample_per_piece() -> None:
     # two rooms joined at the bottom, a 0.02 m wall between them inside one 0.1 m cell
-    room = shapely.box(0, 0, 2, 1).difference(shapely.box(1.03, 0.2, 1.05, 1.5))
+    room = as_polygon(shapely.box(0, 0, 2, 1).difference(shapely.box(1.03, 0.2, 1.05, 1.5)))
     s = sample_room(room, 0.1)
     split = (s.col == 10) & (s.row == 0)  # the top cell holding the wall (x 1.0..1.1)
     assert split.sum() == 2
@@ -218,7 +219,7 @@ def test_cell_split_by_a_thin_wall_gives_one_sample_per_piece() -> None:
 
 
 def test_raster_is_nan_outside_and_the_ratio_inside() -> None:
-    l_room = shapely.box(0, 0, 4, 4).difference(shapely.box(2, 2, 5, 5))
+    l_room = as_polygon(shapely.box(0, 0, 4, 4).difference(shapely.box(2, 2, 5, 5)))
     audit = audit_dose(l_room, [[1.0, 1.0]], [2000.0], LAMP, spacing_m=0.1)
     t = audit.raster_transform
     assert audit.raster.shape == (t.n_rows, t.n_cols) == (40, 40)
@@ -287,14 +288,14 @@ def test_bad_extra_dose_is_an_input_error() -> None:
         ([[2.0 - 1e-8, 0.0]], [1.0], r"stops_xy\[0\] = .*closer than 0\.0001 m"),
     ],
 )
-def test_bad_plan_is_an_input_error(stops: object, dwell: object, message: str) -> None:
+def test_bad_plan_is_an_input_error(stops: list[list[float]], dwell: list[float], message: str) -> None:
     with pytest.raises(InputError, match=message):
         audit_dose(SQUARE, stops, dwell, LAMP, spacing_m=0.5)
 
 
 def test_bad_room_or_spacing_is_an_input_error() -> None:
     with pytest.raises(InputError, match="room = 'MultiPolygon': must be a non-empty"):
-        audit_dose(shapely.MultiPolygon([SQUARE]), [[0, 0]], [1.0], LAMP)
+        audit_dose(shapely.MultiPolygon([SQUARE]), [[0, 0]], [1.0], LAMP)  # type: ignore[arg-type]  # the error under test
     bowtie = shapely.Polygon([(0, 0), (2, 2), (2, 0), (0, 2)])
     with pytest.raises(InputError, match="is not a valid polygon"):
         audit_dose(bowtie, [[0.5, 1.0]], [1.0], LAMP)
@@ -346,11 +347,12 @@ def test_dose_png_is_a_png_of_the_layouts_size(tmp_path: Path) -> None:
     lay = dose_png_layout(PILLAR_ROOM, width_px=1200, title="pillar")
     assert (width, height) == (1200, lay.height_px)
     img = cv2.imread(str(out))
-    assert img.shape == (lay.height_px, 1200, 3)
+    assert img is not None and img.shape == (lay.height_px, 1200, 3)
 
     def px(x: float, y: float) -> np.ndarray:
         u, v = lay.to_px(np.array([[x, y]]))[0]
-        return img[v, u].astype(int)
+        colour: np.ndarray = img[v, u].astype(int)
+        return colour
 
     red_tint = px(5.8, 2.0)  # behind the pillar, lit by neither stop: ratio 0
     assert red_tint[2] > red_tint[1] + 60 and red_tint[2] > red_tint[0] + 30
@@ -370,7 +372,7 @@ def test_dose_png_height_follows_the_room(tmp_path: Path) -> None:
     render_dose_png(out, tall, audit, [[1.0, 6.0]], [100.0], lamp=LAMP, width_px=800)
     img = cv2.imread(str(out))
     lay = dose_png_layout(tall, width_px=800)
-    assert img.shape[:2] == (lay.height_px, 800)
+    assert img is not None and img.shape[:2] == (lay.height_px, 800)
     # fitted into at most width_px of height, aspect kept (2 % padding each side)
     assert lay.map_h_px == 800
     assert lay.map_w_px == pytest.approx(800 * 2.48 / 12.48, abs=1)
@@ -409,9 +411,10 @@ def test_breakdown_splits_the_coverage_by_doseable_cells_and_outline() -> None:
     keep = ~shapely.contains_xy(not_doseable, q[:, 0], q[:, 1])
     assert b.doseable_area_m2 == pytest.approx(w[keep].sum())
     assert b.doseable_coverage_pct == pytest.approx(100 * w[keep & dosed].sum() / w[keep].sum())
-    assert b.doseable_coverage_pct > audit.coverage_pct  # the shadow no longer counts against it
+    assert b.doseable_coverage_pct is not None and b.doseable_coverage_pct > audit.coverage_pct  # shadow not counted
     beyond = q[:, 0] > 5.0
-    assert b.outside_outline_area_m2 == pytest.approx(w[beyond].sum()) and b.outside_outline_area_m2 > 0.5
+    assert b.outside_outline_area_m2 is not None and b.outside_outline_area_m2 == pytest.approx(w[beyond].sum())
+    assert b.outside_outline_area_m2 > 0.5
     assert b.outside_outline_coverage_pct == pytest.approx(100 * w[beyond & dosed].sum() / w[beyond].sum())
     assert b.not_doseable_area_m2 == pytest.approx(not_doseable.area)
     # parts largest first; the largest is the pillar's shadow, behind it from the stop
@@ -460,4 +463,6 @@ def test_dose_png_draws_an_outline_and_its_legend(tmp_path: Path) -> None:
     legend = magenta[:, lay.width_px - 270 :]
     assert legend.any()  # and its legend entry
     with pytest.raises(InputError, match="outline = 'MultiPolygon': must be a shapely Polygon"):
-        render_dose_png(drawn, PILLAR_ROOM, audit, stops, dwell, lamp=LAMP, outline=shapely.MultiPolygon([outline]))
+        render_dose_png(  # the error under test
+            drawn, PILLAR_ROOM, audit, stops, dwell, lamp=LAMP, outline=shapely.MultiPolygon([outline]),  # type: ignore[arg-type]
+        )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import struct
 from pathlib import Path
+from typing import Any
 
 import cantools
 import pytest
@@ -24,13 +25,17 @@ nodes = st.integers(0, cs.MAX_NODE)
 
 @pytest.fixture(scope="module")
 def dbc() -> cantools.database.can.Database:
-    return cantools.database.load_file(str(DBC_PATH))
+    db = cantools.database.load_file(str(DBC_PATH))
+    assert isinstance(db, cantools.database.can.Database)
+    return db
 
 
-def dbc_decode(db: cantools.database.can.Database, frame: cs.Frame) -> tuple[str, dict[str, float]]:
+def dbc_decode(db: cantools.database.can.Database, frame: cs.Frame) -> tuple[str, dict[str, Any]]:
     """Decode with the DBC, which defines node 0 only: mask the id to the command."""
     message = db.get_message_by_frame_id(frame.arbitration_id & 0x1F)
-    return message.name, message.decode(frame.data, decode_choices=False, scaling=False)
+    signals = message.decode(frame.data, decode_choices=False, scaling=False)
+    assert isinstance(signals, dict)  # not multiplexed: the signals by name
+    return message.name, signals
 
 
 def test_readme_example_set_input_vel_node_1() -> None:

@@ -8,7 +8,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from drivers.base import SILENT_PERIODS, Health, SafetyReading
+from drivers.base import SILENT_PERIODS, Driver, Health, SafetyReading
 from tests.rigs import SAFETY_RIGS, SafetyRig
 
 INPUTS = ("door_closed", "motion", "estop_pressed")
@@ -105,5 +105,5 @@ def test_after_unplug_disconnected_and_no_stale_true_values(rig: SafetyRig) -> N
             assert value is None or (read_s is not None and read_s < rig_time(inputs)), (name, reading)
 
 
-def rig_time(inputs: object) -> float:
-    return inputs.clock.now()  # type: ignore[attr-defined]
+def rig_time(inputs: Driver) -> float:
+    return inputs.clock.now()

@@ -12,11 +12,13 @@ import numpy as np
 import pytest
 import shapely
 from shapely.geometry import shape
+from shapely.geometry.base import BaseGeometry
 
-from planning import dose, sight
+from planning import dose, grids, sight
 from planning.dose import DosePlan, EmptyRoomError, InfeasibleError, PlanSettings, SolverError, plan_dose
 from planning.errors import InputError, RoomError
 from planning.lamp import LampModel
+from tests.shapes import as_polygon
 
 SQUARE = shapely.box(-2, -2, 2, 2)
 # An L-shaped room with a pillar: small enough for slow references.
@@ -29,7 +31,7 @@ SMALL_SETTINGS = PlanSettings(eps_m=0.25, room_eps_m=0.1, refine_levels=0)
 
 def _hri(maps_dir: Path) -> shapely.Polygon:
     doc = json.loads((maps_dir / "hri_lab_polygon.geojson").read_text())
-    return shape(doc["features"][0]["geometry"])
+    return as_polygon(shape(doc["features"][0]["geometry"]))
 
 
 def test_corner_dwell_matches_the_hand_value() -> None:
@@ -73,7 +75,7 @@ def test_naive_reproduces_the_paper_on_the_hri_lab(maps_dir: Path) -> None:
     assert plan.unseen_pct == pytest.approx(100 - plan.claimed_coverage_pct, abs=1e-6)
 
 
-def _reference_cell_dose(room: shapely.Geometry, plan: DosePlan, cell: shapely.Polygon, lamp: LampModel) -> float:
+def _reference_cell_dose(room: BaseGeometry, plan: DosePlan, cell: shapely.Polygon, lamp: LampModel) -> float:
     """Slow reference: guaranteed dose of a whole cell from the plan, stop by stop."""
     tolerant = room.buffer(1e-9, join_style="mitre")
     total = 0.0
@@ -293,8 +295,9 @@ def test_the_pricing_bound_is_never_below_the_guaranteed_irradiance() -> None:
         [(0, 0), (6, 0), (6, 4), (3.3, 4), (3.3, 2.2), (2.7, 2.2), (2.7, 4), (0, 4)],
         holes=[[(1.0, 1.0), (1.6, 1.0), (1.6, 1.5), (1.0, 1.5)]],
     ).buffer(0)
-    cells = dose.grids.room_cells(room, 0.15, None, 0.15)
-    stops = dose.grids.stop_points(room.buffer(-0.3), 0.3)
+    assert isinstance(room, shapely.Polygon)
+    cells = grids.room_cells(room, 0.15, None, 0.15)
+    stops = grids.stop_points(room.buffer(-0.3), 0.3)
     views = sight.build_views(sight.Boundary.from_polygon(room), stops)
     lamp = LampModel()
     idx = np.arange(cells.n_cells)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from shapely import affinity
+from shapely.geometry.base import BaseGeometry
 
 from planning.errors import GeometryError, InputError, RoomError, ZoneError
 from planning.extract import (
@@ -64,7 +66,7 @@ def room_mask(h: int, w: int, rooms: list[tuple[int, int, int, int]]) -> np.ndar
     return m
 
 
-def cells_union(mask: np.ndarray) -> shapely.Geometry:
+def cells_union(mask: np.ndarray) -> BaseGeometry:
     """Slow reference: the union of one box per True cell, pixel-edge coordinates."""
     rows, cols = np.nonzero(mask)
     return shapely.union_all(shapely.box(cols, rows, cols + 1, rows + 1))
@@ -402,7 +404,7 @@ def test_narrow_door_splits_the_reachable_region() -> None:
     assert len(reachable_region(room_w.polygon, wide, robot_radius_m=0.4).components) == 1
 
 
-def exact_clearance(room: shapely.Polygon, grid: OccupancyGrid, blocked: np.ndarray, r: float) -> shapely.Geometry:
+def exact_clearance(room: shapely.Polygon, grid: OccupancyGrid, blocked: np.ndarray, r: float) -> BaseGeometry:
     """Slow reference: the eroded room minus every blocked cell's square buffered by r."""
     rows, cols = np.nonzero(blocked)
     cells = shapely.box(cols, rows, cols + 1, rows + 1)
@@ -525,7 +527,7 @@ def test_room_from_polygon_uses_it_as_is() -> None:
         (shapely.Polygon([(0, 0), (1, 0), (2, 0)]), "not valid"),
     ],
 )
-def test_room_from_polygon_errors(geom: shapely.Geometry, match: str) -> None:
+def test_room_from_polygon_errors(geom: BaseGeometry, match: str) -> None:
     with pytest.raises(RoomError, match=match) as err:
         room_from_polygon(geom, source="bad.geojson")
     assert str(err.value).startswith("bad.geojson: ")
@@ -568,7 +570,7 @@ def simple_grid() -> OccupancyGrid:
         ({"seed_xy": (math.nan, 1.0)}, "finite"),
     ],
 )
-def test_seed_errors(kwargs: dict, match: str) -> None:
+def test_seed_errors(kwargs: dict[str, Any], match: str) -> None:
     with pytest.raises(ZoneError, match=match) as err:
         extract_room(simple_grid(), **kwargs)
     assert "\n" not in str(err.value)
@@ -623,7 +625,7 @@ def test_zone_errors(zone: shapely.Polygon, match: str) -> None:
         ({"seed_xy": (1.0, 1.0), "zone": shapely.box(0, 0, 1, 1)}, "a seed or a zone, not both"),
     ],
 )
-def test_parameter_errors(kwargs: dict, match: str) -> None:
+def test_parameter_errors(kwargs: dict[str, Any], match: str) -> None:
     with pytest.raises(InputError, match=match):
         extract_room(simple_grid(), **kwargs)
 

@@ -13,9 +13,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import LineString, Point, box
+from shapely.geometry.base import BaseGeometry
 
 from planning.errors import GeometryError, InputError, PlanningError, RoomError
 from planning.geodesic import SNAP_M, GeodesicGraph
+from tests.shapes import as_polygon, as_region
 
 HRI_LAB = Path(__file__).resolve().parents[1] / "sim_fixtures" / "maps" / "hri_lab_polygon.geojson"
 
@@ -24,7 +26,7 @@ def furnished_room(seed: int, n_holes: int = 6, size: tuple[float, float] = (10.
     """A rectangle with rectangular and round holes, eroded by a robot radius of 0.3 m."""
     rng = np.random.default_rng(seed)
     room = box(0.0, 0.0, *size)
-    holes: list[shapely.Geometry] = []
+    holes: list[BaseGeometry] = []
     while len(holes) < n_holes:
         x, y = rng.uniform(1.0, size[0] - 1.0), rng.uniform(1.0, size[1] - 1.0)
         if rng.random() < 0.5:
@@ -34,10 +36,10 @@ def furnished_room(seed: int, n_holes: int = 6, size: tuple[float, float] = (10.
             hole = Point(x, y).buffer(rng.uniform(0.2, 0.5), quad_segs=6)
         if room.buffer(-0.7).contains(hole) and all(hole.distance(o) > 0.8 for o in holes):
             holes.append(hole)
-    return room.difference(shapely.union_all(holes)).buffer(-0.3)
+    return as_polygon(room.difference(shapely.union_all(holes)).buffer(-0.3))
 
 
-def random_points(region: shapely.Geometry, n: int, seed: int) -> np.ndarray:
+def random_points(region: BaseGeometry, n: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     x0, y0, x1, y1 = region.bounds
     out = np.zeros((0, 2))
@@ -49,10 +51,10 @@ def random_points(region: shapely.Geometry, n: int, seed: int) -> np.ndarray:
 
 def hri_region() -> shapely.Polygon:
     feature = json.loads(HRI_LAB.read_text())["features"][0]
-    return shapely.geometry.shape(feature["geometry"]).buffer(-0.4)
+    return as_polygon(shapely.geometry.shape(feature["geometry"]).buffer(-0.4))
 
 
-def reference_distances(region: shapely.Geometry, points: np.ndarray) -> np.ndarray:
+def reference_distances(region: shapely.Polygon | shapely.MultiPolygon, points: np.ndarray) -> np.ndarray:
     """Slow reference: visibility graph over *all* ring vertices, tested with shapely."""
     polys = [region] if isinstance(region, shapely.Polygon) else list(region.geoms)
     verts = [np.asarray(r.coords)[:-1] for p in polys for r in (p.exterior, *p.interiors)]
@@ -74,7 +76,7 @@ def polyline_length(path: np.ndarray) -> float:
 
 # --------------------------------------------------------------------- visibility
 @st.composite
-def rooms_with_segments(draw: st.DrawFn) -> tuple[shapely.Geometry, np.ndarray, np.ndarray]:
+def rooms_with_segments(draw: st.DrawFn) -> tuple[shapely.Polygon | shapely.MultiPolygon, np.ndarray, np.ndarray]:
     """A room with axis-aligned or diamond holes, and segments between region points.
 
     Coordinates are on a 0.25 m grid half of the time, so segments through corners and
@@ -96,9 +98,9 @@ def rooms_with_segments(draw: st.DrawFn) -> tuple[shapely.Geometry, np.ndarray, 
             holes.append(box(x, y, x + s, y + s))
         else:
             holes.append(shapely.Polygon([(x, y - s), (x + s, y), (x, y + s), (x - s, y)]))
-    region = box(0.0, 0.0, 10.0, 10.0).difference(shapely.union_all(holes))
+    region = as_region(box(0.0, 0.0, 10.0, 10.0).difference(shapely.union_all(holes)))
     if region.is_empty or not region.is_valid or region.area < 1.0:
-        region = box(0.0, 0.0, 10.0, 10.0).difference(holes[0])
+        region = as_region(box(0.0, 0.0, 10.0, 10.0).difference(holes[0]))
     polys = [region] if isinstance(region, shapely.Polygon) else list(region.geoms)
     verts = np.vstack([np.asarray(r.coords)[:-1] for p in polys for r in (p.exterior, *p.interiors)])
     cand = np.array([[draw(coord), draw(coord)] for _ in range(8)])
@@ -111,7 +113,9 @@ def rooms_with_segments(draw: st.DrawFn) -> tuple[shapely.Geometry, np.ndarray, 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(rooms_with_segments())
-def test_segment_visibility_matches_shapely(case: tuple[shapely.Geometry, np.ndarray, np.ndarray]) -> None:
+def test_segment_visibility_matches_shapely(
+    case: tuple[shapely.Polygon | shapely.MultiPolygon, np.ndarray, np.ndarray]
+) -> None:
     region, u, v = case
     graph = GeodesicGraph(region, clearance_m=0.0)
     fast = graph.segments_visible(u, v)
@@ -120,7 +124,7 @@ def test_segment_visibility_matches_shapely(case: tuple[shapely.Geometry, np.nda
 
 
 def test_visibility_through_hole_corner_and_along_walls() -> None:
-    region = box(0, 0, 10, 10).difference(box(4, 4, 6, 6))
+    region = as_polygon(box(0, 0, 10, 10).difference(box(4, 4, 6, 6)))
     graph = GeodesicGraph(region, clearance_m=0.0)
     u = np.array([[2, 2], [2, 4], [4, 4], [1, 5], [0, 0], [4, 4], [3, 3]], dtype=float)
     v = np.array([[8, 8], [8, 4], [6, 4], [9, 5], [10, 0], [6, 6], [7, 5]], dtype=float)
@@ -134,14 +138,14 @@ def test_visibility_through_hole_corner_and_along_walls() -> None:
 def test_visibility_where_rings_touch() -> None:
     # a hole touching the shell's reflex corner (5, 5): passing that point into the hole
     # is blocked even though the shell alone would allow it
-    region = (
+    region = as_polygon(
         box(0, 0, 10, 10)
         .difference(box(5, 0, 10, 5))
         .difference(shapely.Polygon([(5, 5), (6, 5.5), (6.5, 6.5), (5.5, 6)]))
     )
     graph = GeodesicGraph(region, clearance_m=0.0)
-    u = [[2, 2], [2, 2], [2, 2]]
-    v = [[6.5, 6.5], [5, 8], [8, 5]]
+    u = [[2.0, 2.0], [2.0, 2.0], [2.0, 2.0]]
+    v = [[6.5, 6.5], [5.0, 8.0], [8.0, 5.0]]
     assert graph.segments_visible(u, v).tolist() == [False, True, False]
     # two polygons touching at a corner: the segment may pass from one to the other
     multi = shapely.MultiPolygon([box(0, 0, 1, 1), box(1, 1, 2, 2)])
@@ -152,7 +156,7 @@ def test_visibility_where_rings_touch() -> None:
 
 # ----------------------------------------------------------------- shortest paths
 def test_distance_around_a_corner_is_exact() -> None:
-    region = box(0, 0, 10, 2).union(box(0, 0, 2, 10))  # an L
+    region = as_polygon(box(0, 0, 10, 2).union(box(0, 0, 2, 10)))  # an L
     graph = GeodesicGraph(region, clearance_m=0.0)
     d = graph.distances([[9, 1], [1, 9], [1, 1]])
     corner = np.array([2.0, 2.0])
@@ -164,7 +168,7 @@ def test_distance_around_a_corner_is_exact() -> None:
 
 
 def test_clearance_keeps_paths_off_the_corner() -> None:
-    region = box(0, 0, 10, 2).union(box(0, 0, 2, 10))
+    region = as_polygon(box(0, 0, 10, 2).union(box(0, 0, 2, 10)))
     graph = GeodesicGraph(region, clearance_m=1e-6)
     graph.distances([[9, 1], [1, 9]])
     path = graph.path(0, 1)
@@ -223,7 +227,7 @@ def test_fixture_room_paths_stay_in_the_reachable_region() -> None:
 
 
 def test_self_path_and_coincident_points() -> None:
-    region = box(0, 0, 4, 4).difference(box(1, 1, 3, 3))
+    region = as_polygon(box(0, 0, 4, 4).difference(box(1, 1, 3, 3)))
     graph = GeodesicGraph(region)
     d = graph.distances([[0.5, 0.5], [0.5, 0.5], [3.5, 3.5]])
     assert d[0, 1] == 0.0 and d[0, 0] == 0.0
@@ -235,7 +239,7 @@ def test_self_path_and_coincident_points() -> None:
 def test_unreachable_components_outside_points_and_snapping() -> None:
     region = shapely.MultiPolygon([box(0, 0, 3, 3), box(5, 0, 8, 3)])
     graph = GeodesicGraph(region)
-    pts = [[1, 1], [2, 2], [6, 1], [4, 1], [3 + 0.5 * SNAP_M, 1.5]]
+    pts = [[1.0, 1.0], [2.0, 2.0], [6.0, 1.0], [4.0, 1.0], [3 + 0.5 * SNAP_M, 1.5]]
     d = graph.distances(pts)
     assert d[0, 1] == pytest.approx(math.sqrt(2))
     assert math.isinf(d[0, 2]) and math.isinf(d[2, 0])  # other component

@@ -7,6 +7,7 @@ import math
 import struct
 import zlib
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -80,7 +81,7 @@ def masks_as_values(grid: OccupancyGrid) -> np.ndarray:
 def test_fixture_maps_load_with_trinary_classes(name: str) -> None:
     grid = load_map(MAPS / f"{name}.yaml")
     pixels = cv2.imread(str(MAPS / f"{name}.pgm"), cv2.IMREAD_UNCHANGED)
-    assert grid.shape == pixels.shape
+    assert pixels is not None and grid.shape == pixels.shape
     # the scans hold grey levels besides 0 / 205 / 254 (resampled crops): the rule decides
     expected = np.vectorize(map_server_value)(pixels.astype(float))
     assert np.array_equal(masks_as_values(grid), expected)
@@ -317,7 +318,9 @@ def test_yaml_not_a_mapping(tmp_path: Path) -> None:
         ({"image": 5}, "image", "5"),
     ],
 )
-def test_bad_fields_name_file_field_and_value(tmp_path: Path, fields: dict, field: str, value: str | None) -> None:
+def test_bad_fields_name_file_field_and_value(
+    tmp_path: Path, fields: dict[str, Any], field: str, value: str | None
+) -> None:
     write_p5(tmp_path / "map.pgm", SAMPLE)
     with pytest.raises(MapError) as exc:
         load_map(write_yaml(tmp_path, **fields))

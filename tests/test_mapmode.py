@@ -27,6 +27,7 @@ from planning.planfile import read_plan, write_plan
 from planning.vispoly import visibility_polygon
 from sim_fixtures import synthetic
 from tests.conftest import MAPS
+from tests.shapes import as_polygon
 
 RES_M = 0.05
 #: Map of 100 x 50 px: a 3 m x 2 m room (rows 5..44, cols 5..64) in occupied cells.
@@ -147,7 +148,7 @@ def test_the_speck_casts_a_shadow_and_the_plan_doses_it_from_another_side(map_pl
     # the planning geometry's one hole is the speck; the outline with it punched out
     # differs from the outline by the speck alone
     speck = shapely.Polygon(result.loaded.polygon.interiors[0])
-    with_speck = shapely.difference(result.loaded.outline, speck)
+    with_speck = as_polygon(shapely.difference(result.loaded.outline, speck))
     shadowed = np.zeros(len(q), dtype=bool)
     for stop in result.stops_xy:
         p = (float(stop[0]), float(stop[1]))
@@ -178,10 +179,12 @@ def test_plan_json_carries_the_free_cells_the_outline_and_the_not_doseable_parts
     hidden = shapely.Point(cell_centre_xy(*HIDDEN))
     assert map_plan.result.dose.unseen.covers(hidden)  # round the slot's corner
     assert parts[0]["distance_to_reachable_m"] > 0.5
-    assert s["not_doseable_part_count"] == len(map_plan.result.breakdown.not_doseable_parts) >= len(parts) > 0
+    breakdown = map_plan.result.breakdown
+    assert breakdown is not None
+    assert s["not_doseable_part_count"] == len(breakdown.not_doseable_parts) >= len(parts) > 0
     areas = [p["area_m2"] for p in parts]
     assert areas == sorted(areas, reverse=True)
-    assert sum(p.area_m2 for p in map_plan.result.breakdown.not_doseable_parts) == pytest.approx(
+    assert sum(p.area_m2 for p in breakdown.not_doseable_parts) == pytest.approx(
         s["not_doseable_area_m2"], rel=1e-9
     )
     assert s["not_doseable_area_m2"] == pytest.approx(map_plan.result.dose.unseen.area)
@@ -196,6 +199,7 @@ def test_plan_json_carries_the_free_cells_the_outline_and_the_not_doseable_parts
 
 def test_dose_png_outlines_the_simplified_room_and_colours_the_free_cells_beyond(map_plan: MapPlan) -> None:
     img = cv2.imread(str(map_plan.out / "dose.png"))
+    assert img is not None
     lay = dose_png_layout(map_plan.result.loaded.polygon, title="t")
     magenta = np.all(img == (200, 0, 200), axis=-1)
     assert magenta.sum() > 50  # the outline is drawn where it leaves the free cells' outline
@@ -229,7 +233,7 @@ def test_polygon_room_plan_is_todays(tmp_path: Path) -> None:
     src = MAPS / "hri_lab_polygon.geojson"
     settings = PlanSettings(eps_m=0.5, room_eps_m=0.2, search=False)
     result = make_plan(PlanRequest(room=RoomSpec(source=src), settings=settings, audit=False, route=False))
-    given = shapely.geometry.shape(json.loads(src.read_text())["features"][0]["geometry"])
+    given = as_polygon(shapely.geometry.shape(json.loads(src.read_text())["features"][0]["geometry"]))
     assert result.loaded.polygon.equals_exact(given, 0) and result.loaded.outline is result.loaded.polygon
     direct = plan_dose(given, reachable_region(given).components[0], settings)
     keep = direct.dwell_s > 1e-6

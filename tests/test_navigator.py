@@ -30,6 +30,7 @@ from drivers.errors import DriverConfigError
 from drivers.navigator import DiffDriveNavigator, PursuitSettings, SimNavigator
 from drivers.sim import BatterySpec, RobotSpec, SimDrive, SimWorld
 from tests.conftest import MAPS
+from tests.shapes import as_polygon
 
 DT_S = 0.05  # 20 Hz control loop
 PATH_CLEARANCE_M = 0.45
@@ -37,7 +38,7 @@ PATH_CLEARANCE_M = 0.45
 
 def _hri_room() -> Polygon:
     data = json.loads((MAPS / "hri_lab_polygon.geojson").read_text())
-    return shape(data["features"][0]["geometry"])
+    return as_polygon(shape(data["features"][0]["geometry"]))
 
 
 #: A 9 x 6 m room with two pillars: paths must bend around holes.
@@ -53,7 +54,7 @@ class PathMaker:
     def __init__(self, room: Polygon, clearance_m: float = PATH_CLEARANCE_M) -> None:
         self.free = room.buffer(-clearance_m, join_style="mitre")
         shapely.prepare(self.free)
-        corners = room.buffer(-(clearance_m + 0.02), join_style="mitre").simplify(0.005)
+        corners = as_polygon(room.buffer(-(clearance_m + 0.02), join_style="mitre").simplify(0.005))
         rings = [corners.exterior, *corners.interiors]
         self.nodes = np.concatenate([np.asarray(r.coords)[:-1] for r in rings])
         i, j = np.triu_indices(len(self.nodes), 1)
@@ -173,8 +174,9 @@ def test_arrives_on_odometry_with_noisy_wheels() -> None:
     maker = PathMaker(room)
     stops = _stops(maker.free, 4, seed=11)
     # a slimmer robot than the paths allow for: the odometry drifts away from the truth
+    start = (float(stops[0][0]), float(stops[0][1]), 0.0)
     world = SimWorld(
-        SimClock(), room, start_pose=(*stops[0], 0.0), robot=RobotSpec(radius_m=0.3), wheel_noise_m_per_sqrt_m=0.001,
+        SimClock(), room, start_pose=start, robot=RobotSpec(radius_m=0.3), wheel_noise_m_per_sqrt_m=0.001,
         seed=2
     )
     with SimDrive("drive", world) as drive:

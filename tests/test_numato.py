@@ -335,6 +335,7 @@ def test_safety_polarity_is_per_input() -> None:
     }
     with PtyDevice(model) as device:
         safety = create("safety", settings | {"url": device.url}, DriverContext(clock=clock))
+        assert isinstance(safety, NumatoSafety)
         model.set_input(5, 0)
         model.set_input(6, 0)
         model.set_input(13, 1)
@@ -400,6 +401,7 @@ def test_beacon_is_re_set_after_a_reconnect() -> None:
     clock = SimClock()
     with tempfile.TemporaryDirectory() as folder, PtyDevice(model, link_path=Path(folder) / "numato") as device:
         beacon = create("beacon", {"kind": "numato", "url": device.url, "relay": 2}, DriverContext(clock=clock))
+        assert isinstance(beacon, NumatoBeacon)
         with beacon:
             beacon.set(True)
             device.unplug()
@@ -465,6 +467,7 @@ def test_open_of_a_missing_device_raises_disconnected() -> None:
     lamp = create(
         "lamp", {"kind": "numato", "url": "/nonexistent/ttyACM9", "relay": 0}, DriverContext(clock=SimClock())
     )
+    assert isinstance(lamp, NumatoLamp)
     with pytest.raises(DriverDisconnected, match="cannot open") as err:
         lamp.open()
     assert isinstance(err.value.__cause__, serial.SerialException)

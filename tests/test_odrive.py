@@ -25,8 +25,8 @@ from drivers.errors import DriverConfigError, DriverDisconnected, DriverError, D
 from drivers.fakes.odrive_fake import ODriveFake
 from drivers.odrive import ODriveBattery, ODriveDrive, curve_fraction, valid_curve
 from drivers.registry import DriverContext, create
-from tests.rigs import DRIVE_RIGS, DriveRig
-from tests.rigs_odrive import HEARTBEAT_PERIOD_S, assert_released, new_channel, odrive_rig
+from tests.rigs import DRIVE_RIGS
+from tests.rigs_odrive import HEARTBEAT_PERIOD_S, ODriveRig, assert_released, new_channel, odrive_rig
 
 DBC_PATH = Path(__file__).resolve().parents[1] / "sim_fixtures" / "protocols" / "odrive-cansimple.dbc"
 HB = HEARTBEAT_PERIOD_S
@@ -58,16 +58,16 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float = 2.0, poll: Callab
             poll()
 
 
-def started(rig: DriveRig) -> ODriveFake:
+def started(rig: ODriveRig) -> ODriveFake:
     """Open the rig's driver and wait until both axes are in closed loop and heard."""
     rig.driver.open()
-    fake: ODriveFake = rig.extra["fake"]  # type: ignore[index]
+    fake: ODriveFake = rig.extra["fake"]
     wait_for(lambda: all(a.axis_state == cs.AxisState.CLOSED_LOOP_CONTROL for a in rig.driver.axes().values()))
     wait_for(lambda: all(a.pos_turns is not None for a in rig.driver.axes().values()))
     return fake
 
 
-def heartbeats(rig: DriveRig) -> int:
+def heartbeats(rig: ODriveRig) -> int:
     return sum(a.heartbeats for a in rig.driver.axes().values())
 
 
@@ -84,6 +84,7 @@ def test_registered_as_drive_rig() -> None:
 # -- frames on the wire, checked with ODrive's DBC -------------------------------------
 def test_every_frame_sent_decodes_with_the_dbc_to_the_intended_values() -> None:
     dbc = cantools.database.load_file(str(DBC_PATH))
+    assert isinstance(dbc, cantools.database.can.Database)
     with odrive_rig() as rig:
         fake = started(rig)
         drive = rig.driver
@@ -115,7 +116,7 @@ def test_every_frame_sent_decodes_with_the_dbc_to_the_intended_values() -> None:
         values = message.decode(bytes(msg.data), decode_choices=False)
         per_node[node].append((message.name, values))
 
-    def vel(v: float) -> tuple[str, dict[str, float]]:
+    def vel(v: float) -> tuple[str, dict[str, object]]:
         return ("Set_Input_Vel", {"Input_Vel": pytest.approx(v, rel=1e-6), "Input_Torque_FF": 0.0})
 
     arm = [
@@ -142,6 +143,7 @@ def test_every_frame_sent_decodes_with_the_dbc_to_the_intended_values() -> None:
 
 def test_battery_request_is_an_rtr_frame_the_dbc_names() -> None:
     dbc = cantools.database.load_file(str(DBC_PATH))
+    assert isinstance(dbc, cantools.database.can.Database)
     channel = new_channel()
     with ODriveFake(channel, nodes=(3,), heartbeat_period_s=HB) as fake:
         battery = ODriveBattery(
@@ -149,7 +151,7 @@ def test_battery_request_is_an_rtr_frame_the_dbc_names() -> None:
         )
         with battery:
             battery.poll()
-            wait_for(lambda: fake.received())
+            wait_for(lambda: bool(fake.received()))
         (msg,) = [m for m in fake.received()]
     assert msg.is_remote_frame and msg.arbitration_id == 3 << 5 | 0x17
     assert dbc.get_message_by_frame_id(msg.arbitration_id & 0x1F).name == "Get_Vbus_Voltage"
@@ -310,7 +312,7 @@ def test_axis_watchdog_error_bits_are_reported(firmware: cs.Firmware) -> None:
         fake = started(rig)
         rig.driver.set_wheel_velocity(0.2, 0.2)
         # the controller stops polling: no setpoints, the fake's watchdog disarms both axes
-        wait_for(lambda: fake.axis(0).error & bit and fake.axis(1).error & bit, timeout_s=2.0)
+        wait_for(lambda: bool(fake.axis(0).error & bit and fake.axis(1).error & bit), timeout_s=2.0)
         wait_for(lambda: sum("WATCHDOG_TIMER_EXPIRED" in f for f in rig.driver.faults()) == 2)
         assert rig.driver.health().state is Health.FAULT
         faults = rig.driver.faults()
@@ -364,7 +366,7 @@ def test_a_missed_closed_loop_request_is_repeated() -> None:
     with odrive_rig(clock=clock, start_fake=False) as rig:
         drive = rig.driver
         drive.open()  # the ODrive is not up yet: the arming frames are lost
-        fake: ODriveFake = rig.extra["fake"]  # type: ignore[assignment]
+        fake: ODriveFake = rig.extra["fake"]
         fake.start()
 
         def heard_now() -> bool:
@@ -436,7 +438,7 @@ def test_a_listener_exception_is_a_fault_and_does_not_silence_the_bus() -> None:
     with odrive_rig() as rig:
         fake = started(rig)
         drive = rig.driver
-        notifier_threads = [t for t in threading.enumerate() if "Notifier" in t.name and rig.extra["channel"] in t.name]  # type: ignore[index]
+        notifier_threads = [t for t in threading.enumerate() if "Notifier" in t.name and rig.extra["channel"] in t.name]
         # a truncated heartbeat from node 0 makes the frame handler raise
         fake.send_raw(can.Message(arbitration_id=0x001, data=b"\x00\x00\x00", is_extended_id=False))
         wait_for(lambda: drive.link.listener_errors == 1)

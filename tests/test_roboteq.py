@@ -147,6 +147,7 @@ def test_go_mode_scales_by_max_rpm() -> None:
     model = RoboteqModel(clock, counts_per_rev=COUNTS_PER_REV, max_rpm=800)
     with PtyDevice(model) as device:
         drive = create("drive", roboteq_settings(device.url, command="go", max_rpm=800.0), DriverContext(clock=clock))
+        assert isinstance(drive, RoboteqDrive)
         with drive:
             drive.set_wheel_velocity(0.1, -0.05)
             rpm = 0.1 / (math.pi * 0.2) * 60 * GEAR_RATIO
@@ -264,6 +265,7 @@ def test_echo_off_controllers_are_supported() -> None:
     model = RoboteqModel(clock, echo=False)
     with PtyDevice(model) as device:
         drive = create("drive", roboteq_settings(device.url, echo=False), DriverContext(clock=clock))
+        assert isinstance(drive, RoboteqDrive)
         with drive:
             drive.set_wheel_velocity(0.1, 0.1)
             assert drive.health().state is Health.OK

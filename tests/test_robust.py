@@ -15,19 +15,21 @@ import shapely
 import shapely.affinity
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from shapely.geometry.base import BaseGeometry
 
 from planning import dose, grids, sight
 from planning.audit import audit_dose
 from planning.dose import PlanSettings, plan_dose
 from planning.errors import InputError
 from planning.lamp import LampModel
+from tests.shapes import as_polygon
 
 # A room with a door frame (two wall stubs leaving a 0.9 m gap) and a pillar: the places
 # where a stop's sight depends on exactly where it stands.
-DOOR_ROOM = shapely.Polygon(
+DOOR_ROOM = as_polygon(shapely.Polygon(
     [(0, 0), (6, 0), (6, 4), (3.1, 4), (3.1, 2.45), (2.9, 2.45), (2.9, 4), (0, 4)],
     holes=[[(4.4, 1.0), (4.8, 1.0), (4.8, 1.3), (4.4, 1.3)]],
-).difference(shapely.box(2.9, 0, 3.1, 1.55))
+).difference(shapely.box(2.9, 0, 3.1, 1.55)))
 SMALL = shapely.Polygon(
     [(0, 0), (4, 0), (4, 1.8), (2.4, 1.8), (2.4, 3.5), (0, 3.5)],
     holes=[[(1.0, 1.0), (1.4, 1.0), (1.4, 1.4), (1.0, 1.4)]],
@@ -61,7 +63,7 @@ def _cell_points(poly: shapely.Polygon, n: int = 7) -> np.ndarray:
     return np.concatenate([ring, edge, grid])
 
 
-def _true_min(room: shapely.Geometry, disc: np.ndarray, cell: np.ndarray, lamp: LampModel) -> float:
+def _true_min(room: BaseGeometry, disc: np.ndarray, cell: np.ndarray, lamp: LampModel) -> float:
     """Least irradiance over the sampled pairs, exact sight (segment in the closed room)."""
     p = np.repeat(disc, len(cell), axis=0)
     q = np.tile(cell, (len(disc), 1))
@@ -71,7 +73,7 @@ def _true_min(room: shapely.Geometry, disc: np.ndarray, cell: np.ndarray, lamp: 
     return float(e.min())
 
 
-def _random_stop(room: shapely.Geometry, rng: np.random.Generator, delta: float) -> np.ndarray:
+def _random_stop(room: BaseGeometry, rng: np.random.Generator, delta: float) -> np.ndarray:
     reach = room.buffer(-LAMP.robot_radius_m)
     x0, y0, x1, y1 = reach.bounds
     while True:
@@ -201,7 +203,7 @@ def test_disc_views_agree_with_the_slow_disc_reference(
     # Two independent constructions of "the whole disc sees the whole cell": the disc
     # views (visibility polygon minus the cones behind reflex vertices) and the hull test
     # of conv(disc u cell) along the origin's own view. They must agree on every pair.
-    room = shapely.box(0, 0, 5.2, 3.2)
+    room: BaseGeometry = shapely.box(0, 0, 5.2, 3.2)
     for x, y, w, h in holes:
         room = room.difference(shapely.box(x, y, x + w, y + h))
     if not isinstance(room, shapely.Polygon):

@@ -11,10 +11,12 @@ import numpy as np
 import pytest
 import shapely
 from shapely.geometry import LineString, Point, box
+from shapely.geometry.base import BaseGeometry
 
 from planning.errors import InputError
 from planning.geodesic import GeodesicGraph
 from planning.route import MotionLimits, Route, plan_route, render_route_png, travel_time_s
+from tests.shapes import as_polygon, as_region
 
 HRI_LAB = Path(__file__).resolve().parents[1] / "sim_fixtures" / "maps" / "hri_lab_polygon.geojson"
 LIMITS = MotionLimits()  # 0.3 m/s, 0.3 m/s^2, 0.8 rad/s, 1.0 rad/s^2
@@ -22,10 +24,10 @@ LIMITS = MotionLimits()  # 0.3 m/s, 0.3 m/s^2, 0.8 rad/s, 1.0 rad/s^2
 
 def room_with_holes() -> shapely.Polygon:
     holes = [box(2.0, 2.0, 4.0, 3.0), box(6.0, 1.0, 6.8, 4.5), Point(3.0, 6.0).buffer(0.7)]
-    return box(0, 0, 10, 8).difference(shapely.union_all(holes)).buffer(-0.3)
+    return as_polygon(box(0, 0, 10, 8).difference(shapely.union_all(holes)).buffer(-0.3))
 
 
-def random_points(region: shapely.Geometry, n: int, seed: int) -> np.ndarray:
+def random_points(region: BaseGeometry, n: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     x0, y0, x1, y1 = region.bounds
     out = np.zeros((0, 2))
@@ -35,7 +37,7 @@ def random_points(region: shapely.Geometry, n: int, seed: int) -> np.ndarray:
     return out[:n]
 
 
-def check_route(region: shapely.Geometry, route: Route, stops: np.ndarray) -> None:
+def check_route(region: BaseGeometry, route: Route, stops: np.ndarray) -> None:
     """Every leg inside the region, legs joined end to end through the stops in order."""
     closed_region = region.buffer(1e-9)
     here = np.asarray(route.start_xy)
@@ -58,9 +60,9 @@ def test_straight_leg_time_by_hand() -> None:
     # 3 m at 0.3 m/s, 0.3 m/s^2: 1 s up (0.15 m), 1 s down (0.15 m), 2.7 m at 0.3 m/s = 9 s
     assert travel_time_s([[0, 0], [3, 0]], LIMITS) == pytest.approx(11.0, abs=1e-12)
     # too short to reach full speed: triangle, 2 sqrt(s / a)
-    assert travel_time_s([[0, 0], [0.1, 0]], LIMITS) == pytest.approx(2 * math.sqrt(0.1 / 0.3))
+    assert travel_time_s([[0.0, 0.0], [0.1, 0.0]], LIMITS) == pytest.approx(2 * math.sqrt(0.1 / 0.3))
     # exactly v^2 / a = 0.3 m: both formulas agree (2 s)
-    assert travel_time_s([[0, 0], [0, 0.3]], LIMITS) == pytest.approx(2.0)
+    assert travel_time_s([[0.0, 0.0], [0.0, 0.3]], LIMITS) == pytest.approx(2.0)
 
 
 def test_corner_turn_time_by_hand() -> None:
@@ -103,10 +105,9 @@ def test_route_in_room_with_holes(closed: bool, with_end: bool) -> None:
     route = plan_route(region, stops, start, end_xy=end if with_end else None, closed=closed)
     assert sorted(route.order) == list(range(30)) and route.unreachable == []
     check_route(region, route, stops)
-    if with_end:
-        np.testing.assert_allclose(route.final_leg.path_xy[-1], end)
-    elif closed:
-        np.testing.assert_allclose(route.final_leg.path_xy[-1], start)
+    if with_end or closed:
+        assert route.final_leg is not None
+        np.testing.assert_allclose(route.final_leg.path_xy[-1], end if with_end else start)
     else:
         assert route.final_leg is None
     assert route.length_m <= route.nearest_neighbour_m + 1e-9
@@ -123,7 +124,7 @@ def test_route_in_room_with_holes(closed: bool, with_end: bool) -> None:
 
 def test_route_on_fixture_room() -> None:
     feature = json.loads(HRI_LAB.read_text())["features"][0]
-    region = shapely.geometry.shape(feature["geometry"]).buffer(-0.4)
+    region = as_region(shapely.geometry.shape(feature["geometry"]).buffer(-0.4))
     pts = random_points(region, 41, seed=4)
     route = plan_route(region, pts[1:], pts[0], closed=True)
     assert sorted(route.order) == list(range(40))
@@ -169,7 +170,7 @@ def test_initial_heading_adds_the_first_turn() -> None:
 
 
 def test_degenerate_routes() -> None:
-    region = box(0, 0, 10, 10).difference(box(4, 4, 6, 6))
+    region = as_polygon(box(0, 0, 10, 10).difference(box(4, 4, 6, 6)))
     # no stops
     empty = plan_route(region, np.zeros((0, 2)), [1, 1])
     assert empty.order == [] and empty.legs == [] and empty.final_leg is None
@@ -252,7 +253,7 @@ def test_graph_reuse_gives_the_same_route() -> None:
 
 # --------------------------------------------------------------------- rendering
 def test_render_route_png(tmp_path: Path) -> None:
-    region = box(0, 0, 10, 8).difference(box(4, 2, 6, 6))
+    region = as_polygon(box(0, 0, 10, 8).difference(box(4, 2, 6, 6)))
     stops = np.array([[8.0, 4.0], [2.0, 4.0]])
     route = plan_route(region, stops, [5.0, 1.0])
     out = tmp_path / "route.png"
@@ -290,7 +291,7 @@ def _ink(img: np.ndarray, rows: slice, cols: slice) -> int:
 
 
 def test_route_png_has_a_title_a_legend_and_a_scale_bar(tmp_path: Path) -> None:
-    region = box(0, 0, 10, 8).difference(box(4, 2, 6, 6))
+    region = as_polygon(box(0, 0, 10, 8).difference(box(4, 2, 6, 6)))
     route = plan_route(region, np.array([[8.0, 4.0], [2.0, 4.0]]), [5.0, 1.0])
     img = render_route_png(tmp_path / "route.png", region, route, px_per_m=20.0, title="test room")
     h, w = img.shape[:2]

@@ -9,6 +9,7 @@ import pytest
 import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from shapely.geometry.base import BaseGeometry
 
 from planning import sight
 
@@ -31,7 +32,7 @@ def _tolerant_cell(o: np.ndarray, cell: shapely.Polygon) -> bool:
     return sight.cell_visible_reference(TOLERANT, o, cell)
 
 
-def _inside(rng: np.random.Generator, region: shapely.Geometry, n: int) -> np.ndarray:
+def _inside(rng: np.random.Generator, region: BaseGeometry, n: int) -> np.ndarray:
     minx, miny, maxx, maxy = region.bounds
     pts = rng.uniform([minx, miny], [maxx, maxy], (n * 4, 2))
     pts = pts[shapely.contains_xy(region, pts[:, 0], pts[:, 1])]
@@ -202,7 +203,7 @@ def test_random_rooms_with_holes(holes: list[tuple[float, float, float, float]],
     outer = shapely.box(0, 0, 7, 5)
     hole_polys = [shapely.box(x, y, x + w, y + h) for x, y, w, h in holes]
     room = outer.difference(shapely.union_all(hole_polys)) if hole_polys else outer
-    if room.geom_type != "Polygon":
+    if not isinstance(room, shapely.Polygon):
         return
     b = sight.Boundary.from_polygon(room)
     rng = np.random.default_rng(seed)

@@ -28,6 +28,7 @@ from drivers.sim import (
     sim_drivers,
 )
 from tests.conftest import FIXTURES
+from tests.shapes import as_polygon
 
 #: A 6 x 4 m room with a 1 x 1 m pillar in the middle.
 ROOM = Polygon([(0, 0), (6, 0), (6, 4), (0, 4)], holes=[[(2.5, 1.5), (3.5, 1.5), (3.5, 2.5), (2.5, 2.5)]])
@@ -353,7 +354,7 @@ def test_safety_inputs_are_read_with_their_times_and_go_stale_when_silent() -> N
         world.set_input("motion", True)
         safety.poll()
         reading = safety.read()
-        assert (reading.door_closed, reading.motion, reading.door_read_s) == (False, True, pytest.approx(0.1))
+        assert (reading.door_closed, reading.motion) == (False, True) and reading.door_read_s == pytest.approx(0.1)
         world.silence("safety")
         world.set_input("door_closed", True)
         _run(world, 1.0, dt_s=0.1)
@@ -486,7 +487,7 @@ def test_timed_events_fire_on_the_clock_and_undo_after_their_duration() -> None:
         {"kind": "driver_unplug", "at_s": 5.0, "role": "beacon", "duration_s": 1.0},
         {"kind": "battery_set", "at_s": 0.0, "fraction": 0.4},
     )
-    world = _world(scenario=scenario)  # type: ignore[arg-type]
+    world = _world(scenario=scenario)
     assert world.battery_fraction() == pytest.approx(0.4)  # at_s = 0 applies at creation
     _run(world, 5.0, dt_s=0.5)
     assert world.link("beacon") is LinkState.UNPLUGGED
@@ -523,7 +524,7 @@ def test_stop_and_dwell_triggers() -> None:
         {"kind": "estop_press", "at_stop": 2, "after_s": 5.0},
         {"kind": "motion", "at_stop": 2},
     )
-    world = _world(scenario=scenario)  # type: ignore[arg-type]
+    world = _world(scenario=scenario)
     world.notify(stop_index=0, dwell_elapsed_s=100.0)
     assert world.door_closed
     world.notify(stop_index=1)
@@ -544,7 +545,7 @@ def test_stop_and_dwell_triggers() -> None:
 
 def test_phase_triggers_are_cancelled_when_the_phase_ends_early_and_rearmed() -> None:
     scenario = _scenario({"kind": "motion", "at_phase": "countdown", "after_s": 3.0, "duration_s": 1.0})
-    world = _world(scenario=scenario)  # type: ignore[arg-type]
+    world = _world(scenario=scenario)
     world.notify(phase="preflight")
     world.step(5.0)
     world.notify(phase="countdown")
@@ -569,7 +570,7 @@ def test_a_block_on_a_stop_waits_for_the_stops() -> None:
         {"kind": "block", "at_s": 0.0, "stop": 9, "radius_m": 0.3, "name": "ghost"},
         {"kind": "unblock", "at_s": 10.0, "name": "cart"},
     )
-    world = _world(scenario=scenario)  # type: ignore[arg-type]
+    world = _world(scenario=scenario)
     assert world.blocks() == {}
     world.set_stops([[1.0, 1.0], [5.0, 3.0]])
     assert world.blocks() == {"cart": (5.0, 3.0, 0.3)}
@@ -586,7 +587,7 @@ def test_timed_block_and_silence_end_by_themselves() -> None:
         {"kind": "driver_silent", "at_s": 1.0, "role": "safety", "duration_s": 2.0},
         {"kind": "estop_press", "at_s": 1.0, "duration_s": 2.0},
     )
-    world = _world(scenario=scenario)  # type: ignore[arg-type]
+    world = _world(scenario=scenario)
     world.step(1.5)
     assert "block0" in world.blocks() and world.link("safety") is LinkState.SILENT and world.estop_pressed
     world.step(1.5)
@@ -598,7 +599,9 @@ def test_shipped_scenarios_run_in_the_hri_lab() -> None:
 
     from shapely.geometry import shape
 
-    room = shape(json.loads((FIXTURES / "maps" / "hri_lab_polygon.geojson").read_text())["features"][0]["geometry"])
+    room = as_polygon(
+        shape(json.loads((FIXTURES / "maps" / "hri_lab_polygon.geojson").read_text())["features"][0]["geometry"])
+    )
     for path in sorted((FIXTURES / "scenarios").glob("*.toml")):
         world = SimWorld.from_settings(SimClock(), room, {"scenario": str(path)}, file=None)
         world.set_stops([[1.0, -2.1], [0.0, 0.0], [1.0, 0.0]])

@@ -21,6 +21,7 @@ from planning.simplify import (
     rectilinear_ring,
     simplify_room,
 )
+from tests.shapes import as_polygon
 
 
 def vertex_count(p: shapely.Polygon) -> int:
@@ -198,7 +199,7 @@ def test_a_folded_thin_wedge_is_forced_again_not_dropped() -> None:
     # a 0.01 m wedge of wall: its two sides' lines fold onto each other and making the
     # area valid deletes the fold with the first forced break's corner; the repair then
     # forces the next farthest point (the old fit left (2.2, 3) 0.47 m away at tol 0.02)
-    room = shapely.box(0, 0, 4, 4).difference(shapely.Polygon([(2, 0), (2.01, 0), (2.2, 3), (2.19, 3)]))
+    room = as_polygon(shapely.box(0, 0, 4, 4).difference(shapely.Polygon([(2, 0), (2.01, 0), (2.2, 3), (2.19, 3)])))
     assert stray_of(room, 0.02) <= math.sqrt(2)
 
 
@@ -220,11 +221,11 @@ def test_a_stuck_ring_is_found_while_another_still_takes_breaks() -> None:
 def test_a_sliver_pinched_by_rotating_back_is_made_valid() -> None:
     # a thin wedge at 0.05 m in tilted axes: rotated back to the map frame the fitted
     # shape was invalid, and comparing it with the map-axes candidate raised a GEOS error
-    room = shapely.from_wkt(
+    room = as_polygon(shapely.from_wkt(
         "POLYGON ((0 0, -0.7698666018038689 1.060851798726834, 1.796810724317571 2.9235051432935495, "
         "2.56667732612144 1.8626533445667155, 1.2960324359260538 0.9405386204476849, "
         "2.2307352946874905 1.8037023312931628, 1.2869649543422472 0.9339582939193025, 0 0))"
-    )
+    ))
     out = simplify_room(room, mode="rectilinear", tolerance_m=0.05, other_axes_rad=(0.0,))
     assert isinstance(out.polygon, shapely.Polygon) and out.polygon.is_valid and out.polygon.area > 0
     # what making it valid in the map frame drops is repaired like any other stray (it
@@ -252,7 +253,7 @@ def test_collapsed_ring_is_none() -> None:
 
 @pytest.mark.parametrize("deg", [0.0, 9.0, 20.0, -30.0, 44.0])
 def test_axes_follow_the_minimum_rectangle(deg: float) -> None:
-    room = affinity.rotate(shapely.box(0, 0, 6, 2).union(shapely.box(0, 0, 2, 4)), deg, origin=(0, 0))
+    room = as_polygon(affinity.rotate(shapely.box(0, 0, 6, 2).union(shapely.box(0, 0, 2, 4)), deg, origin=(0, 0)))
     angle = rectilinear_axis_angle(room)
     want = (math.radians(deg) + math.pi / 4) % (math.pi / 2) - math.pi / 4
     assert math.isclose(angle, want, abs_tol=1e-9)
@@ -266,21 +267,21 @@ def test_axes_follow_the_minimum_rectangle(deg: float) -> None:
 
 def test_holes_are_simplified_and_kept() -> None:
     hole = affinity.rotate(shapely.box(2, 1, 3, 2), 3, origin=(2.5, 1.5))
-    room = shapely.box(0, 0, 6, 4).difference(hole)
+    room = as_polygon(shapely.box(0, 0, 6, 4).difference(hole))
     out = simplify_room(room, mode="rectilinear", tolerance_m=0.1)
     assert len(out.polygon.interiors) == 1 and out.holes_dropped == 0
     assert vertex_count(out.polygon) == 8
 
 
 def test_small_hole_collapses_and_is_counted() -> None:
-    room = shapely.box(0, 0, 6, 4).difference(shapely.box(2, 2, 2.1, 2.1))
+    room = as_polygon(shapely.box(0, 0, 6, 4).difference(shapely.box(2, 2, 2.1, 2.1)))
     out = simplify_room(room, mode="rectilinear", tolerance_m=0.1)
     assert len(out.polygon.interiors) == 0 and out.holes_dropped == 1
 
 
 def test_pieces_are_dropped_and_counted() -> None:
     # two rooms joined by a 0.04 m neck: simplification at 0.1 m cuts it
-    room = shapely.box(0, 0, 3, 3).union(shapely.box(3, 1.5, 3.5, 1.54)).union(shapely.box(3.5, 0, 5, 3))
+    room = as_polygon(shapely.box(0, 0, 3, 3).union(shapely.box(3, 1.5, 3.5, 1.54)).union(shapely.box(3.5, 0, 5, 3)))
     out = simplify_room(room, mode="rectilinear", tolerance_m=0.1)
     assert out.polygon.is_valid
     if out.pieces_dropped:
@@ -326,7 +327,7 @@ def random_room(draw_seed: int) -> shapely.Polygon:
     if noise > 0.02:
         room = room.buffer(noise, quad_segs=2).buffer(-noise, quad_segs=2)
     parts = sorted(shapely.get_parts(room), key=lambda p: -p.area)
-    return parts[0]
+    return as_polygon(parts[0])
 
 
 @settings(max_examples=60, deadline=None)

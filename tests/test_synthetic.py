@@ -16,6 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 from shapely import affinity
+from shapely.geometry.base import BaseGeometry
 
 from planning.grid import OccupancyGrid
 from sim_fixtures import synthetic as syn
@@ -36,11 +37,11 @@ ALL_KINDS: list[Kind] = [*ROOM_KINDS, small_floor]
 KIND_IDS = [k.__name__ for k in ALL_KINDS]
 
 
-def iou(a: shapely.Geometry, b: shapely.Geometry) -> float:
+def iou(a: BaseGeometry, b: BaseGeometry) -> float:
     return float(a.intersection(b).area / a.union(b).area)
 
 
-def rasterize_centres(m: SyntheticMap, geom: shapely.Geometry) -> NDArray[np.bool_]:
+def rasterize_centres(m: SyntheticMap, geom: BaseGeometry) -> NDArray[np.bool_]:
     """Cells whose centre lies inside ``geom`` (map metres), image order."""
     x, y = m.cell_centres_xy()
     return shapely.contains_xy(geom, x, y)
@@ -184,13 +185,15 @@ def reference_cleanup(m: SyntheticMap, kernel: NDArray[np.uint8]) -> NDArray[np.
     region = labels == labels[r, c]
     n, holes, stats, _ = cv2.connectedComponentsWithStats((~region).astype(np.uint8), connectivity=8)
     small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] * m.cell_area_m2 < syn.MIN_SPECK_AREA_M2)
-    return region | np.isin(holes, small[small > 0])
+    filled: NDArray[np.bool_] = region | np.isin(holes, small[small > 0])
+    return filled
 
 
 def kernels(r_px: int) -> list[NDArray[np.uint8]]:
     y, x = np.mgrid[-r_px : r_px + 1, -r_px : r_px + 1]
     disc = (x * x + y * y <= r_px * r_px).astype(np.uint8)
-    return [cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r_px + 1, 2 * r_px + 1)), disc]
+    ellipse = np.asarray(cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r_px + 1, 2 * r_px + 1)), dtype=np.uint8)
+    return [ellipse, disc]
 
 
 def assert_noise_within_bounds(m: SyntheticMap) -> None:
@@ -265,7 +268,7 @@ def test_write_gives_a_readable_pgm_and_yaml(tmp_path: Path) -> None:
     raw = (tmp_path / "out" / "room.pgm").read_bytes()
     assert raw.startswith(f"P5\n{m.width_px} {m.height_px}\n255\n".encode())
     image = cv2.imread(str(tmp_path / "out" / "room.pgm"), cv2.IMREAD_UNCHANGED)
-    assert image.dtype == np.uint8 and np.array_equal(image, m.image)
+    assert image is not None and image.dtype == np.uint8 and np.array_equal(image, m.image)
     meta = yaml.safe_load(yaml_path.read_text())
     assert meta == {
         "image": "room.pgm",
@@ -281,7 +284,7 @@ def test_negate_inverts_the_written_image(tmp_path: Path) -> None:
     m = dataclasses.replace(syn.two_rooms(2), negate=True)
     m.write(tmp_path, "neg")
     image = cv2.imread(str(tmp_path / "neg.pgm"), cv2.IMREAD_UNCHANGED)
-    assert np.array_equal(image, 255 - m.image)
+    assert image is not None and np.array_equal(image, 255 - m.image)
     assert set(np.unique(image)) == {255 - OCCUPIED, 255 - UNKNOWN, 255 - FREE}
     assert yaml.safe_load((tmp_path / "neg.yaml").read_text())["negate"] == 1
     # map_server's reading: occupancy = value / 255 when negated

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 import shapely
@@ -186,6 +188,6 @@ def test_degenerate_sizes() -> None:
         ({"dist_m": np.array([[0, 1.0], [2.0, 0]])}, r"dist_m\[1, 0\] = 2.0: must be symmetric"),
     ],
 )
-def test_bad_input(kwargs: dict, match: str) -> None:
+def test_bad_input(kwargs: dict[str, Any], match: str) -> None:
     with pytest.raises(InputError, match=match):
         plan_tour(**kwargs)

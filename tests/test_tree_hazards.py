@@ -268,7 +268,8 @@ def test_preflight_refuses_a_battery_too_low_for_the_plan() -> None:
     with make_rig(battery_fraction=0.12) as rig:
         end = rig.run_to_end(max_ticks=20)
         assert end.tip == "Idle" and not end.lamp_energised
-        assert rig.progress.outcome.startswith("aborted: preflight: battery 12% is less than the")
+        outcome = rig.progress.outcome
+        assert outcome is not None and outcome.startswith("aborted: preflight: battery 12% is less than the")
         assert rig.lamp_on_commands() == []
 
 

@@ -148,7 +148,10 @@ def test_a_mission_aborted_for_safety_stays_aborted_when_the_hazard_clears() -> 
         rig.world.set_input("door_closed", True)
         after = rig.tick_n(200)
         assert all(r.tip == "Finished: idle" and not r.lamp_energised for r in after)
-        assert rig.progress.outcome.startswith("aborted for safety: hazard did not clear within 1 s: door open")
+        outcome = rig.progress.outcome
+        assert outcome is not None and outcome.startswith(
+            "aborted for safety: hazard did not clear within 1 s: door open"
+        )
         assert len(rig.lamp_on_commands()) == 1
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -15,13 +16,14 @@ from hypothesis import strategies as st
 
 from planning.errors import InputError
 from planning.vispoly import MIN_CLEARANCE_M, _star_vertices, visibility_polygon
+from tests.shapes import as_polygon
 
 MAPS = Path(__file__).resolve().parents[1] / "sim_fixtures" / "maps"
 
 
 def _hri_lab() -> shapely.Polygon:
     data = json.loads((MAPS / "hri_lab_polygon.geojson").read_text())
-    return shapely.geometry.shape(data["features"][0]["geometry"])
+    return as_polygon(shapely.geometry.shape(data["features"][0]["geometry"]))
 
 
 HRI_LAB = _hri_lab()
@@ -92,7 +94,7 @@ def rect_with_holes(draw: st.DrawFn) -> shapely.Polygon:
         room = room.buffer(5e-6, quad_segs=3, join_style="round").buffer(-5e-6, quad_segs=3)
         assume(isinstance(room, shapely.Polygon) and room.is_valid)
     angle = draw(st.sampled_from([0.0, 0.0, 17.0, 45.0, 90.0, 123.4]))
-    return shapely.affinity.rotate(room, angle, origin=(0, 0))
+    return as_polygon(shapely.affinity.rotate(room, angle, origin=(0, 0)))
 
 
 @st.composite
@@ -107,10 +109,10 @@ def l_shape(draw: st.DrawFn) -> shapely.Polygon:
         pillar = shapely.box(px, py, px + 0.1 * (w - cw), py + 0.1 * h)
         room = room.difference(pillar)
     angle = draw(st.sampled_from([0.0, 30.0, 90.0]))
-    return shapely.affinity.rotate(room, angle, origin=(0, 0))
+    return as_polygon(shapely.affinity.rotate(room, angle, origin=(0, 0)))
 
 
-def _point_in(draw: st.DrawFn, room: shapely.Polygon) -> tuple[float, float]:
+def _point_in(draw: Callable[[st.SearchStrategy[float]], float], room: shapely.Polygon) -> tuple[float, float]:
     minx, miny, maxx, maxy = room.bounds
     x = minx + draw(st.floats(0.0, 1.0)) * (maxx - minx)
     y = miny + draw(st.floats(0.0, 1.0)) * (maxy - miny)
@@ -252,7 +254,7 @@ def test_point_on_boundary_is_an_input_error() -> None:
 
 def test_bad_room_and_point_are_input_errors() -> None:
     with pytest.raises(InputError, match="room = 'MultiPolygon'"):
-        visibility_polygon(shapely.MultiPolygon([shapely.box(0, 0, 1, 1)]), (0.5, 0.5))
+        visibility_polygon(shapely.MultiPolygon([shapely.box(0, 0, 1, 1)]), (0.5, 0.5))  # type: ignore[arg-type]  # the error under test
     bowtie = shapely.Polygon([(0, 0), (2, 2), (2, 0), (0, 2)])
     with pytest.raises(InputError, match="room = .*is not a valid polygon"):
         visibility_polygon(bowtie, (0.5, 1.0))
