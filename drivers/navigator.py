@@ -289,7 +289,8 @@ class DiffDriveNavigator(Navigator):
         pose = self.pose()
 
         if self._aligning:
-            assert self._goal_heading is not None
+            if self._goal_heading is None:
+                raise RuntimeError("aligning without a goal heading")
             err = _wrap(self._goal_heading - pose.yaw_rad)
             metric = abs(err)
             if metric <= st.heading_tolerance_rad:
@@ -602,7 +603,8 @@ class SimNavigator(Navigator):
             self._status = NavStatus(NavState.IDLE, "cancelled", self._status.remaining_m, self._pose())
 
     def _at(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
-        assert self._knots is not None
+        if self._knots is None:
+            raise RuntimeError("no trajectory (start() makes one)")
         k = self._knots
         return (
             np.interp(t, k[:, 0], k[:, 1]), np.interp(t, k[:, 0], k[:, 2]), np.interp(t, k[:, 0], k[:, 3]),

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal, overload
 
 from drivers.base import SILENT_PERIODS, Beacon, Lamp, LampState, SafetyInputs, SafetyReading
 from drivers.clock import Clock
@@ -139,6 +139,10 @@ class NumatoLink:
         self.client = client
         self.timeout_s = timeout_s
 
+    @overload
+    def _exchange(self, command: str, *, value: Literal[True]) -> bytes: ...
+    @overload
+    def _exchange(self, command: str, *, value: Literal[False]) -> None: ...
     def _exchange(self, command: str, *, value: bool) -> bytes | None:
         with self.client.session() as port:
             port.discard_input()
@@ -150,9 +154,7 @@ class NumatoLink:
         self._exchange(command, value=False)
 
     def query(self, command: str) -> bytes:
-        line = self._exchange(command, value=True)
-        assert line is not None
-        return line
+        return self._exchange(command, value=True)
 
     def relay(self, index: int, on: bool) -> None:
         self.send(relay_command("on" if on else "off", index))
@@ -433,9 +435,10 @@ class NumatoBeacon(Beacon):
         period_s: float = 0.1,
     ) -> None:
         super().__init__(name, clock, period_s=period_s)
-        if (relay is None) == (gpio is None):
+        index = relay if relay is not None else gpio
+        if (relay is None) == (gpio is None) or index is None:
             raise ValueError("a Numato beacon needs exactly one of relay or gpio")
-        index_token(relay if relay is not None else gpio)  # type: ignore[arg-type]
+        index_token(index)
         self.relay = relay
         self.gpio = gpio
         self._client = PortClient(port, self._init_device, priority=5)
@@ -466,7 +469,8 @@ class NumatoBeacon(Beacon):
         if self.relay is not None:
             self._link.relay(self.relay, on)
         else:
-            assert self.gpio is not None
+            if self.gpio is None:
+                raise RuntimeError("a beacon with neither relay nor gpio (the constructor refuses it)")
             self._link.gpio(self.gpio, on)
         self._seen()
 

@@ -644,7 +644,8 @@ class ODriveDrive(DriveBase):
             vel = (left.vel_turns_s or 0.0, right.vel_turns_s or 0.0)
             t_s = max(left.estimate_s or 0.0, right.estimate_s or 0.0)
             if self._odo_ref is None:
-                assert left.first_pos_turns is not None and right.first_pos_turns is not None
+                if left.first_pos_turns is None or right.first_pos_turns is None:
+                    raise RuntimeError("an encoder position without a first one")
                 self._odo_ref = (left.first_pos_turns, right.first_pos_turns)
             d_left = self.wheel_mps(self.left_node, pos[0] - self._odo_ref[0])
             d_right = self.wheel_mps(self.right_node, pos[1] - self._odo_ref[1])

@@ -286,7 +286,8 @@ class RoboteqDrive(DriveBase):
         channel = self.channels[index]
         if self.command_mode == "speed":
             return speed_command(channel, round(rpm))
-        assert self.max_rpm is not None
+        if self.max_rpm is None:
+            raise RuntimeError("command 'go' without max_rpm (the constructor refuses it)")
         value = max(-GO_LIMIT, min(GO_LIMIT, round(rpm / self.max_rpm * GO_LIMIT)))
         return go_command(channel, value)
 

@@ -628,7 +628,8 @@ class SimWorld:
         return best
 
     def _rebuild_cache(self, px: float, py: float) -> None:
-        assert self._walls is not None
+        if self._walls is None:
+            raise RuntimeError("no walls to cache (the world has no room)")
         reach = self.robot.radius_m + _CACHE_MARGIN_M
         near = self._walls.dist_point(px, py) < reach
         self._local = self._walls.subset(near)
@@ -1221,7 +1222,8 @@ class SimWorld:
 
                 self._schedule(self._t + dur, end)
         elif kind == "block":
-            assert event.radius_m is not None and event.name is not None
+            if event.radius_m is None or event.name is None:
+                raise RuntimeError("a block event without radius_m or name (the scenario loader requires them)")
             if event.stop is not None:
                 if self._stops_xy is None:
                     self._stop_blocks.append(event)
@@ -1241,7 +1243,8 @@ class SimWorld:
                     return
                 x, y = (float(v) for v in self._stops_xy[event.stop])
             else:
-                assert event.x_m is not None and event.y_m is not None
+                if event.x_m is None or event.y_m is None:
+                    raise RuntimeError("a block event with neither stop nor x_m, y_m (the loader requires one)")
                 x, y = event.x_m, event.y_m
             self._add_block_now(x, y, event.radius_m, event.name, source)
             if dur is not None:
@@ -1250,11 +1253,13 @@ class SimWorld:
         elif kind == "unblock":
             self._remove_block_now(event.name, source)
         elif kind in ("driver_silent", "driver_unplug"):
-            assert event.role is not None
+            if event.role is None:
+                raise RuntimeError("a driver event without a role (the scenario loader requires it)")
             state = LinkState.SILENT if kind == "driver_silent" else LinkState.UNPLUGGED
             self._set_link_now(event.role, state, dur, source)
         elif kind == "battery_set":
-            assert event.fraction is not None
+            if event.fraction is None:
+                raise RuntimeError("a battery_set event without a fraction (the scenario loader requires it)")
             self._set_battery_now(event.fraction, source)
         elif kind == "localisation_jump":
             self._jump_now(event.dx_m or 0.0, event.dy_m or 0.0, event.dyaw_rad or 0.0, dur, event.describe(), source)

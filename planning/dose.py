@@ -1115,7 +1115,8 @@ class _Floor:
         stop_idx = np.asarray(stop_idx, dtype=np.int64)
         if self.delta_m <= 0:
             return self.views, stop_idx
-        assert self.reflex_xy is not None
+        if self.reflex_xy is None:
+            raise RuntimeError("disc views need the reflex vertices (set with delta_m > 0)")
         if self.dview_of is None or len(self.dview_of) < self.n_stops:
             have = np.zeros(0, dtype=np.int64) if self.dview_of is None else self.dview_of
             self.dview_of = np.concatenate([have, np.full(self.n_stops - len(have), -1, dtype=np.int64)])
@@ -1127,7 +1128,8 @@ class _Floor:
             self.dviews = new if self.dviews is None else self.dviews.concat(new)
             self.dview_of[missing] = base + np.arange(missing.size)
             self.dviews_s += time.perf_counter() - t0
-        assert self.dviews is not None
+        if self.dviews is None:
+            raise RuntimeError("no disc views after building them")
         return self.dviews, self.dview_of[stop_idx]
 
     @property
@@ -1199,7 +1201,8 @@ class _Floor:
             keep = np.array([k not in self.known for k in self._key(pool)], dtype=bool)  # loop over points: dedupe
             self.search_xy = pool[keep]
             self.row_view = np.full(self.n_rows, -1, dtype=np.int64)
-        assert self.row_view is not None
+        if self.row_view is None:
+            raise RuntimeError("no row views after making the search pool")
         support = duals > 1e-12
         rows, y = lp_rows[support], duals[support]
         if rows.size == 0 or len(self.search_xy) == 0:
@@ -1216,12 +1219,14 @@ class _Floor:
             base = 0 if self.row_views is None else self.row_views.n_views
             self.row_views = v if self.row_views is None else self.row_views.concat(v)
             self.row_view[rows[todo]] = base + np.arange(todo.size)
-        assert self.row_views is not None
+        if self.row_views is None:
+            raise RuntimeError("no row views after building them")
         vi = self.row_view[rows]
         wall = rows >= self.cells.n_cells
         normal = np.zeros((len(rows), 2))
         if np.any(wall):
-            assert self.walls is not None
+            if self.walls is None:
+                raise RuntimeError("a wall row without wall pieces")
             normal[wall] = self.walls.normal_xy[rows[wall] - self.cells.n_cells]
         pts = self.search_xy
         score = np.zeros(len(pts))
@@ -1265,7 +1270,8 @@ class _Floor:
         fl = rows < self.cells.n_cells
         out[fl] = self.cells.centre_xy[rows[fl]]
         if np.any(~fl):
-            assert self.walls is not None
+            if self.walls is None:
+                raise RuntimeError("a wall row without wall pieces")
             w = rows[~fl] - self.cells.n_cells
             out[~fl] = 0.5 * (self.walls.a_xy[w] + self.walls.b_xy[w]) + NUDGE_M * self.walls.normal_xy[w]
         return out
@@ -1282,7 +1288,8 @@ class _Floor:
         dose = np.zeros(self.n_rows)
         open_rows = cand
         if self.coarse is not None:
-            assert self.coarse_square is not None and self.fine_square is not None
+            if self.coarse_square is None or self.fine_square is None:
+                raise RuntimeError("a coarse grid without its square maps")
             sq = np.zeros(self.n_squares)
             for u in active:  # loop over stops, vectorized over cells
                 col = self.coarse_cols.get(int(u))
@@ -1592,7 +1599,8 @@ def _dearest(fl: _Floor, gen: _GenResult, rows: _Rows, n: int = 3) -> list[dict[
             x, y = (float(v) for v in fl.cells.centre_xy[row])
             area, kind = float(fl.cells.area_m2[row]), "floor"
         else:
-            assert fl.walls is not None
+            if fl.walls is None:
+                raise RuntimeError("a wall row without wall pieces")
             w = row - fl.cells.n_cells
             x, y = (float(v) for v in 0.5 * (fl.walls.a_xy[w] + fl.walls.b_xy[w]))
             area, kind = 0.0, "wall"
@@ -1769,7 +1777,8 @@ def _plan_lower_bound(
     lp: LPResult | None = None
     for rounds in range(1, settings.max_rounds + 1):
         rv.add(pts[new])
-        assert rv.views is not None
+        if rv.views is None:
+            raise RuntimeError("no row views after adding rows")
         vi = np.arange(len(row_ids), len(row_ids) + len(new))
         blk = region_irradiance(rv.views, vi, regions, np.arange(regions.n), lamp, position_error_m=delta) / r
         a_all = np.vstack([a_all, blk])
@@ -1818,7 +1827,8 @@ def _plan_lower_bound(
             cover = _greedy_cover(sub, np.zeros(children.size, dtype=bool))
             rc = 1.0 - lp.duals @ sub
             enter = children[np.union1d(cover, np.flatnonzero(rc < -1e-9))]
-        assert lp is not None
+        if lp is None:
+            raise RuntimeError("no LP solved (max_rounds >= 1 solves one)")
         t_reg = np.zeros(regions.n)
         t_reg[sel] = lp.t
         active = np.flatnonzero(t_reg > 0)
@@ -1847,7 +1857,8 @@ def _plan_lower_bound(
         if converged or time.perf_counter() > deadline:
             break  # every round's bound is valid; more rows only tighten it
         new = short[np.argsort(dose[short], kind="stable")[: settings.rows_per_round]]
-    assert lp is not None
+    if lp is None:
+        raise RuntimeError("no LP solved (max_rounds >= 1 solves one)")
     t_reg = np.zeros(regions.n)
     t_reg[sel] = lp.t
     used = np.flatnonzero(t_reg > 0)

@@ -434,16 +434,20 @@ class GeodesicGraph:
         last axis); their sign does not matter.
         """
         eps = _TANGENT_EPS_M
-        pos: NDArray[np.bool_] | None = None
-        neg: NDArray[np.bool_] | None = None
-        for k in range(3):
+
+        def side_of(k: int) -> FloatArray:
             rx, ry = self._rel_x[k], self._rel_y[k]
             if nodes is not None:
                 rx, ry = rx[nodes], ry[nodes]
-            side = tx * ry - ty * rx
-            pos = side > eps if pos is None else pos | (side > eps)
-            neg = side < -eps if neg is None else neg | (side < -eps)
-        assert pos is not None and neg is not None
+            side: FloatArray = tx * ry - ty * rx
+            return side
+
+        side = side_of(0)
+        pos, neg = side > eps, side < -eps
+        for k in (1, 2):
+            side = side_of(k)
+            pos = pos | (side > eps)
+            neg = neg | (side < -eps)
         return ~(pos & neg)
 
     def _reflex_edges(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:

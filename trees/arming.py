@@ -121,7 +121,8 @@ class ClearTime(py_trees.behaviour.Behaviour):
         now = self.ctx.clock.now()
         if self.bb.hazards:
             self._clear_since_s = now
-        assert self._clear_since_s is not None
+        if self._clear_since_s is None:
+            raise RuntimeError("no clear-time start (initialise sets it)")
         left = self.ctx.policy.clear_time_s - (now - self._clear_since_s)
         if left <= 0:
             return Status.SUCCESS

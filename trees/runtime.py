@@ -131,7 +131,8 @@ def run_until_done(
             if ticker.watchdog is not None:
                 ticker.watchdog.kick()
         elif dry_run:
-            assert isinstance(clock, SimClock)
+            if not isinstance(clock, SimClock):
+                raise TypeError(f"a dry run needs a SimClock, got {type(clock).__name__}")
             now = clock.now()
             if now - sim0 > max_sim_s:
                 raise RuntimeError(f"dry run exceeded {max_sim_s:.0f} s of mission time")

@@ -75,7 +75,8 @@ class Navigate(py_trees.behaviour.Behaviour):
     def _at_target(self, pose: tuple[float, float] | None = None) -> bool:
         """Within the arrival tolerance; ``pose`` (the navigator's own, fresher than the
         drive's last polled odometry) by default the drive's odometry."""
-        assert self._target is not None
+        if self._target is None:
+            raise RuntimeError("no target stop (initialise sets it)")
         x, y = pose if pose is not None else _pose_xy(self.ctx)
         return math.hypot(x - self._target[0], y - self._target[1]) <= self.ctx.arrival_tolerance_m
 
@@ -104,7 +105,8 @@ class Navigate(py_trees.behaviour.Behaviour):
             if self._at_target():
                 return self._arrived()
             return self._failed(now, "no path to the stop")
-        assert ctx.navigator is not None
+        if ctx.navigator is None:
+            raise RuntimeError("navigating without a navigator")
         status = ctx.navigator.update()
         if status.state is NavState.RUNNING:
             self.feedback_message = f"stop {self.pos}: {status.remaining_m:.1f} m to go"
@@ -113,7 +115,8 @@ class Navigate(py_trees.behaviour.Behaviour):
         if status.state is NavState.SUCCEEDED:
             if self._backing_off:
                 self._backing_off = False
-                assert self._target is not None
+                if self._target is None:
+                    raise RuntimeError("no target stop (initialise sets it)")
                 if not self._go(self._target):
                     return self._failed(now, "no path to the stop after backing off")
                 return Status.RUNNING
@@ -136,7 +139,8 @@ class Navigate(py_trees.behaviour.Behaviour):
         return Status.SUCCESS
 
     def _failed(self, now: float, reason: str) -> Status:
-        assert self.pos is not None and self._target is not None
+        if self.pos is None or self._target is None:
+            raise RuntimeError("no stop (initialise sets it)")
         attempts = self.ctx.progress.attempt(self.pos, now, reason)
         self.ctx.note(f"stop {self.pos}: {reason} (attempt {attempts})")
         if attempts > self.ctx.nav_retries:
@@ -164,7 +168,8 @@ class Navigate(py_trees.behaviour.Behaviour):
 
     def _alternative_pose(self) -> tuple[float, float] | None:
         """A point within the arrival tolerance of the stop, on the far side from the robot."""
-        assert self._target is not None and self.ctx.path_to is not None
+        if self._target is None or self.ctx.path_to is None:
+            raise RuntimeError("no target stop or no path planner")
         x, y = _pose_xy(self.ctx)
         tx, ty = self._target
         heading = math.atan2(ty - y, tx - x)
@@ -176,7 +181,8 @@ class Navigate(py_trees.behaviour.Behaviour):
         return None
 
     def _skip(self, now: float, reason: str) -> Status:
-        assert self.pos is not None
+        if self.pos is None:
+            raise RuntimeError("no stop (initialise sets it)")
         self.ctx.progress.skip_stop(self.pos, now, reason)
         self.ctx.note(f"stop {self.pos} skipped: {reason}")
         self.ctx.drivers.drive.stop()
@@ -241,7 +247,8 @@ class Dwell(py_trees.behaviour.Behaviour):
         self._last_s = now
 
     def _record_pose(self, now: float, why: str) -> None:
-        assert self.pos is not None
+        if self.pos is None:
+            raise RuntimeError("no stop (initialise sets it)")
         if why == "lamp_on" and now <= self._init_s:
             # In the tick the robot arrived, the drive's odometry is from this tick's poll,
             # before the navigator's last step: the lamp-on pose is read in the next tick
@@ -261,7 +268,8 @@ class Dwell(py_trees.behaviour.Behaviour):
 
     def _pose_due(self, now: float) -> str | None:
         """Why the pose must be journalled now while the dwell goes on (None: not due)."""
-        assert self.pos is not None
+        if self.pos is None:
+            raise RuntimeError("no stop (initialise sets it)")
         stop = self.ctx.progress.stops[self.pos]
         if not stop.poses:
             return "lamp_on"

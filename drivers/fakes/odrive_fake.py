@@ -168,7 +168,8 @@ class ODriveFake:
     # -- device loop ----------------------------------------------------------------
     def _run(self) -> None:
         bus = self._bus
-        assert bus is not None
+        if bus is None:
+            raise RuntimeError("the device loop runs without a bus (start() opens it first)")
         last_s = time.monotonic()
         next_hb_s = last_s
         next_enc_s = last_s
