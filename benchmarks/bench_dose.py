@@ -62,7 +62,9 @@ def load_room(name: str) -> tuple[Any, Any]:
     return room, shapely.union_all(reach)
 
 
-def run_case(room_name: str, method: str, eps: float, room_eps: float, extra: dict[str, Any], audit: bool) -> dict[str, Any]:
+def run_case(
+    room_name: str, method: str, eps: float, room_eps: float, extra: dict[str, Any], audit: bool
+) -> dict[str, Any]:
     from planning.dose import PlanSettings, plan_dose
 
     room, reach = load_room(room_name)
@@ -114,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
         keep = set(args.methods.split(","))
         cases = [c for c in cases if c[0] in keep]
     ctx = mp.get_context("spawn")
-    header = f"{'room':12} {'method':28} {'eps':>5} {'room eps':>8} {'dwell s':>10} {'claimed %':>9} {'audited %':>9} {'solve s':>8} {'RSS MiB':>8}"
+    header = (f"{'room':12} {'method':28} {'eps':>5} {'room eps':>8} {'dwell s':>10} {'claimed %':>9} {'audited %':>9}"
+              f" {'solve s':>8} {'RSS MiB':>8}")
     print(header)
     print("-" * len(header))
     results: list[dict[str, Any]] = []
@@ -142,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
         for b in lb:
             for r in results:
                 if r.get("room") == room and r.get("method") == "pessimistic" and r.get("room_eps") == b["room_eps"]:
-                    print(f"{room}: pessimistic / lower bound at room eps {b['room_eps']}: {r['dwell_s'] / b['dwell_s']:.3f}")
+                    ratio = r["dwell_s"] / b["dwell_s"]
+                    print(f"{room}: pessimistic / lower bound at room eps {b['room_eps']}: {ratio:.3f}")
     return 0
 
 

@@ -86,10 +86,11 @@ def main(argv: list[str] | None = None) -> int:
     settings = PlanSettings(position_error_m=args.position_error_m, max_cell_dwell_s=args.max_cell_dwell_s)
     only = None if args.rooms is None else {r.strip() for r in args.rooms.split(",")}
     head = (f"{'room':<16} {'free m2':>8} {'dwell s':>11} {'stops':>5} {'claim %':>8} {'free %':>7} "
-            f"{'doseable %':>10} {'not doseable':>16} {'largest part':>24} {'beyond':>16} {'left out m2':>11} {'plan s':>7}"
-            f" {'total s':>7}")
-    print(f"position error {args.position_error_m:g} m, room cells {settings.room_eps_m:g} m, stops {settings.eps_m:g} m,"
-          f" audit 2 cm, max cell dwell {args.max_cell_dwell_s if args.max_cell_dwell_s is not None else 'none'}")
+            f"{'doseable %':>10} {'not doseable':>16} {'largest part':>24} {'beyond':>16} {'left out m2':>11}"
+            f" {'plan s':>7} {'total s':>7}")
+    cap = args.max_cell_dwell_s if args.max_cell_dwell_s is not None else "none"
+    print(f"position error {args.position_error_m:g} m, room cells {settings.room_eps_m:g} m,"
+          f" stops {settings.eps_m:g} m, audit 2 cm, max cell dwell {cap}")
     print(head)
     with tempfile.TemporaryDirectory() as tmp:
         for name, spec in cases(Path(tmp), noisy):
@@ -102,9 +103,11 @@ def main(argv: list[str] | None = None) -> int:
             parts = s["not_doseable_parts"] or []
             largest = "-" if not parts else f"{parts[0]['area_m2']:.2f} at ({parts[0]['x']:.1f}, {parts[0]['y']:.1f})"
             nd = f"{s['not_doseable_area_m2']:.2f} ({100 * s['not_doseable_area_m2'] / s['room_area_m2']:.1f} %)"
-            beyond = (f"{s['free_outside_outline_m2']:.2f} "
-                      f"({s['free_outside_outline_audited_pct'] if s['free_outside_outline_audited_pct'] is not None else float('nan'):.1f} %)")
-            print(f"{name:<16} {s['room_area_m2']:>8.2f} {s['dwell_s']:>11,.0f} {s['stops']:>5} {s['coverage_pct']:>8.2f}"
+            beyond_pct = s["free_outside_outline_audited_pct"]
+            beyond_pct = beyond_pct if beyond_pct is not None else float("nan")
+            beyond = f"{s['free_outside_outline_m2']:.2f} ({beyond_pct:.1f} %)"
+            print(f"{name:<16} {s['room_area_m2']:>8.2f} {s['dwell_s']:>11,.0f} {s['stops']:>5}"
+                  f" {s['coverage_pct']:>8.2f}"
                   f" {s['audited_free_coverage_pct']:>7.2f} {s['audited_doseable_coverage_pct']:>10.3f} {nd:>16}"
                   f" {largest:>24} {beyond:>16} {s.get('left_out_area_m2', 0.0):>11.3f}"
                   f" {result.timings_s['dose_s']:>7.1f} {total_s:>7.1f}", flush=True)

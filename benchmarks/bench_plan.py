@@ -67,7 +67,9 @@ ROOMS: dict[str, BenchRoom] = {
     "hri_lab": BenchRoom(MAPS / "hri_lab.yaml", note="largest free region"),
     "tenbenham": BenchRoom(MAPS / "tenbenham.yaml", note="largest free region"),
     "small_house_left": BenchRoom(MAPS / "small_house.yaml", zone_box=(-9.6, -5.8, -2.5, 3.5), note="zone: left room"),
-    "small_house_middle": BenchRoom(MAPS / "small_house.yaml", zone_box=(-2.5, -5.8, 4.75, 5.8), note="zone: middle room"),
+    "small_house_middle": BenchRoom(
+        MAPS / "small_house.yaml", zone_box=(-2.5, -5.8, 4.75, 5.8), note="zone: middle room"
+    ),
     "small_house_right": BenchRoom(MAPS / "small_house.yaml", zone_box=(4.75, -5.8, 9.8, 3.5), note="zone: right room"),
     "small_house": BenchRoom(MAPS / "small_house.yaml", seed_xy=(0.0, 0.0), note="seed 0,0: the whole house"),
 }
@@ -140,7 +142,9 @@ def run_one(room_name: str, row: str, audit_spacing_m: float, lb_min_eps_m: floa
 def _run_in_subprocess(
     room: str, row: str, audit_spacing_m: float, timeout_s: float, lb_min_eps_m: float | None
 ) -> dict[str, Any]:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", room, row, "--audit-spacing-m", str(audit_spacing_m)]
+    cmd = [
+        sys.executable, str(Path(__file__).resolve()), "--worker", room, row, "--audit-spacing-m", str(audit_spacing_m)
+    ]
     if lb_min_eps_m is not None:
         cmd += ["--lb-min-eps-m", str(lb_min_eps_m)]
     try:
@@ -166,7 +170,8 @@ def print_table(results: list[dict[str, Any]]) -> None:
         if "error" in r:
             table.append((r["room"], r["row"], *["-"] * (len(head) - 3), "failed"))
             continue
-        label = r["row"] if r.get("lb_min_eps_m") in (None, DEFAULTS.lb_min_eps_m) else f"{r['row']} (cells {r['lb_min_eps_m']:g})"
+        default_cells = r.get("lb_min_eps_m") in (None, DEFAULTS.lb_min_eps_m)
+        label = r["row"] if default_cells else f"{r['row']} (cells {r['lb_min_eps_m']:g})"
         table.append((
             r["room"], label,
             "-" if r["method"] == "naive" else f"{r['eps_m']:g}",
@@ -178,7 +183,7 @@ def print_table(results: list[dict[str, Any]]) -> None:
         ))
     widths = [max(len(t[i]) for t in table) for i in range(len(head))]
     for t in table:
-        print("  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(t, widths))))
+        print("  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(t, widths, strict=True))))
     for r in results:
         if "error" in r:
             print(f"{r['room']} {r['row']}: {r['error']}")
@@ -189,11 +194,15 @@ def print_table(results: list[dict[str, Any]]) -> None:
         parts = []
         for row in ("pessimistic", "delta0", "coarse", "lattice", "naive"):
             r = by.get((room, row))
-            if lb is not None and r is not None and lb["dwell_s"] > 0 and r.get("position_error_m") == lb.get("position_error_m"):
+            if lb is None or r is None or not lb["dwell_s"] > 0:
+                continue
+            if r.get("position_error_m") == lb.get("position_error_m"):
                 parts.append(f"{row} / lower bound = {r['dwell_s'] / lb['dwell_s']:.3f}")
         p, d0 = by.get((room, "pessimistic")), by.get((room, "delta0"))
         if p is not None and d0 is not None and d0["dwell_s"] > 0:
-            parts.append(f"robustness costs {p['dwell_s'] - d0['dwell_s']:,.0f} s (x {p['dwell_s'] / d0['dwell_s']:.3f})")
+            parts.append(
+                f"robustness costs {p['dwell_s'] - d0['dwell_s']:,.0f} s (x {p['dwell_s'] / d0['dwell_s']:.3f})"
+            )
         for row in ("naive", "pessimistic", "delta0", "coarse", "lattice"):
             r = by.get((room, row))
             if r is not None and r["audited_pct"] is not None and r["audited_pct"] < r["claimed_pct"] - 0.2:
@@ -208,7 +217,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rows", default=",".join(ROWS), help=f"comma list of {', '.join(ROWS)}")
     parser.add_argument("--audit-spacing-m", type=float, default=0.02)
     parser.add_argument("--lb-min-eps-m", type=float, default=None,
-                        help=f"finest stop cell of the lower bound (default {DEFAULTS.lb_min_eps_m:g}); coarser is faster, weaker")
+                        help=f"finest stop cell of the lower bound (default {DEFAULTS.lb_min_eps_m:g});"
+                             " coarser is faster, weaker")
     parser.add_argument("--timeout-s", type=float, default=4000.0, help="per row")
     parser.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     parser.add_argument("--worker", nargs=2, metavar=("ROOM", "ROW"), help=argparse.SUPPRESS)

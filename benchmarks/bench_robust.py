@@ -107,7 +107,8 @@ def main(argv: list[str] | None = None) -> int:
                 r = rows[-1]
                 print(f"# {room} {method} delta {delta:g}: {r['dwell_s']:.0f} s in {r['plan_s']:.1f} s", flush=True)
     head = f"{'room':<12} {'method':<12} {'delta m':>7} {'dwell s':>10} {'stops':>5} {'claim %':>8} {'audit %':>8}"
-    head += "".join(f" {'moved ' + r:>11}" for r in args.radii.split(",")) + f" {'vs LB':>6} {'plan s':>7} {'RSS MiB':>8}"
+    head += "".join(f" {'moved ' + r:>11}" for r in args.radii.split(","))
+    head += f" {'vs LB':>6} {'plan s':>7} {'RSS MiB':>8}"
     print(head)
     for r in rows:
         lb = next((x for x in rows if x["room"] == r["room"] and x["method"] == "lower-bound"

@@ -99,7 +99,7 @@ def run_scene(name: str, region: shapely.Geometry, n_stops: int, repeat: int) ->
     def paths() -> list[np.ndarray]:
         out = []
         heading = None
-        for a, b in zip([0, *tour.order[:-1]], tour.order):
+        for a, b in zip([0, *tour.order[:-1]], tour.order, strict=True):
             path = graph.path(a, b)
             travel_time_s(path, limits, initial_heading_rad=heading)
             step = path[-1] - path[-2]

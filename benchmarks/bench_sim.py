@@ -16,11 +16,13 @@ period. Phases, in the HRI lab room (``sim_fixtures/maps/hri_lab_polygon.geojson
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import sys
 import time
 from collections.abc import Callable
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +31,7 @@ from shapely.geometry import Point, shape
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from drivers.base import NavState, Navigator  # noqa: E402
+from drivers.base import Navigator, NavState  # noqa: E402
 from drivers.clock import SimClock  # noqa: E402
 from drivers.navigator import DiffDriveNavigator, SimNavigator  # noqa: E402
 from drivers.sim import SimWorld, sim_drivers  # noqa: E402
@@ -82,7 +84,7 @@ def main() -> None:
     maker = PathMaker(room)  # type: ignore[arg-type]
     stops = _stops(maker.free, 12, seed=3)
     paths: list[np.ndarray] = []
-    for a, b in zip(stops[:-1], stops[1:]):
+    for a, b in pairwise(stops):
         paths.append(maker.path(a, b))
     rows: list[tuple[str, float, float, int]] = []
 
@@ -111,13 +113,13 @@ def main() -> None:
     ):
         rig = Rig(room, stops[0])
         t0 = rig.world.clock.now()
-        wall, ticks = _timed(lambda: drive_phase(make_nav, dt_s, rig))
+        wall, ticks = _timed(functools.partial(drive_phase, make_nav, dt_s, rig))
         rows.append((label, rig.world.clock.now() - t0, wall, ticks))
         if rig.world.collisions:
             raise SystemExit(f"{label}: {rig.world.collisions} collisions")
         hz = "20 Hz" if dt_s < 1 else "1 Hz"
         t0 = rig.world.clock.now()
-        wall, ticks = _timed(lambda: dwell_phase(dt_s, rig))
+        wall, ticks = _timed(functools.partial(dwell_phase, dt_s, rig))
         rows.append((f"dwell, lamp on, {hz}", rig.world.clock.now() - t0, wall, ticks))
 
     world = SimWorld(SimClock(), room, start_pose=(float(stops[0][0]), float(stops[0][1]), 0.0))  # type: ignore[arg-type]
@@ -132,7 +134,8 @@ def main() -> None:
 
     print(f"{'phase':32} {'sim s':>9} {'wall s':>8} {'sim/wall':>10} {'ticks':>7} {'us/tick':>8}")
     for label, sim_s, wall_s, ticks in rows:
-        print(f"{label:32} {sim_s:9.1f} {wall_s:8.3f} {sim_s / wall_s:10.0f} {ticks:7d} {1e6 * wall_s / max(ticks, 1):8.1f}")
+        per_tick_us = 1e6 * wall_s / max(ticks, 1)
+        print(f"{label:32} {sim_s:9.1f} {wall_s:8.3f} {sim_s / wall_s:10.0f} {ticks:7d} {per_tick_us:8.1f}")
 
 
 if __name__ == "__main__":
