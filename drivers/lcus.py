@@ -131,7 +131,10 @@ class LcusLamp(Lamp):
             field=f"drivers.{role}.url"
         )
         sensor_url = reader.get("sensor_url", str, None, check=lambda v: bool(v.strip()), what="a non-empty serial URL")
-        counts = lambda v: 0 <= v <= ADC_MAX  # noqa: E731
+
+        def counts(v: int) -> bool:
+            return 0 <= v <= ADC_MAX
+
         sensor_adc = reader.get(
             "sensor_adc", int, None, check=lambda v: 0 <= v <= MAX_INDEX, what=f"an integer 0..{MAX_INDEX}"
         )

@@ -19,15 +19,26 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from drivers.base import Driver
 from drivers.clock import SimClock
 from drivers.fakes import LcusModel, NumatoModel, PtyDevice, RoboteqModel
+from drivers.lcus import LcusLamp
+from drivers.numato import NumatoLamp, NumatoSafety
 from drivers.registry import DriverContext, create
+from drivers.roboteq import RoboteqDrive
 from tests.rigs import DRIVE_RIGS, LAMP_RIGS, SAFETY_RIGS, DriveRig, LampRig, SafetyRig, register
 
 LAMP_RELAY = 3
+_D = TypeVar("_D", bound=Driver)
+
+
+def _of(kind: type[_D], driver: Driver) -> _D:
+    """``driver`` (as made by the registry), which must be a ``kind``."""
+    assert isinstance(driver, kind), f"{driver.name} is a {type(driver).__name__}, not a {kind.__name__}"
+    return driver
+
 SAFETY_GPIOS = {"door_closed": 0, "motion": 1, "estop_pressed": 2}
 #: Level meaning "true" per input in the safety rig: the e-stop is wired active-low.
 SAFETY_TRUE_LEVELS = {"door_closed": 1, "motion": 1, "estop_pressed": 0}
@@ -93,7 +104,7 @@ def pump_for(clock: SimClock, driver: Driver, device: PtyDevice | None = None) -
 
 def settled(driver: Driver, device: PtyDevice) -> bool:
     """True once ``device`` has handled every byte ``driver``'s port wrote."""
-    return device.wait_received(driver.port.bytes_written)  # type: ignore[attr-defined]
+    return device.wait_received(driver.port.bytes_written)  # type: ignore[attr-defined]  # a serial driver's
 
 
 def relay_after_settling(driver: Driver, device: PtyDevice, model: LcusModel) -> Callable[[], bool]:
@@ -143,7 +154,7 @@ def numato_lamp_rig() -> Iterator[SerialLampRig]:
         }
         driver = create("lamp", settings, DriverContext(clock=clock))
         rig = SerialLampRig(
-            driver=driver,  # type: ignore[arg-type]
+            driver=_of(NumatoLamp, driver),
             energised=lambda: model.relay(LAMP_RELAY),
             pump=pump_for(clock, driver),
             unplug=device.unplug,
@@ -166,7 +177,7 @@ def lcus_lamp_rig() -> Iterator[SerialLampRig]:
         clock = SimClock()
         driver = create("lamp", {"kind": "lcus", "url": device.url, "period_s": 0.1}, DriverContext(clock=clock))
         rig = SerialLampRig(
-            driver=driver,  # type: ignore[arg-type]
+            driver=_of(LcusLamp, driver),
             energised=relay_after_settling(driver, device, model),
             pump=pump_for(clock, driver, device),
             unplug=device.unplug,
@@ -206,7 +217,7 @@ def lcus_sensed_lamp_rig() -> Iterator[SerialLampRig]:
         # board has it after every frame sent so far was handled.
         sensor.adc[SENSOR_ADC] = lambda: 700 if energised() else 12
         rig = SerialLampRig(
-            driver=driver,  # type: ignore[arg-type]
+            driver=_of(LcusLamp, driver),
             energised=energised,
             pump=pump_for(clock, driver, device),
             unplug=device.unplug,
@@ -221,7 +232,8 @@ def lcus_sensed_lamp_rig() -> Iterator[SerialLampRig]:
             yield rig
         finally:
             _check_closed(driver)
-            assert driver._sensor_client is not None and driver._sensor_client.port.users == 0  # type: ignore[attr-defined]
+            lcus = _of(LcusLamp, driver)
+            assert lcus._sensor_client is not None and lcus._sensor_client.port.users == 0
 
 
 # -- safety ------------------------------------------------------------------------
@@ -250,7 +262,7 @@ def numato_safety_rig() -> Iterator[SerialSafetyRig]:
             model.set_input(SAFETY_GPIOS[name], level)
 
         rig = SerialSafetyRig(
-            driver=driver,  # type: ignore[arg-type]
+            driver=_of(NumatoSafety, driver),
             set_input=set_input,
             pump=pump_for(clock, driver),
             unplug=device.unplug,
@@ -304,7 +316,7 @@ def roboteq_drive_rig() -> Iterator[SerialDriveRig]:
             device.silent = True
 
         rig = SerialDriveRig(
-            driver=driver,  # type: ignore[arg-type]
+            driver=_of(RoboteqDrive, driver),
             wheel_speeds=speeds,
             pump=pump_for(clock, driver),
             unplug=device.unplug,

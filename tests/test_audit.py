@@ -16,6 +16,7 @@ import shapely
 from planning.audit import (
     MAX_CELLS,
     AuditResult,
+    RoomSamples,
     _ratio_stats,
     area_parts,
     audit_dose,
@@ -145,10 +146,10 @@ def test_no_stops_means_no_coverage() -> None:
 # -- fast visibility test of samples against the shapely reference -----------------------
 
 
-def _agrees_with_contains_xy(samples: object, poly: shapely.Polygon) -> int:
+def _agrees_with_contains_xy(samples: RoomSamples, poly: shapely.Polygon) -> int:
     """Asserts agreement but on the polygon's boundary; returns the samples inside."""
-    fast = visible_samples(samples, poly)  # type: ignore[arg-type]
-    xy = samples.xy  # type: ignore[attr-defined]
+    fast = visible_samples(samples, poly)
+    xy = samples.xy
     ref = shapely.contains_xy(poly, xy[:, 0], xy[:, 1])
     differ = np.flatnonzero(fast != ref)
     assert np.all(shapely.distance(poly.boundary, shapely.points(xy[differ])) < 1e-9)
@@ -301,7 +302,7 @@ def test_bad_room_or_spacing_is_an_input_error() -> None:
         audit_dose(bowtie, [[0.5, 1.0]], [1.0], LAMP)
     for bad in (0.0, -0.1, math.nan, "2cm"):
         with pytest.raises(InputError, match="spacing_m = .*must be a positive number"):
-            sample_room(SQUARE, bad)  # type: ignore[arg-type]
+            sample_room(SQUARE, bad)  # type: ignore[arg-type]  # the error under test
     tiny = 4.0 / math.sqrt(MAX_CELLS) / 1.5
     with pytest.raises(InputError, match=f"spacing_m = .*more than {MAX_CELLS}"):
         sample_room(SQUARE, tiny)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -104,9 +105,9 @@ def test_set_controller_mode_decodes_with_dbc(
     ],
 )
 def test_requests_are_remote_frames_with_the_dbc_id(
-    dbc: cantools.database.can.Database, encode: object, name: str
+    dbc: cantools.database.can.Database, encode: Callable[[int], cs.Frame], name: str
 ) -> None:
-    frame = encode(7)  # type: ignore[operator]
+    frame = encode(7)
     assert frame.rtr and frame.data == b"" and frame.length == 8
     assert frame.node == 7
     assert dbc.get_message_by_frame_id(frame.cmd).name == name
@@ -186,9 +187,9 @@ def test_error_reply_layouts(dbc: cantools.database.can.Database) -> None:
         (cs.decode_set_input_vel, bytes(7), "Set_Input_Vel: 7 data bytes"),
     ],
 )
-def test_short_payloads_are_rejected(decode: object, data: bytes, what: str) -> None:
+def test_short_payloads_are_rejected(decode: Callable[[bytes], object], data: bytes, what: str) -> None:
     with pytest.raises(DriverProtocolError, match=what):
-        decode(data)  # type: ignore[operator]
+        decode(data)
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])

@@ -263,19 +263,19 @@ def test_bad_input_is_rejected_with_field_and_value() -> None:
     with pytest.raises(InputError, match="max_rounds"):
         PlanSettings(max_rounds=0)
     with pytest.raises(InputError, match="lamp"):
-        PlanSettings(lamp="55 W")  # type: ignore[arg-type]
+        PlanSettings(lamp="55 W")  # type: ignore[arg-type]  # the error under test
     with pytest.raises(InputError, match="walls"):
-        PlanSettings(walls="yes")  # type: ignore[arg-type]
+        PlanSettings(walls="yes")  # type: ignore[arg-type]  # the error under test
     with pytest.raises(InputError, match="search = 'yes'"):
-        PlanSettings(search="yes")  # type: ignore[arg-type]
+        PlanSettings(search="yes")  # type: ignore[arg-type]  # the error under test
     with pytest.raises(InputError, match="search_eps_m = 0.5"):
         PlanSettings(eps_m=0.2, search_eps_m=0.5)
     with pytest.raises(InputError, match="search_batch = 0"):
         PlanSettings(search_batch=0)
     with pytest.raises(RoomError, match="room"):
-        plan_dose(shapely.Point(0, 0), SQUARE, PlanSettings())  # type: ignore[arg-type]
+        plan_dose(shapely.Point(0, 0), SQUARE, PlanSettings())  # type: ignore[arg-type]  # the error under test
     with pytest.raises(RoomError, match="reachable"):
-        plan_dose(SQUARE, shapely.Point(0, 0), PlanSettings())  # type: ignore[arg-type]
+        plan_dose(SQUARE, shapely.Point(0, 0), PlanSettings())  # type: ignore[arg-type]  # the error under test
     with pytest.raises(RoomError, match="not inside"):
         plan_dose(SQUARE, shapely.box(1, 1, 3, 3), PlanSettings())
     bowtie = shapely.Polygon([(0, 0), (1, 1), (1, 0), (0, 1)])

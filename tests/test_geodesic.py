@@ -271,7 +271,7 @@ def test_no_reflex_vertex_convex_room() -> None:
 )
 def test_bad_region(region: object, match: str) -> None:
     with pytest.raises(RoomError, match=match) as info:
-        GeodesicGraph(region)  # type: ignore[arg-type]
+        GeodesicGraph(region)  # type: ignore[arg-type]  # the error under test
     assert "\n" not in str(info.value)
 
 

@@ -157,7 +157,8 @@ def test_silent_sensor_makes_the_state_unknown_after_three_periods(sensed: Seria
         for _ in range(4):
             sensed.pump()
         assert lamp.state() is LampState.UNKNOWN
-        settled(lamp, sensed.device)  # type: ignore[arg-type]
+        assert sensed.device is not None
+        settled(lamp, sensed.device)
         assert sensed.energised()
 
 

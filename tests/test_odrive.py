@@ -247,7 +247,7 @@ def test_heartbeat_stop_faults_after_three_periods_on_the_injected_clock() -> No
         assert rig.driver.health().state is Health.OK
         fake.go_silent()
         time.sleep(3 * HB)  # let frames in flight arrive; every one is stamped at sim time 100.0
-        last_heard = max(a.heartbeat_s for a in rig.driver.axes().values())  # type: ignore[type-var]
+        last_heard = max(a.heartbeat_s for a in rig.driver.axes().values())  # type: ignore[type-var]  # every axis was heard by now
         assert last_heard == 100.0
         clock.advance(SILENT_PERIODS * HB - 1e-6)
         rig.driver.poll()
@@ -260,7 +260,7 @@ def test_heartbeat_stop_faults_after_three_periods_on_the_injected_clock() -> No
         fake.go_silent(silent=False)
         wait_for(lambda: heartbeats(rig) > 0 and rig.driver.health().state is Health.FAULT)
         clock.advance(HB)  # newer heartbeats arrive stamped at the new sim time
-        wait_for(lambda: min(a.heartbeat_s for a in rig.driver.axes().values()) == clock.now())  # type: ignore[type-var]
+        wait_for(lambda: min(a.heartbeat_s for a in rig.driver.axes().values()) == clock.now())  # type: ignore[type-var]  # every axis heard
         rig.driver.poll()
         assert rig.driver.health().state is Health.OK
 

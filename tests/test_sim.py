@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import threading
 from pathlib import Path
+from typing import Any
 
 import pytest
 from shapely.geometry import Polygon, box
@@ -14,7 +15,7 @@ from drivers.base import SILENT_PERIODS, Health, LampState
 from drivers.clock import MonotonicClock, SimClock
 from drivers.errors import DriverConfigError, DriverDisconnected, DriverTimeout
 from drivers.registry import DriverContext, create
-from drivers.scenario import parse_scenario
+from drivers.scenario import Scenario, parse_scenario
 from drivers.sim import (
     BatterySpec,
     LinkState,
@@ -35,9 +36,9 @@ ROOM = Polygon([(0, 0), (6, 0), (6, 4), (0, 4)], holes=[[(2.5, 1.5), (3.5, 1.5),
 INSTANT = RobotSpec(wheel_accel_mps2=None)
 
 
-def _world(**kw: object) -> SimWorld:
+def _world(**kw: Any) -> SimWorld:
     kw.setdefault("robot", INSTANT)
-    return SimWorld(SimClock(), ROOM, **kw)  # type: ignore[arg-type]
+    return SimWorld(SimClock(), ROOM, **kw)
 
 
 def _run(world: SimWorld, seconds: float, dt_s: float = 0.05) -> None:
@@ -190,7 +191,7 @@ def test_start_pose_must_fit() -> None:
     with pytest.raises(ValueError, match="valid, non-empty"):
         SimWorld(SimClock(), Polygon([(0, 0), (2, 2), (2, 0), (0, 2)]))
     with pytest.raises(TypeError, match="SimClock"):
-        SimWorld(MonotonicClock(), ROOM)  # type: ignore[arg-type]
+        SimWorld(MonotonicClock(), ROOM)  # type: ignore[arg-type]  # the error under test
     with pytest.raises(ValueError, match="battery_fraction"):
         SimWorld(SimClock(), battery_fraction=1.5)
     with pytest.raises(ValueError, match="wheel_noise"):
@@ -475,7 +476,7 @@ def test_link_api_rejects_unknown_roles_and_bad_durations() -> None:
 
 # ----------------------------------------------------------------------------------
 # scripted events
-def _scenario(*events: dict[str, object]) -> object:
+def _scenario(*events: dict[str, object]) -> Scenario:
     return parse_scenario({"name": "t", "event": list(events)})
 
 
@@ -511,7 +512,7 @@ def test_timed_events_fire_on_the_clock_and_undo_after_their_duration() -> None:
 def test_scenario_origin_can_be_set() -> None:
     clock = SimClock(1000.0)
     scenario = _scenario({"kind": "door_open", "at_s": 10.0})
-    world = SimWorld(clock, ROOM, scenario=scenario, scenario_t0_s=995.0)  # type: ignore[arg-type]
+    world = SimWorld(clock, ROOM, scenario=scenario, scenario_t0_s=995.0)
     world.step(4.9)
     assert world.door_closed
     world.step(0.1)

@@ -346,7 +346,7 @@ def test_too_small_floor_is_refused() -> None:
 
 def test_fractional_floor_size_is_refused() -> None:
     with pytest.raises(ValueError, match="integers"):
-        syn.floor_map(640.5, 480, 0.05, 0)  # type: ignore[arg-type]
+        syn.floor_map(640.5, 480, 0.05, 0)  # type: ignore[arg-type]  # the error under test
 
 
 def test_empty_rectangle_is_refused() -> None:

@@ -261,4 +261,4 @@ def test_bad_room_and_point_are_input_errors() -> None:
     with pytest.raises(InputError, match="point_xy = .*must be finite"):
         visibility_polygon(shapely.box(0, 0, 1, 1), (math.nan, 0.5))
     with pytest.raises(InputError, match="point_xy = .*must be a pair of numbers"):
-        visibility_polygon(shapely.box(0, 0, 1, 1), ("a", 0.5))  # type: ignore[arg-type]
+        visibility_polygon(shapely.box(0, 0, 1, 1), ("a", 0.5))  # type: ignore[arg-type]  # the error under test

@@ -88,7 +88,7 @@ class HoldSafe(py_trees.behaviour.Behaviour):
         self.ctx.progress.clear_interruption(self.ctx.clock.now())
 
 
-def GoToDock(ctx: MissionContext, outcome: str, name: str) -> py_trees.behaviour.Behaviour:  # noqa: N802
+def GoToDock(ctx: MissionContext, outcome: str, name: str) -> py_trees.behaviour.Behaviour:  # noqa: N802 - a subtree factory, named like a behaviour
     """Lamp off, drive to the dock (or the start pose), end the mission with ``outcome``."""
     return ReturnHome(ctx, name, outcome=outcome, phase="dock")
 

@@ -12,6 +12,7 @@ handlers and exit hooks of the runner, and by the watchdog thread when ticks sta
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 
 import py_trees
 from py_trees.common import Access, Status
@@ -91,7 +92,7 @@ class KeepLampOn(py_trees.decorators.Decorator):
         self.ctx.note("lamp ON")
         self.ctx.drivers.set_beacon(True)
 
-    def tick(self):  # type: ignore[no-untyped-def]
+    def tick(self) -> Iterator[py_trees.behaviour.Behaviour]:
         # Do not tick the child when the lamp could not be switched on. A refusal (or a
         # failed lamp-on) is not the mission's failure: it becomes a hazard in the next
         # tick (ctx.lamp_lost), the guard holds the robot, and arming starts over.

@@ -11,6 +11,7 @@ from __future__ import annotations
 import concurrent.futures
 import logging
 import math
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -350,7 +351,7 @@ class ForEachStop(py_trees.decorators.Decorator):
         super().__init__(name=name, child=child)
         self.ctx = ctx
 
-    def tick(self):  # type: ignore[no-untyped-def]
+    def tick(self) -> Iterator[py_trees.behaviour.Behaviour]:
         # One visit per stop still owed dose; when a visit ends, the next one (or the
         # end of the tour) starts in this same tick, so the lamp is not left on at a
         # finished stop until the next tick. Bounded: every finished visit leaves the
