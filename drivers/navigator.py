@@ -51,12 +51,13 @@ import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from drivers.base import DriveBase, NavState, NavStatus, Navigator, Odometry
+from drivers.base import DriveBase, Navigator, NavState, NavStatus, Odometry
 from drivers.clock import Clock
 from drivers.errors import DriverConfigError, DriverError
 from drivers.sim import LinkState, SimWorld
@@ -102,7 +103,9 @@ class PursuitSettings:
             raise ValueError(f"{problem[0]} {problem[1]}, got {getattr(self, problem[0])!r}")
 
     @classmethod
-    def from_mapping(cls, settings: Mapping[str, Any], *, file: str | None = None, section: str = "navigator") -> "PursuitSettings":
+    def from_mapping(
+        cls, settings: Mapping[str, Any], *, file: str | None = None, section: str = "navigator"
+    ) -> PursuitSettings:
         """From a config table; a bad key or value raises a one-line DriverConfigError."""
         names = {f.name: f for f in fields(cls)}
         values: dict[str, Any] = {}
@@ -286,7 +289,8 @@ class DiffDriveNavigator(Navigator):
         pose = self.pose()
 
         if self._aligning:
-            assert self._goal_heading is not None
+            if self._goal_heading is None:
+                raise RuntimeError("aligning without a goal heading")
             err = _wrap(self._goal_heading - pose.yaw_rad)
             metric = abs(err)
             if metric <= st.heading_tolerance_rad:
@@ -534,7 +538,7 @@ class SimNavigator(Navigator):
                 yaw += delta
                 knots.append((t, knots[-1][1], knots[-1][2], yaw))
 
-        for a, b in zip(pts[:-1], pts[1:]):
+        for a, b in pairwise(pts):
             rotate_to(math.atan2(b[1] - a[1], b[0] - a[0]))
             t += math.hypot(*(b - a)) / self.speed_mps
             knots.append((t, float(b[0]), float(b[1]), yaw))
@@ -588,7 +592,8 @@ class SimNavigator(Navigator):
             step = goal[None] + np.linspace(0.0, 1.0, n)[:, None] * off[None]
             if float(self.world.clearance(step).min()) >= radius:
                 self.last_arrival_offset = (float(off[0]), float(off[1]))
-                return goal + off
+                arrival: NDArray[np.float64] = goal + off
+                return arrival
         log.debug("sim navigator: no clear arrival point within %.3f m of (%.2f, %.2f)", r_max, *goal)
         return None
 
@@ -598,9 +603,13 @@ class SimNavigator(Navigator):
             self._status = NavStatus(NavState.IDLE, "cancelled", self._status.remaining_m, self._pose())
 
     def _at(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
-        assert self._knots is not None
+        if self._knots is None:
+            raise RuntimeError("no trajectory (start() makes one)")
         k = self._knots
-        return (np.interp(t, k[:, 0], k[:, 1]), np.interp(t, k[:, 0], k[:, 2]), np.interp(t, k[:, 0], k[:, 3]), np.interp(t, k[:, 0], self._s))
+        return (
+            np.interp(t, k[:, 0], k[:, 1]), np.interp(t, k[:, 0], k[:, 2]), np.interp(t, k[:, 0], k[:, 3]),
+            np.interp(t, k[:, 0], self._s)
+        )
 
     def update(self) -> NavStatus:
         if self._status.state is not NavState.RUNNING or self._knots is None:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal, overload
 
 from drivers.base import SILENT_PERIODS, Beacon, Lamp, LampState, SafetyInputs, SafetyReading
 from drivers.clock import Clock
@@ -139,6 +139,10 @@ class NumatoLink:
         self.client = client
         self.timeout_s = timeout_s
 
+    @overload
+    def _exchange(self, command: str, *, value: Literal[True]) -> bytes: ...
+    @overload
+    def _exchange(self, command: str, *, value: Literal[False]) -> None: ...
     def _exchange(self, command: str, *, value: bool) -> bytes | None:
         with self.client.session() as port:
             port.discard_input()
@@ -150,9 +154,7 @@ class NumatoLink:
         self._exchange(command, value=False)
 
     def query(self, command: str) -> bytes:
-        line = self._exchange(command, value=True)
-        assert line is not None
-        return line
+        return self._exchange(command, value=True)
 
     def relay(self, index: int, on: bool) -> None:
         self.send(relay_command("on" if on else "off", index))
@@ -183,13 +185,15 @@ def _index_setting(reader: SettingsReader, key: str, default: Any = ...) -> Any:
 
 
 def _level_setting(reader: SettingsReader, key: str) -> int:
-    return reader.get(key, int, 1, check=lambda v: v in (0, 1), what="0 or 1")
+    level: int = reader.get(key, int, 1, check=lambda v: v in (0, 1), what="0 or 1")
+    return level
 
 
 def _port_for(reader: SettingsReader, context: DriverContext) -> tuple[SerialPort, float, float]:
     cfg = read_serial_config(reader, baudrate=DEFAULT_BAUDRATE)
     port = shared_port(
-        context.shared, cfg.url, context.clock, cfg.port, config_file=context.config_file, field=f"drivers.{reader.role}.url"
+        context.shared, cfg.url, context.clock, cfg.port, config_file=context.config_file,
+        field=f"drivers.{reader.role}.url"
     )
     return port, cfg.timeout_s, cfg.period_s
 
@@ -224,7 +228,7 @@ class NumatoLamp(Lamp):
         self._read_s: float | None = None
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "NumatoLamp":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> NumatoLamp:
         reader = SettingsReader(role, settings, context)
         port, timeout_s, period_s = _port_for(reader, context)
         relay = _index_setting(reader, "relay")
@@ -250,7 +254,8 @@ class NumatoLamp(Lamp):
         self._store(state)
         if state != on:
             raise DriverFault(
-                f"{self.name}: relay {self.relay} reads back {'on' if state else 'off'} after 'relay {'on' if on else 'off'}'"
+                f"{self.name}: relay {self.relay} reads back {'on' if state else 'off'}"
+                f" after 'relay {'on' if on else 'off'}'"
             )
 
     def _store(self, state: bool) -> None:
@@ -346,7 +351,7 @@ class NumatoSafety(SafetyInputs):
         self._values: dict[str, tuple[bool, float] | None] = {name: None for name in SAFETY_INPUTS}
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "NumatoSafety":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> NumatoSafety:
         reader = SettingsReader(role, settings, context)
         port, timeout_s, period_s = _port_for(reader, context)
         gpios = {
@@ -360,12 +365,14 @@ class NumatoSafety(SafetyInputs):
             "estop_pressed": _level_setting(reader, "estop_pressed_level"),
         }
         seen: dict[int, str] = {}
-        for key, index in zip(("door_closed_gpio", "motion_gpio", "estop_gpio"), gpios.values()):
+        for key, index in zip(("door_closed_gpio", "motion_gpio", "estop_gpio"), gpios.values(), strict=True):
             if index in seen:
                 raise reader._err(key, index, f"same GPIO as {seen[index]}")
             seen[index] = key
         reader.finish()
-        return cls(role, context.clock, port=port, gpios=gpios, true_levels=levels, timeout_s=timeout_s, period_s=period_s)
+        return cls(
+            role, context.clock, port=port, gpios=gpios, true_levels=levels, timeout_s=timeout_s, period_s=period_s
+        )
 
     @property
     def port(self) -> SerialPort:
@@ -428,9 +435,10 @@ class NumatoBeacon(Beacon):
         period_s: float = 0.1,
     ) -> None:
         super().__init__(name, clock, period_s=period_s)
-        if (relay is None) == (gpio is None):
+        index = relay if relay is not None else gpio
+        if (relay is None) == (gpio is None) or index is None:
             raise ValueError("a Numato beacon needs exactly one of relay or gpio")
-        index_token(relay if relay is not None else gpio)  # type: ignore[arg-type]
+        index_token(index)
         self.relay = relay
         self.gpio = gpio
         self._client = PortClient(port, self._init_device, priority=5)
@@ -438,7 +446,7 @@ class NumatoBeacon(Beacon):
         self._lit = False
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "NumatoBeacon":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> NumatoBeacon:
         reader = SettingsReader(role, settings, context)
         port, timeout_s, period_s = _port_for(reader, context)
         relay = _index_setting(reader, "relay", None)
@@ -461,7 +469,8 @@ class NumatoBeacon(Beacon):
         if self.relay is not None:
             self._link.relay(self.relay, on)
         else:
-            assert self.gpio is not None
+            if self.gpio is None:
+                raise RuntimeError("a beacon with neither relay nor gpio (the constructor refuses it)")
             self._link.gpio(self.gpio, on)
         self._seen()
 

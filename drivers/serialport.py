@@ -116,7 +116,7 @@ class SerialPort:
     def users(self) -> int:
         return self._users
 
-    def acquire(self, client: "PortClient") -> None:
+    def acquire(self, client: PortClient) -> None:
         """Register a client; the first one connects (raises DriverDisconnected)."""
         with self.lock:
             if self._users == 0:
@@ -125,7 +125,7 @@ class SerialPort:
             self._users += 1
             self._clients.append(client)
 
-    def release(self, client: "PortClient") -> None:
+    def release(self, client: PortClient) -> None:
         """Unregister a client; the last one closes the port."""
         with self.lock:
             if client in self._clients:
@@ -351,7 +351,9 @@ class PortClient:
             yield self.port
 
 
-def shared_port(shared: dict[str, Any], url: str, clock: Clock, settings: PortSettings, *, config_file: str | None, field: str) -> SerialPort:
+def shared_port(
+    shared: dict[str, Any], url: str, clock: Clock, settings: PortSettings, *, config_file: str | None, field: str
+) -> SerialPort:
     """The :class:`SerialPort` for ``url`` in a driver context's ``shared`` table,
     created on first use. Two drivers on one URL must agree on its settings."""
     table: dict[str, SerialPort] = shared.setdefault(SHARED_KEY, {})
@@ -404,14 +406,19 @@ def read_serial_config(reader: Any, *, baudrate: int, timeout_s: float = 0.05, p
     """Read ``url``, ``baudrate``, ``timeout_s`` (reply timeout), ``period_s`` (poll
     period), ``write_timeout_s``, ``reconnect_min_s`` and ``reconnect_max_s`` from a
     :class:`drivers.registry.SettingsReader`."""
-    positive = lambda v: v > 0 and v == v and v != float("inf")  # noqa: E731 - finite and > 0
+    def positive(v: float) -> bool:  # finite and > 0
+        return v > 0 and v == v and v != float("inf")
+
     url = reader.get("url", str, check=lambda v: bool(v.strip()), what="a non-empty serial URL or device path")
     baud = reader.get("baudrate", int, baudrate, check=lambda v: v > 0, what="a positive integer")
     reply_s = reader.get("timeout_s", float, timeout_s, check=positive, what="a positive number of seconds")
     poll_s = reader.get("period_s", float, period_s, check=positive, what="a positive number of seconds")
     write_s = reader.get("write_timeout_s", float, 0.2, check=positive, what="a positive number of seconds")
     rmin = reader.get("reconnect_min_s", float, 0.2, check=positive, what="a positive number of seconds")
-    rmax = reader.get("reconnect_max_s", float, 5.0, check=lambda v: positive(v) and v >= rmin, what="seconds, at least reconnect_min_s")
+    rmax = reader.get(
+        "reconnect_max_s", float, 5.0, check=lambda v: positive(v) and v >= rmin,
+        what="seconds, at least reconnect_min_s"
+    )
     return SerialConfig(url, PortSettings(baud, write_s, rmin, rmax), reply_s, poll_s)
 
 

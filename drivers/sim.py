@@ -220,7 +220,7 @@ class _Segments:
     def __len__(self) -> int:
         return len(self.ax)
 
-    def subset(self, mask: NDArray[np.bool_]) -> "_Segments":
+    def subset(self, mask: NDArray[np.bool_]) -> _Segments:
         out = object.__new__(_Segments)
         for name in self.__slots__:
             setattr(out, name, getattr(self, name)[mask])
@@ -338,7 +338,8 @@ class SimWorld:
             clearance = self._clearance_at(x, y)
             if clearance < robot.radius_m:
                 raise ValueError(
-                    f"start pose ({x:g}, {y:g}) is {clearance:.3f} m from a wall, closer than the robot radius {robot.radius_m:g} m"
+                    f"start pose ({x:g}, {y:g}) is {clearance:.3f} m from a wall,"
+                    f" closer than the robot radius {robot.radius_m:g} m"
                 )
         self._x, self._y, self._yaw = x, y, yaw
         self._ox, self._oy, self._oyaw = x, y, yaw
@@ -414,7 +415,7 @@ class SimWorld:
         file: str | None = None,
         section: str = "sim",
         scenario: Scenario | None = None,
-    ) -> "SimWorld":
+    ) -> SimWorld:
         """Build a world from a config table (e.g. a mission's ``[sim]``); every bad
         key or value raises a one-line :class:`DriverConfigError` naming
         ``section.key``. ``scenario`` (a path, relative to ``file``'s folder) loads a
@@ -453,7 +454,7 @@ class SimWorld:
             return cls(
                 clock,
                 room,
-                start_pose=start,  # type: ignore[arg-type]
+                start_pose=start,
                 robot=RobotSpec(**robot_kw),
                 battery=BatterySpec(**bat),
                 battery_fraction=fraction,
@@ -627,7 +628,8 @@ class SimWorld:
         return best
 
     def _rebuild_cache(self, px: float, py: float) -> None:
-        assert self._walls is not None
+        if self._walls is None:
+            raise RuntimeError("no walls to cache (the world has no room)")
         reach = self.robot.radius_m + _CACHE_MARGIN_M
         near = self._walls.dist_point(px, py) < reach
         self._local = self._walls.subset(near)
@@ -673,7 +675,9 @@ class SimWorld:
                 if mask.any():
                     out = np.minimum(out, w.subset(mask).dist_points(pts[:, 0], pts[:, 1]).min(axis=1))
             if len(self._discs) and len(pts):
-                d = np.hypot(pts[:, 0, None] - self._discs[:, 0], pts[:, 1, None] - self._discs[:, 1]) - self._discs[:, 2]
+                d = np.hypot(
+                    pts[:, 0, None] - self._discs[:, 0], pts[:, 1, None] - self._discs[:, 1]
+                ) - self._discs[:, 2]
                 out = np.minimum(out, d.min(axis=1))
             return out
 
@@ -1191,8 +1195,8 @@ class SimWorld:
         if phase == self._phase:
             longest = max(longest, self._t - self._phase_since_s)
         if count == 0:
-            seen = ", ".join(sorted(self._phase_seen)) or "none"
-            return f"the mission never entered phase {phase!r} (phases seen: {seen})"
+            phases = ", ".join(sorted(self._phase_seen)) or "none"
+            return f"the mission never entered phase {phase!r} (phases seen: {phases})"
         return f"phase {phase!r} was entered {count} time(s), never for {trig.after_s:g} s (at most {longest:.1f} s)"
 
     def _apply(self, event: Event, source: str) -> None:
@@ -1218,23 +1222,29 @@ class SimWorld:
 
                 self._schedule(self._t + dur, end)
         elif kind == "block":
-            assert event.radius_m is not None and event.name is not None
+            if event.radius_m is None or event.name is None:
+                raise RuntimeError("a block event without radius_m or name (the scenario loader requires them)")
             if event.stop is not None:
                 if self._stops_xy is None:
                     self._stop_blocks.append(event)
                     self._record("block_deferred", f"{event.describe()}: waits for the mission's stops", source)
                     return
                 if event.stop >= len(self._stops_xy):
-                    self._record("block_skipped", f"{event.describe()}: the plan has {len(self._stops_xy)} stops", source)
+                    self._record(
+                        "block_skipped", f"{event.describe()}: the plan has {len(self._stops_xy)} stops", source
+                    )
                     for sid, ev in self._scenarios:
                         if ev is event:
                             self._no_effect[(sid, event.index)] = (
                                 f"names stop {event.stop}, the plan has {len(self._stops_xy)} stops")
-                    log.warning("sim: %s names stop %d but the plan has %d", event.label, event.stop, len(self._stops_xy))
+                    log.warning(
+                        "sim: %s names stop %d but the plan has %d", event.label, event.stop, len(self._stops_xy)
+                    )
                     return
                 x, y = (float(v) for v in self._stops_xy[event.stop])
             else:
-                assert event.x_m is not None and event.y_m is not None
+                if event.x_m is None or event.y_m is None:
+                    raise RuntimeError("a block event with neither stop nor x_m, y_m (the loader requires one)")
                 x, y = event.x_m, event.y_m
             self._add_block_now(x, y, event.radius_m, event.name, source)
             if dur is not None:
@@ -1243,11 +1253,13 @@ class SimWorld:
         elif kind == "unblock":
             self._remove_block_now(event.name, source)
         elif kind in ("driver_silent", "driver_unplug"):
-            assert event.role is not None
+            if event.role is None:
+                raise RuntimeError("a driver event without a role (the scenario loader requires it)")
             state = LinkState.SILENT if kind == "driver_silent" else LinkState.UNPLUGGED
             self._set_link_now(event.role, state, dur, source)
         elif kind == "battery_set":
-            assert event.fraction is not None
+            if event.fraction is None:
+                raise RuntimeError("a battery_set event without a fraction (the scenario loader requires it)")
             self._set_battery_now(event.fraction, source)
         elif kind == "localisation_jump":
             self._jump_now(event.dx_m or 0.0, event.dy_m or 0.0, event.dyaw_rad or 0.0, dur, event.describe(), source)
@@ -1276,7 +1288,8 @@ class _TableReader:
         return DriverConfigError(reason, file=self.file, field=field)
 
     def number(
-        self, key: str, default: float | None, *, positive: bool = False, minimum: float | None = None, maximum: float | None = None
+        self, key: str, default: float | None, *, positive: bool = False, minimum: float | None = None,
+        maximum: float | None = None
     ) -> float:
         self.used.add(key)
         if key not in self.settings:
@@ -1329,7 +1342,8 @@ def _world_from(context: DriverContext, role: str) -> SimWorld:
         )
     if world.clock is not context.clock:
         raise DriverConfigError(
-            "the SimWorld runs on another clock than the drivers' context", file=context.config_file, field=field, value="sim"
+            "the SimWorld runs on another clock than the drivers' context", file=context.config_file, field=field,
+            value="sim"
         )
     return world
 
@@ -1369,7 +1383,9 @@ class SimDrive(DriveBase):
 
     kind = "sim"
 
-    def __init__(self, name: str, world: SimWorld, *, period_s: float = 0.05, role: str = "drive", counts_per_m: float = 10000.0) -> None:
+    def __init__(
+        self, name: str, world: SimWorld, *, period_s: float = 0.05, role: str = "drive", counts_per_m: float = 10000.0
+    ) -> None:
         super().__init__(
             name,
             world.clock,
@@ -1385,10 +1401,12 @@ class SimDrive(DriveBase):
         self._enc = world.encoder_travel_m()
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "SimDrive":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> SimDrive:
         reader = SettingsReader(role, settings, context)
         period_s = _period(reader, 0.05)
-        counts = reader.get("counts_per_m", float, 10000.0, check=lambda v: math.isfinite(v) and v > 0, what="a positive number")
+        counts = reader.get(
+            "counts_per_m", float, 10000.0, check=lambda v: math.isfinite(v) and v > 0, what="a positive number"
+        )
         reader.finish()
         return cls(role, _world_from(context, role), period_s=period_s, role=role, counts_per_m=counts)
 
@@ -1457,11 +1475,13 @@ class SimLamp(Lamp):
         self._read: bool | None = None
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "SimLamp":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> SimLamp:
         reader = SettingsReader(role, settings, context)
         period_s = _period(reader, 0.1)
         hours = reader.get("lamp_hours", float, 0.0, check=lambda v: math.isfinite(v) and v >= 0, what="a number >= 0")
-        current = reader.get("current_a", float, None, check=lambda v: math.isfinite(v) and v > 0, what="a positive number")
+        current = reader.get(
+            "current_a", float, None, check=lambda v: math.isfinite(v) and v > 0, what="a positive number"
+        )
         reader.finish()
         return cls(role, _world_from(context, role), period_s=period_s, lamp_hours=hours, current_a=current, role=role)
 
@@ -1486,9 +1506,11 @@ class SimLamp(Lamp):
             self._set_disconnected(str(err))
             raise
         if state is LinkState.SILENT:
-            err = DriverTimeout(f"{self.name}: no answer to 'lamp {'on' if on else 'off'}' ({self.world.link_reason(self._link.role)})")
-            self._set_fault(str(err))
-            raise err
+            timeout = DriverTimeout(
+                f"{self.name}: no answer to 'lamp {'on' if on else 'off'}' ({self.world.link_reason(self._link.role)})"
+            )
+            self._set_fault(str(timeout))
+            raise timeout
         self.world.set_lamp(on)
         self._read = self.world.lamp_energised
         self._seen()
@@ -1542,7 +1564,7 @@ class SimSafety(_SampledInput, SafetyInputs):
         self._last = SafetyReading()
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "SimSafety":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> SimSafety:
         reader = SettingsReader(role, settings, context)
         period_s = _period(reader, 0.1)
         reader.finish()
@@ -1577,7 +1599,7 @@ class SimBattery(_SampledInput, Battery):
         self._last = BatteryReading()
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "SimBattery":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> SimBattery:
         reader = SettingsReader(role, settings, context)
         period_s = _period(reader, 1.0)
         reader.finish()
@@ -1602,7 +1624,7 @@ class SimBeacon(Beacon):
         self._link = _Link(world, role, name)
 
     @classmethod
-    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> "SimBeacon":
+    def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> SimBeacon:
         reader = SettingsReader(role, settings, context)
         period_s = _period(reader, 0.5)
         reader.finish()

@@ -73,6 +73,7 @@ import numpy as np
 import scipy.sparse
 import shapely
 from numpy.typing import NDArray
+from shapely.geometry.base import BaseGeometry
 
 from planning import grids, interrupt, sight
 from planning.audit import area_parts
@@ -84,6 +85,10 @@ log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
+#: a room or reachable region, as :func:`plan_dose` takes them
+Region = shapely.Polygon | shapely.MultiPolygon
+#: LP rows or columns, dense or sparse
+_Matrix = FloatArray | scipy.sparse.csr_matrix | scipy.sparse.csc_matrix
 Progress = Callable[[str, float], None]
 
 METHODS = ("pessimistic", "lower-bound", "point", "naive", "bnb")
@@ -193,7 +198,8 @@ class PlanSettings:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise InputError("must be a positive number", field=name, value=value)
-        if not (isinstance(self.refine_levels, int) and not isinstance(self.refine_levels, bool) and 0 <= self.refine_levels <= 6):
+        levels = self.refine_levels
+        if not (isinstance(levels, int) and not isinstance(levels, bool) and 0 <= levels <= 6):
             raise InputError("must be an integer from 0 to 6", field="refine_levels", value=self.refine_levels)
         for name in ("max_rounds", "rows_per_round", "bnb_max_triangles", "search_batch"):
             value = getattr(self, name)
@@ -206,7 +212,8 @@ class PlanSettings:
             and math.isfinite(self.search_eps_m) and 0 < self.search_eps_m <= self.eps_m
         ):
             raise InputError(
-                "must be a positive number no larger than eps_m, or None (eps_m / 4)", field="search_eps_m", value=self.search_eps_m
+                "must be a positive number no larger than eps_m, or None (eps_m / 4)", field="search_eps_m",
+                value=self.search_eps_m
             )
         if self.lb_min_eps_m > self.lb_eps_m:
             raise InputError("must not exceed lb_eps_m", field="lb_min_eps_m", value=self.lb_min_eps_m)
@@ -218,7 +225,9 @@ class PlanSettings:
         if cap is not None and not (
             isinstance(cap, (int, float)) and not isinstance(cap, bool) and math.isfinite(cap) and cap > 0
         ):
-            raise InputError("must be a positive number of seconds, or None (no limit)", field="max_cell_dwell_s", value=cap)
+            raise InputError(
+                "must be a positive number of seconds, or None (no limit)", field="max_cell_dwell_s", value=cap
+            )
         mib = self.max_grid_mib
         if mib is not None and not (
             isinstance(mib, (int, float)) and not isinstance(mib, bool) and math.isfinite(mib) and mib > 0
@@ -257,7 +266,7 @@ class DosePlan:
     dwell_s: FloatArray
     total_dwell_s: float
     claimed_coverage_pct: float
-    unseen: shapely.Geometry
+    unseen: BaseGeometry
     unseen_pct: float
     is_bound: bool
     lower_bound_s: float | None
@@ -267,7 +276,7 @@ class DosePlan:
     iterations: int
     stats: dict[str, Any]
     #: floor cells left out of the plan by ``max_cell_dwell_s`` and not dosed anyway
-    left_out: shapely.Geometry = field(default_factory=shapely.Polygon)
+    left_out: BaseGeometry = field(default_factory=shapely.Polygon)
 
 
 # --- the LP --------------------------------------------------------------------------
@@ -281,7 +290,7 @@ class LPResult:
     solve_s: float
 
 
-def solve_cover_lp(a_rows: FloatArray | scipy.sparse.spmatrix, required: float = 1.0) -> LPResult:
+def solve_cover_lp(a_rows: _Matrix, required: float = 1.0) -> LPResult:
     """Minimize ``sum t`` subject to ``a_rows @ t >= required``, ``t >= 0`` (HiGHS).
 
     Raises :class:`InfeasibleError` when HiGHS proves infeasibility and
@@ -293,7 +302,7 @@ def solve_cover_lp(a_rows: FloatArray | scipy.sparse.spmatrix, required: float =
         raise InfeasibleError(f"cover LP with {n_rows} rows and {n_cols} columns")
     model = CoverLP()
     model.add_cols(scipy.sparse.csc_matrix((0, n_cols)))
-    model.add_rows(a / float(required))
+    model.add_rows(scipy.sparse.csr_matrix(a / float(required)))  # scipy-stubs: a quotient of any sparse kind
     return model.solve()
 
 
@@ -366,7 +375,7 @@ class CoverLP:
 
         interrupt.run_interruptible(self.h.run, cancel, name="highs-solve")
 
-    def add_rows(self, block: FloatArray | scipy.sparse.spmatrix) -> None:
+    def add_rows(self, block: _Matrix) -> None:
         """Rows ``block`` (new rows x current columns), each ``>= 1``."""
         n = block.shape[0]
         if n == 0:
@@ -374,7 +383,7 @@ class CoverLP:
         self.h.addRows(n, np.ones(n), np.full(n, highspy.kHighsInf), *_highs_sparse(scipy.sparse.csr_matrix(block)))
         self.n_rows += n
 
-    def add_cols(self, block: FloatArray | scipy.sparse.spmatrix) -> None:
+    def add_cols(self, block: _Matrix) -> None:
         """Columns ``block`` (current rows x new columns), cost 1, ``t >= 0``."""
         n = block.shape[1]
         if n == 0:
@@ -409,7 +418,9 @@ class CoverLP:
         if status not in (highspy.HighsModelStatus.kOptimal, highspy.HighsModelStatus.kInfeasible):
             # A basis HiGHS could not use (seen when basic columns had been deleted, which
             # retire_cols now avoids): once more from scratch before giving up.
-            log.debug("cover LP: HiGHS %s from the last basis; solving from scratch", self.h.modelStatusToString(status))
+            log.debug(
+                "cover LP: HiGHS %s from the last basis; solving from scratch", self.h.modelStatusToString(status)
+            )
             self.h.clearSolver()
             self._run()
             status = self.h.getModelStatus()
@@ -807,7 +818,7 @@ def _doseable(
     return witness >= 0, witness
 
 
-def _initial_rows(cells: grids.RoomCells, doseable: BoolArray, n_rows: int, room: shapely.Geometry) -> IntArray:
+def _initial_rows(cells: grids.RoomCells, doseable: BoolArray, n_rows: int, room: BaseGeometry) -> IntArray:
     """A coarse subgrid (about 0.8 m) of the cells, the pieces at room vertices, every
     tenth wall piece."""
     k = max(1, int(round(0.8 / cells.spacing_m)))
@@ -848,7 +859,7 @@ class _GenResult:
 
 def _generate(
     rows: _Rows,
-    stops: "_Floor",
+    stops: _Floor,
     doseable: BoolArray,
     witness: IntArray,
     start: IntArray,
@@ -1048,7 +1059,7 @@ def _greedy_cover(blk: FloatArray, chosen: BoolArray) -> IntArray:
     return np.array(picked, dtype=np.int64)
 
 
-def _validate(room: object, reachable: object) -> tuple[shapely.Polygon | shapely.MultiPolygon, shapely.Geometry]:
+def _validate(room: object, reachable: object) -> tuple[Region, Region]:
     if not isinstance(room, (shapely.Polygon, shapely.MultiPolygon)):
         raise RoomError("must be a shapely Polygon or MultiPolygon", field="room", value=type(room).__name__)
     if not room.is_valid:
@@ -1075,7 +1086,7 @@ class _Floor:
     lamp: LampModel
     grid_s: float
     views_s: float
-    reachable: shapely.Geometry
+    reachable: Region
     spacing_m: FloatArray  # lattice spacing each stop was created at
     refine_levels: int
     refined: BoolArray  # stop already has its children
@@ -1107,7 +1118,8 @@ class _Floor:
         stop_idx = np.asarray(stop_idx, dtype=np.int64)
         if self.delta_m <= 0:
             return self.views, stop_idx
-        assert self.reflex_xy is not None
+        if self.reflex_xy is None:
+            raise RuntimeError("disc views need the reflex vertices (set with delta_m > 0)")
         if self.dview_of is None or len(self.dview_of) < self.n_stops:
             have = np.zeros(0, dtype=np.int64) if self.dview_of is None else self.dview_of
             self.dview_of = np.concatenate([have, np.full(self.n_stops - len(have), -1, dtype=np.int64)])
@@ -1119,7 +1131,8 @@ class _Floor:
             self.dviews = new if self.dviews is None else self.dviews.concat(new)
             self.dview_of[missing] = base + np.arange(missing.size)
             self.dviews_s += time.perf_counter() - t0
-        assert self.dviews is not None
+        if self.dviews is None:
+            raise RuntimeError("no disc views after building them")
         return self.dviews, self.dview_of[stop_idx]
 
     @property
@@ -1191,7 +1204,8 @@ class _Floor:
             keep = np.array([k not in self.known for k in self._key(pool)], dtype=bool)  # loop over points: dedupe
             self.search_xy = pool[keep]
             self.row_view = np.full(self.n_rows, -1, dtype=np.int64)
-        assert self.row_view is not None
+        if self.row_view is None:
+            raise RuntimeError("no row views after making the search pool")
         support = duals > 1e-12
         rows, y = lp_rows[support], duals[support]
         if rows.size == 0 or len(self.search_xy) == 0:
@@ -1208,12 +1222,14 @@ class _Floor:
             base = 0 if self.row_views is None else self.row_views.n_views
             self.row_views = v if self.row_views is None else self.row_views.concat(v)
             self.row_view[rows[todo]] = base + np.arange(todo.size)
-        assert self.row_views is not None
+        if self.row_views is None:
+            raise RuntimeError("no row views after building them")
         vi = self.row_view[rows]
         wall = rows >= self.cells.n_cells
         normal = np.zeros((len(rows), 2))
         if np.any(wall):
-            assert self.walls is not None
+            if self.walls is None:
+                raise RuntimeError("a wall row without wall pieces")
             normal[wall] = self.walls.normal_xy[rows[wall] - self.cells.n_cells]
         pts = self.search_xy
         score = np.zeros(len(pts))
@@ -1257,7 +1273,8 @@ class _Floor:
         fl = rows < self.cells.n_cells
         out[fl] = self.cells.centre_xy[rows[fl]]
         if np.any(~fl):
-            assert self.walls is not None
+            if self.walls is None:
+                raise RuntimeError("a wall row without wall pieces")
             w = rows[~fl] - self.cells.n_cells
             out[~fl] = 0.5 * (self.walls.a_xy[w] + self.walls.b_xy[w]) + NUDGE_M * self.walls.normal_xy[w]
         return out
@@ -1274,7 +1291,8 @@ class _Floor:
         dose = np.zeros(self.n_rows)
         open_rows = cand
         if self.coarse is not None:
-            assert self.coarse_square is not None and self.fine_square is not None
+            if self.coarse_square is None or self.fine_square is None:
+                raise RuntimeError("a coarse grid without its square maps")
             sq = np.zeros(self.n_squares)
             for u in active:  # loop over stops, vectorized over cells
                 col = self.coarse_cols.get(int(u))
@@ -1323,12 +1341,13 @@ class _Floor:
                 )
         if np.any(~fl) and self.walls is not None:
             out[:, ~fl] = wall_irradiance(
-                *self.sight_views(stop_idx), self.walls, row_idx[~fl] - self.cells.n_cells, self.lamp, position_error_m=dl
+                *self.sight_views(stop_idx), self.walls, row_idx[~fl] - self.cells.n_cells, self.lamp,
+                position_error_m=dl
             )
         return out
 
 
-def disc_fits(room: shapely.Geometry, xy: FloatArray, delta_m: float) -> BoolArray:
+def disc_fits(room: BaseGeometry, xy: FloatArray, delta_m: float) -> BoolArray:
     """Whether the disc of ``delta_m`` around each point lies inside the room with room to
     spare (what :func:`sight.disc_views` needs). Stops in the reachable region keep
     the robot radius clear of walls, which :class:`PlanSettings` keeps above ``delta``;
@@ -1339,7 +1358,7 @@ def disc_fits(room: shapely.Geometry, xy: FloatArray, delta_m: float) -> BoolArr
 
 
 def _floor(
-    room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings, progress: Progress | None,
+    room: Region, reachable: Region, settings: PlanSettings, progress: Progress | None,
     *, delta_m: float = 0.0,
 ) -> _Floor:
     t0 = time.perf_counter()
@@ -1386,7 +1405,7 @@ def _floor(
     return fl
 
 
-def _unseen(fl: _Floor, doseable: BoolArray) -> tuple[shapely.Geometry, float]:
+def _unseen(fl: _Floor, doseable: BoolArray) -> tuple[BaseGeometry, float]:
     bad = np.flatnonzero(~doseable[: fl.cells.n_cells])
     if bad.size == 0:
         return shapely.Polygon(), 0.0
@@ -1406,7 +1425,8 @@ def _plan_grid_lp(
     r = fl.lamp.dose_j_m2
     if method == "pessimistic":
         rows = _Rows(
-            fl.n_rows, lambda s_idx, r_idx: fl.block(s_idx, r_idx) / r, np.concatenate([fl.cells.area_m2, np.zeros(fl.n_rows - fl.cells.n_cells)]),
+            fl.n_rows, lambda s_idx, r_idx: fl.block(s_idx, r_idx) / r,
+            np.concatenate([fl.cells.area_m2, np.zeros(fl.n_rows - fl.cells.n_cells)]),
             plan_ratio=fl.plan_dose_ratio,
             bound=lambda s_idx, r_idx: fl.block(s_idx, r_idx, bound=True) / r,
         )
@@ -1441,7 +1461,9 @@ def _plan_grid_lp(
         costly[new] = True
         live[new] = False
         if not np.any(live):
-            raise InfeasibleError(f"no room cell can be dosed within max_cell_dwell_s = {cap:g} s from any candidate stop")
+            raise InfeasibleError(
+                f"no room cell can be dosed within max_cell_dwell_s = {cap:g} s from any candidate stop"
+            )
         log.info("%d binding cell(s) need more than %g s from any one stop: left out, planning again", new.size, cap)
         # the stops found so far stay candidates; their columns are cached
         again = gen.lp_rows[live[gen.lp_rows]]
@@ -1491,7 +1513,7 @@ def _plan_grid_lp(
         "disc_views_s": fl.dviews_s,
     }
     stats["dearest_cells"] = _dearest(fl, gen, rows)
-    left_out: shapely.Geometry = shapely.Polygon()
+    left_out: BaseGeometry = shapely.Polygon()
     if cap is not None:
         left = costly_idx[~dosed_anyway[costly_idx]]
         if left.size:
@@ -1580,7 +1602,8 @@ def _dearest(fl: _Floor, gen: _GenResult, rows: _Rows, n: int = 3) -> list[dict[
             x, y = (float(v) for v in fl.cells.centre_xy[row])
             area, kind = float(fl.cells.area_m2[row]), "floor"
         else:
-            assert fl.walls is not None
+            if fl.walls is None:
+                raise RuntimeError("a wall row without wall pieces")
             w = row - fl.cells.n_cells
             x, y = (float(v) for v in 0.5 * (fl.walls.a_xy[w] + fl.walls.b_xy[w]))
             area, kind = 0.0, "wall"
@@ -1592,7 +1615,7 @@ def _dearest(fl: _Floor, gen: _GenResult, rows: _Rows, n: int = 3) -> list[dict[
     return out
 
 
-def _plan_naive(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings) -> DosePlan:
+def _plan_naive(room: Region, reachable: Region, settings: PlanSettings) -> DosePlan:
     lamp = settings.lamp
     p = reachable.representative_point()
     xy = np.array([[p.x, p.y]])
@@ -1646,7 +1669,7 @@ def plan_dose(
     return _with_time(plan, time.perf_counter() - t0)
 
 
-def check_grids(room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings) -> None:
+def check_grids(room: Region, reachable: Region, settings: PlanSettings) -> None:
     """Refuse settings whose grids would not fit in memory, before any is allocated
     (:class:`grids.GridTooLarge`, an InputError naming the spacing and the estimate)."""
     est: list[grids.GridEstimate] = []
@@ -1700,7 +1723,8 @@ def _lb_points(cells: grids.RoomCells, doseable: BoolArray, spacing_m: float) ->
     n[n == 0] = 1.0
     moved = pts + d / n[:, None] * NUDGE_M
     _, first = np.unique(np.round(pts / 1e-9).astype(np.int64), axis=0, return_index=True)
-    return moved[np.sort(first)]
+    out: FloatArray = moved[np.sort(first)]
+    return out
 
 
 @dataclass
@@ -1716,7 +1740,7 @@ class _RowViews:
 
 
 def _plan_lower_bound(
-    room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings, progress: Progress | None
+    room: Region, reachable: Region, settings: PlanSettings, progress: Progress | None
 ) -> DosePlan:
     """Row generation over room points, column generation and refinement over stop cells."""
     t0 = time.perf_counter()
@@ -1757,7 +1781,8 @@ def _plan_lower_bound(
     lp: LPResult | None = None
     for rounds in range(1, settings.max_rounds + 1):
         rv.add(pts[new])
-        assert rv.views is not None
+        if rv.views is None:
+            raise RuntimeError("no row views after adding rows")
         vi = np.arange(len(row_ids), len(row_ids) + len(new))
         blk = region_irradiance(rv.views, vi, regions, np.arange(regions.n), lamp, position_error_m=delta) / r
         a_all = np.vstack([a_all, blk])
@@ -1809,15 +1834,16 @@ def _plan_lower_bound(
             cover = _greedy_cover(sub, np.zeros(children.size, dtype=bool))
             rc = 1.0 - lp.duals @ sub
             enter = children[np.union1d(cover, np.flatnonzero(rc < -1e-9))]
-        assert lp is not None
+        if lp is None:
+            raise RuntimeError("no LP solved (max_rounds >= 1 solves one)")
         if out_of_time:
             break  # the deadline passed inside the round: no row generation for a next one
         t_reg = np.zeros(regions.n)
         t_reg[sel] = lp.t
         active = np.flatnonzero(t_reg > 0)
         # Row generation: approximate dose (never above the optimistic one) at every candidate.
-        keys = [_region_key(regions, g) for g in active]
-        missing = [(g, k) for g, k in zip(active, keys) if k not in approx_cache]
+        keys = [_region_key(regions, int(g)) for g in active]
+        missing = [(g, k) for g, k in zip(active, keys, strict=True) if k not in approx_cache]
         if missing:
             cent = shapely.get_coordinates(
                 shapely.centroid(regions.geometries(np.array([g for g, _ in missing])))
@@ -1828,7 +1854,7 @@ def _plan_lower_bound(
             for j, (g, k) in enumerate(missing):  # loop over used cells, vectorized over points
                 approx_cache[k] = _approx_column(cviews, base + j, regions, int(g), pts, lamp, delta) / r
         dose = np.zeros(len(pts))
-        for g, k in zip(active, keys):
+        for g, k in zip(active, keys, strict=True):
             dose += t_reg[g] * approx_cache[k]
         short = np.flatnonzero((dose < 1.0 - settings.violation_tol) & ~in_rows)
         converged = short.size == 0
@@ -1841,7 +1867,8 @@ def _plan_lower_bound(
             out_of_time = not converged
             break  # every round's bound is valid; more rows only tighten it
         new = short[np.argsort(dose[short], kind="stable")[: settings.rows_per_round]]
-    assert lp is not None
+    if lp is None:
+        raise RuntimeError("no LP solved (max_rounds >= 1 solves one)")
     t_reg = np.zeros(regions.n)
     t_reg[sel] = lp.t
     used = np.flatnonzero(t_reg > 0)
@@ -1913,7 +1940,8 @@ def _circumscribed_disc(xy: FloatArray, radius_m: float, sides: int = 64) -> NDA
     rr = radius_m / math.cos(math.pi / sides)
     ring = np.stack([np.cos(ang), np.sin(ang)], axis=1) * rr
     pts = xy[:, None, :] + ring[None]
-    return shapely.polygons(pts)
+    discs: NDArray[np.object_] = shapely.polygons(pts)
+    return discs
 
 
 def _split_longest(tri: FloatArray) -> FloatArray:
@@ -1953,7 +1981,7 @@ def _bnb_bounds(
 
 
 def _plan_bnb(
-    room: shapely.Geometry, reachable: shapely.Geometry, settings: PlanSettings, progress: Progress | None
+    room: Region, reachable: Region, settings: PlanSettings, progress: Progress | None
 ) -> DosePlan:
     """The point plan, scaled so that the certified dimmest point of its dosed region gets the dose."""
     lamp = settings.lamp

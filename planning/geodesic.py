@@ -50,6 +50,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -433,16 +434,20 @@ class GeodesicGraph:
         last axis); their sign does not matter.
         """
         eps = _TANGENT_EPS_M
-        pos: NDArray[np.bool_] | None = None
-        neg: NDArray[np.bool_] | None = None
-        for k in range(3):
+
+        def side_of(k: int) -> FloatArray:
             rx, ry = self._rel_x[k], self._rel_y[k]
             if nodes is not None:
                 rx, ry = rx[nodes], ry[nodes]
-            side = tx * ry - ty * rx
-            pos = side > eps if pos is None else pos | (side > eps)
-            neg = side < -eps if neg is None else neg | (side < -eps)
-        assert pos is not None and neg is not None
+            side: FloatArray = tx * ry - ty * rx
+            return side
+
+        side = side_of(0)
+        pos, neg = side > eps, side < -eps
+        for k in (1, 2):
+            side = side_of(k)
+            pos = pos | (side > eps)
+            neg = neg | (side < -eps)
         return ~(pos & neg)
 
     def _reflex_edges(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -538,7 +543,7 @@ class GeodesicGraph:
         Polygons of a multipolygon are separate free sets: free if free for one of them.
         """
         bd = self._boundary
-        seg, place, comp, fwd, bwd = (np.concatenate(c) for c in zip(*contacts))
+        seg, place, comp, fwd, bwd = (np.concatenate(c) for c in zip(*contacts, strict=True))
         n_places = int(bd.place.max()) + 1
         n_comps = int(bd.component.max()) + 1
         # all rings of a polygon at the point
@@ -622,7 +627,7 @@ class GeodesicGraph:
         snapped = np.zeros(k, dtype=bool)
         if not np.all(inside):
             out = np.flatnonzero(~inside)
-            geoms = shapely.points(pts[out])
+            geoms = cast(NDArray[np.object_], shapely.points(pts[out]))  # an array of points in
             gap = shapely.distance(self.region, geoms)
             near = gap <= SNAP_M
             if np.any(near):
@@ -715,7 +720,8 @@ class GeodesicGraph:
         self.snapped: NDArray[np.bool_] = snapped
         #: points of the last :meth:`distances` call outside the region (unreachable)
         self.outside: NDArray[np.bool_] = ~valid
-        return geo.copy()
+        geodesic: FloatArray = geo.copy()
+        return geodesic
 
     def path(self, i: int, j: int) -> FloatArray:
         """(m, 2) polyline of a shortest path from point ``i`` to point ``j``.

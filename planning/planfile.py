@@ -30,11 +30,13 @@ import logging
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar, cast
 
 import numpy as np
 import shapely
+from numpy.typing import NDArray
 from shapely.geometry import mapping, shape
+from shapely.geometry.base import BaseGeometry
 
 from planning.atomicfile import write_json_atomic
 from planning.dose_render import render_dose_png
@@ -93,14 +95,16 @@ def plan_document(result: PlanResult) -> dict[str, Any]:
         # the room the plan does not dose (no candidate stop can): not part of its claim
         "not_doseable": _not_doseable(result),
         "waypoints": [
-            {"x": float(x), "y": float(y), "dwell_s": float(t)} for (x, y), t in zip(result.stops_xy, result.dwell_s)
+            {"x": float(x), "y": float(y), "dwell_s": float(t)}
+            for (x, y), t in zip(result.stops_xy, result.dwell_s, strict=True)
         ],
         "summary": summary(result),
         "timings_s": result.timings_s,
     }
     if result.route is not None:
         doc["route"] = result.route.to_json()
-    return _clean(doc)
+    cleaned: dict[str, Any] = _clean(doc)
+    return cleaned
 
 
 def write_waypoints_csv(path: Path, result: PlanResult) -> None:
@@ -151,7 +155,9 @@ def _write_files(out_dir: Path, result: PlanResult) -> dict[str, Path]:
         render_dose_png(
             paths["dose"], result.loaded.polygon, result.audit, result.stops_xy, result.dwell_s,
             lamp=result.request.settings.lamp,
-            unreachable=unseen if isinstance(unseen, (shapely.Polygon, shapely.MultiPolygon)) and not unseen.is_empty else None,
+            unreachable=(
+                unseen if isinstance(unseen, (shapely.Polygon, shapely.MultiPolygon)) and not unseen.is_empty else None
+            ),
             title=f"{result.dose.method}: {result.total_dwell_s:,.0f} s, audited {result.audit.coverage_pct:.2f} %"
                   + (" of the free cells" if result.loaded.is_map else ""),
             outline=result.loaded.outline if result.loaded.is_map else None,
@@ -183,7 +189,7 @@ class SavedPlan:
     path: Path
     plan_hash: str
     room: shapely.Polygon
-    reachable: shapely.Geometry
+    reachable: BaseGeometry
     stops_xy: np.ndarray
     dwell_s: np.ndarray
     order: list[int]
@@ -193,7 +199,7 @@ class SavedPlan:
     #: a map room's simplified outline (display only), None for a polygon room
     outline: shapely.Polygon | None = None
     #: the room the plan does not dose (not claimed); None: none, or a plan from before
-    not_doseable: shapely.Geometry | None = None
+    not_doseable: BaseGeometry | None = None
 
 
 #: A stop may lie this far outside the reachable region or the room (float noise).
@@ -202,7 +208,9 @@ STOP_TOLERANCE_M = 1e-6
 ROOM_MATCH_M2 = 1e-6
 
 
-def _number(value: Any, path: Path, field: str, *, minimum: float | None = None, what: str = "a finite number") -> float:
+def _number(
+    value: Any, path: Path, field: str, *, minimum: float | None = None, what: str = "a finite number"
+) -> float:
     """``value`` as a finite float (at least ``minimum``), else a one-line InputError."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise InputError(f"must be {what}", file=path, field=field, value=value)
@@ -211,7 +219,10 @@ def _number(value: Any, path: Path, field: str, *, minimum: float | None = None,
     return float(value)
 
 
-def _geometry(doc: dict[str, Any], key: str, path: Path, kinds: tuple[type, ...]) -> shapely.Geometry:
+_G = TypeVar("_G", bound=BaseGeometry)
+
+
+def _geometry(doc: dict[str, Any], key: str, path: Path, kinds: tuple[type[_G], ...]) -> _G:
     raw = doc.get(key)
     if not isinstance(raw, dict):
         raise InputError("must be a GeoJSON geometry", file=path, field=key, value=raw)
@@ -248,7 +259,10 @@ def read_plan(path: Path) -> SavedPlan:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise InputError(f"not a readable plan: {err}", file=path) from err
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise InputError(f"not a {FORMAT} plan", file=path, field="format", value=doc.get("format") if isinstance(doc, dict) else None)
+        raise InputError(
+            f"not a {FORMAT} plan", file=path, field="format",
+            value=doc.get("format") if isinstance(doc, dict) else None
+        )
     plan_hash = doc.get("plan_hash")
     if not isinstance(plan_hash, str) or not plan_hash:
         raise InputError("must be the plan's hash (a string)", file=path, field="plan_hash", value=plan_hash)
@@ -280,7 +294,7 @@ def read_plan(path: Path) -> SavedPlan:
     arr = np.array(rows, dtype=np.float64).reshape(-1, 3)
     stops, dwell = arr[:, :2].copy(), arr[:, 2].copy()
     if len(stops):
-        points = shapely.points(stops)
+        points = cast(NDArray[np.object_], shapely.points(stops))  # (n, 2) in, n points out
         for geom, what in ((reachable, "reachable region"), (room, "room")):
             far = shapely.distance(geom, points) > STOP_TOLERANCE_M
             if far.any():
@@ -333,7 +347,7 @@ def read_plan(path: Path) -> SavedPlan:
                      dict(summary), dict(parameters), outline, not_doseable)
 
 
-def check_plan_room(saved: SavedPlan, room: shapely.Geometry) -> None:
+def check_plan_room(saved: SavedPlan, room: BaseGeometry) -> None:
     """The saved plan was made on ``room`` (the mission's room as loaded now), else an
     :class:`InputError` naming the plan file and by how much the rooms differ."""
     a = shapely.set_precision(saved.room, 1e-6)

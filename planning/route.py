@@ -22,8 +22,9 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -179,7 +180,8 @@ class Route:
 
 def _point(value: Any, field: str) -> FloatArray:
     pts = as_points_xy(np.asarray(value, dtype=np.float64).reshape(1, -1), field=field)
-    return pts[0]
+    point: FloatArray = pts[0]
+    return point
 
 
 def plan_route(
@@ -217,8 +219,9 @@ def plan_route(
     dist = graph.distances(points)
     if graph.outside[0]:
         raise InputError("is outside the reachable region", field="start_xy", value=start.tolist())
-    i_end = n + 1 if end is not None else None
-    if i_end is not None:
+    i_end = None
+    if end is not None:
+        i_end = n + 1
         if graph.outside[i_end]:
             raise InputError("is outside the reachable region", field="end_xy", value=end.tolist())
         if not np.isfinite(dist[0, i_end]):
@@ -251,7 +254,7 @@ def plan_route(
             arrival_heading_rad=math.nan if heading is None else heading,
         )
 
-    legs = [make_leg(a, b) for a, b in zip(nodes[:-1], nodes[1:])]
+    legs = [make_leg(a, b) for a, b in pairwise(nodes)]
     final_leg = None
     if i_end is not None:
         final_leg = make_leg(nodes[-1], i_end)
@@ -331,7 +334,7 @@ def place_labels(
     h, w = shape
     occupied = np.zeros((h, w), dtype=bool) if taken is None else taken
     out: list[tuple[int, int, int, int] | None] = []
-    for (cx, cy), (tw, th) in zip(anchors_px.tolist(), sizes_px.tolist()):
+    for (cx, cy), (tw, th) in zip(anchors_px.tolist(), sizes_px.tolist(), strict=True):
         box = None
         for dx, dy in _LABEL_SPOTS:
             x0 = int(cx + dx * radius_px) - (tw if dx < 0 else (tw // 2 if dx == 0 else 0))
@@ -359,9 +362,9 @@ def render_route_image(
     """
     if not (math.isfinite(px_per_m) and px_per_m > 0):
         raise InputError("must be a positive number", field="px_per_m", value=px_per_m)
-    x0, y0, x1, y1 = shapely.total_bounds(
-        [region, shapely.points(np.asarray(route.start_xy)), *shapely.points(route.stops_xy)]
-    )
+    start_point = cast(shapely.Point, shapely.points(np.asarray(route.start_xy)))  # one xy in, one point out
+    stop_points = cast(NDArray[np.object_], shapely.points(route.stops_xy))  # (n, 2) in, n points out
+    x0, y0, x1, y1 = shapely.total_bounds([region, start_point, *stop_points])
     scale = min(px_per_m, (max_px - 2 * margin_px) / max(x1 - x0, y1 - y0, 1e-9))
     map_w = int(math.ceil((x1 - x0) * scale)) + 2 * margin_px
     map_h = int(math.ceil((y1 - y0) * scale)) + 2 * margin_px
@@ -397,7 +400,7 @@ def render_route_image(
     texts = [str(rank + 1) for rank in range(order.size)]
     sizes = np.array([cv2.getTextSize(t, _LABEL_FONT, font, 1)[0] for t in texts], dtype=np.int64).reshape(-1, 2)
     boxes = place_labels(centres.astype(np.int64), sizes + 1, radius, (height, width), taken)
-    for t, box in zip(texts, boxes):
+    for t, box in zip(texts, boxes, strict=True):
         if box is not None:
             cv2.putText(img, t, (box[0], box[3] - 1), _LABEL_FONT, font, _WALL, 1, cv2.LINE_AA)
     for k in route.unreachable:

@@ -29,15 +29,16 @@ Per ring, in the room's axes:
   from the outline: past a corner (a run may go back along its axis), or where the lines
   of two close parts of the room (a thin wall's two sides) cross and making the area
   valid drops the part between them. The rings are checked along their edges (long
-  edges along an axis too); the fit point nearest such a place becomes a forced break (no run passes over one) and the rings are fitted again; only the rings that got one are refitted and
-  only the outline near them checked. A forced break lies on both its lines' runs, so it
-  ends within ``tol * sqrt(2)`` of their corner, unless making the area valid deletes
-  that corner (a fold of a thin part). The tests hold the outlines of ``hri_lab`` and
-  ``tenbenham`` at 0.05, 0.1 and 0.2 m, of ``small_house`` at 0.1, 0.15 and 0.2 m, and of
-  random rooms that lost no hole or piece, within ``tol * sqrt(2)``. A ring that still strays past that (a fold the breaks cannot
-  undo) is fitted again at half the tolerance, up to :data:`_MAX_HALVINGS` times; what
-  strays after that, the Hausdorff distance that extraction reports shows, and extraction
-  warns.
+  edges along an axis too); the fit point nearest such a place becomes a forced break
+  (no run passes over one) and the rings are fitted again; only the rings that got one
+  are refitted and only the outline near them checked. A forced break lies on both its
+  lines' runs, so it ends within ``tol * sqrt(2)`` of their corner, unless making the
+  area valid deletes that corner (a fold of a thin part). The tests hold the outlines of
+  ``hri_lab`` and ``tenbenham`` at 0.05, 0.1 and 0.2 m, of ``small_house`` at 0.1, 0.15
+  and 0.2 m, and of random rooms that lost no hole or piece, within ``tol * sqrt(2)``. A
+  ring that still strays past that (a fold the breaks cannot undo) is fitted again at
+  half the tolerance, up to :data:`_MAX_HALVINGS` times; what strays after that, the
+  Hausdorff distance that extraction reports shows, and extraction warns.
 
 The shell and every hole are simplified alike, the room is rebuilt as shell minus holes
 and made valid; if it falls into pieces the largest is kept and the others are reported
@@ -50,11 +51,13 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import shapely
 from numpy.typing import NDArray
 from shapely import affinity
+from shapely.geometry.base import BaseGeometry
 
 from planning.errors import GeometryError
 
@@ -99,6 +102,7 @@ def simplify_room(
         raise ValueError(f"tolerance_m must be positive, got {tolerance_m}")
     angle_rad = 0.0
     collapsed = 0  # holes whose rectilinear ring collapsed
+    raw: BaseGeometry
     if mode == "dp":
         raw = shapely.simplify(polygon, tolerance_m, preserve_topology=True)
     else:
@@ -143,7 +147,7 @@ def rectilinear_axis_angle(polygon: shapely.Polygon) -> float:
     return (angle + math.pi / 4) % (math.pi / 2) - math.pi / 4
 
 
-def largest_polygon(geom: shapely.Geometry) -> tuple[shapely.Polygon | None, int, float]:
+def largest_polygon(geom: BaseGeometry) -> tuple[shapely.Polygon | None, int, float]:
     """The largest polygon of ``geom`` made valid, how many other pieces, and their area."""
     if not geom.is_valid:
         geom = shapely.make_valid(geom)
@@ -158,7 +162,7 @@ def largest_polygon(geom: shapely.Geometry) -> tuple[shapely.Polygon | None, int
     return kept, len(parts) - 1, float(areas.sum() - areas[best])
 
 
-def _polygonal(geom: shapely.Geometry) -> shapely.Geometry:
+def _polygonal(geom: BaseGeometry) -> BaseGeometry:
     """The polygonal part of ``geom`` (GeometryCollections from make_valid hold lines too)."""
     if isinstance(geom, (shapely.Polygon, shapely.MultiPolygon)):
         return geom
@@ -186,19 +190,19 @@ _BIG = 1e300
 
 def _rectilinear_polygon(
     polygon: shapely.Polygon, tolerance_m: float, angle_rad: float
-) -> tuple[shapely.Geometry, int]:
+) -> tuple[BaseGeometry, int]:
     """The fitted room in map axes, and how many of its holes collapsed."""
     deg = math.degrees(angle_rad)
     local = affinity.rotate(polygon, -deg, origin=(0.0, 0.0))
     rings = [np.asarray(local.exterior.coords)] + [np.asarray(r.coords) for r in local.interiors]
 
-    def in_map_frame(shape: shapely.Geometry) -> shapely.Geometry:
+    def in_map_frame(shape: BaseGeometry) -> BaseGeometry:
         back = affinity.rotate(shape, deg, origin=(0.0, 0.0))
         if not back.is_valid:  # rounding in the rotation can pinch a sliver into a bow-tie
             back = _polygonal(shapely.make_valid(back))
         return back
 
-    def compose(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
+    def compose(fitted: list[NDArray[np.float64] | None]) -> BaseGeometry:
         # checked as it will be in the map frame: what making it valid there drops counts
         area = _shell_minus_holes(fitted)
         back = affinity.rotate(area, deg, origin=(0.0, 0.0))
@@ -208,7 +212,7 @@ def _rectilinear_polygon(
     return in_map_frame(shape), sum(r is None for r in fitted[1:])
 
 
-def _shell_minus_holes(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
+def _shell_minus_holes(fitted: list[NDArray[np.float64] | None]) -> BaseGeometry:
     """The polygonal area of fitted rings: the first is the shell, the others holes."""
     if fitted[0] is None:
         return shapely.Polygon()
@@ -220,7 +224,7 @@ def _shell_minus_holes(fitted: list[NDArray[np.float64] | None]) -> shapely.Geom
     return shell
 
 
-def _ring_lines(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
+def _ring_lines(fitted: list[NDArray[np.float64] | None]) -> BaseGeometry:
     """The fitted rings as closed lines, each on its own."""
     rings = [shapely.LinearRing(r) for r in fitted if r is not None]
     return shapely.MultiLineString(rings) if rings else shapely.MultiLineString()
@@ -246,9 +250,9 @@ def rectilinear_rings(rings: list[NDArray[np.float64]], tolerance_m: float) -> l
 def _fit_rings(
     rings: list[NDArray[np.float64]],
     tol: float,
-    compose: Callable[[list[NDArray[np.float64] | None]], shapely.Geometry],
+    compose: Callable[[list[NDArray[np.float64] | None]], BaseGeometry],
     halvings: int = 0,
-) -> tuple[list[NDArray[np.float64] | None], shapely.Geometry]:
+) -> tuple[list[NDArray[np.float64] | None], BaseGeometry]:
     """Fewest-segment covers of ``rings``, with forced breaks where points end too far.
 
     ``compose`` turns the fitted rings into the result (lines, or an area whose boundary
@@ -282,7 +286,7 @@ def _fit_rings(
     stray = np.zeros(len(every))  # how far each place strayed when last checked
     for _ in range(_MAX_REPAIRS + 1):
         fit.force({slot[i]: f for i, f in forced.items()})
-        for i, ring in zip(todo, fit.best_rings([slot[i] for i in todo])):
+        for i, ring in zip(todo, fit.best_rings([slot[i] for i in todo]), strict=True):
             out[i] = ring
         shape = compose(out)
         fitted = np.array([r is not None for r in out])
@@ -301,7 +305,11 @@ def _fit_rings(
             had = forced.get(int(r), np.zeros(0, dtype=np.int64))
             d = np.where(np.isin(idx, had), -np.inf, d)  # a forced break cannot be forced again
             cuts = np.nonzero(np.diff(idx) > 1)[0] + 1
-            worst = [i[np.argmax(x)] for i, x in zip(np.split(idx, cuts), np.split(d, cuts)) if np.isfinite(x).any()]
+            worst = [
+                i[np.argmax(x)]
+                for i, x in zip(np.split(idx, cuts), np.split(d, cuts), strict=True)
+                if np.isfinite(x).any()
+            ]
             new = np.setdiff1d(np.asarray(worst, dtype=np.int64), had)
             if len(new):
                 forced[int(r)] = np.union1d(had, new)
@@ -321,19 +329,19 @@ def _fit_rings(
         log.debug("%d ring(s) stray past %g m; fitted again at %g m", len(stuck), tol * CORNER_ALLOWANCE, tol / 2)
         whole = list(out)
 
-        def compose_stuck(fitted: list[NDArray[np.float64] | None]) -> shapely.Geometry:
-            for i, ring in zip(stuck, fitted):
+        def compose_stuck(fitted: list[NDArray[np.float64] | None]) -> BaseGeometry:
+            for i, ring in zip(stuck, fitted, strict=True):
                 whole[i] = ring
             return compose(whole)
 
         finer, shape = _fit_rings([rings[i] for i in stuck], tol / 2, compose_stuck, halvings + 1)
-        for i, ring in zip(stuck, finer):
+        for i, ring in zip(stuck, finer, strict=True):
             out[i] = ring
     return out, shape
 
 
 def _far_points(
-    every: NDArray[np.float64], nxt: NDArray[np.int64], cand: NDArray[np.int64], lines: shapely.Geometry, tol: float
+    every: NDArray[np.float64], nxt: NDArray[np.int64], cand: NDArray[np.int64], lines: BaseGeometry, tol: float
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """Where the rings' points ``every`` (``nxt``: each one's successor on its ring) stray
     farther than ``tol`` from ``lines``, looking at the points ``cand`` and the edges from
@@ -365,7 +373,9 @@ def _far_points(
     a, b = every[edge], every[nxt[edge]]
     pieces = np.maximum(2, np.ceil(np.hypot(*(b - a).T) / (tol / 2.0)).astype(np.int64))
     owner = np.repeat(np.arange(len(edge)), pieces - 1)
-    t = (np.arange(int((pieces - 1).sum())) - np.repeat(np.cumsum(pieces - 1) - (pieces - 1), pieces - 1) + 1) / pieces[owner]
+    t = (
+        np.arange(int((pieces - 1).sum())) - np.repeat(np.cumsum(pieces - 1) - (pieces - 1), pieces - 1) + 1
+    ) / pieces[owner]
     mid = a[owner] + (b - a)[owner] * t[:, None]
     close = np.zeros(len(mid), dtype=bool)
     close[tree.query(shapely.points(mid), predicate="dwithin", distance=reach)[0]] = True
@@ -378,7 +388,7 @@ def _far_points(
     )
 
 
-def outline_distances(points_xy: NDArray[np.float64], lines: shapely.Geometry) -> NDArray[np.float64]:
+def outline_distances(points_xy: NDArray[np.float64], lines: BaseGeometry) -> NDArray[np.float64]:
     """The distance of each point ``(n, 2)`` to the nearest segment of ``lines``.
 
     Through an STR tree of the segments, so long outlines stay fast; ``inf`` when
@@ -391,7 +401,7 @@ def outline_distances(points_xy: NDArray[np.float64], lines: shapely.Geometry) -
     return np.asarray(dist, dtype=np.float64)
 
 
-def outline_segments(lines: shapely.Geometry) -> NDArray[np.object_]:
+def outline_segments(lines: BaseGeometry) -> NDArray[np.object_]:
     """Every segment of (multi)line ``lines`` as its own two-point LineString."""
     parts = shapely.get_parts(lines)
     counts = shapely.get_num_coordinates(parts)
@@ -399,7 +409,7 @@ def outline_segments(lines: shapely.Geometry) -> NDArray[np.object_]:
     keep = np.ones(len(coords), dtype=bool)
     keep[np.cumsum(counts) - 1] = False  # no segment from a part's last point
     i = np.nonzero(keep)[0]
-    return shapely.linestrings(np.stack([coords[i], coords[i + 1]], axis=1))
+    return cast(NDArray[np.object_], shapely.linestrings(np.stack([coords[i], coords[i + 1]], axis=1)))  # one per pair
 
 
 def _densify_closed(coords: NDArray[np.float64], tol: float) -> NDArray[np.float64]:
@@ -422,7 +432,8 @@ def _densify_closed(coords: NDArray[np.float64], tol: float) -> NDArray[np.float
     seg = np.repeat(np.arange(len(coords)), pieces)
     first = np.cumsum(pieces) - pieces
     t = (np.arange(int(pieces.sum())) - np.repeat(first, pieces)) / np.repeat(pieces, pieces)
-    return coords[seg] + delta[seg] * t[:, None]
+    dense: NDArray[np.float64] = coords[seg] + delta[seg] * t[:, None]
+    return dense
 
 
 class _RingFit:
@@ -479,7 +490,7 @@ class _RingFit:
         when it collapses."""
         rings = np.arange(len(self.rings)) if which is None else np.asarray(which, dtype=np.int64)
         sizes, offsets = self.sizes[rings], self.offsets[rings]
-        first = np.concatenate([np.arange(o, o + n) for o, n in zip(offsets, sizes)])
+        first = np.concatenate([np.arange(o, o + n) for o, n in zip(offsets, sizes, strict=True)])
         first_ring = np.repeat(np.arange(len(rings)), sizes)
         longest = np.zeros(len(rings), dtype=np.int64)
         for ends in self.ends:
@@ -499,7 +510,9 @@ class _RingFit:
             at = [self.forced[int(rings[k])] for k in pinned]
             at = [f[np.linspace(0, len(f) - 1, min(len(f), _TIE_CANDIDATES)).round().astype(np.int64)] for f in at]
             start_ring = np.concatenate([start_ring[keep], np.repeat(pinned, [len(f) for f in at])])
-            starts = np.concatenate([starts[keep], np.concatenate([offsets[k] + f for k, f in zip(pinned, at)])])
+            starts = np.concatenate(
+                [starts[keep], np.concatenate([offsets[k] + f for k, f in zip(pinned, at, strict=True)])]
+            )
         goals = starts + sizes[start_ring]
         counts = [self._count(starts, goals, o) for o in (0, 1)]
         out: list[NDArray[np.float64] | None] = []

@@ -57,7 +57,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -65,6 +65,7 @@ import shapely
 from numpy.typing import NDArray
 from shapely.affinity import affine_transform
 from shapely.geometry import Polygon
+from shapely.geometry.base import BaseGeometry
 from shapely.geometry.polygon import orient
 
 log = logging.getLogger(__name__)
@@ -202,7 +203,7 @@ def _room_window(room: _RoomPlan) -> tuple[Rect, NDArray[np.bool_]]:
     return box, mask
 
 
-def _as_polygon(geom: shapely.Geometry) -> Polygon:
+def _as_polygon(geom: BaseGeometry) -> Polygon:
     if isinstance(geom, Polygon) and geom.is_valid and not geom.is_empty:
         return geom
     raise ValueError(f"plan does not give one valid polygon (got {geom.geom_type})")
@@ -328,7 +329,7 @@ def _closing_radius_px(resolution_m: float) -> int:
 
 def _distance_to(mask: NDArray[np.bool_]) -> NDArray[np.float32]:
     """Chessboard distance of every cell to the nearest cell of ``mask``."""
-    return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_C, 3)
+    return cast(NDArray[np.float32], cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_C, 3))  # CV_32F
 
 
 def _render_clean(free: NDArray[np.bool_], islands: NDArray[np.bool_]) -> NDArray[np.uint8]:
@@ -597,7 +598,9 @@ def _place_islands(room: _RoomPlan, count: int, resolution_m: float, rng: np.ran
     kernel = np.ones((2 * clearance + 1, 2 * clearance + 1), dtype=np.uint8)
     box, interior = _room_window(room)
     shape = interior.shape
-    allowed = ~cv2.dilate((~interior).astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=1).astype(bool)
+    allowed = ~cv2.dilate(
+        (~interior).astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=1
+    ).astype(bool)
     rows, cols = np.nonzero(allowed)
     if rows.size == 0:
         return
@@ -640,7 +643,9 @@ def _single_room_plan(
     return _Plan(height, width, [_RoomPlan(rects)])
 
 
-def _rectangle_rects(lo_m: float, hi_m: float) -> Callable[[np.random.Generator, float], list[tuple[int, int, int, int]]]:
+def _rectangle_rects(
+    lo_m: float, hi_m: float
+) -> Callable[[np.random.Generator, float], list[tuple[int, int, int, int]]]:
     def rects(rng: np.random.Generator, resolution_m: float) -> list[tuple[int, int, int, int]]:
         h = _uniform_px(rng, lo_m, hi_m, resolution_m)
         w = _uniform_px(rng, lo_m, hi_m, resolution_m)

@@ -12,11 +12,13 @@ import numpy as np
 import pytest
 import shapely
 from shapely.geometry import shape
+from shapely.geometry.base import BaseGeometry
 
-from planning import dose, sight
+from planning import dose, grids, sight
 from planning.dose import DosePlan, EmptyRoomError, InfeasibleError, PlanSettings, SolverError, plan_dose
 from planning.errors import InputError, RoomError
 from planning.lamp import LampModel
+from tests.shapes import as_polygon
 
 SQUARE = shapely.box(-2, -2, 2, 2)
 # An L-shaped room with a pillar: small enough for slow references.
@@ -29,7 +31,7 @@ SMALL_SETTINGS = PlanSettings(eps_m=0.25, room_eps_m=0.1, refine_levels=0)
 
 def _hri(maps_dir: Path) -> shapely.Polygon:
     doc = json.loads((maps_dir / "hri_lab_polygon.geojson").read_text())
-    return shape(doc["features"][0]["geometry"])
+    return as_polygon(shape(doc["features"][0]["geometry"]))
 
 
 def test_corner_dwell_matches_the_hand_value() -> None:
@@ -73,12 +75,12 @@ def test_naive_reproduces_the_paper_on_the_hri_lab(maps_dir: Path) -> None:
     assert plan.unseen_pct == pytest.approx(100 - plan.claimed_coverage_pct, abs=1e-6)
 
 
-def _reference_cell_dose(room: shapely.Geometry, plan: DosePlan, cell: shapely.Polygon, lamp: LampModel) -> float:
+def _reference_cell_dose(room: BaseGeometry, plan: DosePlan, cell: shapely.Polygon, lamp: LampModel) -> float:
     """Slow reference: guaranteed dose of a whole cell from the plan, stop by stop."""
     tolerant = room.buffer(1e-9, join_style="mitre")
     total = 0.0
     coords = np.asarray(cell.exterior.coords)[:-1]
-    for xy, t in zip(plan.stops_xy, plan.dwell_s):
+    for xy, t in zip(plan.stops_xy, plan.dwell_s, strict=True):
         if shapely.Point(xy).distance(cell) < lamp.shadow_radius_m:
             continue
         if not sight.cell_visible_reference(tolerant, xy, cell):
@@ -98,7 +100,7 @@ def test_pessimistic_never_over_claims() -> None:
     geoms = cells.geometries(np.arange(cells.n_cells))
     unseen = plan.unseen.buffer(1e-9)
     claimed = 0.0
-    for g, a in zip(geoms, cells.area_m2):
+    for g, a in zip(geoms, cells.area_m2, strict=True):
         if unseen.covers(g):
             continue
         claimed += a
@@ -111,7 +113,7 @@ def test_pessimistic_never_over_claims() -> None:
     pts = pts[shapely.contains_xy(SMALL, pts[:, 0], pts[:, 1]) & ~shapely.intersects_xy(unseen, pts[:, 0], pts[:, 1])]
     for p in pts[:150]:
         got = 0.0
-        for xy, t in zip(plan.stops_xy, plan.dwell_s):
+        for xy, t in zip(plan.stops_xy, plan.dwell_s, strict=True):
             if sight.segment_visible_reference(SMALL.buffer(1e-9), xy, p):
                 got += t * float(lamp.floor_irradiance_w_m2(np.hypot(*(p - xy))))
         assert got >= lamp.dose_j_m2 * (1 - 1e-9)
@@ -275,19 +277,19 @@ def test_bad_input_is_rejected_with_field_and_value() -> None:
     with pytest.raises(InputError, match="max_rounds"):
         PlanSettings(max_rounds=0)
     with pytest.raises(InputError, match="lamp"):
-        PlanSettings(lamp="55 W")  # type: ignore[arg-type]
+        PlanSettings(lamp="55 W")  # type: ignore[arg-type]  # the error under test
     with pytest.raises(InputError, match="walls"):
-        PlanSettings(walls="yes")  # type: ignore[arg-type]
+        PlanSettings(walls="yes")  # type: ignore[arg-type]  # the error under test
     with pytest.raises(InputError, match="search = 'yes'"):
-        PlanSettings(search="yes")  # type: ignore[arg-type]
+        PlanSettings(search="yes")  # type: ignore[arg-type]  # the error under test
     with pytest.raises(InputError, match="search_eps_m = 0.5"):
         PlanSettings(eps_m=0.2, search_eps_m=0.5)
     with pytest.raises(InputError, match="search_batch = 0"):
         PlanSettings(search_batch=0)
     with pytest.raises(RoomError, match="room"):
-        plan_dose(shapely.Point(0, 0), SQUARE, PlanSettings())  # type: ignore[arg-type]
+        plan_dose(shapely.Point(0, 0), SQUARE, PlanSettings())  # type: ignore[arg-type]  # the error under test
     with pytest.raises(RoomError, match="reachable"):
-        plan_dose(SQUARE, shapely.Point(0, 0), PlanSettings())  # type: ignore[arg-type]
+        plan_dose(SQUARE, shapely.Point(0, 0), PlanSettings())  # type: ignore[arg-type]  # the error under test
     with pytest.raises(RoomError, match="not inside"):
         plan_dose(SQUARE, shapely.box(1, 1, 3, 3), PlanSettings())
     bowtie = shapely.Polygon([(0, 0), (1, 1), (1, 0), (0, 1)])
@@ -307,8 +309,9 @@ def test_the_pricing_bound_is_never_below_the_guaranteed_irradiance() -> None:
         [(0, 0), (6, 0), (6, 4), (3.3, 4), (3.3, 2.2), (2.7, 2.2), (2.7, 4), (0, 4)],
         holes=[[(1.0, 1.0), (1.6, 1.0), (1.6, 1.5), (1.0, 1.5)]],
     ).buffer(0)
-    cells = dose.grids.room_cells(room, 0.15, None, 0.15)
-    stops = dose.grids.stop_points(room.buffer(-0.3), 0.3)
+    assert isinstance(room, shapely.Polygon)
+    cells = grids.room_cells(room, 0.15, None, 0.15)
+    stops = grids.stop_points(room.buffer(-0.3), 0.3)
     views = sight.build_views(sight.Boundary.from_polygon(room), stops)
     lamp = LampModel()
     idx = np.arange(cells.n_cells)

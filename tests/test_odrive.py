@@ -25,8 +25,8 @@ from drivers.errors import DriverConfigError, DriverDisconnected, DriverError, D
 from drivers.fakes.odrive_fake import ODriveFake
 from drivers.odrive import ODriveBattery, ODriveDrive, curve_fraction, valid_curve
 from drivers.registry import DriverContext, create
-from tests.rigs import DRIVE_RIGS, DriveRig
-from tests.rigs_odrive import HEARTBEAT_PERIOD_S, assert_released, new_channel, odrive_rig
+from tests.rigs import DRIVE_RIGS
+from tests.rigs_odrive import HEARTBEAT_PERIOD_S, ODriveRig, assert_released, new_channel, odrive_rig
 
 DBC_PATH = Path(__file__).resolve().parents[1] / "sim_fixtures" / "protocols" / "odrive-cansimple.dbc"
 HB = HEARTBEAT_PERIOD_S
@@ -58,16 +58,16 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float = 2.0, poll: Callab
             poll()
 
 
-def started(rig: DriveRig) -> ODriveFake:
+def started(rig: ODriveRig) -> ODriveFake:
     """Open the rig's driver and wait until both axes are in closed loop and heard."""
     rig.driver.open()
-    fake: ODriveFake = rig.extra["fake"]  # type: ignore[index]
+    fake: ODriveFake = rig.extra["fake"]
     wait_for(lambda: all(a.axis_state == cs.AxisState.CLOSED_LOOP_CONTROL for a in rig.driver.axes().values()))
     wait_for(lambda: all(a.pos_turns is not None for a in rig.driver.axes().values()))
     return fake
 
 
-def heartbeats(rig: DriveRig) -> int:
+def heartbeats(rig: ODriveRig) -> int:
     return sum(a.heartbeats for a in rig.driver.axes().values())
 
 
@@ -84,6 +84,7 @@ def test_registered_as_drive_rig() -> None:
 # -- frames on the wire, checked with ODrive's DBC -------------------------------------
 def test_every_frame_sent_decodes_with_the_dbc_to_the_intended_values() -> None:
     dbc = cantools.database.load_file(str(DBC_PATH))
+    assert isinstance(dbc, cantools.database.can.Database)
     with odrive_rig() as rig:
         fake = started(rig)
         drive = rig.driver
@@ -96,7 +97,7 @@ def test_every_frame_sent_decodes_with_the_dbc_to_the_intended_values() -> None:
         frames = fake.received()
 
     left_vel = 0.2 / WHEEL_CIRCUMFERENCE_M * GEAR  # turns/s of the left motor
-    right_vel = -(-0.1) / WHEEL_CIRCUMFERENCE_M * GEAR  # mirrored right motor
+    right_vel = -(-0.1 / WHEEL_CIRCUMFERENCE_M * GEAR)  # mirrored right motor
     per_node: dict[int, list[tuple[str, Any]]] = {0: [], 1: []}
     for msg in frames:
         assert not msg.is_extended_id and not msg.is_error_frame
@@ -115,7 +116,7 @@ def test_every_frame_sent_decodes_with_the_dbc_to_the_intended_values() -> None:
         values = message.decode(bytes(msg.data), decode_choices=False)
         per_node[node].append((message.name, values))
 
-    def vel(v: float) -> tuple[str, dict[str, float]]:
+    def vel(v: float) -> tuple[str, dict[str, object]]:
         return ("Set_Input_Vel", {"Input_Vel": pytest.approx(v, rel=1e-6), "Input_Torque_FF": 0.0})
 
     arm = [
@@ -142,12 +143,15 @@ def test_every_frame_sent_decodes_with_the_dbc_to_the_intended_values() -> None:
 
 def test_battery_request_is_an_rtr_frame_the_dbc_names() -> None:
     dbc = cantools.database.load_file(str(DBC_PATH))
+    assert isinstance(dbc, cantools.database.can.Database)
     channel = new_channel()
     with ODriveFake(channel, nodes=(3,), heartbeat_period_s=HB) as fake:
-        battery = ODriveBattery("battery", MonotonicClock(), interface="virtual", channel=channel, node=3, curve=[[40, 0.0], [50, 1.0]])
+        battery = ODriveBattery(
+            "battery", MonotonicClock(), interface="virtual", channel=channel, node=3, curve=[[40, 0.0], [50, 1.0]]
+        )
         with battery:
             battery.poll()
-            wait_for(lambda: fake.received())
+            wait_for(lambda: bool(fake.received()))
         (msg,) = [m for m in fake.received()]
     assert msg.is_remote_frame and msg.arbitration_id == 3 << 5 | 0x17
     assert dbc.get_message_by_frame_id(msg.arbitration_id & 0x1F).name == "Get_Vbus_Voltage"
@@ -243,7 +247,7 @@ def test_heartbeat_stop_faults_after_three_periods_on_the_injected_clock() -> No
         assert rig.driver.health().state is Health.OK
         fake.go_silent()
         time.sleep(3 * HB)  # let frames in flight arrive; every one is stamped at sim time 100.0
-        last_heard = max(a.heartbeat_s for a in rig.driver.axes().values())  # type: ignore[type-var]
+        last_heard = max(a.heartbeat_s for a in rig.driver.axes().values())  # type: ignore[type-var]  # every axis was heard by now
         assert last_heard == 100.0
         clock.advance(SILENT_PERIODS * HB - 1e-6)
         rig.driver.poll()
@@ -256,7 +260,7 @@ def test_heartbeat_stop_faults_after_three_periods_on_the_injected_clock() -> No
         fake.go_silent(silent=False)
         wait_for(lambda: heartbeats(rig) > 0 and rig.driver.health().state is Health.FAULT)
         clock.advance(HB)  # newer heartbeats arrive stamped at the new sim time
-        wait_for(lambda: min(a.heartbeat_s for a in rig.driver.axes().values()) == clock.now())  # type: ignore[type-var]
+        wait_for(lambda: min(a.heartbeat_s for a in rig.driver.axes().values()) == clock.now())  # type: ignore[type-var]  # every axis heard
         rig.driver.poll()
         assert rig.driver.health().state is Health.OK
 
@@ -308,7 +312,7 @@ def test_axis_watchdog_error_bits_are_reported(firmware: cs.Firmware) -> None:
         fake = started(rig)
         rig.driver.set_wheel_velocity(0.2, 0.2)
         # the controller stops polling: no setpoints, the fake's watchdog disarms both axes
-        wait_for(lambda: fake.axis(0).error & bit and fake.axis(1).error & bit, timeout_s=2.0)
+        wait_for(lambda: bool(fake.axis(0).error & bit and fake.axis(1).error & bit), timeout_s=2.0)
         wait_for(lambda: sum("WATCHDOG_TIMER_EXPIRED" in f for f in rig.driver.faults()) == 2)
         assert rig.driver.health().state is Health.FAULT
         faults = rig.driver.faults()
@@ -362,7 +366,7 @@ def test_a_missed_closed_loop_request_is_repeated() -> None:
     with odrive_rig(clock=clock, start_fake=False) as rig:
         drive = rig.driver
         drive.open()  # the ODrive is not up yet: the arming frames are lost
-        fake: ODriveFake = rig.extra["fake"]  # type: ignore[assignment]
+        fake: ODriveFake = rig.extra["fake"]
         fake.start()
 
         def heard_now() -> bool:
@@ -434,7 +438,7 @@ def test_a_listener_exception_is_a_fault_and_does_not_silence_the_bus() -> None:
     with odrive_rig() as rig:
         fake = started(rig)
         drive = rig.driver
-        notifier_threads = [t for t in threading.enumerate() if "Notifier" in t.name and rig.extra["channel"] in t.name]  # type: ignore[index]
+        notifier_threads = [t for t in threading.enumerate() if "Notifier" in t.name and rig.extra["channel"] in t.name]
         # a truncated heartbeat from node 0 makes the frame handler raise
         fake.send_raw(can.Message(arbitration_id=0x001, data=b"\x00\x00\x00", is_extended_id=False))
         wait_for(lambda: drive.link.listener_errors == 1)
@@ -444,7 +448,8 @@ def test_a_listener_exception_is_a_fault_and_does_not_silence_the_bus() -> None:
         assert all(t.is_alive() for t in notifier_threads) and notifier_threads
         reason = drive.health().reason
         assert drive.health().state is Health.FAULT
-        assert "listener error: DriverProtocolError: CANSimple Heartbeat (0.6): 3 data bytes, expected at least 7" in reason
+        expected = "listener error: DriverProtocolError: CANSimple Heartbeat (0.6): 3 data bytes, expected at least 7"
+        assert expected in reason
         drive.clear_errors()
         wait_for(lambda: drive.health().state is Health.OK, poll=rig.pump)
 
@@ -452,7 +457,8 @@ def test_a_listener_exception_is_a_fault_and_does_not_silence_the_bus() -> None:
 def test_a_non_finite_encoder_estimate_is_a_listener_fault() -> None:
     with odrive_rig() as rig:
         fake = started(rig)
-        fake.send_raw(can.Message(arbitration_id=0x029, data=cs.encode_encoder_estimates(1, math.nan, 0.0).data, is_extended_id=False))
+        estimate = cs.encode_encoder_estimates(1, math.nan, 0.0)
+        fake.send_raw(can.Message(arbitration_id=0x029, data=estimate.data, is_extended_id=False))
         wait_for(lambda: rig.driver.link.listener_errors == 1)
         assert "non-finite encoder estimate" in rig.driver.health().reason
 
@@ -546,8 +552,9 @@ def test_from_config_reads_every_setting() -> None:
     ctx = DriverContext(clock=SimClock(), config_file="robot.toml")
     drive = create(
         "drive",
-        settings(left_node=4, right_node=5, invert_right=True, gear_ratio=10, wheel_base_m=0.45, max_wheel_speed_mps=0.4,
-                 period_s=0.05, heartbeat_period_s=0.1, watchdog_timeout_s=0.2, firmware="0.5", input_mode="vel_ramp", bitrate=500000),
+        settings(left_node=4, right_node=5, invert_right=True, gear_ratio=10, wheel_base_m=0.45,
+                 max_wheel_speed_mps=0.4, period_s=0.05, heartbeat_period_s=0.1, watchdog_timeout_s=0.2,
+                 firmware="0.5", input_mode="vel_ramp", bitrate=500000),
         ctx,
     )
     assert isinstance(drive, ODriveDrive)
@@ -569,11 +576,20 @@ def test_from_config_reads_every_setting() -> None:
         ({"left_node": 64}, "robot.toml: drivers.drive.left_node = 64: must be a node id 0..63"),
         ({"left_node": 1}, "robot.toml: drivers.drive.right_node = 1: must differ from left_node"),
         ({"right_sign": 2}, "robot.toml: drivers.drive.right_sign = 2: must be 1 or -1"),
-        ({"right_sign": -1, "invert_right": True}, "robot.toml: drivers.drive.invert_right = True: give either right_sign or invert_right, not both"),
+        (
+            {"right_sign": -1, "invert_right": True},
+            "robot.toml: drivers.drive.invert_right = True: give either right_sign or invert_right, not both"
+        ),
         ({"invert_right": "yes"}, "robot.toml: drivers.drive.invert_right = 'yes': must be bool"),
-        ({"watchdog_timeout_s": 0.1}, "robot.toml: drivers.drive.watchdog_timeout_s = 0.1: must be 0 (disabled) or at least 3 x period_s (0.15 s)"),
+        (
+            {"watchdog_timeout_s": 0.1},
+            "robot.toml: drivers.drive.watchdog_timeout_s = 0.1: must be 0 (disabled) or at least 3 x period_s (0.15 s)"
+        ),
         ({"firmware": "0.7"}, "robot.toml: drivers.drive.firmware = '0.7': must be \"0.5\" or \"0.6\""),
-        ({"input_mode": "trap_traj"}, "robot.toml: drivers.drive.input_mode = 'trap_traj': must be \"passthrough\" or \"vel_ramp\""),
+        (
+            {"input_mode": "trap_traj"},
+            "robot.toml: drivers.drive.input_mode = 'trap_traj': must be \"passthrough\" or \"vel_ramp\""
+        ),
         ({"bitrate": 0}, "robot.toml: drivers.drive.bitrate = 0: must be a positive integer"),
         ({"node": 3}, "robot.toml: drivers.drive.node = 3: unknown setting"),
     ],
@@ -617,7 +633,10 @@ CURVE = [[42.0, 0.0], [46.0, 0.5], [50.4, 1.0]]
 def test_battery_reads_vbus_and_maps_it_through_the_curve(firmware: cs.Firmware) -> None:
     channel = new_channel()
     with ODriveFake(channel, nodes=(0,), firmware=firmware, heartbeat_period_s=HB, vbus_v=44.0) as fake:
-        battery = ODriveBattery("battery", MonotonicClock(), interface="virtual", channel=channel, curve=CURVE, period_s=0.02, firmware=firmware)
+        battery = ODriveBattery(
+            "battery", MonotonicClock(), interface="virtual", channel=channel, curve=CURVE, period_s=0.02,
+            firmware=firmware
+        )
         with battery:
             assert battery.read().volts is None
             wait_for(lambda: battery.read().volts is not None, poll=battery.poll)
@@ -651,7 +670,9 @@ def test_battery_silence_is_a_fault() -> None:
 def test_battery_listener_errors_are_latched_faults() -> None:
     channel = new_channel()
     with ODriveFake(channel, nodes=(0,), heartbeat_period_s=HB) as fake:
-        battery = ODriveBattery("battery", MonotonicClock(), interface="virtual", channel=channel, curve=CURVE, period_s=0.02)
+        battery = ODriveBattery(
+            "battery", MonotonicClock(), interface="virtual", channel=channel, curve=CURVE, period_s=0.02
+        )
         with battery:
             fake.send_raw(can.Message(arbitration_id=0x017, data=b"\x00\x00", is_extended_id=False))
             wait_for(lambda: battery.link.listener_errors == 1)
@@ -664,9 +685,15 @@ def test_battery_listener_errors_are_latched_faults() -> None:
 
 def test_battery_from_config() -> None:
     ctx = DriverContext(clock=SimClock(), config_file="robot.toml")
-    battery = create("battery", {"kind": "odrive-can", "interface": "virtual", "channel": "can0", "node": 2, "curve": CURVE}, ctx)
+    battery = create(
+        "battery", {"kind": "odrive-can", "interface": "virtual", "channel": "can0", "node": 2, "curve": CURVE}, ctx
+    )
     assert isinstance(battery, ODriveBattery) and battery.node == 2 and battery.curve[1] == (46.0, 0.5)
-    with pytest.raises(DriverConfigError, match=r"robot.toml: drivers.battery.curve = \[\[42, 1.0\], \[40, 0.0\]\]: must be a list of \[volts, fraction\] pairs"):
+    with pytest.raises(
+        DriverConfigError,
+        match=r"robot.toml: drivers.battery.curve = \[\[42, 1.0\], \[40, 0.0\]\]: "
+        r"must be a list of \[volts, fraction\] pairs",
+    ):
         create("battery", {"kind": "odrive-can", "channel": "can0", "curve": [[42, 1.0], [40, 0.0]]}, ctx)
     with pytest.raises(DriverConfigError, match="drivers.battery.curve: missing"):
         create("battery", {"kind": "odrive-can", "channel": "can0"}, ctx)
@@ -674,7 +701,10 @@ def test_battery_from_config() -> None:
 
 @pytest.mark.parametrize(
     "curve",
-    [[], [[42, 0.0]], [[42, 0.0], [42, 1.0]], [[42, 0.5], [44, 0.4]], [[42, 0.0], [44, 1.5]], [[42, 0.0], [44]], [[42, 0.0], [44, True]], [[42, 0.0], [math.inf, 1.0]], "42:0"],
+    [
+        [], [[42, 0.0]], [[42, 0.0], [42, 1.0]], [[42, 0.5], [44, 0.4]], [[42, 0.0], [44, 1.5]], [[42, 0.0], [44]],
+        [[42, 0.0], [44, True]], [[42, 0.0], [math.inf, 1.0]], "42:0"
+    ],
 )
 def test_invalid_curves(curve: Any) -> None:
     assert not valid_curve(curve)

@@ -84,7 +84,9 @@ def test_count_delta_crosses_the_32_bit_wrap() -> None:
 # -- the fake ------------------------------------------------------------------------
 def test_fake_echoes_and_answers() -> None:
     model = RoboteqModel(SimClock(), counts_per_rev=100)
-    assert model.feed(b"!S 1 60\r?S\r?V 2\r?FF\r?X\r") == [b"!S 1 60\r+\r", b"?S\rS=60:0\r", b"?V 2\rV=240\r", b"?FF\rFF=0\r", b"?X\r-\r"]
+    assert model.feed(b"!S 1 60\r?S\r?V 2\r?FF\r?X\r") == [
+        b"!S 1 60\r+\r", b"?S\rS=60:0\r", b"?V 2\rV=240\r", b"?FF\rFF=0\r", b"?X\r-\r"
+    ]
 
 
 def test_fake_encoder_integrates_speed_over_the_clock() -> None:
@@ -145,6 +147,7 @@ def test_go_mode_scales_by_max_rpm() -> None:
     model = RoboteqModel(clock, counts_per_rev=COUNTS_PER_REV, max_rpm=800)
     with PtyDevice(model) as device:
         drive = create("drive", roboteq_settings(device.url, command="go", max_rpm=800.0), DriverContext(clock=clock))
+        assert isinstance(drive, RoboteqDrive)
         with drive:
             drive.set_wheel_velocity(0.1, -0.05)
             rpm = 0.1 / (math.pi * 0.2) * 60 * GEAR_RATIO
@@ -262,6 +265,7 @@ def test_echo_off_controllers_are_supported() -> None:
     model = RoboteqModel(clock, echo=False)
     with PtyDevice(model) as device:
         drive = create("drive", roboteq_settings(device.url, echo=False), DriverContext(clock=clock))
+        assert isinstance(drive, RoboteqDrive)
         with drive:
             drive.set_wheel_velocity(0.1, 0.1)
             assert drive.health().state is Health.OK

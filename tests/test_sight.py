@@ -9,6 +9,7 @@ import pytest
 import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from shapely.geometry.base import BaseGeometry
 
 from planning import sight
 
@@ -31,7 +32,7 @@ def _tolerant_cell(o: np.ndarray, cell: shapely.Polygon) -> bool:
     return sight.cell_visible_reference(TOLERANT, o, cell)
 
 
-def _inside(rng: np.random.Generator, region: shapely.Geometry, n: int) -> np.ndarray:
+def _inside(rng: np.random.Generator, region: BaseGeometry, n: int) -> np.ndarray:
     minx, miny, maxx, maxy = region.bounds
     pts = rng.uniform([minx, miny], [maxx, maxy], (n * 4, 2))
     pts = pts[shapely.contains_xy(region, pts[:, 0], pts[:, 1])]
@@ -59,7 +60,7 @@ def test_points_visible_matches_reference_with_holes() -> None:
     tx = np.tile(targets[:, 0], len(origins))
     ty = np.tile(targets[:, 1], len(origins))
     fast = sight.points_visible(views, vi, tx, ty)
-    slow = np.array([_tolerant_segment(origins[v], np.array([x, y])) for v, x, y in zip(vi, tx, ty)])
+    slow = np.array([_tolerant_segment(origins[v], np.array([x, y])) for v, x, y in zip(vi, tx, ty, strict=True)])
     assert np.array_equal(fast, slow)
     assert 0.2 < fast.mean() < 0.95  # the holes and the corner hide a real share
 
@@ -132,7 +133,7 @@ def test_cells_visible_matches_hull_reference(size: float) -> None:
     vi = np.repeat(np.arange(len(origins)), len(cells))
     ci = np.tile(np.arange(len(cells)), len(origins))
     fast = sight.cells_visible(views, vi, verts[ci], nv[ci])
-    slow = np.array([_tolerant_cell(origins[v], cells[c]) for v, c in zip(vi, ci)])
+    slow = np.array([_tolerant_cell(origins[v], cells[c]) for v, c in zip(vi, ci, strict=True)])
     assert np.array_equal(fast, slow)
     assert fast.any() and not fast.all()
 
@@ -178,7 +179,7 @@ def test_regions_seen_never_denies_sight() -> None:
     gi = np.tile(np.arange(len(regions)), len(pts))
     seen = sight.regions_seen(views, vi, verts[gi], nv[gi])
     # Reference: a dense sample of each region; any visible sample means "seen".
-    for v, g, s in zip(vi, gi, seen):
+    for v, g, s in zip(vi, gi, seen, strict=True):
         minx, miny, maxx, maxy = regions[g].bounds
         gx, gy = np.meshgrid(np.linspace(minx, maxx, 12), np.linspace(miny, maxy, 12))
         sample = np.stack([gx.ravel(), gy.ravel()], axis=1)
@@ -202,7 +203,7 @@ def test_random_rooms_with_holes(holes: list[tuple[float, float, float, float]],
     outer = shapely.box(0, 0, 7, 5)
     hole_polys = [shapely.box(x, y, x + w, y + h) for x, y, w, h in holes]
     room = outer.difference(shapely.union_all(hole_polys)) if hole_polys else outer
-    if room.geom_type != "Polygon":
+    if not isinstance(room, shapely.Polygon):
         return
     b = sight.Boundary.from_polygon(room)
     rng = np.random.default_rng(seed)

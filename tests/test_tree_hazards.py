@@ -9,8 +9,8 @@ import pytest
 from py_trees.common import Status
 
 from drivers.base import LampState
-from trees.context import SafetyPolicy
 from tests.tree_rig import DT_S, DWELL_S, FAST_POLICY, TickRecord, TreeRig, clean_blackboard, make_rig
+from trees.context import SafetyPolicy
 
 __all__ = ["clean_blackboard"]
 
@@ -259,7 +259,8 @@ def test_battery_low_switches_the_lamp_off_and_docks() -> None:
         assert end.status is Status.SUCCESS
         assert rig.progress.outcome == "partial: battery low, returned to dock"
         assert all(not r.lamp_energised for r in rig.history if r.index >= hit.index)
-        assert rig.world.pose().x_m == pytest.approx(1.0, abs=0.1) and rig.world.pose().y_m == pytest.approx(1.0, abs=0.1)
+        pose = rig.world.pose()
+        assert pose.x_m == pytest.approx(1.0, abs=0.1) and pose.y_m == pytest.approx(1.0, abs=0.1)
         assert rig.progress.stops[1].delivered_s == 1.0 + DT_S and rig.progress.stops[2].delivered_s == 0.0
 
 
@@ -267,7 +268,8 @@ def test_preflight_refuses_a_battery_too_low_for_the_plan() -> None:
     with make_rig(battery_fraction=0.12) as rig:
         end = rig.run_to_end(max_ticks=20)
         assert end.tip == "Idle" and not end.lamp_energised
-        assert rig.progress.outcome.startswith("aborted: preflight: battery 12% is less than the")
+        outcome = rig.progress.outcome
+        assert outcome is not None and outcome.startswith("aborted: preflight: battery 12% is less than the")
         assert rig.lamp_on_commands() == []
 
 

@@ -43,7 +43,7 @@ class PoseRecord:
                 "delivered_s": self.delivered_s, "why": self.why}
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> "PoseRecord":
+    def from_json(cls, d: dict[str, Any]) -> PoseRecord:
         return cls(t_s=float(d["t_s"]), x_m=float(d["x"]), y_m=float(d["y"]), yaw_rad=float(d.get("yaw", 0.0)),
                    delivered_s=float(d["delivered_s"]), why=str(d.get("why", "")))
 
@@ -175,7 +175,7 @@ class StopProgress:
         }
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> "StopProgress":
+    def from_json(cls, d: dict[str, Any]) -> StopProgress:
         return cls(
             index=int(d["index"]),
             x_m=float(d["x"]),
@@ -342,12 +342,8 @@ class MissionProgress:
         self.stops.extend(stops)
         self.compensation_done = True
         self.compensation_summary = summary
-        self.event(
-            "compensation_planned",
-            t_s=now_s,
-            stops=[s.to_json() for s in stops],
-            **({"summary": summary} if summary is not None else {}),
-        )
+        extra: dict[str, Any] = {"summary": summary} if summary is not None else {}
+        self.event("compensation_planned", t_s=now_s, stops=[s.to_json() for s in stops], **extra)
 
     def finish(self, outcome: str, now_s: float) -> None:
         """End the mission with ``outcome``, a text from :meth:`Outcome.text`."""
@@ -376,7 +372,7 @@ class MissionProgress:
         }
 
     @classmethod
-    def from_json(cls, d: dict[str, Any], sink: ProgressSink | None = None) -> "MissionProgress":
+    def from_json(cls, d: dict[str, Any], sink: ProgressSink | None = None) -> MissionProgress:
         progress = cls(
             run_id=str(d["run_id"]),
             plan_hash=str(d["plan_hash"]),
@@ -386,7 +382,8 @@ class MissionProgress:
             lamp_on_driving_s=float(d.get("lamp_on_driving_s", 0.0)),
             warmup_s_total=float(d.get("warmup_s_total", 0.0)),
             interruptions=[
-                Interruption(i["cause"], i["start_s"], i.get("end_s"), i.get("stop")) for i in d.get("interruptions", [])
+                Interruption(i["cause"], i["start_s"], i.get("end_s"), i.get("stop"))
+                for i in d.get("interruptions", [])
             ],
             phase=str(d.get("phase", "start")),
             outcome=d.get("outcome"),

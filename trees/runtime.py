@@ -101,7 +101,7 @@ def run_until_done(
     max_step_s: float = 5.0,
     drive_step_s: float | None = None,
     speed: float | None = None,
-    advance: Callable[[float], None] | None = None,
+    advance: Callable[[float], object] | None = None,
     next_event_s: Callable[[], float | None] | None = None,
     on_tick: Callable[[], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
@@ -131,7 +131,8 @@ def run_until_done(
             if ticker.watchdog is not None:
                 ticker.watchdog.kick()
         elif dry_run:
-            assert isinstance(clock, SimClock)
+            if not isinstance(clock, SimClock):
+                raise TypeError(f"a dry run needs a SimClock, got {type(clock).__name__}")
             now = clock.now()
             if now - sim0 > max_sim_s:
                 raise RuntimeError(f"dry run exceeded {max_sim_s:.0f} s of mission time")

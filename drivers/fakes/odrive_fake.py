@@ -87,7 +87,7 @@ class ODriveFake:
         self._thread: threading.Thread | None = None
 
     # -- lifecycle --------------------------------------------------------------
-    def start(self) -> "ODriveFake":
+    def start(self) -> ODriveFake:
         if self._thread is not None:
             return self
         self._bus = can.Bus(interface=self.interface, channel=self.channel)
@@ -105,10 +105,12 @@ class ODriveFake:
             self._bus.shutdown()
             self._bus = None
 
-    def __enter__(self) -> "ODriveFake":
+    def __enter__(self) -> ODriveFake:
         return self.start()
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
     # -- test hooks ---------------------------------------------------------------
@@ -154,7 +156,7 @@ class ODriveFake:
             raise RuntimeError("the fake is not started")
         bus.send(msg)
 
-    def wait_until(self, predicate: Callable[["ODriveFake"], bool], timeout_s: float = 2.0) -> bool:
+    def wait_until(self, predicate: Callable[[ODriveFake], bool], timeout_s: float = 2.0) -> bool:
         """Real-time wait (for tests) until ``predicate(self)``; returns whether it held."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
@@ -166,7 +168,8 @@ class ODriveFake:
     # -- device loop ----------------------------------------------------------------
     def _run(self) -> None:
         bus = self._bus
-        assert bus is not None
+        if bus is None:
+            raise RuntimeError("the device loop runs without a bus (start() opens it first)")
         last_s = time.monotonic()
         next_hb_s = last_s
         next_enc_s = last_s
