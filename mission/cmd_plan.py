@@ -44,8 +44,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, TextIO
 
-from mission.errors import CliError
 from mission.config import SCHEMA
+from mission.errors import CliError
 from mission.exitcodes import ExitCode
 from planning.dose import METHODS, PlanSettings
 from planning.errors import InputError, PlanningError

@@ -35,8 +35,8 @@ from __future__ import annotations
 
 import atexit
 import datetime as _dt
-import json
 import gc
+import json
 import logging
 import math
 import os

@@ -12,9 +12,9 @@ import math
 import pytest
 
 from mission.journal import Journal, recover
+from tests.tree_rig import DT_S, clean_blackboard, make_rig
 from trees.progress import DwellPose, MissionProgress, PoseRecord, StopProgress, StopStatus
 from trees.tour import POSE_PERIOD_S
-from tests.tree_rig import DT_S, clean_blackboard, make_rig
 
 __all__ = ["clean_blackboard"]
 

@@ -18,8 +18,8 @@ import pty
 import re
 import select
 import signal
-import subprocess
 import struct
+import subprocess
 import sys
 import termios
 import threading
@@ -35,7 +35,6 @@ from textual.widgets import Button, ProgressBar, Static
 
 from drivers.errors import DriverError
 from mission import cli, cmd_console
-from mission.errors import CliError
 from mission.console import (
     ArmConfirmScreen,
     ConfirmScreen,
@@ -50,6 +49,7 @@ from mission.console import (
     tree_lines,
     window,
 )
+from mission.errors import CliError
 from mission.exitcodes import ExitCode
 from mission.preparation import Preparation
 from mission.runlock import RunBusy, RunLock

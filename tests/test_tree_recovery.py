@@ -13,10 +13,10 @@ import pytest
 from py_trees.common import Status
 
 from drivers.base import LampState
+from tests.tree_rig import DT_S, DWELL_S, FAST_POLICY, START_XY, STOPS_XY, TreeRig, clean_blackboard, make_rig
 from trees.context import MissionPlan, SafetyPolicy
 from trees.progress import MissionProgress, StopStatus
 from trees.watchdog import LampWatchdog
-from tests.tree_rig import DT_S, DWELL_S, FAST_POLICY, START_XY, STOPS_XY, TreeRig, clean_blackboard, make_rig
 
 __all__ = ["clean_blackboard"]
 

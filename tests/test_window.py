@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import time as _time
 from collections.abc import Iterator
-from datetime import datetime, time, timedelta, timezone
+from datetime import UTC, datetime, time, timedelta
 
 import pytest
 from hypothesis import given
@@ -68,7 +68,7 @@ def test_allows_minute_matches_walking_the_clock(nb: int, na: int, minute: int) 
 
 
 def test_aware_now_is_converted_to_local_time() -> None:
-    aware = datetime(2026, 12, 14, 23, 30, tzinfo=timezone.utc)
+    aware = datetime(2026, 12, 14, 23, 30, tzinfo=UTC)
     local = aware.astimezone().replace(tzinfo=None)
     assert NIGHT.allows(aware) is NIGHT.allows(local)
     assert NIGHT.explain(aware) == NIGHT.explain(local)
@@ -110,7 +110,7 @@ def test_constructor_rejects_seconds_and_non_times() -> None:
     with pytest.raises(ValueError, match="whole-minute"):
         TimeWindow(time(22, 0, 30), None)
     with pytest.raises(ValueError, match="naive"):
-        TimeWindow(None, time(6, 0, tzinfo=timezone.utc))
+        TimeWindow(None, time(6, 0, tzinfo=UTC))
     with pytest.raises(TypeError):
         TimeWindow("22:00", None)  # type: ignore[arg-type]
 
