@@ -760,7 +760,7 @@ def table(result: Soak) -> str:
     if nights:
         rows.append(row("all", nights))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    text = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+    text = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
     text.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(text)
 

@@ -440,7 +440,7 @@ def compare_lines(rows: Sequence[CompareRow]) -> list[str]:
         ))
     widths = [max(len(r[i]) for r in table) for i in range(len(head))]
     lines = [
-        "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+        "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))
         for r in table
     ]
     if bound is None:

@@ -38,6 +38,7 @@ import signal
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import TYPE_CHECKING, ClassVar
 
 from rich.style import Style
@@ -210,7 +211,7 @@ class BrailleCanvas:
         for r in range(self.rows):
             row = runs[r]
             starts = np.concatenate(([0], np.flatnonzero(row[1:] != row[:-1]) + 1, [self.cols]))
-            for a, b in zip(starts[:-1], starts[1:]):
+            for a, b in pairwise(starts):
                 key = int(row[a])
                 if key < 0:
                     ch, st = self.overlay[(r, int(a))]
@@ -370,7 +371,7 @@ def big_text(word: str, scale: int = 1) -> list[str]:
     if len(px) % 2:
         px.append([False] * len(px[0]))
     halves = {(True, True): "█", (True, False): "▀", (False, True): "▄", (False, False): " "}
-    return ["".join(halves[(a, b)] for a, b in zip(px[r], px[r + 1])) for r in range(0, len(px), 2)]
+    return ["".join(halves[(a, b)] for a, b in zip(px[r], px[r + 1], strict=True)) for r in range(0, len(px), 2)]
 
 
 def big_text_width(word: str, scale: int = 1) -> int:
@@ -602,7 +603,9 @@ def stop_rows(stops: Sequence[StopView], current: int | None, height: int) -> Te
     cells = [stop_cells(i, s) for i, s in enumerate(stops)]
     widths = [max([len(STOP_COLUMNS[k])] + [len(row[k]) for row in cells]) for k in range(5)]
     text = Text(no_wrap=True, overflow="ellipsis")
-    header = "  ".join(name.rjust(w) if k < 4 else name.ljust(w) for k, (name, w) in enumerate(zip(STOP_COLUMNS, widths)))
+    header = "  ".join(
+        name.rjust(w) if k < 4 else name.ljust(w) for k, (name, w) in enumerate(zip(STOP_COLUMNS, widths, strict=True))
+    )
     text.append(header, Style(bold=True, underline=True))
     a, b = window(len(cells), max(height - 1, 0), current)
     for i in range(a, b):

@@ -417,7 +417,9 @@ def _apply(progress: MissionProgress, line: dict[str, Any]) -> None:
         state = line.get("state")
         if isinstance(state, dict):
             fresh = MissionProgress.from_json(state)
-            for mine, theirs in zip(progress.stops, fresh.stops):
+            # not strict: a checkpoint holds the stops known when it was written (the
+            # compensation pass's stops come later); merge the stops both have
+            for mine, theirs in zip(progress.stops, fresh.stops, strict=False):
                 mine.delivered_s = max(mine.delivered_s, theirs.delivered_s)
                 if len(theirs.poses) > len(mine.poses):
                     mine.poses = list(theirs.poses)

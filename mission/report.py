@@ -87,7 +87,7 @@ def _fault_dose(room: shapely.Polygon, progress: MissionProgress, positions: lis
                 lamp: LampModel, samples: Any, spacing_m: float) -> NDArray[np.float64] | None:
     """Dose at every audit sample from ``dwell_s`` at the planned points of the stops at
     ``positions`` (what they would have given); None when there is none."""
-    keep = [(pos, t) for pos, t in zip(positions, dwell_s) if t > 0]
+    keep = [(pos, t) for pos, t in zip(positions, dwell_s, strict=True) if t > 0]
     if not keep:
         return None
     xy = np.array([[progress.stops[pos].x_m, progress.stops[pos].y_m] for pos, _ in keep], dtype=np.float64)

@@ -647,7 +647,7 @@ class Mission:
         run_id = _dt.datetime.now().strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:6]
         stops = [
             StopProgress(index=k, x_m=float(x), y_m=float(y), planned_s=float(t))
-            for k, ((x, y), t) in enumerate(zip(plan.stops_xy, plan.dwell_s))
+            for k, ((x, y), t) in enumerate(zip(plan.stops_xy, plan.dwell_s, strict=True))
         ]
         return MissionProgress(run_id=run_id, plan_hash=plan.plan_hash, stops=stops)
 

@@ -33,6 +33,7 @@ import sys
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -94,12 +95,12 @@ class _State:
 
 
 def _leg_length_m(leg: tuple[tuple[float, float], ...]) -> float:
-    return sum(math.dist(a, b) for a, b in zip(leg, leg[1:]))
+    return sum(math.dist(a, b) for a, b in pairwise(leg))
 
 
 def _along(leg: tuple[tuple[float, float], ...], s_m: float) -> tuple[float, float, float]:
     """Position and heading at distance ``s_m`` along a polyline."""
-    for a, b in zip(leg, leg[1:]):
+    for a, b in pairwise(leg):
         seg_m = math.dist(a, b)
         yaw = math.atan2(b[1] - a[1], b[0] - a[0])
         if s_m <= seg_m or (a, b) == (leg[-2], leg[-1]):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -81,7 +82,7 @@ def test_report_and_journal_carry_the_dwell_poses(plan_cache: Path) -> None:
         assert mine[0]["why"] == "lamp_on" and mine[-1]["why"] == "end"
         # a record at least every 10 s of credited dwell
         marks = [e["delivered_s"] for e in mine]
-        assert max(b - a for a, b in zip(marks, marks[1:])) <= 10.0 + 1e-6
+        assert max(b - a for a, b in pairwise(marks)) <= 10.0 + 1e-6
         assert sum(p["records"] for p in stop["poses"]) == len(mine)
         for p in stop["poses"]:
             offsets.append(math.hypot(p["x"] - stop["x"], p["y"] - stop["y"]))

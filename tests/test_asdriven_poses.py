@@ -173,7 +173,7 @@ def test_the_journalled_pose_is_the_map_pose_the_context_gives() -> None:
         odometry = rig.drivers.drive.odometry
         rig.ctx.pose_source = lambda: dataclasses.replace(odometry(), x_m=odometry().x_m + 5.0)
         rig.run_to_end()
-        for pos, stop in enumerate(rig.progress.stops):
+        for stop in rig.progress.stops:
             assert stop.poses
             for rec in stop.poses:
                 assert rec.x_m - 5.0 == pytest.approx(stop.x_m, abs=rig.ctx.arrival_tolerance_m)

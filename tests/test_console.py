@@ -662,7 +662,7 @@ def test_map_draws_room_stops_and_robot_to_the_pane_size() -> None:
     big = draw_map(c.static, snap, 120, 40)
     assert len(big.plain.split("\n")) == 40
     # the drawing keeps the room's aspect ratio: 8 m x 6 m in 2 x 4 dots per cell
-    used_cols = [i for i, col in enumerate(zip(*big.plain.split("\n"))) if any(ch.strip() for ch in col)]
+    used_cols = [i for i, col in enumerate(zip(*big.plain.split("\n"), strict=True)) if any(ch.strip() for ch in col)]
     used_rows = [i for i, row in enumerate(big.plain.split("\n")) if row.strip()]
     width_dots = 2 * (used_cols[-1] - used_cols[0] + 1)
     height_dots = 4 * (used_rows[-1] - used_rows[0] + 1)

@@ -135,7 +135,7 @@ def test_recovered_dose_equals_recorded_dose(tmp_path_factory: pytest.TempPathFa
         progress.credit(pos, dt, 0.0, durable=durable)
     rec = recover(folder)
     assert rec is not None
-    for mine, theirs in zip(progress.stops, rec.progress.stops):
+    for mine, theirs in zip(progress.stops, rec.progress.stops, strict=True):
         assert theirs.delivered_s == pytest.approx(mine.delivered_s)
         assert theirs.delivered_s <= 200.0
 

@@ -241,7 +241,7 @@ def test_seq_continues_after_a_resume(killed: tuple[Path, Path], run_dir: Path) 
     rec = recover(run_dir)
     assert rec is not None and rec.clean and rec.damage == ()
     rep = report(run_dir)
-    for mine, stop in zip(rec.progress.stops, rep["stops"]):  # type: ignore[union-attr]
+    for mine, stop in zip(rec.progress.stops, rep["stops"], strict=True):  # type: ignore[union-attr]
         assert mine.delivered_s == pytest.approx(stop["delivered_s"])
         assert len({(p.t_s, p.why, p.x_m, p.y_m, p.delivered_s) for p in mine.poses}) == len(mine.poses)
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
+from itertools import pairwise
 
 import py_trees
 import pytest
@@ -194,7 +196,7 @@ def test_max_continuous_on_time_cools_down_rearms_and_keeps_the_dwell_exact() ->
             assert event["on_s"] == policy.max_continuous_on_s  # off in the very tick it was reached
         # after each max-on switch-off: the lamp stays off for the cool-down, then the
         # clear time and the countdown, before it comes on again
-        for (on1, off1), (on2, _) in zip(periods[:-1], periods[1:]):
+        for (_, off1), (on2, _) in pairwise(periods):
             assert on2 - off1 >= policy.cooldown_s + policy.clear_time_s + policy.countdown_s
         causes = {i.cause.split(" (")[0] for i in rig.progress.interruptions}
         assert causes == {"lamp cool-down after the maximum on-time"}
@@ -355,6 +357,11 @@ def test_dry_run_does_not_skip_mission_time_while_the_planner_thread_works() -> 
         assert rig.progress.stops[3].delivered_s == 3.0
 
 
+def _wall_at(now: list[float]) -> Callable[[], float]:
+    """A wall clock reading ``now[0]`` (a test moves it)."""
+    return lambda: now[0]
+
+
 def test_a_dry_runs_watchdog_waits_its_minimum_and_a_robots_does_not() -> None:
     # A 0.3 s stall of wall time (what a loaded 2-core machine does to a dry run), the
     # wall clock injected: the robot's watchdog (3 periods of 0.05 s) trips, a dry run's
@@ -366,7 +373,7 @@ def test_a_dry_runs_watchdog_waits_its_minimum_and_a_robots_does_not() -> None:
             _dwell_until(rig, 0, 1.0)
             assert rig.lamp_on()
             now = [100.0]
-            watchdog = LampWatchdog(rig.drivers, 0.05, periods=3.0, min_limit_s=min_limit_s, wall=lambda: now[0])
+            watchdog = LampWatchdog(rig.drivers, 0.05, periods=3.0, min_limit_s=min_limit_s, wall=_wall_at(now))
             with watchdog:
                 now[0] += 0.3
                 time.sleep(0.1)
