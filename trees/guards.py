@@ -143,5 +143,8 @@ def abort_guard(ctx: MissionContext) -> py_trees.behaviour.Behaviour:
     return py_trees.composites.Sequence(
         "Abort guard",
         memory=False,
-        children=[BlackboardFlag("abort", "Abort?"), GoToDock(ctx, Outcome.ABORTED.text("by operator", sep=" "), "Abort: lamp off, return")],
+        children=[
+            BlackboardFlag("abort", "Abort?"),
+            GoToDock(ctx, Outcome.ABORTED.text("by operator", sep=" "), "Abort: lamp off, return"),
+        ],
     )

@@ -598,7 +598,10 @@ class Report(py_trees.behaviour.Behaviour):
         progress = self.ctx.progress
         if progress.outcome is None:
             skipped = [s for s in progress.stops if s.status is StopStatus.SKIPPED]
-            outcome = Outcome.COMPLETE.text() if not skipped else Outcome.PARTIAL.text(f"{len(skipped)} stop(s) skipped")
+            if skipped:
+                outcome = Outcome.PARTIAL.text(f"{len(skipped)} stop(s) skipped")
+            else:
+                outcome = Outcome.COMPLETE.text()
             progress.finish(outcome, self.ctx.clock.now())
         if self.ctx.on_finished is not None:
             self.ctx.on_finished(progress)
