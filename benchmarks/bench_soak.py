@@ -80,14 +80,14 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from mission.cmd_schedule import Schedule
 
 REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
-
-from mission.cmd_schedule import CRON_LOG, Invocation, Schedule, build_schedule
-from mission.config import load_config
 
 FIXTURE = REPO / "sim_fixtures" / "missions" / "test_room.toml"
 ROOM = REPO / "sim_fixtures" / "maps" / "test_room.geojson"
@@ -131,6 +131,7 @@ def make_mission(work: Path) -> Path:
 
 def plan_once(mission: Path) -> Path:
     """Plan the mission into its run directory's cache (every night reuses it)."""
+    from mission.config import load_config
     from mission.runner import prepare_plan
 
     cfg = load_config(mission)
@@ -142,6 +143,8 @@ def cron_schedule(mission: Path, uvc: str | None = None) -> Schedule:
     """What ``uvc schedule MISSION --cron ... --dry-run`` installs. Without ``uvc``, the
     ``uvc`` it runs is this source tree under this interpreter (``uvc schedule``'s own
     fallback when no ``uvc`` is on ``PATH``), so the soak tests this checkout."""
+    from mission.cmd_schedule import Invocation, build_schedule
+
     schedule = build_schedule(mission, CRON_EXPR, uvc, dry_run=True)
     if uvc is None:
         schedule = dataclasses.replace(schedule, invocation=Invocation([sys.executable, "-m", "mission"], REPO))
@@ -428,7 +431,9 @@ def check_remedy(code: int, text: str, *, signalled: str | None) -> str | None:
             return f"the refusal names no command or key: {refused[-1][:200]}"
         return None
     if code == 75:
-        return None if any("busy" in t.lower() or "lock" in t.lower() for t in uvc) else "exit 75 with no word of the lock"
+        if any("busy" in t.lower() or "lock" in t.lower() for t in uvc):
+            return None
+        return "exit 75 with no word of the lock"
     if code in (3, 4, 5):
         errors = [t for t in uvc if t.startswith("uvc: error: ")]
         if len(errors) != 1:
@@ -534,7 +539,8 @@ def check_dose(run_dir: Path, states: Sequence[dict[str, Any]] = ()) -> tuple[st
             if k in planned:
                 worst = max(worst, value - planned[k])
                 if value > planned[k] + 1e-6:
-                    return f"seq {line.get('seq')}: stop {k} credited {value:.3f} s of {planned[k]:.3f} s planned", worst
+                    why = f"seq {line.get('seq')}: stop {k} credited {value:.3f} s of {planned[k]:.3f} s planned"
+                    return why, worst
     return None, worst
 
 
@@ -638,6 +644,8 @@ def one_night(n: int, kind: str, schedule: Schedule, home: Path, rng: random.Ran
               documented: set[int], max_log_bytes: int, hazard_s: float,
               states: list[dict[str, Any]] | None = None) -> Night:
     """One night; ``states`` collects the state file each night found (see :func:`check_dose`)."""
+    from mission.cmd_schedule import CRON_LOG
+
     run_dir = schedule.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
     states = [] if states is None else states

@@ -75,7 +75,9 @@ def load_driver_tables(path: Path) -> dict[str, dict[str, Any]]:
         raise DriverConfigError("must be tables [drivers.ROLE]", file=str(path), field="drivers", value=tables)
     for role, table in tables.items():
         if role not in ROLES:
-            raise DriverConfigError(f"unknown driver role (expected one of {', '.join(ROLES)})", file=str(path), field=f"drivers.{role}")
+            raise DriverConfigError(
+                f"unknown driver role (expected one of {', '.join(ROLES)})", file=str(path), field=f"drivers.{role}"
+            )
         if not isinstance(table, dict):
             raise DriverConfigError("must be a table", file=str(path), field=f"drivers.{role}", value=table)
     return tables
@@ -187,7 +189,9 @@ def run_check(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: Any) -> None:
-    parser = subparsers.add_parser("drivers", help="inspect the configured drivers", description="Inspect the configured drivers.")
+    parser = subparsers.add_parser(
+        "drivers", help="inspect the configured drivers", description="Inspect the configured drivers."
+    )
     sub = parser.add_subparsers(dest="drivers_command", metavar="ACTION", required=True)
     check = sub.add_parser(
         "check",

@@ -215,7 +215,9 @@ def summary(room: Room, reachable: Reachable, *, source: Path, grid: OccupancyGr
         f"room:       {room.area_m2:.2f} m^2, {room.vertex_count} vertices, {room.hole_count} hole(s) ({simplified})",
     ]
     if room.specks_filled:
-        lines.append(f"specks:     {room.specks_filled} hole(s) under the minimum area filled ({room.specks_area_m2:.3f} m^2)")
+        lines.append(
+            f"specks:     {room.specks_filled} hole(s) under the minimum area filled ({room.specks_area_m2:.3f} m^2)"
+        )
     if grid is not None:
         lines.append(
             f"planned on: the free cells, {room.exact.area:.2f} m^2, {polygon_vertex_count(room.exact)} vertices,"

@@ -239,7 +239,9 @@ def request_from_args(args: argparse.Namespace) -> PlanRequest:
         lb_eps_m=max(_DEFAULTS.lb_eps_m, lb_min_eps_m),
         lb_min_eps_m=lb_min_eps_m,
         position_error_m=parse_position_error(args.position_error_m, robot_radius_m),
-        max_cell_dwell_s=None if args.max_cell_dwell_s is None else parse_positive(args.max_cell_dwell_s, "--max-cell-dwell-s"),
+        max_cell_dwell_s=(
+            None if args.max_cell_dwell_s is None else parse_positive(args.max_cell_dwell_s, "--max-cell-dwell-s")
+        ),
         max_grid_mib=None if args.max_grid_mib is None else parse_positive(args.max_grid_mib, "--max-grid-mib"),
     )
     return PlanRequest(
@@ -384,7 +386,9 @@ def summary_lines(result: PlanResult) -> list[str]:
             rows.append(("not visited", f"{len(r.unreachable)} stop(s) no path reaches from the start"))
     if result.other_components:
         areas = ", ".join(f"{a:.2f}" for a in s["unreachable_components_m2"])
-        rows.append(("cut off", f"{len(result.other_components)} reachable part(s) the robot cannot drive to ({areas} m^2)"))
+        rows.append(
+            ("cut off", f"{len(result.other_components)} reachable part(s) the robot cannot drive to ({areas} m^2)")
+        )
     rows.append(("solve", f"{s['solve_s']:.2f} s (total {result.timings_s.get('total_s', math.nan):.2f} s)"))
     rows.append(("plan hash", result.plan_hash))
     width = max(len(k) for k, _ in rows)
@@ -570,14 +574,17 @@ def register(subparsers: Any) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("source", metavar="MAP.yaml|ROOM.geojson", help="map_server map or GeoJSON room polygon")
-    parser.add_argument("-o", "--out", metavar="DIR", help="directory for plan.json, waypoints.csv, dose.png, route.png")
+    parser.add_argument("-o", "--out", metavar="DIR",
+                        help="directory for plan.json, waypoints.csv, dose.png, route.png")
     pick = parser.add_argument_group("room")
     pick.add_argument("--seed", metavar="X,Y", help="a point of the room to plan (map metres)")
     pick.add_argument("--zone", metavar="F", help="GeoJSON polygon selecting the room on a map")
     pick.add_argument("--robot-radius-m", metavar="R", default=str(_SPEC.robot_radius_m),
-                      help=f"the robot's radius: stops and paths keep this far from walls (default {_SPEC.robot_radius_m:g})")
+                      help="the robot's radius: stops and paths keep this far from walls"
+                           f" (default {_SPEC.robot_radius_m:g})")
     pick.add_argument("--simplify", metavar="S", default=_SPEC.simplify,
-                      help=f"room outline simplification on maps: {', '.join(SIMPLIFY_MODES)} (default {_SPEC.simplify})")
+                      help=f"room outline simplification on maps: {', '.join(SIMPLIFY_MODES)}"
+                           f" (default {_SPEC.simplify})")
     pick.add_argument("--tolerance-m", metavar="T", default=str(_SPEC.tolerance_m),
                       help=f"simplification tolerance (default {_SPEC.tolerance_m:g})")
     dose = parser.add_argument_group("dose")
@@ -611,7 +618,8 @@ def register(subparsers: Any) -> None:
                       help="plan naive, pessimistic, pessimistic at position error 0 (delta=0) and lower-bound on"
                            " the same grids; print them side by side")
     route = parser.add_argument_group("route")
-    route.add_argument("--start", metavar="X,Y", help="where the robot starts (default: a point of the reachable region)")
+    route.add_argument("--start", metavar="X,Y",
+                       help="where the robot starts (default: a point of the reachable region)")
     route.add_argument("--end", metavar="X,Y", help="where the tour ends (default: at the last stop)")
     route.add_argument("--closed", action="store_true", help="return to the start")
     route.add_argument("--max-speed-mps", metavar="V", default=str(_LIMITS.max_speed_mps),

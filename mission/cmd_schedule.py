@@ -512,7 +512,9 @@ def _crontab(crontab: str, args: list[str], stdin: str | None = None) -> subproc
             [crontab, *args], input=stdin, capture_output=True, text=True, timeout=CRONTAB_TIMEOUT_S, check=False
         )
     except subprocess.TimeoutExpired:
-        raise CliError(f"crontab {' '.join(args)} did not finish in {CRONTAB_TIMEOUT_S:.0f} s", ExitCode.DRIVER) from None
+        raise CliError(
+            f"crontab {' '.join(args)} did not finish in {CRONTAB_TIMEOUT_S:.0f} s", ExitCode.DRIVER
+        ) from None
     except OSError as err:
         raise CliError(f"cannot run {crontab}: {err.strerror or err}", ExitCode.DRIVER) from err
 
@@ -549,7 +551,9 @@ _UNIT_SAFE = re.compile(r"[A-Za-z0-9_.\-]")
 
 def unit_name(mission_name: str) -> str:
     """``uvc-mission-NAME`` with characters systemd does not allow escaped as ``\\xNN``."""
-    escaped = "".join(c if _UNIT_SAFE.fullmatch(c) else "".join(f"\\x{b:02x}" for b in c.encode()) for c in mission_name)
+    escaped = "".join(
+        c if _UNIT_SAFE.fullmatch(c) else "".join(f"\\x{b:02x}" for b in c.encode()) for c in mission_name
+    )
     return f"uvc-mission-{escaped}"
 
 
@@ -574,7 +578,8 @@ def systemd_units(schedule: Schedule) -> dict[str, str]:
         f"# Written by 'uvc schedule' for mission {schedule.config.name} ({schedule.mission_file}).\n"
         "# Run it again to regenerate; edits here are overwritten.\n"
     )
-    workdir = "" if schedule.invocation.cwd is None else f"WorkingDirectory={systemd_quote(str(schedule.invocation.cwd))}\n"
+    cwd = schedule.invocation.cwd
+    workdir = "" if cwd is None else f"WorkingDirectory={systemd_quote(str(cwd))}\n"
     service = (
         header
         + "\n[Unit]\n"
@@ -618,7 +623,9 @@ def write_units(schedule: Schedule, folder: Path) -> list[Path]:
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise ConfigError(f"cannot create the folder: {err.strerror or err}", field="--systemd", value=str(folder)) from err
+        raise ConfigError(
+            f"cannot create the folder: {err.strerror or err}", field="--systemd", value=str(folder)
+        ) from err
     written: list[Path] = []
     for file_name, text in units.items():
         path = folder / file_name

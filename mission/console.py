@@ -553,6 +553,10 @@ class TreeView(SizedView):
         return _join([t[indent:] for t in shown])  # the window's common indentation dropped
 
 
+#: An event naming one of these (lower case) is drawn as a warning (one with "lamp on": red).
+_WARNING_WORDS = ("open", "hazard", "motion", "e-stop", "fault", "abort", "skipped")
+
+
 class EventLog(SizedView):
     """The most recent events, newest at the bottom (as many as fit)."""
 
@@ -572,7 +576,7 @@ class EventLog(SizedView):
             e = _ANSI_RE.sub("", e)
             low = e.lower()
             style = (Style(color="red1", bold=True) if "lamp on" in low
-                     else Style(color="yellow") if any(w in low for w in ("open", "hazard", "motion", "e-stop", "fault", "abort", "skipped"))
+                     else Style(color="yellow") if any(w in low for w in _WARNING_WORDS)
                      else None)
             out.append(Text(e, style or "", no_wrap=True, overflow="ellipsis"))
         return _join(out) if out else Text("(no events)", Style(dim=True))
@@ -659,7 +663,9 @@ def status_text(static: MissionStatic, snap: MissionSnapshot | None) -> Text:
     t.append(f" {snap.phase}{stop} · t {fmt_s(snap.t_s)} ")
     if snap.finished:
         good = Outcome.of(snap.outcome) is Outcome.COMPLETE
-        t.append(f" {str(snap.outcome).upper()} ", Style(color="black", bgcolor="green3" if good else "yellow", bold=True))
+        t.append(
+            f" {str(snap.outcome).upper()} ", Style(color="black", bgcolor="green3" if good else "yellow", bold=True)
+        )
     elif snap.paused:
         t.append(" PAUSED ", Style(color="black", bgcolor="yellow", bold=True))
     elif snap.awaiting_confirmation:

@@ -109,8 +109,8 @@ def under_dosed_breakdown(room: shapely.Polygon, progress: MissionProgress, audi
     their disc; else, when its sample cell meets the region the plan said it does not
     dose (``not_doseable``, from plan.json: never claimed), or when the dwell delivered
     at the planned points leaves it short too, the plan itself does not dose it (not
-    doseable); else it is short at the as-driven dwell poses. The compensation pass's own account (its budget and what it
-    left) is in the report beside this (``compensation``)."""
+    doseable); else it is short at the as-driven dwell poses. The compensation pass's own
+    account (its budget and what it left) is in the report beside this (``compensation``)."""
     threshold = audit.threshold_j_m2
     ratio = audit.dose_j_m2 / threshold
     area = audit.sample_area_m2
@@ -206,7 +206,8 @@ def honest_outcome(not_dosed: dict[str, Any]) -> str:
     n = len(parts) + int(not_dosed.get("more_parts", 0))
     if set(causes) == {CAUSE_NOT_DOSEABLE}:
         return Outcome.COMPLETE_EXCEPT_NOT_DOSEABLE.text(f"{total:.3f} m^2 in {n} part(s) no stop can dose{largest}")
-    why = ", ".join(f"{name} {c['area_m2']:.3f} m^2" for name, c in sorted(causes.items(), key=lambda kv: -kv[1]["area_m2"]))
+    by_area = sorted(causes.items(), key=lambda kv: -kv[1]["area_m2"])
+    why = ", ".join(f"{name} {c['area_m2']:.3f} m^2" for name, c in by_area)
     return Outcome.PARTIAL.text(f"{total:.3f} m^2 under-dosed in {n} part(s) ({why}){largest}")
 
 
@@ -330,7 +331,8 @@ def report_summary(report: dict[str, Any]) -> str:
         f"audited coverage of the delivered dose: {a['audited_coverage_pct']:.2f} %"
         + (f" (planned {report['planned_coverage_pct']:.2f} %)" if report["planned_coverage_pct"] is not None else "")
         + ", at the dwell poses"
-        + (f" ({a['at_planned_coverage_pct']:.2f} % at the planned points)" if a["at_planned_coverage_pct"] is not None else ""),
+        + (f" ({a['at_planned_coverage_pct']:.2f} % at the planned points)"
+           if a["at_planned_coverage_pct"] is not None else ""),
         f"interruptions: {len(report['interruptions'])}; skipped stops: {len(report['skipped_stops'])};"
         f" stops dwelt outside their {report['position_error_m'] or 0:g} m disc: {len(report['outside_disc_stops'])}",
         f"lamp on {report['lamp_on_s']:.0f} s ({report['lamp_on_driving_s']:.0f} s while driving)",

@@ -317,7 +317,9 @@ def build_drivers(cfg: MissionConfig, clock: Clock, run_dir: Path, *, dry_run: b
         scen = load_scenario(scenario) if scenario is not None else None
         world = SimWorld.from_settings(clock, room, settings, file=str(cfg.path), scenario=scen)
         d = sim_drivers(world)
-        drivers = Drivers(drive=d["drive"], lamp=d["lamp"], safety=d["safety"], battery=d["battery"], beacon=d["beacon"])
+        drivers = Drivers(
+            drive=d["drive"], lamp=d["lamp"], safety=d["safety"], battery=d["battery"], beacon=d["beacon"]
+        )
         return drivers, world
     context = DriverContext(clock=clock, config_file=str(cfg.path), state_dir=run_dir)
     built: dict[str, Any] = {}
