@@ -146,7 +146,8 @@ def exact_mission(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]
     """The test room planned for a robot that stops exactly on its points (position error
     0, no sim arrival error): no slack, so a stop that dwelt elsewhere leaves cells short."""
     folder = tmp_path_factory.mktemp("exact")
-    text = MISSION.read_text().replace('"../maps/test_room.geojson"', json.dumps(str(FIXTURES / "maps" / "test_room.geojson")))
+    room_file = json.dumps(str(FIXTURES / "maps" / "test_room.geojson"))
+    text = MISSION.read_text().replace('"../maps/test_room.geojson"', room_file)
     text = text.replace("[planner]\n", "[planner]\nposition_error_m = 0.0\n")
     text += "\n[sim]\narrival_error_m = 0.0\n"
     cfg = folder / "exact.toml"

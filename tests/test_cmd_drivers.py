@@ -115,7 +115,9 @@ def test_check_text_output_one_line_per_driver(bench: Bench, capsys: pytest.Capt
     assert "state=off" in lines[0] and "door_closed=False" in lines[1]
 
 
-def test_a_driver_that_cannot_open_is_reported_with_exit_5(bench: Bench, capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+def test_a_driver_that_cannot_open_is_reported_with_exit_5(
+    bench: Bench, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
     config = bench.write(numato_url=str(tmp_path / "unplugged"))
     code = mission.cli.main(["drivers", "check", str(config), "--json"])
     out = json.loads(capsys.readouterr().out)
@@ -138,7 +140,10 @@ def test_an_unhealthy_driver_gives_exit_5(bench: Bench, capsys: pytest.CaptureFi
     "text, message",
     [
         ("[drivers.lamp]\nkind = 'numato'\nurl = 'x'\nrelay = 40\n", "drivers.lamp.relay = 40"),
-        ("[drivers.lamp]\nkind = 'numato'\nurl = 'x'\nrelay = 1\ncolour = 'red'\n", "drivers.lamp.colour = 'red': unknown setting"),
+        (
+            "[drivers.lamp]\nkind = 'numato'\nurl = 'x'\nrelay = 1\ncolour = 'red'\n",
+            "drivers.lamp.colour = 'red': unknown setting",
+        ),
         ("[drivers.lamp]\nkind = 'laser'\n", "drivers.lamp.kind = 'laser': unknown lamp driver"),
         ("[drivers.lamp]\nurl = 'x'\n", "drivers.lamp: missing 'kind'"),
         ("[drivers.arm]\nkind = 'numato'\n", "drivers.arm: unknown driver role"),
@@ -147,7 +152,9 @@ def test_an_unhealthy_driver_gives_exit_5(bench: Bench, capsys: pytest.CaptureFi
         ("[drivers.lamp\nkind = 'numato'\n", "not valid TOML"),
     ],
 )
-def test_bad_config_is_one_line_and_exit_3(tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, message: str) -> None:
+def test_bad_config_is_one_line_and_exit_3(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, message: str
+) -> None:
     config = tmp_path / "bad.toml"
     config.write_text(text)
     code = mission.cli.main(["drivers", "check", str(config)])

@@ -95,7 +95,8 @@ def test_inspect_with_seed_and_options(tmp_path: Path, capsys: pytest.CaptureFix
 
 def test_inspect_with_a_zone(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     zone = tmp_path / "zone.geojson"
-    zone.write_text(json.dumps({"type": "Polygon", "coordinates": [[[0.5, 0.5], [4, 0.5], [4, 4], [0.5, 4], [0.5, 0.5]]]}))
+    ring = [[0.5, 0.5], [4, 0.5], [4, 4], [0.5, 4], [0.5, 0.5]]
+    zone.write_text(json.dumps({"type": "Polygon", "coordinates": [ring]}))
     code, out, err = run(["map", "inspect", str(HRI), "--zone", str(zone), "-o", str(tmp_path / "o")], capsys)
     assert code == ExitCode.OK, err
     assert f"selection:  zone {zone}" in out
@@ -166,7 +167,9 @@ def test_bad_input_is_one_line_and_exit_3(
         (str(MAPS / "hri_lab_polygon.geojson"), ["--zone", "z.geojson"], "--zone needs a map"),
     ],
 )
-def test_bad_sources(source: str, extra: list[str], needle: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_bad_sources(
+    source: str, extra: list[str], needle: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     code, out, err = run(["map", "inspect", source, *extra, "-o", str(tmp_path)], capsys)
     assert code == ExitCode.INPUT
     assert err.count("\n") == 1 and needle in err

@@ -157,7 +157,8 @@ def test_waypoints_csv_in_visiting_order(hri: Run) -> None:
     assert rows[0] == ["x", "y", "time", "orient"]
     body = np.array(rows[1:], dtype=float)
     order = doc["route"]["order"]
-    expect = np.array([[doc["waypoints"][i]["x"], doc["waypoints"][i]["y"], doc["waypoints"][i]["dwell_s"]] for i in order])
+    waypoints = doc["waypoints"]
+    expect = np.array([[waypoints[i]["x"], waypoints[i]["y"], waypoints[i]["dwell_s"]] for i in order])
     assert body.shape == (len(order), 4)
     assert np.allclose(body[:, :2], expect[:, :2], atol=1e-4)
     assert np.allclose(body[:, 2], expect[:, 2], atol=0.005)
@@ -225,7 +226,8 @@ def test_start_end_and_rerun_without_audit_removes_stale_files(hri: Run, tmp_pat
     assert doc["parameters"]["motion_max_speed_mps"] == 0.5
     final = np.array(route["final_leg"]["path"])
     assert np.allclose(final[-1], [2.5, -3.5])
-    assert route["length_m"] == pytest.approx(sum(g["length_m"] for g in route["legs"]) + route["final_leg"]["length_m"])
+    legs_m = sum(g["length_m"] for g in route["legs"])
+    assert route["length_m"] == pytest.approx(legs_m + route["final_leg"]["length_m"])
     assert shape(doc["reachable"]).buffer(1e-6).covers(shapely.LineString(final))
 
 
@@ -281,7 +283,8 @@ def test_map_yaml_end_to_end(tmp_path: Path) -> None:
     lines = {line.split("  ", 1)[0]: line for line in run.out.splitlines()}
     assert f"free cells {s['room_area_m2']:.2f} m^2 (simplified outline {outline.area:.2f} m^2)" in lines["room"]
     assert "of the free cells" in lines["claimed coverage"] and "of the free cells" in lines["audited coverage"]
-    assert f"{s['free_outside_outline_m2']:.2f} m^2 of free cells outside the simplified outline" in lines["beyond outline"]
+    outside = f"{s['free_outside_outline_m2']:.2f} m^2 of free cells outside the simplified outline"
+    assert outside in lines["beyond outline"]
 
 
 def test_zone_selects_one_room_of_a_map(tmp_path: Path) -> None:
@@ -493,14 +496,16 @@ def test_planning_failure_exit_4(tmp_path: Path) -> None:
     assert "nothing is reachable" in error_line(run)
     # reachable = the square 0.6..0.9 m: no point of the 0.5 m stop lattice in it
     off = tmp_path / "off_lattice.geojson"
-    off.write_text(json.dumps({"type": "Polygon", "coordinates": [[[0.2, 0.2], [1.3, 0.2], [1.3, 1.3], [0.2, 1.3], [0.2, 0.2]]]}))
+    ring = [[0.2, 0.2], [1.3, 0.2], [1.3, 1.3], [0.2, 1.3], [0.2, 0.2]]
+    off.write_text(json.dumps({"type": "Polygon", "coordinates": [ring]}))
     tiny = run_uvc(["plan", str(off), "--eps-m", "0.5", "-o", str(tmp_path / "o")])
     assert tiny.code == 4 and "eps_m = 0.5: no stop-lattice point" in error_line(tiny)
 
 
 def test_compare_reports_a_failed_method_and_exits_4(tmp_path: Path) -> None:
     off = tmp_path / "off_lattice.geojson"
-    off.write_text(json.dumps({"type": "Polygon", "coordinates": [[[0.2, 0.2], [1.3, 0.2], [1.3, 1.3], [0.2, 1.3], [0.2, 0.2]]]}))
+    ring = [[0.2, 0.2], [1.3, 0.2], [1.3, 1.3], [0.2, 1.3], [0.2, 0.2]]
+    off.write_text(json.dumps({"type": "Polygon", "coordinates": [ring]}))
     run = run_uvc(["plan", str(off), "--compare", "--eps-m", "0.5", "--no-audit"])
     assert run.code == 4
     rows = {line.split()[0]: line for line in run.out.splitlines() if line.split()}
@@ -634,8 +639,10 @@ def test_a_cell_that_forces_most_of_the_dwell_is_named_in_the_summary_and_plan_j
     # Without the search for better stops: lattice stops only, more dwell, and the
     # plan says how it was made.
     lattice_out = tmp_path / "slot-lattice"
-    lattice = run_uvc(["plan", str(room), "--room-eps-m", "0.05", "--no-audit", "--no-search", *POINT, "-o", str(lattice_out)],
-                      lattice_out)
+    lattice = run_uvc(
+        ["plan", str(room), "--room-eps-m", "0.05", "--no-audit", "--no-search", *POINT, "-o", str(lattice_out)],
+        lattice_out,
+    )
     assert lattice.code == 0, lattice.err
     with_search, without = load_doc(run), load_doc(lattice)
     assert with_search["parameters"]["search"] is True and without["parameters"]["search"] is False

@@ -486,7 +486,8 @@ def test_install_errors_exit_5_in_one_line(
 def test_install_error_when_crontab_refuses_to_write(
     tmp_path: Path, bin_dir: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    executable(bin_dir / "crontab", FAKE_CRONTAB.replace('-) cat > "$f" ;;', '-) echo "crontab: errors in crontab file" >&2; exit 1 ;;'))
+    refuses = FAKE_CRONTAB.replace('-) cat > "$f" ;;', '-) echo "crontab: errors in crontab file" >&2; exit 1 ;;')
+    executable(bin_dir / "crontab", refuses)
     code, _, err = uvc(monkeypatch, capsys, "schedule", str(write_mission(tmp_path / "m")), "--cron", "0 2 * * *",
                        "--install")
     assert code == ExitCode.DRIVER and err == "uvc: error: crontab - failed (exit 1): crontab: errors in crontab file\n"

@@ -670,7 +670,9 @@ def test_map_draws_room_stops_and_robot_to_the_pane_size() -> None:
 
 
 def test_tree_lines_colour_statuses_and_window_keeps_the_running_node() -> None:
-    lines = tree_lines("/_/ Root [*]\n    --> Sensors [✓] -- success\n    {-} Mission [*]\n        --> Dwell [*] -- 3/9 s\n")
+    lines = tree_lines(
+        "/_/ Root [*]\n    --> Sensors [✓] -- success\n    {-} Mission [*]\n        --> Dwell [*] -- 3/9 s\n"
+    )
     assert [line.plain for line in lines] == [
         "/_/ Root [*]", "  --> Sensors [✓] -- success", "  {-} Mission [*]", "    --> Dwell [*] -- 3/9 s"]
     # as py_trees renders it when stdout is a terminal: with colour codes

@@ -102,7 +102,8 @@ def test_uvc_plan_reports_what_the_limit_left_out(tmp_path: Path) -> None:
     line = next(x for x in run.out.splitlines() if x.startswith("left out"))
     assert f"{s['left_out_area_m2']:.3f} m^2 no single stop could dose within 600 s" in line
     bad = run_uvc(["plan", str(room), "--max-cell-dwell-s", "-1", "-o", str(tmp_path / "b")])
-    assert bad.code == 3 and "--max-cell-dwell-s = '-1': must be a positive number" in bad.err and "Traceback" not in bad.err
+    assert bad.code == 3 and "--max-cell-dwell-s = '-1': must be a positive number" in bad.err
+    assert "Traceback" not in bad.err
 
 
 def test_the_config_key_reaches_the_planner(tmp_path: Path) -> None:

@@ -129,7 +129,9 @@ def plan_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return run / "plan"
 
 
-def _run(tmp_path: Path, plan_cache: Path, mission: Path, *extra: str) -> tuple[int, dict[str, Any], list[dict[str, Any]]]:
+def _run(
+    tmp_path: Path, plan_cache: Path, mission: Path, *extra: str
+) -> tuple[int, dict[str, Any], list[dict[str, Any]]]:
     run = tmp_path / "run"
     run.mkdir()
     shutil.copytree(plan_cache, run / "plan")

@@ -71,7 +71,8 @@ def test_a_signal_mid_dwell_is_journalled_as_itself_and_the_run_resumes(tmp_path
     names = [e["event"] for e in ev]
     # the signal with its own cause, and nothing blamed on the watchdog or a device
     assert [e["signal"] for e in ev if e["event"] == "signal"] == [sig.name]
-    assert not any("watchdog" in str(e) or "device reset" in str(e) for e in ev), [e for e in ev if "watchdog" in str(e)]
+    watchdog = [e for e in ev if "watchdog" in str(e)]
+    assert not any("watchdog" in str(e) or "device reset" in str(e) for e in ev), watchdog
     causes = [e["cause"] for e in ev if e["event"] == "interrupted"]
     assert causes and all(sig.name in c for c in causes), causes
     stop_at = next(e["stop"] for e in ev if e["event"] == "signal")

@@ -103,7 +103,9 @@ def test_nominal(run_dir: Path) -> None:
 
 def test_door_opens_mid_dwell(tmp_path: Path, run_dir: Path) -> None:
     pos = long_stop(run_dir)
-    scen = scenario(tmp_path, f'[[event]]\nat_stop = {pos}\nafter_dwell_s = 30.0\nkind = "door_open"\nduration_s = 20.0\n')
+    scen = scenario(
+        tmp_path, f'[[event]]\nat_stop = {pos}\nafter_dwell_s = 30.0\nkind = "door_open"\nduration_s = 20.0\n'
+    )
     code, report = run(run_dir, "--scenario", str(scen))
     assert code == ExitCode.OK
     assert report is not None and report["outcome"] == "complete"
@@ -147,7 +149,8 @@ def test_safety_driver_silent(tmp_path: Path, run_dir: Path) -> None:
     pos = long_stop(run_dir)
     scen = scenario(
         tmp_path,
-        f'[[event]]\nat_stop = {pos}\nafter_dwell_s = 10.0\nkind = "driver_silent"\nrole = "safety"\nduration_s = 5.0\n',
+        f'[[event]]\nat_stop = {pos}\nafter_dwell_s = 10.0\nkind = "driver_silent"\n'
+        'role = "safety"\nduration_s = 5.0\n',
     )
     code, report = run(run_dir, "--scenario", str(scen))
     assert code == ExitCode.OK and report is not None and report["outcome"] == "complete"
@@ -175,7 +178,9 @@ def test_unreachable_stop_is_skipped_and_reported(tmp_path: Path, run_dir: Path)
 
 def test_battery_low_returns_to_dock(tmp_path: Path, run_dir: Path) -> None:
     pos = long_stop(run_dir)
-    scen = scenario(tmp_path, f'[[event]]\nat_stop = {pos}\nafter_dwell_s = 20.0\nkind = "battery_set"\nfraction = 0.05\n')
+    scen = scenario(
+        tmp_path, f'[[event]]\nat_stop = {pos}\nafter_dwell_s = 20.0\nkind = "battery_set"\nfraction = 0.05\n'
+    )
     code, report = run(run_dir, "--scenario", str(scen))
     assert code == ExitCode.PARTIAL
     assert report is not None and "battery low" in report["outcome"]
@@ -195,7 +200,8 @@ def test_outside_the_time_window_is_refused(tmp_path: Path) -> None:
     now = dt.datetime.now()
     a = (now + dt.timedelta(hours=2)).strftime("%H:%M")
     b = (now + dt.timedelta(hours=3)).strftime("%H:%M")
-    text = MISSION.read_text().replace('"../maps/test_room.geojson"', json.dumps(str(FIXTURES / "maps" / "test_room.geojson")))
+    room_file = json.dumps(str(FIXTURES / "maps" / "test_room.geojson"))
+    text = MISSION.read_text().replace('"../maps/test_room.geojson"', room_file)
     text += f'\n[schedule]\nnot_before = "{a}"\nnot_after = "{b}"\n'
     cfg = tmp_path / "m.toml"
     cfg.write_text(text)

@@ -235,7 +235,9 @@ class _Raiser(py_trees.behaviour.Behaviour):
         return Status.RUNNING
 
 
-@pytest.mark.parametrize("error", [RuntimeError("boom"), KeyboardInterrupt()], ids=["RuntimeError", "KeyboardInterrupt"])
+@pytest.mark.parametrize(
+    "error", [RuntimeError("boom"), KeyboardInterrupt()], ids=["RuntimeError", "KeyboardInterrupt"]
+)
 def test_an_exception_inside_a_tick_leaves_the_lamp_off_and_the_motors_stopped(error: BaseException) -> None:
     with make_rig(navigator="diff") as rig:
         raiser = _Raiser(error)
