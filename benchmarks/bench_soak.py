@@ -382,7 +382,7 @@ def documented_codes(readme: Path = REPO / "README.md") -> set[int]:
 
 def read_lines(path: Path) -> list[dict[str, Any]]:
     """The JSON lines of a journal that parse (damaged ones left out)."""
-    out = []
+    out: list[dict[str, Any]] = []
     try:
         raw = path.read_bytes().decode("utf-8", errors="replace")
     except OSError:
@@ -586,7 +586,8 @@ def check_lamp(lines: list[dict[str, Any]], *, killed: bool, hazard_s: float) ->
         elif event == "sim_event":
             kind = line.get("kind")
             if kind in ("driver_unplug", "driver_silent", "power_lost"):
-                gone_since, gone_what = float(t), f"{kind}: {line.get('detail')}"
+                gone_since = float(t) if t is not None else 0.0
+                gone_what = f"{kind}: {line.get('detail')}"
             elif kind in ("driver_restored", "power_restored"):
                 gone_since = None
         elif event in ("credit", "stop_done") and isinstance(line.get("stop"), int):
@@ -746,8 +747,10 @@ def soak(work: Path, nights: int, seed: int, *, faults: Sequence[str] | None = N
 
 # ------------------------------------------------------------------ the table
 def table(result: Soak) -> str:
-    rows = [("fault", "nights", "exit codes", "repaired", "resumed", "next resumed", *CHECKS, "worst wall s",
-             "worst log KiB")]
+    rows: list[tuple[str, ...]] = [
+        ("fault", "nights", "exit codes", "repaired", "resumed", "next resumed", *CHECKS,
+         "worst wall s", "worst log KiB")
+    ]
     by_kind: dict[str, list[Night]] = {}
     for night in result.nights:
         by_kind.setdefault(night.kind, []).append(night)

@@ -528,7 +528,7 @@ def run_compare(args: argparse.Namespace) -> int:
         for label, method, at_zero in COMPARE_ROWS:
             if at_zero and delta == 0:
                 continue  # the pessimistic row is the delta = 0 plan
-            settings = replace(base.settings, method=method, **({"position_error_m": 0.0} if at_zero else {}))
+            settings = replace(base.settings, method=method, position_error_m=0.0 if at_zero else delta)
             request = replace(base, settings=settings)
             progress.prefix = f"{label}: "
             try:

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import shapely
 from numpy.typing import NDArray
+from shapely.geometry.base import BaseGeometry
 
 from planning.atomicfile import write_json_atomic
 from planning.audit import DOSE_REL_TOL, MIN_RATIO_AREA_M2, audit_dose, sample_room
@@ -68,7 +69,7 @@ class DwellPoints:
     outside_room: list[tuple[int, float, float, float]]
 
 
-def dwell_points(progress: MissionProgress, room: shapely.Geometry) -> DwellPoints:
+def dwell_points(progress: MissionProgress, room: shapely.Polygon) -> DwellPoints:
     """The delivered dwell at the poses where it was delivered (see the module doc)."""
     rows = [(pos, p.x_m, p.y_m, p.dwell_s) for pos, s in enumerate(progress.stops) for p in s.dwell_poses()]
     arr = np.array([r[1:] for r in rows], dtype=np.float64).reshape(-1, 3)
@@ -101,7 +102,7 @@ def _fault_dose(room: shapely.Polygon, progress: MissionProgress, positions: lis
 
 def under_dosed_breakdown(room: shapely.Polygon, progress: MissionProgress, audit: Any, at_planned: Any,
                           samples: Any, lamp: LampModel, outside: list[int], outcome: str,
-                          not_doseable: shapely.Geometry | None = None) -> dict[str, Any]:
+                          not_doseable: BaseGeometry | None = None) -> dict[str, Any]:
     """What the delivered dose left under-dosed, and why: the under-dosed audit samples
     split into connected parts (area, centroid, bounding box, least dose ratio), each
     sample given the cause whose missing dose reaches it, in this order: stops skipped
@@ -222,7 +223,7 @@ def write_report(
     wall_time_s: float,
     audit_spacing_m: float = 0.02,
     position_error_m: float | None = None,
-    not_doseable: shapely.Geometry | None = None,
+    not_doseable: BaseGeometry | None = None,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Audit the delivered dose at the dwell poses and write ``report.json``

@@ -350,14 +350,18 @@ def check_driver_tables(cfg: MissionConfig, clock: Clock, run_dir: Path) -> None
         create(role, table, context)
 
 
+#: A region the robot drives in (what GeodesicGraph takes).
+Polygonal = shapely.Polygon | shapely.MultiPolygon
+
+
 def make_path_to(
-    region: shapely.Geometry, avoid: Callable[[], list[tuple[float, float, float]]] | None = None
+    region: Polygonal, avoid: Callable[[], list[tuple[float, float, float]]] | None = None
 ) -> Callable[[tuple[float, float], tuple[float, float]], np.ndarray | None]:
     """Geodesic paths in ``region``; ``avoid()`` lists discs met blocked on the way
     (the graph is rebuilt, once per new set, on the region without them)."""
-    graphs: dict[tuple[tuple[float, float, float], ...], tuple[GeodesicGraph, shapely.Geometry]] = {}
+    graphs: dict[tuple[tuple[float, float, float], ...], tuple[GeodesicGraph, Polygonal]] = {}
 
-    def graph_for(a: tuple[float, float]) -> tuple[GeodesicGraph, shapely.Geometry]:
+    def graph_for(a: tuple[float, float]) -> tuple[GeodesicGraph, Polygonal]:
         # a disc holding the robot itself cannot be avoided: leave it out
         discs = tuple(
             d for d in (avoid() if avoid is not None else ()) if math.hypot(a[0] - d[0], a[1] - d[1]) > d[2]
@@ -366,13 +370,14 @@ def make_path_to(
             area = region
             if discs:
                 holes = shapely.union_all([shapely.Point(x, y).buffer(r, quad_segs=4) for x, y, r in discs])
-                area = region.difference(holes)
-                if area.is_empty:
-                    area = region
+                # a polygonal region less polygons is polygonal (or empty: then the region)
+                cut = region.difference(holes)
+                if isinstance(cut, (shapely.Polygon, shapely.MultiPolygon)) and not cut.is_empty:
+                    area = cut
             graphs[discs] = (GeodesicGraph(area), area)
         return graphs[discs]
 
-    def snap(p: tuple[float, float], prepared: shapely.Geometry) -> tuple[tuple[float, float], bool]:
+    def snap(p: tuple[float, float], prepared: Polygonal) -> tuple[tuple[float, float], bool]:
         point = shapely.Point(p)
         if prepared.buffer(1e-6).covers(point):
             return p, False
@@ -423,6 +428,9 @@ class Mission:
         self._stats: LoopStats | None = None
         self._wall0 = time.monotonic()
         self._sim0 = 0.0
+        #: when the journal was last synced (mission time, wall time); run() starts both
+        self._last_sync = self._sim0
+        self._last_sync_wall = self._wall0
         self.report: dict[str, Any] | None = None
         self.on_tick: Callable[[], None] | None = None
         self._fired_journalled = 0
@@ -692,9 +700,9 @@ class Mission:
             # a resumed run's journal continues the interrupted one's, seq included
             self.journal = Journal(self.run_dir, seq=self._resume_seq)
             self.journal.attach(progress)
+            resume: dict[str, Any] = {} if self._resumed is None else {"resume": self._resumed}
             progress.event("run_started", t_s=self.clock.now(), dry_run=self.options.dry_run,
-                           resumed=progress.resumed, plan_source=self.prepared.source, pid=os.getpid(),
-                           **({"resume": self._resumed} if self._resumed is not None else {}))
+                           resumed=progress.resumed, plan_source=self.prepared.source, pid=os.getpid(), **resume)
             stage("drivers")
             self._build(plan, progress)
         except BaseException as err:
@@ -813,7 +821,7 @@ class Mission:
     def _install_signals(self) -> list[tuple[int, Any]]:
         if threading.current_thread() is not threading.main_thread():
             return []
-        old = []
+        old: list[tuple[int, Any]] = []
 
         def handler(signum: int, frame: Any) -> None:
             self._signal = signum
