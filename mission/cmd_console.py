@@ -85,7 +85,7 @@ def build_controller(mission: Path, *, dry_run: bool, speed: float | None, resum
     try:
         prepared = runner.Mission(cfg, options)
         prepared.prepare(on_stage=on_stage, plan_progress=plan_progress)
-        return runner.ThreadedMission(prepared)  # type: ignore[no-any-return]
+        return runner.ThreadedMission(prepared)
     except RunRefused as err:
         raise CliError(f"refused: {err}", err.code) from err
 

@@ -124,7 +124,7 @@ def _sim_clock(tables: dict[str, dict[str, Any]], shared: dict[str, Any]) -> Clo
         return None
     world = shared.get("sim_world")
     if world is not None:
-        return world.clock  # type: ignore[no-any-return]
+        return world.clock
     from drivers.sim import SimWorld  # imported only when a sim driver is configured
 
     sim_clock = SimClock()

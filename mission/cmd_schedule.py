@@ -640,7 +640,7 @@ def write_units(schedule: Schedule, folder: Path) -> list[Path]:
 
 
 # ------------------------------------------------------------------ the subcommand
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = subparsers.add_parser(
         "schedule",
         help="print or install a crontab line (or systemd units) that runs a mission headless",

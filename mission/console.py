@@ -39,7 +39,7 @@ import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import pairwise
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, ClassVar, TypedDict, Unpack
 
 from rich.style import Style
 from rich.text import Text
@@ -74,6 +74,16 @@ STATUS_STYLE = {
     "done": Style(color="green3", bold=True),
     "skipped": Style(color="red1", bold=True),
 }
+
+
+class WidgetOptions(TypedDict, total=False):
+    """The keyword arguments of Textual's ``Widget`` (a view passes them on)."""
+
+    name: str | None
+    id: str | None
+    classes: str | None
+    disabled: bool
+    markup: bool
 
 
 class SizedView(Widget):
@@ -316,8 +326,8 @@ def draw_map(static: MissionStatic, snap: MissionSnapshot | None, cols: int, row
 class MapView(SizedView):
     """The map pane; redrawn from the latest snapshot at the pane's size."""
 
-    def __init__(self, static: MissionStatic, **kwargs: object) -> None:
-        super().__init__(**kwargs)  # type: ignore[arg-type]
+    def __init__(self, static: MissionStatic, **kwargs: Unpack[WidgetOptions]) -> None:
+        super().__init__(**kwargs)
         self.static = static
         self.snap: MissionSnapshot | None = None
         self._cache: tuple[int, int, int, Text] | None = None
@@ -401,8 +411,8 @@ def lamp_look(snap: MissionSnapshot | None) -> LampLook:
 class LampIndicator(SizedView):
     """The lamp state, large: "LAMP ON" on red, "LAMP OFF" on dark, "LAMP ?" on amber."""
 
-    def __init__(self, **kwargs: object) -> None:
-        super().__init__(**kwargs)  # type: ignore[arg-type]
+    def __init__(self, **kwargs: Unpack[WidgetOptions]) -> None:
+        super().__init__(**kwargs)
         self.look = lamp_look(None)
 
     def show(self, snap: MissionSnapshot) -> None:
@@ -535,8 +545,8 @@ def _join(lines: Sequence[Text]) -> Text:
 class TreeView(SizedView):
     """The mission tree, scrolled to keep the deepest running node in view."""
 
-    def __init__(self, **kwargs: object) -> None:
-        super().__init__(**kwargs)  # type: ignore[arg-type]
+    def __init__(self, **kwargs: Unpack[WidgetOptions]) -> None:
+        super().__init__(**kwargs)
         self.tree_text = ""
 
     def show(self, snap: MissionSnapshot) -> None:
@@ -560,8 +570,8 @@ _WARNING_WORDS = ("open", "hazard", "motion", "e-stop", "fault", "abort", "skipp
 class EventLog(SizedView):
     """The most recent events, newest at the bottom (as many as fit)."""
 
-    def __init__(self, **kwargs: object) -> None:
-        super().__init__(**kwargs)  # type: ignore[arg-type]
+    def __init__(self, **kwargs: Unpack[WidgetOptions]) -> None:
+        super().__init__(**kwargs)
         self.events: tuple[str, ...] = ()
 
     def show(self, snap: MissionSnapshot) -> None:
@@ -629,8 +639,8 @@ class StopTable(SizedView):
     """Planned, delivered and remaining dwell per stop, scrolled to the current stop.
     (Drawn as one text: Textual's DataTable costs ~0.1 s a frame with 160 stops.)"""
 
-    def __init__(self, **kwargs: object) -> None:
-        super().__init__(**kwargs)  # type: ignore[arg-type]
+    def __init__(self, **kwargs: Unpack[WidgetOptions]) -> None:
+        super().__init__(**kwargs)
         self.stops: tuple[StopView, ...] = ()
         self.current: int | None = None
 
