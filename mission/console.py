@@ -922,7 +922,8 @@ class ConsoleApp(App[None]):
 
     def _compose_preparation(self) -> ComposeResult:
         prep = self.preparation
-        assert prep is not None
+        if prep is None:  # __init__ takes a controller or a preparation: this has neither
+            raise RuntimeError("the console has neither a controller nor a preparation to show")
         self.status_bar = Static(preparation_status_text(prep.name, prep.dry_run, None), id="status")
         self.prep_pane = PreparationPane(id="prep")
         self.message_bar = Static("", id="message")
@@ -1016,7 +1017,8 @@ class ConsoleApp(App[None]):
             self.exit()
 
     def show(self, snap: MissionSnapshot) -> None:
-        assert self.static is not None
+        if self.static is None:  # snapshots come from the controller, which brings the static view
+            raise RuntimeError("a snapshot to show before the mission's static view is known")
         self.status_bar.update(status_text(self.static, snap))
         self.map_view.show(snap)
         self.lamp.show(snap)
