@@ -164,7 +164,7 @@ class TreeRig:
     lamp: RecordingLamp
     drivers: Drivers
     ctx: MissionContext
-    root: py_trees.behaviour.Behaviour
+    root: py_trees.composites.Parallel
     ticker: MissionTicker
     sink: RecordingSink
     dt_s: float

@@ -70,7 +70,7 @@ def mission(ctx: MissionContext, interlock: LampInterlock) -> py_trees.behaviour
     )
 
 
-def create_root(ctx: MissionContext, *, max_hold_s: float = math.inf) -> py_trees.behaviour.Behaviour:
+def create_root(ctx: MissionContext, *, max_hold_s: float = math.inf) -> py_trees.composites.Parallel:
     interlock = LampInterlock(ctx)
     behaviours = py_trees.composites.Selector(
         "Behaviours",
