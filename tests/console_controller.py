@@ -35,9 +35,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from itertools import pairwise
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mission.snapshot import DriverHealthView, MissionSnapshot, MissionStatic, StopView
+
+if TYPE_CHECKING:
+    from mission.runlock import RunLock
 
 log = logging.getLogger(__name__)
 
@@ -443,13 +446,13 @@ class LockedController(ScriptedController):
     """A scripted controller holding the run directory's lock until it is shut down (as
     the runner's does)."""
 
-    lock: object | None = None
+    lock: RunLock | None = None
 
     def shutdown(self) -> None:
         super().shutdown()
         lock, self.lock = self.lock, None
         if lock is not None:
-            lock.release()  # type: ignore[attr-defined]
+            lock.release()
 
 
 class HeldPreparation:

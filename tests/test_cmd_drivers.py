@@ -12,7 +12,9 @@ import pytest
 import mission.cli
 from drivers.clock import SimClock
 from drivers.fakes import NumatoModel, PtyDevice, RoboteqModel
+from drivers.numato import NumatoBeacon, NumatoLamp, NumatoSafety
 from drivers.registry import DriverContext, create
+from drivers.roboteq import RoboteqBattery, RoboteqDrive
 from mission.cmd_drivers import check_drivers, load_driver_tables
 from mission.exitcodes import ExitCode
 
@@ -191,8 +193,12 @@ def test_serial_bench_fixture_is_a_valid_config() -> None:
     assert {t["kind"] for t in tables.values()} == {"numato", "roboteq"}
     context = DriverContext(clock=SimClock(), config_file=str(path))
     drivers = {role: create(role, table, context) for role, table in tables.items()}  # builds, opens nothing
-    assert drivers["lamp"].port is drivers["safety"].port is drivers["beacon"].port  # type: ignore[attr-defined]
-    assert drivers["drive"].port is drivers["battery"].port  # type: ignore[attr-defined]
+    lamp, safety, beacon = drivers["lamp"], drivers["safety"], drivers["beacon"]
+    drive, battery = drivers["drive"], drivers["battery"]
+    assert isinstance(lamp, NumatoLamp) and isinstance(safety, NumatoSafety) and isinstance(beacon, NumatoBeacon)
+    assert isinstance(drive, RoboteqDrive) and isinstance(battery, RoboteqBattery)
+    assert lamp.port is safety.port is beacon.port
+    assert drive.port is battery.port
     assert not any(d.is_open for d in drivers.values())
     with path.open("rb") as f:
         assert "drivers" in tomllib.load(f)

@@ -19,7 +19,7 @@ import serial
 
 from drivers.clock import SimClock
 from drivers.errors import DriverDisconnected
-from drivers.serialport import PortSettings, SerialPort
+from drivers.serialport import PortClient, PortSettings, SerialPort
 from mission.config import load_config
 from mission.errors import ConfigError
 from mission.exitcodes import ExitCode
@@ -150,8 +150,8 @@ def test_a_serial_port_is_opened_exclusively(tmp_path: Path, pty_path: str) -> N
     """While this process holds the port, ``uvc drivers check`` in another process is
     told, on one line naming the port once, that it is in use."""
     held = SerialPort(pty_path, SimClock(), PortSettings())
-    client = object()
-    held.acquire(client)  # type: ignore[arg-type]
+    client = PortClient(held)  # a driver's handle; acquire() only registers it
+    held.acquire(client)
     try:
         done = uvc("drivers", "check", str(_numato_lamp(tmp_path, pty_path)), timeout_s=60)
         assert done.returncode == ExitCode.DRIVER, done.stdout + done.stderr
@@ -160,9 +160,10 @@ def test_a_serial_port_is_opened_exclusively(tmp_path: Path, pty_path: str) -> N
         assert line.count(pty_path) == 1, line
         # and a second opener in this process is refused the same way
         with pytest.raises(DriverDisconnected, match="in use by another process"):
-            SerialPort(pty_path, SimClock(), PortSettings()).acquire(object())  # type: ignore[arg-type]
+            second = SerialPort(pty_path, SimClock(), PortSettings())
+            second.acquire(PortClient(second))
     finally:
-        held.release(client)  # type: ignore[arg-type]
+        held.release(client)
     # released: it opens again
     again = serial.serial_for_url(pty_path, exclusive=True)
     again.close()

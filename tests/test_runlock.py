@@ -141,10 +141,9 @@ def test_sigkilled_holder_does_not_block_and_is_reported_stale(tmp_path: Path, p
         RunLock(tmp_path).acquire()
     holder.send_signal(signal.SIGKILL)
     assert holder.wait(timeout=10) == -signal.SIGKILL
-    assert read_holder(tmp_path / LOCK_NAME) == LockHolder(
-        holder.pid, read_holder(tmp_path / LOCK_NAME).started, socket.gethostname(),  # type: ignore[union-attr]
-        "uvc run holder-test.toml --headless",
-    )
+    left = read_holder(tmp_path / LOCK_NAME)
+    assert left is not None
+    assert left == LockHolder(holder.pid, left.started, socket.gethostname(), "uvc run holder-test.toml --headless")
     with RunLock(tmp_path) as lock:
         assert lock.stale is not None and lock.stale.pid == holder.pid
         assert json.loads((tmp_path / LOCK_NAME).read_text())["pid"] == os.getpid()

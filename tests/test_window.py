@@ -112,7 +112,7 @@ def test_constructor_rejects_seconds_and_non_times() -> None:
     with pytest.raises(ValueError, match="naive"):
         TimeWindow(None, time(6, 0, tzinfo=UTC))
     with pytest.raises(TypeError):
-        TimeWindow("22:00", None)  # type: ignore[arg-type]
+        TimeWindow("22:00", None)  # type: ignore[arg-type]  # the error under test
 
 
 def test_ends_at_and_remaining_across_midnight() -> None:
