@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
+from typing import Any
 
 import pytest
 
 from mission.journal import Journal, recover
-from tests.tree_rig import DT_S, clean_blackboard, make_rig
+from tests.tree_rig import DT_S, TreeRig, clean_blackboard, make_rig
 from trees.progress import DwellPose, MissionProgress, PoseRecord, StopProgress, StopStatus
 from trees.tour import POSE_PERIOD_S
 
@@ -61,7 +63,7 @@ def test_pose_records_round_trip_through_json() -> None:
 
 
 # ------------------------------------------------------------------ journal / resume
-def test_journal_replays_poses_once_and_a_resume_adds_to_them(tmp_path) -> None:
+def test_journal_replays_poses_once_and_a_resume_adds_to_them(tmp_path: Path) -> None:
     journal = Journal(tmp_path)
     p = _progress()
     journal.attach(p)
@@ -71,9 +73,11 @@ def test_journal_replays_poses_once_and_a_resume_adds_to_them(tmp_path) -> None:
     p.record_pose(0, 11.0, 0.03, 0.0, 0.0, "periodic")  # journal only: the crash comes now
     p.credit(0, 4.0, 15.0)
     rec = recover(tmp_path)
-    assert rec is not None and not rec.clean
+    assert rec is not None and rec.progress is not None and not rec.clean
     assert [r.why for r in rec.progress.stops[0].poses] == ["lamp_on", "periodic"]
-    assert recover(tmp_path).progress.stops[0].poses == rec.progress.stops[0].poses  # type: ignore[union-attr]
+    again = recover(tmp_path)
+    assert again is not None and again.progress is not None
+    assert again.progress.stops[0].poses == rec.progress.stops[0].poses
     journal.close(clean=False)
 
     # the resumed run continues the same progress in a new journal session
@@ -86,16 +90,17 @@ def test_journal_replays_poses_once_and_a_resume_adds_to_them(tmp_path) -> None:
     resumed.finish_stop(0, 186.0)
     journal2.close(clean=False)
     final = recover(tmp_path)
-    assert final is not None
+    assert final is not None and final.progress is not None
     stop = final.progress.stops[0]
     assert [r.t_s for r in stop.poses] == [1.0, 11.0, 100.0, 186.0]
     assert stop.status is StopStatus.DONE and stop.delivered_s == pytest.approx(100.0)
     split = stop.dwell_poses()
-    assert [(d.x_m, d.dwell_s) for d in split] == [(0.03, pytest.approx(14.0)), (-0.04, pytest.approx(86.0))]
+    assert [d.x_m for d in split] == [0.03, -0.04]
+    assert [d.dwell_s for d in split] == pytest.approx([14.0, 86.0])
 
 
 # ------------------------------------------------------------------ tree, tick by tick
-def _poses(rig, pos: int) -> list[dict]:
+def _poses(rig: TreeRig, pos: int) -> list[dict[str, Any]]:
     return [f for f in rig.sink.of("pose") if f["stop"] == pos]
 
 

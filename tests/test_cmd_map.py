@@ -19,6 +19,7 @@ from mission.exitcodes import ExitCode
 from planning.errors import InputError
 
 from .conftest import MAPS, REPO
+from .shapes import as_polygon
 
 HRI = MAPS / "hri_lab.yaml"
 
@@ -38,7 +39,7 @@ def test_inspect_a_map_writes_three_files(tmp_path: Path, capsys: pytest.Capture
     room_doc = json.loads((tmp_path / "out" / "room.geojson").read_text())
     assert room_doc["type"] == "FeatureCollection" and len(room_doc["features"]) == 1
     feature = room_doc["features"][0]
-    polygon = shape(feature["geometry"])
+    polygon = as_polygon(shape(feature["geometry"]))
     assert polygon.geom_type == "Polygon" and polygon.is_valid
     props = feature["properties"]
     assert props["area_m2"] == pytest.approx(polygon.area)
@@ -89,7 +90,7 @@ def test_inspect_with_seed_and_options(tmp_path: Path, capsys: pytest.CaptureFix
     assert "selection:  seed (1, 3.75)" in out
     assert "(dp, tolerance 0.05 m)" in out
     assert "robot radius 0.3 m, avoiding unknown" in out
-    room = shape(json.loads((tmp_path / "room.geojson").read_text())["features"][0]["geometry"])
+    room = as_polygon(shape(json.loads((tmp_path / "room.geojson").read_text())["features"][0]["geometry"]))
     assert room.contains(shapely.Point(1.0, 3.75)) and len(room.interiors) >= 4
 
 

@@ -17,6 +17,7 @@ import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -63,9 +64,10 @@ def run_uvc(argv: list[str], out_dir: Path | None = None) -> Run:
     return Run(int(code), stdout.getvalue(), stderr.getvalue(), out_dir)
 
 
-def load_doc(run: Run) -> dict:
+def load_doc(run: Run) -> dict[str, Any]:
     assert run.out_dir is not None
-    return json.loads((run.out_dir / "plan.json").read_text())
+    doc: dict[str, Any] = json.loads((run.out_dir / "plan.json").read_text())
+    return doc
 
 
 def error_line(run: Run) -> str:
@@ -458,7 +460,7 @@ def test_walls_add_wall_constraints(tmp_path: Path) -> None:
 )
 def test_bad_values_one_line_exit_3(tmp_path: Path, extra: list[str], needle: str) -> None:
     run = run_uvc(["plan", str(HRI), *extra, "-o", str(tmp_path / "x")])
-    assert run.code == ExitCode.INPUT == 3
+    assert run.code == ExitCode.INPUT and run.code == 3
     assert needle in error_line(run)
 
 
@@ -492,7 +494,7 @@ def test_planning_failure_exit_4(tmp_path: Path) -> None:
     small = tmp_path / "closet.geojson"
     small.write_text(json.dumps({"type": "Polygon", "coordinates": [[[0, 0], [1, 0], [1, 1], [0, 1], [0, 0]]]}))
     run = run_uvc(["plan", str(small), "--robot-radius-m", "0.6", "-o", str(tmp_path / "o")])
-    assert run.code == ExitCode.PLANNING == 4
+    assert run.code == ExitCode.PLANNING and run.code == 4
     assert "nothing is reachable" in error_line(run)
     # reachable = the square 0.6..0.9 m: no point of the 0.5 m stop lattice in it
     off = tmp_path / "off_lattice.geojson"

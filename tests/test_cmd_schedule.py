@@ -169,7 +169,7 @@ def test_bad_cron_through_uvc_exits_3_with_one_line(
 ) -> None:
     mission = write_mission(tmp_path / "m")
     code, out, err = uvc(monkeypatch, capsys, "schedule", str(mission), "--cron", "0 25 * * *")
-    assert code == ExitCode.INPUT == 3
+    assert code == ExitCode.INPUT and code == 3
     assert out == ""
     assert err == "uvc: error: --cron hour = '25': 25 is out of range 0-23\n"
 
@@ -349,7 +349,7 @@ def test_entry_is_busy_75_while_the_cron_lock_is_held(
     with open(run_dir / CRON_LOCK, "w") as held:
         fcntl.flock(held, fcntl.LOCK_EX)
         done = run_like_cron(cron_command(line, "0 2 * * *"), tmp_path / "home")
-    assert done.returncode == ExitCode.BUSY == 75
+    assert done.returncode == ExitCode.BUSY and done.returncode == 75
     assert not (bin_dir / "uvc-calls.txt").exists(), "the run must not start while the lock is held"
 
 
@@ -475,7 +475,7 @@ def test_install_errors_exit_5_in_one_line(
     mission = write_mission(tmp_path / "m")
     executable(bin_dir / "crontab", BROKEN_CRONTAB)
     code, _, err = uvc(monkeypatch, capsys, "schedule", str(mission), "--cron", "0 2 * * *", "--install")
-    assert code == ExitCode.DRIVER == 5
+    assert code == ExitCode.DRIVER and code == 5
     assert err == "uvc: error: crontab -l failed (exit 1): crontab: your UID isn't in the passwd file. bailing out.\n"
     (bin_dir / "crontab").unlink()
     code, _, err = uvc(monkeypatch, capsys, "schedule", str(mission), "--cron", "0 2 * * *", "--install")

@@ -26,7 +26,7 @@ import threading
 import time
 from collections.abc import Callable, Coroutine, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 from rich.console import Console
@@ -59,6 +59,9 @@ from planning.errors import InputError, PlanningError
 from tests.conftest import REPO
 from tests.console_controller import COUNTDOWN_S, WARMUP_S, HeldPreparation, ManualClock, ScriptedController
 
+if TYPE_CHECKING:
+    from mission.runner import ThreadedMission
+
 #: Steps (1 s each) from "arm" to the first dwell: countdown, warm-up, drive to stop 1.
 TO_FIRST_DWELL = int(COUNTDOWN_S + WARMUP_S) + 4
 
@@ -73,13 +76,13 @@ def screen_text(app: ConsoleApp) -> str:
     return console.export_text()
 
 
-async def settle(pilot: Pilot[None], timeout_s: float = 10.0, until: object = None) -> None:
+async def settle(pilot: Pilot[Any], timeout_s: float = 10.0, until: Callable[[], object] | None = None) -> None:
     """Let the 10 Hz refresh pick up the latest snapshot (or wait for ``until()``)."""
     if until is None:
         await pilot.pause(0.25)
         return
     deadline = time.monotonic() + timeout_s
-    while not until():  # type: ignore[operator]
+    while not until():
         assert time.monotonic() < deadline, "the console did not catch up in time"
         await pilot.pause(0.02)
 
@@ -96,6 +99,13 @@ def lamp_word(app: ConsoleApp) -> str:
     return app.query_one(LampIndicator).look.word
 
 
+def snapshot_of(c: MissionController) -> MissionSnapshot:
+    """The controller's latest snapshot, which the test knows there is by now."""
+    snap = c.latest()
+    assert snap is not None, "no snapshot yet"
+    return snap
+
+
 async def arm_and_light(pilot: Pilot[None], c: ScriptedController) -> None:
     """Arm through the modal and step the scripted loop into the first dwell."""
     await pilot.press("a")
@@ -104,8 +114,9 @@ async def arm_and_light(pilot: Pilot[None], c: ScriptedController) -> None:
     assert c.commands == ["arm"]
     c.steps(TO_FIRST_DWELL)
     await settle(pilot)
-    assert c.latest().lamp_on  # type: ignore[union-attr]
-    assert lamp_word(pilot.app) == "LAMP ON"  # type: ignore[arg-type]
+    assert snapshot_of(c).lamp_on
+    assert isinstance(pilot.app, ConsoleApp)
+    assert lamp_word(pilot.app) == "LAMP ON"
 
 
 # ============================================================================ arming
@@ -132,7 +143,7 @@ async def test_arm_answered_no_sends_nothing() -> None:
         c.steps(30)
         await settle(pilot)
         assert lamp_word(app) == "LAMP OFF"
-        assert c.latest().phase == "Confirm"  # type: ignore[union-attr]
+        assert snapshot_of(c).phase == "Confirm"
 
 
 @pytest.mark.asyncio
@@ -218,7 +229,7 @@ async def test_pause_turns_the_lamp_off_and_resume_is_sent() -> None:
         await shows(pilot, "PAUSED")
         delivered_s = snap.stops[0].delivered_s
         c.steps(20)  # held: no dwell credited
-        assert c.latest().stops[0].delivered_s == delivered_s  # type: ignore[union-attr]
+        assert snapshot_of(c).stops[0].delivered_s == delivered_s
         await pilot.press("r")
         assert c.commands == ["arm", "pause", "resume"]
         c.step()
@@ -243,7 +254,7 @@ async def test_skip_marks_the_current_stop_skipped_in_the_table() -> None:
         assert rows[0].split() == ["#", "planned", "delivered", "left", "status"]
         first = rows[1].split()
         assert first[:2] == ["0", "2:00"] and first[4] == "skipped"
-        assert fmt_s(120 - c.latest().stops[0].delivered_s) == first[3]  # type: ignore[union-attr]
+        assert fmt_s(120 - snapshot_of(c).stops[0].delivered_s) == first[3]
         assert rows[2].split()[0] == "1"
         await shows(pilot, "skipped")
 
@@ -254,7 +265,7 @@ async def test_door_opening_shows_within_one_second_and_the_lamp_goes_off() -> N
     c = ScriptedController(autorun=True, dt_s=1.0, period_s=0.02)
     app = ConsoleApp(c)
     async with app.run_test(size=(80, 24)) as pilot:
-        await settle(pilot, until=lambda: c.latest() is not None and c.latest().awaiting_confirmation)
+        await settle(pilot, until=lambda: (snap := c.latest()) is not None and snap.awaiting_confirmation)
         await pilot.press("a", "y")
         await settle(pilot, timeout_s=5.0, until=lambda: lamp_word(app) == "LAMP ON")
         await shows(pilot, "OPEN", present=False)
@@ -271,7 +282,7 @@ async def test_door_opening_shows_within_one_second_and_the_lamp_goes_off() -> N
 
 
 @pytest.mark.asyncio
-async def test_redraws_only_when_seq_changes() -> None:
+async def test_redraws_only_when_seq_changes(monkeypatch: pytest.MonkeyPatch) -> None:
     c = ScriptedController()
     app = ConsoleApp(c)
     shown: list[int] = []
@@ -282,10 +293,10 @@ async def test_redraws_only_when_seq_changes() -> None:
             shown.append(snap.seq)
             real_show(snap)
 
-        app.show = counting_show  # type: ignore[method-assign]
+        monkeypatch.setattr(app, "show", counting_show)
         c.step()
         await pilot.pause(0.6)  # about six refresh ticks, one new snapshot
-        assert shown == [c.latest().seq]  # type: ignore[union-attr]
+        assert shown == [snapshot_of(c).seq]
         c.step()
         c.step()
         await pilot.pause(0.3)
@@ -305,7 +316,7 @@ async def test_quit_is_refused_while_the_lamp_is_on() -> None:
         assert app.is_running
         assert c.shutdown_calls == 0
         await shows(pilot, "Quit refused: the lamp is on")
-        assert c.latest().lamp_on  # type: ignore[union-attr]
+        assert snapshot_of(c).lamp_on
 
 
 @pytest.mark.asyncio
@@ -331,7 +342,7 @@ async def test_quit_after_abort_waits_for_the_lamp_to_read_off() -> None:
         await settle(pilot)
         assert app.is_running and c.shutdown_calls == 0
         c.steps(3)
-        assert c.latest().lamp_state == "off"  # type: ignore[union-attr]
+        assert snapshot_of(c).lamp_state == "off"
         await settle(pilot, until=lambda: not app.is_running)
     assert c.shutdown_calls == 1
 
@@ -359,7 +370,7 @@ async def test_quit_with_the_lamp_off_exits_and_shuts_the_mission_down() -> None
         await pilot.press("q")
         await settle(pilot, until=lambda: not app.is_running)
     assert c.shutdown_calls == 1
-    assert c.latest().outcome == "interrupted"  # type: ignore[union-attr]
+    assert snapshot_of(c).outcome == "interrupted"
 
 
 # ============================================================================ crash
@@ -538,7 +549,7 @@ def test_a_controller_finished_after_the_stop_is_shut_down_by_the_preparation(
     prep2.stop()
     assert prep2.take() is None and c2.shutdown_calls == 1
     # stopped before it started: it never starts
-    prep3 = Preparation(lambda p: pytest.fail("started after the stop"))  # type: ignore[arg-type, return-value]
+    prep3 = Preparation(lambda p: pytest.fail("started after the stop"))
     prep3.stop()
     prep3.start()
     assert prep3.done() and isinstance(prep3.error, interrupt.Interrupted)
@@ -825,7 +836,7 @@ def test_uvc_console_ended_while_preparing_exits_130_with_one_line(
         return held.run(on_stage, plan_progress)
 
     async def end_it(pilot: Pilot[object]) -> None:
-        await settle(pilot, until=held.solving.is_set)  # type: ignore[arg-type]
+        await settle(pilot, until=held.solving.is_set)
         assert not lock_is_free(run_dir)
         if how == "quit":
             await pilot.press("q")
@@ -918,7 +929,7 @@ def small_mission(tmp_path: Path) -> Path:
     return path
 
 
-def real_controller(mission: Path, *, speed: float, scenario: Path | None = None) -> object:
+def real_controller(mission: Path, *, speed: float, scenario: Path | None = None) -> ThreadedMission:
     controller = cmd_console.build_controller(mission, dry_run=True, speed=speed, scenario=scenario)
     from mission.runner import ThreadedMission
 
@@ -930,14 +941,14 @@ def real_controller(mission: Path, *, speed: float, scenario: Path | None = None
 @pytest.mark.asyncio
 async def test_real_runner_arm_pause_abort_and_quit(small_mission: Path) -> None:
     c = real_controller(small_mission, speed=10.0)
-    app = ConsoleApp(c)  # type: ignore[arg-type]
+    app = ConsoleApp(c)
     async with app.run_test(size=(100, 30)) as pilot:
         await settle(pilot, timeout_s=10.0, until=lambda: app.snap is not None and app.snap.awaiting_confirmation)
         await shows(pilot, "press a to arm")
         await pilot.press("a", "n")  # no: the mission keeps waiting, the lamp stays off
         await pilot.pause(1.0)
-        snap = c.latest()  # type: ignore[attr-defined]
-        assert snap.awaiting_confirmation and not snap.lamp_on
+        snap = c.latest()
+        assert snap is not None and snap.awaiting_confirmation and not snap.lamp_on
         await pilot.press("a")
         await settle(pilot, until=lambda: isinstance(app.screen, ArmConfirmScreen))
         await pilot.press("y")
@@ -950,9 +961,9 @@ async def test_real_runner_arm_pause_abort_and_quit(small_mission: Path) -> None
         await settle(pilot, timeout_s=1.0, until=lambda: lamp_word(app) == "LAMP OFF" and "PAUSED" in screen_text(app))
         await pilot.press("x", "y", "q")
         await settle(pilot, timeout_s=10.0, until=lambda: not app.is_running)
-    snap = c.latest()  # type: ignore[attr-defined]
+    snap = c.latest()
     assert snap is not None and not snap.lamp_on
-    assert c.finished()  # type: ignore[attr-defined]
+    assert c.finished()
     # the last snapshot (taken after the drivers closed) reports the last reading, not "unknown"
     assert (snap.lamp_commanded, snap.lamp_state) == ("off", "off")
     assert (small_mission.parent / "run" / "journal.jsonl").exists()
@@ -964,21 +975,21 @@ async def test_real_runner_door_opening_shows_within_one_second(small_mission: P
     scenario = small_mission.parent / "door.toml"
     scenario.write_text(DOOR_SCENARIO_TOML)
     c = real_controller(small_mission, speed=5.0, scenario=scenario)
-    app = ConsoleApp(c)  # type: ignore[arg-type]
+    app = ConsoleApp(c)
     async with app.run_test(size=(80, 24)) as pilot:
         await settle(pilot, timeout_s=10.0, until=lambda: app.snap is not None and app.snap.awaiting_confirmation)
         await pilot.press("a", "y")
         await settle(pilot, timeout_s=20.0, until=lambda: lamp_word(app) == "LAMP ON")
         # the loop publishes the open door; from then on the screen has one second
-        await settle(pilot, timeout_s=30.0, until=lambda: c.latest().door_closed is False)  # type: ignore[attr-defined]
+        await settle(pilot, timeout_s=30.0, until=lambda: snapshot_of(c).door_closed is False)
         t0 = time.monotonic()
         await settle(pilot, timeout_s=1.0,
                      until=lambda: lamp_word(app) == "LAMP OFF" and " OPEN " in screen_text(app))
         assert time.monotonic() - t0 < 1.0
-        assert not c.latest().lamp_on  # type: ignore[attr-defined]
+        assert not snapshot_of(c).lamp_on
         await pilot.press("q")  # the lamp is off: quitting is allowed
         await settle(pilot, timeout_s=10.0, until=lambda: not app.is_running)
-    assert c.finished()  # type: ignore[attr-defined]
+    assert c.finished()
 
 
 @pytest.mark.slow

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ from planning.lamp import LampModel
 from tests.test_robust import DOOR_ROOM
 
 REACH = DOOR_ROOM.buffer(-0.4)
-BASE = {"eps_m": 0.5, "room_eps_m": 0.2, "search": False}
+BASE: dict[str, Any] = {"eps_m": 0.5, "room_eps_m": 0.2, "search": False}  # PlanSettings keywords
 LAMP = LampModel()
 
 
@@ -80,7 +81,7 @@ def test_a_limit_no_cell_can_meet_is_a_planning_error() -> None:
 @pytest.mark.parametrize("bad", [0.0, -5.0, math.inf, math.nan, "600", True])
 def test_the_limit_must_be_a_positive_number(bad: object) -> None:
     with pytest.raises(InputError) as err:
-        PlanSettings(max_cell_dwell_s=bad)  # type: ignore[arg-type]
+        PlanSettings(max_cell_dwell_s=bad)  # type: ignore[arg-type]  # the error under test
     assert err.value.field == "max_cell_dwell_s"
 
 

@@ -141,6 +141,7 @@ def test_a_lower_bound_out_of_time_stops_inside_its_round_and_stays_a_bound() ->
     assert cut.stats["stopped_at_time_budget"] is True and not cut.stats["row_generation_converged"]
     assert cut.iterations == 1  # the first converged pricing of round 1, cells not refined
     assert cut.stats["finest_stop_cell_m"] == pytest.approx(0.5)
+    assert cut.lower_bound_s is not None and full.lower_bound_s is not None
     assert 0 < cut.lower_bound_s <= full.lower_bound_s * (1 + 1e-9)
 
 

@@ -46,7 +46,7 @@ def test_recover_replays_credits_after_the_state_file(tmp_path: Path) -> None:
     progress.credit(0, 10.0, 3.0, durable=False)
     # every line is flushed to the OS as it is recorded: a crash now loses none of it
     rec = recover(tmp_path)
-    assert rec is not None
+    assert rec is not None and rec.progress is not None
     assert rec.progress.stops[0].delivered_s == pytest.approx(60.0)
     assert rec.clean is False
     assert rec.replayed == 2
@@ -61,7 +61,7 @@ def test_replaying_twice_never_counts_twice(tmp_path: Path) -> None:
     journal.sync()
     first = recover(tmp_path)
     second = recover(tmp_path)
-    assert first is not None and second is not None
+    assert first is not None and second is not None and first.progress is not None and second.progress is not None
     assert first.progress.stops[1].delivered_s == second.progress.stops[1].delivered_s == pytest.approx(50.0)
 
 
@@ -74,7 +74,7 @@ def test_torn_last_line_is_dropped(tmp_path: Path) -> None:
     with (tmp_path / "journal.jsonl").open("a") as fh:
         fh.write('{"seq": 99, "event": "cre')
     rec = recover(tmp_path)
-    assert rec is not None and rec.torn_line
+    assert rec is not None and rec.progress is not None and rec.torn_line
     assert rec.progress.stops[2].delivered_s == 25.0
 
 
@@ -118,7 +118,7 @@ def test_skips_done_and_compensation_replay(tmp_path: Path) -> None:
         s["status"], s["delivered_s"] = "pending", 0.0
     (tmp_path / "state.json").write_text(json.dumps(state))
     rec = recover(tmp_path)
-    assert rec is not None
+    assert rec is not None and rec.progress is not None
     stops = rec.progress.stops
     assert [s.status for s in stops] == [StopStatus.DONE, StopStatus.SKIPPED, StopStatus.PENDING]
     assert stops[2].planned_s == 42.0 and stops[2].compensation
@@ -126,7 +126,9 @@ def test_skips_done_and_compensation_replay(tmp_path: Path) -> None:
 
 @settings(max_examples=30, deadline=None)
 @given(st.lists(st.tuples(st.integers(0, 2), st.floats(0.0, 50.0), st.booleans()), min_size=1, max_size=40))
-def test_recovered_dose_equals_recorded_dose(tmp_path_factory: pytest.TempPathFactory, credits: list) -> None:
+def test_recovered_dose_equals_recorded_dose(
+    tmp_path_factory: pytest.TempPathFactory, credits: list[tuple[int, float, bool]]
+) -> None:
     folder = tmp_path_factory.mktemp("run")
     journal = Journal(folder)
     progress = make_progress(3, planned_s=200.0)
@@ -134,7 +136,7 @@ def test_recovered_dose_equals_recorded_dose(tmp_path_factory: pytest.TempPathFa
     for pos, dt, durable in credits:
         progress.credit(pos, dt, 0.0, durable=durable)
     rec = recover(folder)
-    assert rec is not None
+    assert rec is not None and rec.progress is not None
     for mine, theirs in zip(progress.stops, rec.progress.stops, strict=True):
         assert theirs.delivered_s == pytest.approx(mine.delivered_s)
         assert theirs.delivered_s <= 200.0
@@ -159,7 +161,7 @@ def test_sigkill_mid_run_loses_nothing_that_was_made_durable(tmp_path: Path) -> 
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=60)
     assert proc.returncode == -9
     rec = recover(tmp_path)
-    assert rec is not None and rec.clean is False
+    assert rec is not None and rec.progress is not None and rec.clean is False
     assert rec.progress.stops[0].delivered_s == pytest.approx(100.0)
     assert os.path.exists(tmp_path / "state.json")
 

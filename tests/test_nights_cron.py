@@ -55,7 +55,8 @@ def events(run_dir: Path) -> list[dict[str, Any]]:
 
 
 def report(run_dir: Path) -> dict[str, Any]:
-    return json.loads((run_dir / "report.json").read_text())
+    doc: dict[str, Any] = json.loads((run_dir / "report.json").read_text())
+    return doc
 
 
 def night_mission(folder: Path, *, policy: str = "resume") -> Path:

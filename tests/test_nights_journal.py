@@ -40,7 +40,8 @@ def events(run: Path) -> list[dict[str, Any]]:
 
 
 def report(run: Path) -> dict[str, Any]:
-    return json.loads((run / "report.json").read_text())
+    doc: dict[str, Any] = json.loads((run / "report.json").read_text())
+    return doc
 
 
 def run(mission: Path, run_dir: Path, *extra: str) -> int:
@@ -239,9 +240,9 @@ def test_seq_continues_after_a_resume(killed: tuple[Path, Path], run_dir: Path) 
     assert seqs[-1] > before
     # a second recovery of the finished journal replays nothing twice
     rec = recover(run_dir)
-    assert rec is not None and rec.clean and rec.damage == ()
+    assert rec is not None and rec.progress is not None and rec.clean and rec.damage == ()
     rep = report(run_dir)
-    for mine, stop in zip(rec.progress.stops, rep["stops"], strict=True):  # type: ignore[union-attr]
+    for mine, stop in zip(rec.progress.stops, rep["stops"], strict=True):
         assert mine.delivered_s == pytest.approx(stop["delivered_s"])
         assert len({(p.t_s, p.why, p.x_m, p.y_m, p.delivered_s) for p in mine.poses}) == len(mine.poses)
 

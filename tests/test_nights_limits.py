@@ -23,6 +23,7 @@ from mission.exitcodes import ExitCode
 
 from .conftest import MAPS
 from .nights_rig import uvc, write_mission
+from .shapes import as_region
 
 ROOM = MAPS / "test_room.geojson"
 #: Address-space cap of the planning subprocesses (bytes).
@@ -87,8 +88,8 @@ def test_the_grid_estimate_bounds_the_grids_built() -> None:
     from planning import grids
     from planning.dose import PlanSettings, check_grids
 
-    room = shapely.box(0.0, 0.0, 6.0, 4.0).difference(shapely.box(2.0, 1.5, 2.6, 2.1))
-    reach = room.buffer(-0.4)
+    room = as_region(shapely.box(0.0, 0.0, 6.0, 4.0).difference(shapely.box(2.0, 1.5, 2.6, 2.1)))
+    reach = as_region(room.buffer(-0.4))
     for spacing in (0.5, 0.1, 0.05):
         cells = grids.room_cells(room, spacing)
         est = grids.estimate_grid("room cells", "room_eps_m", room.bounds, spacing, grids.ROOM_SQUARE_BYTES)

@@ -231,7 +231,7 @@ def test_an_event_that_never_fires_is_reported_and_strict_refuses(tmp_path: Path
     assert not [e for e in journal if e["event"] == "sim_event"]
     (tmp_path / "b").mkdir()
     code, report, _ = _run(tmp_path / "b", plan_cache, "--strict", "--scenario", str(scen))
-    assert code == ExitCode.SCENARIO == 13
+    assert code == ExitCode.SCENARIO and code == 13
     err = capsys.readouterr().err
     assert "--strict: 1 scenario event(s) never took effect" in err and len(err.strip().splitlines()) == 1
 

@@ -87,7 +87,8 @@ def journal(run_dir: Path) -> list[dict[str, Any]]:
 
 
 def report(run_dir: Path) -> dict[str, Any]:
-    return json.loads((run_dir / "report.json").read_text())
+    doc: dict[str, Any] = json.loads((run_dir / "report.json").read_text())
+    return doc
 
 
 def commands_in(text: str) -> list[list[str]]:

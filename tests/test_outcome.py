@@ -40,5 +40,6 @@ def test_text_is_the_kind_then_the_details() -> None:
     assert Outcome.COMPLETE.text() == "complete" and type(Outcome.COMPLETE.text()) is str
     assert Outcome.PARTIAL.text("2 stop(s) skipped") == "partial: 2 stop(s) skipped"
     assert Outcome.ABORTED.text("by operator", sep=" ") == "aborted by operator"
-    assert Outcome.COMPLETE_EXCEPT_NOT_DOSEABLE == "complete except not doseable"  # str-valued
+    member: str = Outcome.COMPLETE_EXCEPT_NOT_DOSEABLE  # str-valued: a member equals its text
+    assert member == "complete except not doseable"
     assert set(OUTCOME_EXIT_CODES) == set(Outcome)

@@ -6,10 +6,12 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import shapely
+from shapely.geometry.base import BaseGeometry
 
 from mission.report import CAUSE_AS_DRIVEN, CAUSE_NOT_DOSEABLE, honest_outcome, under_dosed_breakdown
 from planning.audit import audit_dose, sample_room
@@ -21,7 +23,7 @@ LAMP = LampModel(shadow_radius_m=0.0)
 SPACING_M = 0.05
 
 
-def _breakdown(not_doseable: shapely.Geometry | None) -> dict:
+def _breakdown(not_doseable: BaseGeometry | None) -> dict[str, Any]:
     planned = np.array([[2.0, 1.5]])
     # just enough at the farthest corners from the planned point...
     dwell_s = LAMP.dwell_for_dose_s(math.hypot(2.0, 1.5)) * 1.001
