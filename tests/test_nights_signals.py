@@ -145,7 +145,10 @@ def test_sigterm_while_uvc_plan_solves_exits_130_within_2_s(tmp_path: Path) -> N
 
 #: A cover LP HiGHS needs tens of seconds for (49 s here), solved through CoverLP.
 LONG_LP = """
-import sys, threading, time
+import signal, sys, threading, time
+# Ctrl-C raises KeyboardInterrupt, as under uvc's own handlers: a shell starts a background
+# job (a CI run started with &) with SIGINT ignored, and Python then leaves it ignored
+signal.signal(signal.SIGINT, signal.default_int_handler)
 import numpy as np, scipy.sparse as sp
 from planning.dose import CoverLP
 rng = np.random.default_rng(0)
@@ -191,7 +194,6 @@ def test_ctrl_c_during_a_long_highs_solve_acts_at_once(tmp_path: Path) -> None:
         took, out, err = _stopped_within(proc, signal.SIGINT)
     finally:
         stop(proc)
-    # (seen once in a full CI run: 36 s, not reproduced since; the child's output says more)
     assert took < STOP_WITHIN_S, f"{took:.2f} s, exit {proc.returncode}: {out!r} {err[-1500:]!r}"
     assert "solved" not in out and "KeyboardInterrupt" in err, (out, err)
 
