@@ -123,6 +123,11 @@ def make_mission(work: Path) -> Path:
         if n != 1:
             raise SystemExit(f"bench_soak: {FIXTURE}: expected one match of {pattern!r}, found {n}")
     text += f'\n[sim]\nscenario = "{SCENARIO}"\n'
+    # the robot's lock in the work folder: another soak or test run on this machine (same
+    # robot id) must not make a night busy
+    if re.search(r"(?m)^\[robot\]", text):
+        raise SystemExit(f"bench_soak: {FIXTURE}: has a [robot] table; the bench sets its own")
+    text += '\n[robot]\nlock_dir = "locks"\n'
     path = work / FIXTURE.name
     path.write_text(text, encoding="utf-8")
     (work / SCENARIO).write_text("", encoding="utf-8")
@@ -413,8 +418,10 @@ def _size(path: Path) -> int:
         return 0
 
 
-def check_remedy(code: int, text: str, *, signalled: str | None) -> str | None:
-    """Whether the night's output says what to do after ``code`` (None: it does)."""
+def check_remedy(code: int, text: str, *, signalled: str | None, started: bool = True) -> str | None:
+    """Whether the night's output says what to do after ``code`` (None: it does);
+    ``started``: the night journalled a run start (an interrupt before it owes nothing:
+    its one ``uvc: interrupted by`` line is all there is to say)."""
     if "Traceback" in text:
         return "a traceback in the output"
     lines = [t for t in text.splitlines() if t.strip()]
@@ -448,6 +455,9 @@ def check_remedy(code: int, text: str, *, signalled: str | None) -> str | None:
         return None
     if code == 130:
         said = [t for t in lines if t.startswith("outcome: interrupted")]
+        if not said and not started:
+            return None if any(t.startswith("uvc: interrupted by SIG") for t in uvc) else (
+                "exit 130 before the run started without a 'uvc: interrupted by' line")
         if not said:
             return "exit 130 without an 'outcome: interrupted' line"
         return None if "`uvc run " in said[-1] else f"the interruption names no command: {said[-1][:200]}"
@@ -685,7 +695,8 @@ def one_night(n: int, kind: str, schedule: Schedule, home: Path, rng: random.Ran
     elif code == 1:
         night.failures["code"] = f"internal error: {night.message}"
     if code is not None and "code" not in night.failures:
-        why = check_remedy(code, out, signalled=signalled)
+        started = any(line.get("event") == "run_started" for line in lines)
+        why = check_remedy(code, out, signalled=signalled, started=started)
         if why is not None:
             night.failures["remedy"] = why
     why = check_lamp(lines, killed=signalled == "SIGKILL", hazard_s=hazard_s)

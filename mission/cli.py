@@ -94,12 +94,18 @@ def _install_interrupt_handlers() -> list[tuple[int, Any]]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser(sys.argv[1:] if argv is None else argv)
-    args = parser.parse_args(argv)
-    _setup_logging(args.verbose)
+    # The handlers first: a SIGTERM while the subcommand's modules load (the planner,
+    # a second or two under load) ends with 130 and its line too, not the shell's 143.
     previous = _install_interrupt_handlers()
     try:
-        code = _dispatch(args)
+        try:
+            parser = build_parser(sys.argv[1:] if argv is None else argv)
+            args = parser.parse_args(argv)
+            _setup_logging(args.verbose)
+        except KeyboardInterrupt as err:
+            code = _interrupted(err)
+        else:
+            code = _dispatch(args)
     finally:
         for sig, handler in previous:
             signal.signal(sig, handler)
@@ -123,13 +129,17 @@ def _exit_now(code: int) -> None:
     os._exit(int(code))
 
 
+def _interrupted(err: KeyboardInterrupt) -> int:
+    signum = err.signum if isinstance(err, interrupt.Interrupted) else signal.SIGINT
+    print(f"uvc: interrupted by {interrupt.signal_name(signum)}", file=sys.stderr)
+    return ExitCode.INTERRUPTED
+
+
 def _dispatch(args: argparse.Namespace) -> int:
     try:
         code = args.func(args)
     except KeyboardInterrupt as err:
-        signum = err.signum if isinstance(err, interrupt.Interrupted) else signal.SIGINT
-        print(f"uvc: interrupted by {interrupt.signal_name(signum)}", file=sys.stderr)
-        return ExitCode.INTERRUPTED
+        return _interrupted(err)
     except CliError as err:
         print(f"uvc: error: {err}", file=sys.stderr)
         return err.code

@@ -144,6 +144,29 @@ def test_sigterm_while_uvc_plan_solves_exits_130_within_2_s(tmp_path: Path) -> N
     assert not (tmp_path / "p" / "plan.json").exists()
 
 
+#: uvc's main() with a SIGTERM arriving while the subcommand's modules load.
+SIGTERM_WHILE_LOADING = """
+import importlib, os, signal, sys
+import mission.cli
+real = importlib.import_module
+def slow_import(name):
+    os.kill(os.getpid(), signal.SIGTERM)  # delivered at once: the next bytecode runs the handler
+    return real(name)
+mission.cli.importlib.import_module = slow_import
+sys.exit(mission.cli.main(["plan", "--help"]))
+"""
+
+
+def test_sigterm_while_the_command_loads_exits_130_with_its_line() -> None:
+    """The handlers come before the subcommand's imports (a second or two under load): a
+    SIGTERM then ends with 130 and one line, not the shell's 143 (seen in the soak)."""
+    done = subprocess.run([sys.executable, "-c", SIGTERM_WHILE_LOADING], capture_output=True, text=True,
+                          env=env(), timeout=60)
+    assert done.returncode == ExitCode.INTERRUPTED, (done.returncode, done.stderr)
+    assert done.stderr.strip().splitlines() == ["uvc: interrupted by SIGTERM"], done.stderr
+    assert done.stdout == ""
+
+
 #: A cover LP HiGHS needs tens of seconds for (49 s here), solved through CoverLP.
 LONG_LP = """
 import signal, sys, threading, time

@@ -132,3 +132,7 @@ def test_check_remedy_wants_a_way_forward() -> None:
     assert check_remedy(130, "outcome: interrupted (no report; resume with `uvc run m --resume`)\n",
                         signalled="SIGTERM") is None
     assert check_remedy(137, "", signalled="SIGKILL") is None
+    # an interrupt before the run started (loading, planning) owes nothing: one line says it
+    assert check_remedy(130, "uvc: interrupted by SIGTERM\n", signalled="SIGTERM", started=False) is None
+    assert check_remedy(130, "uvc: interrupted by SIGTERM\n", signalled="SIGTERM") is not None
+    assert check_remedy(130, "", signalled="SIGTERM", started=False) is not None
