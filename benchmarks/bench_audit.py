@@ -1,4 +1,4 @@
-"""Benchmark of the independent dose audit (planning.audit).
+"""Benchmark of the independent dose audit (planning.dose.audit).
 
 Synthetic plans: a square grid of stops in the room shrunk by the robot radius
 (0.4 m), equal dwells adding up to 38,000 s. Each configuration runs in a fresh
@@ -25,9 +25,9 @@ import shapely
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from planning.audit import audit_dose, sample_room  # noqa: E402
-from planning.lamp import LampModel  # noqa: E402
-from planning.vispoly import visibility_polygon  # noqa: E402
+from planning.dose.audit import audit_dose, sample_room  # noqa: E402
+from planning.dose.lamp import LampModel  # noqa: E402
+from planning.dose.vispoly import visibility_polygon  # noqa: E402
 
 log = logging.getLogger(__name__)
 

@@ -9,7 +9,7 @@ Run from the repository root::
 
 Each case runs in a fresh child process so that its peak RSS is its own. Columns:
 room, method, stop eps, room-cell eps, total dwell s, claimed coverage %, audited
-coverage % (planning.audit at 2 cm, when available), solve s, peak RSS MiB.
+coverage % (planning.dose.audit at 2 cm, when available), solve s, peak RSS MiB.
 """
 
 from __future__ import annotations
@@ -53,8 +53,8 @@ def load_room(name: str) -> tuple[Any, Any]:
         doc = json.loads((MAPS / "hri_lab_polygon.geojson").read_text())
         room = shape(doc["features"][0]["geometry"])
         return room, room.buffer(-0.4)
-    from planning.extract import extract_room, reachable_region
-    from planning.maploader import load_map
+    from planning.maps.extract import extract_room, reachable_region
+    from planning.maps.loader import load_map
 
     grid = load_map(MAPS / f"{name}.yaml")
     room = extract_room(grid).polygon
@@ -65,7 +65,7 @@ def load_room(name: str) -> tuple[Any, Any]:
 def run_case(
     room_name: str, method: str, eps: float, room_eps: float, extra: dict[str, Any], audit: bool
 ) -> dict[str, Any]:
-    from planning.dose import PlanSettings, plan_dose
+    from planning.dose.planner import PlanSettings, plan_dose
 
     room, reach = load_room(room_name)
     settings = PlanSettings(method=method, eps_m=eps, room_eps_m=room_eps, **extra)
@@ -75,7 +75,7 @@ def run_case(
     audited: float | None = None
     if audit and not plan.is_bound:
         try:
-            from planning.audit import audit_dose
+            from planning.dose.audit import audit_dose
 
             keep = plan.dwell_s > 0
             audited = audit_dose(room, plan.stops_xy[keep], plan.dwell_s[keep], settings.lamp).coverage_pct

@@ -28,9 +28,9 @@ import shapely
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from planning.extract import Room, extract_room, measure_fidelity  # noqa: E402
-from planning.grid import OccupancyGrid  # noqa: E402
-from planning.maploader import load_map  # noqa: E402
+from planning.maps.extract import Room, extract_room, measure_fidelity  # noqa: E402
+from planning.maps.loader import load_map  # noqa: E402
+from planning.maps.occupancy import OccupancyGrid  # noqa: E402
 from sim_fixtures import synthetic  # noqa: E402
 
 MAPS = REPO / "sim_fixtures" / "maps"

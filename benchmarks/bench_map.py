@@ -65,8 +65,8 @@ def child(step: str, yaml_path: Path, seed_x_m: float, seed_y_m: float, truth_wk
     """One measurement in this (fresh) process; returns seconds, peak RSS and checks."""
     import shapely
 
-    from planning.extract import extract_room
-    from planning.maploader import load_map
+    from planning.maps.extract import extract_room
+    from planning.maps.loader import load_map
 
     out: dict[str, float] = {}
     seed_xy = (seed_x_m, seed_y_m)

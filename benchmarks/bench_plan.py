@@ -46,7 +46,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from planning.dose import PlanSettings  # noqa: E402
+from planning.dose.planner import PlanSettings  # noqa: E402
 from planning.pipeline import PlanRequest, RoomSpec, make_plan, summary  # noqa: E402
 
 log = logging.getLogger(__name__)

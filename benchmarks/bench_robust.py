@@ -5,7 +5,7 @@ For each position error ``delta`` the default pessimistic plan of the room (thro
 :func:`planning.pipeline.make_plan`: stops every 0.2 m plus the search, room cells
 0.025 m, 2 cm audit) and the lower bound at the same ``delta``; then every stop is moved
 to a random point of its disc (uniform in the disc, ``--trials`` draws per radius, seeded)
-and the independent audit (:mod:`planning.audit`, exact visibility, 2 cm samples) checks
+and the independent audit (:mod:`planning.dose.audit`, exact visibility, 2 cm samples) checks
 the dose of the moved plan. Each plan runs in a fresh process, so its peak RSS is its own.
 
     python benchmarks/bench_robust.py                          # HRI Lab polygon, delta 0 and 0.15
@@ -31,8 +31,8 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
-from planning.audit import audit_dose, sample_room  # noqa: E402
-from planning.dose import PlanSettings  # noqa: E402
+from planning.dose.audit import audit_dose, sample_room  # noqa: E402
+from planning.dose.planner import PlanSettings  # noqa: E402
 from planning.pipeline import PlanRequest, RoomSpec, make_plan  # noqa: E402
 
 ROOMS = {

@@ -34,9 +34,9 @@ from shapely.geometry import LineString, Point, box
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from planning.geodesic import GeodesicGraph  # noqa: E402
-from planning.route import MotionLimits, plan_route, travel_time_s  # noqa: E402
-from planning.tour import plan_tour  # noqa: E402
+from planning.route.geodesic import GeodesicGraph  # noqa: E402
+from planning.route.planner import MotionLimits, plan_route, travel_time_s  # noqa: E402
+from planning.route.stop_order import plan_tour  # noqa: E402
 
 BUDGET_S = 2.0
 ROBOT_RADIUS_M = 0.4

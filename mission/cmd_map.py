@@ -19,11 +19,11 @@ from shapely.geometry import mapping
 
 from mission.exitcodes import ExitCode
 from planning.errors import InputError
-from planning.extract import Reachable, Room, extract_room, polygon_vertex_count, room_from_polygon, room_reachable
-from planning.grid import OccupancyGrid
-from planning.maploader import DEFAULT_MAX_PIXELS, load_map, load_room_geojson
-from planning.render import render_room
-from planning.simplify import SIMPLIFY_MODES
+from planning.maps.extract import Reachable, Room, extract_room, polygon_vertex_count, room_from_polygon, room_reachable
+from planning.maps.loader import DEFAULT_MAX_PIXELS, load_map, load_room_geojson
+from planning.maps.occupancy import OccupancyGrid
+from planning.maps.render import render_room
+from planning.maps.simplify import SIMPLIFY_MODES
 
 log = logging.getLogger(__name__)
 

@@ -47,14 +47,14 @@ from typing import Any, TextIO
 from mission.config import SCHEMA
 from mission.errors import CliError
 from mission.exitcodes import ExitCode
-from planning.dose import METHODS, PlanSettings
+from planning.dose.grids import GridTooLarge
+from planning.dose.lamp import LampModel
+from planning.dose.planner import METHODS, PlanSettings
 from planning.errors import InputError, PlanningError
-from planning.grids import GridTooLarge
-from planning.lamp import LampModel
+from planning.maps.simplify import SIMPLIFY_MODES
 from planning.pipeline import LoadedRoom, PlanRequest, PlanResult, RoomSpec, load_room, make_plan, summary
 from planning.planfile import write_plan
-from planning.route import MotionLimits
-from planning.simplify import SIMPLIFY_MODES
+from planning.route.planner import MotionLimits
 
 log = logging.getLogger(__name__)
 

@@ -28,10 +28,10 @@ from numpy.typing import NDArray
 from shapely.geometry.base import BaseGeometry
 
 from planning.atomicfile import write_json_atomic
-from planning.audit import DOSE_REL_TOL, MIN_RATIO_AREA_M2, audit_dose, sample_room
-from planning.dose_render import render_dose_png
+from planning.dose.audit import DOSE_REL_TOL, MIN_RATIO_AREA_M2, audit_dose, sample_room
+from planning.dose.lamp import LampModel
+from planning.dose.render import render_dose_png
 from planning.errors import InputError
-from planning.lamp import LampModel
 from trees.progress import MissionProgress, Outcome, StopStatus
 
 log = logging.getLogger(__name__)

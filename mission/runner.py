@@ -67,15 +67,15 @@ from mission.journal import Journal, Recovered, recover, set_aside
 from mission.report import dwell_points, write_report
 from mission.snapshot import DriverHealthView, MissionSnapshot, MissionStatic, StopView
 from planning import interrupt
-from planning.compensate import CompensationPlan, plan_compensation
-from planning.dose import PlanSettings
+from planning.dose.compensate import CompensationPlan, plan_compensation
+from planning.dose.grids import GridTooLarge
+from planning.dose.lamp import LampModel
+from planning.dose.planner import PlanSettings
 from planning.errors import InputError
-from planning.geodesic import GeodesicGraph
-from planning.grids import GridTooLarge
-from planning.lamp import LampModel
 from planning.pipeline import PlanRequest, RoomSpec, load_room, make_plan, plan_hash
 from planning.planfile import check_plan_room, read_plan, write_plan
-from planning.route import MotionLimits
+from planning.route.geodesic import GeodesicGraph
+from planning.route.planner import MotionLimits
 from trees.build import create_root
 from trees.context import Drivers, MissionContext, MissionPlan, Operator, SafetyPolicy
 from trees.progress import MissionProgress, Outcome, StopProgress, StopStatus

@@ -11,13 +11,13 @@
    scanned. The simplified polygon (:attr:`LoadedRoom.outline`) is for display and
    fidelity only. A room given as a polygon is planned on as given.
 2. Reachable region: the planning geometry eroded by the robot radius
-   (:func:`planning.extract.room_reachable`: for a map room every non-free cell lies
+   (:func:`planning.maps.extract.room_reachable`: for a map room every non-free cell lies
    outside it, so the erosion keeps the radius from each).
    Stops are planned only in the component the robot can drive to (the one holding
    the start; the largest without a start); other components are reported.
-3. Dose plan (:mod:`planning.dose`), stops with zero dwell dropped.
-4. Route (:mod:`planning.route`) from the start through the stops.
-5. Independent audit (:mod:`planning.audit`) of the plan's dose on the planning
+3. Dose plan (:mod:`planning.dose.planner`), stops with zero dwell dropped.
+4. Route (:mod:`planning.route.planner`) from the start through the stops.
+5. Independent audit (:mod:`planning.dose.audit`) of the plan's dose on the planning
    geometry (for a map room: every free cell, sight blocked by the scan's non-free
    cells), split into the cells some stop can dose (the rest, the plan's ``unseen``,
    reported by part) and, for a map room, the free cells outside the simplified outline.
@@ -41,13 +41,13 @@ from typing import Any
 import numpy as np
 import shapely
 
-from planning.audit import AuditResult, CoverageBreakdown, audit_dose, coverage_breakdown
-from planning.dose import DosePlan, PlanSettings, plan_dose
+from planning.dose.audit import AuditResult, CoverageBreakdown, audit_dose, coverage_breakdown
+from planning.dose.planner import DosePlan, PlanSettings, plan_dose
 from planning.errors import GeometryError, InputError
-from planning.extract import Reachable, Room, extract_room, room_from_polygon, room_reachable
-from planning.grid import OccupancyGrid
-from planning.maploader import DEFAULT_MAX_PIXELS, load_map, load_room_geojson
-from planning.route import MotionLimits, Route, plan_route
+from planning.maps.extract import Reachable, Room, extract_room, room_from_polygon, room_reachable
+from planning.maps.loader import DEFAULT_MAX_PIXELS, load_map, load_room_geojson
+from planning.maps.occupancy import OccupancyGrid
+from planning.route.planner import MotionLimits, Route, plan_route
 
 log = logging.getLogger(__name__)
 

@@ -39,10 +39,10 @@ from shapely.geometry import mapping, shape
 from shapely.geometry.base import BaseGeometry
 
 from planning.atomicfile import write_json_atomic
-from planning.dose_render import render_dose_png
+from planning.dose.render import render_dose_png
 from planning.errors import InputError
 from planning.pipeline import PlanResult, finite_or_none, summary
-from planning.route import render_route_png
+from planning.route.planner import render_route_png
 
 log = logging.getLogger(__name__)
 

@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 from shapely.geometry import box
 
-from planning import grids
-from planning.compensate import compensation_stops, delivered_dose
-from planning.lamp import LampModel
+from planning.dose import grids
+from planning.dose.compensate import compensation_stops, delivered_dose
+from planning.dose.lamp import LampModel
 
 ROOM = box(0.0, 0.0, 4.0, 3.0)
 LAMP = LampModel()

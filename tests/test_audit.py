@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import shapely
 
-from planning.audit import (
+from planning.dose.audit import (
     MAX_CELLS,
     AuditResult,
     RoomSamples,
@@ -24,10 +24,10 @@ from planning.audit import (
     sample_room,
     visible_samples,
 )
-from planning.dose_render import dose_png_layout, render_dose_png
+from planning.dose.lamp import LampModel
+from planning.dose.render import dose_png_layout, render_dose_png
+from planning.dose.vispoly import visibility_polygon
 from planning.errors import InputError
-from planning.lamp import LampModel
-from planning.vispoly import visibility_polygon
 from tests.shapes import as_polygon
 
 REPO = Path(__file__).resolve().parents[1]
@@ -318,8 +318,8 @@ def test_samples_of_another_room_or_spacing_are_refused() -> None:
 
 def test_audit_imports_nothing_of_the_lp_planner() -> None:
     code = (
-        "import sys, planning.audit, planning.dose_render, planning.vispoly\n"
-        "bad = [m for m in ('planning.dose', 'planning.sight', 'planning.grids')"
+        "import sys, planning.dose.audit, planning.dose.render, planning.dose.vispoly\n"
+        "bad = [m for m in ('planning.dose.planner', 'planning.dose.sight', 'planning.dose.grids')"
         " if m in sys.modules]\n"
         "assert not bad, bad\n"
     )

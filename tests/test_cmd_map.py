@@ -59,8 +59,8 @@ def test_inspect_a_map_writes_three_files(tmp_path: Path, capsys: pytest.Capture
 def test_inspect_says_what_plans_are_made_on_and_its_reachable_region(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from planning.extract import extract_room, polygon_vertex_count, room_reachable
-    from planning.maploader import load_map
+    from planning.maps.extract import extract_room, polygon_vertex_count, room_reachable
+    from planning.maps.loader import load_map
 
     code, out, err = run(["map", "inspect", str(HRI), "-o", str(tmp_path)], capsys)
     assert code == ExitCode.OK, err

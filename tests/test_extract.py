@@ -15,7 +15,7 @@ from shapely import affinity
 from shapely.geometry.base import BaseGeometry
 
 from planning.errors import GeometryError, InputError, RoomError, ZoneError
-from planning.extract import (
+from planning.maps.extract import (
     LOST_SHARE_WARN,
     close_free,
     component_polygon,
@@ -28,8 +28,8 @@ from planning.extract import (
     room_reachable,
     trace_rings,
 )
-from planning.grid import OccupancyGrid
-from planning.maploader import load_map
+from planning.maps.loader import load_map
+from planning.maps.occupancy import OccupancyGrid
 from sim_fixtures import synthetic
 
 from .conftest import MAPS

@@ -1,4 +1,4 @@
-"""Visibility graph and geodesic shortest paths (planning.geodesic)."""
+"""Visibility graph and geodesic shortest paths (planning.route.geodesic)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from shapely.geometry import LineString, Point, box
 from shapely.geometry.base import BaseGeometry
 
 from planning.errors import GeometryError, InputError, PlanningError, RoomError
-from planning.geodesic import SNAP_M, GeodesicGraph
+from planning.route.geodesic import SNAP_M, GeodesicGraph
 from tests.shapes import as_polygon, as_region
 
 HRI_LAB = Path(__file__).resolve().parents[1] / "sim_fixtures" / "maps" / "hri_lab_polygon.geojson"

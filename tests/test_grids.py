@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import shapely
 
-from planning import grids
+from planning.dose import grids
 
 # Rotated, with a hole and reflex corners so that cells are cut in every way.
 ROOM = shapely.affinity.rotate(
@@ -101,8 +101,8 @@ def test_clipping_leaves_no_zero_area_slivers_as_cells() -> None:
     of 2e-17 m^2: constraints that cost dwell and cover nothing."""
     from pathlib import Path
 
-    from planning.extract import extract_room
-    from planning.maploader import load_map
+    from planning.maps.extract import extract_room
+    from planning.maps.loader import load_map
 
     grid = load_map(Path(__file__).resolve().parents[1] / "sim_fixtures" / "maps" / "small_house.yaml")
     room = extract_room(grid, zone=shapely.box(4.75, -5.8, 9.8, 3.5)).polygon

@@ -193,7 +193,7 @@ def test_damaged_pose_line_and_state_are_reported(tmp_path: Path) -> None:
 
 #: What importing the journal must not load: the LP solver, OpenCV and the dose planner
 #: (2.2 s when ``write_json_atomic`` came from ``planning.planfile``).
-HEAVY_MODULES = ("highspy", "cv2", "planning.dose")
+HEAVY_MODULES = ("highspy", "cv2", "planning.dose.planner")
 
 
 @pytest.mark.parametrize("module", ["mission.journal", "mission.errors", "planning.atomicfile"])

@@ -16,8 +16,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planning.errors import MapError, RoomError
-from planning.grid import OccupancyGrid
-from planning.maploader import load_map, load_room_geojson, read_map_yaml
+from planning.maps.loader import load_map, load_room_geojson, read_map_yaml
+from planning.maps.occupancy import OccupancyGrid
 
 from .conftest import MAPS
 

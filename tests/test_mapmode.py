@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 import shapely
 
-from planning.dose import PlanSettings, plan_dose
-from planning.dose_render import dose_png_layout
-from planning.extract import close_free, reachable_region
+from planning.dose.planner import PlanSettings, plan_dose
+from planning.dose.render import dose_png_layout
+from planning.dose.vispoly import visibility_polygon
+from planning.maps.extract import close_free, reachable_region
 from planning.pipeline import LoadedRoom, PlanRequest, PlanResult, RoomSpec, load_room, make_plan, summary
 from planning.planfile import read_plan, write_plan
-from planning.vispoly import visibility_polygon
 from sim_fixtures import synthetic
 from tests.conftest import MAPS
 from tests.shapes import as_polygon

@@ -467,10 +467,10 @@ def test_sim_navigator_rejects_bad_settings() -> None:
 
 
 # ----------------------------------------------------------------------------------
-# a real planned route (planning.route): the planner's paths touch its region's
+# a real planned route (planning.route.planner): the planner's paths touch its region's
 # boundary, so it plans for the footprint plus a tracking margin (0.45 m vs 0.4 m)
 def _planned_route(room: Polygon, n_stops: int, seed: int, region_m: float = PATH_CLEARANCE_M) -> Any:
-    from planning.route import plan_route
+    from planning.route.planner import plan_route
 
     region = room.buffer(-region_m)
     stops = np.array(_stops(room.buffer(-0.5), n_stops, seed))

@@ -21,9 +21,9 @@ from mission.errors import ConfigError
 from mission.exitcodes import ExitCode
 from mission.report import honest_outcome
 from mission.runner import COMPENSATION_BATTERY_SHARE, COMPENSATION_PLAN_FRACTION, compensation_budget, exit_code_for
-from planning import grids
-from planning.compensate import CAUSE_OUT_OF_SIGHT, CAUSE_OVER_BUDGET, delivered_dose, plan_compensation
-from planning.lamp import LampModel
+from planning.dose import grids
+from planning.dose.compensate import CAUSE_OUT_OF_SIGHT, CAUSE_OVER_BUDGET, delivered_dose, plan_compensation
+from planning.dose.lamp import LampModel
 from trees.progress import MissionProgress, StopProgress
 
 from .conftest import FIXTURES

@@ -85,8 +85,8 @@ def test_a_mission_config_names_its_file_and_keys(tmp_path: Path) -> None:
 
 def test_the_grid_estimate_bounds_the_grids_built() -> None:
     """The estimate counts at least every lattice square and point the builders make."""
-    from planning import grids
-    from planning.dose import PlanSettings, check_grids
+    from planning.dose import grids
+    from planning.dose.planner import PlanSettings, check_grids
 
     room = as_region(shapely.box(0.0, 0.0, 6.0, 4.0).difference(shapely.box(2.0, 1.5, 2.6, 2.1)))
     reach = as_region(room.buffer(-0.4))

@@ -14,8 +14,8 @@ import shapely
 from shapely.geometry.base import BaseGeometry
 
 from mission.report import CAUSE_AS_DRIVEN, CAUSE_NOT_DOSEABLE, honest_outcome, under_dosed_breakdown
-from planning.audit import audit_dose, sample_room
-from planning.lamp import LampModel
+from planning.dose.audit import audit_dose, sample_room
+from planning.dose.lamp import LampModel
 from trees.progress import MissionProgress, StopProgress, StopStatus
 
 ROOM = shapely.box(0.0, 0.0, 4.0, 3.0)

@@ -1,4 +1,4 @@
-"""Routes: legs, timing, JSON form and the PNG overlay (planning.route)."""
+"""Routes: legs, timing, JSON form and the PNG overlay (planning.route.planner)."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ from shapely.geometry import LineString, Point, box
 from shapely.geometry.base import BaseGeometry
 
 from planning.errors import InputError
-from planning.geodesic import GeodesicGraph
-from planning.route import MotionLimits, Route, plan_route, render_route_png, travel_time_s
+from planning.route.geodesic import GeodesicGraph
+from planning.route.planner import MotionLimits, Route, plan_route, render_route_png, travel_time_s
 from tests.shapes import as_polygon, as_region
 
 HRI_LAB = Path(__file__).resolve().parents[1] / "sim_fixtures" / "maps" / "hri_lab_polygon.geojson"
@@ -134,9 +134,9 @@ def test_route_on_fixture_room() -> None:
 
 @pytest.mark.parametrize("map_yaml", sorted((HRI_LAB.parent).glob("*.yaml")), ids=lambda p: p.stem)
 def test_route_on_every_fixture_map(map_yaml: Path) -> None:
-    """Room extracted from the map, eroded by the robot radius (planning.extract)."""
-    from planning.extract import extract_room, reachable_region
-    from planning.maploader import load_map
+    """Room extracted from the map, eroded by the robot radius (planning.maps.extract)."""
+    from planning.maps.extract import extract_room, reachable_region
+    from planning.maps.loader import load_map
 
     grid = load_map(map_yaml)
     reach = reachable_region(extract_room(grid).polygon, grid, robot_radius_m=0.4)
@@ -310,7 +310,7 @@ def test_route_png_has_a_title_a_legend_and_a_scale_bar(tmp_path: Path) -> None:
 def test_stop_numbers_never_overlap_on_a_dense_route() -> None:
     """422 stops on a small image (the HRI Lab plan's count): numbers that would overlap
     another number or stop are left out, the rest are drawn apart."""
-    from planning.route import place_labels
+    from planning.route.planner import place_labels
 
     rng = np.random.default_rng(3)
     anchors = rng.integers(10, 650, size=(422, 2))

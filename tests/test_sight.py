@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from shapely.geometry.base import BaseGeometry
 
-from planning import sight
+from planning.dose import sight
 
 # An L-shaped room with a square pillar and a thin wall stub: reflex corners, a hole,
 # and a narrow gap.

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from shapely import affinity
 
 from planning.errors import GeometryError
-from planning.simplify import (
+from planning.maps.simplify import (
     _densify_closed,
     _RingFit,
     _run_ends,

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from shapely import affinity
 from shapely.geometry.base import BaseGeometry
 
-from planning.grid import OccupancyGrid
+from planning.maps.occupancy import OccupancyGrid
 from sim_fixtures import synthetic as syn
 from sim_fixtures.synthetic import FREE, OCCUPIED, UNKNOWN, SyntheticMap
 
@@ -359,7 +359,7 @@ def test_disconnected_plan_is_refused() -> None:
         syn._polygon_px([syn.Rect(0, 10, 0, 10), syn.Rect(20, 30, 0, 10)], [])
 
 
-# ------------------------------------------------- extraction (planning.extract)
+# ------------------------------------------------- extraction (planning.maps.extract)
 def grid_of(m: SyntheticMap) -> OccupancyGrid:
     x0, y0, yaw = m.origin
     return OccupancyGrid(
@@ -378,7 +378,7 @@ def grid_of(m: SyntheticMap) -> OccupancyGrid:
 def test_unseen_noisy_rooms_extract_with_iou_097(seed: int) -> None:
     """Acceptance: unseen noisy synthetic rooms (any seed of the generator): IoU >= 0.97 of
     the extracted room against the true free region."""
-    from planning.extract import extract_room
+    from planning.maps.extract import extract_room
 
     m = syn.noisy_room(seed)
     room = extract_room(grid_of(m), seed_xy=m.seeds_xy[0])
@@ -389,7 +389,7 @@ def test_unseen_noisy_rooms_extract_with_iou_097(seed: int) -> None:
 
 @pytest.mark.parametrize("kind", ROOM_KINDS, ids=[k.__name__ for k in ROOM_KINDS])
 def test_every_kind_extracts_from_every_seed(kind: Kind) -> None:
-    from planning.extract import extract_room
+    from planning.maps.extract import extract_room
 
     for seed in range(3):
         m = kind(seed)
@@ -400,7 +400,7 @@ def test_every_kind_extracts_from_every_seed(kind: Kind) -> None:
 
 
 def test_default_selection_on_a_noisy_room_is_the_room() -> None:
-    from planning.extract import extract_room
+    from planning.maps.extract import extract_room
 
     m = syn.noisy_room(9)
     room = extract_room(grid_of(m))
@@ -408,7 +408,7 @@ def test_default_selection_on_a_noisy_room_is_the_room() -> None:
 
 
 def test_zone_picks_one_of_two_rooms() -> None:
-    from planning.extract import extract_room
+    from planning.maps.extract import extract_room
 
     m = syn.two_rooms(4)
     for room_polygon in m.room_polygons:
@@ -416,10 +416,10 @@ def test_zone_picks_one_of_two_rooms() -> None:
         assert iou(room.polygon, room_polygon) >= 0.97
 
 
-# ---------------------------------------------------- loading (planning.maploader)
+# ---------------------------------------------------- loading (planning.maps.loader)
 @pytest.mark.parametrize("spec", syn.FIXTURES, ids=[s.name for s in syn.FIXTURES])
 def test_load_map_reads_the_bundled_fixture(spec: syn.FixtureSpec) -> None:
-    from planning.maploader import load_map
+    from planning.maps.loader import load_map
 
     m = spec.build()
     grid = load_map(SYNTHETIC_DIR / f"{spec.name}.yaml")
@@ -441,8 +441,8 @@ def test_load_map_reads_the_bundled_fixture(spec: syn.FixtureSpec) -> None:
 
 @pytest.mark.parametrize("name", ["noisy_room", "l_shape_yaw", "two_rooms_negate", "floor"])
 def test_load_and_extract_bundled_fixture(name: str) -> None:
-    from planning.extract import extract_room
-    from planning.maploader import load_map
+    from planning.maps.extract import extract_room
+    from planning.maps.loader import load_map
 
     spec = next(s for s in syn.FIXTURES if s.name == name)
     m = spec.build()

@@ -1,4 +1,4 @@
-"""Tour construction and improvement (planning.tour), checked against Held-Karp."""
+"""Tour construction and improvement (planning.route.stop_order), checked against Held-Karp."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import shapely
 from shapely.geometry import Point, box
 
 from planning.errors import InputError
-from planning.geodesic import GeodesicGraph
-from planning.tour import (
+from planning.route.geodesic import GeodesicGraph
+from planning.route.stop_order import (
     Tour,
     cheapest_insertion,
     improve,

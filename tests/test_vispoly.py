@@ -14,8 +14,8 @@ import shapely.affinity
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
+from planning.dose.vispoly import MIN_CLEARANCE_M, _star_vertices, visibility_polygon
 from planning.errors import InputError
-from planning.vispoly import MIN_CLEARANCE_M, _star_vertices, visibility_polygon
 from tests.shapes import as_polygon
 
 MAPS = Path(__file__).resolve().parents[1] / "sim_fixtures" / "maps"
@@ -171,7 +171,7 @@ def test_hri_lab_grid_of_stops_gives_clean_polygons(caplog: pytest.LogCaptureFix
     pts = pts[shapely.contains_xy(inner, pts[:, 0], pts[:, 1])]
     assert len(pts) > 150
     assert np.any(np.all(np.abs(pts - (-3.083053, -7.409744)) < 1e-5, axis=1))
-    with caplog.at_level("DEBUG", logger="planning.vispoly"):
+    with caplog.at_level("DEBUG", logger="planning.dose.vispoly"):
         for k, p in enumerate(pts):
             vis = visibility_polygon(HRI_LAB, tuple(p))
             assert vis.is_valid and vis.contains(shapely.Point(p))

@@ -36,8 +36,8 @@ from drivers.base import LampState, Navigator
 from drivers.clock import SimClock
 from drivers.navigator import DiffDriveNavigator, PursuitSettings, SimNavigator
 from drivers.sim import RobotSpec, SimBattery, SimBeacon, SimDrive, SimLamp, SimSafety, SimWorld
-from planning.geodesic import GeodesicGraph
-from planning.route import MotionLimits, travel_time_s
+from planning.route.geodesic import GeodesicGraph
+from planning.route.planner import MotionLimits, travel_time_s
 from trees.build import create_root
 from trees.context import Drivers, MissionContext, MissionPlan, Operator, SafetyPolicy
 from trees.progress import MissionProgress, StopProgress

@@ -214,7 +214,7 @@ class MissionContext:
     #: Re-plans extra stops for skipped area (worker thread), see trees.tour.Compensate:
     #: a list of ``(x, y, dwell_s)``, or an object with ``stops`` (that list) and
     #: ``to_json()`` (the summary journalled with them, e.g.
-    #: :class:`planning.compensate.CompensationPlan`).
+    #: :class:`planning.dose.compensate.CompensationPlan`).
     compensate: Callable[[MissionProgress, MissionPlan], Any] | None = None
     #: The dwell (s) the battery can still give when the compensation pass is planned
     #: (set by :class:`trees.tour.Compensate` before it calls ``compensate``; None: no

@@ -24,7 +24,7 @@ How a pixel becomes a cell (ROS 1 map_server's ``image_loader``, reproduced):
    ``trinary``, and in ``scale`` unknown when ``alpha == 0`` else
    ``1 + 98 * (occ - free_thresh) / (occupied_thresh - free_thresh)``.
 
-The masks of :class:`~planning.grid.OccupancyGrid` partition the cells: value 0 is
+The masks of :class:`~planning.maps.occupancy.OccupancyGrid` partition the cells: value 0 is
 free, 100 occupied, anything else unknown. So ``scale`` mode's partial values (1..99)
 count as unknown: neither confirmed free nor confirmed occupied. In ``raw`` mode the
 pixel is the occupancy value itself and the thresholds are applied to ``value / 100``
@@ -54,7 +54,7 @@ from numpy.typing import NDArray
 from shapely.geometry import MultiPolygon, Polygon, shape
 
 from planning.errors import MapError, RoomError
-from planning.grid import OccupancyGrid
+from planning.maps.occupancy import OccupancyGrid
 
 log = logging.getLogger(__name__)
 

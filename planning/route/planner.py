@@ -1,8 +1,8 @@
 """The route the robot drives: stops in tour order joined by geodesic legs, with timing.
 
 :func:`plan_route` builds the visibility graph of the reachable region
-(:mod:`planning.geodesic`), the geodesic distance matrix of the start, the stops and
-the end, orders the stops (:mod:`planning.tour`) and rebuilds one shortest path per
+(:mod:`planning.route.geodesic`), the geodesic distance matrix of the start, the stops and
+the end, orders the stops (:mod:`planning.route.stop_order`) and rebuilds one shortest path per
 leg. Stops that no path reaches from the start (outside the region, or in another
 component of it) are reported in ``Route.unreachable`` and not visited.
 
@@ -31,10 +31,10 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 
-from planning.dose_render import nice_length_m
+from planning.dose.render import nice_length_m
 from planning.errors import InputError
-from planning.geodesic import GeodesicGraph, Region, as_points_xy
-from planning.tour import plan_tour
+from planning.route.geodesic import GeodesicGraph, Region, as_points_xy
+from planning.route.stop_order import plan_tour
 
 log = logging.getLogger(__name__)
 
@@ -199,7 +199,7 @@ def plan_route(
 
     ``graph`` reuses a visibility graph already built for ``region``. Raises
     :class:`InputError` for a start or an end outside the region (farther than
-    :data:`planning.geodesic.SNAP_M`), an end not reachable from the start, or an end
+    :data:`planning.route.geodesic.SNAP_M`), an end not reachable from the start, or an end
     given with ``closed``.
     """
     stops = as_points_xy(stops_xy, field="stops_xy")

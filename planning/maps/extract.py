@@ -15,7 +15,7 @@ Pipeline (:func:`extract_room`):
 3. **Outline.** The region's exact pixel-edge outline is traced (:func:`trace_rings`):
    obstacles inside it (furniture, pillars) are holes; holes under ``min_area_m2``
    (specks) are filled and reported.
-4. **Simplification** (:mod:`planning.simplify`) and **fidelity** against the closed
+4. **Simplification** (:mod:`planning.maps.simplify`) and **fidelity** against the closed
    free region: IoU, Hausdorff distance, area gained and lost; a warning when the room
    loses more than :data:`LOST_SHARE_WARN` of its free area.
 
@@ -43,8 +43,8 @@ from shapely import affinity
 from shapely.geometry.base import BaseGeometry
 
 from planning.errors import GeometryError, InputError, RoomError, ZoneError
-from planning.grid import OccupancyGrid
-from planning.simplify import CORNER_ALLOWANCE, SIMPLIFY_MODES, outline_distances, simplify_room
+from planning.maps.occupancy import OccupancyGrid
+from planning.maps.simplify import CORNER_ALLOWANCE, SIMPLIFY_MODES, outline_distances, simplify_room
 
 log = logging.getLogger(__name__)
 

@@ -75,10 +75,11 @@ import shapely
 from numpy.typing import NDArray
 from shapely.geometry.base import BaseGeometry
 
-from planning import grids, interrupt, sight
-from planning.audit import area_parts
+from planning import interrupt
+from planning.dose import grids, sight
+from planning.dose.audit import area_parts
+from planning.dose.lamp import LampModel
 from planning.errors import GeometryError, InputError, PlanningError, RoomError
-from planning.lamp import LampModel
 
 log = logging.getLogger(__name__)
 

@@ -23,9 +23,9 @@ import shapely
 from numpy.typing import ArrayLike, NDArray
 from shapely.geometry.base import BaseGeometry
 
-from planning.audit import AuditResult
+from planning.dose.audit import AuditResult
+from planning.dose.lamp import LampModel
 from planning.errors import InputError
-from planning.lamp import LampModel
 
 log = logging.getLogger(__name__)
 

@@ -1,8 +1,8 @@
 """Independent dose audit of a plan: dense sampling, exact visibility, delivered dose.
 
 This module shares nothing with the LP planner but the lamp model's constants and
-irradiance formula (:mod:`planning.lamp`): its own grid, its own exact visibility
-(:mod:`planning.vispoly`), its own accumulation. A plan's coverage claim is checked
+irradiance formula (:mod:`planning.dose.lamp`): its own grid, its own exact visibility
+(:mod:`planning.dose.vispoly`), its own accumulation. A plan's coverage claim is checked
 here, not trusted.
 
 What is measured, precisely:
@@ -42,9 +42,9 @@ import shapely
 from numpy.typing import ArrayLike, NDArray
 from shapely.geometry.base import BaseGeometry
 
+from planning.dose.lamp import LampModel
+from planning.dose.vispoly import visibility_polygon
 from planning.errors import InputError
-from planning.lamp import LampModel
-from planning.vispoly import visibility_polygon
 
 log = logging.getLogger(__name__)
 
@@ -435,7 +435,7 @@ def audit_dose(
 
     ``stops_xy`` (n, 2) map metres and ``dwell_s`` (n,) seconds. Every stop must lie
     in the room; stops with positive dwell also clear of its walls (see
-    :data:`planning.vispoly.MIN_CLEARANCE_M`); stops with zero dwell deliver nothing.
+    :data:`planning.dose.vispoly.MIN_CLEARANCE_M`); stops with zero dwell deliver nothing.
     ``extra_dose_j_m2`` adds dose from elsewhere (e.g. delivered while driving):
     an array with one value per sample (take the points from :func:`sample_room`
     and pass those ``samples`` too) or a function of the (n, 2) sample points.
@@ -627,7 +627,7 @@ def coverage_breakdown(
     reachable: BaseGeometry | None = None,
 ) -> CoverageBreakdown:
     """Split ``audit``'s coverage: over the samples outside ``not_doseable`` (the floor
-    no stop can dose, e.g. :attr:`planning.dose.DosePlan.unseen`), and over the samples
+    no stop can dose, e.g. :attr:`planning.dose.planner.DosePlan.unseen`), and over the samples
     outside ``outline`` (a map room's simplified polygon: the free cells it leaves out).
 
     A sample belongs to ``not_doseable`` when its point lies strictly inside it, and to

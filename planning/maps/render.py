@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from shapely.geometry.base import BaseGeometry
 
 from planning.errors import InputError
-from planning.grid import OccupancyGrid
+from planning.maps.occupancy import OccupancyGrid
 
 log = logging.getLogger(__name__)
 
