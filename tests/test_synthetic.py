@@ -359,7 +359,7 @@ def test_disconnected_plan_is_refused() -> None:
         syn._polygon_px([syn.Rect(0, 10, 0, 10), syn.Rect(20, 30, 0, 10)], [])
 
 
-# ------------------------------------------------- extraction (planning.maps.extract)
+# ------------------------------------------- extraction (planning.maps.extract)
 def grid_of(m: SyntheticMap) -> OccupancyGrid:
     x0, y0, yaw = m.origin
     return OccupancyGrid(
@@ -416,7 +416,7 @@ def test_zone_picks_one_of_two_rooms() -> None:
         assert iou(room.polygon, room_polygon) >= 0.97
 
 
-# ---------------------------------------------------- loading (planning.maps.loader)
+# ----------------------------------------------- loading (planning.maps.loader)
 @pytest.mark.parametrize("spec", syn.FIXTURES, ids=[s.name for s in syn.FIXTURES])
 def test_load_map_reads_the_bundled_fixture(spec: syn.FixtureSpec) -> None:
     from planning.maps.loader import load_map
