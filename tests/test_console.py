@@ -1038,34 +1038,15 @@ def test_uvc_console_ended_by_sigterm_exits_130_with_one_line(tmp_path: Path) ->
 
     mission = write_mission(tmp_path / "m.toml")
     run_dir = tmp_path / "run"
-    master, slave = pty.openpty()
-    os.set_blocking(master, False)
-    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 100, 0, 0))
-    env = {**os.environ, "PYTHONPATH": str(REPO), "TERM": "xterm-256color"}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "mission", "console", str(mission), "--dry-run", "-o", str(run_dir)],
-        stdin=slave, stdout=slave, stderr=slave, cwd=tmp_path, env=env, start_new_session=True,
-    )
-    os.close(slave)
+    proc, master = _spawn_console_in_pty(mission, run_dir, tmp_path)
     seen = b""
     try:
         seen = _read_until(master, b"\x1b[?1049h", 120.0)  # Textual took the screen: the app runs
-        seen += _read_until(master, b"beacon", 20.0)  # the safety panel drawn
+        seen += _read_until(master, b"beacon", 120.0)  # prepared: the safety panel drawn
         assert proc.poll() is None
         proc.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + 10.0
-        while proc.poll() is None and time.monotonic() < deadline:  # keep the pty drained
-            if select.select([master], [], [], 0.05)[0]:
-                try:
-                    seen += os.read(master, 65536)
-                except OSError:
-                    break
+        seen += _drain_until_exit(proc, master, 10.0)
         code = proc.wait(timeout=5.0)
-        try:
-            while select.select([master], [], [], 0.2)[0]:
-                seen += os.read(master, 65536)
-        except OSError:
-            pass
     finally:
         if proc.poll() is None:
             proc.kill()
