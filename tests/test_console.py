@@ -10,6 +10,7 @@ quit, an exception in the UI, or the terminal closing (SIGHUP, in a real pty).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import fcntl
 import io
 import logging
@@ -607,33 +608,14 @@ def test_closing_the_terminal_switches_the_lamp_off(tmp_path: Path, sig: signal.
     """A real console in a pty, lamp on: SIGHUP (terminal closed) or SIGTERM ends it
     through controller.shutdown()."""
     marker = tmp_path / "shutdown.txt"
-    master, slave = pty.openpty()
-    os.set_blocking(master, False)
-    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 100, 0, 0))
-    env = {**os.environ, "PYTHONPATH": str(REPO), "TERM": "xterm-256color"}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "tests.console_controller", "--arm-after", str(TO_FIRST_DWELL + 2),
-         "--period", "0.5", "--shutdown-file", str(marker)],
-        stdin=slave, stdout=slave, stderr=slave, cwd=REPO, env=env, start_new_session=True,
-    )
-    os.close(slave)
-    try:
+    argv = [sys.executable, "-m", "tests.console_controller", "--arm-after", str(TO_FIRST_DWELL + 2),
+            "--period", "0.5", "--shutdown-file", str(marker)]
+    with _in_pty(argv, REPO) as (proc, master):
         _read_until(master, b"commanded on", 20.0)  # the lamp panel's detail line: lamp on
         assert proc.poll() is None
         proc.send_signal(sig)
-        deadline = time.monotonic() + 10.0
-        while proc.poll() is None and time.monotonic() < deadline:  # keep the pty drained
-            if select.select([master], [], [], 0.05)[0]:
-                try:
-                    os.read(master, 65536)
-                except OSError:
-                    break
+        _drain_until_exit(proc, master, 10.0)
         assert proc.wait(timeout=5.0) == ExitCode.INTERRUPTED  # the README's 130, whatever the signal
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        os.close(master)
     assert marker.read_text() == "shutdown lamp=off\n"
 
 
@@ -1038,20 +1020,14 @@ def test_uvc_console_ended_by_sigterm_exits_130_with_one_line(tmp_path: Path) ->
 
     mission = write_mission(tmp_path / "m.toml")
     run_dir = tmp_path / "run"
-    proc, master = _spawn_console_in_pty(mission, run_dir, tmp_path)
     seen = b""
-    try:
+    with _console_in_pty(mission, run_dir, tmp_path) as (proc, master):
         seen = _read_until(master, b"\x1b[?1049h", 120.0)  # Textual took the screen: the app runs
         seen += _read_until(master, b"beacon", 120.0)  # prepared: the safety panel drawn
         assert proc.poll() is None
         proc.send_signal(signal.SIGTERM)
         seen += _drain_until_exit(proc, master, 10.0)
         code = proc.wait(timeout=5.0)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        os.close(master)
     text = seen.decode("utf-8", errors="replace")
     assert code == ExitCode.INTERRUPTED, text[-600:]
     assert "uvc: interrupted by SIGTERM" in text, text[-600:]
@@ -1060,19 +1036,36 @@ def test_uvc_console_ended_by_sigterm_exits_130_with_one_line(tmp_path: Path) ->
     assert "lamp_on" not in names, names
 
 
-def _spawn_console_in_pty(mission: Path, run_dir: Path, cwd: Path) -> tuple[subprocess.Popen[bytes], int]:
-    """The real ``uvc console MISSION --dry-run`` on a 100x30 pty; returns the process and
-    the pty's master end (non-blocking)."""
+@contextlib.contextmanager
+def _in_pty(argv: list[str], cwd: Path) -> Iterator[tuple[subprocess.Popen[bytes], int]]:
+    """``argv`` on a 100x30 pty in its own session; yields the process and the pty's master
+    end (non-blocking). On the way out the process is killed if it still runs and the pty
+    is closed."""
     master, slave = pty.openpty()
     os.set_blocking(master, False)
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 100, 0, 0))
     env = {**os.environ, "PYTHONPATH": str(REPO), "TERM": "xterm-256color"}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "mission", "console", str(mission), "--dry-run", "-o", str(run_dir)],
-        stdin=slave, stdout=slave, stderr=slave, cwd=cwd, env=env, start_new_session=True,
-    )
-    os.close(slave)
-    return proc, master
+    try:
+        proc = subprocess.Popen(argv, stdin=slave, stdout=slave, stderr=slave, cwd=cwd, env=env,
+                                start_new_session=True)
+    except BaseException:
+        os.close(master)
+        raise
+    finally:
+        os.close(slave)
+    try:
+        yield proc, master
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        os.close(master)
+
+
+def _console_in_pty(mission: Path, run_dir: Path, cwd: Path) -> contextlib.AbstractContextManager[
+        tuple[subprocess.Popen[bytes], int]]:
+    """The real ``uvc console MISSION --dry-run`` in :func:`_in_pty`."""
+    return _in_pty([sys.executable, "-m", "mission", "console", str(mission), "--dry-run", "-o", str(run_dir)], cwd)
 
 
 def _drain_until_exit(proc: subprocess.Popen[bytes], master: int, timeout_s: float) -> bytes:
@@ -1108,9 +1101,8 @@ def test_uvc_console_draws_at_once_while_it_plans_and_sigterm_then_exits_130(tmp
     mission = write_mission(tmp_path / "m.toml", {"planner": {"eps_m": None, "room_eps_m": None}})
     run_dir = tmp_path / "run"
     t0 = time.monotonic()
-    proc, master = _spawn_console_in_pty(mission, run_dir, tmp_path)
     seen = b""
-    try:
+    with _console_in_pty(mission, run_dir, tmp_path) as (proc, master):
         seen = _read_until(master, b"Preparing the mission", 30.0)  # the preparation pane's title
         first_screen_s = time.monotonic() - t0
         print(f"uvc console: first screen {first_screen_s:.2f} s after the start")
@@ -1122,11 +1114,6 @@ def test_uvc_console_draws_at_once_while_it_plans_and_sigterm_then_exits_130(tmp
         seen += _drain_until_exit(proc, master, 10.0)
         code = proc.wait(timeout=5.0)
         stop_s = time.monotonic() - t1
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        os.close(master)
     text = seen.decode("utf-8", errors="replace")
     assert code == ExitCode.INTERRUPTED, text[-600:]
     assert first_screen_s < FIRST_SCREEN_WITHIN_S, f"the first screen came {first_screen_s:.2f} s after the start"
@@ -1147,15 +1134,9 @@ def test_uvc_console_busy_exits_75_with_one_line_after_the_screen(tmp_path: Path
     mission = write_mission(tmp_path / "m.toml")
     run_dir = tmp_path / "run"
     with RunLock(run_dir, command=["uvc", "run", "other"]):
-        proc, master = _spawn_console_in_pty(mission, run_dir, tmp_path)
-        try:
+        with _console_in_pty(mission, run_dir, tmp_path) as (proc, master):
             seen = _drain_until_exit(proc, master, 60.0)
             code = proc.wait(timeout=5.0)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-            os.close(master)
     text = seen.decode("utf-8", errors="replace")
     assert code == ExitCode.BUSY, text[-600:]
     assert "\x1b[?1049h" in text  # the console was on the screen

@@ -25,6 +25,7 @@ from shapely.geometry.base import BaseGeometry
 
 from planning.dose.audit import AuditResult
 from planning.dose.lamp import LampModel
+from planning.drawing import draw_scale_bar
 from planning.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -131,15 +132,6 @@ def _rings(geom: BaseGeometry) -> list[NDArray[np.float64]]:
 
 def _text(img: NDArray[np.uint8], text: str, x: int, y: int, scale: float = 0.45) -> None:
     cv2.putText(img, text, (x, y), _FONT, scale, _BLACK, 1, cv2.LINE_AA)
-
-
-def nice_length_m(target_m: float) -> float:
-    """1, 2 or 5 times a power of ten, the largest not above ``target_m``."""
-    power = 10.0 ** math.floor(math.log10(target_m))
-    for m in (5.0, 2.0, 1.0):
-        if m * power <= target_m:
-            return m * power
-    return power
 
 
 def _heat_map(img: NDArray[np.uint8], lay: DoseFigureLayout, audit: AuditResult) -> None:
@@ -250,17 +242,6 @@ def _legend(
         y += 20
 
 
-def _scale_bar(img: NDArray[np.uint8], lay: DoseFigureLayout) -> None:
-    length_m = nice_length_m(lay.map_w_px / lay.px_per_m / 5.0)
-    length_px = int(round(length_m * lay.px_per_m))
-    x0 = lay.map_x_px
-    y = lay.map_y_px + lay.map_h_px + 20
-    cv2.line(img, (x0, y), (x0 + length_px, y), _BLACK, 3)
-    for xe in (x0, x0 + length_px):
-        cv2.line(img, (xe, y - 6), (xe, y + 6), _BLACK, 1)
-    _text(img, f"{length_m:g} m", x0 + length_px + 8, y + 5)
-
-
 def render_dose_png(
     path: str | Path,
     room: shapely.Polygon,
@@ -323,7 +304,7 @@ def render_dose_png(
         _text(img, title, MARGIN_PX, 24, 0.6)
     _legend(img, lay, audit, lamp, max_dwell, int(lit.sum()), unreachable_m2,
             beyond_outline if outline is not None else None)
-    _scale_bar(img, lay)
+    draw_scale_bar(img, lay.map_x_px, lay.map_y_px + lay.map_h_px + 20, lay.map_w_px, lay.px_per_m, _BLACK)
     ok, buf = cv2.imencode(".png", img)
     if not ok:  # OpenCV could not encode a plain BGR image: never expected
         raise RuntimeError("OpenCV failed to encode dose.png")

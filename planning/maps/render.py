@@ -21,6 +21,7 @@ import shapely
 from numpy.typing import NDArray
 from shapely.geometry.base import BaseGeometry
 
+from planning.drawing import nice_length_m
 from planning.errors import InputError
 from planning.maps.occupancy import OccupancyGrid
 
@@ -164,9 +165,7 @@ def _fill(
 
 def _scale_bar(canvas: NDArray[np.uint8], px_per_m: float, thickness: int) -> None:
     height, width = canvas.shape[:2]
-    want_m = width / 5 / px_per_m
-    exponent = math.floor(math.log10(want_m))
-    length_m = max(m * 10**exponent for m in (1, 2, 5) if m * 10**exponent <= want_m)
+    length_m = nice_length_m(width / 5 / px_per_m)
     length_px = int(round(length_m * px_per_m))
     pad = max(10, width // 40)
     x0, y0 = pad, height - pad

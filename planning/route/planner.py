@@ -31,7 +31,7 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 
-from planning.dose.render import nice_length_m
+from planning.drawing import draw_scale_bar
 from planning.errors import InputError
 from planning.route.geodesic import GeodesicGraph, Region, as_points_xy
 from planning.route.stop_order import plan_tour
@@ -416,13 +416,8 @@ def render_route_image(
                + (f", {len(route.unreachable)} unreachable" if route.unreachable else ""))
     _label(img, (f"{title}: " if title else "route: ") + figures, 10, 22, 0.55)
     # scale bar, below the map
-    bar_m = nice_length_m(max(map_w - 2 * margin_px, 1) / scale / 5.0)
-    bar_px = int(round(bar_m * scale))
     yb = top + max(map_h, 300) + _FOOT_H_PX // 2
-    cv2.line(img, (margin_px, yb), (margin_px + bar_px, yb), _WALL, 3)
-    for xe in (margin_px, margin_px + bar_px):
-        cv2.line(img, (xe, yb - 6), (xe, yb + 6), _WALL, 1)
-    _label(img, f"{bar_m:g} m", margin_px + bar_px + 8, yb + 5)
+    draw_scale_bar(img, margin_px, yb, max(map_w - 2 * margin_px, 1), scale, _WALL)
     # legend
     lx, ly = map_w + 12, top + 24
     shown = sum(b is not None for b in boxes)
