@@ -137,7 +137,7 @@ def make_mission(work: Path) -> Path:
 def plan_once(mission: Path) -> Path:
     """Plan the mission into its run directory's cache (every night reuses it)."""
     from mission.config import load_config
-    from mission.runner import prepare_plan
+    from mission.plan import prepare_plan
 
     cfg = load_config(mission)
     prepare_plan(cfg, cfg.run_dir, log_note=lambda _text: None)

@@ -65,15 +65,16 @@ def build_controller(mission: Path, *, dry_run: bool, speed: float | None, resum
                      scenario: Path | None = None, cfg: MissionConfig | None = None,
                      on_stage: Callable[[str], None] | None = None,
                      plan_progress: Callable[[str, float], None] | None = None) -> MissionController:
-    """The mission loop the console drives: :class:`mission.runner.ThreadedMission`, prepared
+    """The mission loop the console drives: :class:`mission.threaded.ThreadedMission`, prepared
     (lock, time window, previous run, plan, drivers, tree) but not started. The runner is
     imported here, so this module and the console import without it. ``cfg`` is the
     mission's config when already loaded; ``on_stage`` and ``plan_progress`` are told the
     steps and the planner's stages (:meth:`mission.runner.Mission.prepare`)."""
     try:
         runner = importlib.import_module("mission.runner")
+        threaded = importlib.import_module("mission.threaded")
     except ImportError as err:
-        if err.name not in ("mission.runner", None):
+        if err.name not in ("mission.runner", "mission.threaded", None):
             raise
         raise CliError(NO_RUNNER, ExitCode.INTERNAL) from err
     if cfg is None:
@@ -85,7 +86,7 @@ def build_controller(mission: Path, *, dry_run: bool, speed: float | None, resum
     try:
         prepared = runner.Mission(cfg, options)
         prepared.prepare(on_stage=on_stage, plan_progress=plan_progress)
-        return runner.ThreadedMission(prepared)
+        return threaded.ThreadedMission(prepared)
     except RunRefused as err:
         raise CliError(f"refused: {err}", err.code) from err
 

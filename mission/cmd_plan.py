@@ -316,32 +316,66 @@ def summary_lines(result: PlanResult) -> list[str]:
             ("position error", _position_error_text(s)),
             ("claimed coverage", f"{s['coverage_pct']:.2f} %" + (" of the free cells" if result.loaded.is_map else "")),
         ]
-        if result.audit is not None:
-            a = result.audit
-            rows.append((
-                "audited coverage",
-                f"{a.coverage_pct:.2f} %" + (" of the free cells, sight blocked by the scan's occupied and unknown"
-                                             " cells" if result.loaded.is_map else "")
-                + f" (min dose ratio {a.min_ratio:.3f}, 1st percentile {a.p1_ratio:.3f},"
-                f" {100 * a.spacing_m:g} cm samples)",
-            ))
-            if s["audited_doseable_coverage_pct"] is not None:
-                rows.append((
-                    "doseable cells",
-                    f"{s['audited_doseable_coverage_pct']:.3f} % audited of the {s['doseable_area_m2']:.2f} m^2"
-                    " some stop can dose",
-                ))
-            if s["free_outside_outline_audited_pct"] is not None:
-                rows.append((
-                    "beyond outline",
-                    f"{s['free_outside_outline_m2']:.2f} m^2 of free cells outside the simplified outline,"
-                    f" {s['free_outside_outline_audited_pct']:.2f} % of them dosed",
-                ))
-            elif s["free_outside_outline_m2"] is not None:
-                rows.append(("beyond outline", "none: the simplified outline holds every free cell"))
-        else:
-            rows.append(("audited coverage", "- (--no-audit)"))
+        rows += _audit_rows(result, s)
     rows.append(("unreachable", f"{s['unreachable_pct']:.2f} % of the room no stop can dose"))
+    rows += _left_rows(s)
+    wall_pct = result.dose.stats.get("wall_coverage_pct")
+    if isinstance(wall_pct, (int, float)):
+        rows.append(("walls", f"{wall_pct:.2f} % of the wall length can be dosed (lowest points)"))
+    if not result.dose.is_bound and s.get("lower_bound_s") is not None:
+        rows.append(("lower bound", _hours(s["lower_bound_s"])))
+    if result.route is not None:
+        r = result.route
+        rows.append(("route", f"{r.length_m:.2f} m, {r.travel_s:,.0f} s travel"))
+        rows.append(("mission", f"{_hours(s['mission_s'])} (dwell + travel)"))
+        if r.unreachable:
+            rows.append(("not visited", f"{len(r.unreachable)} stop(s) no path reaches from the start"))
+    if result.other_components:
+        areas = ", ".join(f"{a:.2f}" for a in s["unreachable_components_m2"])
+        rows.append(
+            ("cut off", f"{len(result.other_components)} reachable part(s) the robot cannot drive to ({areas} m^2)")
+        )
+    rows.append(("solve", f"{s['solve_s']:.2f} s (total {result.timings_s.get('total_s', math.nan):.2f} s)"))
+    rows.append(("plan hash", result.plan_hash))
+    width = max(len(k) for k, _ in rows)
+    return [f"{k:<{width}}  {v}" for k, v in rows]
+
+
+def _audit_rows(result: PlanResult, s: dict[str, Any]) -> list[tuple[str, str]]:
+    """The audit's rows of the summary (a plan's, not a bound's)."""
+    rows: list[tuple[str, str]] = []
+    if result.audit is not None:
+        a = result.audit
+        rows.append((
+            "audited coverage",
+            f"{a.coverage_pct:.2f} %" + (" of the free cells, sight blocked by the scan's occupied and unknown"
+                                         " cells" if result.loaded.is_map else "")
+            + f" (min dose ratio {a.min_ratio:.3f}, 1st percentile {a.p1_ratio:.3f},"
+            f" {100 * a.spacing_m:g} cm samples)",
+        ))
+        if s["audited_doseable_coverage_pct"] is not None:
+            rows.append((
+                "doseable cells",
+                f"{s['audited_doseable_coverage_pct']:.3f} % audited of the {s['doseable_area_m2']:.2f} m^2"
+                " some stop can dose",
+            ))
+        if s["free_outside_outline_audited_pct"] is not None:
+            rows.append((
+                "beyond outline",
+                f"{s['free_outside_outline_m2']:.2f} m^2 of free cells outside the simplified outline,"
+                f" {s['free_outside_outline_audited_pct']:.2f} % of them dosed",
+            ))
+        elif s["free_outside_outline_m2"] is not None:
+            rows.append(("beyond outline", "none: the simplified outline holds every free cell"))
+    else:
+        rows.append(("audited coverage", "- (--no-audit)"))
+    return rows
+
+
+def _left_rows(s: dict[str, Any]) -> list[tuple[str, str]]:
+    """What the plan does not dose: the rows of the summary on the parts not doseable, left
+    out and the dearest cells."""
+    rows: list[tuple[str, str]] = []
     if s.get("not_doseable_part_count"):
         parts = s["not_doseable_parts"][:NOT_DOSEABLE_SHOWN]
         where = ", ".join(
@@ -373,26 +407,7 @@ def summary_lines(result: PlanResult) -> list[str]:
             f" ({_hours(cell['dwell_s'])}, by the LP duals); dosed whole from {cell['stops_seeing']}"
             f" of {cell['candidate_stops']} candidate stops",
         ))
-    wall_pct = result.dose.stats.get("wall_coverage_pct")
-    if isinstance(wall_pct, (int, float)):
-        rows.append(("walls", f"{wall_pct:.2f} % of the wall length can be dosed (lowest points)"))
-    if not result.dose.is_bound and s.get("lower_bound_s") is not None:
-        rows.append(("lower bound", _hours(s["lower_bound_s"])))
-    if result.route is not None:
-        r = result.route
-        rows.append(("route", f"{r.length_m:.2f} m, {r.travel_s:,.0f} s travel"))
-        rows.append(("mission", f"{_hours(s['mission_s'])} (dwell + travel)"))
-        if r.unreachable:
-            rows.append(("not visited", f"{len(r.unreachable)} stop(s) no path reaches from the start"))
-    if result.other_components:
-        areas = ", ".join(f"{a:.2f}" for a in s["unreachable_components_m2"])
-        rows.append(
-            ("cut off", f"{len(result.other_components)} reachable part(s) the robot cannot drive to ({areas} m^2)")
-        )
-    rows.append(("solve", f"{s['solve_s']:.2f} s (total {result.timings_s.get('total_s', math.nan):.2f} s)"))
-    rows.append(("plan hash", result.plan_hash))
-    width = max(len(k) for k, _ in rows)
-    return [f"{k:<{width}}  {v}" for k, v in rows]
+    return rows
 
 
 def _position_error_text(s: dict[str, Any]) -> str:

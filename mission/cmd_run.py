@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     run_dir = mission.run_dir
     if args.dry_run:  # the robot's driver tables, checked before the (long) planning
         from drivers.clock import SimClock
-        from mission.runner import check_driver_tables
+        from mission.hardware import check_driver_tables
 
         check_driver_tables(cfg, SimClock(), run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)

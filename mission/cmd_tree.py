@@ -23,7 +23,7 @@ def build_offline_root(mission_path: Path) -> py_trees.behaviour.Behaviour:
     """The tree the mission would run, on sim drivers and an empty plan."""
     from drivers.clock import SimClock
     from drivers.sim import SimWorld, sim_drivers
-    from mission.runner import lamp_model
+    from mission.plan import lamp_model
     from trees.build import create_root
     from trees.context import Drivers, MissionContext, Operator, SafetyPolicy
     from trees.progress import MissionProgress

@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from shapely.geometry.base import BaseGeometry
 
 from planning.atomicfile import write_json_atomic
-from planning.dose.audit import DOSE_REL_TOL, MIN_RATIO_AREA_M2, audit_dose, sample_room
+from planning.dose.audit import DOSE_REL_TOL, MIN_RATIO_AREA_M2, AuditResult, audit_dose, sample_room
 from planning.dose.lamp import LampModel
 from planning.dose.render import render_dose_png
 from planning.errors import InputError
@@ -161,33 +161,7 @@ def under_dosed_breakdown(room: shapely.Polygon, progress: MissionProgress, audi
     if CAUSE_INTERRUPTED in out["causes"]:
         out["causes"][CAUSE_INTERRUPTED]["stops"] = unfinished
         out["causes"][CAUSE_INTERRUPTED]["outcome"] = outcome
-    # the parts: the under-dosed geometry's pieces, each sample given to the nearest
-    parts = shapely.get_parts(audit.under_dosed)
-    parts = parts[(shapely.get_type_id(parts) == 3) & (shapely.area(parts) > 0)] if len(parts) else parts
-    if len(parts) == 0:
-        return out
-    owner = shapely.STRtree(parts).query_nearest(shapely.points(audit.samples_xy[under]), return_distance=False)[1]
-    part_area = np.bincount(owner, weights=area[under], minlength=len(parts))
-    centres = shapely.get_coordinates(shapely.centroid(parts))
-    bounds = shapely.bounds(parts)
-    order = np.argsort(-part_area, kind="stable")
-    for k in order[:MAX_PARTS]:
-        mine = owner == k
-        if not mine.any():
-            continue
-        by_cause: dict[str, float] = {}
-        for name in CAUSE_TEXT:
-            got = float(area[under][mine & (cause == name)].sum())
-            if got > 0:
-                by_cause[name] = got
-        out["parts"].append({
-            "area_m2": float(part_area[k]), "x": float(centres[k, 0]), "y": float(centres[k, 1]),
-            "bbox": [float(v) for v in bounds[k]], "min_dose_ratio": float(ratio[under][mine].min()),
-            "causes": sorted(by_cause, key=lambda c: -by_cause[c]),
-        })
-    if len(order) > MAX_PARTS:
-        out["more_parts"] = int(len(order) - MAX_PARTS)
-        out["more_parts_area_m2"] = float(part_area[order[MAX_PARTS:]].sum())
+    _add_parts(out, audit, under, cause)
     return out
 
 
@@ -246,7 +220,6 @@ def write_report(
     not_dosed = under_dosed_breakdown(room, progress, audit, at_planned, samples, lamp, outside, outcome, not_doseable)
     if Outcome.of(outcome) is Outcome.COMPLETE and not_dosed["area_m2"] > 0:
         outcome = honest_outcome(not_dosed)
-    under = audit.under_dosed
     report: dict[str, Any] = {
         "run_id": progress.run_id,
         "plan_hash": progress.plan_hash,
@@ -255,21 +228,7 @@ def write_report(
         "wall_time_s": wall_time_s,
         "room": shapely.geometry.mapping(room),
         "position_error_m": position_error_m,
-        "stops": [
-            {
-                "x": s.x_m,
-                "y": s.y_m,
-                "planned_s": s.planned_s,
-                "delivered_s": s.delivered_s,
-                "status": s.status.value,
-                "poses": [p.to_json() for p in s.dwell_poses()],
-                "max_offset_m": s.max_offset_m(),
-                "outside_disc": pos in outside,
-                **({"reason": s.reason} if s.reason else {}),
-                **({"compensation": True} if s.compensation else {}),
-            }
-            for pos, s in enumerate(progress.stops)
-        ],
+        "stops": _stop_entries(progress, outside),
         "skipped_stops": [pos for pos, s in enumerate(progress.stops) if s.status is StopStatus.SKIPPED],
         "outside_disc_stops": outside,
         "interruptions": [i.to_json() for i in progress.interruptions],
@@ -282,23 +241,7 @@ def write_report(
         "planned_coverage_pct": planned_coverage_pct,
         "not_dosed": not_dosed,
         "compensation": progress.compensation_summary,
-        "audit": {
-            "spacing_m": audit.spacing_m,
-            "audited_coverage_pct": audit.coverage_pct,
-            "min_dose_ratio": audit.min_ratio,
-            "p1_dose_ratio": audit.p1_ratio,
-            "under_dosed_area_m2": audit.under_dosed_area_m2,
-            "under_dosed": shapely.geometry.mapping(under) if not under.is_empty else None,
-            "audit_s": audit_s,
-            "at": "dwell poses",
-            "dwell_poses": int(len(points.xy)),
-            "poses_outside_room": [
-                {"stop": pos, "x": x, "y": y, "dwell_s": t} for pos, x, y, t in points.outside_room
-            ],
-            "at_planned_coverage_pct": None if at_planned is None else at_planned.coverage_pct,
-            "at_planned_min_dose_ratio": None if at_planned is None else at_planned.min_ratio,
-            "note": "audited at the journalled dwell poses; dose delivered while driving is not credited",
-        },
+        "audit": _audit_entry(audit, audit_s, points, at_planned),
     }
     if extra:
         report.update(extra)
@@ -313,6 +256,83 @@ def write_report(
     except Exception:  # the image is a convenience; the report stands without it
         log.exception("could not render dose.png")
     return report
+
+
+def _add_parts(out: dict[str, Any], audit: Any, under: NDArray[np.intp], cause: NDArray[np.object_]) -> None:
+    """``out["parts"]``: the under-dosed geometry's pieces, largest first (at most
+    :data:`MAX_PARTS`; ``more_parts`` counts the rest), each under-dosed sample given to
+    the nearest piece, with its area, centroid, bounding box, least dose ratio and causes."""
+    area = audit.sample_area_m2
+    ratio = audit.dose_j_m2 / audit.threshold_j_m2
+    parts = shapely.get_parts(audit.under_dosed)
+    parts = parts[(shapely.get_type_id(parts) == 3) & (shapely.area(parts) > 0)] if len(parts) else parts
+    if len(parts) == 0:
+        return
+    owner = shapely.STRtree(parts).query_nearest(shapely.points(audit.samples_xy[under]), return_distance=False)[1]
+    part_area = np.bincount(owner, weights=area[under], minlength=len(parts))
+    centres = shapely.get_coordinates(shapely.centroid(parts))
+    bounds = shapely.bounds(parts)
+    order = np.argsort(-part_area, kind="stable")
+    for k in order[:MAX_PARTS]:
+        mine = owner == k
+        if not mine.any():
+            continue
+        by_cause: dict[str, float] = {}
+        for name in CAUSE_TEXT:
+            got = float(area[under][mine & (cause == name)].sum())
+            if got > 0:
+                by_cause[name] = got
+        out["parts"].append({
+            "area_m2": float(part_area[k]), "x": float(centres[k, 0]), "y": float(centres[k, 1]),
+            "bbox": [float(v) for v in bounds[k]], "min_dose_ratio": float(ratio[under][mine].min()),
+            "causes": sorted(by_cause, key=lambda c: -by_cause[c]),
+        })
+    if len(order) > MAX_PARTS:
+        out["more_parts"] = int(len(order) - MAX_PARTS)
+        out["more_parts_area_m2"] = float(part_area[order[MAX_PARTS:]].sum())
+
+
+def _stop_entries(progress: MissionProgress, outside: list[int]) -> list[dict[str, Any]]:
+    """The report's ``stops``: planned and delivered, with the dwell poses."""
+    return [
+        {
+            "x": s.x_m,
+            "y": s.y_m,
+            "planned_s": s.planned_s,
+            "delivered_s": s.delivered_s,
+            "status": s.status.value,
+            "poses": [p.to_json() for p in s.dwell_poses()],
+            "max_offset_m": s.max_offset_m(),
+            "outside_disc": pos in outside,
+            **({"reason": s.reason} if s.reason else {}),
+            **({"compensation": True} if s.compensation else {}),
+        }
+        for pos, s in enumerate(progress.stops)
+    ]
+
+
+def _audit_entry(audit: AuditResult, audit_s: float, points: DwellPoints,
+                 at_planned: AuditResult | None) -> dict[str, Any]:
+    """The report's ``audit``: the delivered dose audited at the dwell poses (and, for
+    comparison, at the planned points)."""
+    under = audit.under_dosed
+    return {
+        "spacing_m": audit.spacing_m,
+        "audited_coverage_pct": audit.coverage_pct,
+        "min_dose_ratio": audit.min_ratio,
+        "p1_dose_ratio": audit.p1_ratio,
+        "under_dosed_area_m2": audit.under_dosed_area_m2,
+        "under_dosed": shapely.geometry.mapping(under) if not under.is_empty else None,
+        "audit_s": audit_s,
+        "at": "dwell poses",
+        "dwell_poses": int(len(points.xy)),
+        "poses_outside_room": [
+            {"stop": pos, "x": x, "y": y, "dwell_s": t} for pos, x, y, t in points.outside_room
+        ],
+        "at_planned_coverage_pct": None if at_planned is None else at_planned.coverage_pct,
+        "at_planned_min_dose_ratio": None if at_planned is None else at_planned.min_ratio,
+        "note": "audited at the journalled dwell poses; dose delivered while driving is not credited",
+    }
 
 
 def report_warnings(report: dict[str, Any]) -> list[str]:

@@ -1,8 +1,10 @@
 """Running a mission: config -> room and plan -> drivers -> tree -> loop -> journal, report.
 
 :class:`Mission` does the work in the calling thread (headless runs, cron);
-:class:`ThreadedMission` runs the same loop in a thread and publishes
-:class:`~mission.snapshot.MissionSnapshot` s for the console.
+:class:`mission.threaded.ThreadedMission` runs the same loop in a thread and publishes
+:class:`~mission.snapshot.MissionSnapshot` s for the console. The plan comes from
+:mod:`mission.plan`, the drivers from :mod:`mission.hardware`, the compensation pass
+from :mod:`mission.compensation`.
 
 Order of start-up (each step can refuse with a one-line reason and an exit code):
 
@@ -38,47 +40,39 @@ import datetime as _dt
 import gc
 import json
 import logging
-import math
 import os
-import re
 import shlex
 import signal
 import threading
 import time
-import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import py_trees
-import shapely
-from shapely.ops import nearest_points
-
-from drivers.base import Battery, Beacon, DriveBase, Lamp, LampState, Navigator, SafetyInputs
+from drivers.base import LampState
 from drivers.clock import Clock, MonotonicClock, SimClock
-from drivers.registry import DriverContext, create, resolve
-from drivers.scenario import load_scenario
+from mission.compensation import make_compensator
 from mission.config import MissionConfig
-from mission.errors import ConfigError, RunRefused
+from mission.errors import RunRefused
 from mission.exitcodes import ExitCode
-from mission.journal import Journal, Recovered, recover, set_aside
-from mission.report import dwell_points, write_report
-from mission.snapshot import DriverHealthView, MissionSnapshot, MissionStatic, StopView
+from mission.hardware import (
+    build_drivers,
+    lamp_hours_path,
+    make_navigator,
+    restore_lamp_hours,
+    safety_policy,
+    save_lamp_hours,
+)
+from mission.journal import Journal
+from mission.plan import PreparedPlan, lamp_model, prepare_plan
+from mission.previous import PreviousRun, StartFlags
+from mission.report import write_report
 from planning import interrupt
-from planning.dose.compensate import CompensationPlan, plan_compensation
-from planning.dose.grids import GridTooLarge
-from planning.dose.lamp import LampModel
-from planning.dose.planner import PlanSettings
-from planning.errors import InputError
-from planning.pipeline import PlanRequest, RoomSpec, load_room, make_plan, plan_hash
-from planning.planfile import check_plan_room, read_plan, write_plan
-from planning.route.geodesic import GeodesicGraph
-from planning.route.planner import MotionLimits
+from planning.route.paths import make_path_to
 from trees.build import create_root
-from trees.context import Drivers, MissionContext, MissionPlan, Operator, SafetyPolicy
-from trees.progress import MissionProgress, Outcome, StopProgress, StopStatus
+from trees.context import MissionContext, MissionPlan, Operator
+from trees.progress import MissionProgress, Outcome
 from trees.runtime import LoopStats, MissionTicker, run_until_done
 from trees.watchdog import LampWatchdog
 
@@ -88,20 +82,8 @@ log = logging.getLogger(__name__)
 #: :class:`trees.watchdog.LampWatchdog`); a robot's trips at ``safety.watchdog_periods``.
 DRY_RUN_WATCHDOG_MIN_S = 1.0
 
-#: In a dry run the sim robot's footprint is this much smaller than the planning
-#: radius: planned legs graze the reachable region's edge.
-SIM_FOOTPRINT_MARGIN_M = 0.05
 #: Dry-run step while driving with the sim navigator (mission seconds).
 DRY_RUN_DRIVE_STEP_S = 0.5
-#: A pose this close outside the reachable region is joined to it by a straight step.
-SNAP_TO_REGION_M = 0.15
-#: Default cap of the compensation pass's extra dwell (``planner.compensation_max_s``):
-#: this fraction of the plan's dwell.
-COMPENSATION_PLAN_FRACTION = 0.25
-#: Share of the battery's reach (above the reserve, after the rest of the plan) the
-#: compensation pass may plan as dwell: the rest is for driving to its stops, warm-ups
-#: after interruptions and the way home.
-COMPENSATION_BATTERY_SHARE = 0.8
 
 
 #: The steps of :meth:`Mission.prepare`, in order (what its ``on_stage`` is told).
@@ -162,246 +144,6 @@ def exit_code_for(outcome: str | None) -> ExitCode:
     return ExitCode.ABORTED if kind is None else OUTCOME_EXIT_CODES[kind]
 
 
-# ---------------------------------------------------------------------------- plan
-def lamp_model(cfg: MissionConfig) -> LampModel:
-    lamp = cfg["lamp"]
-    return LampModel(
-        power_w=lamp["power_w"],
-        height_m=lamp["height_m"],
-        dose_j_m2=lamp["dose_j_m2"],
-        shadow_radius_m=lamp["shadow_radius_m"],
-        robot_radius_m=cfg["robot"]["radius_m"],
-    )
-
-
-def plan_request(cfg: MissionConfig) -> PlanRequest:
-    room = cfg["room"]
-    robot = cfg["robot"]
-    planner = cfg["planner"]
-    source = room["map"] or room["polygon"]
-    spec = RoomSpec(
-        source=Path(source),
-        seed_xy=None if room["seed"] is None else (room["seed"][0], room["seed"][1]),
-        zone_path=None if room["zone"] is None else Path(room["zone"]),
-        closing_radius_m=room["closing_m"],
-        tolerance_m=room["tolerance_m"],
-        simplify=room["simplify"],
-        min_area_m2=room["min_area_m2"],
-        avoid_unknown=room["avoid_unknown"],
-        robot_radius_m=robot["radius_m"],
-    )
-    try:
-        settings = PlanSettings(
-            method=planner["method"],
-            eps_m=planner["eps_m"],
-            room_eps_m=planner["room_eps_m"],
-            lamp=lamp_model(cfg),
-            walls=planner["walls"],
-            position_error_m=planner["position_error_m"],
-            max_cell_dwell_s=planner["max_cell_dwell_s"],
-            max_grid_mib=planner["max_grid_mib"],
-        )
-    except InputError as err:  # the config's name for the field, on one line
-        raise ConfigError(err.reason, file=cfg.path, field=f"planner.{err.field}" if err.field else "[planner]",
-                          **({"value": err.value} if err.has_value else {})) from err
-    start = cfg["start"]["pose"]
-    limits = MotionLimits(
-        max_speed_mps=robot["max_speed_mps"],
-        max_accel_mps2=robot["max_accel_mps2"],
-        max_turn_rate_radps=robot["max_turn_rate_radps"],
-    )
-    return PlanRequest(
-        room=spec, settings=settings, start_xy=(start[0], start[1]), limits=limits,
-        audit_spacing_m=planner["audit_spacing_m"],
-    )
-
-
-@dataclass
-class PreparedPlan:
-    mission_plan: MissionPlan
-    planned_coverage_pct: float | None
-    region: shapely.Geometry
-    source: str  # "saved", "cache" or "planned"
-
-
-def prepare_plan(cfg: MissionConfig, run_dir: Path, *, log_note: Callable[[str], None] = log.info,
-                 progress: Callable[[str, float], None] | None = None) -> PreparedPlan:
-    """The mission's plan: the saved one (``planner.plan``), the run directory's cached
-    one when its hash matches the inputs, or a new one (``progress`` gets the planner's
-    stages, as for :func:`planning.pipeline.make_plan`)."""
-    request = plan_request(cfg)
-    loaded = load_room(request.room)
-    start = request.start_xy
-    if start is None:  # plan_request always sets it from start.pose
-        raise RuntimeError("the plan request has no start position")
-    digest = plan_hash(request, loaded.polygon, start)
-    saved_path = cfg["planner"]["plan"]
-    cache = run_dir / "plan" / "plan.json"
-    source = "planned"
-    saved = None
-    if saved_path is not None:
-        saved = read_plan(Path(saved_path))
-        if saved.plan_hash != digest:
-            raise ConfigError(
-                f"was made for other inputs (plan hash {saved.plan_hash}, these inputs give {digest});"
-                " re-plan with `uvc plan` or remove planner.plan",
-                file=cfg.path, field="planner.plan", value=saved_path,
-            )
-        check_plan_room(saved, loaded.polygon)
-        source = "saved"
-    elif cache.exists():
-        try:
-            candidate = read_plan(cache)
-        except InputError as err:
-            log.warning("ignoring an unreadable cached plan: %s", err)
-        else:
-            try:
-                check_plan_room(candidate, loaded.polygon)
-            except InputError as err:
-                log.warning("ignoring a cached plan made for another room: %s", err)
-            else:
-                if candidate.plan_hash == digest:
-                    saved, source = candidate, "cache"
-    if saved is None:
-        log_note(f"planning {Path(request.room.source).name} ({request.settings.method}, "
-                 f"eps {request.settings.eps_m} m, room cells {request.settings.room_eps_m} m)")
-        try:
-            result = make_plan(request, loaded=loaded, progress=progress)
-        except GridTooLarge as err:  # told with the config's names
-            raise err.renamed({k: f"planner.{k}" for k in ("eps_m", "room_eps_m")} | {"search_eps_m": "planner.eps_m"},
-                              "planner.max_grid_mib", file=str(cfg.path)) from None
-        except InputError as err:
-            if err.file is None and err.field in ("start", "start_xy"):  # the config's start pose
-                raise ConfigError(err.reason, file=cfg.path, field="start.pose", value=cfg["start"]["pose"]) from err
-            raise
-        write_plan(cache.parent, result)
-        saved = read_plan(cache)
-    order = saved.order
-    stops = saved.stops_xy[order] if len(order) else saved.stops_xy
-    dwell = saved.dwell_s[order] if len(order) else saved.dwell_s
-    plan = MissionPlan(
-        plan_hash=saved.plan_hash,
-        stops_xy=stops,
-        dwell_s=dwell,
-        legs=saved.legs,
-        room=saved.room,
-        reachable=saved.reachable,
-        extra={"travel_s": float(saved.summary.get("travel_s") or 0.0), "summary": saved.summary},
-        not_doseable=saved.not_doseable,
-    )
-    coverage = saved.summary.get("audited_coverage_pct")
-    claimed = saved.summary.get("coverage_pct")
-    planned = min(v for v in (coverage, claimed) if v is not None) if (coverage or claimed) is not None else None
-    return PreparedPlan(plan, planned, saved.reachable, source)
-
-
-# ------------------------------------------------------------------------ drivers
-def build_drivers(cfg: MissionConfig, clock: Clock, run_dir: Path, *, dry_run: bool,
-                  room: shapely.Polygon, scenario: Path | None) -> tuple[Drivers, Any]:
-    """The drivers (not opened) and, in a dry run, the sim world."""
-    if dry_run:
-        from drivers.sim import SimWorld, sim_drivers
-
-        check_driver_tables(cfg, clock, run_dir)
-
-        if not isinstance(clock, SimClock):
-            raise TypeError(f"a dry run needs the sim clock, not {type(clock).__name__}")
-        settings = dict(cfg.sim)
-        pose = cfg["start"]["pose"]
-        settings.setdefault("start_x_m", pose[0])
-        settings.setdefault("start_y_m", pose[1])
-        settings.setdefault("start_yaw_rad", pose[2])
-        settings.setdefault("robot_radius_m", max(0.05, cfg["robot"]["radius_m"] - SIM_FOOTPRINT_MARGIN_M))
-        settings.setdefault("battery_capacity_wh", cfg["safety"]["battery_wh"])
-        settings.setdefault("arrival_error_m", cfg["robot"]["arrival_tolerance_m"])
-        scen = load_scenario(scenario) if scenario is not None else None
-        world = SimWorld.from_settings(clock, room, settings, file=str(cfg.path), scenario=scen)
-        d = sim_drivers(world)
-        drivers = Drivers(
-            drive=d["drive"], lamp=d["lamp"], safety=d["safety"], battery=d["battery"], beacon=d["beacon"]
-        )
-        return drivers, world
-    context = DriverContext(clock=clock, config_file=str(cfg.path), state_dir=run_dir)
-    built: dict[str, Any] = {}
-    for role in ("drive", "lamp", "safety"):
-        if role not in cfg.drivers:
-            raise ConfigError("missing driver table (or run with --dry-run)", file=cfg.path, field=f"[drivers.{role}]")
-    for role, table in cfg.drivers.items():
-        built[role] = create(role, table, context)
-    kinds = {"drive": DriveBase, "lamp": Lamp, "safety": SafetyInputs, "battery": Battery, "beacon": Beacon}
-    for role, driver in built.items():
-        if not isinstance(driver, kinds[role]):
-            raise ConfigError(f"{type(driver).__name__} is not a {kinds[role].__name__}", file=cfg.path,
-                              field=f"drivers.{role}.kind", value=cfg.drivers[role].get("kind"))
-    drivers = Drivers(drive=built["drive"], lamp=built["lamp"], safety=built["safety"],
-                      battery=built.get("battery"), beacon=built.get("beacon"))
-    return drivers, None
-
-
-def check_driver_tables(cfg: MissionConfig, clock: Clock, run_dir: Path) -> None:
-    """A dry run drives the sim in place of the configured drivers; their tables are
-    still checked, as a run on the robot would (role, kind, every setting; nothing is
-    opened), so a typo does not wait for the first night on the robot."""
-    context = DriverContext(clock=clock, config_file=str(cfg.path), state_dir=run_dir)
-    for role, table in cfg.drivers.items():
-        if table.get("kind") == "sim":
-            resolve(role, "sim", config_file=str(cfg.path))  # the role must exist
-            continue
-        create(role, table, context)
-
-
-#: A region the robot drives in (what GeodesicGraph takes).
-Polygonal = shapely.Polygon | shapely.MultiPolygon
-
-
-def make_path_to(
-    region: Polygonal, avoid: Callable[[], list[tuple[float, float, float]]] | None = None
-) -> Callable[[tuple[float, float], tuple[float, float]], np.ndarray | None]:
-    """Geodesic paths in ``region``; ``avoid()`` lists discs met blocked on the way
-    (the graph is rebuilt, once per new set, on the region without them)."""
-    graphs: dict[tuple[tuple[float, float, float], ...], tuple[GeodesicGraph, Polygonal]] = {}
-
-    def graph_for(a: tuple[float, float]) -> tuple[GeodesicGraph, Polygonal]:
-        # a disc holding the robot itself cannot be avoided: leave it out
-        discs = tuple(
-            d for d in (avoid() if avoid is not None else ()) if math.hypot(a[0] - d[0], a[1] - d[1]) > d[2]
-        )
-        if discs not in graphs:
-            area = region
-            if discs:
-                holes = shapely.union_all([shapely.Point(x, y).buffer(r, quad_segs=4) for x, y, r in discs])
-                # a polygonal region less polygons is polygonal (or empty: then the region)
-                cut = region.difference(holes)
-                if isinstance(cut, (shapely.Polygon, shapely.MultiPolygon)) and not cut.is_empty:
-                    area = cut
-            graphs[discs] = (GeodesicGraph(area), area)
-        return graphs[discs]
-
-    def snap(p: tuple[float, float], prepared: Polygonal) -> tuple[tuple[float, float], bool]:
-        point = shapely.Point(p)
-        if prepared.buffer(1e-6).covers(point):
-            return p, False
-        if prepared.distance(point) > SNAP_TO_REGION_M:
-            return p, False
-        q = nearest_points(prepared, point)[0]
-        # step a hair inside
-        return (float(q.x), float(q.y)), True
-
-    def path_to(a: tuple[float, float], b: tuple[float, float]) -> np.ndarray | None:
-        graph, prepared = graph_for(a)
-        a2, snapped = snap(a, prepared)
-        b2, _ = snap(b, prepared)
-        dist = graph.distances(np.array([a2, b2], dtype=np.float64))
-        if not math.isfinite(float(dist[0, 1])):
-            return None
-        path = graph.path(0, 1)
-        if snapped:
-            path = np.vstack([np.asarray(a, dtype=np.float64)[None], path])
-        return path
-
-    return path_to
-
-
 # ------------------------------------------------------------------------ mission
 class Mission:
     """One run of a mission config (see the module docstring)."""
@@ -434,14 +176,13 @@ class Mission:
         self.report: dict[str, Any] | None = None
         self.on_tick: Callable[[], None] | None = None
         self._fired_journalled = 0
-        #: the journal's last seq when resuming (the resumed run continues it)
-        self._resume_seq = 0
-        #: how this run resumed an interrupted one (journalled in ``run_started``); None: a fresh run
-        self._resumed: dict[str, Any] | None = None
-        #: damage found in this run directory's journal or state and set aside
-        #: (``journal_repaired`` lines, see :func:`mission.journal.set_aside`); in the report
-        self.journal_recovery: list[dict[str, Any]] = []
-        self._damage_note = ""
+        #: the previous run of the run directory and what it means for this one
+        self.previous = PreviousRun(
+            self.run_dir,
+            StartFlags(resume=options.resume, ack_unclean=options.ack_unclean, headless=options.headless,
+                       resumes_unattended=self.resumes_unattended),
+            config_path=cfg.path, command=self.command, note=self.note, warn=self._warn,
+            rebuild_report=self._rebuild_report)
         #: The signal (SIGINT / SIGTERM) that stopped the loop, if one did.
         self._signal: int | None = None
 
@@ -452,6 +193,11 @@ class Mission:
             self.ctx.note(text)
         else:
             log.info(text)
+
+    def _warn(self, text: str) -> None:
+        """A note that reaches a cron log too (warnings go to stderr)."""
+        self.notes.append(text)
+        log.warning(text)
 
     def _take_lock(self) -> None:
         """The run directory's lock, then the robot's (one run per robot, whatever the
@@ -508,125 +254,7 @@ class Mission:
         safety = self.cfg["safety"]
         return bool(self.options.headless and safety["unattended"] and safety["unattended_resume"] == "resume")
 
-    def _recover(self) -> Recovered | None:
-        """The previous run of this run directory; damaged files are set aside first
-        (renamed, never deleted) and the directory recovered from what precedes the
-        damage (see :mod:`mission.journal`)."""
-        rec = recover(self.run_dir)
-        if rec is not None and rec.damage:
-            found = [d for d in rec.damage if not d.torn]
-            rec = set_aside(self.run_dir, rec)  # logs a warning per damaged file
-            if found:
-                self._damage_note = "; ".join(d.describe() for d in found) + " (set aside, see journal_repaired)"
-        if rec is not None:
-            self.journal_recovery = [dict(r) for r in rec.repairs]
-        return rec
-
-    def _progress(self, plan: MissionPlan) -> MissionProgress:
-        rec = self._recover()
-        if rec is not None and rec.progress is None:
-            # the state file is damaged and the journal holds no base to rebuild it from
-            if not self.options.ack_unclean:
-                raise RunRefused(
-                    f"{self.run_dir}: the previous run's state file is damaged and its journal cannot rebuild it"
-                    " (kept aside: see the journal_repaired lines of journal.jsonl); nothing can be resumed;"
-                    " start afresh with"
-                    f" `{self.command('--ack-unclean')}`", ExitCode.REFUSED)
-            self._archive(f"unknown-{_dt.datetime.now():%Y%m%dT%H%M%S}")
-            return self._fresh_progress(plan)
-        progress_was = None if rec is None else rec.progress
-        unclean = rec is not None and not rec.clean
-        # a run that credited no dose (a failed start, or stopped before its first dwell)
-        # owes nothing a resume would keep: a fresh start delivers the same plan
-        nothing_delivered = progress_was is not None and progress_was.outcome is None and not any(
-            s.delivered_s > 0 or s.status in (StopStatus.DONE, StopStatus.SKIPPED) for s in progress_was.stops)
-        # a run that finished (its outcome is journalled) but was stopped before its
-        # journal was closed (killed while it wrote its report): nothing left to resume
-        finished_unclosed = unclean and progress_was is not None and progress_was.outcome is not None
-        # under the explicit unattended policy a plain headless start (the cron line)
-        # resumes an interrupted run that delivered dose, as --resume would
-        auto = (unclean and not self.options.resume and not self.options.ack_unclean and not nothing_delivered
-                and not finished_unclosed and self.resumes_unattended)
-        if self.options.resume or auto:
-            if rec is None or progress_was is None or rec.clean or progress_was.outcome is not None:
-                raise RunRefused(f"{self.run_dir}: nothing to resume (no interrupted run); start a new run with"
-                                 f" `{self.command()}`", ExitCode.REFUSED)
-            if progress_was.plan_hash != plan.plan_hash:
-                what = "" if not auto else (
-                    f" (the interrupted run {progress_was.run_id} cannot be resumed under"
-                    " safety.unattended_resume: its plan is not the one the inputs give now)")
-                raise RunRefused(
-                    f"{self.run_dir}: the interrupted run used plan {progress_was.plan_hash}, the inputs now give"
-                    f" {plan.plan_hash}{what}; start afresh with `{self.command('--ack-unclean')}`", ExitCode.REFUSED)
-            if self.options.headless and not self.resumes_unattended:
-                raise RunRefused(
-                    "resuming an interrupted run unattended needs safety.unattended = true and"
-                    f" safety.unattended_resume = \"resume\" in {self.cfg.path}; or resume it attended, from a"
-                    f" terminal: `{self.command('--resume', headless=False)}`", ExitCode.REFUSED)
-            progress = progress_was
-            progress.resumed += 1
-            for stop in progress.stops:
-                if stop.status is StopStatus.ACTIVE:
-                    stop.status = StopStatus.PENDING
-            owed = sum(s.remaining_s for s in progress.stops if s.status is StopStatus.PENDING)
-            self._resume_seq = rec.seq
-            self._resumed = {
-                "by": "unattended policy" if auto else "--resume",
-                "owed_s": owed,
-                "delivered_s": progress.delivered_total_s,
-                "previous_error": rec.last_error,
-            }
-            if auto:
-                # said in the cron log too (warnings reach stderr): the night after a fault
-                why = f" ({rec.last_error})" if rec.last_error else ""
-                text = (f"the previous run {progress.run_id} ended uncleanly{why} with"
-                        f" {progress.delivered_total_s:.0f} s of {progress.planned_total_s:.0f} s delivered:"
-                        f" resuming it automatically (safety.unattended_resume = \"resume\"): {owed:.0f} s of"
-                        " dwell still owed; lamp off until armed again (preflight, clear time, countdown)")
-                self.notes.append(text)
-                log.warning(text)
-            else:
-                self.note(f"resuming run {progress.run_id}: {owed:.0f} s of dwell still owed;"
-                          " lamp off until confirmed")
-            return progress
-        if finished_unclosed and not self.options.ack_unclean:
-            if progress_was is None:  # finished_unclosed says there is one
-                raise RuntimeError(f"{self.run_dir}: a finished previous run without its progress")
-            text = (f"the previous run {progress_was.run_id} finished ({progress_was.outcome}) but was stopped"
-                    " before its journal was closed: nothing to resume, starting afresh (its files are archived)")
-            self.notes.append(text)
-            log.warning(text)
-        elif unclean and nothing_delivered and not self.options.ack_unclean:
-            if progress_was is None or rec is None:  # nothing_delivered says there is one
-                raise RuntimeError(f"{self.run_dir}: an unclean previous run without its progress")
-            why = f" ({rec.last_error})" if rec.last_error else ""
-            self.note(f"the previous run {progress_was.run_id} ended before any dose was delivered{why}:"
-                      " nothing to resume, starting afresh (its files are archived)")
-        elif unclean and not self.options.ack_unclean:
-            if rec is None or progress_was is None:  # unclean says there is one (with progress: see above)
-                raise RuntimeError(f"{self.run_dir}: an unclean previous run without its progress")
-            why = f", {rec.last_error}" if rec.last_error else ""
-            if self._damage_note:
-                why += f"; damaged: {self._damage_note}"
-            if self.options.headless:
-                # without the unattended resume policy a headless run cannot resume it
-                how = (f" continue it attended, from a terminal, with `{self.command('--resume', headless=False)}`"
-                       f" (or let the headless run resume it by itself: safety.unattended_resume = \"resume\" in"
-                       f" {self.cfg.path}) or start afresh with `{self.command('--ack-unclean')}`")
-            else:
-                how = (f" continue it with `{self.command('--resume')}` or start afresh with"
-                       f" `{self.command('--ack-unclean')}`")
-            raise RunRefused(
-                f"{self.run_dir}: the previous run {progress_was.run_id} ended uncleanly"
-                f" ({progress_was.delivered_total_s:.0f} s of {progress_was.planned_total_s:.0f} s delivered{why});"
-                + how, ExitCode.REFUSED)
-        if rec is not None and progress_was is not None:
-            self._archive(progress_was.run_id)
-            if finished_unclosed:
-                self._report_archived(progress_was, plan)
-        return self._fresh_progress(plan)
-
-    def _report_archived(self, progress: MissionProgress, plan: MissionPlan) -> None:
+    def _rebuild_report(self, progress: MissionProgress, plan: MissionPlan) -> None:
         """The report of a run that finished but was stopped before its report was
         written (``history/RUN_ID/report.json``), rebuilt from its journal."""
         dest = self.run_dir / "history" / progress.run_id
@@ -652,23 +280,6 @@ class Mission:
             log.warning("could not rebuild the report of the finished run %s: %s", progress.run_id, err)
         else:
             self.note(f"rebuilt the missing report of run {progress.run_id}: {path}")
-
-    def _fresh_progress(self, plan: MissionPlan) -> MissionProgress:
-        run_id = _dt.datetime.now().strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:6]
-        stops = [
-            StopProgress(index=k, x_m=float(x), y_m=float(y), planned_s=float(t))
-            for k, ((x, y), t) in enumerate(zip(plan.stops_xy, plan.dwell_s, strict=True))
-        ]
-        return MissionProgress(run_id=run_id, plan_hash=plan.plan_hash, stops=stops)
-
-    def _archive(self, run_id: str) -> None:
-        """Move the previous run's files to history/RUN_ID/ (nothing is deleted)."""
-        dest = self.run_dir / "history" / run_id
-        dest.mkdir(parents=True, exist_ok=True)
-        for name in ("journal.jsonl", "state.json", "report.json", "dose.png"):
-            src = self.run_dir / name
-            if src.exists():
-                os.replace(src, dest / name)
 
     def prepare(self, *, on_stage: Callable[[str], None] | None = None,
                 plan_progress: Callable[[str, float], None] | None = None) -> None:
@@ -696,11 +307,12 @@ class Mission:
             self.prepared = prepare_plan(self.cfg, self.run_dir, log_note=self.note, progress=plan_progress)
             plan = self.prepared.mission_plan
             stage("previous run")
-            progress = self._progress(plan)
+            progress = self.previous.progress_for(plan)
             # a resumed run's journal continues the interrupted one's, seq included
-            self.journal = Journal(self.run_dir, seq=self._resume_seq)
+            self.journal = Journal(self.run_dir, seq=self.previous.resume_seq)
             self.journal.attach(progress)
-            resume: dict[str, Any] = {} if self._resumed is None else {"resume": self._resumed}
+            resumed = self.previous.resumed
+            resume: dict[str, Any] = {} if resumed is None else {"resume": resumed}
             progress.event("run_started", t_s=self.clock.now(), dry_run=self.options.dry_run,
                            resumed=progress.resumed, plan_source=self.prepared.source, pid=os.getpid(), **resume)
             stage("drivers")
@@ -730,37 +342,10 @@ class Mission:
         drivers, world = build_drivers(cfg, self.clock, self.run_dir, dry_run=self.options.dry_run,
                                        room=plan.room, scenario=self.options.scenario)
         self.world = world
-        self._restore_lamp_hours(drivers.lamp)
+        restore_lamp_hours(self.lamp_hours_path, drivers.lamp)
         safety = cfg["safety"]
-        lamp = cfg["lamp"]
-        policy = SafetyPolicy(
-            clear_time_s=safety["clear_time_s"],
-            countdown_s=safety["countdown_s"],
-            warmup_s=lamp["warmup_s"],
-            max_continuous_on_s=lamp["max_continuous_on_s"],
-            cooldown_s=lamp["cooldown_s"],
-            unattended=self.operator.unattended,
-            credit_unconfirmed=lamp["credit_unconfirmed"],
-            battery_low_fraction=safety["battery_low_fraction"],
-            battery_reserve_fraction=safety["battery_reserve_fraction"],
-            battery_wh=safety["battery_wh"],
-            power_w=safety["power_w"],
-            hours_limit=lamp["hours_limit"],
-        )
-        navigator: Navigator
-        pose_source: Callable[[], Any] | None = None  # the sim's odometry is its map pose
-        if world is not None:
-            from drivers.navigator import SimNavigator
-
-            navigator = SimNavigator(world, speed_mps=cfg["robot"]["max_speed_mps"],
-                                     turn_rate_radps=cfg["robot"]["max_turn_rate_radps"])
-            world.set_stops(plan.stops_xy)
-        else:
-            from drivers.navigator import DiffDriveNavigator, PursuitSettings
-
-            navigator = DiffDriveNavigator(drivers.drive, self.clock,
-                                           PursuitSettings.from_mapping(cfg.navigator, file=str(cfg.path)))
-            pose_source = navigator.pose
+        policy = safety_policy(cfg, unattended=self.operator.unattended)
+        navigator, pose_source = make_navigator(cfg, drivers, self.clock, world, plan)
         start = cfg["start"]["pose"]
         dock = cfg["dock"]["pose"]
         tick_period = 1.0 / cfg["mission"]["tick_hz"]
@@ -773,7 +358,7 @@ class Mission:
             plan=plan,
             navigator=navigator,
             path_to=make_path_to(plan.reachable, avoid=lambda: ctx.avoid_discs),
-            compensate=_compensator(cfg, reach_s=lambda: ctx.battery_reach_s),
+            compensate=make_compensator(cfg, reach_s=lambda: ctx.battery_reach_s),
             dock_xy=None if dock is None else (dock[0], dock[1]),
             start_xy=(start[0], start[1]),
             arrival_tolerance_m=cfg["robot"]["arrival_tolerance_m"],
@@ -789,29 +374,10 @@ class Mission:
                                      on_trip=self._on_watchdog)
         self.ticker = MissionTicker(root, ctx, watchdog=self.watchdog)
 
-    # -- lamp hours ---------------------------------------------------------------
     @property
     def lamp_hours_path(self) -> Path:
-        """The lamp-hours counter of this mission's lamp (a dry run's sim lamp keeps its own)."""
-        return self.run_dir / ("lamp_hours.sim.json" if self.options.dry_run else "lamp_hours.json")
-
-    def _restore_lamp_hours(self, lamp: Lamp) -> None:
-        path = self.lamp_hours_path
-        if not path.exists():
-            return
-        try:
-            hours = float(json.loads(path.read_text(encoding="utf-8"))["lamp_hours"])
-            lamp.restore_hours(hours)
-        except (OSError, ValueError, KeyError, TypeError) as err:
-            raise ConfigError(f"unreadable lamp-hours counter: {err}", file=path, field="lamp_hours") from err
-
-    def _save_lamp_hours(self, hours: float) -> None:
-        from planning.atomicfile import write_json_atomic
-
-        try:
-            write_json_atomic(self.lamp_hours_path, {"lamp_hours": hours, "updated": _dt.datetime.now().isoformat()})
-        except OSError:
-            log.exception("could not save the lamp-hours counter")
+        """The lamp-hours counter of this mission's lamp (see :func:`mission.hardware.lamp_hours_path`)."""
+        return lamp_hours_path(self.run_dir, dry_run=self.options.dry_run)
 
     # -- the loop ---------------------------------------------------------------
     def _on_watchdog(self, stalled_s: float) -> None:
@@ -1008,7 +574,7 @@ class Mission:
                 if self._lamp_at_close[1] is LampState.ON:
                     log.error("the lamp still reads ON after shutdown")
                 lamp_hours = ctx.drivers.lamp.lamp_hours
-                self._save_lamp_hours(lamp_hours)
+                save_lamp_hours(self.lamp_hours_path, lamp_hours)
                 for d in ctx.drivers.all():
                     d.close()
                 ctx.progress.event("run_ended", t_s=self.clock.now(), lamp_hours=lamp_hours,
@@ -1036,7 +602,7 @@ class Mission:
                 not_doseable=plan.not_doseable,
                 extra={"dry_run": self.options.dry_run, "plan_source": self.prepared.source,
                        "ticks": None if self.ticker is None else self.ticker.ticks,
-                       "journal_recovery": self.journal_recovery, "resume": self._resumed,
+                       "journal_recovery": self.previous.journal_recovery, "resume": self.previous.resumed,
                        **({"scenario": self._scenario_summary()} if self.world is not None else {})},
             )
         except Exception:
@@ -1065,173 +631,12 @@ class Mission:
             self.lock = None
 
     # -- for user interfaces ------------------------------------------------------
-    def static(self) -> MissionStatic:
-        if self.prepared is None:
-            raise RuntimeError("the mission is not prepared (call prepare() first)")
-        plan = self.prepared.mission_plan
-        room = plan.room
-        rings = tuple(tuple((float(x), float(y)) for x, y in ring.coords) for ring in [room.exterior, *room.interiors])
-        legs = tuple(tuple((float(x), float(y)) for x, y in leg) for leg in plan.legs)
-        return MissionStatic(name=self.cfg.name, room_rings=rings, legs=legs, dry_run=self.options.dry_run,
-                             run_dir=str(self.run_dir))
+    def elapsed_s(self) -> tuple[float, float]:
+        """Mission time and wall time since the loop started (s)."""
+        return self.clock.now() - self._sim0, time.monotonic() - self._wall0
 
-    def snapshot(self, seq: int) -> MissionSnapshot:
-        ctx = self.ctx
-        if ctx is None or self.ticker is None:
-            raise RuntimeError("the mission is not prepared (call prepare() first)")
-        reading = ctx.drivers.safety.read()
-        battery = ctx.drivers.battery.read() if ctx.drivers.battery is not None else None
-        pose = ctx.drivers.drive.odometry()
-        tip = self.ticker.tree.tip()
-        return MissionSnapshot(
-            t_s=ctx.clock.now() - self._sim0,
-            wall_s=time.monotonic() - self._wall0,
-            seq=seq,
-            phase=tip.name if tip is not None else "",
-            outcome=ctx.progress.outcome,
-            lamp_commanded=(self._lamp_at_close[0] if self._lamp_at_close else ctx.drivers.lamp.commanded()).value,
-            lamp_state=(self._lamp_at_close[1] if self._lamp_at_close else ctx.drivers.lamp.state()).value,
-            hazards=tuple(_bb_get("hazards") or ()),
-            door_closed=reading.door_closed,
-            motion=reading.motion,
-            estop_pressed=reading.estop_pressed,
-            battery_fraction=None if battery is None else battery.fraction,
-            battery_volts=None if battery is None else battery.volts,
-            drivers=tuple(DriverHealthView(h.name, h.kind, h.state.value, h.reason)
-                          for h in (d.health() for d in ctx.drivers.all())),
-            pose_xy_yaw=(pose.x_m, pose.y_m, pose.yaw_rad),
-            stops=tuple(StopView(s.x_m, s.y_m, s.planned_s, s.delivered_s, s.status.value) for s in ctx.progress.stops),
-            current_stop=ctx.progress.next_stop(),
-            awaiting_confirmation=ctx.operator.awaiting_confirmation,
-            paused=ctx.operator.paused,
-            tree_text=_ANSI.sub("", py_trees.display.unicode_tree(self.ticker.tree.root, show_status=True)),
-            events=tuple(ctx.events[-50:]),
-        )
-
-
-_ANSI = re.compile(r"\x1b\[[0-9;]*m")
-
-
-def _bb_get(key: str) -> Any:
-    try:
-        return py_trees.blackboard.Blackboard.get(f"/{key}")
-    except KeyError:
-        return None
-
-
-def compensation_budget(cfg: MissionConfig, progress: MissionProgress,
-                        reach_s: float | None) -> tuple[float, str]:
-    """The compensation pass's cap on extra dwell and what sets it: the smaller of
-    ``planner.compensation_max_s`` (default :data:`COMPENSATION_PLAN_FRACTION` of the
-    plan's dwell) and :data:`COMPENSATION_BATTERY_SHARE` of the battery's reach."""
-    given = cfg["planner"]["compensation_max_s"]
-    plan_s = sum(s.planned_s for s in progress.stops if not s.compensation)
-    if given is None:
-        budget, why = COMPENSATION_PLAN_FRACTION * plan_s, (
-            f"{COMPENSATION_PLAN_FRACTION:g} x the plan's {plan_s:.0f} s (planner.compensation_max_s)")
-    else:
-        budget, why = float(given), "planner.compensation_max_s"
-    if reach_s is not None and COMPENSATION_BATTERY_SHARE * reach_s < budget:
-        budget, why = COMPENSATION_BATTERY_SHARE * reach_s, (
-            f"{COMPENSATION_BATTERY_SHARE:g} x the battery's reach of {reach_s:.0f} s")
-    return budget, why
-
-
-def _compensator(cfg: MissionConfig, reach_s: Callable[[], float | None] = lambda: None,
-                 ) -> Callable[[MissionProgress, MissionPlan], CompensationPlan]:
-    lamp = lamp_model(cfg)
-    planner = cfg["planner"]
-    delta = planner["position_error_m"]
-
-    def compensate(progress: MissionProgress, plan: MissionPlan) -> CompensationPlan:
-        reached = [s for s in progress.stops if s.status is StopStatus.DONE]
-        skipped = [s for s in progress.stops if s.status is StopStatus.SKIPPED]
-        outside_pos = [pos for pos in progress.outside_disc(delta) if progress.stops[pos].status is StopStatus.DONE]
-        outside = [progress.stops[pos] for pos in outside_pos]
-        # the dose delivered so far, at the poses where it was delivered
-        points = dwell_points(progress, plan.room)
-        faulty_pos = [pos for pos, s in enumerate(progress.stops) if s.status is StopStatus.SKIPPED] + outside_pos
-        theirs = np.isin(points.stop, faulty_pos)
-        budget_s, budget_from = compensation_budget(cfg, progress, reach_s())
-        return plan_compensation(
-            plan.room,
-            reached_xy=np.array([[s.x_m, s.y_m] for s in reached]).reshape(-1, 2),
-            delivered_s=points.dwell_s,
-            delivered_xy=points.xy,
-            skipped_xy=np.array([[s.x_m, s.y_m] for s in skipped]).reshape(-1, 2),
-            outside_xy=np.array([[s.x_m, s.y_m] for s in outside]).reshape(-1, 2),
-            lamp=lamp,
-            room_eps_m=planner["room_eps_m"],
-            position_error_m=delta,
-            faulty_planned_s=np.array([s.planned_s for s in skipped + outside]),
-            faulty_pose_xy=points.xy[theirs],
-            faulty_pose_s=points.dwell_s[theirs],
-            max_extra_s=budget_s,
-            budget_from=budget_from,
-        )
-
-    return compensate
-
-
-# ------------------------------------------------------------------ the console's
-class ThreadedMission:
-    """A :class:`Mission` run in its own thread, publishing snapshots (for the console).
-
-    Implements :class:`mission.snapshot.MissionController`.
-    """
-
-    def __init__(self, mission: Mission, *, publish_hz: float = 10.0) -> None:
-        self.mission = mission
-        if mission.ticker is None:
-            mission.prepare()
-        self.static = mission.static()
-        self._latest: MissionSnapshot | None = None
-        self._seq = 0
-        self._period = 1.0 / publish_hz
-        self._last_pub = -math.inf
-        self._thread: threading.Thread | None = None
-        self.result: RunResult | None = None
-        self.error: BaseException | None = None
-        mission.on_tick = self._publish
-
-    def _publish(self, force: bool = False) -> None:
-        now = time.monotonic()
-        if not force and now - self._last_pub < self._period:
-            return
-        self._last_pub = now
-        self._seq += 1
-        self._latest = self.mission.snapshot(self._seq)
-
-    def start(self) -> None:
-        if self._thread is not None:
-            return
-
-        def body() -> None:
-            try:
-                self.result = self.mission.run()
-            except BaseException as err:  # the UI shows it; the lamp is already off
-                self.error = err
-                log.exception("mission loop failed")
-            finally:
-                try:
-                    self._publish(force=True)
-                except Exception:
-                    pass
-
-        self._thread = threading.Thread(target=body, name="mission-loop", daemon=True)
-        self._thread.start()
-
-    def latest(self) -> MissionSnapshot | None:
-        return self._latest
-
-    def send(self, command: str) -> None:
-        self.mission.operator.send(command)
-
-    def shutdown(self) -> None:
-        self.mission.request_stop()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout=10.0)
-        self.mission.shutdown()
-
-    def finished(self) -> bool:
-        return self._thread is not None and not self._thread.is_alive()
+    @property
+    def lamp_at_close(self) -> tuple[LampState, LampState] | None:
+        """The lamp's commanded and read state just before the drivers closed (None while
+        they are open): what snapshots report after the run (a closed driver reads unknown)."""
+        return self._lamp_at_close

@@ -122,8 +122,9 @@ def write_waypoints_csv(path: Path, result: PlanResult) -> None:
 PLAN_FILES: tuple[str, ...] = ("waypoints.csv", "dose.png", "route.png")
 
 
-def write_plan(out_dir: Path, result: PlanResult) -> dict[str, Path]:
-    """Write the plan's files into ``out_dir``; returns their paths by name.
+def write_plan(out_dir: Path, result: PlanResult, *, document: dict[str, Any] | None = None) -> dict[str, Path]:
+    """Write the plan's files into ``out_dir``; returns their paths by name. ``document``
+    is the plan's :func:`plan_document` when the caller has made it already.
 
     Files of :data:`PLAN_FILES` this plan does not have (a bound has no waypoints, an
     unaudited plan no dose.png) are removed if an earlier plan left them in ``out_dir``,
@@ -131,7 +132,7 @@ def write_plan(out_dir: Path, result: PlanResult) -> dict[str, Path]:
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = _write_files(out_dir, result)
+    paths = _write_files(out_dir, result, plan_document(result) if document is None else document)
     for name in PLAN_FILES:
         stale = out_dir / name
         if stale not in paths.values() and stale.exists():
@@ -140,12 +141,12 @@ def write_plan(out_dir: Path, result: PlanResult) -> dict[str, Path]:
     return paths
 
 
-def _write_files(out_dir: Path, result: PlanResult) -> dict[str, Path]:
+def _write_files(out_dir: Path, result: PlanResult, document: dict[str, Any]) -> dict[str, Path]:
     paths = {
         "plan": out_dir / "plan.json",
         "waypoints": out_dir / "waypoints.csv",
     }
-    write_json_atomic(paths["plan"], plan_document(result), indent=1)
+    write_json_atomic(paths["plan"], document, indent=1)
     if result.dose.is_bound:
         return {"plan": paths["plan"]}
     write_waypoints_csv(paths["waypoints"], result)
@@ -258,6 +259,16 @@ def read_plan(path: Path) -> SavedPlan:
         raise InputError("no such file", file=path) from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise InputError(f"not a readable plan: {err}", file=path) from err
+    return plan_from_document(doc, path)
+
+
+def plan_from_document(doc: Any, path: Path) -> SavedPlan:
+    """A plan from its ``plan.json`` document (as :func:`plan_document` makes it, or as
+    read from ``path``), validated as :func:`read_plan` says; ``path`` names the file in
+    errors. The mission takes a plan it has just made through here, so a fresh plan and
+    one read back from the run directory are the same figures, float for float (JSON
+    writes a float so that it reads back equal)."""
+    path = Path(path)
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise InputError(
             f"not a {FORMAT} plan", file=path, field="format",
@@ -275,6 +286,27 @@ def read_plan(path: Path) -> SavedPlan:
     if doc.get("not_doseable") is not None:
         not_doseable = _geometry(doc, "not_doseable", path, (shapely.Polygon, shapely.MultiPolygon))
 
+    stops, dwell = _waypoints(doc, path, room, reachable)
+    order, legs = _route(doc, path, len(stops))
+
+    summary = doc.get("summary", {})
+    if not isinstance(summary, dict):
+        raise InputError("must be an object", file=path, field="summary", value=summary)
+    for key in ("coverage_pct", "audited_coverage_pct", "travel_s"):  # the figures a mission reads
+        value = summary.get(key)
+        if value is not None:
+            _number(value, path, f"summary.{key}", minimum=0.0, what="a finite, non-negative number")
+    parameters = doc.get("parameters", {})
+    if not isinstance(parameters, dict):
+        raise InputError("must be an object", file=path, field="parameters", value=parameters)
+    return SavedPlan(path, plan_hash, room, reachable, stops, dwell, order, legs,
+                     dict(summary), dict(parameters), outline, not_doseable)
+
+
+def _waypoints(doc: dict[str, Any], path: Path, room: shapely.Polygon,
+               reachable: BaseGeometry) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``waypoints``: each ``x``, ``y`` finite and inside the reachable region and the
+    room, each ``dwell_s`` finite and non-negative."""
     waypoints = doc.get("waypoints")
     if not isinstance(waypoints, list):
         raise InputError("must be a list of {x, y, dwell_s}", file=path, field="waypoints", value=waypoints)
@@ -305,9 +337,14 @@ def read_plan(path: Path) -> SavedPlan:
                     + (f"; {int(far.sum())} waypoints do" if far.sum() > 1 else ""),
                     file=path, field=f"waypoints[{k}]", value=[float(stops[k, 0]), float(stops[k, 1])],
                 )
+    return stops, dwell
 
+
+def _route(doc: dict[str, Any], path: Path, n_stops: int) -> tuple[list[int], list[NDArray[np.float64]]]:
+    """``route``: its order a permutation of the waypoints, one finite leg per stop (no
+    route: the waypoints in their order, no legs)."""
     route = doc.get("route")
-    order: list[int] = list(range(len(stops)))
+    order: list[int] = list(range(n_stops))
     legs: list[np.ndarray] = []
     if route is not None:
         if not isinstance(route, dict):
@@ -315,8 +352,8 @@ def read_plan(path: Path) -> SavedPlan:
         raw_order = route.get("order")
         if not isinstance(raw_order, list) or any(isinstance(k, bool) or not isinstance(k, int) for k in raw_order):
             raise InputError("must be a list of waypoint indices", file=path, field="route.order", value=raw_order)
-        if sorted(raw_order) != list(range(len(stops))):
-            raise InputError(f"must list each of the {len(stops)} waypoints once", file=path, field="route.order",
+        if sorted(raw_order) != list(range(n_stops)):
+            raise InputError(f"must list each of the {n_stops} waypoints once", file=path, field="route.order",
                              value=raw_order)
         order = list(raw_order)
         raw_legs = route.get("legs")
@@ -332,19 +369,7 @@ def read_plan(path: Path) -> SavedPlan:
             if not len(xy) or not np.isfinite(xy).all():
                 raise InputError("must be a non-empty list of finite [x, y]", file=path, field=f"route.legs[{k}].path")
             legs.append(xy)
-
-    summary = doc.get("summary", {})
-    if not isinstance(summary, dict):
-        raise InputError("must be an object", file=path, field="summary", value=summary)
-    for key in ("coverage_pct", "audited_coverage_pct", "travel_s"):  # the figures a mission reads
-        value = summary.get(key)
-        if value is not None:
-            _number(value, path, f"summary.{key}", minimum=0.0, what="a finite, non-negative number")
-    parameters = doc.get("parameters", {})
-    if not isinstance(parameters, dict):
-        raise InputError("must be an object", file=path, field="parameters", value=parameters)
-    return SavedPlan(path, plan_hash, room, reachable, stops, dwell, order, legs,
-                     dict(summary), dict(parameters), outline, not_doseable)
+    return order, legs
 
 
 def check_plan_room(saved: SavedPlan, room: BaseGeometry) -> None:

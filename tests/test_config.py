@@ -105,7 +105,7 @@ def test_drivers_tables_are_kept_for_the_registry(tmp_path: Path) -> None:
 
 # ---------------------------------------------------------------- as driven (issue 12)
 def test_position_error_defaults_to_arrival_tolerance_plus_localisation_error(tmp_path: Path) -> None:
-    from mission.runner import plan_request
+    from mission.plan import plan_request
 
     cfg = load_config(write(tmp_path, BASE))
     assert cfg["robot"]["localisation_error_m"] == 0.05
@@ -141,7 +141,7 @@ def test_bad_position_errors_are_one_line(tmp_path: Path, extra: str, needle: st
 
 
 def test_a_planner_setting_refused_by_the_planner_names_the_config_key(tmp_path: Path) -> None:
-    from mission.runner import plan_request
+    from mission.plan import plan_request
 
     cfg = load_config(write(tmp_path, BASE))
     cfg["planner"]["position_error_m"] = 0.5  # as if the config check let it through

@@ -36,15 +36,13 @@ from textual.widgets import Button, ProgressBar, Static
 
 from drivers.errors import DriverError
 from mission import cli, cmd_console
-from mission.console import (
-    ArmConfirmScreen,
-    ConfirmScreen,
-    ConsoleApp,
+from mission.console import ArmConfirmScreen, ConfirmScreen, ConsoleApp
+from mission.console_map import draw_map
+from mission.console_panes import (
     LampIndicator,
     StopTable,
     big_text,
     big_text_width,
-    draw_map,
     fmt_s,
     lamp_look,
     tree_lines,
@@ -61,7 +59,7 @@ from tests.conftest import REPO
 from tests.console_controller import COUNTDOWN_S, WARMUP_S, HeldPreparation, ManualClock, ScriptedController
 
 if TYPE_CHECKING:
-    from mission.runner import ThreadedMission
+    from mission.threaded import ThreadedMission
 
 #: Steps (1 s each) from "arm" to the first dwell: countdown, warm-up, drive to stop 1.
 TO_FIRST_DWELL = int(COUNTDOWN_S + WARMUP_S) + 4
@@ -913,7 +911,7 @@ def small_mission(tmp_path: Path) -> Path:
 
 def real_controller(mission: Path, *, speed: float, scenario: Path | None = None) -> ThreadedMission:
     controller = cmd_console.build_controller(mission, dry_run=True, speed=speed, scenario=scenario)
-    from mission.runner import ThreadedMission
+    from mission.threaded import ThreadedMission
 
     assert isinstance(controller, ThreadedMission)
     return controller

@@ -110,7 +110,7 @@ def test_uvc_plan_reports_what_the_limit_left_out(tmp_path: Path) -> None:
 def test_the_config_key_reaches_the_planner(tmp_path: Path) -> None:
     from mission.config import load_config
     from mission.errors import ConfigError
-    from mission.runner import plan_request
+    from mission.plan import plan_request
     from tests.test_config import BASE, write
 
     assert plan_request(load_config(write(tmp_path, BASE))).settings.max_cell_dwell_s is None

@@ -66,6 +66,14 @@ MIN_EXTRA_S = 1e-6
 #: Bisection steps on the cost threshold when the cover LP exceeds the budget.
 BUDGET_BISECTION_STEPS = 14
 
+#: Default cap of the compensation pass's extra dwell (when none is given):
+#: this fraction of the plan's dwell.
+COMPENSATION_PLAN_FRACTION = 0.25
+#: Share of the battery's reach (above the reserve, after the rest of the plan) the
+#: compensation pass may plan as dwell: the rest is for driving to its stops, warm-ups
+#: after interruptions and the way home.
+COMPENSATION_BATTERY_SHARE = 0.8
+
 CAUSE_OVER_BUDGET = "over budget"
 CAUSE_OUT_OF_SIGHT = "no reached stop can dose it"
 
@@ -98,6 +106,23 @@ class CompensationPlan:
             "covered_m2": self.covered_m2,
             "left": self.left,
         }
+
+
+def compensation_budget_s(plan_s: float, given_s: float | None, reach_s: float | None, *,
+                          setting: str = "max_extra_s") -> tuple[float, str]:
+    """The compensation pass's cap on extra dwell and what sets it: the smaller of
+    ``given_s`` (default :data:`COMPENSATION_PLAN_FRACTION` of ``plan_s``, the plan's
+    dwell) and :data:`COMPENSATION_BATTERY_SHARE` of the battery's reach ``reach_s``
+    (None: unknown). ``setting`` is the name under which the caller gives ``given_s``."""
+    if given_s is None:
+        budget, why = COMPENSATION_PLAN_FRACTION * plan_s, (
+            f"{COMPENSATION_PLAN_FRACTION:g} x the plan's {plan_s:.0f} s ({setting})")
+    else:
+        budget, why = float(given_s), setting
+    if reach_s is not None and COMPENSATION_BATTERY_SHARE * reach_s < budget:
+        budget, why = COMPENSATION_BATTERY_SHARE * reach_s, (
+            f"{COMPENSATION_BATTERY_SHARE:g} x the battery's reach of {reach_s:.0f} s")
+    return budget, why
 
 
 def _left_parts(
@@ -190,6 +215,54 @@ def compensation_stops(room: shapely.Polygon, **kw: Any) -> list[tuple[float, fl
     return plan_compensation(room, **kw).stops
 
 
+def _need(room: shapely.Polygon, cells: grids.RoomCells, boundary: sight.Boundary, have: NDArray[np.float64],
+          faulty: NDArray[np.float64], lamp: LampModel, faulty_planned_s: NDArray[np.float64] | None,
+          faulty_pose_xy: NDArray[np.float64] | None, faulty_pose_s: NDArray[np.float64] | None,
+          ) -> NDArray[np.float64]:
+    """The dose each room cell still needs (J/m^2) after the ``have`` delivered: what the
+    faulty stops failed to deliver when their planned dwell is given, else everything
+    short on the cells they see (see :func:`plan_compensation`)."""
+    r = lamp.dose_j_m2
+    if faulty_planned_s is not None:
+        planned_s = np.asarray(faulty_planned_s, dtype=np.float64).reshape(-1)
+        if len(planned_s) != len(faulty):
+            raise ValueError(f"faulty_planned_s has {len(planned_s)} values for {len(faulty)} faulty stops")
+        theirs = np.zeros(cells.n_cells) if faulty_pose_xy is None else delivered_dose(
+            room, cells, np.asarray(faulty_pose_xy).reshape(-1, 2), np.asarray(faulty_pose_s), lamp)
+        counted_on = have - theirs + delivered_dose(room, cells, faulty, planned_s, lamp)
+        need = np.minimum(r, counted_on) - have
+    else:
+        need = r - have
+        fviews = sight.build_views(boundary, faulty)
+        seen = np.zeros(cells.n_cells, dtype=bool)
+        for s0 in range(0, len(faulty), STOP_BLOCK):
+            vi = np.arange(s0, min(len(faulty), s0 + STOP_BLOCK))
+            seen |= (cell_irradiance(fviews, vi, cells, np.arange(cells.n_cells), lamp) > 0).any(axis=0)
+        need[~seen] = 0.0
+    return need
+
+
+def _reached_irradiance(room: shapely.Polygon, cells: grids.RoomCells, boundary: sight.Boundary,
+                        reached: NDArray[np.float64], short: NDArray[np.intp], lamp: LampModel,
+                        position_error_m: float) -> NDArray[np.float64]:
+    """Irradiance ``(R, S)`` of the ``short`` cells from the reached stops, guaranteed
+    within ``position_error_m`` of each."""
+    views = sight.build_views(boundary, reached)
+    e = cell_irradiance(views, np.arange(len(reached)), cells, short, lamp)  # (R, S), from the points
+    if position_error_m > 0:
+        # the extra dwell is delivered by a robot that again stops anywhere in the disc:
+        # sight from every point of it (disc views), distances at their worst; a stop
+        # that doses nothing from its point doses nothing from its disc
+        # (a stop whose disc would not fit in the room is not used: its disc views need it)
+        useful = np.flatnonzero((e.max(axis=1) > 0) & disc_fits(room, reached, position_error_m))
+        e = np.zeros_like(e)
+        if useful.size:
+            dviews = sight.disc_views(views, position_error_m, sight.reflex_vertices(room), which=useful)
+            e[useful] = cell_irradiance(dviews, np.arange(useful.size), cells, short, lamp,
+                                        position_error_m=position_error_m)
+    return e
+
+
 def plan_compensation(
     room: shapely.Polygon,
     *,
@@ -231,40 +304,13 @@ def plan_compensation(
     cells = grids.room_cells(room, room_eps_m)
     have = delivered_dose(room, cells, np.asarray(delivered_xy).reshape(-1, 2), np.asarray(delivered_s), lamp)
     boundary = sight.Boundary.from_polygon(room)
-    if faulty_planned_s is not None:
-        planned_s = np.asarray(faulty_planned_s, dtype=np.float64).reshape(-1)
-        if len(planned_s) != len(faulty):
-            raise ValueError(f"faulty_planned_s has {len(planned_s)} values for {len(faulty)} faulty stops")
-        theirs = np.zeros(cells.n_cells) if faulty_pose_xy is None else delivered_dose(
-            room, cells, np.asarray(faulty_pose_xy).reshape(-1, 2), np.asarray(faulty_pose_s), lamp)
-        counted_on = have - theirs + delivered_dose(room, cells, faulty, planned_s, lamp)
-        need = np.minimum(r, counted_on) - have
-    else:
-        need = r - have
-        fviews = sight.build_views(boundary, faulty)
-        seen = np.zeros(cells.n_cells, dtype=bool)
-        for s0 in range(0, len(faulty), STOP_BLOCK):
-            vi = np.arange(s0, min(len(faulty), s0 + STOP_BLOCK))
-            seen |= (cell_irradiance(fviews, vi, cells, np.arange(cells.n_cells), lamp) > 0).any(axis=0)
-        need[~seen] = 0.0
+    need = _need(room, cells, boundary, have, faulty, lamp, faulty_planned_s, faulty_pose_xy, faulty_pose_s)
     short = np.flatnonzero(need > 1e-9 * r)
     if short.size == 0:
         log.info("compensation: the faulty stops left nothing short")
         return result
     result.short_m2 = float(cells.area_m2[short].sum())
-    views = sight.build_views(boundary, reached)
-    e = cell_irradiance(views, np.arange(len(reached)), cells, short, lamp)  # (R, S), from the points
-    if position_error_m > 0:
-        # the extra dwell is delivered by a robot that again stops anywhere in the disc:
-        # sight from every point of it (disc views), distances at their worst; a stop
-        # that doses nothing from its point doses nothing from its disc
-        # (a stop whose disc would not fit in the room is not used: its disc views need it)
-        useful = np.flatnonzero((e.max(axis=1) > 0) & disc_fits(room, reached, position_error_m))
-        e = np.zeros_like(e)
-        if useful.size:
-            dviews = sight.disc_views(views, position_error_m, sight.reflex_vertices(room), which=useful)
-            e[useful] = cell_irradiance(dviews, np.arange(useful.size), cells, short, lamp,
-                                        position_error_m=position_error_m)
+    e = _reached_irradiance(room, cells, boundary, reached, short, lamp, position_error_m)
     coverable = np.flatnonzero(e.max(axis=0) > 0)
     blind = np.setdiff1d(np.arange(short.size), coverable)
     left = _left_parts(room, cells, short[blind], CAUSE_OUT_OF_SIGHT)

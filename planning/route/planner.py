@@ -184,6 +184,50 @@ def _point(value: Any, field: str) -> FloatArray:
     return point
 
 
+def _timed_legs(graph: GeodesicGraph, nodes: list[int], i_end: int | None, closed: bool, limits: MotionLimits,
+                initial_heading_rad: float | None) -> tuple[list[Leg], Leg | None]:
+    """The legs between consecutive ``nodes`` (graph points), then the final leg (to
+    ``i_end``, or back to the start when ``closed``), each timed from the heading the
+    previous one arrived with."""
+    heading: float | None = initial_heading_rad
+
+    def make_leg(a: int, b: int) -> Leg:
+        nonlocal heading
+        path = graph.path(a, b)
+        length, seg_heading = _segments(path)
+        travel = travel_time_s(path, limits, initial_heading_rad=heading)
+        if len(seg_heading):
+            heading = float(seg_heading[-1])
+        return Leg(
+            path_xy=path,
+            length_m=float(length.sum()),
+            travel_s=travel,
+            arrival_heading_rad=math.nan if heading is None else heading,
+        )
+
+    legs = [make_leg(a, b) for a, b in pairwise(nodes)]
+    final_leg = None
+    if i_end is not None:
+        final_leg = make_leg(nodes[-1], i_end)
+    elif closed:
+        final_leg = make_leg(nodes[-1], 0)
+    all_legs = [*legs, *([] if final_leg is None else [final_leg])]
+    # legs at the very start that did not move, with no initial heading: they face the
+    # way the robot first drives (it need not turn before setting off)
+    first_motion = next(
+        (float(h[0]) for h in (_segments(leg.path_xy)[1] for leg in all_legs) if len(h)), 0.0
+    )
+    all_legs = [
+        Leg(leg.path_xy, leg.length_m, leg.travel_s, first_motion)
+        if math.isnan(leg.arrival_heading_rad)
+        else leg
+        for leg in all_legs
+    ]
+    legs = all_legs[: len(legs)]
+    final_leg = all_legs[-1] if final_leg is not None else None
+    return legs, final_leg
+
+
 def plan_route(
     region: Region,
     stops_xy: ArrayLike,
@@ -238,42 +282,8 @@ def plan_route(
     tour = plan_tour(dist, start=0, end=i_end, closed=closed, stops=1 + np.flatnonzero(reach))
     nodes = [0, *tour.order]
 
-    heading: float | None = initial_heading_rad
-
-    def make_leg(a: int, b: int) -> Leg:
-        nonlocal heading
-        path = graph.path(a, b)
-        length, seg_heading = _segments(path)
-        travel = travel_time_s(path, limits, initial_heading_rad=heading)
-        if len(seg_heading):
-            heading = float(seg_heading[-1])
-        return Leg(
-            path_xy=path,
-            length_m=float(length.sum()),
-            travel_s=travel,
-            arrival_heading_rad=math.nan if heading is None else heading,
-        )
-
-    legs = [make_leg(a, b) for a, b in pairwise(nodes)]
-    final_leg = None
-    if i_end is not None:
-        final_leg = make_leg(nodes[-1], i_end)
-    elif closed:
-        final_leg = make_leg(nodes[-1], 0)
+    legs, final_leg = _timed_legs(graph, nodes, i_end, closed, limits, initial_heading_rad)
     all_legs = [*legs, *([] if final_leg is None else [final_leg])]
-    # legs at the very start that did not move, with no initial heading: they face the
-    # way the robot first drives (it need not turn before setting off)
-    first_motion = next(
-        (float(h[0]) for h in (_segments(leg.path_xy)[1] for leg in all_legs) if len(h)), 0.0
-    )
-    all_legs = [
-        Leg(leg.path_xy, leg.length_m, leg.travel_s, first_motion)
-        if math.isnan(leg.arrival_heading_rad)
-        else leg
-        for leg in all_legs
-    ]
-    legs = all_legs[: len(legs)]
-    final_leg = all_legs[-1] if final_leg is not None else None
     start_q = graph.path(0, 0)[0]  # the start as the graph has it (snapped if need be)
     route = Route(
         start_xy=(float(start_q[0]), float(start_q[1])),
@@ -418,9 +428,14 @@ def render_route_image(
     # scale bar, below the map
     yb = top + max(map_h, 300) + _FOOT_H_PX // 2
     draw_scale_bar(img, margin_px, yb, max(map_w - 2 * margin_px, 1), scale, _WALL)
-    # legend
-    lx, ly = map_w + 12, top + 24
-    shown = sum(b is not None for b in boxes)
+    _legend(img, route, map_w + 12, top + 24, shown=sum(b is not None for b in boxes), numbered=len(boxes))
+    return img
+
+
+def _legend(img: NDArray[np.uint8], route: Route, lx: int, ly: int, *, shown: int, numbered: int) -> None:
+    """The legend from ``(lx, ly)`` down: a line per kind of mark the picture has;
+    ``shown`` of the ``numbered`` stops have their number drawn."""
+
 
     def entry(text: str) -> None:
         nonlocal ly
@@ -429,8 +444,8 @@ def render_route_image(
 
     cv2.circle(img, (lx + 12, ly), 5, _STOP, -1, cv2.LINE_AA)
     entry("stop (number: tour order)")
-    if shown < len(boxes):
-        _label(img, f"{shown} of {len(boxes)} numbers shown (no room)", lx + 34, ly - 6, 0.38)
+    if shown < numbered:
+        _label(img, f"{shown} of {numbered} numbers shown (no room)", lx + 34, ly - 6, 0.38)
         ly += 14
     cv2.drawMarker(img, (lx + 12, ly), _START, cv2.MARKER_TRIANGLE_UP, 14, 2)
     entry("start")
@@ -448,7 +463,6 @@ def render_route_image(
     cv2.rectangle(img, (lx, ly - 8), (lx + 24, ly + 6), _FREE, -1)
     cv2.rectangle(img, (lx, ly - 8), (lx + 24, ly + 6), _WALL, 1)
     entry("reachable floor")
-    return img
 
 
 def _label(img: NDArray[np.uint8], text: str, x: int, y: int, size: float = 0.45) -> None:
