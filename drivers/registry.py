@@ -29,14 +29,14 @@ ENTRY_POINT_GROUP = "uvc.drivers"
 
 #: Built-in backends. Modules are imported only when a backend is asked for.
 BUILTIN: dict[str, str] = {
-    "lamp.numato": "drivers.numato:NumatoLamp",
-    "safety.numato": "drivers.numato:NumatoSafety",
-    "beacon.numato": "drivers.numato:NumatoBeacon",
-    "lamp.lcus": "drivers.lcus:LcusLamp",
-    "drive.roboteq": "drivers.roboteq:RoboteqDrive",
-    "battery.roboteq": "drivers.roboteq:RoboteqBattery",
-    "drive.odrive-can": "drivers.odrive:ODriveDrive",
-    "battery.odrive-can": "drivers.odrive:ODriveBattery",
+    "lamp.numato": "drivers.protocols.numato:NumatoLamp",
+    "safety.numato": "drivers.protocols.numato:NumatoSafety",
+    "beacon.numato": "drivers.protocols.numato:NumatoBeacon",
+    "lamp.lcus": "drivers.protocols.lcus:LcusLamp",
+    "drive.roboteq": "drivers.protocols.roboteq:RoboteqDrive",
+    "battery.roboteq": "drivers.protocols.roboteq:RoboteqBattery",
+    "drive.odrive-can": "drivers.protocols.odrive:ODriveDrive",
+    "battery.odrive-can": "drivers.protocols.odrive:ODriveBattery",
     "drive.sim": "drivers.sim:SimDrive",
     "lamp.sim": "drivers.sim:SimLamp",
     "safety.sim": "drivers.sim:SimSafety",

@@ -34,11 +34,11 @@ from typing import Any
 
 from drivers.base import Driver
 from drivers.clock import MonotonicClock
-from drivers.numato import DEFAULT_BAUDRATE as NUMATO_BAUDRATE
-from drivers.numato import NumatoLink
+from drivers.protocols.numato import DEFAULT_BAUDRATE as NUMATO_BAUDRATE
+from drivers.protocols.numato import NumatoLink
+from drivers.protocols.roboteq import RoboteqDrive, RoboteqLink
+from drivers.protocols.serialport import PortClient, PortSettings, SerialPort, shared_port
 from drivers.registry import DriverContext, create
-from drivers.roboteq import RoboteqDrive, RoboteqLink
-from drivers.serialport import PortClient, PortSettings, SerialPort, shared_port
 from tests.rigs import DRIVE_RIGS, LAMP_RIGS, SAFETY_RIGS, DriveRig, LampRig, SafetyRig, register
 
 ENABLED = os.environ.get("UVC_HARDWARE") == "1"

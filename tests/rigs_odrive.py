@@ -1,4 +1,4 @@
-"""Drive rig "odrive-can": :class:`drivers.odrive.ODriveDrive` on a python-can virtual bus
+"""Drive rig "odrive-can": :class:`drivers.protocols.odrive.ODriveDrive` on a python-can virtual bus
 with the ODrive fake (:mod:`drivers.fakes.odrive_fake`) answering on the same channel.
 
 Each rig gets its own channel name. Periods are short (20 ms heartbeats and control
@@ -19,10 +19,10 @@ from typing import Any
 
 import can.interfaces.virtual
 
-from drivers import cansimple as cs
 from drivers.clock import Clock, MonotonicClock
 from drivers.fakes.odrive_fake import ODriveFake
-from drivers.odrive import ODriveDrive
+from drivers.protocols import cansimple as cs
+from drivers.protocols.odrive import ODriveDrive
 from tests.rigs import DRIVE_RIGS, DriveRig, register
 
 HEARTBEAT_PERIOD_S = 0.02

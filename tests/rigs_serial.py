@@ -24,10 +24,10 @@ from typing import Any, TypeVar
 from drivers.base import Driver
 from drivers.clock import SimClock
 from drivers.fakes import LcusModel, NumatoModel, PtyDevice, RoboteqModel
-from drivers.lcus import LcusLamp
-from drivers.numato import NumatoLamp, NumatoSafety
+from drivers.protocols.lcus import LcusLamp
+from drivers.protocols.numato import NumatoLamp, NumatoSafety
+from drivers.protocols.roboteq import RoboteqDrive
 from drivers.registry import DriverContext, create
-from drivers.roboteq import RoboteqDrive
 from tests.rigs import DRIVE_RIGS, LAMP_RIGS, SAFETY_RIGS, DriveRig, LampRig, SafetyRig, register
 
 LAMP_RELAY = 3

@@ -13,8 +13,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers import cansimple as cs
 from drivers.errors import DriverProtocolError
+from drivers.protocols import cansimple as cs
 
 DBC_PATH = Path(__file__).resolve().parents[1] / "sim_fixtures" / "protocols" / "odrive-cansimple.dbc"
 V05, V06 = cs.Firmware.V0_5, cs.Firmware.V0_6

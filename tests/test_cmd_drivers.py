@@ -12,9 +12,9 @@ import pytest
 import mission.cli
 from drivers.clock import SimClock
 from drivers.fakes import NumatoModel, PtyDevice, RoboteqModel
-from drivers.numato import NumatoBeacon, NumatoLamp, NumatoSafety
+from drivers.protocols.numato import NumatoBeacon, NumatoLamp, NumatoSafety
+from drivers.protocols.roboteq import RoboteqBattery, RoboteqDrive
 from drivers.registry import DriverContext, create
-from drivers.roboteq import RoboteqBattery, RoboteqDrive
 from mission.cmd_drivers import check_drivers, load_driver_tables
 from mission.exitcodes import ExitCode
 

@@ -7,12 +7,12 @@ from typing import Any
 
 import pytest
 
-from drivers import lcus
 from drivers.base import Health, LampState
 from drivers.clock import SimClock
 from drivers.errors import DriverConfigError, DriverProtocolError
 from drivers.fakes import LcusModel
-from drivers.lcus import LcusLamp
+from drivers.protocols import lcus
+from drivers.protocols.lcus import LcusLamp
 from drivers.registry import DriverContext, create
 from tests.rigs_serial import SENSOR_ADC, SerialLampRig, lcus_lamp_rig, lcus_sensed_lamp_rig, settled
 

@@ -19,7 +19,7 @@ import serial
 
 from drivers.clock import SimClock
 from drivers.errors import DriverDisconnected
-from drivers.serialport import PortClient, PortSettings, SerialPort
+from drivers.protocols.serialport import PortClient, PortSettings, SerialPort
 from mission.config import load_config
 from mission.errors import ConfigError
 from mission.exitcodes import ExitCode

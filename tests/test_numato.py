@@ -9,12 +9,12 @@ from typing import Any
 import pytest
 import serial
 
-from drivers import numato
 from drivers.base import Health, LampState
 from drivers.clock import SimClock
 from drivers.errors import DriverConfigError, DriverDisconnected, DriverError, DriverFault, DriverProtocolError
 from drivers.fakes import NumatoModel, PtyDevice
-from drivers.numato import NumatoBeacon, NumatoLamp, NumatoSafety
+from drivers.protocols import numato
+from drivers.protocols.numato import NumatoBeacon, NumatoLamp, NumatoSafety
 from drivers.registry import DriverContext, create
 from tests.rigs_serial import (
     LAMP_RELAY,

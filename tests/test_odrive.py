@@ -18,12 +18,12 @@ import can
 import cantools
 import pytest
 
-from drivers import cansimple as cs
 from drivers.base import SILENT_PERIODS, Health
 from drivers.clock import MonotonicClock, SimClock
 from drivers.errors import DriverConfigError, DriverDisconnected, DriverError, DriverFault
 from drivers.fakes.odrive_fake import ODriveFake
-from drivers.odrive import ODriveBattery, ODriveDrive, curve_fraction, valid_curve
+from drivers.protocols import cansimple as cs
+from drivers.protocols.odrive import ODriveBattery, ODriveDrive, curve_fraction, valid_curve
 from drivers.registry import DriverContext, create
 from tests.rigs import DRIVE_RIGS
 from tests.rigs_odrive import HEARTBEAT_PERIOD_S, ODriveRig, assert_released, new_channel, odrive_rig

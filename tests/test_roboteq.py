@@ -12,13 +12,13 @@ from typing import Any
 import pytest
 import serial
 
-from drivers import roboteq
 from drivers.base import Health
 from drivers.clock import SimClock
 from drivers.errors import DriverConfigError, DriverDisconnected, DriverProtocolError
 from drivers.fakes import PtyDevice, RoboteqModel
+from drivers.protocols import roboteq
+from drivers.protocols.roboteq import RoboteqBattery, RoboteqDrive
 from drivers.registry import DriverContext, create
-from drivers.roboteq import RoboteqBattery, RoboteqDrive
 from tests.rigs_serial import COUNTS_PER_REV, GEAR_RATIO, SerialDriveRig, roboteq_drive_rig, roboteq_settings, wheel_mps
 
 

@@ -16,8 +16,15 @@ import serial
 from drivers.clock import SimClock
 from drivers.errors import DriverConfigError, DriverDisconnected, DriverError, DriverTimeout
 from drivers.fakes import NumatoModel, PtyDevice
+from drivers.protocols.serialport import (
+    MAX_LINE_BYTES,
+    PortClient,
+    PortSettings,
+    SerialPort,
+    read_serial_config,
+    shared_port,
+)
 from drivers.registry import DriverContext, SettingsReader
-from drivers.serialport import MAX_LINE_BYTES, PortClient, PortSettings, SerialPort, read_serial_config, shared_port
 
 
 class RawPty:

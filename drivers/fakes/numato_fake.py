@@ -1,4 +1,4 @@
-"""A fake Numato Lab USB relay / GPIO module (the protocol in ``drivers/numato.py``).
+"""A fake Numato Lab USB relay / GPIO module (the protocol in ``drivers/protocols/numato.py``).
 
 It echoes every command followed by ``\\n\\r``, answers reads with a value line and
 ends each answer with the ``>`` prompt. Like the real module it reads only the first

@@ -28,8 +28,8 @@ from types import TracebackType
 
 import can
 
-from drivers import cansimple as cs
 from drivers.errors import DriverProtocolError
+from drivers.protocols import cansimple as cs
 
 log = logging.getLogger(__name__)
 

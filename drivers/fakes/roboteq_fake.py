@@ -1,4 +1,4 @@
-"""A fake RoboteQ dual-channel controller (the protocol in ``drivers/roboteq.py``).
+"""A fake RoboteQ dual-channel controller (the protocol in ``drivers/protocols/roboteq.py``).
 
 Echoes each command (unless ``echo=False``) and answers it on its own ``\\r``-ended
 line: ``C=l:r`` / ``S=..`` / ``V=..`` / ``FF=n`` for queries, ``+`` or ``-`` for

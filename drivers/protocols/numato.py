@@ -27,8 +27,8 @@ from typing import Any, ClassVar, Literal, overload
 from drivers.base import SILENT_PERIODS, Beacon, Lamp, LampState, SafetyInputs, SafetyReading
 from drivers.clock import Clock
 from drivers.errors import DriverDisconnected, DriverError, DriverFault, DriverProtocolError, DriverTimeout
+from drivers.protocols.serialport import PortClient, SerialPort, note_failure, read_serial_config, shared_port
 from drivers.registry import DriverContext, SettingsReader
-from drivers.serialport import PortClient, SerialPort, note_failure, read_serial_config, shared_port
 
 log = logging.getLogger(__name__)
 

@@ -42,7 +42,6 @@ from typing import Any, ClassVar
 
 import can
 
-from drivers import cansimple as cs
 from drivers.base import SILENT_PERIODS, Battery, BatteryReading, DriveBase, Odometry
 from drivers.clock import Clock
 from drivers.errors import (
@@ -53,6 +52,7 @@ from drivers.errors import (
     DriverProtocolError,
     DriverTimeout,
 )
+from drivers.protocols import cansimple as cs
 from drivers.registry import DriverContext, SettingsReader
 
 log = logging.getLogger(__name__)

@@ -32,8 +32,8 @@ from typing import Any, ClassVar
 from drivers.base import Battery, BatteryReading, DriveBase, Odometry
 from drivers.clock import Clock
 from drivers.errors import DriverDisconnected, DriverError, DriverProtocolError, DriverTimeout
+from drivers.protocols.serialport import PortClient, SerialPort, note_failure, read_serial_config, shared_port
 from drivers.registry import DriverContext, SettingsReader
-from drivers.serialport import PortClient, SerialPort, note_failure, read_serial_config, shared_port
 
 log = logging.getLogger(__name__)
 

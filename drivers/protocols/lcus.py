@@ -25,10 +25,17 @@ from typing import Any, ClassVar
 from drivers.base import SILENT_PERIODS, Lamp, LampState
 from drivers.clock import Clock
 from drivers.errors import DriverConfigError, DriverDisconnected, DriverError, DriverProtocolError, DriverTimeout
-from drivers.numato import ADC_MAX, MAX_INDEX, NumatoLink
-from drivers.numato import DEFAULT_BAUDRATE as NUMATO_BAUDRATE
+from drivers.protocols.numato import ADC_MAX, MAX_INDEX, NumatoLink
+from drivers.protocols.numato import DEFAULT_BAUDRATE as NUMATO_BAUDRATE
+from drivers.protocols.serialport import (
+    PortClient,
+    PortSettings,
+    SerialPort,
+    note_failure,
+    read_serial_config,
+    shared_port,
+)
 from drivers.registry import DriverContext, SettingsReader
-from drivers.serialport import PortClient, PortSettings, SerialPort, note_failure, read_serial_config, shared_port
 
 log = logging.getLogger(__name__)
 
