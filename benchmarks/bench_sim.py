@@ -33,8 +33,10 @@ sys.path.insert(0, str(REPO))
 
 from drivers.base import Navigator, NavState  # noqa: E402
 from drivers.clock import SimClock  # noqa: E402
-from drivers.navigator import DiffDriveNavigator, SimNavigator  # noqa: E402
-from drivers.sim import SimWorld, sim_drivers  # noqa: E402
+from drivers.navigator import DiffDriveNavigator  # noqa: E402
+from drivers.sim.devices import sim_drivers  # noqa: E402
+from drivers.sim.navigator import SimNavigator  # noqa: E402
+from drivers.sim.world import SimWorld  # noqa: E402
 from tests.test_navigator import PathMaker  # noqa: E402
 
 log = logging.getLogger(__name__)

@@ -37,11 +37,11 @@ BUILTIN: dict[str, str] = {
     "battery.roboteq": "drivers.protocols.roboteq:RoboteqBattery",
     "drive.odrive-can": "drivers.protocols.odrive:ODriveDrive",
     "battery.odrive-can": "drivers.protocols.odrive:ODriveBattery",
-    "drive.sim": "drivers.sim:SimDrive",
-    "lamp.sim": "drivers.sim:SimLamp",
-    "safety.sim": "drivers.sim:SimSafety",
-    "battery.sim": "drivers.sim:SimBattery",
-    "beacon.sim": "drivers.sim:SimBeacon",
+    "drive.sim": "drivers.sim.devices:SimDrive",
+    "lamp.sim": "drivers.sim.devices:SimLamp",
+    "safety.sim": "drivers.sim.devices:SimSafety",
+    "battery.sim": "drivers.sim.devices:SimBattery",
+    "beacon.sim": "drivers.sim.devices:SimBeacon",
 }
 
 

@@ -118,14 +118,14 @@ def _values(driver: Driver) -> dict[str, Any]:
 
 def _sim_clock(tables: dict[str, dict[str, Any]], shared: dict[str, Any]) -> Clock | None:
     """Sim drivers need a world: with any ``kind = "sim"`` the check runs on a
-    :class:`SimClock` with an open-floor :class:`drivers.sim.SimWorld` (unless the
+    :class:`SimClock` with an open-floor :class:`drivers.sim.world.SimWorld` (unless the
     caller put one in ``shared``)."""
     if not any(table.get("kind") == "sim" for table in tables.values()):
         return None
     world = shared.get("sim_world")
     if world is not None:
         return world.clock
-    from drivers.sim import SimWorld  # imported only when a sim driver is configured
+    from drivers.sim.world import SimWorld  # imported only when a sim driver is configured
 
     sim_clock = SimClock()
     shared["sim_world"] = SimWorld(sim_clock)

@@ -22,7 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def build_offline_root(mission_path: Path) -> py_trees.behaviour.Behaviour:
     """The tree the mission would run, on sim drivers and an empty plan."""
     from drivers.clock import SimClock
-    from drivers.sim import SimWorld, sim_drivers
+    from drivers.sim.devices import sim_drivers
+    from drivers.sim.world import SimWorld
     from mission.runner import lamp_model
     from trees.build import create_root
     from trees.context import Drivers, MissionContext, Operator, SafetyPolicy

@@ -34,7 +34,7 @@ Where the robot really dwells (issue 12, "as driven"):
 * ``[sim] arrival_error_m`` (default ``robot.arrival_tolerance_m``): in a dry run the sim
   navigator stops at a random point (seeded by ``[sim] seed``, uniform in the disc)
   within this distance of each goal. Validated with the rest of ``[sim]`` by
-  :meth:`drivers.sim.SimWorld.from_settings`.
+  :meth:`drivers.sim.world.SimWorld.from_settings`.
 """
 
 from __future__ import annotations
@@ -164,7 +164,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
 OPTIONAL_SECTIONS = {"mission", "planner", "robot", "lamp", "safety", "dock", "schedule", "drivers"}
 #: Tables passed on as they are, validated by their consumers with one-line errors:
 #: ``[drivers.ROLE]`` by the driver registry, ``[sim]`` (the dry-run world, see
-#: ``drivers.sim.SimWorld.from_settings``) and ``[navigator]``
+#: ``drivers.sim.world.SimWorld.from_settings``) and ``[navigator]``
 #: (``drivers.navigator.PursuitSettings.from_mapping``).
 PASS_THROUGH = ("drivers", "sim", "navigator")
 

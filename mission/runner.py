@@ -59,7 +59,7 @@ from shapely.ops import nearest_points
 from drivers.base import Battery, Beacon, DriveBase, Lamp, LampState, Navigator, SafetyInputs
 from drivers.clock import Clock, MonotonicClock, SimClock
 from drivers.registry import DriverContext, create, resolve
-from drivers.scenario import load_scenario
+from drivers.sim.scenario import load_scenario
 from mission.config import MissionConfig
 from mission.errors import ConfigError, RunRefused
 from mission.exitcodes import ExitCode
@@ -300,7 +300,8 @@ def build_drivers(cfg: MissionConfig, clock: Clock, run_dir: Path, *, dry_run: b
                   room: shapely.Polygon, scenario: Path | None) -> tuple[Drivers, Any]:
     """The drivers (not opened) and, in a dry run, the sim world."""
     if dry_run:
-        from drivers.sim import SimWorld, sim_drivers
+        from drivers.sim.devices import sim_drivers
+        from drivers.sim.world import SimWorld
 
         check_driver_tables(cfg, clock, run_dir)
 
@@ -750,7 +751,7 @@ class Mission:
         navigator: Navigator
         pose_source: Callable[[], Any] | None = None  # the sim's odometry is its map pose
         if world is not None:
-            from drivers.navigator import SimNavigator
+            from drivers.sim.navigator import SimNavigator
 
             navigator = SimNavigator(world, speed_mps=cfg["robot"]["max_speed_mps"],
                                      turn_rate_radps=cfg["robot"]["max_turn_rate_radps"])
@@ -872,7 +873,7 @@ class Mission:
         ctx = self.ctx
         if ctx is None:
             raise RuntimeError("the mission is not prepared (call prepare() first)")
-        from drivers.sim import LinkState
+        from drivers.sim.world import LinkState
 
         if any(world.link(role) is not LinkState.OK for role in ("drive", "lamp", "safety", "battery", "beacon")):
             # a device is silent or gone: step at the control period, as a robot would

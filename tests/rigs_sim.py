@@ -1,4 +1,4 @@
-"""Rigs for the sim backends (:mod:`drivers.sim`), registered under ``"sim"``.
+"""Rigs for the sim backends (:mod:`drivers.sim.devices`), registered under ``"sim"``.
 
 Each rig owns a fresh :class:`SimClock` and :class:`SimWorld` (open floor, wheels that
 follow commands at once); ``pump`` steps the world by one driver period and polls.
@@ -10,7 +10,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 from drivers.clock import SimClock
-from drivers.sim import RobotSpec, SimDrive, SimLamp, SimSafety, SimWorld
+from drivers.sim.devices import SimDrive, SimLamp, SimSafety
+from drivers.sim.world import RobotSpec, SimWorld
 from tests.rigs import DRIVE_RIGS, LAMP_RIGS, SAFETY_RIGS, DriveRig, LampRig, SafetyRig, register
 
 

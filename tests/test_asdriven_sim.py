@@ -13,9 +13,9 @@ from shapely.geometry import box
 
 from drivers.base import NavState
 from drivers.clock import SimClock
-from drivers.navigator import SimNavigator
-from drivers.scenario import parse_scenario
-from drivers.sim import SimWorld
+from drivers.sim.navigator import SimNavigator
+from drivers.sim.scenario import parse_scenario
+from drivers.sim.world import SimWorld
 
 ROOM = box(0.0, 0.0, 8.0, 6.0)
 RADIUS_M = 0.4  # RobotSpec's default

@@ -27,8 +27,10 @@ from shapely.geometry import LineString, Point, Polygon, shape
 from drivers.base import Health, NavState, NavStatus, Odometry
 from drivers.clock import SimClock
 from drivers.errors import DriverConfigError
-from drivers.navigator import DiffDriveNavigator, PursuitSettings, SimNavigator
-from drivers.sim import BatterySpec, RobotSpec, SimDrive, SimWorld
+from drivers.navigator import DiffDriveNavigator, PursuitSettings
+from drivers.sim.devices import SimDrive
+from drivers.sim.navigator import SimNavigator
+from drivers.sim.world import BatterySpec, RobotSpec, SimWorld
 from tests.conftest import MAPS
 from tests.shapes import as_polygon
 

@@ -14,7 +14,8 @@ from pathlib import Path
 import pytest
 
 from drivers.clock import SimClock
-from drivers.sim import SimWorld, sim_drivers
+from drivers.sim.devices import sim_drivers
+from drivers.sim.world import SimWorld
 from mission.exitcodes import ExitCode
 from trees.context import Drivers
 

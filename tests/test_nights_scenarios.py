@@ -15,8 +15,8 @@ from typing import Any
 import pytest
 
 from drivers.clock import SimClock
-from drivers.scenario import ScenarioError, Trigger, load_scenario, parse_scenario
-from drivers.sim import SimWorld
+from drivers.sim.scenario import ScenarioError, Trigger, load_scenario, parse_scenario
+from drivers.sim.world import SimWorld
 from mission.cli import main
 from mission.exitcodes import ExitCode
 

@@ -8,7 +8,7 @@ from typing import Any
 import pytest
 
 from drivers.errors import DriverConfigError
-from drivers.scenario import KIND_FIELDS, Event, ScenarioError, Trigger, load_scenario, parse_scenario
+from drivers.sim.scenario import KIND_FIELDS, Event, ScenarioError, Trigger, load_scenario, parse_scenario
 from tests.conftest import FIXTURES
 
 SCENARIOS = FIXTURES / "scenarios"

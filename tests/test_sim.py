@@ -15,19 +15,9 @@ from drivers.base import SILENT_PERIODS, Health, LampState
 from drivers.clock import MonotonicClock, SimClock
 from drivers.errors import DriverConfigError, DriverDisconnected, DriverTimeout
 from drivers.registry import DriverContext, create
-from drivers.scenario import Scenario, parse_scenario
-from drivers.sim import (
-    BatterySpec,
-    LinkState,
-    RobotSpec,
-    SimBattery,
-    SimBeacon,
-    SimDrive,
-    SimLamp,
-    SimSafety,
-    SimWorld,
-    sim_drivers,
-)
+from drivers.sim.devices import SimBattery, SimBeacon, SimDrive, SimLamp, SimSafety, sim_drivers
+from drivers.sim.scenario import Scenario, parse_scenario
+from drivers.sim.world import BatterySpec, LinkState, RobotSpec, SimWorld
 from tests.conftest import FIXTURES
 from tests.shapes import as_polygon
 

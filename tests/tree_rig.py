@@ -1,7 +1,7 @@
 """A test rig for the mission tree: sim world + sim drivers + navigator + SimClock.
 
 :func:`make_rig` builds a :class:`~trees.context.MissionContext` on a
-:class:`~drivers.sim.SimWorld` of a small room (a 6 x 4 m rectangle with one square
+:class:`~drivers.sim.world.SimWorld` of a small room (a 6 x 4 m rectangle with one square
 pillar), opens one sim driver per role, gives the mission a hand-made
 :class:`~trees.context.MissionPlan` of three stops whose legs are geodesic paths in the
 reachable region (``room.buffer(-REGION_MARGIN_M)``), and builds the tree with
@@ -34,8 +34,10 @@ from shapely.geometry import Polygon, box
 
 from drivers.base import LampState, Navigator
 from drivers.clock import SimClock
-from drivers.navigator import DiffDriveNavigator, PursuitSettings, SimNavigator
-from drivers.sim import RobotSpec, SimBattery, SimBeacon, SimDrive, SimLamp, SimSafety, SimWorld
+from drivers.navigator import DiffDriveNavigator, PursuitSettings
+from drivers.sim.devices import SimBattery, SimBeacon, SimDrive, SimLamp, SimSafety
+from drivers.sim.navigator import SimNavigator
+from drivers.sim.world import RobotSpec, SimWorld
 from planning.route.geodesic import GeodesicGraph
 from planning.route.planner import MotionLimits, travel_time_s
 from trees.build import create_root

@@ -15,7 +15,7 @@ Each ``[[event]]`` has a ``kind`` and exactly one trigger:
 
 * ``at_s``: seconds after the scenario's origin on the sim clock (the world's start);
 * ``at_stop`` (0-based stop index in visiting order, as the mission reports it with
-  :meth:`drivers.sim.SimWorld.notify`), optionally with ``after_dwell_s`` (fires once
+  :meth:`drivers.sim.world.SimWorld.notify`), optionally with ``after_dwell_s`` (fires once
   the mission reports that much delivered dwell at that stop), ``at_dwell_frac``
   (``0 <= f < 1``: fires once the delivered dwell there reaches ``f`` times the stop's
   own planned dwell, and some dwell was delivered; so a file works on any plan) or
@@ -52,7 +52,7 @@ Events are numbered from 0 in file order (``event[0]``); every bad key or value 
 rejected with a one-line :class:`ScenarioError` naming the file, the field and the value.
 A trigger that the run never meets (a dwell shorter than ``after_dwell_s``, a stop the
 plan does not have, a phase never reached) leaves its event unfired; the world lists
-those with the reason (:meth:`drivers.sim.SimWorld.unfired`), the run report warns, and
+those with the reason (:meth:`drivers.sim.world.SimWorld.unfired`), the run report warns, and
 ``uvc run --strict`` exits non-zero.
 """
 
