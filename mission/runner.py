@@ -863,29 +863,19 @@ class Mission:
         self._stop.set()
 
     def _next_event_s(self) -> float | None:
+        """When the sim world next needs a step (a dry run lands a tick there)."""
         world = self.world
         if world is None:
             return None
-        times = []
-        t = world.next_event_s()
-        if t is not None:
-            times.append(t)
         ctx = self.ctx
         if ctx is None:
             raise RuntimeError("the mission is not prepared (call prepare() first)")
-        from drivers.sim.world import LinkState
-
-        if any(world.link(role) is not LinkState.OK for role in ("drive", "lamp", "safety", "battery", "beacon")):
-            # a device is silent or gone: step at the control period, as a robot would
-            # poll, so its fault shows after the same 3 periods
-            times.append(ctx.clock.now() + ctx.tick_period_s)
         pos = ctx.progress.next_stop()
         if pos is not None and ctx.at_stop == pos:
             stop = ctx.progress.stops[pos]
-            for due_s in world.dwell_triggers_s(pos, stop.planned_s):
-                if due_s > stop.delivered_s:
-                    times.append(ctx.clock.now() + due_s - stop.delivered_s)
-        return min(times) if times else None
+            return world.next_wakeup(poll_period_s=ctx.tick_period_s, stop_index=pos,
+                                     dwell_planned_s=stop.planned_s, dwell_delivered_s=stop.delivered_s)
+        return world.next_wakeup(poll_period_s=ctx.tick_period_s)
 
     def _after_tick(self) -> None:
         ctx = self.ctx

@@ -45,7 +45,9 @@ from drivers.base import (
 )
 from drivers.errors import DriverConfigError, DriverDisconnected, DriverTimeout
 from drivers.registry import ROLES, DriverContext, SettingsReader
-from drivers.sim.world import LinkState, SimWorld, _require_positive
+from drivers.sim.checks import _require_positive
+from drivers.sim.faults import LinkState
+from drivers.sim.world import SimWorld
 
 
 def _world_from(context: DriverContext, role: str) -> SimWorld:

@@ -26,7 +26,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from drivers.base import Navigator, NavState, NavStatus, Odometry
 from drivers.navigator import _DUPLICATE_M, _as_path, _dedupe, _wrap
-from drivers.sim.world import LinkState, SimWorld
+from drivers.sim.faults import LinkState
+from drivers.sim.world import SimWorld
 
 log = logging.getLogger(__name__)
 
