@@ -23,6 +23,10 @@ robot stops anywhere within its arrival tolerance.
 
 The world is thread-safe (one lock): a watchdog thread may switch the lamp off while
 the control loop steps the world.
+
+(This module is over 600 lines: the world's public API, some 55 methods that drivers,
+navigator, runner and tests call, stays in one class, each method taking the lock and
+catching up with the clock before it delegates to a part; ``from_settings`` is about 60.)
 """
 
 from __future__ import annotations
