@@ -16,7 +16,7 @@ import shapely
 from drivers.base import Battery, Beacon, DriveBase, Lamp, Navigator, SafetyInputs
 from drivers.clock import Clock, SimClock
 from drivers.registry import DriverContext, create, resolve
-from drivers.scenario import load_scenario
+from drivers.sim.scenario import load_scenario
 from mission.config import MissionConfig
 from mission.errors import ConfigError
 from planning.atomicfile import write_json_atomic
@@ -44,7 +44,8 @@ def build_drivers(cfg: MissionConfig, clock: Clock, run_dir: Path, *, dry_run: b
                   room: shapely.Polygon, scenario: Path | None) -> tuple[Drivers, Any]:
     """The drivers (not opened) and, in a dry run, the sim world."""
     if dry_run:
-        from drivers.sim import SimWorld, sim_drivers
+        from drivers.sim.devices import sim_drivers
+        from drivers.sim.world import SimWorld
 
         check_driver_tables(cfg, clock, run_dir)
 
@@ -123,7 +124,7 @@ def make_navigator(cfg: MissionConfig, drivers: Drivers, clock: Clock, world: An
     navigator: Navigator
     pose_source: Callable[[], Any] | None = None  # the sim's odometry is its map pose
     if world is not None:
-        from drivers.navigator import SimNavigator
+        from drivers.sim.navigator import SimNavigator
 
         navigator = SimNavigator(world, speed_mps=cfg["robot"]["max_speed_mps"],
                                  turn_rate_radps=cfg["robot"]["max_turn_rate_radps"])
