@@ -22,15 +22,14 @@ from mission import cli
 from mission.cmd_schedule import (
     CRON_LOCK,
     CRON_LOG,
-    CronExpr,
     build_schedule,
-    parse_cron,
     register,
     replace_block,
     resolve_uvc,
     systemd_quote,
     unit_name,
 )
+from mission.cron import CronExpr, parse_cron
 from mission.errors import ConfigError
 from mission.exitcodes import ExitCode
 
