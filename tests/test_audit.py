@@ -319,8 +319,8 @@ def test_samples_of_another_room_or_spacing_are_refused() -> None:
 def test_audit_imports_nothing_of_the_lp_planner() -> None:
     code = (
         "import sys, planning.dose.audit, planning.dose.render, planning.dose.vispoly\n"
-        "bad = [m for m in ('planning.dose.planner', 'planning.dose.sight', 'planning.dose.grids')"
-        " if m in sys.modules]\n"
+        "bad = [m for m in ('planning.dose.planner', 'planning.dose.sight', 'planning.dose.grids',"
+        " 'planning.dose.cover_lp', 'planning.dose.irradiance', 'planning.dose.floor') if m in sys.modules]\n"
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True)

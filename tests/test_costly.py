@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 import shapely
 
-from planning.dose import grids, planner, sight
+from planning.dose import grids, sight
 from planning.dose.audit import audit_dose
+from planning.dose.floor import COARSE_M
+from planning.dose.irradiance import cell_irradiance
 from planning.dose.lamp import LampModel
 from planning.dose.planner import InfeasibleError, PlanSettings, plan_dose
 from planning.errors import InputError
@@ -28,12 +30,12 @@ def _best_single_stop_dwell_s() -> tuple[grids.RoomCells, np.ndarray]:
     """Independently of the planner's passes: every candidate stop against every room cell
     (the same cells and stops the planner makes), the dwell each cell needs from its best
     stop alone."""
-    m = int(math.floor(planner.COARSE_M / BASE["room_eps_m"] + 1e-9))
+    m = int(math.floor(COARSE_M / BASE["room_eps_m"] + 1e-9))
     anchor = m * BASE["room_eps_m"] if m >= 2 else None
     cells = grids.room_cells(DOOR_ROOM, BASE["room_eps_m"], anchor, BASE["room_eps_m"])
     stops = grids.stop_points(REACH, BASE["eps_m"])
     views = sight.build_views(sight.Boundary.from_polygon(DOOR_ROOM), stops)
-    e = planner.cell_irradiance(views, np.arange(len(stops)), cells, np.arange(cells.n_cells), LAMP)
+    e = cell_irradiance(views, np.arange(len(stops)), cells, np.arange(cells.n_cells), LAMP)
     best = e.max(axis=0)
     with np.errstate(divide="ignore"):
         return cells, np.where(best > 0, LAMP.dose_j_m2 / best, np.inf)

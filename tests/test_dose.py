@@ -14,8 +14,10 @@ import shapely
 from shapely.geometry import shape
 from shapely.geometry.base import BaseGeometry
 
-from planning.dose import grids, planner, sight
+from planning.dose import cover_lp, grids, irradiance, sight
+from planning.dose.floor import COARSE_M, build_floor
 from planning.dose.lamp import LampModel
+from planning.dose.methods import plan_grid_lp
 from planning.dose.planner import DosePlan, EmptyRoomError, InfeasibleError, PlanSettings, SolverError, plan_dose
 from planning.errors import InputError, RoomError
 from tests.shapes import as_polygon
@@ -96,7 +98,7 @@ def test_pessimistic_never_over_claims() -> None:
     lamp = SMALL_SETTINGS.lamp
     reach = SMALL.buffer(-0.4)
     plan = plan_dose(SMALL, reach, SMALL_SETTINGS)
-    cells = grids.room_cells(SMALL, SMALL_SETTINGS.room_eps_m, planner.COARSE_M)
+    cells = grids.room_cells(SMALL, SMALL_SETTINGS.room_eps_m, COARSE_M)
     geoms = cells.geometries(np.arange(cells.n_cells))
     unseen = plan.unseen.buffer(1e-9)
     claimed = 0.0
@@ -197,12 +199,12 @@ def test_generation_reaches_the_optimum_of_the_full_lp(search: bool) -> None:
     # and exact prefixes, search stops proposed on the way) must end at the optimum of
     # the LP over every doseable row and every candidate stop it ended with.
     settings = dataclasses.replace(SMALL_SETTINGS, search=search)
-    fl = planner._floor(SMALL, SMALL.buffer(-0.4), settings, None)
-    plan, doseable, _ = planner._plan_grid_lp(fl, settings, None, method="pessimistic")
+    fl = build_floor(SMALL, SMALL.buffer(-0.4), settings, None)
+    plan, doseable, _ = plan_grid_lp(fl, settings, None, method="pessimistic")
     rows = np.flatnonzero(doseable)
     full = fl.block(np.arange(fl.n_stops), rows).T / settings.lamp.dose_j_m2
     assert full.shape == (rows.size, fl.n_stops) and rows.size > 1000
-    best = planner.solve_cover_lp(full)
+    best = cover_lp.solve_cover_lp(full)
     assert plan.total_dwell_s == pytest.approx(best.objective, rel=1e-6)
 
 
@@ -237,13 +239,13 @@ def test_progress_is_reported() -> None:
 def test_infeasible_lp_is_a_typed_error_with_the_solver_message() -> None:
     a = np.array([[1.0, 0.0], [0.0, 0.0]])  # the second row can never be met
     with pytest.raises(InfeasibleError) as err:
-        planner.solve_cover_lp(a)
+        cover_lp.solve_cover_lp(a)
     assert isinstance(err.value, SolverError)
     assert err.value.status == int(highspy.HighsModelStatus.kInfeasible)  # HiGHS's own model status
     assert err.value.message == "Infeasible"
     assert "\n" not in str(err.value)
     # min t1 + t2 s.t. 2 t1 + t2 >= 1, 4 t2 >= 1: t = (0.375, 0.25).
-    res = planner.solve_cover_lp(np.array([[2.0, 1.0], [0.0, 4.0]]))
+    res = cover_lp.solve_cover_lp(np.array([[2.0, 1.0], [0.0, 4.0]]))
     assert res.objective == pytest.approx(0.625, abs=1e-9)
     assert np.allclose(res.t, [0.375, 0.25], atol=1e-9)
     assert np.allclose(res.duals, [0.5, 0.125], atol=1e-9)
@@ -316,8 +318,8 @@ def test_the_pricing_bound_is_never_below_the_guaranteed_irradiance() -> None:
     views = sight.build_views(sight.Boundary.from_polygon(room), stops)
     lamp = LampModel()
     idx = np.arange(cells.n_cells)
-    exact = planner.cell_irradiance(views, np.arange(len(stops)), cells, idx, lamp)
-    bound = planner.cell_irradiance_bound(views, np.arange(len(stops)), cells, idx, lamp)
+    exact = irradiance.cell_irradiance(views, np.arange(len(stops)), cells, idx, lamp)
+    bound = irradiance.cell_irradiance_bound(views, np.arange(len(stops)), cells, idx, lamp)
     assert (exact > 0).sum() > 1000 and cells.n_cells > cells.n_full  # pieces are tested too
     seen = exact > 0
     full = np.arange(cells.n_cells) < cells.n_full
@@ -330,21 +332,21 @@ def test_the_incremental_lp_matches_fresh_solves_as_rows_and_columns_change() ->
     rng = np.random.default_rng(3)
     a = rng.random((40, 30)) * (rng.random((40, 30)) < 0.4)
     a[np.arange(40), rng.integers(0, 30, 40)] += 0.5  # every row can be met
-    model = planner.CoverLP()
+    model = cover_lp.CoverLP()
     model.add_cols(np.zeros((0, 10)))
     model.add_rows(a[:25, :10] + (a[:25, :10].sum(axis=1, keepdims=True) == 0))
     sub = a[:25, :10] + (a[:25, :10].sum(axis=1, keepdims=True) == 0)
     first = model.solve()
-    assert first.objective == pytest.approx(planner.solve_cover_lp(sub).objective, rel=1e-9)
+    assert first.objective == pytest.approx(cover_lp.solve_cover_lp(sub).objective, rel=1e-9)
     model.add_cols(a[:25, 10:])  # columns enter
     full = np.hstack([sub, a[:25, 10:]])
     second = model.solve()
-    assert second.objective == pytest.approx(planner.solve_cover_lp(full).objective, rel=1e-9)
+    assert second.objective == pytest.approx(cover_lp.solve_cover_lp(full).objective, rel=1e-9)
     assert second.objective <= first.objective + 1e-9
     model.add_rows(a[25:])  # rows enter
     full = np.vstack([full, a[25:]])
     third = model.solve()
-    fresh = planner.solve_cover_lp(full)
+    fresh = cover_lp.solve_cover_lp(full)
     assert third.objective == pytest.approx(fresh.objective, rel=1e-9)
     assert np.all(full @ third.t >= 1 - 1e-7)
     assert np.all(1.0 - third.duals @ full >= -1e-7)  # optimal: no negative reduced cost
@@ -353,7 +355,7 @@ def test_the_incremental_lp_matches_fresh_solves_as_rows_and_columns_change() ->
     model.retire_cols(basic)
     kept = np.delete(full[1::2], basic, axis=1)
     fourth = model.solve()
-    assert fourth.objective == pytest.approx(planner.solve_cover_lp(kept).objective, rel=1e-9)
+    assert fourth.objective == pytest.approx(cover_lp.solve_cover_lp(kept).objective, rel=1e-9)
     assert np.all(fourth.t[basic] == 0) and len(fourth.t) == 30
     assert model.cold_restarts == 0  # every re-solve started from the last basis
 
@@ -384,7 +386,7 @@ def test_solving_prints_nothing_on_stdout() -> None:
     import subprocess
     import sys
 
-    code = ("import numpy as np; from planning.dose.planner import solve_cover_lp; "
+    code = ("import numpy as np; from planning.dose.cover_lp import solve_cover_lp; "
             "solve_cover_lp(np.eye(2)); print('ok')")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                           cwd=Path(__file__).resolve().parents[1])

@@ -174,7 +174,7 @@ import signal, sys, threading, time
 # job (a CI run started with &) with SIGINT ignored, and Python then leaves it ignored
 signal.signal(signal.SIGINT, signal.default_int_handler)
 import numpy as np, scipy.sparse as sp
-from planning.dose.planner import CoverLP
+from planning.dose.cover_lp import CoverLP
 rng = np.random.default_rng(0)
 a = sp.random(3000, 1500, density=0.02, random_state=1, format="csr")
 a.data = rng.random(a.nnz)

@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from shapely.geometry.base import BaseGeometry
 
-from planning.dose import grids, planner, sight
+from planning.dose import grids, irradiance, sight
 from planning.dose.audit import audit_dose
 from planning.dose.lamp import LampModel
 from planning.dose.planner import PlanSettings, plan_dose
@@ -100,8 +100,8 @@ def test_robust_cell_bound_is_never_above_the_sampled_minimum(seed: int, delta: 
     pieces = np.arange(cells.n_full, cells.n_cells)
     if pieces.size:
         idx = np.unique(np.concatenate([idx, rng.choice(pieces, size=min(6, pieces.size), replace=False)]))
-    e = planner.cell_irradiance(dviews, np.array([0]), cells, idx, LAMP, position_error_m=delta)[0]
-    e0 = planner.cell_irradiance(views, np.array([0]), cells, idx, LAMP)[0]
+    e = irradiance.cell_irradiance(dviews, np.array([0]), cells, idx, LAMP, position_error_m=delta)[0]
+    e0 = irradiance.cell_irradiance(views, np.array([0]), cells, idx, LAMP)[0]
     assert np.all(e <= e0 + 1e-15)  # robustness never adds dose
     disc = _disc_points(o, delta)
     for c, value in zip(cells.geometries(idx), e, strict=True):
@@ -119,9 +119,9 @@ def test_a_door_frame_hides_cells_from_part_of_the_disc() -> None:
     cells = grids.room_cells(DOOR_ROOM, 0.05)
     views = sight.build_views(sight.Boundary.from_polygon(DOOR_ROOM), o)
     every = np.arange(cells.n_cells)
-    point_value = planner.cell_irradiance(views, np.array([0]), cells, every, LAMP)[0]
+    point_value = irradiance.cell_irradiance(views, np.array([0]), cells, every, LAMP)[0]
     dviews = sight.disc_views(views, 0.25, sight.reflex_vertices(DOOR_ROOM))
-    robust = planner.cell_irradiance(dviews, np.array([0]), cells, every, LAMP, position_error_m=0.25)[0]
+    robust = irradiance.cell_irradiance(dviews, np.array([0]), cells, every, LAMP, position_error_m=0.25)[0]
     lost = np.flatnonzero((point_value > 0) & (robust == 0))
     beyond = lost[cells.centre_xy[lost, 0] > 3.1]  # behind the door frame, not the shadow ring
     assert beyond.size > 20
@@ -141,7 +141,7 @@ def test_robust_value_in_the_open_is_the_farthest_pair() -> None:
     views = sight.build_views(sight.Boundary.from_polygon(room), o)
     cell = int(np.flatnonzero(np.all(np.isclose(cells.centre_xy, [2.05, 1.05]), axis=1))[0])
     dviews = sight.disc_views(views, 0.1, sight.reflex_vertices(room))
-    e = planner.cell_irradiance(dviews, np.array([0]), cells, np.array([cell]), LAMP, position_error_m=0.1)[0, 0]
+    e = irradiance.cell_irradiance(dviews, np.array([0]), cells, np.array([cell]), LAMP, position_error_m=0.1)[0, 0]
     far = math.hypot(2.1, 1.1) + 0.1
     assert e == pytest.approx(float(LAMP.floor_irradiance_w_m2(far)), rel=1e-12)
     true_min = _true_min(
@@ -156,12 +156,12 @@ def test_shadow_grows_by_delta() -> None:
     views = sight.build_views(sight.Boundary.from_polygon(room), np.array([[0.0, 0.0]]))
     # a cell whose nearest point is 0.4 m away: on the 0.4 m shadow's edge, inside 0.4 + 0.1
     cell = int(np.flatnonzero(np.all(np.isclose(cells.centre_xy, [0.45, 0.05]), axis=1))[0])
-    assert planner.cell_irradiance(views, np.array([0]), cells, np.array([cell]), LAMP)[0, 0] > 0
+    assert irradiance.cell_irradiance(views, np.array([0]), cells, np.array([cell]), LAMP)[0, 0] > 0
     dviews = sight.disc_views(views, 0.1, sight.reflex_vertices(room))
-    e = planner.cell_irradiance(dviews, np.array([0]), cells, np.array([cell]), LAMP, position_error_m=0.1)
+    e = irradiance.cell_irradiance(dviews, np.array([0]), cells, np.array([cell]), LAMP, position_error_m=0.1)
     assert e[0, 0] == 0
     with pytest.raises(ValueError, match="disc"):  # plain views would claim the disc's sight
-        planner.cell_irradiance(views, np.array([0]), cells, np.array([cell]), LAMP, position_error_m=0.1)
+        irradiance.cell_irradiance(views, np.array([0]), cells, np.array([cell]), LAMP, position_error_m=0.1)
 
 
 @settings(max_examples=25, deadline=None)
@@ -173,7 +173,7 @@ def test_robust_wall_bound_is_never_above_the_sampled_minimum(seed: int, delta: 
     views = sight.disc_views(sight.build_views(sight.Boundary.from_polygon(SMALL), o[None, :]), delta,
                              sight.reflex_vertices(SMALL))
     idx = rng.choice(walls.n, size=min(10, walls.n), replace=False)
-    e = planner.wall_irradiance(views, np.array([0]), walls, idx, LAMP, position_error_m=delta)[0]
+    e = irradiance.wall_irradiance(views, np.array([0]), walls, idx, LAMP, position_error_m=delta)[0]
     disc = _disc_points(o, delta)
     for w, value in zip(idx, e, strict=True):
         if value <= 0:
@@ -219,8 +219,8 @@ def test_disc_views_agree_with_the_slow_disc_reference(
     views = sight.build_views(sight.Boundary.from_polygon(room), pts)
     dviews = sight.disc_views(views, delta, sight.reflex_vertices(room))
     every = np.arange(cells.n_cells)
-    fast = planner.cell_irradiance(dviews, np.arange(len(pts)), cells, every, lamp, position_error_m=delta) > 0
-    plain = planner.cell_irradiance(views, np.arange(len(pts)), cells, every, lamp) > 0
+    fast = irradiance.cell_irradiance(dviews, np.arange(len(pts)), cells, every, lamp, position_error_m=delta) > 0
+    plain = irradiance.cell_irradiance(views, np.arange(len(pts)), cells, every, lamp) > 0
     si, ci = np.nonzero(plain)
     verts, nv = cells.vertices(ci)
     dmin, _ = sight.polygon_distances(pts[si, 0], pts[si, 1], verts, nv)

@@ -12,7 +12,7 @@ poses, each a known point: ``delta = 0``), ``R`` the stops the robot did reach, 
                                                          that some u in R can dose
                 t_u >= 0
 
-(``E_delta`` the pessimistic irradiance of :func:`planning.dose.planner.cell_irradiance` for a
+(``E_delta`` the pessimistic irradiance of :func:`planning.dose.irradiance.cell_irradiance` for a
 stop that may again dwell anywhere within ``position_error_m`` of ``u``). The need
 ``n(v)`` is what the faulty stops failed to deliver, as far as it is needed:
 
@@ -54,8 +54,10 @@ from numpy.typing import NDArray
 from shapely.geometry.base import BaseGeometry
 
 from planning.dose import grids, sight
+from planning.dose.cover_lp import solve_cover_lp
+from planning.dose.floor import disc_fits
+from planning.dose.irradiance import cell_irradiance
 from planning.dose.lamp import LampModel
-from planning.dose.planner import cell_irradiance, disc_fits, solve_cover_lp
 
 log = logging.getLogger(__name__)
 
