@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from shapely.geometry.base import BaseGeometry
 
-from planning.dose import grids, irradiance, sight
+from planning.dose import cell_sight, disc_sight, grids, irradiance, sight
 from planning.dose.audit import audit_dose
 from planning.dose.lamp import LampModel
 from planning.dose.planner import PlanSettings, plan_dose
@@ -94,7 +94,7 @@ def test_robust_cell_bound_is_never_above_the_sampled_minimum(seed: int, delta: 
     cells = grids.room_cells(room, 0.2)
     o = _random_stop(room, rng, delta)
     views = sight.build_views(sight.Boundary.from_polygon(room), o[None, :])
-    dviews = sight.disc_views(views, delta, sight.reflex_vertices(room))
+    dviews = disc_sight.disc_views(views, delta, disc_sight.reflex_vertices(room))
     idx = rng.choice(cells.n_cells, size=min(12, cells.n_cells), replace=False)
     # pieces (clipped at the walls) as well as full squares
     pieces = np.arange(cells.n_full, cells.n_cells)
@@ -120,7 +120,7 @@ def test_a_door_frame_hides_cells_from_part_of_the_disc() -> None:
     views = sight.build_views(sight.Boundary.from_polygon(DOOR_ROOM), o)
     every = np.arange(cells.n_cells)
     point_value = irradiance.cell_irradiance(views, np.array([0]), cells, every, LAMP)[0]
-    dviews = sight.disc_views(views, 0.25, sight.reflex_vertices(DOOR_ROOM))
+    dviews = disc_sight.disc_views(views, 0.25, disc_sight.reflex_vertices(DOOR_ROOM))
     robust = irradiance.cell_irradiance(dviews, np.array([0]), cells, every, LAMP, position_error_m=0.25)[0]
     lost = np.flatnonzero((point_value > 0) & (robust == 0))
     beyond = lost[cells.centre_xy[lost, 0] > 3.1]  # behind the door frame, not the shadow ring
@@ -140,7 +140,7 @@ def test_robust_value_in_the_open_is_the_farthest_pair() -> None:
     o = np.array([[0.0, 0.0]])
     views = sight.build_views(sight.Boundary.from_polygon(room), o)
     cell = int(np.flatnonzero(np.all(np.isclose(cells.centre_xy, [2.05, 1.05]), axis=1))[0])
-    dviews = sight.disc_views(views, 0.1, sight.reflex_vertices(room))
+    dviews = disc_sight.disc_views(views, 0.1, disc_sight.reflex_vertices(room))
     e = irradiance.cell_irradiance(dviews, np.array([0]), cells, np.array([cell]), LAMP, position_error_m=0.1)[0, 0]
     far = math.hypot(2.1, 1.1) + 0.1
     assert e == pytest.approx(float(LAMP.floor_irradiance_w_m2(far)), rel=1e-12)
@@ -157,7 +157,7 @@ def test_shadow_grows_by_delta() -> None:
     # a cell whose nearest point is 0.4 m away: on the 0.4 m shadow's edge, inside 0.4 + 0.1
     cell = int(np.flatnonzero(np.all(np.isclose(cells.centre_xy, [0.45, 0.05]), axis=1))[0])
     assert irradiance.cell_irradiance(views, np.array([0]), cells, np.array([cell]), LAMP)[0, 0] > 0
-    dviews = sight.disc_views(views, 0.1, sight.reflex_vertices(room))
+    dviews = disc_sight.disc_views(views, 0.1, disc_sight.reflex_vertices(room))
     e = irradiance.cell_irradiance(dviews, np.array([0]), cells, np.array([cell]), LAMP, position_error_m=0.1)
     assert e[0, 0] == 0
     with pytest.raises(ValueError, match="disc"):  # plain views would claim the disc's sight
@@ -170,8 +170,8 @@ def test_robust_wall_bound_is_never_above_the_sampled_minimum(seed: int, delta: 
     rng = np.random.default_rng(seed)
     walls = grids.wall_pieces(SMALL, 0.25)
     o = _random_stop(SMALL, rng, delta)
-    views = sight.disc_views(sight.build_views(sight.Boundary.from_polygon(SMALL), o[None, :]), delta,
-                             sight.reflex_vertices(SMALL))
+    views = disc_sight.disc_views(sight.build_views(sight.Boundary.from_polygon(SMALL), o[None, :]), delta,
+                             disc_sight.reflex_vertices(SMALL))
     idx = rng.choice(walls.n, size=min(10, walls.n), replace=False)
     e = irradiance.wall_irradiance(views, np.array([0]), walls, idx, LAMP, position_error_m=delta)[0]
     disc = _disc_points(o, delta)
@@ -217,14 +217,14 @@ def test_disc_views_agree_with_the_slow_disc_reference(
         return
     cells = grids.room_cells(room, 0.2)
     views = sight.build_views(sight.Boundary.from_polygon(room), pts)
-    dviews = sight.disc_views(views, delta, sight.reflex_vertices(room))
+    dviews = disc_sight.disc_views(views, delta, disc_sight.reflex_vertices(room))
     every = np.arange(cells.n_cells)
     fast = irradiance.cell_irradiance(dviews, np.arange(len(pts)), cells, every, lamp, position_error_m=delta) > 0
     plain = irradiance.cell_irradiance(views, np.arange(len(pts)), cells, every, lamp) > 0
     si, ci = np.nonzero(plain)
     verts, nv = cells.vertices(ci)
-    dmin, _ = sight.polygon_distances(pts[si, 0], pts[si, 1], verts, nv)
-    ref = sight.disc_cells_clear(views, si, verts, nv, delta) & (dmin >= delta)
+    dmin, _ = cell_sight.polygon_distances(pts[si, 0], pts[si, 1], verts, nv)
+    ref = disc_sight.disc_cells_clear(views, si, verts, nv, delta) & (dmin >= delta)
     assert not np.any(fast & ~plain)
     assert np.array_equal(fast[si, ci], ref)
 
@@ -232,10 +232,10 @@ def test_disc_views_agree_with_the_slow_disc_reference(
 def test_reflex_vertices_survive_repeated_points() -> None:
     ell = shapely.Polygon([(0, 0), (4, 0), (4, 2), (2, 2), (2, 2), (2, 4), (0, 4)])
     assert ell.is_valid
-    assert sight.reflex_vertices(ell).tolist() == [[2.0, 2.0]]
+    assert disc_sight.reflex_vertices(ell).tolist() == [[2.0, 2.0]]
     with_hole = shapely.Polygon([(0, 0), (4, 0), (4, 4), (0, 4)], holes=[[(1, 1), (1, 2), (1, 2), (2, 2), (2, 1)]])
     assert sorted(
-        map(tuple, sight.reflex_vertices(with_hole).tolist())
+        map(tuple, disc_sight.reflex_vertices(with_hole).tolist())
     ) == [(1.0, 1.0), (1.0, 2.0), (2.0, 1.0), (2.0, 2.0)]
 
 

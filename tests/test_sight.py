@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from shapely.geometry.base import BaseGeometry
 
-from planning.dose import sight
+from planning.dose import cell_sight, sight
 
 # An L-shaped room with a square pillar and a thin wall stub: reflex corners, a hole,
 # and a narrow gap.
@@ -132,7 +132,7 @@ def test_cells_visible_matches_hull_reference(size: float) -> None:
     views = sight.build_views(BOUNDARY, origins)
     vi = np.repeat(np.arange(len(origins)), len(cells))
     ci = np.tile(np.arange(len(cells)), len(origins))
-    fast = sight.cells_visible(views, vi, verts[ci], nv[ci])
+    fast = cell_sight.cells_visible(views, vi, verts[ci], nv[ci])
     slow = np.array([_tolerant_cell(origins[v], cells[c]) for v, c in zip(vi, ci, strict=True)])
     assert np.array_equal(fast, slow)
     assert fast.any() and not fast.all()
@@ -147,7 +147,7 @@ def test_hull_check_catches_a_pillar_between_visible_corners() -> None:
     verts, nv = _padded([cell])
     corners_seen = sight.points_visible(views, 0, verts[0, :, 0], verts[0, :, 1])
     assert corners_seen.all()
-    assert not sight.cells_visible(views, [0], verts, nv)[0]
+    assert not cell_sight.cells_visible(views, [0], verts, nv)[0]
     assert not sight.cell_visible_reference(ROOM, o[0], cell)
 
 
@@ -162,9 +162,9 @@ def test_lattice_cells_agree_with_generic_cells() -> None:
     ll = ll[shapely.covers(ROOM, squares)]
     corners = np.stack([ll, ll + [step, 0], ll + [step, step], ll + [0, step]], axis=1)  # (C, 4, 2)
     pts, inv = np.unique(corners.reshape(-1, 2), axis=0, return_inverse=True)
-    ok, far = sight.lattice_cells_visible(views, np.arange(len(origins)), pts, inv.reshape(-1, 4))
+    ok, far = cell_sight.lattice_cells_visible(views, np.arange(len(origins)), pts, inv.reshape(-1, 4))
     for v in range(len(origins)):
-        generic = sight.cells_visible(views, np.full(len(ll), v), corners, np.full(len(ll), 4))
+        generic = cell_sight.cells_visible(views, np.full(len(ll), v), corners, np.full(len(ll), 4))
         assert np.array_equal(ok[v], generic)
         assert np.allclose(far[v], np.hypot(*(corners - origins[v]).transpose(2, 0, 1)).max(axis=1))
 
@@ -177,7 +177,7 @@ def test_regions_seen_never_denies_sight() -> None:
     views = sight.build_views(BOUNDARY, pts)
     vi = np.repeat(np.arange(len(pts)), len(regions))
     gi = np.tile(np.arange(len(regions)), len(pts))
-    seen = sight.regions_seen(views, vi, verts[gi], nv[gi])
+    seen = cell_sight.regions_seen(views, vi, verts[gi], nv[gi])
     # Reference: a dense sample of each region; any visible sample means "seen".
     for v, g, s in zip(vi, gi, seen, strict=True):
         minx, miny, maxx, maxy = regions[g].bounds
@@ -221,7 +221,7 @@ def test_random_rooms_with_holes(holes: list[tuple[float, float, float, float]],
         cells = [c for c in cells if room.covers(c)]
         if cells:
             verts, nv = _padded(cells)
-            fast_c = sight.cells_visible(views, np.full(len(cells), v), verts, nv)
+            fast_c = cell_sight.cells_visible(views, np.full(len(cells), v), verts, nv)
             slow_c = [sight.cell_visible_reference(tol_room, origins[v], c) for c in cells]
             assert list(fast_c) == slow_c
 

@@ -12,7 +12,7 @@ import shapely
 from numpy.typing import NDArray
 from shapely.geometry.base import BaseGeometry
 
-from planning.dose import sight
+from planning.dose import cell_sight, sight
 from planning.dose.cover_lp import InfeasibleError
 from planning.dose.floor import build_floor
 from planning.dose.irradiance import PAIR_BLOCK, point_irradiance
@@ -52,9 +52,9 @@ def _bnb_bounds(
         pv = np.repeat(vv, n)
         pc = np.tile(np.arange(n), len(vv))
         ox, oy = views.origin_xy[pv, 0], views.origin_xy[pv, 1]
-        dmin, dmax = sight.polygon_distances(ox, oy, tri[pc], nv[pc])
+        dmin, dmax = cell_sight.polygon_distances(ox, oy, tri[pc], nv[pc])
         cand = np.flatnonzero(dmin >= lamp.shadow_radius_m)
-        ok = sight.cells_visible(views, pv[cand], tri[pc[cand]], nv[pc[cand]], ray=True)
+        ok = cell_sight.cells_visible(views, pv[cand], tri[pc[cand]], nv[pc[cand]], ray=True)
         good = cand[ok]
         np.add.at(lb, pc[good], t_s[pv[good]] * lamp.floor_irradiance_w_m2(dmax[good]))
     ub = t_s @ point_irradiance(views, np.arange(views.n_views), cent, lamp)

@@ -53,7 +53,7 @@ import shapely
 from numpy.typing import NDArray
 from shapely.geometry.base import BaseGeometry
 
-from planning.dose import grids, sight
+from planning.dose import disc_sight, grids, sight
 from planning.dose.cover_lp import solve_cover_lp
 from planning.dose.floor import disc_fits
 from planning.dose.irradiance import cell_irradiance
@@ -264,7 +264,7 @@ def plan_compensation(
         useful = np.flatnonzero((e.max(axis=1) > 0) & disc_fits(room, reached, position_error_m))
         e = np.zeros_like(e)
         if useful.size:
-            dviews = sight.disc_views(views, position_error_m, sight.reflex_vertices(room), which=useful)
+            dviews = disc_sight.disc_views(views, position_error_m, disc_sight.reflex_vertices(room), which=useful)
             e[useful] = cell_irradiance(dviews, np.arange(useful.size), cells, short, lamp,
                                         position_error_m=position_error_m)
     coverable = np.flatnonzero(e.max(axis=0) > 0)

@@ -17,7 +17,7 @@ import shapely
 from numpy.typing import NDArray
 from shapely.geometry.base import BaseGeometry
 
-from planning.dose import grids, sight
+from planning.dose import disc_sight, grids, sight
 from planning.dose.irradiance import (
     PAIR_BLOCK,
     cell_irradiance,
@@ -94,7 +94,7 @@ class Floor:
         missing = np.unique(stop_idx[self.dview_of[stop_idx] < 0])
         if missing.size:
             t0 = time.perf_counter()
-            new = sight.disc_views(self.views, self.delta_m, self.reflex_xy, which=missing)
+            new = disc_sight.disc_views(self.views, self.delta_m, self.reflex_xy, which=missing)
             base = 0 if self.dviews is None else self.dviews.n_views
             self.dviews = new if self.dviews is None else self.dviews.concat(new)
             self.dview_of[missing] = base + np.arange(missing.size)
@@ -333,12 +333,12 @@ class Floor:
 
 def disc_fits(room: BaseGeometry, xy: FloatArray, delta_m: float) -> BoolArray:
     """Whether the disc of ``delta_m`` around each point lies inside the room with room to
-    spare (what :func:`sight.disc_views` needs). Stops in the reachable region keep
+    spare (what :func:`disc_sight.disc_views` needs). Stops in the reachable region keep
     the robot radius clear of walls, which :class:`PlanSettings` keeps above ``delta``;
     this drops what the reachable region's polygonal erosion let slip closer."""
     if delta_m <= 0 or len(xy) == 0:
         return np.ones(len(xy), dtype=bool)
-    return sight.view_clearance_m(shapely.boundary(room), xy) > delta_m * (1 + 1e-6) + 1e-6
+    return disc_sight.view_clearance_m(shapely.boundary(room), xy) > delta_m * (1 + 1e-6) + 1e-6
 
 
 def build_floor(
@@ -363,7 +363,7 @@ def build_floor(
     notify(progress, "grids", 1.0)
     boundary = sight.Boundary.from_polygon(room)
     views = sight.build_views(boundary, stops)
-    reflex = sight.reflex_vertices(room) if delta_m > 0 else None
+    reflex = disc_sight.reflex_vertices(room) if delta_m > 0 else None
     t2 = time.perf_counter()
     notify(progress, "views", 1.0)
     log.info("grids: %d room cells, %d stops (%.2f s); views %.2f s", cells.n_cells, len(stops), t1 - t0, t2 - t1)

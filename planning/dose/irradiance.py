@@ -15,7 +15,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from planning.dose import grids, sight
+from planning.dose import cell_sight, grids, sight
 from planning.dose.lamp import LampModel
 
 FloatArray = NDArray[np.float64]
@@ -45,7 +45,7 @@ def cell_irradiance(
     * shadow: ``|p - q| >= dmin - delta``; the pair is counted only if
       ``dmin >= shadow_radius + delta``, so no pair is in the robot's shadow;
     * sight: only if every point of ``D`` sees every point of the cell, else 0: ``views``
-      must then be the stops' disc views (:func:`sight.disc_views`, built for the same
+      must then be the stops' disc views (:func:`disc_sight.disc_views`, built for the same
       ``delta``), in which a cell is wholly visible exactly when the whole disc sees it.
 
     Each factor is bounded separately at its worst over ``D x C``, so the product is
@@ -75,7 +75,7 @@ def cell_irradiance(
             bx = np.maximum(np.abs(ox - centre[None, :, 0]) - half, 0.0)
             by = np.maximum(np.abs(oy - centre[None, :, 1]) - half, 0.0)
             dmin = np.hypot(bx, by)
-            ok, dmax = sight.lattice_cells_visible(views, vv, lxy, inv)
+            ok, dmax = cell_sight.lattice_cells_visible(views, vv, lxy, inv)
             ok &= dmin >= rs
             si, ci = np.nonzero(ok)
             out[s0 + si, fpos[ci]] = lamp.floor_irradiance_w_m2(dmax[si, ci] + delta)
@@ -135,7 +135,7 @@ def _check_disc(views: sight.ViewSet, position_error_m: float) -> float:
     if views.disc_radius_m != delta:
         raise ValueError(
             f"views were built for a disc of {views.disc_radius_m:g} m, not the position error {delta:g} m "
-            "(use sight.disc_views)"
+            "(use disc_sight.disc_views)"
         )
     return delta
 
@@ -184,12 +184,12 @@ def _generic_cell_block(
         okd = ~near
         if np.any(near):
             nn = np.flatnonzero(near)
-            dmin, _ = sight.polygon_distances(ox[nn], oy[nn], verts[pc[nn]], nv[pc[nn]])
+            dmin, _ = cell_sight.polygon_distances(ox[nn], oy[nn], verts[pc[nn]], nv[pc[nn]])
             okd[nn] = dmin >= rs
         cand = np.flatnonzero(okd)
         if cand.size == 0:
             continue
-        vis = sight.cells_visible(views, pv[cand], verts[pc[cand]], nv[pc[cand]])
+        vis = cell_sight.cells_visible(views, pv[cand], verts[pc[cand]], nv[pc[cand]])
         good = cand[vis]
         if good.size == 0:
             continue
@@ -308,18 +308,18 @@ def region_irradiance(
         pv = np.repeat(vv, n)
         pc = np.tile(np.arange(n), len(vv))
         ox, oy = views.origin_xy[pv, 0], views.origin_xy[pv, 1]
-        dmin, dmax = sight.polygon_distances(ox, oy, verts[pc], nv[pc])
+        dmin, dmax = cell_sight.polygon_distances(ox, oy, verts[pc], nv[pc])
         cand = np.flatnonzero(dmax >= rs)
         if cand.size == 0:
             continue
-        seen = sight.regions_seen(views, pv[cand], verts[pc[cand]], nv[pc[cand]])
+        seen = cell_sight.regions_seen(views, pv[cand], verts[pc[cand]], nv[pc[cand]])
         if delta > 0:
             for e in _DISC_OFFSETS * delta:
                 idx = np.flatnonzero(seen)
                 if idx.size == 0:
                     break
                 c = cand[idx]
-                seen[idx] = sight.regions_seen(views, pv[c], verts[pc[c]] + e, nv[pc[c]])
+                seen[idx] = cell_sight.regions_seen(views, pv[c], verts[pc[c]] + e, nv[pc[c]])
         good = cand[seen]
         out[r0 + good // n, pc[good]] = lamp.floor_irradiance_w_m2(np.maximum(dmin[good], rs) + delta)
     return out

@@ -18,7 +18,7 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 
-from planning.dose import grids, sight
+from planning.dose import cell_sight, grids, sight
 from planning.dose.cover_lp import CoverLP, LPResult
 from planning.dose.floor import NUDGE_M, Floor, build_floor, unseen_cells
 from planning.dose.irradiance import region_irradiance
@@ -334,7 +334,7 @@ def _approx_column(
     n = len(pts)
     verts = np.broadcast_to(regions.verts[g], (n,) + regions.verts.shape[1:])
     nv = np.full(n, regions.nv[g])
-    dmin, dmax = sight.polygon_distances(pts[:, 0], pts[:, 1], verts, nv)
+    dmin, dmax = cell_sight.polygon_distances(pts[:, 0], pts[:, 1], verts, nv)
     vis = sight.points_visible(views, view, pts[:, 0], pts[:, 1], strict=False)
     rs = lamp.shadow_radius_m + delta_m
     e = lamp.floor_irradiance_w_m2(np.maximum(dmin, rs) + delta_m)
