@@ -38,7 +38,8 @@ import shapely
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from planning.dose.audit import audit_dose, coverage_breakdown  # noqa: E402
+from planning.dose.audit import audit_dose  # noqa: E402
+from planning.dose.coverage import coverage_breakdown  # noqa: E402
 from planning.dose.planner import PlanSettings, plan_dose  # noqa: E402
 from planning.maps.extract import reachable_region  # noqa: E402
 from planning.pipeline import PlanRequest, RoomSpec, load_room, make_plan, summary  # noqa: E402

@@ -41,7 +41,8 @@ from typing import Any
 import numpy as np
 import shapely
 
-from planning.dose.audit import AuditResult, CoverageBreakdown, audit_dose, coverage_breakdown
+from planning.dose.audit import AuditResult, audit_dose
+from planning.dose.coverage import CoverageBreakdown, coverage_breakdown
 from planning.dose.planner import DosePlan, PlanSettings, plan_dose
 from planning.errors import GeometryError, InputError
 from planning.maps.extract import Reachable, Room, extract_room, room_from_polygon, room_reachable

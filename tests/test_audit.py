@@ -18,12 +18,11 @@ from planning.dose.audit import (
     AuditResult,
     RoomSamples,
     _ratio_stats,
-    area_parts,
     audit_dose,
-    coverage_breakdown,
     sample_room,
     visible_samples,
 )
+from planning.dose.coverage import area_parts, coverage_breakdown
 from planning.dose.lamp import LampModel
 from planning.dose.render import dose_png_layout, render_dose_png
 from planning.dose.vispoly import visibility_polygon

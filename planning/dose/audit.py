@@ -40,7 +40,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
-from shapely.geometry.base import BaseGeometry
 
 from planning.dose.lamp import LampModel
 from planning.dose.vispoly import visibility_polygon
@@ -446,35 +445,14 @@ def audit_dose(
     t_start = time.perf_counter()
     room = _validate_room(room)
     stops, dwell = _validate_plan(stops_xy, dwell_s)
-    if samples is None:
-        samples = sample_room(room, spacing_m)
-    elif samples.room is not room and not samples.room.equals(room):
-        raise InputError("were taken from a different room", field="samples", value=samples)
-    elif samples.spacing_m != spacing_m:
-        raise InputError(
-            f"were taken at spacing {samples.spacing_m} m, not {spacing_m} m",
-            field="samples",
-            value=samples,
-        )
+    samples = _samples_for(room, spacing_m, samples)
     outside = np.flatnonzero(~shapely.contains_xy(room, stops[:, 0], stops[:, 1]))
     if len(outside):
         first = int(outside[0])
         raise InputError(
             "lies outside the room", field=f"stops_xy[{first}]", value=tuple(stops[first].tolist())
         )
-    sx, sy = samples.xy[:, 0], samples.xy[:, 1]
-
-    dose = np.zeros(samples.n_samples)
-    lit = np.flatnonzero(dwell > 0)
-    for k in lit:
-        p = (float(stops[k, 0]), float(stops[k, 1]))
-        try:
-            vis = visibility_polygon(room, p)
-        except InputError as err:
-            raise InputError(err.reason, field=f"stops_xy[{k}]", value=p) from err
-        seen = np.flatnonzero(visible_samples(samples, vis))
-        d = np.hypot(sx[seen] - p[0], sy[seen] - p[1])
-        dose[seen] += dwell[k] * lamp.floor_irradiance_w_m2(d)
+    dose, lit = _delivered_dose(room, samples, stops, dwell, lamp)
 
     threshold = lamp.dose_j_m2
     ratio = dose / threshold
@@ -483,28 +461,12 @@ def audit_dose(
     under = ratio < 1.0 - DOSE_REL_TOL
     under_geom = _under_dosed_geometry(samples, under)
 
-    t = samples.transform
-    raster = np.full((t.n_rows, t.n_cols), np.inf)
-    np.minimum.at(raster, (samples.row, samples.col), ratio)
-    raster[np.isinf(raster)] = np.nan
+    raster = _min_ratio_raster(samples, ratio)
 
     extra = None
     cov_x = min_x = p1_x = None
     if extra_dose_j_m2 is not None:
-        raw = extra_dose_j_m2(samples.xy) if callable(extra_dose_j_m2) else extra_dose_j_m2
-        extra = np.asarray(raw, dtype=np.float64)
-        if extra.shape != (samples.n_samples,):
-            raise InputError(
-                f"must have one value per audit sample ({samples.n_samples})",
-                field="extra_dose_j_m2",
-                value=extra.shape,
-            )
-        bad = np.flatnonzero(~np.isfinite(extra) | (extra < 0))
-        if len(bad):
-            first = int(bad[0])
-            raise InputError(
-                "must be finite and >= 0", field=f"extra_dose_j_m2[{first}]", value=float(extra[first])
-            )
+        extra = _extra_dose(extra_dose_j_m2, samples)
         cov_x, min_x, p1_x = _ratio_stats((dose + extra) / threshold, samples.area_m2, room_area)
 
     audit_s = time.perf_counter() - t_start
@@ -533,7 +495,7 @@ def audit_dose(
         total_dwell_s=float(dwell.sum()),
         audit_s=audit_s,
         raster=raster,
-        raster_transform=t,
+        raster_transform=samples.transform,
         threshold_j_m2=threshold,
         extra_dose_j_m2=extra,
         coverage_pct_with_extra=cov_x,
@@ -542,116 +504,67 @@ def audit_dose(
     )
 
 
-# -- breakdown of a map room's audit ---------------------------------------------------
+def _min_ratio_raster(samples: RoomSamples, ratio: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The least dose ratio of the samples in each cell of the audit grid (NaN: none)."""
+    t = samples.transform
+    raster = np.full((t.n_rows, t.n_cols), np.inf)
+    np.minimum.at(raster, (samples.row, samples.col), ratio)
+    raster[np.isinf(raster)] = np.nan
+    return raster
 
 
-@dataclass(frozen=True)
-class AreaPart:
-    """One connected part of an area (e.g. the floor no stop can dose), map metres."""
-
-    area_m2: float
-    x_m: float  #: centroid
-    y_m: float
-    #: distance from the part to the region stops may be in (None when not given)
-    distance_to_reachable_m: float | None = None
-
-    def to_json(self) -> dict[str, float | None]:
-        return {
-            "area_m2": self.area_m2,
-            "x": self.x_m,
-            "y": self.y_m,
-            "distance_to_reachable_m": self.distance_to_reachable_m,
-        }
-
-
-@dataclass(frozen=True)
-class CoverageBreakdown:
-    """An audit's coverage split by where the samples lie (see :func:`coverage_breakdown`).
-
-    Percentages are area shares of audit samples with the dose (same rule as
-    :attr:`AuditResult.coverage_pct`); None when the part holds no sample.
-    """
-
-    #: coverage of the samples outside ``not_doseable`` (the cells some stop can dose)
-    doseable_coverage_pct: float | None
-    doseable_area_m2: float
-    #: area of the ``not_doseable`` geometry (the planner's own cells, not samples)
-    not_doseable_area_m2: float
-    #: its connected parts, largest first
-    not_doseable_parts: list[AreaPart]
-    #: samples outside ``outline`` (free cells the simplified outline leaves out)
-    outside_outline_area_m2: float | None
-    outside_outline_coverage_pct: float | None
-
-
-def area_parts(
-    geom: BaseGeometry | None, *, reachable: BaseGeometry | None = None
-) -> list[AreaPart]:
-    """The polygon parts of ``geom`` (a union, so its parts are its connected pieces)
-    with area and centroid, largest first, each with its distance to ``reachable``."""
-    if geom is None or geom.is_empty:
-        return []
-    parts = shapely.get_parts(geom)
-    parts = parts[(shapely.get_type_id(parts) == 3) & (shapely.area(parts) > 0)]
-    if len(parts) == 0:
-        return []
-    areas = shapely.area(parts)
-    centres = shapely.get_coordinates(shapely.centroid(parts))
-    dist = None if reachable is None or reachable.is_empty else shapely.distance(parts, reachable)
-    order = np.argsort(-areas, kind="stable")
-    return [
-        AreaPart(
-            area_m2=float(areas[k]),
-            x_m=float(centres[k, 0]),
-            y_m=float(centres[k, 1]),
-            distance_to_reachable_m=None if dist is None else float(dist[k]),
+def _samples_for(room: shapely.Polygon, spacing_m: float, samples: RoomSamples | None) -> RoomSamples:
+    """``samples`` if they were taken from ``room`` at ``spacing_m``, else new ones."""
+    if samples is None:
+        return sample_room(room, spacing_m)
+    if samples.room is not room and not samples.room.equals(room):
+        raise InputError("were taken from a different room", field="samples", value=samples)
+    if samples.spacing_m != spacing_m:
+        raise InputError(
+            f"were taken at spacing {samples.spacing_m} m, not {spacing_m} m",
+            field="samples",
+            value=samples,
         )
-        for k in order
-    ]
+    return samples
 
 
-def _covered_pct(audit: AuditResult, select: NDArray[np.bool_]) -> tuple[float | None, float]:
-    weight = audit.sample_area_m2[select]
-    total = float(weight.sum())
-    if total <= 0:
-        return None, 0.0
-    covered = audit.dose_j_m2[select] >= audit.threshold_j_m2 * (1.0 - DOSE_REL_TOL)
-    return 100.0 * float(weight[covered].sum()) / total, total
+def _delivered_dose(
+    room: shapely.Polygon, samples: RoomSamples, stops: NDArray[np.float64], dwell: NDArray[np.float64],
+    lamp: LampModel,
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """The dose (J/m^2) at every sample from the stops with positive dwell (exact
+    visibility polygons), and those stops' indices."""
+    sx, sy = samples.xy[:, 0], samples.xy[:, 1]
+    dose = np.zeros(samples.n_samples)
+    lit = np.flatnonzero(dwell > 0)
+    for k in lit:
+        p = (float(stops[k, 0]), float(stops[k, 1]))
+        try:
+            vis = visibility_polygon(room, p)
+        except InputError as err:
+            raise InputError(err.reason, field=f"stops_xy[{k}]", value=p) from err
+        seen = np.flatnonzero(visible_samples(samples, vis))
+        d = np.hypot(sx[seen] - p[0], sy[seen] - p[1])
+        dose[seen] += dwell[k] * lamp.floor_irradiance_w_m2(d)
+    return dose, lit
 
 
-def coverage_breakdown(
-    audit: AuditResult,
-    *,
-    not_doseable: BaseGeometry | None = None,
-    outline: shapely.Polygon | None = None,
-    reachable: BaseGeometry | None = None,
-) -> CoverageBreakdown:
-    """Split ``audit``'s coverage: over the samples outside ``not_doseable`` (the floor
-    no stop can dose, e.g. :attr:`planning.dose.planner.DosePlan.unseen`), and over the samples
-    outside ``outline`` (a map room's simplified polygon: the free cells it leaves out).
-
-    A sample belongs to ``not_doseable`` when its point lies strictly inside it, and to
-    the outline when its point lies in or on it. Vectorized over the samples.
-    """
-    xy = audit.samples_xy
-    if not_doseable is not None and not not_doseable.is_empty:
-        shapely.prepare(not_doseable)
-        doseable = ~shapely.contains_xy(not_doseable, xy[:, 0], xy[:, 1])
-        nd_area = float(not_doseable.area)
-    else:
-        doseable = np.ones(len(xy), dtype=bool)
-        nd_area = 0.0
-    doseable_pct, doseable_m2 = _covered_pct(audit, doseable)
-    out_m2 = out_pct = None
-    if outline is not None:
-        shapely.prepare(outline)
-        outside = ~shapely.intersects_xy(outline, xy[:, 0], xy[:, 1])
-        out_pct, out_m2 = _covered_pct(audit, outside)
-    return CoverageBreakdown(
-        doseable_coverage_pct=doseable_pct,
-        doseable_area_m2=doseable_m2,
-        not_doseable_area_m2=nd_area,
-        not_doseable_parts=area_parts(not_doseable, reachable=reachable),
-        outside_outline_area_m2=out_m2,
-        outside_outline_coverage_pct=out_pct,
-    )
+def _extra_dose(
+    extra_dose_j_m2: ArrayLike | Callable[[NDArray[np.float64]], ArrayLike], samples: RoomSamples
+) -> NDArray[np.float64]:
+    """The extra dose per sample (an array, or a function of the sample points), checked."""
+    raw = extra_dose_j_m2(samples.xy) if callable(extra_dose_j_m2) else extra_dose_j_m2
+    extra = np.asarray(raw, dtype=np.float64)
+    if extra.shape != (samples.n_samples,):
+        raise InputError(
+            f"must have one value per audit sample ({samples.n_samples})",
+            field="extra_dose_j_m2",
+            value=extra.shape,
+        )
+    bad = np.flatnonzero(~np.isfinite(extra) | (extra < 0))
+    if len(bad):
+        first = int(bad[0])
+        raise InputError(
+            "must be finite and >= 0", field=f"extra_dose_j_m2[{first}]", value=float(extra[first])
+        )
+    return extra

@@ -18,8 +18,8 @@ from numpy.typing import NDArray
 from shapely.geometry.base import BaseGeometry
 
 from planning.dose import sight
-from planning.dose.audit import area_parts
 from planning.dose.cover_lp import InfeasibleError
+from planning.dose.coverage import area_parts
 from planning.dose.floor import Floor, unseen_cells
 from planning.dose.generation import GenResult, Rows, doseable_rows, generate, start_rows
 from planning.dose.irradiance import PAIR_BLOCK, point_irradiance
