@@ -28,7 +28,8 @@ import shapely
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from planning.maps.extract import Room, extract_room, measure_fidelity  # noqa: E402
+from planning.maps.extract import Room, extract_room  # noqa: E402
+from planning.maps.fidelity import measure_fidelity  # noqa: E402
 from planning.maps.loader import load_map  # noqa: E402
 from planning.maps.occupancy import OccupancyGrid  # noqa: E402
 from sim_fixtures import synthetic  # noqa: E402

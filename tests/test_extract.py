@@ -18,18 +18,15 @@ from planning.errors import GeometryError, InputError, RoomError, ZoneError
 from planning.maps.extract import (
     LOST_SHARE_WARN,
     close_free,
-    component_polygon,
     extract_room,
-    mask_polygons,
-    measure_fidelity,
-    outline_hausdorff,
     reachable_region,
     room_from_polygon,
     room_reachable,
-    trace_rings,
 )
+from planning.maps.fidelity import measure_fidelity, outline_hausdorff
 from planning.maps.loader import load_map
 from planning.maps.occupancy import OccupancyGrid
+from planning.maps.outline import component_polygon, mask_polygons, trace_rings
 from sim_fixtures import synthetic
 
 from .conftest import MAPS

@@ -12,10 +12,9 @@ from hypothesis import strategies as st
 from shapely import affinity
 
 from planning.errors import GeometryError
+from planning.maps.ring_fit import RingFit, run_ends
 from planning.maps.simplify import (
     _densify_closed,
-    _RingFit,
-    _run_ends,
     outline_distances,
     rectilinear_axis_angle,
     rectilinear_ring,
@@ -100,7 +99,7 @@ def test_run_ends_match_a_direct_check(perp_list: list[float], along_list: list[
     m = len(perp)
     limit = np.full(m, m)
     cap = np.full(m, m)
-    ends = _run_ends(perp, along, limit, cap, tol)
+    ends = run_ends(perp, along, limit, cap, tol)
     for i in range(m):
         j = i + 1
         while j < m and feasible(perp[i : j + 1], along[i : j + 1], tol):
@@ -150,7 +149,7 @@ def test_fewest_corners_equals_brute_force(seed: int, tol: float) -> None:
     dense = _densify_closed(closed, tol)  # the points rectilinear_ring works on
     assume(len(dense) <= 24)  # keep the brute force small
     # the cover itself, before forced breaks keep points past corners within tol
-    ring = _RingFit([dense], tol).best_rings()[0]
+    ring = RingFit([dense], tol).best_rings()[0]
     expected = fewest_corners(dense, tol)
     if ring is None:
         assert expected < 4

@@ -12,9 +12,9 @@ Pipeline (:func:`extract_room`):
    its largest part; by default the largest region not touching the map edge (a region
    touching the edge is open to the unmapped outside, like a floor plan's margin), or the
    largest of all when every region touches the edge. :attr:`Room.selection` says which.
-3. **Outline.** The region's exact pixel-edge outline is traced (:func:`trace_rings`):
-   obstacles inside it (furniture, pillars) are holes; holes under ``min_area_m2``
-   (specks) are filled and reported.
+3. **Outline.** The region's exact pixel-edge outline is traced
+   (:func:`planning.maps.outline.trace_rings`): obstacles inside it (furniture, pillars)
+   are holes; holes under ``min_area_m2`` (specks) are filled and reported.
 4. **Simplification** (:mod:`planning.maps.simplify`) and **fidelity** against the closed
    free region: IoU, Hausdorff distance, area gained and lost; a warning when the room
    loses more than :data:`LOST_SHARE_WARN` of its free area.
@@ -37,14 +37,14 @@ import cv2
 import numpy as np
 import shapely
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from shapely import affinity
 from shapely.geometry.base import BaseGeometry
 
 from planning.errors import GeometryError, InputError, RoomError, ZoneError
+from planning.maps.fidelity import Fidelity, measure_fidelity
 from planning.maps.occupancy import OccupancyGrid
-from planning.maps.simplify import CORNER_ALLOWANCE, SIMPLIFY_MODES, outline_distances, simplify_room
+from planning.maps.outline import component_polygon, mask_polygons
+from planning.maps.simplify import CORNER_ALLOWANCE, SIMPLIFY_MODES, SimplifyResult, simplify_room
 
 log = logging.getLogger(__name__)
 
@@ -52,34 +52,12 @@ log = logging.getLogger(__name__)
 LOST_SHARE_WARN = 0.02
 #: Hausdorff distance: outline points at most this many cells apart are measured.
 HAUSDORFF_STEP_CELLS = 2.0
-#: ... but no more than about this many points in all besides the vertices (huge rooms).
-HAUSDORFF_MAX_SAMPLES = 20_000
 #: Clearance from blocked cells is computed on cells split in this many parts a side ...
 CLEARANCE_SUBCELLS = 2
 #: ... when the window then holds at most this many parts (else on whole cells).
 CLEARANCE_MAX_SUBCELLS = 4_000_000
 #: Reachable components smaller than this are numerical crumbs, not places to stop.
 MIN_COMPONENT_M2 = 1e-4
-
-
-@dataclass(frozen=True)
-class Fidelity:
-    """How far the room polygon is from the closed free region it was extracted from."""
-
-    iou: float  #: intersection over union with the closed free region
-    hausdorff_m: float  #: between the outlines (speck holes filled, see :func:`measure_fidelity`)
-    area_gained_m2: float  #: in the polygon but not free
-    area_lost_m2: float  #: free but not in the polygon
-    reference_area_m2: float  #: area of the closed free region
-
-    @property
-    def lost_share(self) -> float:
-        """Lost area as a share of the free area."""
-        return self.area_lost_m2 / self.reference_area_m2 if self.reference_area_m2 > 0 else 0.0
-
-    @property
-    def gained_share(self) -> float:
-        return self.area_gained_m2 / self.reference_area_m2 if self.reference_area_m2 > 0 else 0.0
 
 
 @dataclass(frozen=True)
@@ -161,34 +139,12 @@ def extract_room(
     if not grid.free.any():
         raise ZoneError("the map has no free cell", file=source)
     clock = _StageClock()
-    free_closed = close_free(grid, closing_radius_m)
-    clock.done("closing")
-    if not free_closed.any():
-        raise ZoneError(
-            f"no free cell is left after closing with radius {closing_radius_m:g} m "
-            "(every free area is narrower than the closing); use a smaller closing radius",
-            file=source,
-            field="closing_radius_m",
-            value=closing_radius_m,
-        )
+    free_closed = _closed_free(grid, closing_radius_m, source, clock)
     cell_m2 = grid.cell_area_m2
     min_cells = min_area_m2 / cell_m2
-    if zone is not None:
-        mask, offset, selection = _select_zone(grid, free_closed, zone, zone_file, min_cells)
-    else:
-        n, labels_mat, stats_mat, _ = cv2.connectedComponentsWithStats(
-            free_closed.view(np.uint8), connectivity=4, ltype=cv2.CV_32S
-        )
-        labels = cast(NDArray[np.int32], labels_mat)  # ltype=CV_32S
-        stats = cast(NDArray[np.int32], stats_mat)
-        if seed_xy is not None:
-            label = _select_seed(grid, free_closed, labels, stats, seed_xy, closing_radius_m, min_cells)
-            selection = f"seed ({seed_xy[0]:g}, {seed_xy[1]:g})"
-        else:
-            label, selection = _select_default(grid, stats, n, min_area_m2, min_cells)
-        x0, y0, w, h = (int(v) for v in stats[label, :4])
-        mask = labels[y0 : y0 + h, x0 : x0 + w] == label
-        offset = (x0, y0)
+    mask, offset, selection = _select_region(
+        grid, free_closed, seed_xy, zone, zone_file, closing_radius_m, min_area_m2, min_cells
+    )
     del free_closed
 
     clock.done("selection")
@@ -209,9 +165,73 @@ def extract_room(
     polygon = result.polygon
     fidelity = measure_fidelity(polygon, exact, unsimplified, step_m=HAUSDORFF_STEP_CELLS * grid.resolution_m)
     clock.done("fidelity")
-    warnings: list[str] = []
     if n_specks:
         log.info("%d speck hole(s) under %g m^2 filled (%.3f m^2)", n_specks, min_area_m2, specks_area)
+    warnings = _room_warnings(result, fidelity, simplify, tolerance_m)
+    for warning in warnings:
+        log.info(warning)
+    return Room(
+        polygon=polygon,
+        exact=exact,
+        selection=selection,
+        fidelity=fidelity,
+        warnings=warnings,
+        simplify=simplify,
+        tolerance_m=tolerance_m if simplify != "none" else 0.0,
+        source=source or "",
+        seed_xy=None if seed_xy is None else (float(seed_xy[0]), float(seed_xy[1])),
+        zone=zone,
+        specks_filled=n_specks,
+        specks_area_m2=specks_area,
+        closing_radius_m=closing_radius_m,
+    )
+
+
+def _closed_free(
+    grid: OccupancyGrid, closing_radius_m: float, source: str | None, clock: _StageClock
+) -> NDArray[np.bool_]:
+    """The free cells after closing (:func:`close_free`); :class:`ZoneError` if none is left."""
+    free_closed = close_free(grid, closing_radius_m)
+    clock.done("closing")
+    if not free_closed.any():
+        raise ZoneError(
+            f"no free cell is left after closing with radius {closing_radius_m:g} m "
+            "(every free area is narrower than the closing); use a smaller closing radius",
+            file=source,
+            field="closing_radius_m",
+            value=closing_radius_m,
+        )
+    return free_closed
+
+
+def _select_region(
+    grid: OccupancyGrid, free_closed: NDArray[np.bool_], seed_xy: tuple[float, float] | None,
+    zone: shapely.Polygon | None, zone_file: str | None, closing_radius_m: float, min_area_m2: float,
+    min_cells: float,
+) -> tuple[NDArray[np.bool_], tuple[int, int], str]:
+    """The selected region of the closed free cells: its mask, the mask's offset in the
+    grid and how it was selected (:attr:`Room.selection`)."""
+    if zone is not None:
+        return _select_zone(grid, free_closed, zone, zone_file, min_cells)
+    n, labels_mat, stats_mat, _ = cv2.connectedComponentsWithStats(
+        free_closed.view(np.uint8), connectivity=4, ltype=cv2.CV_32S
+    )
+    labels = cast(NDArray[np.int32], labels_mat)  # ltype=CV_32S
+    stats = cast(NDArray[np.int32], stats_mat)
+    if seed_xy is not None:
+        label = _select_seed(grid, free_closed, labels, stats, seed_xy, closing_radius_m, min_cells)
+        selection = f"seed ({seed_xy[0]:g}, {seed_xy[1]:g})"
+    else:
+        label, selection = _select_default(grid, stats, n, min_area_m2, min_cells)
+    x0, y0, w, h = (int(v) for v in stats[label, :4])
+    mask = labels[y0 : y0 + h, x0 : x0 + w] == label
+    return mask, (x0, y0), selection
+
+
+def _room_warnings(result: SimplifyResult, fidelity: Fidelity, simplify: str, tolerance_m: float) -> list[str]:
+    """What the simplification did that a user should know (holes closed, pieces dropped,
+    an outline that strays or loses too much)."""
+    warnings: list[str] = []
     if result.holes_dropped:
         warnings.append(f"simplification closed {result.holes_dropped} hole(s) smaller than the tolerance")
     if result.pieces_dropped:
@@ -231,23 +251,7 @@ def extract_room(
             f"free area to simplification ({simplify}, tolerance {tolerance_m:g} m); "
             "use a smaller tolerance or another mode"
         )
-    for warning in warnings:
-        log.info(warning)
-    return Room(
-        polygon=polygon,
-        exact=exact,
-        selection=selection,
-        fidelity=fidelity,
-        warnings=warnings,
-        simplify=simplify,
-        tolerance_m=tolerance_m if simplify != "none" else 0.0,
-        source=source or "",
-        seed_xy=None if seed_xy is None else (float(seed_xy[0]), float(seed_xy[1])),
-        zone=zone,
-        specks_filled=n_specks,
-        specks_area_m2=specks_area,
-        closing_radius_m=closing_radius_m,
-    )
+    return warnings
 
 
 class _StageClock:
@@ -477,273 +481,6 @@ def _world_to_pixel_affine(grid: OccupancyGrid) -> tuple[float, float, float, fl
 def _to_world(polygon: shapely.Polygon, affine: tuple[float, float, float, float, float, float]) -> shapely.Polygon:
     """Pixel-edge polygon -> map metres (the pixel -> world map mirrors, see component_polygon)."""
     return affinity.affine_transform(polygon, affine)
-
-
-# -- fidelity ---------------------------------------------------------------------------
-
-
-def measure_fidelity(
-    polygon: shapely.Polygon,
-    reference: shapely.Polygon,
-    outline: shapely.Polygon | None = None,
-    *,
-    step_m: float | None = None,
-) -> Fidelity:
-    """IoU and area gained/lost of ``polygon`` against ``reference``; the Hausdorff distance
-    between the outlines of ``polygon`` and ``outline`` (default ``reference``).
-
-    :func:`extract_room` passes the closed free region as ``reference`` and the same region
-    with its speck holes filled as ``outline``: a filled speck is area gained, but its
-    distance from the nearest wall is no measure of how far an outline moved. When
-    ``outline`` is given it must be ``reference`` with some holes filled; the overlay is
-    then done on it (fewer rings) and the filled holes' share inside ``polygon`` taken
-    off. See :func:`outline_hausdorff` for ``step_m``.
-    """
-    if outline is None or outline is reference:
-        other = reference
-        inter = shapely.intersection(polygon, reference).area
-    else:
-        other = outline
-        inter = shapely.intersection(polygon, outline).area
-        ref_holes = _interior_rings(reference)
-        out_holes = _interior_rings(outline)
-        filled_rings = ref_holes[~np.isin(_first_points(ref_holes), _first_points(out_holes))]
-        if len(filled_rings):
-            specks = cast(NDArray[np.object_], shapely.polygons(filled_rings))  # an array of rings in
-            shapely.prepare(polygon)
-            inside = shapely.contains(polygon, specks)
-            inter -= float(shapely.area(specks[inside]).sum())
-            if (~inside).any():
-                inter -= float(shapely.area(shapely.intersection(polygon, specks[~inside])).sum())
-    union = polygon.area + reference.area - inter
-    gained = polygon.area - inter
-    lost = reference.area - inter
-    hausdorff = outline_hausdorff(polygon, other, step_m=step_m)
-    return Fidelity(
-        iou=float(inter / union) if union > 0 else 0.0,
-        hausdorff_m=hausdorff,
-        area_gained_m2=float(max(gained, 0.0)),
-        area_lost_m2=float(max(lost, 0.0)),
-        reference_area_m2=float(reference.area),
-    )
-
-
-def _interior_rings(polygon: shapely.Polygon) -> NDArray[np.object_]:
-    """The holes of ``polygon``, an array of LinearRings."""
-    holes = shapely.get_interior_ring(polygon, np.arange(shapely.get_num_interior_rings(polygon)))
-    return cast(NDArray[np.object_], holes)  # an array of indices in, an array out
-
-
-def _first_points(rings: NDArray[np.object_]) -> NDArray[np.complex128]:
-    """Each ring's first vertex as a complex number (an identity for rings of one polygon)."""
-    xy = shapely.get_coordinates(shapely.get_point(rings, 0)) if len(rings) else np.zeros((0, 2))
-    return xy[:, 0] + 1j * xy[:, 1]
-
-
-def outline_hausdorff(a: BaseGeometry, b: BaseGeometry, *, step_m: float | None = None) -> float:
-    """The Hausdorff distance between the outlines (all rings) of ``a`` and ``b``.
-
-    Discrete: every vertex of each outline, plus points at most ``step_m`` apart along
-    it (default: a hundredth of the larger bounding-box side; raised so that the points
-    number at most about :data:`HAUSDORFF_MAX_SAMPLES` beyond the vertices), is measured
-    to the other outline's segments through an STR tree. Exact when the farthest point
-    is a vertex; otherwise low by at most half the step.
-    """
-    la, lb = shapely.boundary(a), shapely.boundary(b)
-    if la.is_empty or lb.is_empty:
-        return 0.0 if la.is_empty and lb.is_empty else math.inf
-    if step_m is None:
-        x0, y0, x1, y1 = shapely.union(shapely.envelope(a), shapely.envelope(b)).bounds
-        step_m = max(x1 - x0, y1 - y0) / 100.0 or 1.0
-    step_m = max(step_m, (la.length + lb.length) / HAUSDORFF_MAX_SAMPLES)
-    return max(_directed_outline_distance(la, lb, step_m), _directed_outline_distance(lb, la, step_m))
-
-
-def _directed_outline_distance(src: BaseGeometry, dst: BaseGeometry, step_m: float) -> float:
-    dist = outline_distances(shapely.get_coordinates(shapely.segmentize(src, step_m)), dst)
-    return float(dist.max()) if len(dist) else 0.0
-
-
-# -- exact outlines ---------------------------------------------------------------------
-
-#: How far (pixels) the two passes of an outline through a saddle corner are moved apart.
-SADDLE_OFFSET_PX = 1e-5
-_E, _S, _W, _N = 0, 1, 2, 3
-_STEP = np.array([[1, 0], [0, 1], [-1, 0], [0, -1]], dtype=np.int64)  # (du, dv) per direction
-
-
-def trace_rings(mask: NDArray[np.bool_]) -> list[NDArray[np.float64]]:
-    """The exact pixel-edge outlines of the True cells of ``mask`` (4-connected).
-
-    Returns closed rings ``(n, 2)`` of ``(u, v)`` pixel-edge coordinates without collinear
-    vertices. Outer boundaries have positive shoelace area in ``(u, v)``, hole boundaries
-    negative. Where two True cells touch only at a corner (a saddle) the outline passes
-    between them (they are not connected), and each of its two passes through that
-    corner is moved :data:`SADDLE_OFFSET_PX` toward its cell, so rings are simple and
-    never touch: the polygon of one region is valid by construction.
-    """
-    h, w = mask.shape
-    p = np.zeros((h + 2, w + 2), dtype=bool)
-    p[1:-1, 1:-1] = mask
-    stride = w + 3  # vertices per row of the padded lattice
-    # horizontal edges at v = i between padded rows i-1 and i, u from j to j+1
-    hi, hj = np.nonzero(p[1:, :] != p[:-1, :])
-    hi = hi + 1
-    below = p[hi, hj]
-    h_start = np.where(below, hi * stride + hj, hi * stride + hj + 1)
-    h_dir = np.where(below, _E, _W)
-    # vertical edges at u = j between padded columns j-1 and j, v from i to i+1
-    vi, vj = np.nonzero(p[:, 1:] != p[:, :-1])
-    vj = vj + 1
-    left = p[vi, vj - 1]
-    v_start = np.where(left, vi * stride + vj, (vi + 1) * stride + vj)
-    v_dir = np.where(left, _S, _N)
-    start = np.concatenate([h_start, v_start]).astype(np.int64)
-    direction = np.concatenate([h_dir, v_dir]).astype(np.int64)
-    if len(start) == 0:
-        return []
-    step = _STEP[direction]
-    end = start + step[:, 0] + step[:, 1] * stride
-    # successor: the first edge leaving the end vertex turning right, straight, then left
-    key = start * 4 + direction
-    order = np.argsort(key)
-    sorted_key = key[order]
-    nxt = np.full(len(start), -1, dtype=np.int64)
-    for turn in (1, 0, 3):
-        todo = np.nonzero(nxt < 0)[0]
-        want = end[todo] * 4 + (direction[todo] + turn) % 4
-        pos = np.minimum(np.searchsorted(sorted_key, want), len(sorted_key) - 1)
-        hit = sorted_key[pos] == want
-        nxt[todo[hit]] = order[pos[hit]]
-    if (nxt < 0).any():  # pragma: no cover - impossible for a lattice boundary
-        raise GeometryError("outline tracing failed: an edge has no successor")
-    # vertex of each edge's start; at a saddle (two edges leave the vertex) both passes
-    # are moved SADDLE_OFFSET_PX toward the cell they go round, so rings never touch
-    xy = np.column_stack([(start % stride - 1), (start // stride - 1)]).astype(np.float64)
-    sorted_vertex = sorted_key // 4
-    twin = sorted_vertex[1:] == sorted_vertex[:-1]
-    saddle = np.zeros(len(start), dtype=bool)
-    saddle[order[1:][twin]] = True
-    saddle[order[:-1][twin]] = True
-    if saddle.any():
-        prev = np.empty_like(nxt)
-        prev[nxt] = np.arange(len(nxt))
-        e = np.nonzero(saddle)[0]
-        xy[e] += SADDLE_OFFSET_PX * (_STEP[direction[e]] - _STEP[direction[prev[e]]])
-    # rings in successor order; a vertex is kept where the direction turns
-    ring_order, lengths = _order_cycles(nxt)
-    first = np.cumsum(lengths) - lengths
-    prev_in_ring = np.arange(len(ring_order)) - 1
-    prev_in_ring[first] = first + lengths - 1
-    d = direction[ring_order]
-    corner = d != d[prev_in_ring]
-    ring_id = np.repeat(np.arange(len(lengths)), lengths)
-    kept = ring_order[corner]
-    kept_ring = ring_id[corner]
-    per_ring = np.bincount(kept_ring, minlength=len(lengths))
-    ring_end = np.cumsum(per_ring)
-    # close each ring by repeating its first vertex after its last
-    closed = np.insert(kept, ring_end, kept[ring_end - per_ring])
-    return np.split(xy[closed], ring_end[:-1] + np.arange(1, len(lengths)))
-
-
-def _order_cycles(nxt: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """The cycles of the permutation ``nxt``: all elements, cycle after cycle, each in
-    successor order; and the length of each cycle."""
-    m = len(nxt)
-    graph = coo_matrix((np.ones(m, dtype=np.int8), (np.arange(m), nxt)), shape=(m, m)).tocsr()
-    n_cycles, label = connected_components(graph, directed=True, connection="weak")
-    head = np.full(n_cycles, m, dtype=np.int64)
-    np.minimum.at(head, label, np.arange(m))
-    # list ranking by pointer jumping: hops from each element to the one before its head
-    is_tail = nxt == head[label]
-    succ = np.where(is_tail, np.arange(m), nxt)
-    dist = np.where(is_tail, 0, 1).astype(np.int64)
-    while True:
-        moving = succ != succ[succ]
-        if not moving.any():
-            break
-        dist = dist + dist[succ]
-        succ = succ[succ]
-    length = np.bincount(label, minlength=n_cycles)
-    position = length[label] - 1 - dist
-    return np.lexsort((position, label)), length
-
-
-def component_polygon(
-    mask: NDArray[np.bool_], offset: tuple[int, int] = (0, 0)
-) -> tuple[shapely.Polygon, NDArray[np.float64]]:
-    """The exact outline of one 4-connected region as a valid polygon in pixel-edge coordinates.
-
-    ``offset = (col0, row0)`` of the mask in the grid. Also returns the area in cells of
-    each hole, in the order of ``polygon.interiors``.
-    """
-    rings = trace_rings(mask)
-    if not rings:
-        raise GeometryError("the region has no cell")
-    off = np.array(offset, dtype=np.float64)
-    areas = np.array([_shoelace(r) for r in rings])
-    shell_i = int(np.argmax(areas))
-    if (areas > 0).sum() != 1:
-        raise GeometryError(f"the region is not 4-connected ({int((areas > 0).sum())} outer outlines)")
-    # rings reversed: clockwise shell in pixel (u, v) so that it is counter-clockwise in
-    # map metres (the pixel -> world transform mirrors); valid by construction (trace_rings)
-    others = [i for i in range(len(rings)) if i != shell_i]
-    ring_geoms = _linearrings([rings[i][::-1] + off for i in [shell_i, *others]])
-    polygon = shapely.polygons(ring_geoms[0], holes=ring_geoms[1:] if others else None)
-    return polygon, -areas[others]
-
-
-def _shoelace(ring: NDArray[np.float64]) -> float:
-    x, y = ring[:-1, 0], ring[:-1, 1]
-    x1, y1 = ring[1:, 0], ring[1:, 1]
-    return 0.5 * float(np.sum(x * y1 - x1 * y))
-
-
-def mask_boundary(mask: NDArray[np.bool_], offset: tuple[int, int] = (0, 0)) -> shapely.MultiLineString:
-    """Every outline of the True cells of ``mask`` as lines in pixel-edge coordinates."""
-    rings = trace_rings(mask)
-    if not rings:
-        return shapely.MultiLineString()
-    coords = np.vstack(rings) + np.array(offset, dtype=np.float64)
-    index = np.repeat(np.arange(len(rings)), [len(r) for r in rings])
-    lines = cast(NDArray[np.object_], shapely.linestrings(coords, indices=index))  # one per index
-    return cast(shapely.MultiLineString, shapely.multilinestrings(lines))  # all of them, one geometry
-
-
-def _linearrings(rings: list[NDArray[np.float64]]) -> NDArray[np.object_]:
-    """LinearRings from closed coordinate arrays, built in one call."""
-    coords = np.vstack(rings)
-    index = np.repeat(np.arange(len(rings)), [len(r) for r in rings])
-    return cast(NDArray[np.object_], shapely.linearrings(coords, indices=index))  # one per index
-
-
-def mask_polygons(mask: NDArray[np.bool_], offset: tuple[int, int] = (0, 0)) -> shapely.MultiPolygon:
-    """The True cells of ``mask`` as valid polygons with holes (pixel-edge coordinates),
-    one per 4-connected region. Each hole goes to the smallest outer ring containing it.
-    """
-    rings = trace_rings(mask)
-    if not rings:
-        return shapely.MultiPolygon()
-    off = np.array(offset, dtype=np.float64)
-    areas = np.array([_shoelace(r) for r in rings])
-    shell_i = np.nonzero(areas > 0)[0]
-    hole_i = np.nonzero(areas < 0)[0]
-    ring_geoms = _linearrings([rings[i] + off for i in shell_i] + [rings[i] + off for i in hole_i])
-    shells = cast(NDArray[np.object_], shapely.polygons(ring_geoms[: len(shell_i)]))  # an array of rings in
-    owner = np.zeros(len(hole_i), dtype=np.int64)
-    if len(hole_i):
-        probe = shapely.points([rings[i][0] + off for i in hole_i])
-        # a hole's first vertex lies on its own outline, strictly inside its owner
-        tree = shapely.STRtree(shells)
-        hit_hole, hit_shell = tree.query(probe, predicate="within")
-        order = np.lexsort((areas[shell_i][hit_shell], hit_hole))
-        first = np.unique(hit_hole[order], return_index=True)[1]
-        owner[hit_hole[order][first]] = hit_shell[order][first]
-    group = np.concatenate([np.arange(len(shell_i)), owner])
-    order = np.argsort(group, kind="stable")  # each group: its shell first, then its holes
-    polygons = cast(NDArray[np.object_], shapely.polygons(ring_geoms[order], indices=group[order]))  # one per group
-    return shapely.MultiPolygon(list(polygons))
 
 
 # -- reachable region -------------------------------------------------------------------
