@@ -33,8 +33,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from planning.dose.render import nice_length_m
 from planning.errors import InputError
-from planning.route.geodesic import GeodesicGraph, Region, as_points_xy
+from planning.route.geodesic import GeodesicGraph, as_points_xy
 from planning.route.stop_order import plan_tour
+from planning.route.visibility import Region
 
 log = logging.getLogger(__name__)
 
@@ -219,17 +220,7 @@ def plan_route(
     dist = graph.distances(points)
     if graph.outside[0]:
         raise InputError("is outside the reachable region", field="start_xy", value=start.tolist())
-    i_end = None
-    if end is not None:
-        i_end = n + 1
-        if graph.outside[i_end]:
-            raise InputError("is outside the reachable region", field="end_xy", value=end.tolist())
-        if not np.isfinite(dist[0, i_end]):
-            raise InputError(
-                "is not reachable from the start (another part of the region)",
-                field="end_xy",
-                value=end.tolist(),
-            )
+    i_end = None if end is None else _check_end(graph, dist, end, n + 1)
     reach = np.isfinite(dist[0, 1 : n + 1])
     unreachable = np.flatnonzero(~reach).tolist()
     if unreachable:
@@ -238,6 +229,54 @@ def plan_route(
     tour = plan_tour(dist, start=0, end=i_end, closed=closed, stops=1 + np.flatnonzero(reach))
     nodes = [0, *tour.order]
 
+    legs, final_leg, all_legs = _drive_legs(graph, nodes, i_end, closed, limits, initial_heading_rad)
+    start_q = graph.path(0, 0)[0]  # the start as the graph has it (snapped if need be)
+    route = Route(
+        start_xy=(float(start_q[0]), float(start_q[1])),
+        end_xy=None if end is None else (float(end[0]), float(end[1])),
+        closed=closed,
+        order=[int(k) - 1 for k in tour.order],
+        legs=legs,
+        final_leg=final_leg,
+        unreachable=unreachable,
+        length_m=float(sum(leg.length_m for leg in all_legs)),
+        travel_s=float(sum(leg.travel_s for leg in all_legs)),
+        arrival_heading_rad=[leg.arrival_heading_rad for leg in legs],
+        stops_xy=stops,
+        nearest_neighbour_m=tour.nearest_neighbour_m,
+    )
+    log.info(
+        "route: %d stops, %.2f m, %.1f s travel (nearest neighbour %.2f m), %d unreachable",
+        len(route.order),
+        route.length_m,
+        route.travel_s,
+        tour.nearest_neighbour_m,
+        len(unreachable),
+    )
+    return route
+
+
+def _check_end(graph: GeodesicGraph, dist: FloatArray, end: FloatArray, i_end: int) -> int:
+    """``i_end``, once the end (point ``i_end`` of the last distances) is known to be in
+    the region and reachable from the start (point 0); else :class:`InputError`."""
+    if graph.outside[i_end]:
+        raise InputError("is outside the reachable region", field="end_xy", value=end.tolist())
+    if not np.isfinite(dist[0, i_end]):
+        raise InputError(
+            "is not reachable from the start (another part of the region)",
+            field="end_xy",
+            value=end.tolist(),
+        )
+    return i_end
+
+
+def _drive_legs(
+    graph: GeodesicGraph, nodes: list[int], i_end: int | None, closed: bool, limits: MotionLimits,
+    initial_heading_rad: float | None,
+) -> tuple[list[Leg], Leg | None, list[Leg]]:
+    """The legs between consecutive ``nodes`` (points of the graph's last distances), the
+    final leg (to the end, or back to the start of a closed tour) and all of them, each
+    timed from the heading the previous one arrived with."""
     heading: float | None = initial_heading_rad
 
     def make_leg(a: int, b: int) -> Leg:
@@ -274,30 +313,7 @@ def plan_route(
     ]
     legs = all_legs[: len(legs)]
     final_leg = all_legs[-1] if final_leg is not None else None
-    start_q = graph.path(0, 0)[0]  # the start as the graph has it (snapped if need be)
-    route = Route(
-        start_xy=(float(start_q[0]), float(start_q[1])),
-        end_xy=None if end is None else (float(end[0]), float(end[1])),
-        closed=closed,
-        order=[int(k) - 1 for k in tour.order],
-        legs=legs,
-        final_leg=final_leg,
-        unreachable=unreachable,
-        length_m=float(sum(leg.length_m for leg in all_legs)),
-        travel_s=float(sum(leg.travel_s for leg in all_legs)),
-        arrival_heading_rad=[leg.arrival_heading_rad for leg in legs],
-        stops_xy=stops,
-        nearest_neighbour_m=tour.nearest_neighbour_m,
-    )
-    log.info(
-        "route: %d stops, %.2f m, %.1f s travel (nearest neighbour %.2f m), %d unreachable",
-        len(route.order),
-        route.length_m,
-        route.travel_s,
-        tour.nearest_neighbour_m,
-        len(unreachable),
-    )
-    return route
+    return legs, final_leg, all_legs
 
 
 # ---------------------------------------------------------------------- rendering
@@ -416,6 +432,15 @@ def render_route_image(
                + (f", {len(route.unreachable)} unreachable" if route.unreachable else ""))
     _label(img, (f"{title}: " if title else "route: ") + figures, 10, 22, 0.55)
     # scale bar, below the map
+    _draw_scale_bar(img, scale, map_w, map_h, margin_px, top)
+    _draw_legend(img, route, map_w + 12, top + 24, sum(b is not None for b in boxes), len(boxes))
+    return img
+
+
+def _draw_scale_bar(
+    img: NDArray[np.uint8], scale: float, map_w: int, map_h: int, margin_px: int, top: int
+) -> None:
+    """A scale bar of a round length (about a fifth of the map's width) below the map."""
     bar_m = nice_length_m(max(map_w - 2 * margin_px, 1) / scale / 5.0)
     bar_px = int(round(bar_m * scale))
     yb = top + max(map_h, 300) + _FOOT_H_PX // 2
@@ -423,9 +448,11 @@ def render_route_image(
     for xe in (margin_px, margin_px + bar_px):
         cv2.line(img, (xe, yb - 6), (xe, yb + 6), _WALL, 1)
     _label(img, f"{bar_m:g} m", margin_px + bar_px + 8, yb + 5)
-    # legend
-    lx, ly = map_w + 12, top + 24
-    shown = sum(b is not None for b in boxes)
+
+
+def _draw_legend(img: NDArray[np.uint8], route: Route, lx: int, ly: int, shown: int, n_numbers: int) -> None:
+    """The legend panel from ``(lx, ly)`` down; ``shown`` of the ``n_numbers`` stop
+    numbers were drawn."""
 
     def entry(text: str) -> None:
         nonlocal ly
@@ -434,8 +461,8 @@ def render_route_image(
 
     cv2.circle(img, (lx + 12, ly), 5, _STOP, -1, cv2.LINE_AA)
     entry("stop (number: tour order)")
-    if shown < len(boxes):
-        _label(img, f"{shown} of {len(boxes)} numbers shown (no room)", lx + 34, ly - 6, 0.38)
+    if shown < n_numbers:
+        _label(img, f"{shown} of {n_numbers} numbers shown (no room)", lx + 34, ly - 6, 0.38)
         ly += 14
     cv2.drawMarker(img, (lx + 12, ly), _START, cv2.MARKER_TRIANGLE_UP, 14, 2)
     entry("start")
@@ -453,7 +480,6 @@ def render_route_image(
     cv2.rectangle(img, (lx, ly - 8), (lx + 24, ly + 6), _FREE, -1)
     cv2.rectangle(img, (lx, ly - 8), (lx + 24, ly + 6), _WALL, 1)
     entry("reachable floor")
-    return img
 
 
 def _label(img: NDArray[np.uint8], text: str, x: int, y: int, size: float = 0.45) -> None:
