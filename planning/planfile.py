@@ -275,6 +275,18 @@ def read_plan(path: Path) -> SavedPlan:
     if doc.get("not_doseable") is not None:
         not_doseable = _geometry(doc, "not_doseable", path, (shapely.Polygon, shapely.MultiPolygon))
 
+    stops, dwell = _waypoints(doc, path, room, reachable)
+    order, legs = _route(doc, path, len(stops))
+    summary, parameters = _summary_and_parameters(doc, path)
+    return SavedPlan(path, plan_hash, room, reachable, stops, dwell, order, legs,
+                     dict(summary), dict(parameters), outline, not_doseable)
+
+
+def _waypoints(
+    doc: dict[str, Any], path: Path, room: shapely.Polygon, reachable: BaseGeometry
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The waypoints' ``(x, y)`` and dwell, each checked (finite, inside the reachable
+    region and the room; dwell non-negative)."""
     waypoints = doc.get("waypoints")
     if not isinstance(waypoints, list):
         raise InputError("must be a list of {x, y, dwell_s}", file=path, field="waypoints", value=waypoints)
@@ -305,9 +317,14 @@ def read_plan(path: Path) -> SavedPlan:
                     + (f"; {int(far.sum())} waypoints do" if far.sum() > 1 else ""),
                     file=path, field=f"waypoints[{k}]", value=[float(stops[k, 0]), float(stops[k, 1])],
                 )
+    return stops, dwell
 
+
+def _route(doc: dict[str, Any], path: Path, n_stops: int) -> tuple[list[int], list[np.ndarray]]:
+    """The route's order (a permutation of the ``n_stops`` waypoints; in file order when
+    there is no route) and its legs' paths (one finite polyline per stop)."""
     route = doc.get("route")
-    order: list[int] = list(range(len(stops)))
+    order: list[int] = list(range(n_stops))
     legs: list[np.ndarray] = []
     if route is not None:
         if not isinstance(route, dict):
@@ -315,8 +332,8 @@ def read_plan(path: Path) -> SavedPlan:
         raw_order = route.get("order")
         if not isinstance(raw_order, list) or any(isinstance(k, bool) or not isinstance(k, int) for k in raw_order):
             raise InputError("must be a list of waypoint indices", file=path, field="route.order", value=raw_order)
-        if sorted(raw_order) != list(range(len(stops))):
-            raise InputError(f"must list each of the {len(stops)} waypoints once", file=path, field="route.order",
+        if sorted(raw_order) != list(range(n_stops)):
+            raise InputError(f"must list each of the {n_stops} waypoints once", file=path, field="route.order",
                              value=raw_order)
         order = list(raw_order)
         raw_legs = route.get("legs")
@@ -332,7 +349,11 @@ def read_plan(path: Path) -> SavedPlan:
             if not len(xy) or not np.isfinite(xy).all():
                 raise InputError("must be a non-empty list of finite [x, y]", file=path, field=f"route.legs[{k}].path")
             legs.append(xy)
+    return order, legs
 
+
+def _summary_and_parameters(doc: dict[str, Any], path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The summary (the figures a mission reads finite and non-negative) and parameters."""
     summary = doc.get("summary", {})
     if not isinstance(summary, dict):
         raise InputError("must be an object", file=path, field="summary", value=summary)
@@ -343,8 +364,7 @@ def read_plan(path: Path) -> SavedPlan:
     parameters = doc.get("parameters", {})
     if not isinstance(parameters, dict):
         raise InputError("must be an object", file=path, field="parameters", value=parameters)
-    return SavedPlan(path, plan_hash, room, reachable, stops, dwell, order, legs,
-                     dict(summary), dict(parameters), outline, not_doseable)
+    return summary, parameters
 
 
 def check_plan_room(saved: SavedPlan, room: BaseGeometry) -> None:

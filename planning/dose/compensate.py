@@ -233,40 +233,13 @@ def plan_compensation(
     cells = grids.room_cells(room, room_eps_m)
     have = delivered_dose(room, cells, np.asarray(delivered_xy).reshape(-1, 2), np.asarray(delivered_s), lamp)
     boundary = sight.Boundary.from_polygon(room)
-    if faulty_planned_s is not None:
-        planned_s = np.asarray(faulty_planned_s, dtype=np.float64).reshape(-1)
-        if len(planned_s) != len(faulty):
-            raise ValueError(f"faulty_planned_s has {len(planned_s)} values for {len(faulty)} faulty stops")
-        theirs = np.zeros(cells.n_cells) if faulty_pose_xy is None else delivered_dose(
-            room, cells, np.asarray(faulty_pose_xy).reshape(-1, 2), np.asarray(faulty_pose_s), lamp)
-        counted_on = have - theirs + delivered_dose(room, cells, faulty, planned_s, lamp)
-        need = np.minimum(r, counted_on) - have
-    else:
-        need = r - have
-        fviews = sight.build_views(boundary, faulty)
-        seen = np.zeros(cells.n_cells, dtype=bool)
-        for s0 in range(0, len(faulty), STOP_BLOCK):
-            vi = np.arange(s0, min(len(faulty), s0 + STOP_BLOCK))
-            seen |= (cell_irradiance(fviews, vi, cells, np.arange(cells.n_cells), lamp) > 0).any(axis=0)
-        need[~seen] = 0.0
+    need = _dose_need(room, cells, have, faulty, boundary, lamp, faulty_planned_s, faulty_pose_xy, faulty_pose_s)
     short = np.flatnonzero(need > 1e-9 * r)
     if short.size == 0:
         log.info("compensation: the faulty stops left nothing short")
         return result
     result.short_m2 = float(cells.area_m2[short].sum())
-    views = sight.build_views(boundary, reached)
-    e = cell_irradiance(views, np.arange(len(reached)), cells, short, lamp)  # (R, S), from the points
-    if position_error_m > 0:
-        # the extra dwell is delivered by a robot that again stops anywhere in the disc:
-        # sight from every point of it (disc views), distances at their worst; a stop
-        # that doses nothing from its point doses nothing from its disc
-        # (a stop whose disc would not fit in the room is not used: its disc views need it)
-        useful = np.flatnonzero((e.max(axis=1) > 0) & disc_fits(room, reached, position_error_m))
-        e = np.zeros_like(e)
-        if useful.size:
-            dviews = disc_sight.disc_views(views, position_error_m, disc_sight.reflex_vertices(room), which=useful)
-            e[useful] = cell_irradiance(dviews, np.arange(useful.size), cells, short, lamp,
-                                        position_error_m=position_error_m)
+    e = _reached_irradiance(room, cells, short, reached, boundary, lamp, position_error_m)
     coverable = np.flatnonzero(e.max(axis=0) > 0)
     blind = np.setdiff1d(np.arange(short.size), coverable)
     left = _left_parts(room, cells, short[blind], CAUSE_OUT_OF_SIGHT)
@@ -299,3 +272,51 @@ def plan_compensation(
     keep = np.flatnonzero(lp.t > MIN_EXTRA_S)
     result.stops = [(float(reached[i, 0]), float(reached[i, 1]), float(lp.t[i])) for i in keep]
     return result
+
+
+def _dose_need(
+    room: shapely.Polygon, cells: grids.RoomCells, have: NDArray[np.float64], faulty: NDArray[np.float64],
+    boundary: sight.Boundary, lamp: LampModel, faulty_planned_s: NDArray[np.float64] | None,
+    faulty_pose_xy: NDArray[np.float64] | None, faulty_pose_s: NDArray[np.float64] | None,
+) -> NDArray[np.float64]:
+    """The dose (J/m^2) each cell still needs: what the faulty stops failed to deliver
+    (given their planned dwell), else everything short on the cells they see."""
+    r = lamp.dose_j_m2
+    if faulty_planned_s is not None:
+        planned_s = np.asarray(faulty_planned_s, dtype=np.float64).reshape(-1)
+        if len(planned_s) != len(faulty):
+            raise ValueError(f"faulty_planned_s has {len(planned_s)} values for {len(faulty)} faulty stops")
+        theirs = np.zeros(cells.n_cells) if faulty_pose_xy is None else delivered_dose(
+            room, cells, np.asarray(faulty_pose_xy).reshape(-1, 2), np.asarray(faulty_pose_s), lamp)
+        counted_on = have - theirs + delivered_dose(room, cells, faulty, planned_s, lamp)
+        return np.minimum(r, counted_on) - have
+    need = r - have
+    fviews = sight.build_views(boundary, faulty)
+    seen = np.zeros(cells.n_cells, dtype=bool)
+    for s0 in range(0, len(faulty), STOP_BLOCK):
+        vi = np.arange(s0, min(len(faulty), s0 + STOP_BLOCK))
+        seen |= (cell_irradiance(fviews, vi, cells, np.arange(cells.n_cells), lamp) > 0).any(axis=0)
+    need[~seen] = 0.0
+    return need
+
+
+def _reached_irradiance(
+    room: shapely.Polygon, cells: grids.RoomCells, short: NDArray[np.int64], reached: NDArray[np.float64],
+    boundary: sight.Boundary, lamp: LampModel, position_error_m: float,
+) -> NDArray[np.float64]:
+    """Guaranteed irradiance (R, S) of the cells ``short`` from the reached stops, each
+    the disc of ``position_error_m`` around its point when that is positive."""
+    views = sight.build_views(boundary, reached)
+    e = cell_irradiance(views, np.arange(len(reached)), cells, short, lamp)  # (R, S), from the points
+    if position_error_m > 0:
+        # the extra dwell is delivered by a robot that again stops anywhere in the disc:
+        # sight from every point of it (disc views), distances at their worst; a stop
+        # that doses nothing from its point doses nothing from its disc
+        # (a stop whose disc would not fit in the room is not used: its disc views need it)
+        useful = np.flatnonzero((e.max(axis=1) > 0) & disc_fits(room, reached, position_error_m))
+        e = np.zeros_like(e)
+        if useful.size:
+            dviews = disc_sight.disc_views(views, position_error_m, disc_sight.reflex_vertices(room), which=useful)
+            e[useful] = cell_irradiance(dviews, np.arange(useful.size), cells, short, lamp,
+                                        position_error_m=position_error_m)
+    return e

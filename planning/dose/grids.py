@@ -26,6 +26,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import cast
 
@@ -233,6 +234,25 @@ class RoomCells:
         return cast(NDArray[np.object_], shapely.polygons(shapely.linearrings(flat, indices=ring_idx)))  # one per cell
 
 
+def _cut_squares(
+    room: shapely.Polygon | shapely.MultiPolygon, x0: float, y0: float, nx: int, ny: int, spacing_m: float,
+    at: Callable[[NDArray[np.int64]], NDArray[np.float64]],
+) -> NDArray[np.int64]:
+    """Codes (``i * ny + j``) of the lattice squares the room's boundary passes through
+    (square ``(i, j)`` spans ``x0 + at(i) .. x0 + at(i + 1)``, alike in y)."""
+    edges = _edges_of(shapely.get_parts(shapely.boundary(room)))
+    cand = _squares_near_edges(edges, x0, y0, nx, ny, spacing_m)
+    ci, cj = cand // ny, cand % ny
+    cbx, cby = x0 + at(ci), y0 + at(cj)
+    cboxes = shapely.box(cbx, cby, x0 + at(ci + 1), y0 + at(cj + 1))
+    # Squares the boundary passes through: exact, via an STRtree of the boundary edges.
+    hit_box, _ = shapely.STRtree(edges).query(cboxes, predicate="intersects")
+    hit = np.zeros(len(cand), dtype=bool)
+    hit[hit_box] = True
+    cut: NDArray[np.int64] = cand[hit]
+    return cut
+
+
 def room_cells(
     room: shapely.Polygon | shapely.MultiPolygon,
     spacing_m: float,
@@ -259,16 +279,7 @@ def room_cells(
     y0 = math.floor(room.bounds[1] / anchor) * anchor
     nx = max(1, math.ceil((room.bounds[2] - x0) / spacing_m))
     ny = max(1, math.ceil((room.bounds[3] - y0) / spacing_m))
-    edges = _edges_of(shapely.get_parts(shapely.boundary(room)))
-    cand = _squares_near_edges(edges, x0, y0, nx, ny, spacing_m)
-    ci, cj = cand // ny, cand % ny
-    cbx, cby = x0 + at(ci), y0 + at(cj)
-    cboxes = shapely.box(cbx, cby, x0 + at(ci + 1), y0 + at(cj + 1))
-    # Squares the boundary passes through: exact, via an STRtree of the boundary edges.
-    hit_box, _ = shapely.STRtree(edges).query(cboxes, predicate="intersects")
-    hit = np.zeros(len(cand), dtype=bool)
-    hit[hit_box] = True
-    cut_code = cand[hit]
+    cut_code = _cut_squares(room, x0, y0, nx, ny, spacing_m, at)
     ii, jj = (g.ravel() for g in np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij"))
     lx, ly = x0 + at(ii), y0 + at(jj)
     hx, hy = x0 + at(ii + 1), y0 + at(jj + 1)
