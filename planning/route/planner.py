@@ -33,8 +33,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from planning.drawing import draw_scale_bar
 from planning.errors import InputError
-from planning.route.geodesic import GeodesicGraph, Region, as_points_xy
+from planning.route.geodesic import GeodesicGraph, as_points_xy
 from planning.route.stop_order import plan_tour
+from planning.route.visibility import Region
 
 log = logging.getLogger(__name__)
 
