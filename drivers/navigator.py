@@ -49,17 +49,15 @@ from __future__ import annotations
 import bisect
 import logging
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass, fields
 from itertools import pairwise
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from drivers.base import DriveBase, Navigator, NavState, NavStatus, Odometry
 from drivers.clock import Clock
-from drivers.errors import DriverConfigError, DriverError
+from drivers.errors import DriverError
+from drivers.pursuit import PursuitSettings as PursuitSettings  # re-exported: the settings of DiffDriveNavigator
 from drivers.sim import LinkState, SimWorld
 
 log = logging.getLogger(__name__)
@@ -69,83 +67,6 @@ _DUPLICATE_M = 1e-6
 ARRIVAL_DRAWS = 16
 #: Spacing (m) of the clearance check along the last step to the arrival point.
 _ARRIVAL_STEP_M = 0.01
-
-
-@dataclass(frozen=True)
-class PursuitSettings:
-    """Tuning of :class:`DiffDriveNavigator` (SI units, named)."""
-
-    lookahead_m: float = 0.4
-    max_speed_mps: float = 0.3
-    min_speed_mps: float = 0.03
-    max_turn_radps: float = 1.0
-    min_turn_radps: float = 0.15
-    accel_mps2: float = 0.5
-    turn_accel_radps2: float = 2.0
-    arrival_tolerance_m: float = 0.05
-    heading_tolerance_rad: float = 0.05
-    corner_angle_rad: float = 0.2
-    corner_tolerance_m: float = 0.05
-    rotate_threshold_rad: float = 0.5
-    rotate_exit_rad: float = 0.1
-    progress_timeout_s: float = 20.0
-    progress_min_m: float = 0.05
-    progress_min_rad: float = 0.05
-    stall_timeout_s: float = 2.0
-    stall_min_m: float = 0.01
-    stall_min_rad: float = 0.02
-    #: Poll the drive at every update (turn off when the caller polls it already).
-    poll_drive: bool = True
-
-    def __post_init__(self) -> None:
-        problem = _check_settings(self)
-        if problem is not None:
-            raise ValueError(f"{problem[0]} {problem[1]}, got {getattr(self, problem[0])!r}")
-
-    @classmethod
-    def from_mapping(
-        cls, settings: Mapping[str, Any], *, file: str | None = None, section: str = "navigator"
-    ) -> PursuitSettings:
-        """From a config table; a bad key or value raises a one-line DriverConfigError."""
-        names = {f.name: f for f in fields(cls)}
-        values: dict[str, Any] = {}
-        for key, value in settings.items():
-            if key not in names:
-                raise DriverConfigError("unknown setting", file=file, field=f"{section}.{key}", value=value)
-            if key == "poll_drive":
-                if not isinstance(value, bool):
-                    raise DriverConfigError("must be true or false", file=file, field=f"{section}.{key}", value=value)
-            elif isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise DriverConfigError("must be a number", file=file, field=f"{section}.{key}", value=value)
-            values[key] = float(value) if key != "poll_drive" else value
-        candidate = object.__new__(cls)
-        for f in fields(cls):
-            object.__setattr__(candidate, f.name, values.get(f.name, f.default))
-        problem = _check_settings(candidate)
-        if problem is not None:
-            key, reason = problem
-            raise DriverConfigError(reason, file=file, field=f"{section}.{key}", value=getattr(candidate, key))
-        return cls(**values)
-
-
-def _check_settings(s: PursuitSettings) -> tuple[str, str] | None:
-    for f in fields(s):
-        if f.name == "poll_drive":
-            continue
-        value = getattr(s, f.name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-            return f.name, "must be a positive number"
-    if s.min_speed_mps > s.max_speed_mps:
-        return "min_speed_mps", f"must not exceed max_speed_mps ({s.max_speed_mps:g})"
-    if s.min_turn_radps > s.max_turn_radps:
-        return "min_turn_radps", f"must not exceed max_turn_radps ({s.max_turn_radps:g})"
-    if s.rotate_exit_rad >= s.rotate_threshold_rad:
-        return "rotate_exit_rad", f"must be below rotate_threshold_rad ({s.rotate_threshold_rad:g})"
-    if s.rotate_threshold_rad > math.pi:
-        return "rotate_threshold_rad", "must be at most pi"
-    if s.arrival_tolerance_m > 1.0:
-        return "arrival_tolerance_m", "must be at most 1 m"
-    return None
 
 
 def _wrap(angle: float) -> float:

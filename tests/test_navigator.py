@@ -359,7 +359,7 @@ def test_settings_from_a_config_table() -> None:
 @pytest.mark.parametrize(
     ("table", "expected"),
     [
-        ({"lookahead": 0.5}, "m.toml: navigator.lookahead = 0.5: unknown setting"),
+        ({"lookahead": 0.5}, "m.toml: navigator.lookahead = 0.5: unknown setting (did you mean lookahead_m?)"),
         ({"lookahead_m": "far"}, "m.toml: navigator.lookahead_m = 'far': must be a number"),
         ({"lookahead_m": True}, "m.toml: navigator.lookahead_m = True: must be a number"),
         ({"poll_drive": 1}, "m.toml: navigator.poll_drive = 1: must be true or false"),
