@@ -22,32 +22,37 @@ class PursuitSettings(Settings):
 
     model_config = ConfigDict(frozen=True)
 
-    lookahead_m: PositiveFloat = Field(0.4, description="pure pursuit: how far ahead on the path it steers to")
-    max_speed_mps: PositiveFloat = Field(0.3, description="top speed")
-    min_speed_mps: PositiveFloat = Field(0.03, description="least speed while moving (at most max_speed_mps)")
-    max_turn_radps: PositiveFloat = Field(1.0, description="top turn rate")
-    min_turn_radps: PositiveFloat = Field(0.15, description="least turn rate while turning in place")
-    accel_mps2: PositiveFloat = Field(0.5, description="linear acceleration limit")
-    turn_accel_radps2: PositiveFloat = Field(2.0, description="angular acceleration limit")
-    arrival_tolerance_m: PositiveFloat = Field(0.05, description="arrived within this of the goal (at most 1 m)")
-    heading_tolerance_rad: PositiveFloat = Field(0.05, description="goal heading reached within this")
-    corner_angle_rad: PositiveFloat = Field(0.2, description="a turn of the path by more than this is a corner")
-    corner_tolerance_m: PositiveFloat = Field(0.05, description="a corner is passed within this")
+    lookahead_m: PositiveFloat = Field(default=0.4, description="pure pursuit: how far ahead on the path it steers to")
+    max_speed_mps: PositiveFloat = Field(default=0.3, description="top speed")
+    min_speed_mps: PositiveFloat = Field(default=0.03, description="least speed while moving (at most max_speed_mps)")
+    max_turn_radps: PositiveFloat = Field(default=1.0, description="top turn rate")
+    min_turn_radps: PositiveFloat = Field(default=0.15, description="least turn rate while turning in place")
+    accel_mps2: PositiveFloat = Field(default=0.5, description="linear acceleration limit")
+    turn_accel_radps2: PositiveFloat = Field(default=2.0, description="angular acceleration limit")
+    arrival_tolerance_m: PositiveFloat = Field(
+        default=0.05, description="arrived within this of the goal (at most 1 m)"
+    )
+    heading_tolerance_rad: PositiveFloat = Field(default=0.05, description="goal heading reached within this")
+    corner_angle_rad: PositiveFloat = Field(default=0.2, description="a turn of the path by more than this is a corner")
+    corner_tolerance_m: PositiveFloat = Field(default=0.05, description="a corner is passed within this")
     rotate_threshold_rad: PositiveFloat = Field(
-        0.5, description="turn in place when the lookahead point is this far off the heading (at most pi)"
+        default=0.5, description="turn in place when the lookahead point is this far off the heading (at most pi)"
     )
     rotate_exit_rad: PositiveFloat = Field(
-        0.1, description="a turn in place ends within this (below rotate_threshold_rad)"
+        default=0.1, description="a turn in place ends within this (below rotate_threshold_rad)"
     )
-    progress_timeout_s: PositiveFloat = Field(20.0, description="fail when the goal got no closer for this long")
-    progress_min_m: PositiveFloat = Field(0.05, description="what counts as closer (distance)")
-    progress_min_rad: PositiveFloat = Field(0.05, description="what counts as closer (heading)")
+    progress_timeout_s: PositiveFloat = Field(
+        default=20.0, description="fail when the goal got no closer for this long"
+    )
+    progress_min_m: PositiveFloat = Field(default=0.05, description="what counts as closer (distance)")
+    progress_min_rad: PositiveFloat = Field(default=0.05, description="what counts as closer (heading)")
     stall_timeout_s: PositiveFloat = Field(
-        2.0, description="fail when commanded motion moved the odometry less than the stall minimums for this long"
+        default=2.0, description="fail when commanded motion moved the odometry less than stall_min_m and stall_min_rad"
+        " for this long"
     )
-    stall_min_m: PositiveFloat = Field(0.01, description="stall minimum: distance")
-    stall_min_rad: PositiveFloat = Field(0.02, description="stall minimum: turn")
-    poll_drive: Bool = Field(True, description="poll the drive at every update (off when the caller polls it)")
+    stall_min_m: PositiveFloat = Field(default=0.01, description="stall minimum: distance")
+    stall_min_rad: PositiveFloat = Field(default=0.02, description="stall minimum: turn")
+    poll_drive: Bool = Field(default=True, description="poll the drive at every update (off when the caller polls it)")
 
     @model_validator(mode="after")
     def _consistent(self) -> PursuitSettings:

@@ -201,10 +201,20 @@ def _walk(model: type[BaseModel], loc: tuple[int | str, ...]) -> _Walk:
 def _expectation(info: FieldInfo | None) -> str:
     if info is None:
         return "valid"
-    for item in reversed(info.metadata):
+    for item in reversed([*_inner_metadata(info.annotation), *info.metadata]):
         if isinstance(item, Expect) and item.what:
             return item.what
     return _plain(info)
+
+
+def _inner_metadata(annotation: Any) -> list[Any]:
+    """The ``Annotated`` metadata inside ``X | None`` (pydantic keeps only the outer)."""
+    found: list[Any] = []
+    if typing.get_origin(annotation) in (Union, types.UnionType):
+        for arg in typing.get_args(annotation):
+            if typing.get_origin(arg) is Annotated:
+                found.extend(arg.__metadata__)
+    return found
 
 
 def _plain(info: FieldInfo | None) -> str:
@@ -216,6 +226,8 @@ def _plain(info: FieldInfo | None) -> str:
     annotation = info.annotation
     if typing.get_origin(annotation) in (Union, types.UnionType):
         annotation = next((a for a in typing.get_args(annotation) if a is not type(None)), annotation)
+    if typing.get_origin(annotation) is Annotated:
+        annotation = typing.get_args(annotation)[0]
     origin = typing.get_origin(annotation) or annotation
     return plain.get(origin, "valid") if isinstance(origin, type) else "valid"
 

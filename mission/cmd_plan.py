@@ -44,7 +44,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, TextIO
 
-from mission.config import SCHEMA
+from mission.config import RobotSection
 from mission.errors import CliError
 from mission.exitcodes import ExitCode
 from planning.dose.grids import GridTooLarge
@@ -73,8 +73,8 @@ COMPARE_DIRS: dict[str, str] = {"delta=0": "delta0"}
 #: ``--position-error-m`` default: the robot's arrival tolerance plus its localisation
 #: error (the mission config's defaults, ``robot.arrival_tolerance_m`` and
 #: ``robot.localisation_error_m``; 0.1 + 0.05 m).
-DEFAULT_POSITION_ERROR_M: float = float(SCHEMA["robot"]["arrival_tolerance_m"].default) + float(
-    SCHEMA["robot"]["localisation_error_m"].default
+DEFAULT_POSITION_ERROR_M: float = float(RobotSection.model_fields["arrival_tolerance_m"].default) + float(
+    RobotSection.model_fields["localisation_error_m"].default
 )
 #: Not-doseable parts named in the printed summary (plan.json lists more).
 NOT_DOSEABLE_SHOWN = 3

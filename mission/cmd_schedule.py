@@ -461,7 +461,7 @@ def build_schedule(mission_path: str | Path, cron_text: str, uvc: str | None, *,
 
 
 def _check_window(cron: CronExpr, config: MissionConfig) -> None:
-    window = TimeWindow.from_config(config["schedule"], file=config.path)
+    window = TimeWindow.from_config(config.schedule, file=config.path)
     if window.unlimited:
         return
     firing = cron.minutes_of_day()

@@ -40,7 +40,7 @@ def build_offline_root(mission_path: Path) -> py_trees.behaviour.Behaviour:
         progress=MissionProgress(run_id="offline", plan_hash="", stops=[]),
         operator=Operator(),
     )
-    return create_root(ctx, max_hold_s=cfg["safety"]["max_hold_s"])
+    return create_root(ctx, max_hold_s=cfg.safety.max_hold_s)
 
 
 def show_tree(args: argparse.Namespace) -> int:

@@ -1,8 +1,13 @@
-"""Mission configuration: one TOML file, validated up front.
+"""Mission configuration: one TOML file, validated up front by typed models.
 
-Every bad key or value raises :class:`ConfigError`, one line naming the file, the key
-(``section.key``) and the value. Unknown sections and keys are errors (a typo must not
-be ignored). Paths are relative to the TOML file's folder.
+:func:`load_config` reads the file into :class:`MissionConfig`, a pydantic model with a
+section model per table (``cfg.lamp.power_w`` is a ``float``). Every bad key or value
+raises :class:`ConfigError`, one line naming the file, the key (``section.key``), the
+value and what was expected; unknown sections and keys are errors with a "did you
+mean" (a typo must not be ignored); a value of the wrong type is refused (a bool is
+not a number, ``"10"`` is not a number; an integer is taken for a float). Paths are
+relative to the TOML file's folder and are held resolved. The common machinery is
+:mod:`drivers.settings`.
 
 A minimal mission::
 
@@ -19,177 +24,338 @@ A minimal mission::
     kind = "sim"
     ...
 
-See ``sim_fixtures/missions/*.toml`` for complete examples and the README for every key.
+See ``sim_fixtures/missions/*.toml`` for complete examples. The README's table of every
+key is this module's :func:`markdown_table` (``python -m mission.config --markdown``;
+a test keeps them equal). ``[drivers.ROLE]`` tables are validated by the driver
+registry when the drivers are built, ``[sim]`` by
+:meth:`drivers.sim.SimWorld.from_settings`; ``[navigator]`` and ``[schedule]`` here.
 
-Where the robot really dwells (issue 12, "as driven"):
+Retired keys are refused with a hint: ``robot.nav_timeout_s`` (never read) and
+``safety.power_w`` (renamed ``safety.robot_draw_w``: the robot's draw, not the lamp's).
 
-* ``robot.localisation_error_m`` (default 0.05): how far the robot's own map pose may be
-  from the truth (AMCL on a good map: about 5 cm);
-* ``planner.position_error_m`` (default ``robot.arrival_tolerance_m +
-  robot.localisation_error_m``, 0.15 m with the defaults): the radius of the disc around
-  each planned stop in which the robot may dwell. The planner plans for it
-  (``PlanSettings.position_error_m``); the run report flags a stop whose journalled dwell
-  pose lies farther than this from its planned point, and the compensation pass covers
-  what it left short. Must be below ``robot.radius_m``.
-* ``[sim] arrival_error_m`` (default ``robot.arrival_tolerance_m``): in a dry run the sim
-  navigator stops at a random point (seeded by ``[sim] seed``, uniform in the disc)
-  within this distance of each goal. Validated with the rest of ``[sim]`` by
-  :meth:`drivers.sim.SimWorld.from_settings`.
+Where the robot really dwells (issue 12, "as driven"): ``robot.localisation_error_m``
+(how far the robot's own map pose may be from the truth) and
+``planner.position_error_m`` (default ``robot.arrival_tolerance_m +
+robot.localisation_error_m``, below ``robot.radius_m``), the radius of the disc around
+each planned stop in which the robot may dwell; the planner plans for it
+(``PlanSettings.position_error_m``), the run report flags a stop whose journalled dwell
+pose lies farther, and the compensation pass covers what it left short.
 """
 
 from __future__ import annotations
 
-import math
+import argparse
 import re
+import sys
 import tomllib
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
+from pydantic import Field, PrivateAttr, ValidationInfo, model_validator
+
+from drivers.pursuit import PursuitSettings
+from drivers.settings import (
+    Bool,
+    Expect,
+    Fraction,
+    NonNegativeFloat,
+    NonNegativeInt,
+    PositiveFloat,
+    Settings,
+    Words,
+    parse,
+    refuse,
+    setting_rows,
+)
 from mission.errors import ConfigError
+from mission.window import ScheduleSettings
 
-
-# ------------------------------------------------------------------------- checks
-def _positive(v: float) -> bool:
-    return v > 0
-
-
-def _non_negative(v: float) -> bool:
-    return v >= 0
-
-
-def _fraction(v: float) -> bool:
-    return 0.0 <= v <= 1.0
-
-
-@dataclass(frozen=True)
-class Key:
-    kind: type | tuple[type, ...]
-    default: Any = ...  # ... = required
-    check: Callable[[Any], bool] | None = None
-    what: str = ""
-
-
-_NUM = (int, float)
 #: What a robot id may hold: it names the robot's lock file.
 _ROBOT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 _ROBOT_ID_BAD = re.compile(r"[^A-Za-z0-9._-]+")
+_WORDS = Words(sections=True)
 
-SCHEMA: dict[str, dict[str, Key]] = {
-    "mission": {
-        "name": Key(str, "mission"),
-        "run_dir": Key(str, "runs/{name}", what="a folder path"),
-        "tick_hz": Key(_NUM, 20.0, _positive, "a positive number"),
-        "dry_run_max_step_s": Key(_NUM, 5.0, _positive, "a positive number"),
-        "checkpoint_s": Key(_NUM, 5.0, _positive, "a positive number"),
-    },
-    "room": {
-        "map": Key(str, None, what="a map YAML path"),
-        "polygon": Key(str, None, what="a GeoJSON path"),
-        "seed": Key(list, None, what="[x, y]"),
-        "zone": Key(str, None, what="a GeoJSON path"),
-        "closing_m": Key(_NUM, 0.1, _non_negative, "a non-negative number"),
-        "tolerance_m": Key(_NUM, 0.1, _positive, "a positive number"),
-        "simplify": Key(str, "rectilinear", lambda v: v in ("rectilinear", "dp", "none"), "rectilinear, dp or none"),
-        "min_area_m2": Key(_NUM, 0.1, _non_negative, "a non-negative number"),
-        "avoid_unknown": Key(bool, False),
-    },
-    "planner": {
-        "method": Key(str, "pessimistic", lambda v: v in ("pessimistic", "point", "naive", "bnb"),
-                      "pessimistic, point, naive or bnb"),
-        "eps_m": Key(_NUM, 0.2, _positive, "a positive number"),
-        "room_eps_m": Key(_NUM, 0.025, _positive, "a positive number"),
-        "audit_spacing_m": Key(_NUM, 0.02, _positive, "a positive number"),
-        "walls": Key(bool, False),
-        "plan": Key(str, None, what="a saved plan.json path"),
-        # default: robot.arrival_tolerance_m + robot.localisation_error_m (see _check_position_error)
-        "position_error_m": Key(_NUM, None, _non_negative, "a non-negative number (metres)"),
-        # default: no limit (PlanSettings.max_cell_dwell_s)
-        "max_cell_dwell_s": Key(_NUM, None, _positive, "a positive number of seconds"),
-        # the compensation pass's cap on extra dwell; default: COMPENSATION_PLAN_FRACTION of
-        # the plan's dwell (mission.runner); the battery's reach caps it too; 0: no pass
-        "compensation_max_s": Key(_NUM, None, _non_negative, "a non-negative number (seconds)"),
-        # memory cap of one planning grid (MiB); default a quarter of the machine's memory
-        "max_grid_mib": Key(_NUM, None, _positive, "a positive number of MiB"),
-    },
-    "robot": {
-        # the robot's lock (one run at a time per robot, whatever the run directory):
-        # default id the mission name; lock folder UVC_LOCK_DIR, else this, else
-        # /run/lock/uvc (see mission.runlock.robot_lock_path)
-        "id": Key(str, None, lambda v: _ROBOT_ID.fullmatch(v) is not None,
-                  "1-64 letters, digits, '.', '_' or '-', starting with a letter or digit"),
-        "lock_dir": Key(str, None, lambda v: bool(v.strip()), "a folder path"),
-        "radius_m": Key(_NUM, 0.4, _non_negative, "a non-negative number"),
-        "max_speed_mps": Key(_NUM, 0.3, _positive, "a positive number"),
-        "max_accel_mps2": Key(_NUM, 0.3, _positive, "a positive number"),
-        "max_turn_rate_radps": Key(_NUM, 0.8, _positive, "a positive number"),
-        "arrival_tolerance_m": Key(_NUM, 0.1, _positive, "a positive number"),
-        "localisation_error_m": Key(_NUM, 0.05, _non_negative, "a non-negative number (metres)"),
-        "nav_timeout_s": Key(_NUM, 120.0, _positive, "a positive number"),
-        "nav_retries": Key(int, 2, _non_negative, "a non-negative integer"),
-    },
-    "lamp": {
-        "power_w": Key(_NUM, 55.0, _positive, "a positive number"),
-        "height_m": Key(_NUM, 1.2192, _positive, "a positive number"),
-        "dose_j_m2": Key(_NUM, 1206.0, _positive, "a positive number"),
-        "shadow_radius_m": Key(_NUM, 0.4, _non_negative, "a non-negative number"),
-        "warmup_s": Key(_NUM, 60.0, _non_negative, "a non-negative number"),
-        "max_continuous_on_s": Key(_NUM, 4 * 3600.0, _positive, "a positive number"),
-        "cooldown_s": Key(_NUM, 300.0, _non_negative, "a non-negative number"),
-        "hours_limit": Key(_NUM, 9000.0, _positive, "a positive number"),
-        "credit_unconfirmed": Key(bool, False),
-    },
-    "safety": {
-        "clear_time_s": Key(_NUM, 30.0, _non_negative, "a non-negative number"),
-        "countdown_s": Key(_NUM, 10.0, _non_negative, "a non-negative number"),
-        "unattended": Key(bool, False),
-        "unattended_resume": Key(str, "refuse", lambda v: v in ("refuse", "resume"), "refuse or resume"),
-        "battery_reserve_fraction": Key(_NUM, 0.15, _fraction, "a number within [0, 1]"),
-        "battery_low_fraction": Key(_NUM, 0.10, _fraction, "a number within [0, 1]"),
-        "battery_wh": Key(_NUM, 600.0, _positive, "a positive number"),
-        "power_w": Key(_NUM, 80.0, _non_negative, "a non-negative number"),
-        "watchdog_periods": Key(_NUM, 3.0, _positive, "a positive number"),
-        "max_hold_s": Key(_NUM, 3600.0, _positive, "a positive number"),
-    },
-    "start": {"pose": Key(list, ..., what="[x, y, yaw]")},
-    "dock": {"pose": Key(list, None, what="[x, y, yaw]")},
-    "schedule": {
-        "not_before": Key(str, None, what="HH:MM"),
-        "not_after": Key(str, None, what="HH:MM"),
-    },
-}
-
-#: Sections that may be left out entirely.
-OPTIONAL_SECTIONS = {"mission", "planner", "robot", "lamp", "safety", "dock", "schedule", "drivers"}
-#: Tables passed on as they are, validated by their consumers with one-line errors:
-#: ``[drivers.ROLE]`` by the driver registry, ``[sim]`` (the dry-run world, see
-#: ``drivers.sim.SimWorld.from_settings``) and ``[navigator]``
-#: (``drivers.navigator.PursuitSettings.from_mapping``).
-PASS_THROUGH = ("drivers", "sim", "navigator")
+Metres = Annotated[NonNegativeFloat, Expect("a non-negative number (metres)")]
+Pose = Annotated[list[float], Expect("[x, y, yaw] (metres, radians)", lambda v: len(v) == 3)]
+Point = Annotated[list[float], Expect("[x, y] in metres", lambda v: len(v) == 2)]
+RobotId = Annotated[
+    str, Expect("1-64 letters, digits, '.', '_' or '-', starting with a letter or digit",
+                lambda v: _ROBOT_ID.fullmatch(v) is not None)
+]
 
 
-@dataclass(frozen=True)
-class MissionConfig:
-    """A validated mission. ``sections`` holds every section's values (defaults filled);
-    paths are resolved against the TOML's folder."""
+def _text(default: str) -> dict[str, Any]:
+    """A computed default, in words for the README."""
+    return {"default_text": default}
 
-    path: Path
-    sections: dict[str, dict[str, Any]]
-    drivers: dict[str, dict[str, Any]] = field(default_factory=dict)
-    sim: dict[str, Any] = field(default_factory=dict)
-    navigator: dict[str, Any] = field(default_factory=dict)
 
-    def __getitem__(self, section: str) -> dict[str, Any]:
-        return self.sections[section]
+class MissionSection(Settings):
+    """``[mission]``"""
+
+    name: str = Field(default="mission", description="the mission's name (run folder, journal, default robot id)")
+    run_dir: Annotated[str, Expect("a folder path")] = Field(
+        default="runs/{name}", description="the run folder; `{name}` is the mission name"
+    )
+    tick_hz: PositiveFloat = Field(default=20.0, description="mission loop rate (Hz)")
+    dry_run_max_step_s: PositiveFloat = Field(default=5.0, description="a dry run's largest jump of the sim clock (s)")
+    checkpoint_s: PositiveFloat = Field(
+        default=5.0, description="credits are made durable every this many seconds of mission time"
+    )
+
+
+class RoomSection(Settings):
+    """``[room]``: exactly one of ``map`` and ``polygon``."""
+
+    map: Annotated[str, Expect("a map YAML path")] | None = Field(
+        default=None, description="an occupancy map (ROS map YAML)"
+    )
+    polygon: Annotated[str, Expect("a GeoJSON path")] | None = Field(
+        default=None, description="the room as a GeoJSON polygon"
+    )
+    seed: Point | None = Field(default=None, description="[x, y]: the part of the map around this point")
+    zone: Annotated[str, Expect("a GeoJSON path")] | None = Field(
+        default=None, description="a GeoJSON polygon: the part of the map inside it (not with seed)"
+    )
+    closing_m: NonNegativeFloat = Field(default=0.1, description="map extraction: closing radius (m)")
+    tolerance_m: PositiveFloat = Field(default=0.1, description="map extraction: outline simplification tolerance (m)")
+    simplify: Annotated[Literal["rectilinear", "dp", "none"], Expect("rectilinear, dp or none")] = Field(
+        default="rectilinear", description="outline simplification"
+    )
+    min_area_m2: NonNegativeFloat = Field(
+        default=0.1, description="map extraction: holes smaller than this are filled (m^2)"
+    )
+    avoid_unknown: Bool = Field(default=False, description="treat unknown map cells as walls")
+
+    @property
+    def source(self) -> str:
+        """The room's file: ``map`` or ``polygon`` (the config holds exactly one)."""
+        source = self.map if self.map is not None else self.polygon
+        if source is None:
+            raise RuntimeError("a room with neither map nor polygon (load_config refuses it)")
+        return source
+
+
+class PlannerSection(Settings):
+    """``[planner]``"""
+
+    method: Annotated[
+        Literal["pessimistic", "point", "naive", "bnb"], Expect("pessimistic, point, naive or bnb")
+    ] = Field(default="pessimistic", description="the dose planner")
+    eps_m: PositiveFloat = Field(default=0.2, description="stop lattice spacing (m)")
+    room_eps_m: PositiveFloat = Field(default=0.025, description="room cell spacing (m)")
+    audit_spacing_m: PositiveFloat = Field(default=0.02, description="spacing of the dose audit's sample points (m)")
+    walls: Bool = Field(default=False, description="also dose the lowest wall points")
+    plan: Annotated[str, Expect("a saved plan.json path")] | None = Field(
+        default=None, description="run this saved plan (`uvc plan`) instead of planning"
+    )
+    position_error_m: Metres | None = Field(
+        default=None, description="radius of the disc around each stop the robot may dwell in (below robot.radius_m)",
+        json_schema_extra=_text("arrival_tolerance_m + localisation_error_m"),
+    )
+    max_cell_dwell_s: Annotated[PositiveFloat, Expect("a positive number of seconds")] | None = Field(
+        default=None, description="cap on one cell's dwell (s)", json_schema_extra=_text("no limit")
+    )
+    compensation_max_s: Annotated[NonNegativeFloat, Expect("a non-negative number (seconds)")] | None = Field(
+        default=None, description="cap on the compensation pass's extra dwell (s); 0: no pass",
+        json_schema_extra=_text("a share of the plan's dwell"),
+    )
+    max_grid_mib: Annotated[PositiveFloat, Expect("a positive number of MiB")] | None = Field(
+        default=None, description="memory cap of one planning grid (MiB)",
+        json_schema_extra=_text("a quarter of the memory")
+    )
+
+
+class RobotSection(Settings):
+    """``[robot]``"""
+
+    retired = {
+        "nav_timeout_s": "no longer read (it never was: a stuck drive ends at the navigator's progress_timeout_s"
+                         " and stall_timeout_s, see [navigator]); remove it",
+    }
+
+    id: RobotId | None = Field(
+        default=None, description="names the robot's lock (one run at a time per robot)",
+        json_schema_extra=_text("the mission name"),
+    )
+    lock_dir: Annotated[str, Expect("a folder path", lambda v: bool(v.strip()))] | None = Field(
+        default=None, description="folder of the robot's lock",
+        json_schema_extra=_text("$UVC_LOCK_DIR, else /run/lock/uvc")
+    )
+    radius_m: NonNegativeFloat = Field(default=0.4, description="footprint radius (m)")
+    max_speed_mps: PositiveFloat = Field(default=0.3, description="top speed (m/s)")
+    max_accel_mps2: PositiveFloat = Field(default=0.3, description="acceleration (m/s^2), for travel-time estimates")
+    max_turn_rate_radps: PositiveFloat = Field(default=0.8, description="top turn rate (rad/s)")
+    arrival_tolerance_m: PositiveFloat = Field(default=0.1, description="a stop is reached within this (m)")
+    localisation_error_m: Metres = Field(
+        default=0.05, description="how far the robot's map pose may be from the truth (m)"
+    )
+    nav_retries: NonNegativeInt = Field(default=2, description="retries of a failed drive to a stop")
+
+
+class LampSection(Settings):
+    """``[lamp]``"""
+
+    power_w: PositiveFloat = Field(default=55.0, description="the lamp's UVC output (W), for the dose")
+    height_m: PositiveFloat = Field(default=1.2192, description="lamp height above the floor (m)")
+    dose_j_m2: PositiveFloat = Field(default=1206.0, description="the dose every point must get (J/m^2)")
+    shadow_radius_m: NonNegativeFloat = Field(default=0.4, description="radius of the robot's own shadow (m)")
+    warmup_s: NonNegativeFloat = Field(default=60.0, description="lamp warm-up before a dwell counts (s)")
+    max_continuous_on_s: PositiveFloat = Field(default=4 * 3600.0, description="longest time on before a cool-down (s)")
+    cooldown_s: NonNegativeFloat = Field(default=300.0, description="cool-down after max_continuous_on_s (s)")
+    hours_limit: PositiveFloat = Field(default=9000.0, description="lamp hours at which the preflight refuses the lamp")
+    credit_unconfirmed: Bool = Field(
+        default=False, description="credit dwell while the lamp is commanded on but its state is unknown"
+    )
+
+
+class SafetySection(Settings):
+    """``[safety]``"""
+
+    retired = {
+        "power_w": "renamed: write safety.robot_draw_w (the robot's whole power draw, for the battery"
+                   " estimate; the lamp's output is lamp.power_w)",
+    }
+
+    clear_time_s: NonNegativeFloat = Field(
+        default=30.0, description="the room must stay clear this long before arming (s)"
+    )
+    countdown_s: NonNegativeFloat = Field(default=10.0, description="beacon countdown before the lamp goes on (s)")
+    unattended: Bool = Field(default=False, description="a headless run confirms the room clear by itself")
+    unattended_resume: Annotated[Literal["refuse", "resume"], Expect("refuse or resume")] = Field(
+        default="refuse", description="whether a headless run may resume an interrupted run"
+    )
+    battery_reserve_fraction: Fraction = Field(
+        default=0.15, description="battery share the preflight keeps in reserve (enough to dock)"
+    )
+    battery_low_fraction: Fraction = Field(
+        default=0.10, description="at or below this the lamp goes off and the robot docks (at most the reserve)"
+    )
+    battery_wh: PositiveFloat = Field(default=600.0, description="battery capacity (Wh)")
+    robot_draw_w: NonNegativeFloat = Field(
+        default=80.0, description="the robot's whole power draw on a mission (W), for the battery estimate"
+    )
+    watchdog_periods: PositiveFloat = Field(
+        default=3.0, description="the lamp watchdog trips after this many tick periods without a tick"
+    )
+    max_hold_s: PositiveFloat = Field(
+        default=3600.0, description="longest continuous hazard before the mission is aborted (s)"
+    )
+
+
+class StartSection(Settings):
+    """``[start]``"""
+
+    pose: Pose = Field(description="[x, y, yaw]: where the robot starts (m, rad)")
+
+
+class DockSection(Settings):
+    """``[dock]``"""
+
+    pose: Pose | None = Field(
+        default=None, description="[x, y, yaw]: where it ends the mission (unset: back to the start)"
+    )
+
+
+class MissionConfig(Settings):
+    """A validated mission file: a model per section, defaults filled, paths resolved
+    against the TOML's folder; :attr:`path` is the file."""
+
+    mission: MissionSection = Field(default_factory=MissionSection)
+    room: RoomSection
+    planner: PlannerSection = Field(default_factory=PlannerSection)
+    robot: RobotSection = Field(default_factory=RobotSection)
+    lamp: LampSection = Field(default_factory=LampSection)
+    safety: SafetySection = Field(default_factory=SafetySection)
+    start: StartSection
+    dock: DockSection = Field(default_factory=DockSection)
+    schedule: ScheduleSettings = Field(default_factory=ScheduleSettings)
+    #: ``[drivers.ROLE]``: checked by the driver registry when the drivers are built.
+    drivers: Annotated[dict[str, dict[str, Any]], Expect("a table of driver tables")] = Field(default_factory=dict)
+    #: ``[sim]``: the dry-run world, checked by ``drivers.sim.SimWorld.from_settings``.
+    sim: Annotated[dict[str, Any], Expect("a table")] = Field(default_factory=dict)
+    navigator: PursuitSettings = Field(default_factory=PursuitSettings)
+
+    _path: Path = PrivateAttr(default_factory=lambda: Path("mission.toml"))
+
+    @property
+    def path(self) -> Path:
+        return self._path
 
     @property
     def name(self) -> str:
-        return str(self.sections["mission"]["name"])
+        return self.mission.name
 
     @property
     def run_dir(self) -> Path:
-        return Path(self.sections["mission"]["run_dir"])
+        return Path(self.mission.run_dir)
+
+    @property
+    def robot_id(self) -> str:
+        """``robot.id``, default the mission name (other characters made ``_``)."""
+        if self.robot.id is not None:
+            return self.robot.id
+        return _ROBOT_ID_BAD.sub("_", self.mission.name).strip("._-")[:64] or "robot"
+
+    @property
+    def position_error_m(self) -> float:
+        """``planner.position_error_m``, default arrival tolerance plus localisation error."""
+        if self.planner.position_error_m is not None:
+            return self.planner.position_error_m
+        return round(self.robot.arrival_tolerance_m + self.robot.localisation_error_m, 9)
+
+    @model_validator(mode="after")
+    def _resolve(self, info: ValidationInfo) -> MissionConfig:
+        base = Path((info.context or {}).get("base", "."))
+        _resolve_room(self.room, base)
+        _check_position_error(self)
+        mission = self.mission
+        try:
+            run_dir = mission.run_dir.format(name=mission.name)
+        except (KeyError, IndexError, ValueError):
+            raise refuse("mission.run_dir", "must be a folder path ({name} stands for the mission name)",
+                         mission.run_dir) from None
+        mission.run_dir = str((base / run_dir).resolve())
+        self.robot.id = self.robot_id
+        self.planner.position_error_m = self.position_error_m
+        if self.robot.lock_dir is not None:
+            self.robot.lock_dir = str((base / self.robot.lock_dir).resolve())
+        if self.planner.plan is not None:
+            self.planner.plan = _existing(base, self.planner.plan, "planner.plan")
+        if self.safety.battery_low_fraction > self.safety.battery_reserve_fraction:
+            raise refuse("safety.battery_low_fraction", "must not exceed safety.battery_reserve_fraction",
+                         self.safety.battery_low_fraction)
+        return self
+
+
+def _existing(base: Path, rel: str, key: str) -> str:
+    path = (base / rel).resolve()
+    if not path.exists():
+        raise refuse(key, "file not found", rel)
+    return str(path)
+
+
+def _resolve_room(room: RoomSection, base: Path) -> None:
+    if (room.map is None) == (room.polygon is None):
+        raise refuse("[room]", "give exactly one of room.map and room.polygon")
+    if room.map is not None:
+        room.map = _existing(base, room.map, "room.map")
+    if room.polygon is not None:
+        room.polygon = _existing(base, room.polygon, "room.polygon")
+    if room.zone is not None:
+        if room.seed is not None:
+            raise refuse("room.zone", "give room.seed or room.zone, not both", room.zone)
+        room.zone = _existing(base, room.zone, "room.zone")
+
+
+def _check_position_error(cfg: MissionConfig) -> None:
+    """``planner.position_error_m``: how far from its planned point the robot may dwell;
+    the planner needs it below the robot radius."""
+    delta, radius = cfg.position_error_m, cfg.robot.radius_m
+    if not delta < radius:
+        how = "" if cfg.planner.position_error_m is not None else (
+            " (the default: robot.arrival_tolerance_m + robot.localisation_error_m)")
+        raise refuse("planner.position_error_m", f"must be below robot.radius_m ({radius:g} m){how}", delta)
 
 
 def load_config(path: str | Path) -> MissionConfig:
@@ -212,156 +378,55 @@ def load_config(path: str | Path) -> MissionConfig:
 
 
 def parse_config(doc: Mapping[str, Any], file: Path) -> MissionConfig:
-    base = file.parent
-    for section in doc:
-        if section not in SCHEMA and section not in PASS_THROUGH:
-            raise ConfigError(
-                f"unknown section (expected one of {', '.join(sorted([*SCHEMA, *PASS_THROUGH]))})",
-                file=file, field=f"[{section}]",
-            )
-    sections: dict[str, dict[str, Any]] = {}
-    for section, keys in SCHEMA.items():
-        given = doc.get(section, {})
-        if not isinstance(given, dict):
-            raise ConfigError("must be a table", file=file, field=section, value=given)
-        if section not in doc and section not in OPTIONAL_SECTIONS:
-            raise ConfigError("missing required section", file=file, field=f"[{section}]")
-        for key in given:
-            if key not in keys:
-                raise ConfigError(
-                    f"unknown key (expected one of {', '.join(keys)})", file=file, field=f"{section}.{key}",
-                    value=given[key],
-                )
-        values: dict[str, Any] = {}
-        for key, spec in keys.items():
-            name = f"{section}.{key}"
-            if key not in given:
-                if spec.default is ... and (section in doc or section not in OPTIONAL_SECTIONS):
-                    raise ConfigError("missing required key", file=file, field=name)
-                values[key] = None if spec.default is ... else spec.default
-                continue
-            values[key] = _check(given[key], spec, file, name)
-        sections[section] = values
-
-    _check_room(sections, file, base)
-    _check_poses(sections, file)
-    _check_schedule(sections, file)
-    _check_position_error(sections, file)
-    mission = sections["mission"]
-    mission["run_dir"] = str((base / mission["run_dir"].format(name=mission["name"])).resolve())
-    robot = sections["robot"]
-    if robot["id"] is None:  # one robot per mission unless the config names it
-        robot["id"] = _ROBOT_ID_BAD.sub("_", mission["name"]).strip("._-")[:64] or "robot"
-    if robot["lock_dir"] is not None:
-        robot["lock_dir"] = str((base / robot["lock_dir"]).resolve())
-    for section, key in (("planner", "plan"),):
-        if sections[section][key] is not None:
-            sections[section][key] = str(_existing(base, sections[section][key], file, f"{section}.{key}"))
-    if sections["safety"]["battery_low_fraction"] > sections["safety"]["battery_reserve_fraction"]:
-        raise ConfigError(
-            "must not exceed safety.battery_reserve_fraction", file=file, field="safety.battery_low_fraction",
-            value=sections["safety"]["battery_low_fraction"],
-        )
-
-    drivers = doc.get("drivers", {})
-    if not isinstance(drivers, dict):
-        raise ConfigError("must be a table of driver tables", file=file, field="drivers", value=drivers)
-    for role, table in drivers.items():
-        if not isinstance(table, dict):
-            raise ConfigError("must be a table", file=file, field=f"drivers.{role}", value=table)
-    tables: dict[str, dict[str, Any]] = {}
-    for name in ("sim", "navigator"):
-        table = doc.get(name, {})
-        if not isinstance(table, dict):
-            raise ConfigError("must be a table", file=file, field=name, value=table)
-        tables[name] = dict(table)
-    return MissionConfig(
-        path=file, sections=sections, drivers={k: dict(v) for k, v in drivers.items()},
-        sim=tables["sim"], navigator=tables["navigator"],
-    )
+    """``doc`` (a parsed mission TOML) validated; ``file`` names it in errors and is the
+    folder relative paths start from."""
+    cfg = parse(MissionConfig, doc, error=ConfigError, file=file, words=_WORDS, context={"base": file.parent})
+    cfg._path = file
+    return cfg
 
 
-def _check(value: Any, spec: Key, file: Path, name: str) -> Any:
-    kinds = spec.kind if isinstance(spec.kind, tuple) else (spec.kind,)
-    what = spec.what or " or ".join(k.__name__ for k in kinds)
-    if isinstance(value, bool) and bool not in kinds:
-        raise ConfigError(f"must be {what}", file=file, field=name, value=value)
-    if not isinstance(value, kinds):
-        raise ConfigError(f"must be {what}", file=file, field=name, value=value)
-    if isinstance(value, float) and not math.isfinite(value):
-        raise ConfigError("must be a finite number", file=file, field=name, value=value)
-    if float in kinds and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
-    if spec.check is not None and not spec.check(value):
-        raise ConfigError(f"must be {what}", file=file, field=name, value=value)
-    return value
+# ------------------------------------------------------------------ documentation
+#: The sections of the README's table, in order, with their models.
+DOCUMENTED: tuple[tuple[str, type[Settings]], ...] = (
+    ("mission", MissionSection), ("room", RoomSection), ("planner", PlannerSection), ("robot", RobotSection),
+    ("lamp", LampSection), ("safety", SafetySection), ("start", StartSection), ("dock", DockSection),
+    ("schedule", ScheduleSettings), ("navigator", PursuitSettings),
+)
+#: Tables the mission file passes on to their consumers (one README row each).
+PASSED_ON: tuple[tuple[str, str], ...] = (
+    ("drivers.ROLE", "a driver per role (drive, lamp, safety, battery, beacon): `kind` = numato, lcus, roboteq,"
+                     " odrive-can, sim or an entry point of group `uvc.drivers`, and its settings"),
+    ("sim", "the dry-run world (drivers/sim.py)"),
+)
 
 
-def _existing(base: Path, rel: str, file: Path, name: str) -> Path:
-    path = (base / rel).resolve()
-    if not path.exists():
-        raise ConfigError("file not found", file=file, field=name, value=rel)
-    return path
+def markdown_table() -> str:
+    """The README's table of every mission key (between its ``config-keys`` markers)."""
+    lines = ["| key | default | meaning |", "| --- | --- | --- |"]
+    for section, model in DOCUMENTED:
+        for key, default, description in setting_rows(model, section):
+            lines.append(f"| `{key}` | {_cell(default)} | {description} |")
+    for table, description in PASSED_ON:
+        lines.append(f"| `[{table}]` | | {description} |")
+    return "\n".join(lines) + "\n"
 
 
-def _numbers(value: Any, n: int, file: Path, name: str, what: str) -> list[float]:
-    if not (isinstance(value, list) and len(value) == n):
-        raise ConfigError(f"must be {what}", file=file, field=name, value=value)
-    out = []
-    for v in value:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ConfigError(f"must be {what}", file=file, field=name, value=value)
-        out.append(float(v))
-    return out
+def _cell(text: str) -> str:
+    if text in ("", "required", "unset") or " " in text and not text.startswith('"'):
+        return text
+    return f"`{text}`"
 
 
-def _check_room(sections: dict[str, dict[str, Any]], file: Path, base: Path) -> None:
-    room = sections["room"]
-    if (room["map"] is None) == (room["polygon"] is None):
-        raise ConfigError("give exactly one of room.map and room.polygon", file=file, field="[room]")
-    if room["map"] is not None:
-        room["map"] = str(_existing(base, room["map"], file, "room.map"))
-    else:
-        room["polygon"] = str(_existing(base, room["polygon"], file, "room.polygon"))
-    if room["zone"] is not None:
-        if room["seed"] is not None:
-            raise ConfigError("give room.seed or room.zone, not both", file=file, field="room.zone", value=room["zone"])
-        room["zone"] = str(_existing(base, room["zone"], file, "room.zone"))
-    if room["seed"] is not None:
-        room["seed"] = _numbers(room["seed"], 2, file, "room.seed", "[x, y] in metres")
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m mission.config", description="the mission file's keys")
+    parser.add_argument("--markdown", action="store_true", help="print the README's table of every key")
+    args = parser.parse_args(argv)
+    if not args.markdown:
+        parser.print_help()
+        return 2
+    sys.stdout.write(markdown_table())
+    return 0
 
 
-def _check_poses(sections: dict[str, dict[str, Any]], file: Path) -> None:
-    for section in ("start", "dock"):
-        pose = sections[section]["pose"]
-        if pose is not None:
-            sections[section]["pose"] = _numbers(pose, 3, file, f"{section}.pose", "[x, y, yaw] (metres, radians)")
-
-
-def _check_position_error(sections: dict[str, dict[str, Any]], file: Path) -> None:
-    """``planner.position_error_m``: how far from its planned point the robot may dwell
-    (arrival tolerance plus localisation error by default); the planner needs it below
-    the robot radius."""
-    robot = sections["robot"]
-    planner = sections["planner"]
-    given = planner["position_error_m"] is not None
-    if not given:
-        planner["position_error_m"] = round(robot["arrival_tolerance_m"] + robot["localisation_error_m"], 9)
-    delta = planner["position_error_m"]
-    if not delta < robot["radius_m"]:
-        how = "" if given else " (the default: robot.arrival_tolerance_m + robot.localisation_error_m)"
-        raise ConfigError(
-            f"must be below robot.radius_m ({robot['radius_m']:g} m){how}",
-            file=file, field="planner.position_error_m", value=delta,
-        )
-
-
-def _check_schedule(sections: dict[str, dict[str, Any]], file: Path) -> None:
-    for key in ("not_before", "not_after"):
-        value = sections["schedule"][key]
-        if value is None:
-            continue
-        parts = value.split(":")
-        ok = len(parts) == 2 and all(p.isdigit() and len(p) == 2 for p in parts)
-        if not ok or not (int(parts[0]) < 24 and int(parts[1]) < 60):
-            raise ConfigError("must be a time of day HH:MM", file=file, field=f"schedule.{key}", value=value)
+if __name__ == "__main__":
+    raise SystemExit(main())

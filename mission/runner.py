@@ -164,55 +164,54 @@ def exit_code_for(outcome: str | None) -> ExitCode:
 
 # ---------------------------------------------------------------------------- plan
 def lamp_model(cfg: MissionConfig) -> LampModel:
-    lamp = cfg["lamp"]
+    lamp = cfg.lamp
     return LampModel(
-        power_w=lamp["power_w"],
-        height_m=lamp["height_m"],
-        dose_j_m2=lamp["dose_j_m2"],
-        shadow_radius_m=lamp["shadow_radius_m"],
-        robot_radius_m=cfg["robot"]["radius_m"],
+        power_w=lamp.power_w,
+        height_m=lamp.height_m,
+        dose_j_m2=lamp.dose_j_m2,
+        shadow_radius_m=lamp.shadow_radius_m,
+        robot_radius_m=cfg.robot.radius_m,
     )
 
 
 def plan_request(cfg: MissionConfig) -> PlanRequest:
-    room = cfg["room"]
-    robot = cfg["robot"]
-    planner = cfg["planner"]
-    source = room["map"] or room["polygon"]
+    room = cfg.room
+    robot = cfg.robot
+    planner = cfg.planner
     spec = RoomSpec(
-        source=Path(source),
-        seed_xy=None if room["seed"] is None else (room["seed"][0], room["seed"][1]),
-        zone_path=None if room["zone"] is None else Path(room["zone"]),
-        closing_radius_m=room["closing_m"],
-        tolerance_m=room["tolerance_m"],
-        simplify=room["simplify"],
-        min_area_m2=room["min_area_m2"],
-        avoid_unknown=room["avoid_unknown"],
-        robot_radius_m=robot["radius_m"],
+        source=Path(room.source),
+        seed_xy=None if room.seed is None else (room.seed[0], room.seed[1]),
+        zone_path=None if room.zone is None else Path(room.zone),
+        closing_radius_m=room.closing_m,
+        tolerance_m=room.tolerance_m,
+        simplify=room.simplify,
+        min_area_m2=room.min_area_m2,
+        avoid_unknown=room.avoid_unknown,
+        robot_radius_m=robot.radius_m,
     )
     try:
         settings = PlanSettings(
-            method=planner["method"],
-            eps_m=planner["eps_m"],
-            room_eps_m=planner["room_eps_m"],
+            method=planner.method,
+            eps_m=planner.eps_m,
+            room_eps_m=planner.room_eps_m,
             lamp=lamp_model(cfg),
-            walls=planner["walls"],
-            position_error_m=planner["position_error_m"],
-            max_cell_dwell_s=planner["max_cell_dwell_s"],
-            max_grid_mib=planner["max_grid_mib"],
+            walls=planner.walls,
+            position_error_m=cfg.position_error_m,
+            max_cell_dwell_s=planner.max_cell_dwell_s,
+            max_grid_mib=planner.max_grid_mib,
         )
     except InputError as err:  # the config's name for the field, on one line
         raise ConfigError(err.reason, file=cfg.path, field=f"planner.{err.field}" if err.field else "[planner]",
                           **({"value": err.value} if err.has_value else {})) from err
-    start = cfg["start"]["pose"]
+    start = cfg.start.pose
     limits = MotionLimits(
-        max_speed_mps=robot["max_speed_mps"],
-        max_accel_mps2=robot["max_accel_mps2"],
-        max_turn_rate_radps=robot["max_turn_rate_radps"],
+        max_speed_mps=robot.max_speed_mps,
+        max_accel_mps2=robot.max_accel_mps2,
+        max_turn_rate_radps=robot.max_turn_rate_radps,
     )
     return PlanRequest(
         room=spec, settings=settings, start_xy=(start[0], start[1]), limits=limits,
-        audit_spacing_m=planner["audit_spacing_m"],
+        audit_spacing_m=planner.audit_spacing_m,
     )
 
 
@@ -235,7 +234,7 @@ def prepare_plan(cfg: MissionConfig, run_dir: Path, *, log_note: Callable[[str],
     if start is None:  # plan_request always sets it from start.pose
         raise RuntimeError("the plan request has no start position")
     digest = plan_hash(request, loaded.polygon, start)
-    saved_path = cfg["planner"]["plan"]
+    saved_path = cfg.planner.plan
     cache = run_dir / "plan" / "plan.json"
     source = "planned"
     saved = None
@@ -272,7 +271,7 @@ def prepare_plan(cfg: MissionConfig, run_dir: Path, *, log_note: Callable[[str],
                               "planner.max_grid_mib", file=str(cfg.path)) from None
         except InputError as err:
             if err.file is None and err.field in ("start", "start_xy"):  # the config's start pose
-                raise ConfigError(err.reason, file=cfg.path, field="start.pose", value=cfg["start"]["pose"]) from err
+                raise ConfigError(err.reason, file=cfg.path, field="start.pose", value=cfg.start.pose) from err
             raise
         write_plan(cache.parent, result)
         saved = read_plan(cache)
@@ -307,13 +306,13 @@ def build_drivers(cfg: MissionConfig, clock: Clock, run_dir: Path, *, dry_run: b
         if not isinstance(clock, SimClock):
             raise TypeError(f"a dry run needs the sim clock, not {type(clock).__name__}")
         settings = dict(cfg.sim)
-        pose = cfg["start"]["pose"]
+        pose = cfg.start.pose
         settings.setdefault("start_x_m", pose[0])
         settings.setdefault("start_y_m", pose[1])
         settings.setdefault("start_yaw_rad", pose[2])
-        settings.setdefault("robot_radius_m", max(0.05, cfg["robot"]["radius_m"] - SIM_FOOTPRINT_MARGIN_M))
-        settings.setdefault("battery_capacity_wh", cfg["safety"]["battery_wh"])
-        settings.setdefault("arrival_error_m", cfg["robot"]["arrival_tolerance_m"])
+        settings.setdefault("robot_radius_m", max(0.05, cfg.robot.radius_m - SIM_FOOTPRINT_MARGIN_M))
+        settings.setdefault("battery_capacity_wh", cfg.safety.battery_wh)
+        settings.setdefault("arrival_error_m", cfg.robot.arrival_tolerance_m)
         scen = load_scenario(scenario) if scenario is not None else None
         world = SimWorld.from_settings(clock, room, settings, file=str(cfg.path), scenario=scen)
         d = sim_drivers(world)
@@ -410,7 +409,7 @@ class Mission:
         self.cfg = cfg
         self.options = options
         self.run_dir = Path(options.run_dir) if options.run_dir is not None else cfg.run_dir
-        unattended = cfg["safety"]["unattended"] if options.headless else False
+        unattended = cfg.safety.unattended if options.headless else False
         self.operator = operator or Operator(unattended=unattended)
         self.clock: Clock = SimClock() if options.dry_run else MonotonicClock()
         self.notes: list[str] = []
@@ -465,8 +464,8 @@ class Mission:
         except RunBusy as err:
             raise RunRefused(str(err), ExitCode.BUSY) from err
         self.lock = lock
-        robot_id = self.cfg["robot"]["id"]
-        robot = RunLock(robot_lock_dir(self.cfg["robot"]["lock_dir"]), name=robot_lock_name(robot_id),
+        robot_id = self.cfg.robot_id
+        robot = RunLock(robot_lock_dir(self.cfg.robot.lock_dir), name=robot_lock_name(robot_id),
                         what=f"lock of robot {robot_id}")
         try:
             robot.acquire()
@@ -486,7 +485,7 @@ class Mission:
     def _check_window(self) -> None:
         from mission.window import TimeWindow
 
-        window = TimeWindow.from_config(self.cfg["schedule"])
+        window = TimeWindow.from_config(self.cfg.schedule)
         now = self.options.now or _dt.datetime.now()
         if not window.allows(now):
             raise RunRefused(f"{window.explain(now)}; run `{self.command()}` then, or change schedule.not_before /"
@@ -505,8 +504,8 @@ class Mission:
     def resumes_unattended(self) -> bool:
         """The explicit unattended resume policy: a headless run may resume an interrupted
         run by itself (``safety.unattended = true`` and ``safety.unattended_resume = "resume"``)."""
-        safety = self.cfg["safety"]
-        return bool(self.options.headless and safety["unattended"] and safety["unattended_resume"] == "resume")
+        safety = self.cfg.safety
+        return bool(self.options.headless and safety.unattended and safety.unattended_resume == "resume")
 
     def _recover(self) -> Recovered | None:
         """The previous run of this run directory; damaged files are set aside first
@@ -642,8 +641,8 @@ class Mission:
             write_report(
                 dest, progress, room=plan.room, lamp=lamp_model(self.cfg),
                 planned_coverage_pct=self.prepared.planned_coverage_pct, sim_time_s=0.0, wall_time_s=0.0,
-                audit_spacing_m=self.cfg["planner"]["audit_spacing_m"],
-                position_error_m=self.cfg["planner"]["position_error_m"],
+                audit_spacing_m=self.cfg.planner.audit_spacing_m,
+                position_error_m=self.cfg.position_error_m,
                 extra={"sim_time_s": None, "wall_time_s": None, "dry_run": self.options.dry_run,
                        "rebuilt": "the run was stopped before it wrote this report; rebuilt from its journal"
                                   " by the next run"},
@@ -686,7 +685,7 @@ class Mission:
         try:
             if self.options.headless:
                 self._check_window()
-            if self.options.headless and not self.cfg["safety"]["unattended"]:
+            if self.options.headless and not self.cfg.safety.unattended:
                 raise RunRefused(
                     "a headless run needs safety.unattended = true (nobody is there to confirm the room is clear):"
                     f" set it in {self.cfg.path}, or run attended from a terminal:"
@@ -731,39 +730,38 @@ class Mission:
                                        room=plan.room, scenario=self.options.scenario)
         self.world = world
         self._restore_lamp_hours(drivers.lamp)
-        safety = cfg["safety"]
-        lamp = cfg["lamp"]
+        safety = cfg.safety
+        lamp = cfg.lamp
         policy = SafetyPolicy(
-            clear_time_s=safety["clear_time_s"],
-            countdown_s=safety["countdown_s"],
-            warmup_s=lamp["warmup_s"],
-            max_continuous_on_s=lamp["max_continuous_on_s"],
-            cooldown_s=lamp["cooldown_s"],
+            clear_time_s=safety.clear_time_s,
+            countdown_s=safety.countdown_s,
+            warmup_s=lamp.warmup_s,
+            max_continuous_on_s=lamp.max_continuous_on_s,
+            cooldown_s=lamp.cooldown_s,
             unattended=self.operator.unattended,
-            credit_unconfirmed=lamp["credit_unconfirmed"],
-            battery_low_fraction=safety["battery_low_fraction"],
-            battery_reserve_fraction=safety["battery_reserve_fraction"],
-            battery_wh=safety["battery_wh"],
-            power_w=safety["power_w"],
-            hours_limit=lamp["hours_limit"],
+            credit_unconfirmed=lamp.credit_unconfirmed,
+            battery_low_fraction=safety.battery_low_fraction,
+            battery_reserve_fraction=safety.battery_reserve_fraction,
+            battery_wh=safety.battery_wh,
+            robot_draw_w=safety.robot_draw_w,
+            hours_limit=lamp.hours_limit,
         )
         navigator: Navigator
         pose_source: Callable[[], Any] | None = None  # the sim's odometry is its map pose
         if world is not None:
             from drivers.navigator import SimNavigator
 
-            navigator = SimNavigator(world, speed_mps=cfg["robot"]["max_speed_mps"],
-                                     turn_rate_radps=cfg["robot"]["max_turn_rate_radps"])
+            navigator = SimNavigator(world, speed_mps=cfg.robot.max_speed_mps,
+                                     turn_rate_radps=cfg.robot.max_turn_rate_radps)
             world.set_stops(plan.stops_xy)
         else:
-            from drivers.navigator import DiffDriveNavigator, PursuitSettings
+            from drivers.navigator import DiffDriveNavigator
 
-            navigator = DiffDriveNavigator(drivers.drive, self.clock,
-                                           PursuitSettings.from_mapping(cfg.navigator, file=str(cfg.path)))
+            navigator = DiffDriveNavigator(drivers.drive, self.clock, cfg.navigator)
             pose_source = navigator.pose
-        start = cfg["start"]["pose"]
-        dock = cfg["dock"]["pose"]
-        tick_period = 1.0 / cfg["mission"]["tick_hz"]
+        start = cfg.start.pose
+        dock = cfg.dock.pose
+        tick_period = 1.0 / cfg.mission.tick_hz
         ctx = MissionContext(
             clock=self.clock,
             drivers=drivers,
@@ -776,15 +774,15 @@ class Mission:
             compensate=_compensator(cfg, reach_s=lambda: ctx.battery_reach_s),
             dock_xy=None if dock is None else (dock[0], dock[1]),
             start_xy=(start[0], start[1]),
-            arrival_tolerance_m=cfg["robot"]["arrival_tolerance_m"],
-            position_error_m=cfg["planner"]["position_error_m"],
-            nav_retries=cfg["robot"]["nav_retries"],
+            arrival_tolerance_m=cfg.robot.arrival_tolerance_m,
+            position_error_m=cfg.position_error_m,
+            nav_retries=cfg.robot.nav_retries,
             tick_period_s=tick_period,
             pose_source=pose_source,
         )
         self.ctx = ctx
-        root = create_root(ctx, max_hold_s=safety["max_hold_s"])
-        self.watchdog = LampWatchdog(drivers, tick_period, periods=safety["watchdog_periods"],
+        root = create_root(ctx, max_hold_s=safety.max_hold_s)
+        self.watchdog = LampWatchdog(drivers, tick_period, periods=safety.watchdog_periods,
                                      min_limit_s=DRY_RUN_WATCHDOG_MIN_S if self.options.dry_run else 0.0,
                                      on_trip=self._on_watchdog)
         self.ticker = MissionTicker(root, ctx, watchdog=self.watchdog)
@@ -912,7 +910,7 @@ class Mission:
         # durable event); a dry run, hours per second, syncs at most 4 times a wall second.
         now = ctx.clock.now()
         wall = time.monotonic()
-        if now - self._last_sync >= self.cfg["mission"]["checkpoint_s"] and wall - self._last_sync_wall >= 0.25:
+        if now - self._last_sync >= self.cfg.mission.checkpoint_s and wall - self._last_sync_wall >= 0.25:
             self.journal.sync()
             self._last_sync = now
             self._last_sync_wall = wall
@@ -945,7 +943,7 @@ class Mission:
             gc.freeze()
             self.watchdog.start() if self.watchdog is not None else None
             advance = self.world.step if self.world is not None else None
-            max_step_s = self.cfg["mission"]["dry_run_max_step_s"]
+            max_step_s = self.cfg.mission.dry_run_max_step_s
             if self.options.speed is not None:
                 # paced for a person watching: a command takes effect within 0.1 s of wall time
                 max_step_s = min(max_step_s, max(ctx.tick_period_s, 0.1 * self.options.speed))
@@ -1031,8 +1029,8 @@ class Mission:
                 planned_coverage_pct=self.prepared.planned_coverage_pct,
                 sim_time_s=self.clock.now() - self._sim0,
                 wall_time_s=time.monotonic() - self._wall0,
-                audit_spacing_m=self.cfg["planner"]["audit_spacing_m"],
-                position_error_m=self.cfg["planner"]["position_error_m"],
+                audit_spacing_m=self.cfg.planner.audit_spacing_m,
+                position_error_m=self.cfg.position_error_m,
                 not_doseable=plan.not_doseable,
                 extra={"dry_run": self.options.dry_run, "plan_source": self.prepared.source,
                        "ticks": None if self.ticker is None else self.ticker.ticks,
@@ -1124,7 +1122,7 @@ def compensation_budget(cfg: MissionConfig, progress: MissionProgress,
     """The compensation pass's cap on extra dwell and what sets it: the smaller of
     ``planner.compensation_max_s`` (default :data:`COMPENSATION_PLAN_FRACTION` of the
     plan's dwell) and :data:`COMPENSATION_BATTERY_SHARE` of the battery's reach."""
-    given = cfg["planner"]["compensation_max_s"]
+    given = cfg.planner.compensation_max_s
     plan_s = sum(s.planned_s for s in progress.stops if not s.compensation)
     if given is None:
         budget, why = COMPENSATION_PLAN_FRACTION * plan_s, (
@@ -1140,8 +1138,7 @@ def compensation_budget(cfg: MissionConfig, progress: MissionProgress,
 def _compensator(cfg: MissionConfig, reach_s: Callable[[], float | None] = lambda: None,
                  ) -> Callable[[MissionProgress, MissionPlan], CompensationPlan]:
     lamp = lamp_model(cfg)
-    planner = cfg["planner"]
-    delta = planner["position_error_m"]
+    delta = cfg.position_error_m
 
     def compensate(progress: MissionProgress, plan: MissionPlan) -> CompensationPlan:
         reached = [s for s in progress.stops if s.status is StopStatus.DONE]
@@ -1161,7 +1158,7 @@ def _compensator(cfg: MissionConfig, reach_s: Callable[[], float | None] = lambd
             skipped_xy=np.array([[s.x_m, s.y_m] for s in skipped]).reshape(-1, 2),
             outside_xy=np.array([[s.x_m, s.y_m] for s in outside]).reshape(-1, 2),
             lamp=lamp,
-            room_eps_m=planner["room_eps_m"],
+            room_eps_m=cfg.planner.room_eps_m,
             position_error_m=delta,
             faulty_planned_s=np.array([s.planned_s for s in skipped + outside]),
             faulty_pose_xy=points.xy[theirs],

@@ -27,26 +27,59 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from datetime import datetime, time, timedelta
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
+from pydantic import AfterValidator, Field
+
+from drivers.settings import Expect, Settings, parse, refuse
 from mission.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
 _MINUTE = timedelta(minutes=1)
+_HHMM = "a time of day HH:MM"
+
+
+def _hhmm_problem(text: str) -> str | None:
+    """Why ``text`` is not ``"HH:MM"`` (two digits each, 00:00 to 23:59), else ``None``."""
+    parts = text.split(":")
+    if not (len(parts) == 2 and all(len(p) == 2 and p.isascii() and p.isdigit() for p in parts)):
+        return f"must be {_HHMM}"
+    if int(parts[0]) > 23 or int(parts[1]) > 59:
+        return f"must be {_HHMM} (00:00 to 23:59)"
+    return None
+
+
+def _check_hhmm(text: str) -> str:
+    reason = _hhmm_problem(text)
+    if reason is not None:
+        raise refuse("", reason, text)
+    return text
+
+
+#: A time of day ``"HH:MM"`` in a settings table.
+HHMM = Annotated[str, Expect(_HHMM), AfterValidator(_check_hhmm)]
+
+
+class ScheduleSettings(Settings):
+    """A mission's ``[schedule]``: when it may start (local wall-clock, whole minutes)."""
+
+    not_before: HHMM | None = Field(
+        default=None, description="HH:MM: no start before this minute (unset: from midnight)"
+    )
+    not_after: HHMM | None = Field(
+        default=None, description="HH:MM: no start after this minute (unset: to midnight); may cross midnight"
+    )
 
 
 def parse_hhmm(text: Any, *, field: str, file: str | Path | None = None) -> time:
     """``"HH:MM"`` (two digits each, 00:00 to 23:59) as a :class:`datetime.time`."""
     if not isinstance(text, str):
-        raise ConfigError("must be a time of day HH:MM", file=file, field=field, value=text)
-    parts = text.split(":")
-    if not (len(parts) == 2 and all(len(p) == 2 and p.isascii() and p.isdigit() for p in parts)):
-        raise ConfigError("must be a time of day HH:MM", file=file, field=field, value=text)
-    hour, minute = int(parts[0]), int(parts[1])
-    if hour > 23 or minute > 59:
-        raise ConfigError("must be a time of day HH:MM (00:00 to 23:59)", file=file, field=field, value=text)
-    return time(hour, minute)
+        raise ConfigError(f"must be {_HHMM}", file=file, field=field, value=text)
+    reason = _hhmm_problem(text)
+    if reason is not None:
+        raise ConfigError(reason, file=file, field=field, value=text)
+    return time(int(text[:2]), int(text[3:]))
 
 
 def _local(now: datetime | None) -> datetime:
@@ -89,18 +122,16 @@ class TimeWindow:
                 raise ValueError(f"{name} must be a naive whole-minute time, got {t.isoformat()}")
 
     @classmethod
-    def from_config(cls, section: Mapping[str, Any], *, file: str | Path | None = None) -> TimeWindow:
-        """From a mission's ``[schedule]`` table (``{"not_before": "22:00", ...}``; a
-        missing key or ``None`` leaves that end open)."""
-        unknown = sorted(set(section) - {"not_before", "not_after"})
-        if unknown:
-            raise ConfigError(
-                "unknown key (expected not_before, not_after)", file=file, field=f"schedule.{unknown[0]}",
-                value=section[unknown[0]],
-            )
+    def from_config(
+        cls, section: ScheduleSettings | Mapping[str, Any], *, file: str | Path | None = None
+    ) -> TimeWindow:
+        """From a mission's ``[schedule]`` (its model, or the table
+        ``{"not_before": "22:00", ...}``; a missing key or ``None`` leaves that end open)."""
+        if not isinstance(section, ScheduleSettings):
+            section = parse(ScheduleSettings, section, error=ConfigError, file=file, prefix="schedule")
         ends: dict[str, time | None] = {}
         for key in ("not_before", "not_after"):
-            value = section.get(key)
+            value = getattr(section, key)
             ends[key] = None if value is None else parse_hhmm(value, field=f"schedule.{key}", file=file)
         return cls(**ends)
 

@@ -103,11 +103,11 @@ def test_lock_folder_from_the_environment_then_the_config(tmp_path: Path, monkey
     monkeypatch.delenv(LOCK_DIR_ENV, raising=False)
     assert robot_lock_dir(None) == DEFAULT_LOCK_DIR
     cfg = load_config(write_mission(tmp_path / "m.toml", {"robot": {"lock_dir": "locks"}}))
-    assert cfg["robot"]["lock_dir"] == str(tmp_path / "locks")
-    assert robot_lock_dir(cfg["robot"]["lock_dir"]) == tmp_path / "locks"
+    assert cfg.robot.lock_dir == str(tmp_path / "locks")
+    assert robot_lock_dir(cfg.robot.lock_dir) == tmp_path / "locks"
     monkeypatch.setenv(LOCK_DIR_ENV, str(tmp_path / "env"))
-    assert robot_lock_dir(cfg["robot"]["lock_dir"]) == tmp_path / "env"
-    assert load_config(write_mission(tmp_path / "n.toml", {"mission": {"name": "Ward 3 (east)"}}))["robot"]["id"] \
+    assert robot_lock_dir(cfg.robot.lock_dir) == tmp_path / "env"
+    assert load_config(write_mission(tmp_path / "n.toml", {"mission": {"name": "Ward 3 (east)"}})).robot_id \
         == "Ward_3_east"
 
 

@@ -38,7 +38,7 @@ def _remaining_energy_fraction(ctx: MissionContext) -> float:
     battery's reach when it is planned (:func:`battery_reach_s`), and what the battery
     cannot give of it ends at the battery guard (lamp off, dock, partial), never in a
     preflight abort of the mission's own making (issue 13)."""
-    energy_wh = (_owed_plan_s(ctx) + _overhead_s(ctx)) * ctx.policy.power_w / 3600.0
+    energy_wh = (_owed_plan_s(ctx) + _overhead_s(ctx)) * ctx.policy.robot_draw_w / 3600.0
     return energy_wh / ctx.policy.battery_wh
 
 
@@ -46,10 +46,10 @@ def battery_reach_s(ctx: MissionContext, fraction: float) -> float:
     """Dwell (s) a battery at ``fraction`` can still give above the reserve, after what
     the rest of the plan needs (the preflight's own accounting)."""
     policy = ctx.policy
-    if policy.power_w <= 0:
+    if policy.robot_draw_w <= 0:
         return math.inf
     spare = fraction - policy.battery_reserve_fraction - _remaining_energy_fraction(ctx)
-    return max(0.0, spare * policy.battery_wh * 3600.0 / policy.power_w)
+    return max(0.0, spare * policy.battery_wh * 3600.0 / policy.robot_draw_w)
 
 
 class Preflight(py_trees.behaviour.Behaviour):

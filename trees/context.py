@@ -78,7 +78,8 @@ class SafetyPolicy:
     battery_low_fraction: float = 0.10
     battery_reserve_fraction: float = 0.15
     battery_wh: float = 600.0
-    power_w: float = 80.0
+    #: The robot's whole power draw on a mission (W), for the battery estimate.
+    robot_draw_w: float = 80.0
     hours_limit: float = 9000.0
     #: Safety inputs older than this many of the safety driver's periods are stale.
     stale_periods: float = 3.0
