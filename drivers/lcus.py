@@ -20,21 +20,71 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar
+
+from pydantic import Field, model_validator
 
 from drivers.base import SILENT_PERIODS, Lamp, LampState
 from drivers.clock import Clock
-from drivers.errors import DriverConfigError, DriverDisconnected, DriverError, DriverProtocolError, DriverTimeout
+from drivers.errors import DriverDisconnected, DriverError, DriverProtocolError, DriverTimeout
 from drivers.numato import ADC_MAX, MAX_INDEX, NumatoLink
 from drivers.numato import DEFAULT_BAUDRATE as NUMATO_BAUDRATE
-from drivers.registry import DriverContext, SettingsReader
-from drivers.serialport import PortClient, PortSettings, SerialPort, note_failure, read_serial_config, shared_port
+from drivers.registry import DriverContext, driver_settings
+from drivers.serialport import (
+    PortClient,
+    PortSettings,
+    SerialPort,
+    SerialSettings,
+    note_failure,
+    read_serial_config,
+    shared_port,
+)
+from drivers.settings import Expect, PositiveFloat, refuse
 
 log = logging.getLogger(__name__)
 
 START = 0xA0
 MAX_CHANNEL = 8
 DEFAULT_BAUDRATE = 9600
+
+
+Counts = Annotated[int, Expect(f"ADC counts 0..{ADC_MAX}", lambda v: 0 <= v <= ADC_MAX)]
+_SENSOR_KEYS = ("sensor_on_counts", "sensor_off_counts", "sensor_scale")
+
+
+class LcusLampSettings(SerialSettings):
+    """``[drivers.lamp]`` of ``kind = "lcus"``; the sensor keys go with ``sensor_url``."""
+
+    channel: Annotated[int, Expect(f"an integer 1..{MAX_CHANNEL}", lambda v: 1 <= v <= MAX_CHANNEL)] = Field(
+        default=1, description="the board's relay channel"
+    )
+    sensor_url: Annotated[str, Expect("a non-empty serial URL", lambda v: bool(v.strip()))] | None = Field(
+        default=None, description="the lamp-current sensor's Numato port"
+    )
+    sensor_adc: Annotated[int, Expect(f"an integer 0..{MAX_INDEX}", lambda v: 0 <= v <= MAX_INDEX)] | None = Field(
+        default=None, description="the sensor's ADC channel"
+    )
+    sensor_on_counts: Counts | None = Field(default=None, description="counts at and above which the lamp is on")
+    sensor_off_counts: Annotated[int, Expect("ADC counts 0..sensor_on_counts", lambda v: v >= 0)] | None = Field(
+        default=None, description="counts at and below which it is off (default: sensor_on_counts)"
+    )
+    sensor_scale: PositiveFloat = Field(default=1.0, description="sensor() = counts x this")
+
+    @model_validator(mode="after")
+    def _sensor(self) -> LcusLampSettings:
+        if (self.sensor_url is None) != (self.sensor_adc is None):
+            raise refuse("sensor_adc" if self.sensor_url is not None else "sensor_url",
+                         "missing (sensor_url and sensor_adc go together)")
+        if self.sensor_url is None:
+            for key in _SENSOR_KEYS:
+                if key in self.model_fields_set:
+                    raise refuse(key, "unknown setting without sensor_url", getattr(self, key))
+            return self
+        if self.sensor_on_counts is None:
+            raise refuse("sensor_on_counts", "missing")
+        if self.sensor_off_counts is not None and self.sensor_off_counts > self.sensor_on_counts:
+            raise refuse("sensor_off_counts", "must be ADC counts 0..sensor_on_counts", self.sensor_off_counts)
+        return self
 
 
 # ----------------------------------------------------------------------------------
@@ -121,46 +171,24 @@ class LcusLamp(Lamp):
 
     @classmethod
     def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> LcusLamp:
-        reader = SettingsReader(role, settings, context)
-        cfg = read_serial_config(reader, baudrate=DEFAULT_BAUDRATE)
-        channel = reader.get(
-            "channel", int, 1, check=lambda v: 1 <= v <= MAX_CHANNEL, what=f"an integer 1..{MAX_CHANNEL}"
-        )
+        s = driver_settings(LcusLampSettings, role, settings, context)
+        cfg = read_serial_config(s, baudrate=DEFAULT_BAUDRATE)
         port = shared_port(
             context.shared, cfg.url, context.clock, cfg.port, config_file=context.config_file,
             field=f"drivers.{role}.url"
         )
-        sensor_url = reader.get("sensor_url", str, None, check=lambda v: bool(v.strip()), what="a non-empty serial URL")
-
-        def counts(v: int) -> bool:
-            return 0 <= v <= ADC_MAX
-
-        sensor_adc = reader.get(
-            "sensor_adc", int, None, check=lambda v: 0 <= v <= MAX_INDEX, what=f"an integer 0..{MAX_INDEX}"
-        )
-        if (sensor_url is None) != (sensor_adc is None):
-            key = "sensor_adc" if sensor_url is not None else "sensor_url"
-            raise DriverConfigError(
-                "missing (sensor_url and sensor_adc go together)", file=context.config_file,
-                field=f"drivers.{role}.{key}"
-            )
         sensor_port = None
-        on_counts, off_counts, scale = 0, None, 1.0
-        if sensor_url is not None:
-            on_counts = reader.get("sensor_on_counts", int, check=counts, what=f"ADC counts 0..{ADC_MAX}")
-            off_counts = reader.get(
-                "sensor_off_counts", int, on_counts, check=lambda v: 0 <= v <= on_counts,
-                what="ADC counts 0..sensor_on_counts"
-            )
-            scale = reader.get("sensor_scale", float, 1.0, check=lambda v: v > 0, what="a positive number")
+        if s.sensor_url is not None:
             sensor_settings = PortSettings(
                 NUMATO_BAUDRATE, cfg.port.write_timeout_s, cfg.port.reconnect_min_s, cfg.port.reconnect_max_s
             )
             sensor_port = shared_port(
-                context.shared, sensor_url, context.clock, sensor_settings, config_file=context.config_file,
+                context.shared, s.sensor_url, context.clock, sensor_settings, config_file=context.config_file,
                 field=f"drivers.{role}.sensor_url"
             )
-        reader.finish()
+        on_counts = s.sensor_on_counts if s.sensor_on_counts is not None else 0
+        off_counts = s.sensor_off_counts if s.sensor_off_counts is not None else s.sensor_on_counts
+        channel, sensor_adc, scale = s.channel, s.sensor_adc, s.sensor_scale
         return cls(
             role,
             context.clock,

@@ -22,13 +22,16 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from typing import Any, ClassVar, Literal, overload
+from typing import Annotated, Any, ClassVar, Literal, overload
+
+from pydantic import Field, model_validator
 
 from drivers.base import SILENT_PERIODS, Beacon, Lamp, LampState, SafetyInputs, SafetyReading
 from drivers.clock import Clock
 from drivers.errors import DriverDisconnected, DriverError, DriverFault, DriverProtocolError, DriverTimeout
-from drivers.registry import DriverContext, SettingsReader
-from drivers.serialport import PortClient, SerialPort, note_failure, read_serial_config, shared_port
+from drivers.registry import DriverContext, driver_settings
+from drivers.serialport import PortClient, SerialPort, SerialSettings, note_failure, read_serial_config, shared_port
+from drivers.settings import Expect, refuse
 
 log = logging.getLogger(__name__)
 
@@ -178,22 +181,56 @@ class NumatoLink:
         return parse_version("ver", self.query("ver"))
 
 
-def _index_setting(reader: SettingsReader, key: str, default: Any = ...) -> Any:
-    return reader.get(
-        key, int, default, check=lambda v: 0 <= v <= MAX_INDEX, what=f"an integer 0..{MAX_INDEX}"
-    )
+Index = Annotated[int, Expect(f"an integer 0..{MAX_INDEX}", lambda v: 0 <= v <= MAX_INDEX)]
+Level = Annotated[int, Expect("0 or 1", lambda v: v in (0, 1))]
 
 
-def _level_setting(reader: SettingsReader, key: str) -> int:
-    level: int = reader.get(key, int, 1, check=lambda v: v in (0, 1), what="0 or 1")
-    return level
+class NumatoLampSettings(SerialSettings):
+    """``[drivers.lamp]`` of ``kind = "numato"``."""
+
+    relay: Index = Field(description="the lamp contactor's relay")
 
 
-def _port_for(reader: SettingsReader, context: DriverContext) -> tuple[SerialPort, float, float]:
-    cfg = read_serial_config(reader, baudrate=DEFAULT_BAUDRATE)
+class NumatoSafetySettings(SerialSettings):
+    """``[drivers.safety]`` of ``kind = "numato"``: a GPIO per input, and the level that
+    means true."""
+
+    door_closed_gpio: Index = Field(description="the door switch's GPIO")
+    motion_gpio: Index = Field(description="the motion sensor's GPIO")
+    estop_gpio: Index = Field(description="the e-stop loop's GPIO")
+    door_closed_level: Level = Field(default=1, description="the level that means the door is closed")
+    motion_level: Level = Field(default=1, description="the level that means motion")
+    estop_pressed_level: Level = Field(default=1, description="the level that means the e-stop is pressed")
+
+    @model_validator(mode="after")
+    def _distinct(self) -> NumatoSafetySettings:
+        seen: dict[int, str] = {}
+        for key in ("door_closed_gpio", "motion_gpio", "estop_gpio"):
+            index = getattr(self, key)
+            if index in seen:
+                raise refuse(key, f"same GPIO as {seen[index]}", index)
+            seen[index] = key
+        return self
+
+
+class NumatoBeaconSettings(SerialSettings):
+    """``[drivers.beacon]`` of ``kind = "numato"``: exactly one of ``relay`` and ``gpio``."""
+
+    relay: Index | None = Field(default=None, description="the beacon's relay")
+    gpio: Index | None = Field(default=None, description="the beacon's GPIO (output)")
+
+    @model_validator(mode="after")
+    def _one_output(self) -> NumatoBeaconSettings:
+        if (self.relay is None) == (self.gpio is None):
+            key, value = ("relay", self.relay) if self.relay is not None else ("gpio", self.gpio)
+            raise refuse(key, "set exactly one of relay or gpio", value)
+        return self
+
+
+def _port_for(settings: SerialSettings, role: str, context: DriverContext) -> tuple[SerialPort, float, float]:
+    cfg = read_serial_config(settings, baudrate=DEFAULT_BAUDRATE)
     port = shared_port(
-        context.shared, cfg.url, context.clock, cfg.port, config_file=context.config_file,
-        field=f"drivers.{reader.role}.url"
+        context.shared, cfg.url, context.clock, cfg.port, config_file=context.config_file, field=f"drivers.{role}.url"
     )
     return port, cfg.timeout_s, cfg.period_s
 
@@ -229,11 +266,9 @@ class NumatoLamp(Lamp):
 
     @classmethod
     def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> NumatoLamp:
-        reader = SettingsReader(role, settings, context)
-        port, timeout_s, period_s = _port_for(reader, context)
-        relay = _index_setting(reader, "relay")
-        reader.finish()
-        return cls(role, context.clock, port=port, relay=relay, timeout_s=timeout_s, period_s=period_s)
+        s = driver_settings(NumatoLampSettings, role, settings, context)
+        port, timeout_s, period_s = _port_for(s, role, context)
+        return cls(role, context.clock, port=port, relay=s.relay, timeout_s=timeout_s, period_s=period_s)
 
     @property
     def port(self) -> SerialPort:
@@ -352,24 +387,12 @@ class NumatoSafety(SafetyInputs):
 
     @classmethod
     def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> NumatoSafety:
-        reader = SettingsReader(role, settings, context)
-        port, timeout_s, period_s = _port_for(reader, context)
-        gpios = {
-            "door_closed": _index_setting(reader, "door_closed_gpio"),
-            "motion": _index_setting(reader, "motion_gpio"),
-            "estop_pressed": _index_setting(reader, "estop_gpio"),
-        }
+        s = driver_settings(NumatoSafetySettings, role, settings, context)
+        port, timeout_s, period_s = _port_for(s, role, context)
+        gpios = {"door_closed": s.door_closed_gpio, "motion": s.motion_gpio, "estop_pressed": s.estop_gpio}
         levels = {
-            "door_closed": _level_setting(reader, "door_closed_level"),
-            "motion": _level_setting(reader, "motion_level"),
-            "estop_pressed": _level_setting(reader, "estop_pressed_level"),
+            "door_closed": s.door_closed_level, "motion": s.motion_level, "estop_pressed": s.estop_pressed_level
         }
-        seen: dict[int, str] = {}
-        for key, index in zip(("door_closed_gpio", "motion_gpio", "estop_gpio"), gpios.values(), strict=True):
-            if index in seen:
-                raise reader._err(key, index, f"same GPIO as {seen[index]}")
-            seen[index] = key
-        reader.finish()
         return cls(
             role, context.clock, port=port, gpios=gpios, true_levels=levels, timeout_s=timeout_s, period_s=period_s
         )
@@ -447,15 +470,9 @@ class NumatoBeacon(Beacon):
 
     @classmethod
     def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> NumatoBeacon:
-        reader = SettingsReader(role, settings, context)
-        port, timeout_s, period_s = _port_for(reader, context)
-        relay = _index_setting(reader, "relay", None)
-        gpio = _index_setting(reader, "gpio", None)
-        if (relay is None) == (gpio is None):
-            raise reader._err("relay" if relay is not None else "gpio", relay if relay is not None else gpio,
-                              "set exactly one of relay or gpio")
-        reader.finish()
-        return cls(role, context.clock, port=port, relay=relay, gpio=gpio, timeout_s=timeout_s, period_s=period_s)
+        s = driver_settings(NumatoBeaconSettings, role, settings, context)
+        port, timeout_s, period_s = _port_for(s, role, context)
+        return cls(role, context.clock, port=port, relay=s.relay, gpio=s.gpio, timeout_s=timeout_s, period_s=period_s)
 
     @property
     def port(self) -> SerialPort:

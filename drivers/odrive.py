@@ -38,9 +38,10 @@ import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from itertools import pairwise
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar, Literal
 
 import can
+from pydantic import Field, model_validator
 
 from drivers import cansimple as cs
 from drivers.base import SILENT_PERIODS, Battery, BatteryReading, DriveBase, Odometry
@@ -53,7 +54,8 @@ from drivers.errors import (
     DriverProtocolError,
     DriverTimeout,
 )
-from drivers.registry import DriverContext, SettingsReader
+from drivers.registry import DriverContext, driver_settings
+from drivers.settings import Bool, Expect, PositiveFloat, PositiveInt, Settings, refuse
 
 log = logging.getLogger(__name__)
 
@@ -261,30 +263,76 @@ class AxisStatus:
     first_pos_turns: float | None = None
 
 
-def _link_settings(reader: SettingsReader) -> dict[str, Any]:
-    return {
-        "interface": reader.get(
-            "interface", str, "socketcan", check=lambda v: v in can.VALID_INTERFACES,
-            what="a python-can interface (" + ", ".join(sorted(can.VALID_INTERFACES)) + ")",
-        ),
-        "channel": reader.get("channel", (str, int)),
-        "bitrate": reader.get("bitrate", int, None, check=lambda v: v > 0, what="a positive integer"),
-    }
-
-
-def _firmware(reader: SettingsReader) -> cs.Firmware:
-    value = reader.get(
-        "firmware", str, "0.6", check=lambda v: v in {f.value for f in cs.Firmware}, what='"0.5" or "0.6"'
-    )
-    return cs.Firmware(value)
-
-
 def _positive(v: float) -> bool:
     return math.isfinite(v) and v > 0
 
 
 def _node(v: int) -> bool:
     return 0 <= v <= cs.MAX_NODE
+
+
+Node = Annotated[int, Expect(f"a node id 0..{cs.MAX_NODE}", _node)]
+Sign = Annotated[int, Expect("1 or -1", lambda v: v in (1, -1))]
+_CURVE = "a list of [volts, fraction] pairs, volts increasing, fractions 0..1 non-decreasing"
+
+
+class CanSettings(Settings):
+    """The CAN bus settings of the ODrive drivers."""
+
+    interface: Annotated[
+        str, Expect("a python-can interface (" + ", ".join(sorted(can.VALID_INTERFACES)) + ")",
+                    lambda v: v in can.VALID_INTERFACES)
+    ] = Field(default="socketcan", description="the python-can interface")
+    channel: Annotated[str | int, Expect("a string or an integer")] = Field(description="the bus (e.g. can0)")
+    bitrate: PositiveInt | None = Field(default=None, description="bus bitrate (unset: as the interface is set up)")
+    firmware: Annotated[Literal["0.5", "0.6"], Expect('"0.5" or "0.6"')] = Field(
+        default="0.6", description="the ODrive firmware's CAN protocol"
+    )
+
+
+class ODriveDriveSettings(CanSettings):
+    """``[drivers.drive]`` of ``kind = "odrive-can"`` (see :class:`ODriveDrive`)."""
+
+    left_node: Node = Field(default=0, description="the left axis's node id")
+    right_node: Node = Field(default=1, description="the right axis's node id")
+    left_sign: Sign = Field(default=1, description="the left wheel's direction")
+    right_sign: Sign | None = Field(default=None, description="the right wheel's direction (or invert_right)")
+    invert_right: Bool | None = Field(default=None, description="the right motor is mirrored (right_sign = -1)")
+    period_s: PositiveFloat = Field(default=0.05, description="poll period (s)")
+    watchdog_timeout_s: Annotated[float, Expect(f"0 (disabled) or at least {SILENT_PERIODS} x period_s")] = Field(
+        default=0.5, description="the axes' watchdog (s)"
+    )
+    input_mode: Annotated[Literal["passthrough", "vel_ramp"], Expect('"passthrough" or "vel_ramp"')] = Field(
+        default="passthrough", description="the axes' input mode"
+    )
+    wheel_diameter_m: PositiveFloat = Field(description="wheel diameter (m)")
+    gear_ratio: PositiveFloat = Field(default=1.0, description="motor turns per wheel turn")
+    wheel_base_m: PositiveFloat = Field(default=0.5, description="distance between the wheels (m)")
+    max_wheel_speed_mps: PositiveFloat = Field(default=0.5, description="top wheel speed (m/s)")
+    heartbeat_period_s: PositiveFloat = Field(default=0.1, description="the axes' heartbeat period (s)")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ODriveDriveSettings:
+        if self.left_node == self.right_node:
+            raise refuse("right_node", "must differ from left_node", self.right_node)
+        if self.right_sign is not None and self.invert_right is not None:
+            raise refuse("invert_right", "give either right_sign or invert_right, not both", self.invert_right)
+        least = SILENT_PERIODS * self.period_s
+        if not (self.watchdog_timeout_s == 0 or self.watchdog_timeout_s >= least):
+            raise refuse("watchdog_timeout_s",
+                         f"must be 0 (disabled) or at least {SILENT_PERIODS} x period_s ({least:g} s)",
+                         self.watchdog_timeout_s)
+        return self
+
+
+class ODriveBatterySettings(CanSettings):
+    """``[drivers.battery]`` of ``kind = "odrive-can"``: the bus volts through a curve."""
+
+    node: Node = Field(default=0, description="the axis whose bus voltage is read")
+    period_s: PositiveFloat = Field(default=1.0, description="poll period (s)")
+    curve: Annotated[list[Any], Expect(_CURVE, lambda v: valid_curve(v))] = Field(
+        description="[volts, fraction] pairs: the battery's charge by bus volts"
+    )
 
 
 class ODriveDrive(DriveBase):
@@ -370,53 +418,16 @@ class ODriveDrive(DriveBase):
     # -- configuration ------------------------------------------------------------
     @classmethod
     def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> ODriveDrive:
-        r = SettingsReader(role, settings, context)
-        link = _link_settings(r)
-        left_node = r.get("left_node", int, 0, check=_node, what=f"a node id 0..{cs.MAX_NODE}")
-        right_node = r.get("right_node", int, 1, check=_node, what=f"a node id 0..{cs.MAX_NODE}")
-        if left_node == right_node:
-            raise DriverConfigError(
-                "must differ from left_node", file=context.config_file, field=f"drivers.{role}.right_node",
-                value=right_node
-            )
-        sign_check: dict[str, Any] = {"check": lambda v: v in (1, -1), "what": "1 or -1"}
-        left_sign = r.get("left_sign", int, 1, **sign_check)
-        right_sign = r.get("right_sign", int, None, **sign_check)
-        invert_right = r.get("invert_right", bool, None)
-        if right_sign is not None and invert_right is not None:
-            raise DriverConfigError(
-                "give either right_sign or invert_right, not both",
-                file=context.config_file, field=f"drivers.{role}.invert_right", value=invert_right,
-            )
-        if right_sign is None:
-            right_sign = -1 if invert_right else 1
-        pos: dict[str, Any] = {"check": _positive, "what": "a positive number"}
-        period_s = r.get("period_s", float, 0.05, **pos)
-        watchdog_timeout_s = r.get(
-            "watchdog_timeout_s", float, 0.5, check=lambda v: v == 0 or v >= SILENT_PERIODS * period_s,
-            what=f"0 (disabled) or at least {SILENT_PERIODS} x period_s ({SILENT_PERIODS * period_s:g} s)",
+        s = driver_settings(ODriveDriveSettings, role, settings, context)
+        right_sign = s.right_sign if s.right_sign is not None else -1 if s.invert_right else 1
+        return cls(
+            role, context.clock, interface=s.interface, channel=s.channel, bitrate=s.bitrate,
+            left_node=s.left_node, right_node=s.right_node, left_sign=s.left_sign, right_sign=right_sign,
+            wheel_diameter_m=s.wheel_diameter_m, gear_ratio=s.gear_ratio, wheel_base_m=s.wheel_base_m,
+            max_wheel_speed_mps=s.max_wheel_speed_mps, period_s=s.period_s, heartbeat_period_s=s.heartbeat_period_s,
+            watchdog_timeout_s=s.watchdog_timeout_s, firmware=cs.Firmware(s.firmware),
+            input_mode=cs.InputMode[s.input_mode.upper()],
         )
-        input_mode = r.get(
-            "input_mode", str, "passthrough", check=lambda v: v in ("passthrough", "vel_ramp"),
-            what='"passthrough" or "vel_ramp"'
-        )
-        kwargs = dict(
-            left_node=left_node,
-            right_node=right_node,
-            left_sign=left_sign,
-            right_sign=right_sign,
-            wheel_diameter_m=r.get("wheel_diameter_m", float, **pos),
-            gear_ratio=r.get("gear_ratio", float, 1.0, **pos),
-            wheel_base_m=r.get("wheel_base_m", float, 0.5, **pos),
-            max_wheel_speed_mps=r.get("max_wheel_speed_mps", float, 0.5, **pos),
-            period_s=period_s,
-            heartbeat_period_s=r.get("heartbeat_period_s", float, 0.1, **pos),
-            watchdog_timeout_s=watchdog_timeout_s,
-            firmware=_firmware(r),
-            input_mode=cs.InputMode[input_mode.upper()],
-        )
-        r.finish()
-        return cls(role, context.clock, **link, **kwargs)
 
     # -- conversions ----------------------------------------------------------------
     @property
@@ -738,19 +749,9 @@ class ODriveBattery(Battery):
 
     @classmethod
     def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> ODriveBattery:
-        r = SettingsReader(role, settings, context)
-        link = _link_settings(r)
-        kwargs = dict(
-            node=r.get("node", int, 0, check=_node, what=f"a node id 0..{cs.MAX_NODE}"),
-            period_s=r.get("period_s", float, 1.0, check=_positive, what="a positive number"),
-            curve=r.get(
-                "curve", list, check=valid_curve,
-                what="a list of [volts, fraction] pairs, volts increasing, fractions 0..1 non-decreasing",
-            ),
-            firmware=_firmware(r),
-        )
-        r.finish()
-        return cls(role, context.clock, **link, **kwargs)
+        s = driver_settings(ODriveBatterySettings, role, settings, context)
+        return cls(role, context.clock, interface=s.interface, channel=s.channel, bitrate=s.bitrate, node=s.node,
+                   period_s=s.period_s, curve=s.curve, firmware=cs.Firmware(s.firmware))
 
     @property
     def link(self) -> CanLink:

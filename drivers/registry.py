@@ -16,11 +16,12 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from drivers.base import Driver
 from drivers.clock import Clock
 from drivers.errors import DriverConfigError
+from drivers.settings import Settings, Words, parse
 
 log = logging.getLogger(__name__)
 
@@ -112,8 +113,24 @@ def create(role: str, settings: Mapping[str, Any], context: DriverContext) -> Dr
     return factory(role, rest, context)
 
 
+#: How driver settings errors name their problems (``drivers.ROLE.KEY: missing``).
+DRIVER_WORDS = Words(unknown="unknown setting", missing="missing")
+S = TypeVar("S", bound=Settings)
+
+
+def driver_settings(model: type[S], role: str, settings: Mapping[str, Any], context: DriverContext) -> S:
+    """``settings`` (a ``[drivers.ROLE]`` table without ``kind``) validated by a driver's
+    settings model; the first problem raises a one-line :class:`DriverConfigError`
+    naming ``drivers.ROLE.KEY``, the value and what was expected."""
+    return parse(model, settings, error=DriverConfigError, file=context.config_file, prefix=f"drivers.{role}",
+                 words=DRIVER_WORDS)
+
+
 class SettingsReader:
-    """Helper for ``from_config``: typed, validated reads; unknown keys rejected."""
+    """Helper for ``from_config``: typed, validated reads; unknown keys rejected.
+
+    The sim drivers' (drivers/sim.py) until they get settings models like the protocol
+    drivers' (:func:`driver_settings`)."""
 
     def __init__(self, role: str, settings: Mapping[str, Any], context: DriverContext) -> None:
         self.role = role

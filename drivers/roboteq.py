@@ -27,13 +27,16 @@ import math
 import re
 from collections import deque
 from collections.abc import Mapping
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar, Literal
+
+from pydantic import Field, model_validator
 
 from drivers.base import Battery, BatteryReading, DriveBase, Odometry
 from drivers.clock import Clock
 from drivers.errors import DriverDisconnected, DriverError, DriverProtocolError, DriverTimeout
-from drivers.registry import DriverContext, SettingsReader
-from drivers.serialport import PortClient, SerialPort, note_failure, read_serial_config, shared_port
+from drivers.registry import DriverContext, driver_settings
+from drivers.serialport import PortClient, SerialPort, SerialSettings, note_failure, read_serial_config, shared_port
+from drivers.settings import Bool, Expect, PositiveFloat, PositiveInt, positive, refuse
 
 log = logging.getLogger(__name__)
 
@@ -159,13 +162,66 @@ class RoboteqLink:
         return parse_values(command, self.exchange(command), key, count)
 
 
-def _port_for(reader: SettingsReader, context: DriverContext, period_s: float) -> tuple[SerialPort, float, float]:
-    cfg = read_serial_config(reader, baudrate=DEFAULT_BAUDRATE, period_s=period_s)
+def _port_for(
+    settings: SerialSettings, role: str, context: DriverContext, period_s: float
+) -> tuple[SerialPort, float, float]:
+    cfg = read_serial_config(settings, baudrate=DEFAULT_BAUDRATE, period_s=period_s)
     port = shared_port(
-        context.shared, cfg.url, context.clock, cfg.port, config_file=context.config_file,
-        field=f"drivers.{reader.role}.url"
+        context.shared, cfg.url, context.clock, cfg.port, config_file=context.config_file, field=f"drivers.{role}.url"
     )
     return port, cfg.timeout_s, cfg.period_s
+
+
+Channel = Annotated[int, Expect("1 or 2", lambda v: 1 <= v <= 2)]
+
+
+class RoboteqDriveSettings(SerialSettings):
+    """``[drivers.drive]`` of ``kind = "roboteq"`` (see :class:`RoboteqDrive`)."""
+
+    wheel_base_m: PositiveFloat = Field(description="distance between the wheel contact points (m)")
+    wheel_diameter_m: PositiveFloat = Field(description="wheel diameter (m)")
+    counts_per_rev: PositiveInt = Field(description="encoder counts per motor revolution, as '?C' counts them")
+    gear_ratio: PositiveFloat = Field(default=1.0, description="motor revolutions per wheel revolution")
+    max_wheel_speed_mps: PositiveFloat = Field(default=0.5, description="top wheel speed (m/s)")
+    left_channel: Channel = Field(default=1, description="the left wheel's channel")
+    right_channel: Channel = Field(default=2, description="the right wheel's channel")
+    left_invert: Bool = Field(default=False, description="the left motor is mounted mirrored")
+    right_invert: Bool = Field(default=False, description="the right motor is mounted mirrored")
+    command: Annotated[Literal["speed", "go"], Expect("'speed' or 'go'")] = Field(
+        default="speed", description="'!S' in motor RPM, or '!G' scaled by max_rpm"
+    )
+    max_rpm: PositiveFloat | None = Field(default=None, description="motor RPM of '!G 1000' (command = \"go\" only)")
+    watchdog_ms: Annotated[int, Expect(f"1..{WATCHDOG_MAX_MS} ms", lambda v: 1 <= v <= WATCHDOG_MAX_MS)] = Field(
+        default=500, description="the controller's command watchdog"
+    )
+    echo: Bool = Field(default=True, description="the controller echoes commands")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> RoboteqDriveSettings:
+        if self.left_channel == self.right_channel:
+            raise refuse("right_channel", "must differ from left_channel", self.right_channel)
+        if self.command == "go" and self.max_rpm is None:
+            raise refuse("max_rpm", "missing")
+        if self.command != "go" and "max_rpm" in self.model_fields_set:
+            raise refuse("max_rpm", 'unknown setting unless command = "go"', self.max_rpm)
+        return self
+
+
+class RoboteqBatterySettings(SerialSettings):
+    """``[drivers.battery]`` of ``kind = "roboteq"``: the battery volts, linear between
+    empty and full."""
+
+    empty_volts: PositiveFloat = Field(description="volts of an empty battery")
+    full_volts: Annotated[float, Expect("volts above empty_volts", positive)] = Field(
+        description="volts of a full battery"
+    )
+    echo: Bool = Field(default=True, description="the controller echoes commands")
+
+    @model_validator(mode="after")
+    def _order(self) -> RoboteqBatterySettings:
+        if self.full_volts <= self.empty_volts:
+            raise refuse("full_volts", "must be volts above empty_volts", self.full_volts)
+        return self
 
 
 def _positive(v: float) -> bool:
@@ -246,31 +302,15 @@ class RoboteqDrive(DriveBase):
 
     @classmethod
     def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> RoboteqDrive:
-        r = SettingsReader(role, settings, context)
-        port, timeout_s, period_s = _port_for(r, context, 0.05)
-        num = "a positive number"
-        kwargs: dict[str, Any] = dict(
-            wheel_base_m=r.get("wheel_base_m", float, check=_positive, what=num),
-            wheel_diameter_m=r.get("wheel_diameter_m", float, check=_positive, what=num),
-            counts_per_rev=r.get("counts_per_rev", int, check=lambda v: v > 0, what="a positive integer"),
-            gear_ratio=r.get("gear_ratio", float, 1.0, check=_positive, what=num),
-            max_wheel_speed_mps=r.get("max_wheel_speed_mps", float, 0.5, check=_positive, what=num),
-            left_channel=r.get("left_channel", int, 1, check=lambda v: 1 <= v <= 2, what="1 or 2"),
-            right_channel=r.get("right_channel", int, 2, check=lambda v: 1 <= v <= 2, what="1 or 2"),
-            left_invert=r.get("left_invert", bool, False),
-            right_invert=r.get("right_invert", bool, False),
-            command=r.get("command", str, "speed", check=lambda v: v in ("speed", "go"), what="'speed' or 'go'"),
-            watchdog_ms=r.get(
-                "watchdog_ms", int, 500, check=lambda v: 1 <= v <= WATCHDOG_MAX_MS, what=f"1..{WATCHDOG_MAX_MS} ms"
-            ),
-            echo=r.get("echo", bool, True),
+        s = driver_settings(RoboteqDriveSettings, role, settings, context)
+        port, timeout_s, period_s = _port_for(s, role, context, 0.05)
+        return cls(
+            role, context.clock, port=port, timeout_s=timeout_s, period_s=period_s, wheel_base_m=s.wheel_base_m,
+            wheel_diameter_m=s.wheel_diameter_m, counts_per_rev=s.counts_per_rev, gear_ratio=s.gear_ratio,
+            max_wheel_speed_mps=s.max_wheel_speed_mps, left_channel=s.left_channel, right_channel=s.right_channel,
+            left_invert=s.left_invert, right_invert=s.right_invert, command=s.command,
+            max_rpm=s.max_rpm if s.command == "go" else None, watchdog_ms=s.watchdog_ms, echo=s.echo,
         )
-        if kwargs["left_channel"] == kwargs["right_channel"]:
-            raise r._err("right_channel", kwargs["right_channel"], "must differ from left_channel")
-        if kwargs["command"] == "go":
-            kwargs["max_rpm"] = r.get("max_rpm", float, check=_positive, what=num)
-        r.finish()
-        return cls(role, context.clock, port=port, timeout_s=timeout_s, period_s=period_s, **kwargs)
 
     @property
     def port(self) -> SerialPort:
@@ -427,15 +467,11 @@ class RoboteqBattery(Battery):
 
     @classmethod
     def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> RoboteqBattery:
-        r = SettingsReader(role, settings, context)
-        port, timeout_s, period_s = _port_for(r, context, 1.0)
-        empty = r.get("empty_volts", float, check=_positive, what="a positive number")
-        full = r.get("full_volts", float, check=lambda v: _positive(v) and v > empty, what="volts above empty_volts")
-        echo = r.get("echo", bool, True)
-        r.finish()
+        s = driver_settings(RoboteqBatterySettings, role, settings, context)
+        port, timeout_s, period_s = _port_for(s, role, context, 1.0)
         return cls(
-            role, context.clock, port=port, empty_volts=empty, full_volts=full, echo=echo, timeout_s=timeout_s,
-            period_s=period_s
+            role, context.clock, port=port, empty_volts=s.empty_volts, full_volts=s.full_volts, echo=s.echo,
+            timeout_s=timeout_s, period_s=period_s
         )
 
     @property

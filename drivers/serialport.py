@@ -25,12 +25,14 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
 import serial
+from pydantic import Field, model_validator
 
 from drivers.clock import Clock
 from drivers.errors import DriverConfigError, DriverDisconnected, DriverError, DriverTimeout
+from drivers.settings import Expect, PositiveInt, Settings, positive, refuse
 
 try:  # termios exists on POSIX only; pyserial raises termios.error from tcflush
     import termios
@@ -402,24 +404,43 @@ class SerialConfig:
     period_s: float
 
 
-def read_serial_config(reader: Any, *, baudrate: int, timeout_s: float = 0.05, period_s: float = 0.1) -> SerialConfig:
-    """Read ``url``, ``baudrate``, ``timeout_s`` (reply timeout), ``period_s`` (poll
-    period), ``write_timeout_s``, ``reconnect_min_s`` and ``reconnect_max_s`` from a
-    :class:`drivers.registry.SettingsReader`."""
-    def positive(v: float) -> bool:  # finite and > 0
-        return v > 0 and v == v and v != float("inf")
+Seconds = Annotated[float, Expect("a positive number of seconds", positive)]
 
-    url = reader.get("url", str, check=lambda v: bool(v.strip()), what="a non-empty serial URL or device path")
-    baud = reader.get("baudrate", int, baudrate, check=lambda v: v > 0, what="a positive integer")
-    reply_s = reader.get("timeout_s", float, timeout_s, check=positive, what="a positive number of seconds")
-    poll_s = reader.get("period_s", float, period_s, check=positive, what="a positive number of seconds")
-    write_s = reader.get("write_timeout_s", float, 0.2, check=positive, what="a positive number of seconds")
-    rmin = reader.get("reconnect_min_s", float, 0.2, check=positive, what="a positive number of seconds")
-    rmax = reader.get(
-        "reconnect_max_s", float, 5.0, check=lambda v: positive(v) and v >= rmin,
-        what="seconds, at least reconnect_min_s"
+
+class SerialSettings(Settings):
+    """The settings every serial driver reads (its model derives from this one); an
+    unset ``baudrate``, ``timeout_s`` or ``period_s`` takes the driver's default."""
+
+    url: Annotated[str, Expect("a non-empty serial URL or device path", lambda v: bool(v.strip()))] = Field(
+        description="the port: a device path (/dev/serial/by-id/...) or a pyserial URL"
     )
-    return SerialConfig(url, PortSettings(baud, write_s, rmin, rmax), reply_s, poll_s)
+    baudrate: PositiveInt | None = Field(default=None, description="line speed (default: the driver's)")
+    timeout_s: Seconds | None = Field(default=None, description="reply timeout (default: the driver's)")
+    period_s: Seconds | None = Field(default=None, description="poll period (default: the driver's)")
+    write_timeout_s: Seconds = Field(default=0.2, description="write timeout")
+    reconnect_min_s: Seconds = Field(default=0.2, description="first wait before reopening a lost port")
+    reconnect_max_s: Annotated[float, Expect("seconds, at least reconnect_min_s", positive)] = Field(
+        default=5.0, description="longest wait between reopening attempts"
+    )
+
+    @model_validator(mode="after")
+    def _reconnect_order(self) -> SerialSettings:
+        if self.reconnect_max_s < self.reconnect_min_s:
+            raise refuse("reconnect_max_s", "must be seconds, at least reconnect_min_s", self.reconnect_max_s)
+        return self
+
+
+def read_serial_config(
+    settings: SerialSettings, *, baudrate: int, timeout_s: float = 0.05, period_s: float = 0.1
+) -> SerialConfig:
+    """The port settings of a driver's validated :class:`SerialSettings`, with the
+    driver's defaults for ``baudrate``, ``timeout_s`` (reply timeout) and ``period_s``
+    (poll period)."""
+    baud = settings.baudrate if settings.baudrate is not None else baudrate
+    reply_s = settings.timeout_s if settings.timeout_s is not None else timeout_s
+    poll_s = settings.period_s if settings.period_s is not None else period_s
+    port = PortSettings(baud, settings.write_timeout_s, settings.reconnect_min_s, settings.reconnect_max_s)
+    return SerialConfig(settings.url, port, reply_s, poll_s)
 
 
 def note_failure(driver: Any, err: DriverError) -> None:

@@ -260,8 +260,10 @@ def did_you_mean(key: str, known: list[str], *, brackets: bool = False) -> str:
 
 
 def problem(err: ValidationError, model: type[BaseModel], raw: Mapping[str, Any], words: Words = Words()) -> Problem:
-    """The first problem ``err`` found validating ``raw`` with ``model``, in words."""
-    first = err.errors(include_url=False)[0]
+    """The first problem ``err`` found validating ``raw`` with ``model``, in words; an
+    unknown key comes first (a typo explains the key it left missing)."""
+    errors = err.errors(include_url=False)
+    first = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
     kind = first["type"]
     ctx = first.get("ctx") or {}
     walk = _walk(model, tuple(first["loc"]))

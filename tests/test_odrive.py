@@ -580,7 +580,7 @@ def test_from_config_reads_every_setting() -> None:
             {"right_sign": -1, "invert_right": True},
             "robot.toml: drivers.drive.invert_right = True: give either right_sign or invert_right, not both"
         ),
-        ({"invert_right": "yes"}, "robot.toml: drivers.drive.invert_right = 'yes': must be bool"),
+        ({"invert_right": "yes"}, "robot.toml: drivers.drive.invert_right = 'yes': must be true or false"),
         (
             {"watchdog_timeout_s": 0.1},
             "robot.toml: drivers.drive.watchdog_timeout_s = 0.1: must be 0 (disabled) or at least 3 x period_s (0.15 s)"

@@ -16,8 +16,16 @@ import serial
 from drivers.clock import SimClock
 from drivers.errors import DriverConfigError, DriverDisconnected, DriverError, DriverTimeout
 from drivers.fakes import NumatoModel, PtyDevice
-from drivers.registry import DriverContext, SettingsReader
-from drivers.serialport import MAX_LINE_BYTES, PortClient, PortSettings, SerialPort, read_serial_config, shared_port
+from drivers.registry import DriverContext, driver_settings
+from drivers.serialport import (
+    MAX_LINE_BYTES,
+    PortClient,
+    PortSettings,
+    SerialPort,
+    SerialSettings,
+    read_serial_config,
+    shared_port,
+)
 
 
 class RawPty:
@@ -221,9 +229,9 @@ def test_shared_ports_are_one_object_per_url() -> None:
     ],
 )
 def test_serial_settings_are_validated(settings: dict[str, object], field: str) -> None:
-    reader = SettingsReader("lamp", settings, DriverContext(clock=SimClock(), config_file="m.toml"))
+    context = DriverContext(clock=SimClock(), config_file="m.toml")
     with pytest.raises(DriverConfigError) as err:
-        read_serial_config(reader, baudrate=9600)
+        read_serial_config(driver_settings(SerialSettings, "lamp", settings, context), baudrate=9600)
     assert str(err.value).startswith(f"m.toml: {field}")
 
 
