@@ -101,7 +101,7 @@ class Settings(BaseModel):
     """A settings table: strict, closed, finite. See the module docstring."""
 
     model_config = ConfigDict(
-        extra="forbid", strict=True, allow_inf_nan=False, validate_default=False, use_attribute_docstrings=False
+        extra="forbid", strict=True, allow_inf_nan=False, validate_default=False
     )
 
     #: Keys this table no longer has: ``{key: hint}`` (why, and what to use instead).
