@@ -31,15 +31,15 @@ def compensation_budget(cfg: MissionConfig, progress: MissionProgress,
     ``planner.compensation_max_s`` (default :data:`COMPENSATION_PLAN_FRACTION` of the
     plan's dwell) and :data:`COMPENSATION_BATTERY_SHARE` of the battery's reach."""
     plan_s = sum(s.planned_s for s in progress.stops if not s.compensation)
-    return compensation_budget_s(plan_s, cfg["planner"]["compensation_max_s"], reach_s,
+    return compensation_budget_s(plan_s, cfg.planner.compensation_max_s, reach_s,
                                  setting="planner.compensation_max_s")
 
 
 def make_compensator(cfg: MissionConfig, reach_s: Callable[[], float | None] = lambda: None,
                  ) -> Callable[[MissionProgress, MissionPlan], CompensationPlan]:
     lamp = lamp_model(cfg)
-    planner = cfg["planner"]
-    delta = planner["position_error_m"]
+    planner = cfg.planner
+    delta = cfg.position_error_m
 
     def compensate(progress: MissionProgress, plan: MissionPlan) -> CompensationPlan:
         reached = [s for s in progress.stops if s.status is StopStatus.DONE]
@@ -59,7 +59,7 @@ def make_compensator(cfg: MissionConfig, reach_s: Callable[[], float | None] = l
             skipped_xy=np.array([[s.x_m, s.y_m] for s in skipped]).reshape(-1, 2),
             outside_xy=np.array([[s.x_m, s.y_m] for s in outside]).reshape(-1, 2),
             lamp=lamp,
-            room_eps_m=planner["room_eps_m"],
+            room_eps_m=planner.room_eps_m,
             position_error_m=delta,
             faulty_planned_s=np.array([s.planned_s for s in skipped + outside]),
             faulty_pose_xy=points.xy[theirs],

@@ -52,13 +52,13 @@ def build_drivers(cfg: MissionConfig, clock: Clock, run_dir: Path, *, dry_run: b
         if not isinstance(clock, SimClock):
             raise TypeError(f"a dry run needs the sim clock, not {type(clock).__name__}")
         settings = dict(cfg.sim)
-        pose = cfg["start"]["pose"]
+        pose = cfg.start.pose
         settings.setdefault("start_x_m", pose[0])
         settings.setdefault("start_y_m", pose[1])
         settings.setdefault("start_yaw_rad", pose[2])
-        settings.setdefault("robot_radius_m", max(0.05, cfg["robot"]["radius_m"] - SIM_FOOTPRINT_MARGIN_M))
-        settings.setdefault("battery_capacity_wh", cfg["safety"]["battery_wh"])
-        settings.setdefault("arrival_error_m", cfg["robot"]["arrival_tolerance_m"])
+        settings.setdefault("robot_radius_m", max(0.05, cfg.robot.radius_m - SIM_FOOTPRINT_MARGIN_M))
+        settings.setdefault("battery_capacity_wh", cfg.safety.battery_wh)
+        settings.setdefault("arrival_error_m", cfg.robot.arrival_tolerance_m)
         scen = load_scenario(scenario) if scenario is not None else None
         world = SimWorld.from_settings(clock, room, settings, file=str(cfg.path), scenario=scen)
         d = sim_drivers(world)
@@ -98,21 +98,21 @@ def check_driver_tables(cfg: MissionConfig, clock: Clock, run_dir: Path) -> None
 # ---------------------------------------------------------------- the tree's parts
 def safety_policy(cfg: MissionConfig, *, unattended: bool) -> SafetyPolicy:
     """The arming, lamp and battery rules of the config's ``[safety]`` and ``[lamp]``."""
-    safety = cfg["safety"]
-    lamp = cfg["lamp"]
+    safety = cfg.safety
+    lamp = cfg.lamp
     return SafetyPolicy(
-        clear_time_s=safety["clear_time_s"],
-        countdown_s=safety["countdown_s"],
-        warmup_s=lamp["warmup_s"],
-        max_continuous_on_s=lamp["max_continuous_on_s"],
-        cooldown_s=lamp["cooldown_s"],
+        clear_time_s=safety.clear_time_s,
+        countdown_s=safety.countdown_s,
+        warmup_s=lamp.warmup_s,
+        max_continuous_on_s=lamp.max_continuous_on_s,
+        cooldown_s=lamp.cooldown_s,
         unattended=unattended,
-        credit_unconfirmed=lamp["credit_unconfirmed"],
-        battery_low_fraction=safety["battery_low_fraction"],
-        battery_reserve_fraction=safety["battery_reserve_fraction"],
-        battery_wh=safety["battery_wh"],
-        power_w=safety["power_w"],
-        hours_limit=lamp["hours_limit"],
+        credit_unconfirmed=lamp.credit_unconfirmed,
+        battery_low_fraction=safety.battery_low_fraction,
+        battery_reserve_fraction=safety.battery_reserve_fraction,
+        battery_wh=safety.battery_wh,
+        robot_draw_w=safety.robot_draw_w,
+        hours_limit=lamp.hours_limit,
     )
 
 
@@ -126,14 +126,14 @@ def make_navigator(cfg: MissionConfig, drivers: Drivers, clock: Clock, world: An
     if world is not None:
         from drivers.sim.navigator import SimNavigator
 
-        navigator = SimNavigator(world, speed_mps=cfg["robot"]["max_speed_mps"],
-                                 turn_rate_radps=cfg["robot"]["max_turn_rate_radps"])
+        navigator = SimNavigator(world, speed_mps=cfg.robot.max_speed_mps,
+                                 turn_rate_radps=cfg.robot.max_turn_rate_radps)
         world.set_stops(plan.stops_xy)
     else:
-        from drivers.navigator import DiffDriveNavigator, PursuitSettings
+        from drivers.navigator import DiffDriveNavigator
 
         navigator = DiffDriveNavigator(drivers.drive, clock,
-                                       PursuitSettings.from_mapping(cfg.navigator, file=str(cfg.path)))
+                                       cfg.navigator)
         pose_source = navigator.pose
     return navigator, pose_source
 

@@ -29,55 +29,54 @@ log = logging.getLogger(__name__)
 
 
 def lamp_model(cfg: MissionConfig) -> LampModel:
-    lamp = cfg["lamp"]
+    lamp = cfg.lamp
     return LampModel(
-        power_w=lamp["power_w"],
-        height_m=lamp["height_m"],
-        dose_j_m2=lamp["dose_j_m2"],
-        shadow_radius_m=lamp["shadow_radius_m"],
-        robot_radius_m=cfg["robot"]["radius_m"],
+        power_w=lamp.power_w,
+        height_m=lamp.height_m,
+        dose_j_m2=lamp.dose_j_m2,
+        shadow_radius_m=lamp.shadow_radius_m,
+        robot_radius_m=cfg.robot.radius_m,
     )
 
 
 def plan_request(cfg: MissionConfig) -> PlanRequest:
-    room = cfg["room"]
-    robot = cfg["robot"]
-    planner = cfg["planner"]
-    source = room["map"] or room["polygon"]
+    room = cfg.room
+    robot = cfg.robot
+    planner = cfg.planner
     spec = RoomSpec(
-        source=Path(source),
-        seed_xy=None if room["seed"] is None else (room["seed"][0], room["seed"][1]),
-        zone_path=None if room["zone"] is None else Path(room["zone"]),
-        closing_radius_m=room["closing_m"],
-        tolerance_m=room["tolerance_m"],
-        simplify=room["simplify"],
-        min_area_m2=room["min_area_m2"],
-        avoid_unknown=room["avoid_unknown"],
-        robot_radius_m=robot["radius_m"],
+        source=Path(room.source),
+        seed_xy=None if room.seed is None else (room.seed[0], room.seed[1]),
+        zone_path=None if room.zone is None else Path(room.zone),
+        closing_radius_m=room.closing_m,
+        tolerance_m=room.tolerance_m,
+        simplify=room.simplify,
+        min_area_m2=room.min_area_m2,
+        avoid_unknown=room.avoid_unknown,
+        robot_radius_m=robot.radius_m,
     )
     try:
         settings = PlanSettings(
-            method=planner["method"],
-            eps_m=planner["eps_m"],
-            room_eps_m=planner["room_eps_m"],
+            method=planner.method,
+            eps_m=planner.eps_m,
+            room_eps_m=planner.room_eps_m,
             lamp=lamp_model(cfg),
-            walls=planner["walls"],
-            position_error_m=planner["position_error_m"],
-            max_cell_dwell_s=planner["max_cell_dwell_s"],
-            max_grid_mib=planner["max_grid_mib"],
+            walls=planner.walls,
+            position_error_m=cfg.position_error_m,
+            max_cell_dwell_s=planner.max_cell_dwell_s,
+            max_grid_mib=planner.max_grid_mib,
         )
     except InputError as err:  # the config's name for the field, on one line
         raise ConfigError(err.reason, file=cfg.path, field=f"planner.{err.field}" if err.field else "[planner]",
                           **({"value": err.value} if err.has_value else {})) from err
-    start = cfg["start"]["pose"]
+    start = cfg.start.pose
     limits = MotionLimits(
-        max_speed_mps=robot["max_speed_mps"],
-        max_accel_mps2=robot["max_accel_mps2"],
-        max_turn_rate_radps=robot["max_turn_rate_radps"],
+        max_speed_mps=robot.max_speed_mps,
+        max_accel_mps2=robot.max_accel_mps2,
+        max_turn_rate_radps=robot.max_turn_rate_radps,
     )
     return PlanRequest(
         room=spec, settings=settings, start_xy=(start[0], start[1]), limits=limits,
-        audit_spacing_m=planner["audit_spacing_m"],
+        audit_spacing_m=planner.audit_spacing_m,
     )
 
 
@@ -100,7 +99,7 @@ def prepare_plan(cfg: MissionConfig, run_dir: Path, *, log_note: Callable[[str],
     if start is None:  # plan_request always sets it from start.pose
         raise RuntimeError("the plan request has no start position")
     digest = plan_hash(request, loaded.polygon, start)
-    saved_path = cfg["planner"]["plan"]
+    saved_path = cfg.planner.plan
     cache = run_dir / "plan" / "plan.json"
     source = "planned"
     saved = None
@@ -137,7 +136,7 @@ def prepare_plan(cfg: MissionConfig, run_dir: Path, *, log_note: Callable[[str],
                               "planner.max_grid_mib", file=str(cfg.path)) from None
         except InputError as err:
             if err.file is None and err.field in ("start", "start_xy"):  # the config's start pose
-                raise ConfigError(err.reason, file=cfg.path, field="start.pose", value=cfg["start"]["pose"]) from err
+                raise ConfigError(err.reason, file=cfg.path, field="start.pose", value=cfg.start.pose) from err
             raise
         document = plan_document(result)
         write_plan(cache.parent, result, document=document)

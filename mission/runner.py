@@ -152,7 +152,7 @@ class Mission:
         self.cfg = cfg
         self.options = options
         self.run_dir = Path(options.run_dir) if options.run_dir is not None else cfg.run_dir
-        unattended = cfg["safety"]["unattended"] if options.headless else False
+        unattended = cfg.safety.unattended if options.headless else False
         self.operator = operator or Operator(unattended=unattended)
         self.clock: Clock = SimClock() if options.dry_run else MonotonicClock()
         self.notes: list[str] = []
@@ -211,8 +211,8 @@ class Mission:
         except RunBusy as err:
             raise RunRefused(str(err), ExitCode.BUSY) from err
         self.lock = lock
-        robot_id = self.cfg["robot"]["id"]
-        robot = RunLock(robot_lock_dir(self.cfg["robot"]["lock_dir"]), name=robot_lock_name(robot_id),
+        robot_id = self.cfg.robot_id
+        robot = RunLock(robot_lock_dir(self.cfg.robot.lock_dir), name=robot_lock_name(robot_id),
                         what=f"lock of robot {robot_id}")
         try:
             robot.acquire()
@@ -232,7 +232,7 @@ class Mission:
     def _check_window(self) -> None:
         from mission.window import TimeWindow
 
-        window = TimeWindow.from_config(self.cfg["schedule"])
+        window = TimeWindow.from_config(self.cfg.schedule)
         now = self.options.now or _dt.datetime.now()
         if not window.allows(now):
             raise RunRefused(f"{window.explain(now)}; run `{self.command()}` then, or change schedule.not_before /"
@@ -251,8 +251,8 @@ class Mission:
     def resumes_unattended(self) -> bool:
         """The explicit unattended resume policy: a headless run may resume an interrupted
         run by itself (``safety.unattended = true`` and ``safety.unattended_resume = "resume"``)."""
-        safety = self.cfg["safety"]
-        return bool(self.options.headless and safety["unattended"] and safety["unattended_resume"] == "resume")
+        safety = self.cfg.safety
+        return bool(self.options.headless and safety.unattended and safety.unattended_resume == "resume")
 
     def _rebuild_report(self, progress: MissionProgress, plan: MissionPlan) -> None:
         """The report of a run that finished but was stopped before its report was
@@ -270,8 +270,8 @@ class Mission:
             write_report(
                 dest, progress, room=plan.room, lamp=lamp_model(self.cfg),
                 planned_coverage_pct=self.prepared.planned_coverage_pct, sim_time_s=0.0, wall_time_s=0.0,
-                audit_spacing_m=self.cfg["planner"]["audit_spacing_m"],
-                position_error_m=self.cfg["planner"]["position_error_m"],
+                audit_spacing_m=self.cfg.planner.audit_spacing_m,
+                position_error_m=self.cfg.position_error_m,
                 extra={"sim_time_s": None, "wall_time_s": None, "dry_run": self.options.dry_run,
                        "rebuilt": "the run was stopped before it wrote this report; rebuilt from its journal"
                                   " by the next run"},
@@ -297,7 +297,7 @@ class Mission:
         try:
             if self.options.headless:
                 self._check_window()
-            if self.options.headless and not self.cfg["safety"]["unattended"]:
+            if self.options.headless and not self.cfg.safety.unattended:
                 raise RunRefused(
                     "a headless run needs safety.unattended = true (nobody is there to confirm the room is clear):"
                     f" set it in {self.cfg.path}, or run attended from a terminal:"
@@ -343,12 +343,12 @@ class Mission:
                                        room=plan.room, scenario=self.options.scenario)
         self.world = world
         restore_lamp_hours(self.lamp_hours_path, drivers.lamp)
-        safety = cfg["safety"]
+        safety = cfg.safety
         policy = safety_policy(cfg, unattended=self.operator.unattended)
         navigator, pose_source = make_navigator(cfg, drivers, self.clock, world, plan)
-        start = cfg["start"]["pose"]
-        dock = cfg["dock"]["pose"]
-        tick_period = 1.0 / cfg["mission"]["tick_hz"]
+        start = cfg.start.pose
+        dock = cfg.dock.pose
+        tick_period = 1.0 / cfg.mission.tick_hz
         ctx = MissionContext(
             clock=self.clock,
             drivers=drivers,
@@ -361,15 +361,15 @@ class Mission:
             compensate=make_compensator(cfg, reach_s=lambda: ctx.battery_reach_s),
             dock_xy=None if dock is None else (dock[0], dock[1]),
             start_xy=(start[0], start[1]),
-            arrival_tolerance_m=cfg["robot"]["arrival_tolerance_m"],
-            position_error_m=cfg["planner"]["position_error_m"],
-            nav_retries=cfg["robot"]["nav_retries"],
+            arrival_tolerance_m=cfg.robot.arrival_tolerance_m,
+            position_error_m=cfg.position_error_m,
+            nav_retries=cfg.robot.nav_retries,
             tick_period_s=tick_period,
             pose_source=pose_source,
         )
         self.ctx = ctx
-        root = create_root(ctx, max_hold_s=safety["max_hold_s"])
-        self.watchdog = LampWatchdog(drivers, tick_period, periods=safety["watchdog_periods"],
+        root = create_root(ctx, max_hold_s=safety.max_hold_s)
+        self.watchdog = LampWatchdog(drivers, tick_period, periods=safety.watchdog_periods,
                                      min_limit_s=DRY_RUN_WATCHDOG_MIN_S if self.options.dry_run else 0.0,
                                      on_trip=self._on_watchdog)
         self.ticker = MissionTicker(root, ctx, watchdog=self.watchdog)
@@ -468,7 +468,7 @@ class Mission:
         # durable event); a dry run, hours per second, syncs at most 4 times a wall second.
         now = ctx.clock.now()
         wall = time.monotonic()
-        if now - self._last_sync >= self.cfg["mission"]["checkpoint_s"] and wall - self._last_sync_wall >= 0.25:
+        if now - self._last_sync >= self.cfg.mission.checkpoint_s and wall - self._last_sync_wall >= 0.25:
             self.journal.sync()
             self._last_sync = now
             self._last_sync_wall = wall
@@ -501,7 +501,7 @@ class Mission:
             gc.freeze()
             self.watchdog.start() if self.watchdog is not None else None
             advance = self.world.step if self.world is not None else None
-            max_step_s = self.cfg["mission"]["dry_run_max_step_s"]
+            max_step_s = self.cfg.mission.dry_run_max_step_s
             if self.options.speed is not None:
                 # paced for a person watching: a command takes effect within 0.1 s of wall time
                 max_step_s = min(max_step_s, max(ctx.tick_period_s, 0.1 * self.options.speed))
@@ -587,8 +587,8 @@ class Mission:
                 planned_coverage_pct=self.prepared.planned_coverage_pct,
                 sim_time_s=self.clock.now() - self._sim0,
                 wall_time_s=time.monotonic() - self._wall0,
-                audit_spacing_m=self.cfg["planner"]["audit_spacing_m"],
-                position_error_m=self.cfg["planner"]["position_error_m"],
+                audit_spacing_m=self.cfg.planner.audit_spacing_m,
+                position_error_m=self.cfg.position_error_m,
                 not_doseable=plan.not_doseable,
                 extra={"dry_run": self.options.dry_run, "plan_source": self.prepared.source,
                        "ticks": None if self.ticker is None else self.ticker.ticks,

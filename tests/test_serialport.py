@@ -21,10 +21,11 @@ from drivers.protocols.serialport import (
     PortClient,
     PortSettings,
     SerialPort,
+    SerialSettings,
     read_serial_config,
     shared_port,
 )
-from drivers.registry import DriverContext, SettingsReader
+from drivers.registry import DriverContext, driver_settings
 
 
 class RawPty:
@@ -228,9 +229,9 @@ def test_shared_ports_are_one_object_per_url() -> None:
     ],
 )
 def test_serial_settings_are_validated(settings: dict[str, object], field: str) -> None:
-    reader = SettingsReader("lamp", settings, DriverContext(clock=SimClock(), config_file="m.toml"))
+    context = DriverContext(clock=SimClock(), config_file="m.toml")
     with pytest.raises(DriverConfigError) as err:
-        read_serial_config(reader, baudrate=9600)
+        read_serial_config(driver_settings(SerialSettings, "lamp", settings, context), baudrate=9600)
     assert str(err.value).startswith(f"m.toml: {field}")
 
 
