@@ -50,6 +50,7 @@ from mission.exitcodes import ExitCode
 from planning.dose.grids import GridTooLarge
 from planning.dose.lamp import LampModel
 from planning.dose.planner import METHODS, PlanSettings
+from planning.dose.robust_audit import as_stopped_text
 from planning.errors import InputError, PlanningError
 from planning.maps.simplify import SIMPLIFY_MODES
 from planning.pipeline import LoadedRoom, PlanRequest, PlanResult, RoomSpec, load_room, make_plan, summary
@@ -253,6 +254,7 @@ def request_from_args(args: argparse.Namespace) -> PlanRequest:
         limits=replace(_LIMITS, max_speed_mps=parse_positive(args.max_speed_mps, "--max-speed-mps")),
         audit_spacing_m=parse_positive(args.audit_spacing_m, "--audit-spacing-m"),
         audit=not args.no_audit,
+        as_stopped_audit=bool(args.as_stopped_audit),
     )
 
 
@@ -359,6 +361,8 @@ def _audit_rows(result: PlanResult, s: dict[str, Any]) -> list[tuple[str, str]]:
                 f"{s['audited_doseable_coverage_pct']:.3f} % audited of the {s['doseable_area_m2']:.2f} m^2"
                 " some stop can dose",
             ))
+        if s.get("audited_as_stopped_coverage_pct") is not None:
+            rows.append(("as stopped", as_stopped_text(s)))
         if s["free_outside_outline_audited_pct"] is not None:
             rows.append((
                 "beyond outline",
@@ -629,6 +633,9 @@ def register(subparsers: Any) -> None:
     dose.add_argument("--audit-spacing-m", metavar="S", default=str(PlanRequest(room=_SPEC).audit_spacing_m),
                       help="audit sample spacing (default 0.02)")
     dose.add_argument("--no-audit", action="store_true", help="skip the independent audit (and dose.png)")
+    dose.add_argument("--as-stopped-audit", action="store_true",
+                      help="also audit the plan for a robot that stops anywhere within --position-error-m of each"
+                           " stop (the worst of 33 poses per stop: about 30 times the audit's time)")
     dose.add_argument("--compare", action="store_true",
                       help="plan naive, pessimistic, pessimistic at position error 0 (delta=0) and lower-bound on"
                            " the same grids; print them side by side")

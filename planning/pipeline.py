@@ -41,8 +41,9 @@ from typing import Any
 import numpy as np
 import shapely
 
-from planning.dose.audit import AuditResult, CoverageBreakdown, audit_dose, coverage_breakdown
+from planning.dose.audit import AuditResult, CoverageBreakdown, audit_dose, coverage_breakdown, sample_room
 from planning.dose.planner import DosePlan, PlanSettings, plan_dose
+from planning.dose.robust_audit import AsStoppedAudit, as_stopped_summary, audit_as_stopped
 from planning.errors import GeometryError, InputError
 from planning.maps.extract import Reachable, Room, extract_room, room_from_polygon, room_reachable
 from planning.maps.loader import DEFAULT_MAX_PIXELS, load_map, load_room_geojson
@@ -139,6 +140,9 @@ class PlanRequest:
     audit_spacing_m: float = 0.02
     audit: bool = True
     route: bool = True
+    #: also audit the plan for a robot stopping anywhere within its position error
+    #: (:mod:`planning.dose.robust_audit`; 1 + 32 poses per stop, so ~30x the audit's time)
+    as_stopped_audit: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -158,6 +162,9 @@ class PlanResult:
     timings_s: dict[str, float]
     #: the audit split by doseable cells and (map rooms) cells outside the outline
     breakdown: CoverageBreakdown | None = None
+    #: the audit as stopped anywhere within the position error, and its doseable cells
+    as_stopped: AsStoppedAudit | None = None
+    as_stopped_breakdown: CoverageBreakdown | None = None
 
     @property
     def total_dwell_s(self) -> float:
@@ -250,21 +257,32 @@ def make_plan(request: PlanRequest, *, progress: Progress | None = None,
 
     audit = None
     breakdown = None
+    as_stopped = None
+    as_breakdown = None
     if request.audit:
         t3 = time.perf_counter()
         if progress is not None:
             progress("audit", 0.0)
-        audit = audit_dose(loaded.polygon, stops, dwell, request.settings.lamp, spacing_m=request.audit_spacing_m)
+        samples = sample_room(loaded.polygon, request.audit_spacing_m)
+        audit = audit_dose(loaded.polygon, stops, dwell, request.settings.lamp, spacing_m=request.audit_spacing_m,
+                           samples=samples)
         unseen = dose.unseen if isinstance(dose.unseen, (shapely.Polygon, shapely.MultiPolygon)) else None
         breakdown = coverage_breakdown(
             audit, not_doseable=unseen, outline=loaded.outline if loaded.is_map else None, reachable=region
         )
         timings["audit_s"] = time.perf_counter() - t3
+        delta = float(dose.stats.get("position_error_m", 0.0))
+        if request.as_stopped_audit and delta > 0:
+            t4 = time.perf_counter()
+            as_stopped = audit_as_stopped(loaded.polygon, stops, dwell, request.settings.lamp, position_error_m=delta,
+                                          spacing_m=request.audit_spacing_m, samples=samples)
+            as_breakdown = coverage_breakdown(as_stopped.audit, not_doseable=unseen)
+            timings["as_stopped_audit_s"] = time.perf_counter() - t4
         if progress is not None:
             progress("audit", 1.0)
     timings["total_s"] = time.perf_counter() - t0
     return PlanResult(request, loaded, region, others, start_xy, start_default, dose, stops, dwell,
-                      route, audit, digest, timings, breakdown)
+                      route, audit, digest, timings, breakdown, as_stopped, as_breakdown)
 
 
 def summary(result: PlanResult) -> dict[str, Any]:
@@ -341,6 +359,9 @@ def audit_summary(result: PlanResult) -> dict[str, Any]:
         "free_outside_outline_m2": None if b is None else b.outside_outline_area_m2,
         "free_outside_outline_audited_pct": None if b is None else b.outside_outline_coverage_pct,
     }
+    ab = result.as_stopped_breakdown
+    out.update(as_stopped_summary(result.as_stopped, is_map=is_map,
+                                  doseable_coverage_pct=None if ab is None else ab.doseable_coverage_pct))
     return out
 
 
