@@ -9,6 +9,10 @@ the free cells' exact outline, every non-free cell a hole) and its map-mode audi
 * ``free %``: ``audited_free_coverage_pct``, the independent audit over every free
   cell of the region, sight blocked by the scan's non-free cells (2 cm samples);
 * ``doseable %``: the audit over the free cells some candidate stop can dose;
+* ``stopped %`` / ``st.dose %``: the as-stopped audit (:mod:`planning.dose.robust_audit`:
+  the robot anywhere within the position error of each stop, worst of 33 poses per stop)
+  over the free cells and over the doseable ones; ``--no-as-stopped`` skips it (it takes
+  ~30x the point audit's time);
 * ``not doseable``: the rest (m^2 and % of the free area) and its largest part;
 * ``beyond``: free cells outside the simplified outline (m^2) and the share dosed;
 * ``plan s``: the dose planner's time; ``total s``: room, plan, route and audit.
@@ -81,12 +85,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--position-error-m", type=float, default=0.15)
     ap.add_argument("--max-cell-dwell-s", type=float, default=None)
     ap.add_argument("--rooms", default=None, help="only these rooms (comma-separated names as printed)")
+    ap.add_argument("--no-as-stopped", action="store_true", help="skip the as-stopped audit")
     args = ap.parse_args(argv)
     noisy = [int(s) for s in args.noisy.split(",") if s.strip()]
     settings = PlanSettings(position_error_m=args.position_error_m, max_cell_dwell_s=args.max_cell_dwell_s)
     only = None if args.rooms is None else {r.strip() for r in args.rooms.split(",")}
     head = (f"{'room':<16} {'free m2':>8} {'dwell s':>11} {'stops':>5} {'claim %':>8} {'free %':>7} "
-            f"{'doseable %':>10} {'not doseable':>16} {'largest part':>24} {'beyond':>16} {'left out m2':>11}"
+            f"{'doseable %':>10} {'stopped %':>9} {'st.dose %':>9} {'as-st s':>7}"
+            f" {'not doseable':>16} {'largest part':>24} {'beyond':>16} {'left out m2':>11}"
             f" {'plan s':>7} {'total s':>7}")
     cap = args.max_cell_dwell_s if args.max_cell_dwell_s is not None else "none"
     print(f"position error {args.position_error_m:g} m, room cells {settings.room_eps_m:g} m,"
@@ -97,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
             if only is not None and name not in only:
                 continue
             t0 = time.perf_counter()
-            result = make_plan(PlanRequest(room=spec, settings=settings))
+            result = make_plan(PlanRequest(room=spec, settings=settings, as_stopped_audit=not args.no_as_stopped))
             total_s = time.perf_counter() - t0
             s = summary(result)
             parts = s["not_doseable_parts"] or []
@@ -106,9 +112,14 @@ def main(argv: list[str] | None = None) -> int:
             beyond_pct = s["free_outside_outline_audited_pct"]
             beyond_pct = beyond_pct if beyond_pct is not None else float("nan")
             beyond = f"{s['free_outside_outline_m2']:.2f} ({beyond_pct:.1f} %)"
+            st = s["audited_as_stopped_coverage_pct"]
+            st_d = s["audited_doseable_as_stopped_coverage_pct"]
+            stopped = ("-" if st is None else f"{st:.2f}", "-" if st_d is None else f"{st_d:.3f}",
+                       f"{result.timings_s.get('as_stopped_audit_s', 0.0):.1f}")
             print(f"{name:<16} {s['room_area_m2']:>8.2f} {s['dwell_s']:>11,.0f} {s['stops']:>5}"
                   f" {s['coverage_pct']:>8.2f}"
-                  f" {s['audited_free_coverage_pct']:>7.2f} {s['audited_doseable_coverage_pct']:>10.3f} {nd:>16}"
+                  f" {s['audited_free_coverage_pct']:>7.2f} {s['audited_doseable_coverage_pct']:>10.3f}"
+                  f" {stopped[0]:>9} {stopped[1]:>9} {stopped[2]:>7} {nd:>16}"
                   f" {largest:>24} {beyond:>16} {s.get('left_out_area_m2', 0.0):>11.3f}"
                   f" {result.timings_s['dose_s']:>7.1f} {total_s:>7.1f}", flush=True)
             if args.outline:
