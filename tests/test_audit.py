@@ -17,8 +17,8 @@ from planning.dose.audit import (
     MAX_CELLS,
     AuditResult,
     RoomSamples,
-    _ratio_stats,
     audit_dose,
+    ratio_stats,
     sample_room,
     visible_samples,
 )
@@ -95,9 +95,9 @@ def test_half_dwell_doses_the_annulus_clipped_to_the_square() -> None:
 
 def test_p1_ratio_is_area_weighted() -> None:
     ratio = np.array([0.0, 1.0, 2.0])
-    c, lo, p1 = _ratio_stats(ratio, np.array([0.005, 0.5, 0.495]), 1.0)
+    c, lo, p1 = ratio_stats(ratio, np.array([0.005, 0.5, 0.495]), 1.0)
     assert c == pytest.approx(99.5) and (lo, p1) == (0.0, 1.0)
-    _, _, p1 = _ratio_stats(ratio, np.array([0.02, 0.49, 0.49]), 1.0)
+    _, _, p1 = ratio_stats(ratio, np.array([0.02, 0.49, 0.49]), 1.0)
     assert p1 == 0.0
 
 

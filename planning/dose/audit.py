@@ -99,7 +99,7 @@ class RoomSamples:
     transform: RasterTransform
     #: interior-cell samples come first (``xy[:n_interior]``), clipped pieces after
     n_interior: int
-    #: ``row * (n_cols + 1) + col`` per sample (see ``_scanline_parity``)
+    #: ``row * (n_cols + 1) + col`` per sample (see ``scanline_parity``)
     grid_flat: NDArray[np.int64] = field(repr=False)
 
     @property
@@ -142,7 +142,7 @@ class AuditResult:
 # -- sampling -------------------------------------------------------------------------
 
 
-def _validate_room(room: object) -> shapely.Polygon:
+def validate_room(room: object) -> shapely.Polygon:
     if not isinstance(room, shapely.Polygon) or room.is_empty:
         raise InputError(
             "must be a non-empty shapely Polygon", field="room", value=type(room).__name__
@@ -206,7 +206,7 @@ def sample_room(room: shapely.Polygon, spacing_m: float = 0.02) -> RoomSamples:
 
     Raises :class:`~planning.errors.InputError` for an invalid room or spacing.
     """
-    room = _validate_room(room)
+    room = validate_room(room)
     if not (
         isinstance(spacing_m, (int, float)) and math.isfinite(spacing_m) and spacing_m > 0
     ):
@@ -286,7 +286,7 @@ def sample_room(room: shapely.Polygon, spacing_m: float = 0.02) -> RoomSamples:
 # -- dose -----------------------------------------------------------------------------
 
 
-def _validate_plan(
+def validate_plan(
     stops_xy: ArrayLike, dwell_s: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     stops = np.asarray(stops_xy, dtype=np.float64)
@@ -316,7 +316,7 @@ def _validate_plan(
     return stops, dwell
 
 
-def _ratio_stats(
+def ratio_stats(
     ratio: NDArray[np.float64], weight: NDArray[np.float64], room_area_m2: float
 ) -> tuple[float, float, float]:
     """(coverage %, min ratio, area-weighted 1st-percentile ratio).
@@ -336,7 +336,7 @@ def _ratio_stats(
     return coverage_pct, minimum, p1
 
 
-def _under_dosed_geometry(samples: RoomSamples, under: NDArray[np.bool_]) -> shapely.MultiPolygon:
+def under_dosed_geometry(samples: RoomSamples, under: NDArray[np.bool_]) -> shapely.MultiPolygon:
     """Union of the under-dosed sample cells (interior cells merged into row runs)."""
     t = samples.transform
     s = t.spacing_m
@@ -361,7 +361,7 @@ def _under_dosed_geometry(samples: RoomSamples, under: NDArray[np.bool_]) -> sha
     return shapely.MultiPolygon(polys)
 
 
-def _scanline_parity(poly: shapely.Polygon, t: RasterTransform) -> NDArray[np.uint8]:
+def scanline_parity(poly: shapely.Polygon, t: RasterTransform) -> NDArray[np.uint8]:
     """Flat ``(n_rows * (n_cols + 1))`` array: 1 where a cell centre is inside ``poly``.
 
     Exact scan conversion (even-odd rule): every ring edge is intersected with the
@@ -412,7 +412,7 @@ def visible_samples(samples: RoomSamples, vis: shapely.Polygon) -> NDArray[np.bo
     against ``shapely.contains_xy`` over all samples.
     """
     out = np.empty(samples.n_samples, dtype=bool)
-    parity = _scanline_parity(vis, samples.transform)
+    parity = scanline_parity(vis, samples.transform)
     n_int = samples.n_interior
     out[:n_int] = parity[samples.grid_flat[:n_int]] == 1
     shapely.prepare(vis)
@@ -443,8 +443,8 @@ def audit_dose(
     Raises :class:`~planning.errors.InputError` naming the bad field and value.
     """
     t_start = time.perf_counter()
-    room = _validate_room(room)
-    stops, dwell = _validate_plan(stops_xy, dwell_s)
+    room = validate_room(room)
+    stops, dwell = validate_plan(stops_xy, dwell_s)
     samples = _samples_for(room, spacing_m, samples)
     outside = np.flatnonzero(~shapely.contains_xy(room, stops[:, 0], stops[:, 1]))
     if len(outside):
@@ -457,9 +457,9 @@ def audit_dose(
     threshold = lamp.dose_j_m2
     ratio = dose / threshold
     room_area = float(room.area)
-    coverage_pct, min_ratio, p1_ratio = _ratio_stats(ratio, samples.area_m2, room_area)
+    coverage_pct, min_ratio, p1_ratio = ratio_stats(ratio, samples.area_m2, room_area)
     under = ratio < 1.0 - DOSE_REL_TOL
-    under_geom = _under_dosed_geometry(samples, under)
+    under_geom = under_dosed_geometry(samples, under)
 
     raster = _min_ratio_raster(samples, ratio)
 
@@ -467,7 +467,7 @@ def audit_dose(
     cov_x = min_x = p1_x = None
     if extra_dose_j_m2 is not None:
         extra = _extra_dose(extra_dose_j_m2, samples)
-        cov_x, min_x, p1_x = _ratio_stats((dose + extra) / threshold, samples.area_m2, room_area)
+        cov_x, min_x, p1_x = ratio_stats((dose + extra) / threshold, samples.area_m2, room_area)
 
     audit_s = time.perf_counter() - t_start
     log.info(
