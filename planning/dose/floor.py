@@ -41,6 +41,9 @@ COARSE_M = 0.1
 SEARCH_DUAL_SHARE = 0.95
 #: Boundary-point nudge into its cell for lower-bound constraint points (m).
 NUDGE_M = 1e-6
+#: Stops whose columns the plan's row check computes in one call (it loops over stops
+#: otherwise, each call paying the sight set-up again).
+COLUMN_BATCH = 32
 
 
 @dataclass
@@ -269,42 +272,72 @@ class Floor:
 
     def plan_dose_ratio(self, t: FloatArray, cand: IntArray, tol: float) -> FloatArray:
         """Guaranteed dose / r of the rows ``cand`` under dwell times ``t`` (lower bounds that
-        are at least ``1 - tol`` where certified by the coarse cells, exact elsewhere)."""
-        r = self.lamp.dose_j_m2
+        are at least ``1 - tol`` where certified by the coarse cells, exact elsewhere).
+
+        The stops' columns are cached; those not yet known are computed for
+        :data:`COLUMN_BATCH` stops at a time (each entry depends only on its stop and row,
+        so a batch gives the same values as one stop at a time)."""
         active = np.flatnonzero(t > 0)
         dose = np.zeros(self.n_rows)
         open_rows = cand
         if self.coarse is not None:
             if self.coarse_square is None or self.fine_square is None:
                 raise RuntimeError("a coarse grid without its square maps")
+            self._coarse_columns(active)
             sq = np.zeros(self.n_squares)
             for u in active:  # loop over stops, vectorized over cells
-                col = self.coarse_cols.get(int(u))
-                if col is None:
-                    # A fine cell lies in its coarse piece: the disc's hull with it lies in the
-                    # hull with the piece, and it is no farther: the piece's value bounds it.
-                    e = cell_irradiance(
-                        *self.sight_views(np.array([u])), self.coarse, np.arange(self.coarse.n_cells), self.lamp,
-                        position_error_m=self.delta_m,
-                    )[0]
-                    col = np.full(self.n_squares, np.inf)
-                    np.minimum.at(col, self.coarse_square, e / r)
-                    self.coarse_cols[int(u)] = col
-                sq += t[u] * col
+                sq += t[u] * self.coarse_cols[int(u)]
             fl_rows = cand[cand < self.cells.n_cells]
             ok = sq[self.fine_square[fl_rows]] >= 1.0 - tol
             dose[fl_rows[ok]] = sq[self.fine_square[fl_rows[ok]]]
             open_rows = np.concatenate([fl_rows[~ok], cand[cand >= self.cells.n_cells]])
+        self._fine_columns(active, open_rows)
         for u in active:
-            col = self.fine_cols.get(int(u))
-            if col is None:
-                col = np.full(self.n_rows, np.nan)
-                self.fine_cols[int(u)] = col
-            missing = open_rows[np.isnan(col[open_rows])]
-            if missing.size:
-                col[missing] = self.block(np.array([u]), missing)[0] / r
-            dose[open_rows] += t[u] * col[open_rows]
+            dose[open_rows] += t[u] * self.fine_cols[int(u)][open_rows]
         return dose
+
+    def _coarse_columns(self, stops: IntArray) -> None:
+        """The coarse squares' guaranteed dose / r from each of ``stops`` not yet cached.
+
+        A fine cell lies in its coarse piece: the disc's hull with it lies in the hull with
+        the piece, and it is no farther: the piece's value bounds it."""
+        if self.coarse is None or self.coarse_square is None:
+            raise RuntimeError("coarse columns without a coarse grid")
+        r = self.lamp.dose_j_m2
+        new = np.array([u for u in stops if int(u) not in self.coarse_cols], dtype=np.int64)
+        every = np.arange(self.coarse.n_cells)
+        for b0 in range(0, new.size, COLUMN_BATCH):
+            batch = new[b0 : b0 + COLUMN_BATCH]
+            e = cell_irradiance(*self.sight_views(batch), self.coarse, every, self.lamp,
+                                position_error_m=self.delta_m)
+            for k, u in enumerate(batch):
+                col = np.full(self.n_squares, np.inf)
+                np.minimum.at(col, self.coarse_square, e[k] / r)
+                self.coarse_cols[int(u)] = col
+
+    def _fine_columns(self, stops: IntArray, rows: IntArray) -> None:
+        """The guaranteed dose / r of ``rows`` from each of ``stops``, where not cached:
+        stops seen for the first time over all ``rows``, the others over the rows any of
+        them lacks, in batches."""
+        r = self.lamp.dose_j_m2
+        new = np.array([u for u in stops if int(u) not in self.fine_cols], dtype=np.int64)
+        for u in new:
+            self.fine_cols[int(u)] = np.full(self.n_rows, np.nan)
+        fresh = set(new.tolist())
+        old = np.array([u for u in stops if int(u) not in fresh], dtype=np.int64)
+        lacking = [rows[np.isnan(self.fine_cols[int(u)][rows])] for u in old]
+        some = [k for k, m in enumerate(lacking) if m.size]
+        groups: list[tuple[IntArray, IntArray]] = [(new, rows)]
+        if some:
+            groups.append((old[some], np.unique(np.concatenate([lacking[k] for k in some]))))
+        for group, want in groups:
+            if group.size == 0 or want.size == 0:
+                continue
+            for b0 in range(0, group.size, COLUMN_BATCH):
+                batch = group[b0 : b0 + COLUMN_BATCH]
+                values = self.block(batch, want) / r
+                for k, u in enumerate(batch):
+                    self.fine_cols[int(u)][want] = values[k]
 
     def block(self, stop_idx: IntArray, row_idx: IntArray, *, bound: bool = False) -> FloatArray:
         """Guaranteed irradiance (W/m^2) of rows from stops, (S, R); with ``bound``, an
