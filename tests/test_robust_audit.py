@@ -12,7 +12,7 @@ import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mission.cmd_plan import _audit_rows
+from mission.plan_summary import audit_rows
 from planning.dose.audit import audit_dose, sample_room
 from planning.dose.lamp import LampModel
 from planning.dose.planner import PlanSettings, plan_dose
@@ -125,7 +125,7 @@ def test_the_summary_and_uvc_plan_give_the_as_stopped_figure(tmp_path: Path) -> 
     assert s["audited_doseable_as_stopped_coverage_pct"] >= 99.85
     assert s["as_stopped_poses_per_stop"] == 1 + DEFAULT_RING_POSES
     assert "as_stopped_audit_s" in result.timings_s
-    rows = dict(_audit_rows(result, s))
+    rows = dict(audit_rows(result, s))
     assert rows["as stopped"].startswith(f"{s['audited_as_stopped_coverage_pct']:.2f} % audited")
     plain = summary(make_plan(PlanRequest(room=spec, settings=settings, route=False)))
     assert plain["audited_as_stopped_coverage_pct"] is None
