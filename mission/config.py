@@ -27,8 +27,9 @@ A minimal mission::
 See ``sim_fixtures/missions/*.toml`` for complete examples. The README's table of every
 key is this module's :func:`markdown_table` (``python -m mission.config --markdown``;
 a test keeps them equal). ``[drivers.ROLE]`` tables are validated by the driver
-registry when the drivers are built, ``[sim]`` by
-:meth:`drivers.sim.world.SimWorld.from_settings`; ``[navigator]`` and ``[schedule]`` here.
+registry when the drivers are built; ``[navigator]``, ``[schedule]`` and ``[sim]``
+(:class:`drivers.sim.settings.SimSettings`, whose keys that default to other sections a
+dry run fills in) here.
 
 Retired keys are refused with a hint: ``robot.nav_timeout_s`` (never read) and
 ``safety.power_w`` (renamed ``safety.robot_draw_w``: the robot's draw, not the lamp's).
@@ -68,6 +69,7 @@ from drivers.settings import (
     refuse,
     setting_rows,
 )
+from drivers.sim.settings import SimSettings
 from mission.errors import ConfigError
 from mission.window import ScheduleSettings
 
@@ -272,8 +274,8 @@ class MissionConfig(Settings):
     schedule: ScheduleSettings = Field(default_factory=ScheduleSettings)
     #: ``[drivers.ROLE]``: checked by the driver registry when the drivers are built.
     drivers: Annotated[dict[str, dict[str, Any]], Expect("a table of driver tables")] = Field(default_factory=dict)
-    #: ``[sim]``: the dry-run world, checked by ``drivers.sim.world.SimWorld.from_settings``.
-    sim: Annotated[dict[str, Any], Expect("a table")] = Field(default_factory=dict)
+    #: ``[sim]``: the dry-run world (keys defaulting to other sections are filled by a dry run).
+    sim: SimSettings = Field(default_factory=SimSettings)
     navigator: PursuitSettings = Field(default_factory=PursuitSettings)
 
     _path: Path = PrivateAttr(default_factory=lambda: Path("mission.toml"))
@@ -390,13 +392,12 @@ def parse_config(doc: Mapping[str, Any], file: Path) -> MissionConfig:
 DOCUMENTED: tuple[tuple[str, type[Settings]], ...] = (
     ("mission", MissionSection), ("room", RoomSection), ("planner", PlannerSection), ("robot", RobotSection),
     ("lamp", LampSection), ("safety", SafetySection), ("start", StartSection), ("dock", DockSection),
-    ("schedule", ScheduleSettings), ("navigator", PursuitSettings),
+    ("schedule", ScheduleSettings), ("navigator", PursuitSettings), ("sim", SimSettings),
 )
 #: Tables the mission file passes on to their consumers (one README row each).
 PASSED_ON: tuple[tuple[str, str], ...] = (
     ("drivers.ROLE", "a driver per role (drive, lamp, safety, battery, beacon): `kind` = numato, lcus, roboteq,"
                      " odrive-can, sim or an entry point of group `uvc.drivers`, and its settings"),
-    ("sim", "the dry-run world (drivers/sim.py)"),
 )
 
 

@@ -51,14 +51,17 @@ def build_drivers(cfg: MissionConfig, clock: Clock, run_dir: Path, *, dry_run: b
 
         if not isinstance(clock, SimClock):
             raise TypeError(f"a dry run needs the sim clock, not {type(clock).__name__}")
-        settings = dict(cfg.sim)
         pose = cfg.start.pose
-        settings.setdefault("start_x_m", pose[0])
-        settings.setdefault("start_y_m", pose[1])
-        settings.setdefault("start_yaw_rad", pose[2])
-        settings.setdefault("robot_radius_m", max(0.05, cfg.robot.radius_m - SIM_FOOTPRINT_MARGIN_M))
-        settings.setdefault("battery_capacity_wh", cfg.safety.battery_wh)
-        settings.setdefault("arrival_error_m", cfg.robot.arrival_tolerance_m)
+        defaults = {
+            "start_x_m": pose[0],
+            "start_y_m": pose[1],
+            "start_yaw_rad": pose[2],
+            "robot_radius_m": max(0.05, cfg.robot.radius_m - SIM_FOOTPRINT_MARGIN_M),
+            "battery_capacity_wh": cfg.safety.battery_wh,
+            "arrival_error_m": cfg.robot.arrival_tolerance_m,
+        }
+        # [sim]'s keys that default to other sections (validated values: no re-validation)
+        settings = cfg.sim.model_copy(update={k: v for k, v in defaults.items() if getattr(cfg.sim, k) is None})
         scen = load_scenario(scenario) if scenario is not None else None
         world = SimWorld.from_settings(clock, room, settings, file=str(cfg.path), scenario=scen)
         d = sim_drivers(world)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from drivers.sim.settings import SimSettings
 from mission.config import load_config
 from mission.errors import ConfigError
 
@@ -161,6 +162,8 @@ def test_a_planner_setting_refused_by_the_planner_names_the_config_key(tmp_path:
         ("[lamp]\nzzz = 5\n", "lamp.zzz = 5: unknown key (expected one of power_w, height_m, dose_j_m2,"),
         ("[navigator]\nlookahead = 0.5\n", "navigator.lookahead = 0.5: unknown key (did you mean lookahead_m?)"),
         ("[schedule]\nnot_befor = \"22:00\"\n", "schedule.not_befor = '22:00': unknown key (did you mean not_before?)"),
+        ("[sim]\nbattery_capacity = 900\n",
+         "sim.battery_capacity = 900: unknown key (did you mean battery_capacity_wh?)"),
     ],
 )
 def test_unknown_keys_get_a_did_you_mean(tmp_path: Path, extra: str, expected: str) -> None:
@@ -185,6 +188,10 @@ def test_unknown_keys_get_a_did_you_mean(tmp_path: Path, extra: str, expected: s
         ("[navigator]\nmax_speed_mps = true\n", "navigator.max_speed_mps = True: must be a positive number"),
         ("[navigator]\nmin_speed_mps = 0.5\n", "navigator.min_speed_mps = 0.5: must not exceed max_speed_mps (0.3)"),
         ("lamp = 3\n", "lamp = 3: must be a table"),
+        ("[sim]\nwheel_base_m = true\n", "sim.wheel_base_m = True: must be a positive number"),
+        ("[sim]\nseed = false\n", "sim.seed = False: must be an integer"),
+        ("[sim]\nbattery_full_v = 20.0\n", "sim.battery_full_v = 20.0: must be above battery_empty_v"),
+        ("sim = 3\n", "sim = 3: must be a table"),
         ("[mission]\nrun_dir = \"runs/{nme}\"\n", "mission.run_dir = 'runs/{nme}': must be a folder path"),
     ],
 )
@@ -231,7 +238,7 @@ def test_sections_are_typed_models(tmp_path: Path) -> None:
     assert isinstance(cfg.navigator, PursuitSettings) and cfg.navigator.lookahead_m == 0.5
     assert isinstance(cfg.schedule, ScheduleSettings) and cfg.schedule.not_after == "06:00"
     assert cfg.robot_id == "t" and cfg.robot.id == "t" and cfg.position_error_m == 0.15
-    assert cfg.path == tmp_path / "mission.toml" and cfg.sim == {}
+    assert cfg.path == tmp_path / "mission.toml" and cfg.sim == SimSettings()
 
 
 @pytest.mark.parametrize("mission", sorted((MAPS.parent / "missions").glob("*.toml")), ids=lambda p: p.name)

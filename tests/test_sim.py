@@ -637,7 +637,12 @@ def test_registry_reads_lamp_and_drive_settings() -> None:
 @pytest.mark.parametrize(
     ("settings", "expected"),
     [
-        ({"kind": "sim", "period": 0.1}, "m.toml: drivers.lamp.period = 0.1: unknown setting"),
+        ({"kind": "sim", "period": 0.1}, "m.toml: drivers.lamp.period = 0.1: unknown setting (did you mean period_s?)"),
+        (
+            {"kind": "sim", "period_s": True},
+            "m.toml: drivers.lamp.period_s = True: must be a positive number of seconds"
+        ),
+        ({"kind": "sim", "current_a": 0}, "m.toml: drivers.lamp.current_a = 0.0: must be a positive number"),
         (
             {"kind": "sim", "period_s": -1.0},
             "m.toml: drivers.lamp.period_s = -1.0: must be a positive number of seconds"
@@ -697,18 +702,23 @@ def test_world_from_settings(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("settings", "expected"),
     [
-        ({"robot_radius": 0.3}, "m.toml: sim.robot_radius = 0.3: unknown setting"),
-        ({"robot_radius_m": 0}, "m.toml: sim.robot_radius_m = 0: must be > 0"),
-        ({"battery_fraction": 2}, "m.toml: sim.battery_fraction = 2: must be <= 1"),
-        ({"battery_idle_w": -2}, "m.toml: sim.battery_idle_w = -2: must be >= 0"),
+        ({"robot_radius": 0.3}, "m.toml: sim.robot_radius = 0.3: unknown setting (did you mean robot_radius_m?)"),
+        ({"robot_radius_m": 0}, "m.toml: sim.robot_radius_m = 0.0: must be a positive number"),
+        ({"battery_fraction": 2}, "m.toml: sim.battery_fraction = 2.0: must be a number within [0, 1]"),
+        ({"battery_idle_w": -2}, "m.toml: sim.battery_idle_w = -2.0: must be a non-negative number"),
         ({"seed": 1.5}, "m.toml: sim.seed = 1.5: must be an integer"),
-        ({"wheel_base_m": "wide"}, "m.toml: sim.wheel_base_m = 'wide': must be a finite number"),
+        ({"seed": True}, "m.toml: sim.seed = True: must be an integer"),
+        ({"wheel_base_m": "wide"}, "m.toml: sim.wheel_base_m = 'wide': must be a positive number"),
+        ({"wheel_base_m": True}, "m.toml: sim.wheel_base_m = True: must be a positive number"),
+        ({"battery_lamp_w": float("nan")}, "m.toml: sim.battery_lamp_w = nan: must be a finite number"),
         ({"battery_full_v": 20.0}, "m.toml: sim.battery_full_v = 20.0: must be above battery_empty_v"),
         ({"start_x_m": 1.0}, "m.toml: sim.start_y_m: missing"),
+        ({"start_yaw_rad": 1.0}, "m.toml: sim.start_x_m: missing"),
+        ({"start_x_m": False, "start_y_m": 2.0}, "m.toml: sim.start_x_m = False: must be a number"),
         ({"start_x_m": 0.1, "start_y_m": 2.0}, "m.toml: sim.start_x_m: start pose (0.1, 2) is 0.100 m from a wall"),
         ({"scenario": ""}, "m.toml: sim.scenario = '': must be a non-empty string"),
-        ({"arrival_error_m": -0.1}, "m.toml: sim.arrival_error_m = -0.1: must be >= 0"),
-        ({"arrival_error_m": "some"}, "m.toml: sim.arrival_error_m = 'some': must be a finite number"),
+        ({"arrival_error_m": -0.1}, "m.toml: sim.arrival_error_m = -0.1: must be a non-negative number"),
+        ({"arrival_error_m": "some"}, "m.toml: sim.arrival_error_m = 'some': must be a non-negative number"),
     ],
 )
 def test_bad_world_settings_are_one_line(settings: dict[str, object], expected: str) -> None:

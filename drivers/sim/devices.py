@@ -28,9 +28,10 @@ while it is pressed, and :meth:`SimDrive.faults` reports it.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterable, Mapping
-from typing import Any
+from typing import Annotated, Any
+
+from pydantic import Field
 
 from drivers.base import (
     Battery,
@@ -44,7 +45,8 @@ from drivers.base import (
     SafetyReading,
 )
 from drivers.errors import DriverConfigError, DriverDisconnected, DriverTimeout
-from drivers.registry import ROLES, DriverContext, SettingsReader
+from drivers.registry import ROLES, DriverContext, driver_settings
+from drivers.settings import Expect, PositiveFloat, Settings, non_negative, positive
 from drivers.sim.checks import _require_positive
 from drivers.sim.faults import LinkState
 from drivers.sim.world import SimWorld
@@ -67,11 +69,42 @@ def _world_from(context: DriverContext, role: str) -> SimWorld:
     return world
 
 
-def _period(reader: SettingsReader, default_s: float) -> float:
-    value: float = reader.get(
-        "period_s", float, default_s, check=lambda v: math.isfinite(v) and v > 0, what="a positive number of seconds"
+Seconds = Annotated[float, Expect("a positive number of seconds", positive)]
+
+
+class SimDriveSettings(Settings):
+    """``[drivers.drive]`` of ``kind = "sim"``."""
+
+    period_s: Seconds = Field(default=0.05, description="the control period (s)")
+    counts_per_m: PositiveFloat = Field(default=10000.0, description="encoder counts per metre of wheel travel")
+
+
+class SimLampSettings(Settings):
+    """``[drivers.lamp]`` of ``kind = "sim"``."""
+
+    period_s: Seconds = Field(default=0.1, description="the poll period (s)")
+    lamp_hours: Annotated[float, Expect("a number >= 0", non_negative)] = Field(
+        default=0.0, description="the lamp's hours at the start"
     )
-    return value
+    current_a: PositiveFloat | None = Field(default=None, description="a lamp-current sensor reading this when on (A)")
+
+
+class SimSafetySettings(Settings):
+    """``[drivers.safety]`` of ``kind = "sim"``."""
+
+    period_s: Seconds = Field(default=0.1, description="the poll period (s)")
+
+
+class SimBatterySettings(Settings):
+    """``[drivers.battery]`` of ``kind = "sim"``."""
+
+    period_s: Seconds = Field(default=1.0, description="the poll period (s)")
+
+
+class SimBeaconSettings(Settings):
+    """``[drivers.beacon]`` of ``kind = "sim"``."""
+
+    period_s: Seconds = Field(default=0.5, description="the poll period (s)")
 
 
 class _Link:
@@ -121,13 +154,8 @@ class SimDrive(DriveBase):
 
     @classmethod
     def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> SimDrive:
-        reader = SettingsReader(role, settings, context)
-        period_s = _period(reader, 0.05)
-        counts = reader.get(
-            "counts_per_m", float, 10000.0, check=lambda v: math.isfinite(v) and v > 0, what="a positive number"
-        )
-        reader.finish()
-        return cls(role, _world_from(context, role), period_s=period_s, role=role, counts_per_m=counts)
+        s = driver_settings(SimDriveSettings, role, settings, context)
+        return cls(role, _world_from(context, role), period_s=s.period_s, role=role, counts_per_m=s.counts_per_m)
 
     def _read(self) -> None:
         self._odo = self.world.odometry()
@@ -195,14 +223,9 @@ class SimLamp(Lamp):
 
     @classmethod
     def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> SimLamp:
-        reader = SettingsReader(role, settings, context)
-        period_s = _period(reader, 0.1)
-        hours = reader.get("lamp_hours", float, 0.0, check=lambda v: math.isfinite(v) and v >= 0, what="a number >= 0")
-        current = reader.get(
-            "current_a", float, None, check=lambda v: math.isfinite(v) and v > 0, what="a positive number"
-        )
-        reader.finish()
-        return cls(role, _world_from(context, role), period_s=period_s, lamp_hours=hours, current_a=current, role=role)
+        s = driver_settings(SimLampSettings, role, settings, context)
+        return cls(role, _world_from(context, role), period_s=s.period_s, lamp_hours=s.lamp_hours,
+                   current_a=s.current_a, role=role)
 
     def _open(self) -> None:
         self._link.opened()
@@ -284,10 +307,8 @@ class SimSafety(_SampledInput, SafetyInputs):
 
     @classmethod
     def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> SimSafety:
-        reader = SettingsReader(role, settings, context)
-        period_s = _period(reader, 0.1)
-        reader.finish()
-        return cls(role, _world_from(context, role), period_s=period_s, role=role)
+        s = driver_settings(SimSafetySettings, role, settings, context)
+        return cls(role, _world_from(context, role), period_s=s.period_s, role=role)
 
     def _sample(self) -> None:
         now = self.clock.now()
@@ -319,10 +340,8 @@ class SimBattery(_SampledInput, Battery):
 
     @classmethod
     def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> SimBattery:
-        reader = SettingsReader(role, settings, context)
-        period_s = _period(reader, 1.0)
-        reader.finish()
-        return cls(role, _world_from(context, role), period_s=period_s, role=role)
+        s = driver_settings(SimBatterySettings, role, settings, context)
+        return cls(role, _world_from(context, role), period_s=s.period_s, role=role)
 
     def _sample(self) -> None:
         self._last = BatteryReading(self.world.battery_volts(), self.world.battery_fraction(), self.clock.now())
@@ -344,10 +363,8 @@ class SimBeacon(Beacon):
 
     @classmethod
     def from_config(cls, role: str, settings: Mapping[str, Any], context: DriverContext) -> SimBeacon:
-        reader = SettingsReader(role, settings, context)
-        period_s = _period(reader, 0.5)
-        reader.finish()
-        return cls(role, _world_from(context, role), period_s=period_s, role=role)
+        s = driver_settings(SimBeaconSettings, role, settings, context)
+        return cls(role, _world_from(context, role), period_s=s.period_s, role=role)
 
     def _open(self) -> None:
         self._link.opened()

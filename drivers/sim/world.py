@@ -48,7 +48,8 @@ from shapely.geometry import MultiPolygon, Point, Polygon
 from drivers.base import Odometry
 from drivers.clock import SimClock
 from drivers.errors import DriverConfigError
-from drivers.registry import ROLES
+from drivers.registry import DRIVER_WORDS, ROLES
+from drivers.settings import parse
 from drivers.sim.battery import BatterySpec, Charge
 from drivers.sim.checks import _is_number, _require_positive
 from drivers.sim.faults import Jumps, Links, LinkState, check_role
@@ -56,7 +57,7 @@ from drivers.sim.kinematics import Body, Pose, RobotSpec, _wrap
 from drivers.sim.obstacles import Obstacles
 from drivers.sim.player import ScenarioPlayer
 from drivers.sim.scenario import Event, Scenario, load_scenario
-from drivers.sim.settings import _TableReader
+from drivers.sim.settings import STANDALONE, SimSettings
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +66,12 @@ SAFETY_INPUTS: tuple[str, ...] = ("door_closed", "motion", "estop_pressed")
 
 #: Events due within this much of now fire now (float sums of tick periods drift).
 _TIME_EPS_S = 1e-9
+
+
+def _or(value: float | None, key: str) -> float:
+    """A ``[sim]`` key that defaults to another section's: its value, else the default
+    of a world built from the table alone."""
+    return STANDALONE[key] if value is None else value
 
 
 @dataclass(frozen=True)
@@ -183,7 +190,7 @@ class SimWorld:
         cls,
         clock: SimClock,
         room: Polygon | MultiPolygon | None,
-        settings: Mapping[str, Any],
+        settings: Mapping[str, Any] | SimSettings,
         *,
         file: str | None = None,
         section: str = "sim",
@@ -193,33 +200,25 @@ class SimWorld:
         key or value raises a one-line :class:`DriverConfigError` naming
         ``section.key``. ``scenario`` (a path, relative to ``file``'s folder) loads a
         scenario file unless one is passed in."""
-        r = _TableReader(settings, file=file, section=section)
-        num = r.number
-        robot_kw = {
-            "radius_m": num("robot_radius_m", 0.4, positive=True),
-            "wheel_base_m": num("wheel_base_m", 0.5, positive=True),
-            "max_wheel_speed_mps": num("max_wheel_speed_mps", 0.5, positive=True),
-            "wheel_accel_mps2": num("wheel_accel_mps2", 2.0, positive=True),
-        }
-        bat = {
-            "capacity_wh": num("battery_capacity_wh", 800.0, positive=True),
-            "idle_w": num("battery_idle_w", 20.0, minimum=0.0),
-            "drive_w": num("battery_drive_w", 60.0, minimum=0.0),
-            "lamp_w": num("battery_lamp_w", 70.0, minimum=0.0),
-            "full_v": num("battery_full_v", 25.6, positive=True),
-            "empty_v": num("battery_empty_v", 21.0, positive=True),
-        }
-        if bat["full_v"] <= bat["empty_v"]:
-            raise r.err("battery_full_v", "must be above battery_empty_v")
-        fraction = num("battery_fraction", 1.0, minimum=0.0, maximum=1.0)
-        noise = num("wheel_noise_m_per_sqrt_m", 0.0, minimum=0.0)
-        seed = r.integer("seed", 0)
-        arrival_error_m = num("arrival_error_m", 0.0, minimum=0.0)
+        s = settings if isinstance(settings, SimSettings) else parse(
+            SimSettings, settings, error=DriverConfigError, file=file, prefix=section, words=DRIVER_WORDS
+        )
+        robot = RobotSpec(
+            radius_m=_or(s.robot_radius_m, "robot_radius_m"), wheel_base_m=s.wheel_base_m,
+            max_wheel_speed_mps=s.max_wheel_speed_mps, wheel_accel_mps2=s.wheel_accel_mps2,
+        )
+        battery = BatterySpec(
+            capacity_wh=_or(s.battery_capacity_wh, "battery_capacity_wh"), idle_w=s.battery_idle_w,
+            drive_w=s.battery_drive_w, lamp_w=s.battery_lamp_w, full_v=s.battery_full_v, empty_v=s.battery_empty_v,
+        )
         start = None
-        if any(k in settings for k in ("start_x_m", "start_y_m", "start_yaw_rad")):
-            start = (num("start_x_m", None), num("start_y_m", None), num("start_yaw_rad", 0.0))
-        scenario_path = r.text("scenario")
-        r.finish()
+        if s.start_x_m is not None or s.start_y_m is not None or s.start_yaw_rad is not None:
+            # the pose is a pair (a dry run fills both from start.pose)
+            if s.start_x_m is None or s.start_y_m is None:
+                key = "start_x_m" if s.start_x_m is None else "start_y_m"
+                raise DriverConfigError("missing", file=file, field=f"{section}.{key}")
+            start = (s.start_x_m, s.start_y_m, 0.0 if s.start_yaw_rad is None else s.start_yaw_rad)
+        scenario_path = s.scenario
         if scenario is None and scenario_path is not None:
             base = Path(file).parent if file is not None else Path.cwd()
             scenario = load_scenario(base / scenario_path)
@@ -228,18 +227,17 @@ class SimWorld:
                 clock,
                 room,
                 start_pose=start,
-                robot=RobotSpec(**robot_kw),
-                battery=BatterySpec(**bat),
-                battery_fraction=fraction,
-                wheel_noise_m_per_sqrt_m=noise,
-                seed=seed,
+                robot=robot,
+                battery=battery,
+                battery_fraction=s.battery_fraction,
+                wheel_noise_m_per_sqrt_m=s.wheel_noise_m_per_sqrt_m,
+                seed=s.seed,
                 scenario=scenario,
-                arrival_error_m=arrival_error_m,
+                arrival_error_m=_or(s.arrival_error_m, "arrival_error_m"),
             )
         except ValueError as err:
             field = "start_x_m" if "start pose" in str(err) else None
             raise DriverConfigError(str(err), file=file, field=f"{section}.{field}" if field else section) from err
-
 
     # ------------------------------------------------------------------ time
     @property
