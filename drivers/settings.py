@@ -25,7 +25,7 @@ import math
 import types
 import typing
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated, Any, ClassVar, TypeVar, Union
 
 from pydantic import BaseModel, ConfigDict, GetCoreSchemaHandler, ValidationError, ValidationInfo, model_validator
@@ -163,6 +163,20 @@ def _is_mapping(annotation: Any) -> bool:
     return origin is not None and isinstance(origin, type) and issubclass(origin, Mapping)
 
 
+def _item_model(annotation: Any) -> type[BaseModel] | None:
+    """The model of a list-of-models field's items (``list[Model]``), else ``None``."""
+    if typing.get_origin(annotation) in (Union, types.UnionType):
+        for arg in typing.get_args(annotation):
+            found = _item_model(arg)
+            if found is not None:
+                return found
+        return None
+    if typing.get_origin(annotation) is list:
+        (item,) = typing.get_args(annotation) or (None,)
+        return _model_of(item)
+    return None
+
+
 @dataclass
 class _Walk:
     names: list[str]
@@ -171,22 +185,38 @@ class _Walk:
     truncated: bool = False
     #: The last name is a key of a table-valued field (``drivers.lamp``).
     in_table: bool = False
+    #: The keys and list indices followed, to find the value in the raw table.
+    path: list[int | str] = field(default_factory=list)
+    #: The last part is an index into a list of tables (``events[2]``).
+    indexed: bool = False
 
 
 def _walk(model: type[BaseModel], loc: tuple[int | str, ...]) -> _Walk:
-    """Follow ``loc`` through the models: the keys that name settings (list indices and
-    union tags are cut off: the message names the whole value)."""
+    """Follow ``loc`` through the models: the keys that name settings, an index into a
+    list of tables as ``[i]`` (``events[2].at_s``); other list indices and union tags
+    are cut off: the message names the whole value."""
     walk = _Walk([], model)
     current: type[BaseModel] | None = model
     for i, part in enumerate(loc):
         if walk.info is not None and current is None and _is_mapping(walk.info.annotation) and not walk.in_table:
             walk.names.append(str(part))
+            walk.path.append(part)
             walk.in_table = True
             continue
+        if isinstance(part, int) and current is None and walk.names and walk.info is not None:
+            item = _item_model(walk.info.annotation)
+            if item is not None:
+                walk.names[-1] += f"[{part}]"
+                walk.path.append(part)
+                walk.indexed = True
+                current = item
+                continue
         if current is None or not isinstance(part, str):
             walk.truncated = True
             break
         walk.owner = current
+        walk.path.append(part)
+        walk.indexed = False
         if part not in current.model_fields:  # an unknown key: the last part
             walk.names.append(part)
             walk.info = None
@@ -232,18 +262,21 @@ def _plain(info: FieldInfo | None) -> str:
     return plain.get(origin, "valid") if isinstance(origin, type) else "valid"
 
 
-def _lookup(raw: Any, names: list[str]) -> Any:
-    for name in names:
-        if not isinstance(raw, Mapping) or name not in raw:
+def _lookup(raw: Any, path: list[int | str]) -> Any:
+    for part in path:
+        if isinstance(part, int) and isinstance(raw, list) and 0 <= part < len(raw):
+            raw = raw[part]
+        elif isinstance(part, str) and isinstance(raw, Mapping) and part in raw:
+            raw = raw[part]
+        else:
             return _UNSET
-        raw = raw[name]
     return raw
 
 
 def _value(error: Any, raw: Mapping[str, Any], walk: _Walk) -> Any:
     """The value a message names: the converted one for a number (``-5.0``), as written
     for a list or table, the whole of it when the problem is inside it."""
-    given = _lookup(raw, walk.names)
+    given = _lookup(raw, walk.path)
     ctx = error.get("ctx") or {}
     if "value" in ctx and not isinstance(given, (list, dict)):
         return ctx["value"]
@@ -281,7 +314,8 @@ def problem(err: ValidationError, model: type[BaseModel], raw: Mapping[str, Any]
         return Problem(field, reason) if top else Problem(field, reason, first.get("input"))
     if kind == "missing" and not walk.truncated:
         return Problem(f"[{key}]", "missing required section") if top else Problem(key, words.missing)
-    if kind in _TABLE_ERRORS and (walk.in_table or _model_of(walk.info.annotation if walk.info else None)):
+    tabled = walk.in_table or walk.indexed or _model_of(walk.info.annotation if walk.info else None)
+    if kind in _TABLE_ERRORS and tabled:
         return Problem(key, "must be a table", value)
     if kind == "finite_number" and not walk.truncated and not words.plain_types:
         return Problem(key, "must be a finite number", value)

@@ -48,6 +48,27 @@ def test_bad_values_are_one_line(table: dict[str, Any], expected: str) -> None:
     assert refused(table) == expected
 
 
+class Listed(Settings):
+    events: list[Table] = Field(default_factory=list, description="tables in a list")
+    pose: list[float] = Field(default_factory=list, description="numbers in a list")
+
+
+@pytest.mark.parametrize(
+    ("table", "expected"),
+    [
+        ({"events": [{}, {}, {"period_s": -2}]}, "t.toml: events[2].period_s = -2.0: must be a positive number"),
+        ({"events": [{"perod_s": 1.0}]}, "t.toml: events[0].perod_s = 1.0: unknown setting (did you mean period_s?)"),
+        ({"events": [{}, 3]}, "t.toml: events[1] = 3: must be a table"),
+        ({"events": 5}, "t.toml: events = 5: must be a list"),
+        ({"pose": [0.0, True]}, "t.toml: pose = [0.0, True]: must be"),  # a list of numbers is named whole
+    ],
+)
+def test_an_index_into_a_list_of_tables_is_named(table: dict[str, Any], expected: str) -> None:
+    with pytest.raises(DriverConfigError) as info:
+        parse(Listed, table, error=DriverConfigError, file="t.toml", words=Words(unknown="unknown setting"))
+    assert str(info.value).startswith(expected), str(info.value)
+
+
 def test_good_values_are_typed() -> None:
     table = parse(Table, {"period_s": 2, "count": 3, "flag": True}, error=DriverConfigError)
     assert (table.period_s, table.count, table.flag) == (2.0, 3, True) and isinstance(table.period_s, float)
