@@ -37,8 +37,9 @@ def test_at_dwell_frac_is_a_trigger_on_the_stop_s_own_dwell() -> None:
 @pytest.mark.parametrize(
     "event, message",
     [
-        ({"at_stop": 1, "at_dwell_frac": 1.0}, "s.toml: event[0].at_dwell_frac = 1.0: must be < 1"),
-        ({"at_stop": 1, "at_dwell_frac": -0.1}, "s.toml: event[0].at_dwell_frac = -0.1: must be >= 0"),
+        ({"at_stop": 1, "at_dwell_frac": 1.0}, "s.toml: event[0].at_dwell_frac = 1.0: must be a number within [0, 1)"),
+        ({"at_stop": 1, "at_dwell_frac": -0.1},
+         "s.toml: event[0].at_dwell_frac = -0.1: must be a number within [0, 1)"),
         ({"at_phase": "dwell", "at_dwell_frac": 0.5},
          "s.toml: event[0].at_dwell_frac = 0.5: only allowed with at_stop"),
         ({"at_stop": 1, "after_dwell_s": 2.0, "at_dwell_frac": 0.5},

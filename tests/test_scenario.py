@@ -135,10 +135,10 @@ def _ev(**fields: Any) -> dict[str, Any]:
             _ev(kind="door_open", at_s=1.0, at_stop=2),
             "s.toml: event[0].at_stop = 2: only one trigger allowed, at_s is given too"
         ),
-        (_ev(kind="door_open", at_s=-1.0), "s.toml: event[0].at_s = -1.0: must be >= 0"),
-        (_ev(kind="door_open", at_s="soon"), "s.toml: event[0].at_s = 'soon': must be a finite number"),
+        (_ev(kind="door_open", at_s=-1.0), "s.toml: event[0].at_s = -1.0: must be a number >= 0"),
+        (_ev(kind="door_open", at_s="soon"), "s.toml: event[0].at_s = 'soon': must be a number >= 0"),
         (_ev(kind="door_open", at_s=float("nan")), "s.toml: event[0].at_s = nan: must be a finite number"),
-        (_ev(kind="door_open", at_s=True), "s.toml: event[0].at_s = True: must be a finite number"),
+        (_ev(kind="door_open", at_s=True), "s.toml: event[0].at_s = True: must be a number >= 0"),
         (_ev(kind="door_open", at_stop=-1), "s.toml: event[0].at_stop = -1: must be an integer >= 0"),
         (_ev(kind="door_open", at_stop=1.5), "s.toml: event[0].at_stop = 1.5: must be an integer >= 0"),
         (_ev(kind="door_open", at_phase=""), "s.toml: event[0].at_phase = '': must be a non-empty string"),
@@ -158,8 +158,8 @@ def _ev(**fields: Any) -> dict[str, Any]:
             _ev(kind="door_open", at_stop=1, after_s=3.0, after_dwell_s=1.0),
             "s.toml: event[0].after_s = 3.0: give either after_dwell_s or after_s, not both",
         ),
-        (_ev(kind="door_open", at_stop=1, after_s=-3.0), "s.toml: event[0].after_s = -3.0: must be >= 0"),
-        (_ev(kind="door_open", at_s=1.0, duration_s=0), "s.toml: event[0].duration_s = 0: must be > 0"),
+        (_ev(kind="door_open", at_stop=1, after_s=-3.0), "s.toml: event[0].after_s = -3.0: must be a number >= 0"),
+        (_ev(kind="door_open", at_s=1.0, duration_s=0), "s.toml: event[0].duration_s = 0.0: must be a number > 0"),
         (
             _ev(kind="driver_silent", at_s=1.0),
             "s.toml: event[0].role: missing (one of drive, lamp, safety, battery, beacon)"
@@ -175,7 +175,8 @@ def _ev(**fields: Any) -> dict[str, Any]:
             "s.toml: event[0].y_m: missing (a block needs x_m and y_m, or stop)"
         ),
         (_ev(kind="block", at_s=1.0, x_m=1.0, y_m=1.0), "s.toml: event[0].radius_m: missing"),
-        (_ev(kind="block", at_s=1.0, x_m=1.0, y_m=1.0, radius_m=-0.2), "s.toml: event[0].radius_m = -0.2: must be > 0"),
+        (_ev(kind="block", at_s=1.0, x_m=1.0, y_m=1.0, radius_m=-0.2),
+         "s.toml: event[0].radius_m = -0.2: must be a number > 0"),
         (
             _ev(kind="block", at_s=1.0, x_m=1.0, y_m=1.0, stop=2, radius_m=0.2),
             "s.toml: event[0].stop = 2: give either x_m and y_m or stop, not both",
@@ -190,14 +191,17 @@ def _ev(**fields: Any) -> dict[str, Any]:
             "s.toml: event[0].x_m = inf: must be a finite number"
         ),
         (_ev(kind="battery_set", at_s=1.0), "s.toml: event[0].fraction: missing"),
-        (_ev(kind="battery_set", at_s=1.0, fraction=1.5), "s.toml: event[0].fraction = 1.5: must be <= 1"),
-        (_ev(kind="battery_set", at_s=1.0, fraction=-0.1), "s.toml: event[0].fraction = -0.1: must be >= 0"),
+        (_ev(kind="battery_set", at_s=1.0, fraction=1.5),
+         "s.toml: event[0].fraction = 1.5: must be a number within [0, 1]"),
+        (_ev(kind="battery_set", at_s=1.0, fraction=-0.1),
+         "s.toml: event[0].fraction = -0.1: must be a number within [0, 1]"),
         (
             _ev(kind="localisation_jump", at_s=1.0),
             "s.toml: event[0].dx_m: missing (a jump needs dx_m, dy_m or dyaw_rad)"
         ),
         (_ev(kind="localisation_jump", at_s=1.0, dx_m="far"), "s.toml: event[0].dx_m = 'far': must be a finite number"),
-        (_ev(kind="localisation_jump", at_s=1.0, dyaw_rad=4.0), "s.toml: event[0].dyaw_rad = 4.0: must be <= 3.14159"),
+        (_ev(kind="localisation_jump", at_s=1.0, dyaw_rad=4.0),
+         "s.toml: event[0].dyaw_rad = 4.0: must be a number within [-3.14159, 3.14159]"),
         (_ev(kind="localisation_jump", at_s=1.0, dx_m=0.1, radius_m=0.2),
          "s.toml: event[0].radius_m = 0.2: unknown field for kind 'localisation_jump'"),
         (_ev(kind="block", at_s=1.0, x_m=1.0, y_m=1.0, radius_m=0.2, dx_m=0.1),
@@ -211,7 +215,23 @@ def test_bad_scenarios_are_one_line_errors(data: dict[str, Any], expected: str) 
 
 def test_error_names_the_failing_event_index() -> None:
     data = {"event": [{"kind": "door_open", "at_s": 1.0}, {"kind": "door_open", "at_s": -2.0}]}
-    assert _err(data).startswith("s.toml: event[1].at_s = -2.0: must be >= 0")
+    assert _err(data).startswith("s.toml: event[1].at_s = -2.0: must be a number >= 0")
+
+
+@pytest.mark.parametrize(
+    ("third", "expected"),
+    [
+        ({"kind": "block", "at_s": 1.0, "x_m": True, "y_m": 1.0, "radius_m": 0.2},
+         "s.toml: event[2].x_m = True: must be a finite number"),
+        ({"kind": "block", "at_s": 1.0, "x_m": 1.0, "y_m": 1.0, "radius": 0.2},
+         "s.toml: event[2].radius = 0.2: unknown field for kind 'block' (did you mean radius_m?)"),
+        ({"kind": "driver_silent", "at_stop": True, "role": "lamp"},
+         "s.toml: event[2].at_stop = True: must be an integer >= 0"),
+    ],
+)
+def test_a_bad_field_names_its_event_and_key(third: dict[str, Any], expected: str) -> None:
+    ok = {"kind": "door_open", "at_s": 1.0}
+    assert _err({"event": [ok, ok, third]}) == expected
 
 
 def test_invalid_toml_is_one_line(tmp_path: Path) -> None:
@@ -236,4 +256,6 @@ def test_toml_file_errors_name_the_file(tmp_path: Path) -> None:
     path.write_text('[[event]]\nkind = "motion"\nat_s = 10.0\nduraton_s = 5.0\n')
     with pytest.raises(ScenarioError) as info:
         load_scenario(path)
-    assert str(info.value) == f"{path}: event[0].duraton_s = 5.0: unknown field for kind 'motion'"
+    assert str(info.value) == (
+        f"{path}: event[0].duraton_s = 5.0: unknown field for kind 'motion' (did you mean duration_s?)"
+    )

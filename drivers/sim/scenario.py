@@ -64,33 +64,19 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
+
+from pydantic import Field, model_validator
 
 from drivers.errors import DriverConfigError
 from drivers.registry import ROLES
+from drivers.settings import Expect, NonEmptyStr, Settings, Words, fraction, non_negative, parse, positive, refuse
 
 log = logging.getLogger(__name__)
 
 TRIGGER_KEYS: tuple[str, ...] = ("at_s", "at_stop", "at_phase")
 
-#: Fields each kind accepts besides ``kind`` and the trigger keys.
-KIND_FIELDS: dict[str, frozenset[str]] = {
-    "door_open": frozenset({"duration_s"}),
-    "door_close": frozenset(),
-    "motion": frozenset({"duration_s"}),
-    "motion_clear": frozenset(),
-    "estop_press": frozenset({"duration_s"}),
-    "estop_release": frozenset(),
-    "block": frozenset({"x_m", "y_m", "stop", "radius_m", "name", "duration_s"}),
-    "unblock": frozenset({"name"}),
-    "driver_silent": frozenset({"role", "duration_s"}),
-    "driver_unplug": frozenset({"role", "duration_s"}),
-    "battery_set": frozenset({"fraction"}),
-    "localisation_jump": frozenset({"dx_m", "dy_m", "dyaw_rad", "duration_s"}),
-}
-
 _TOP_KEYS = frozenset({"name", "description", "event"})
-_TRIGGER_EXTRA = frozenset({"after_dwell_s", "at_dwell_frac", "after_s"})
 
 
 class ScenarioError(DriverConfigError):
@@ -225,140 +211,149 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None, default_
 
 
 # ----------------------------------------------------------------------------------
-class _EventReader:
-    def __init__(self, index: int, raw: Mapping[str, Any], file: str | None) -> None:
-        self.index = index
-        self.raw = raw
-        self.file = file
+# the event tables' models: the trigger's keys, then one model per kind
+Number = Annotated[float, Expect("a finite number")]
+AtLeast0 = Annotated[float, Expect("a number >= 0", non_negative)]
+Above0 = Annotated[float, Expect("a number > 0", positive)]
+Index = Annotated[int, Expect("an integer >= 0", non_negative)]
+Share = Annotated[float, Expect("a number within [0, 1]", fraction)]
+DwellShare = Annotated[float, Expect(
+    "a number within [0, 1) (a fraction of the stop's planned dwell; at 1 the stop is done)", lambda v: 0 <= v < 1
+)]
+Yaw = Annotated[float, Expect(f"a number within [-{math.pi:g}, {math.pi:g}]", lambda v: abs(v) <= math.pi)]
 
-    def err(self, key: str, reason: str) -> ScenarioError:
-        field = f"event[{self.index}].{key}"
-        if key in self.raw:
-            return ScenarioError(reason, file=self.file, field=field, value=self.raw[key])
-        return ScenarioError(reason, file=self.file, field=field)
 
-    def number(
-        self, key: str, *, minimum: float | None = None, positive: bool = False, maximum: float | None = None
-    ) -> float | None:
-        if key not in self.raw:
-            return None
-        value = self.raw[key]
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise self.err(key, "must be a finite number")
-        if positive and not value > 0:
-            raise self.err(key, "must be > 0")
-        if minimum is not None and value < minimum:
-            raise self.err(key, f"must be >= {minimum:g}")
-        if maximum is not None and value > maximum:
-            raise self.err(key, f"must be <= {maximum:g}")
-        return float(value)
+class TriggerSettings(Settings):
+    """An event's trigger: exactly one of ``at_s``, ``at_stop``, ``at_phase``, and what
+    may go with it (see the module docstring)."""
 
-    def index_value(self, key: str) -> int | None:
-        if key not in self.raw:
-            return None
-        value = self.raw[key]
-        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise self.err(key, "must be an integer >= 0")
-        return value
+    at_s: AtLeast0 | None = Field(default=None, description="seconds after the scenario's origin")
+    at_stop: Index | None = Field(default=None, description="a stop index in visiting order")
+    at_phase: NonEmptyStr | None = Field(default=None, description="a phase the mission reports")
+    after_dwell_s: AtLeast0 | None = Field(default=None, description="dwell delivered at at_stop (s)")
+    at_dwell_frac: DwellShare | None = Field(default=None, description="share of at_stop's planned dwell")
+    after_s: AtLeast0 | None = Field(default=None, description="seconds after at_stop or into at_phase")
 
-    def text(self, key: str) -> str | None:
-        if key not in self.raw:
-            return None
-        value = self.raw[key]
-        if not isinstance(value, str) or not value.strip():
-            raise self.err(key, "must be a non-empty string")
-        return value
+    @model_validator(mode="after")
+    def _one_trigger(self) -> TriggerSettings:
+        given = [key for key in TRIGGER_KEYS if getattr(self, key) is not None]
+        if not given:
+            raise refuse("at_s", f"missing trigger (one of {', '.join(TRIGGER_KEYS)})")
+        if len(given) > 1:
+            raise refuse(given[1], f"only one trigger allowed, {given[0]} is given too", getattr(self, given[1]))
+        if self.after_dwell_s is not None and self.at_stop is None:
+            raise refuse("after_dwell_s", "only allowed with at_stop", self.after_dwell_s)
+        if self.at_dwell_frac is not None and self.at_stop is None:
+            raise refuse("at_dwell_frac", "only allowed with at_stop", self.at_dwell_frac)
+        if self.after_s is not None and self.at_s is not None:
+            raise refuse("after_s", "only allowed with at_stop or at_phase", self.after_s)
+        extra = [k for k in ("after_dwell_s", "at_dwell_frac", "after_s") if getattr(self, k) is not None]
+        if len(extra) > 1:
+            raise refuse(extra[1], f"give either {extra[0]} or {extra[1]}, not both", getattr(self, extra[1]))
+        return self
+
+    def trigger(self) -> Trigger:
+        return Trigger(at_s=self.at_s, at_stop=self.at_stop, at_phase=self.at_phase, after_dwell_s=self.after_dwell_s,
+                       after_s=self.after_s, at_dwell_frac=self.at_dwell_frac)
+
+
+class _Bare(TriggerSettings):
+    """``door_close``, ``motion_clear``, ``estop_release``: the trigger only."""
+
+
+class _Lasting(TriggerSettings):
+    """``door_open``, ``motion``, ``estop_press``: undone after ``duration_s`` if given."""
+
+    duration_s: Above0 | None = Field(default=None, description="undone after this long (s)")
+
+
+class _Block(_Lasting):
+    x_m: Number | None = Field(default=None, description="the block's centre (m; with y_m)")
+    y_m: Number | None = Field(default=None, description="the block's centre (m; with x_m)")
+    stop: Index | None = Field(default=None, description="the block at this stop's position")
+    radius_m: Above0 | None = Field(default=None, description="the block's radius (m)")
+    name: NonEmptyStr | None = Field(default=None, description="the block's name (default block<i>)")
+
+    @model_validator(mode="after")
+    def _where(self) -> _Block:
+        if (self.x_m is not None or self.y_m is not None) and self.stop is not None:
+            raise refuse("stop", "give either x_m and y_m or stop, not both", self.stop)
+        if self.stop is None:
+            for key in ("x_m", "y_m"):
+                if getattr(self, key) is None:
+                    raise refuse(key, "missing (a block needs x_m and y_m, or stop)")
+        if self.radius_m is None:
+            raise refuse("radius_m", "missing")
+        return self
+
+
+class _Unblock(TriggerSettings):
+    name: NonEmptyStr | None = Field(default=None, description="the block to remove (omitted: every block)")
+
+
+class _Driver(_Lasting):
+    role: NonEmptyStr | None = Field(default=None, description="the driver's role")
+
+    @model_validator(mode="after")
+    def _role(self) -> _Driver:
+        if self.role is None:
+            raise refuse("role", f"missing (one of {', '.join(ROLES)})")
+        if self.role not in ROLES:
+            raise refuse("role", f"unknown role (one of {', '.join(ROLES)})", self.role)
+        return self
+
+
+class _BatterySet(TriggerSettings):
+    fraction: Share = Field(description="the state of charge it sets")
+
+
+class _Jump(_Lasting):
+    dx_m: Number | None = Field(default=None, description="the jump's x offset (m)")
+    dy_m: Number | None = Field(default=None, description="the jump's y offset (m)")
+    dyaw_rad: Yaw | None = Field(default=None, description="the jump's heading offset (rad)")
+
+    @model_validator(mode="after")
+    def _some(self) -> _Jump:
+        if self.dx_m is None and self.dy_m is None and self.dyaw_rad is None:
+            raise refuse("dx_m", "missing (a jump needs dx_m, dy_m or dyaw_rad)")
+        return self
+
+
+#: The model of each kind's table (besides ``kind``).
+KIND_MODELS: dict[str, type[TriggerSettings]] = {
+    "door_open": _Lasting,
+    "door_close": _Bare,
+    "motion": _Lasting,
+    "motion_clear": _Bare,
+    "estop_press": _Lasting,
+    "estop_release": _Bare,
+    "block": _Block,
+    "unblock": _Unblock,
+    "driver_silent": _Driver,
+    "driver_unplug": _Driver,
+    "battery_set": _BatterySet,
+    "localisation_jump": _Jump,
+}
+#: Fields each kind accepts besides ``kind`` and the trigger keys.
+KIND_FIELDS: dict[str, frozenset[str]] = {
+    kind: frozenset(model.model_fields) - frozenset(TriggerSettings.model_fields) for kind, model in KIND_MODELS.items()
+}
 
 
 def _parse_event(index: int, raw: Any, file: str | None) -> Event:
+    field = f"event[{index}]"
     if not isinstance(raw, Mapping):
-        raise ScenarioError("must be a table", file=file, field=f"event[{index}]", value=raw)
-    r = _EventReader(index, raw, file)
+        raise ScenarioError("must be a table", file=file, field=field, value=raw)
     if "kind" not in raw:
-        raise r.err("kind", f"missing (one of {', '.join(KIND_FIELDS)})")
+        raise ScenarioError(f"missing (one of {', '.join(KIND_MODELS)})", file=file, field=f"{field}.kind")
     kind = raw["kind"]
-    if not isinstance(kind, str) or kind not in KIND_FIELDS:
-        raise r.err("kind", f"unknown kind (one of {', '.join(KIND_FIELDS)})")
-    allowed = KIND_FIELDS[kind] | set(TRIGGER_KEYS) | _TRIGGER_EXTRA | {"kind"}
-    for key in raw:
-        if key not in allowed:
-            raise r.err(str(key), f"unknown field for kind {kind!r}")
-    trigger = _parse_trigger(r)
-
-    duration_s = r.number("duration_s", positive=True)
-    role = r.text("role")
-    if kind in ("driver_silent", "driver_unplug"):
-        if role is None:
-            raise r.err("role", f"missing (one of {', '.join(ROLES)})")
-        if role not in ROLES:
-            raise r.err("role", f"unknown role (one of {', '.join(ROLES)})")
-    x_m = r.number("x_m")
-    y_m = r.number("y_m")
-    stop = r.index_value("stop")
-    radius_m = r.number("radius_m", positive=True)
-    name = r.text("name")
-    if kind == "block":
-        has_xy = x_m is not None or y_m is not None
-        if has_xy and stop is not None:
-            raise r.err("stop", "give either x_m and y_m or stop, not both")
-        if stop is None:
-            if x_m is None:
-                raise r.err("x_m", "missing (a block needs x_m and y_m, or stop)")
-            if y_m is None:
-                raise r.err("y_m", "missing (a block needs x_m and y_m, or stop)")
-        if radius_m is None:
-            raise r.err("radius_m", "missing")
-        if name is None:
-            name = f"block{index}"
-    fraction = r.number("fraction", minimum=0.0, maximum=1.0)
-    if kind == "battery_set" and fraction is None:
-        raise r.err("fraction", "missing")
-    dx_m = r.number("dx_m")
-    dy_m = r.number("dy_m")
-    dyaw_rad = r.number("dyaw_rad", minimum=-math.pi, maximum=math.pi)
-    if kind == "localisation_jump":
-        if dx_m is None and dy_m is None and dyaw_rad is None:
-            raise r.err("dx_m", "missing (a jump needs dx_m, dy_m or dyaw_rad)")
-    return Event(
-        index=index,
-        kind=kind,
-        trigger=trigger,
-        duration_s=duration_s,
-        role=role,
-        x_m=x_m,
-        y_m=y_m,
-        stop=stop,
-        radius_m=radius_m,
-        name=name,
-        fraction=fraction,
-        dx_m=dx_m,
-        dy_m=dy_m,
-        dyaw_rad=dyaw_rad,
-    )
-
-
-def _parse_trigger(r: _EventReader) -> Trigger:
-    given = [key for key in TRIGGER_KEYS if key in r.raw]
-    if not given:
-        raise r.err("at_s", f"missing trigger (one of {', '.join(TRIGGER_KEYS)})")
-    if len(given) > 1:
-        raise r.err(given[1], f"only one trigger allowed, {given[0]} is given too")
-    at_s = r.number("at_s", minimum=0.0)
-    at_stop = r.index_value("at_stop")
-    at_phase = r.text("at_phase")
-    after_dwell_s = r.number("after_dwell_s", minimum=0.0)
-    after_s = r.number("after_s", minimum=0.0)
-    at_dwell_frac = r.number("at_dwell_frac", minimum=0.0)
-    if at_dwell_frac is not None and not at_dwell_frac < 1.0:
-        raise r.err("at_dwell_frac", "must be < 1 (a fraction of the stop's planned dwell; at 1 the stop is done)")
-    if after_dwell_s is not None and at_stop is None:
-        raise r.err("after_dwell_s", "only allowed with at_stop")
-    if at_dwell_frac is not None and at_stop is None:
-        raise r.err("at_dwell_frac", "only allowed with at_stop")
-    if after_s is not None and at_s is not None:
-        raise r.err("after_s", "only allowed with at_stop or at_phase")
-    given = [k for k in ("after_dwell_s", "at_dwell_frac", "after_s") if k in r.raw]
-    if len(given) > 1:
-        raise r.err(given[1], f"give either {given[0]} or {given[1]}, not both")
-    return Trigger(at_s=at_s, at_stop=at_stop, at_phase=at_phase, after_dwell_s=after_dwell_s, after_s=after_s,
-                   at_dwell_frac=at_dwell_frac)
+    if not isinstance(kind, str) or kind not in KIND_MODELS:
+        raise ScenarioError(f"unknown kind (one of {', '.join(KIND_MODELS)})", file=file, field=f"{field}.kind",
+                            value=kind)
+    words = Words(unknown=f"unknown field for kind {kind!r}", missing="missing")
+    table = {k: v for k, v in raw.items() if k != "kind"}
+    s = parse(KIND_MODELS[kind], table, error=ScenarioError, file=file, prefix=field, words=words)
+    values = {key: getattr(s, key) for key in KIND_FIELDS[kind]}
+    if kind == "block" and values["name"] is None:
+        values["name"] = f"block{index}"
+    return Event(index=index, kind=kind, trigger=s.trigger(), **values)
