@@ -135,8 +135,7 @@ def make_navigator(cfg: MissionConfig, drivers: Drivers, clock: Clock, world: An
     else:
         from drivers.navigator import DiffDriveNavigator
 
-        navigator = DiffDriveNavigator(drivers.drive, clock,
-                                       cfg.navigator)
+        navigator = DiffDriveNavigator(drivers.drive, clock, cfg.navigator)
         pose_source = navigator.pose
     return navigator, pose_source
 

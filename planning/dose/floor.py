@@ -317,27 +317,28 @@ class Floor:
 
     def _fine_columns(self, stops: IntArray, rows: IntArray) -> None:
         """The guaranteed dose / r of ``rows`` from each of ``stops``, where not cached:
-        stops seen for the first time over all ``rows``, the others over the rows any of
-        them lacks, in batches."""
+        the stops seen for the first time over all ``rows``, in batches; each other stop
+        over the rows it lacks (they differ from stop to stop: a batch over their union
+        would compute what the stops have already)."""
         r = self.lamp.dose_j_m2
         new = np.array([u for u in stops if int(u) not in self.fine_cols], dtype=np.int64)
+        for b0 in range(0, new.size if rows.size else 0, COLUMN_BATCH):
+            batch = new[b0 : b0 + COLUMN_BATCH]
+            values = self.block(batch, rows) / r
+            for k, u in enumerate(batch):
+                col = np.full(self.n_rows, np.nan)
+                col[rows] = values[k]
+                self.fine_cols[int(u)] = col
         for u in new:
-            self.fine_cols[int(u)] = np.full(self.n_rows, np.nan)
+            self.fine_cols.setdefault(int(u), np.full(self.n_rows, np.nan))
         fresh = set(new.tolist())
-        old = np.array([u for u in stops if int(u) not in fresh], dtype=np.int64)
-        lacking = [rows[np.isnan(self.fine_cols[int(u)][rows])] for u in old]
-        some = [k for k, m in enumerate(lacking) if m.size]
-        groups: list[tuple[IntArray, IntArray]] = [(new, rows)]
-        if some:
-            groups.append((old[some], np.unique(np.concatenate([lacking[k] for k in some]))))
-        for group, want in groups:
-            if group.size == 0 or want.size == 0:
+        for u in stops:
+            if int(u) in fresh:
                 continue
-            for b0 in range(0, group.size, COLUMN_BATCH):
-                batch = group[b0 : b0 + COLUMN_BATCH]
-                values = self.block(batch, want) / r
-                for k, u in enumerate(batch):
-                    self.fine_cols[int(u)][want] = values[k]
+            col = self.fine_cols[int(u)]
+            missing = rows[np.isnan(col[rows])]
+            if missing.size:
+                col[missing] = self.block(np.array([u]), missing)[0] / r
 
     def block(self, stop_idx: IntArray, row_idx: IntArray, *, bound: bool = False) -> FloatArray:
         """Guaranteed irradiance (W/m^2) of rows from stops, (S, R); with ``bound``, an
