@@ -347,6 +347,12 @@ def parse(
 
 
 # ------------------------------------------------------------------ documentation
+def computed_default(words: str) -> dict[str, Any]:
+    """A field's ``json_schema_extra`` for a default computed elsewhere (another section,
+    the environment), in ``words`` for the README (see :func:`default_text`)."""
+    return {"default_text": words}
+
+
 def default_text(info: FieldInfo) -> str:
     """A field's default as the README shows it (``required`` when there is none)."""
     if info.is_required():

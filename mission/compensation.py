@@ -13,8 +13,6 @@ from mission.config import MissionConfig
 from mission.plan import lamp_model
 from mission.report import dwell_points
 from planning.dose.compensate import (
-    COMPENSATION_BATTERY_SHARE,
-    COMPENSATION_PLAN_FRACTION,
     CompensationPlan,
     compensation_budget_s,
     plan_compensation,
@@ -22,14 +20,14 @@ from planning.dose.compensate import (
 from trees.context import MissionPlan
 from trees.progress import MissionProgress, StopStatus
 
-__all__ = ["COMPENSATION_BATTERY_SHARE", "COMPENSATION_PLAN_FRACTION", "compensation_budget", "make_compensator"]
+__all__ = ["compensation_budget", "make_compensator"]
 
 
 def compensation_budget(cfg: MissionConfig, progress: MissionProgress,
                         reach_s: float | None) -> tuple[float, str]:
     """The compensation pass's cap on extra dwell and what sets it: the smaller of
-    ``planner.compensation_max_s`` (default :data:`COMPENSATION_PLAN_FRACTION` of the
-    plan's dwell) and :data:`COMPENSATION_BATTERY_SHARE` of the battery's reach."""
+    ``planner.compensation_max_s`` (default a share of the plan's dwell) and a share of
+    the battery's reach (:func:`planning.dose.compensate.compensation_budget_s`)."""
     plan_s = sum(s.planned_s for s in progress.stops if not s.compensation)
     return compensation_budget_s(plan_s, cfg.planner.compensation_max_s, reach_s,
                                  setting="planner.compensation_max_s")

@@ -65,6 +65,7 @@ from drivers.settings import (
     PositiveFloat,
     Settings,
     Words,
+    computed_default,
     parse,
     refuse,
     setting_rows,
@@ -85,11 +86,6 @@ RobotId = Annotated[
     str, Expect("1-64 letters, digits, '.', '_' or '-', starting with a letter or digit",
                 lambda v: _ROBOT_ID.fullmatch(v) is not None)
 ]
-
-
-def _text(default: str) -> dict[str, Any]:
-    """A computed default, in words for the README."""
-    return {"default_text": default}
 
 
 class MissionSection(Settings):
@@ -153,18 +149,18 @@ class PlannerSection(Settings):
     )
     position_error_m: Metres | None = Field(
         default=None, description="radius of the disc around each stop the robot may dwell in (below robot.radius_m)",
-        json_schema_extra=_text("arrival_tolerance_m + localisation_error_m"),
+        json_schema_extra=computed_default("arrival_tolerance_m + localisation_error_m"),
     )
     max_cell_dwell_s: Annotated[PositiveFloat, Expect("a positive number of seconds")] | None = Field(
-        default=None, description="cap on one cell's dwell (s)", json_schema_extra=_text("no limit")
+        default=None, description="cap on one cell's dwell (s)", json_schema_extra=computed_default("no limit")
     )
     compensation_max_s: Annotated[NonNegativeFloat, Expect("a non-negative number (seconds)")] | None = Field(
         default=None, description="cap on the compensation pass's extra dwell (s); 0: no pass",
-        json_schema_extra=_text("a share of the plan's dwell"),
+        json_schema_extra=computed_default("a share of the plan's dwell"),
     )
     max_grid_mib: Annotated[PositiveFloat, Expect("a positive number of MiB")] | None = Field(
         default=None, description="memory cap of one planning grid (MiB)",
-        json_schema_extra=_text("a quarter of the memory")
+        json_schema_extra=computed_default("a quarter of the memory")
     )
 
 
@@ -178,11 +174,11 @@ class RobotSection(Settings):
 
     id: RobotId | None = Field(
         default=None, description="names the robot's lock (one run at a time per robot)",
-        json_schema_extra=_text("the mission name"),
+        json_schema_extra=computed_default("the mission name"),
     )
     lock_dir: Annotated[str, Expect("a folder path", lambda v: bool(v.strip()))] | None = Field(
         default=None, description="folder of the robot's lock",
-        json_schema_extra=_text("$UVC_LOCK_DIR, else /run/lock/uvc")
+        json_schema_extra=computed_default("$UVC_LOCK_DIR, else /run/lock/uvc")
     )
     radius_m: NonNegativeFloat = Field(default=0.4, description="footprint radius (m)")
     max_speed_mps: PositiveFloat = Field(default=0.3, description="top speed (m/s)")

@@ -80,16 +80,16 @@ MAP_TITLE = Text.assemble(
 
 
 # ============================================================================ the lamp
-# A 5-pixel-high block font, drawn with half blocks (3 text rows at scale 1).
+# A 5-pixel-high block font (``#`` a lit pixel), drawn with half blocks (3 text rows at scale 1).
 _GLYPHS: dict[str, tuple[str, ...]] = {
-    "L": ("X..", "X..", "X..", "X..", "XXX"),
-    "A": (".X.", "X.X", "XXX", "X.X", "X.X"),
-    "M": ("X...X", "XX.XX", "X.X.X", "X...X", "X...X"),
-    "P": ("XX.", "X.X", "XX.", "X..", "X.."),
-    "O": (".X.", "X.X", "X.X", "X.X", ".X."),
-    "N": ("X..X", "XX.X", "X.XX", "X..X", "X..X"),
-    "F": ("XXX", "X..", "XX.", "X..", "X.."),
-    "?": ("XX.", "..X", ".X.", "...", ".X."),
+    "L": ("#..", "#..", "#..", "#..", "###"),
+    "A": (".#.", "#.#", "###", "#.#", "#.#"),
+    "M": ("#...#", "##.##", "#.#.#", "#...#", "#...#"),
+    "P": ("##.", "#.#", "##.", "#..", "#.."),
+    "O": (".#.", "#.#", "#.#", "#.#", ".#."),
+    "N": ("#..#", "##.#", "#.##", "#..#", "#..#"),
+    "F": ("###", "#..", "##.", "#..", "#.."),
+    "?": ("##.", "..#", ".#.", "...", ".#."),
     " ": ("..", "..", "..", "..", ".."),
 }
 
@@ -101,7 +101,7 @@ def big_text(word: str, scale: int = 1) -> list[str]:
         glyph = _GLYPHS[ch]
         for r in range(5):
             rows[r] += ("." if i else "") + glyph[r]
-    px = [[c == "X" for c in "".join(ch * scale for ch in row)] for row in rows for _ in range(scale)]
+    px = [[c == "#" for c in "".join(ch * scale for ch in row)] for row in rows for _ in range(scale)]
     if len(px) % 2:
         px.append([False] * len(px[0]))
     halves = {(True, True): "█", (True, False): "▀", (False, True): "▄", (False, False): " "}

@@ -16,14 +16,21 @@ import pytest
 from shapely.geometry import Polygon
 
 from mission.cli import main
-from mission.compensation import COMPENSATION_BATTERY_SHARE, COMPENSATION_PLAN_FRACTION, compensation_budget
+from mission.compensation import compensation_budget
 from mission.config import load_config
 from mission.errors import ConfigError
 from mission.exitcodes import ExitCode
 from mission.report import honest_outcome
 from mission.runner import exit_code_for
 from planning.dose import grids
-from planning.dose.compensate import CAUSE_OUT_OF_SIGHT, CAUSE_OVER_BUDGET, delivered_dose, plan_compensation
+from planning.dose.compensate import (
+    CAUSE_OUT_OF_SIGHT,
+    CAUSE_OVER_BUDGET,
+    COMPENSATION_BATTERY_SHARE,
+    COMPENSATION_PLAN_FRACTION,
+    delivered_dose,
+    plan_compensation,
+)
 from planning.dose.lamp import LampModel
 from trees.progress import MissionProgress, StopProgress
 

@@ -10,16 +10,9 @@ other sections of the mission file (``None`` here); a dry run fills them in
 
 from __future__ import annotations
 
-from typing import Any
-
 from pydantic import Field, model_validator
 
-from drivers.settings import Fraction, NonEmptyStr, NonNegativeFloat, PositiveFloat, Settings, refuse
-
-
-def _text(default: str) -> dict[str, Any]:
-    return {"default_text": default}
-
+from drivers.settings import Fraction, NonEmptyStr, NonNegativeFloat, PositiveFloat, Settings, computed_default, refuse
 
 #: The defaults of the keys that default to other sections, for a world built from a
 #: ``[sim]`` table alone (no mission file to take them from).
@@ -31,13 +24,13 @@ class SimSettings(Settings):
 
     robot_radius_m: PositiveFloat | None = Field(
         default=None, description="the sim robot's footprint radius (m)",
-        json_schema_extra=_text("robot.radius_m - 0.05 (at least 0.05)"),
+        json_schema_extra=computed_default("robot.radius_m - 0.05 (at least 0.05)"),
     )
     wheel_base_m: PositiveFloat = Field(default=0.5, description="distance between the wheels (m)")
     max_wheel_speed_mps: PositiveFloat = Field(default=0.5, description="top wheel speed (m/s)")
     wheel_accel_mps2: PositiveFloat = Field(default=2.0, description="wheel acceleration (m/s^2)")
     battery_capacity_wh: PositiveFloat | None = Field(
-        default=None, description="battery capacity (Wh)", json_schema_extra=_text("safety.battery_wh")
+        default=None, description="battery capacity (Wh)", json_schema_extra=computed_default("safety.battery_wh")
     )
     battery_idle_w: NonNegativeFloat = Field(default=20.0, description="draw while idle (W)")
     battery_drive_w: NonNegativeFloat = Field(default=60.0, description="extra draw while driving (W)")
@@ -51,18 +44,19 @@ class SimSettings(Settings):
     seed: int = Field(default=0, description="seed of the odometry noise and the arrival error")
     arrival_error_m: NonNegativeFloat | None = Field(
         default=None, description="the sim navigator stops within this of each stop (m)",
-        json_schema_extra=_text("robot.arrival_tolerance_m"),
+        json_schema_extra=computed_default("robot.arrival_tolerance_m"),
     )
     start_x_m: float | None = Field(
         default=None, description="the sim robot's start (m; goes with start_y_m)",
-        json_schema_extra=_text("start.pose"),
+        json_schema_extra=computed_default("start.pose"),
     )
     start_y_m: float | None = Field(
         default=None, description="the sim robot's start (m; goes with start_x_m)",
-        json_schema_extra=_text("start.pose"),
+        json_schema_extra=computed_default("start.pose"),
     )
     start_yaw_rad: float | None = Field(
-        default=None, description="the sim robot's start heading (rad)", json_schema_extra=_text("start.pose")
+        default=None, description="the sim robot's start heading (rad)",
+        json_schema_extra=computed_default("start.pose"),
     )
     scenario: NonEmptyStr | None = Field(
         default=None, description="a scenario file of scripted events (relative to the mission file)"

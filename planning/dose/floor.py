@@ -321,17 +321,15 @@ class Floor:
         over the rows it lacks (they differ from stop to stop: a batch over their union
         would compute what the stops have already)."""
         r = self.lamp.dose_j_m2
-        new = np.array([u for u in stops if int(u) not in self.fine_cols], dtype=np.int64)
-        for b0 in range(0, new.size if rows.size else 0, COLUMN_BATCH):
-            batch = new[b0 : b0 + COLUMN_BATCH]
+        new = [int(u) for u in stops if int(u) not in self.fine_cols]
+        for u in new:
+            self.fine_cols[u] = np.full(self.n_rows, np.nan)
+        for b0 in range(0, len(new) if rows.size else 0, COLUMN_BATCH):
+            batch = np.array(new[b0 : b0 + COLUMN_BATCH], dtype=np.int64)
             values = self.block(batch, rows) / r
             for k, u in enumerate(batch):
-                col = np.full(self.n_rows, np.nan)
-                col[rows] = values[k]
-                self.fine_cols[int(u)] = col
-        for u in new:
-            self.fine_cols.setdefault(int(u), np.full(self.n_rows, np.nan))
-        fresh = set(new.tolist())
+                self.fine_cols[int(u)][rows] = values[k]
+        fresh = set(new)
         for u in stops:
             if int(u) in fresh:
                 continue
