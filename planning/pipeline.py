@@ -318,6 +318,9 @@ def summary(result: PlanResult) -> dict[str, Any]:
         out["mission_s"] = result.total_dwell_s + result.route.travel_s
     if result.other_components:
         out["unreachable_components_m2"] = [float(c.area) for c in result.other_components]
+    if "edge_claimed_m2" in d.stats:
+        # sub-cells at the edge of the not-doseable floor the plan doses (planning.dose.edge)
+        out["edge_claimed_m2"] = d.stats["edge_claimed_m2"]
     dearest = d.stats.get("dearest_cells")
     if dearest:
         out["dearest_cells"] = dearest

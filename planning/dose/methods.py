@@ -20,6 +20,7 @@ from shapely.geometry.base import BaseGeometry
 from planning.dose import sight
 from planning.dose.cover_lp import InfeasibleError
 from planning.dose.coverage import area_parts
+from planning.dose.edge import edge_claim
 from planning.dose.floor import Floor, unseen_cells
 from planning.dose.generation import GenResult, Rows, doseable_rows, generate, start_rows
 from planning.dose.irradiance import PAIR_BLOCK, point_irradiance
@@ -69,6 +70,14 @@ def plan_grid_lp(
     claimed = 100.0 * float(fl.cells.area_m2[floor_ok].sum()) / fl.cells.room_area_m2
     unseen, unseen_pct = unseen_cells(fl, doseable)
     stats = _grid_stats(fl, gen, doseable, keep, scale, t1 - t0)
+    if method == "pessimistic":
+        edge = edge_claim(fl, t, floor_ok, doseable)
+        if edge.area_m2 > 0:
+            claimed += 100.0 * edge.area_m2 / fl.cells.room_area_m2
+            unseen = shapely.difference(unseen, edge.claimed)
+            unseen_pct = 100.0 * float(unseen.area) / fl.cells.room_area_m2
+        stats.update({"edge_cells_split": edge.cells_split, "edge_subcells_tested": edge.subcells_tested,
+                      "edge_claimed_m2": edge.area_m2, "edge_s": edge.seconds})
     stats["dearest_cells"] = _dearest(fl, gen, rows)
     left_out: BaseGeometry = shapely.Polygon()
     if cap is not None:

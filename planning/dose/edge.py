@@ -1,0 +1,137 @@
+"""The plan's claim at the edge of the floor no stop can dose (:func:`edge_claim`).
+
+A pessimistic row is a whole room cell: a stop doses it only if the whole disc of the
+position error sees the whole cell. A cell that the edge of a shadow or of a nook runs
+through is therefore *not doseable* even when most of it is in plain sight, and a plan
+of a scanned room (a long ragged edge of nooks and specks) under-claims by about the
+area of that band: one cell wide (2.5 cm), about a point of the free area on the
+``hri_lab`` scan, where the independent as-stopped audit finds the samples dosed.
+
+:func:`edge_claim` takes the plan as it is (its stops and dwell do not change) and
+splits each not-doseable cell next to a claimed one into ``split x split`` sub-cells,
+clipped to the cell. A sub-cell is claimed when the plan's guaranteed dose on it, the
+same robust bound as the rows' (:func:`planning.dose.irradiance.cell_irradiance`: worst
+distance, incidence and shadow over the whole disc and the whole sub-cell, sight from the
+whole disc to the whole sub-cell), reaches the dose with no tolerance. So what the claim
+gains is guaranteed exactly as the rows are; the rest of the band stays not doseable.
+The split repeats once more on the not-claimed sub-cells next to claimed ones
+(:data:`EDGE_LEVELS`), which follows an edge that is not parallel to the cells.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from shapely.geometry.base import BaseGeometry
+
+from planning.dose import grids
+from planning.dose.floor import COLUMN_BATCH, Floor
+from planning.dose.irradiance import cell_irradiance
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+#: Sub-cells per side of a split cell.
+EDGE_SPLIT = 2
+#: Times the split is applied (2 x 2 twice: 2.5 cm cells down to 6.25 mm at the edge).
+EDGE_LEVELS = 4
+
+
+@dataclass(frozen=True)
+class EdgeClaim:
+    """What :func:`edge_claim` adds to a plan's claim."""
+
+    #: the claimed sub-cells (a union; empty when none)
+    claimed: BaseGeometry
+    area_m2: float
+    #: cells split at the first level, sub-cells tested in all
+    cells_split: int
+    subcells_tested: int
+    seconds: float
+
+
+def _neighbours_of(ij: IntArray, of_ij: IntArray) -> BoolArray:
+    """Which of the squares ``ij`` share a side or a corner with one of ``of_ij`` (or are one)."""
+    if len(ij) == 0 or len(of_ij) == 0:
+        return np.zeros(len(ij), dtype=bool)
+    width = int(max(ij[:, 1].max(), of_ij[:, 1].max())) + 3
+    codes = np.unique((of_ij[:, 0] + 1) * width + of_ij[:, 1] + 1)
+    out = np.zeros(len(ij), dtype=bool)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            out |= np.isin((ij[:, 0] + 1 + di) * width + ij[:, 1] + 1 + dj, codes)
+    return out
+
+
+def _plan_dose_ratio(fl: Floor, t: FloatArray, active: IntArray, cells: grids.RoomCells) -> FloatArray:
+    """The plan's guaranteed dose / r on every one of ``cells`` (exact robust bound)."""
+    r = fl.lamp.dose_j_m2
+    every = np.arange(cells.n_cells)
+    dose = np.zeros(cells.n_cells)
+    for b0 in range(0, active.size, COLUMN_BATCH):
+        batch = active[b0 : b0 + COLUMN_BATCH]
+        e = cell_irradiance(*fl.sight_views(batch), cells, every, fl.lamp, position_error_m=fl.delta_m)
+        dose += t[batch] @ e / r
+    return dose
+
+
+def edge_claim(fl: Floor, t: FloatArray, claimed: BoolArray, doseable: BoolArray) -> EdgeClaim:
+    """The sub-cells of the not-doseable room cells next to ``claimed`` ones that the plan
+    ``t`` (dwell per candidate stop) doses, by the rows' robust bound (module docstring).
+
+    ``claimed`` and ``doseable`` are over the room cells (the first ``fl.cells.n_cells``
+    rows). Cells that are doseable but not claimed (left out by ``max_cell_dwell_s``) are
+    not split: their claim is the caller's."""
+    t0 = time.perf_counter()
+    n = fl.cells.n_cells
+    active = np.flatnonzero(t > 0)
+    ij = fl.cells.cell_ij
+    parent = np.flatnonzero(~doseable[:n] & _neighbours_of(ij, ij[claimed[:n]]))
+    none = EdgeClaim(shapely.Polygon(), 0.0, 0, 0, 0.0)
+    if parent.size == 0 or active.size == 0:
+        return none
+    region: BaseGeometry = shapely.union_all(fl.cells.geometries(parent))
+    spacing = fl.cells.spacing_m
+    got: list[BaseGeometry] = []
+    tested = 0
+    for _ in range(EDGE_LEVELS):
+        spacing /= EDGE_SPLIT
+        region = shapely.make_valid(region)
+        if region.is_empty or region.area <= 0:
+            break
+        sub = grids.room_cells(_polygonal(region), spacing)
+        tested += sub.n_cells
+        dose = _plan_dose_ratio(fl, t, active, sub)
+        ok = dose >= 1.0
+        geoms = sub.geometries(np.arange(sub.n_cells))
+        if np.any(ok):
+            got.append(shapely.union_all(geoms[ok]))
+        # next level: the sub-cells not claimed next to claimed ones
+        sij = sub.cell_ij
+        nxt = np.flatnonzero(~ok & _neighbours_of(sij, sij[ok]))
+        if nxt.size == 0:
+            break
+        region = shapely.union_all(geoms[nxt])
+    claimed_geom = shapely.union_all(got) if got else shapely.Polygon()
+    area = float(claimed_geom.area)
+    out = EdgeClaim(claimed_geom, area, int(parent.size), tested, time.perf_counter() - t0)
+    log.info("edge claim: %d cells split, %d sub-cells tested, %.4f m^2 claimed (%.2f s)",
+             out.cells_split, out.subcells_tested, out.area_m2, out.seconds)
+    return out
+
+
+def _polygonal(geom: BaseGeometry) -> shapely.Polygon | shapely.MultiPolygon:
+    """The polygons of ``geom`` (a union of cells may carry stray lines or points)."""
+    parts = shapely.get_parts(geom)
+    polys = [p for p in parts if isinstance(p, shapely.Polygon) and p.area > 0]
+    multi = [q for p in parts if isinstance(p, shapely.MultiPolygon) for q in p.geoms]
+    every = polys + [q for q in multi if q.area > 0]
+    return every[0] if len(every) == 1 else shapely.MultiPolygon(every)
