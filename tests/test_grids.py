@@ -19,6 +19,31 @@ ROOM = shapely.affinity.rotate(
 )
 
 
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_split_cells_tile_the_split_cells_exactly_and_nest(k: int) -> None:
+    cells = grids.room_cells(ROOM, 0.2)
+    rng = np.random.default_rng(5)
+    idx = np.sort(rng.choice(cells.n_cells, 120, replace=False))
+    idx = np.union1d(idx, np.arange(cells.n_full, cells.n_full + 30))  # pieces for sure
+    sub = grids.split_cells(cells, idx, k)
+    parents = shapely.union_all(cells.geometries(idx))
+    geoms = sub.geometries(np.arange(sub.n_cells))
+    assert shapely.is_valid(geoms).all()
+    assert np.allclose(shapely.area(geoms), sub.area_m2)
+    assert sub.area_m2.sum() == pytest.approx(parents.area, abs=1e-9)
+    assert shapely.union_all(geoms).area == pytest.approx(parents.area, abs=1e-9)  # disjoint
+    assert shapely.covers(parents.buffer(1e-9), geoms).all()
+    assert np.allclose(sub.area_m2[: sub.n_full], (0.2 / k) ** 2)
+    pieces = geoms[sub.n_full :]
+    assert np.allclose(shapely.area(shapely.convex_hull(pieces)), shapely.area(pieces), rtol=1e-9, atol=1e-15)
+    assert shapely.intersects_xy(geoms, sub.centre_xy[:, 0], sub.centre_xy[:, 1]).all()
+    # sub-square (k i + a, k j + b) lies in square (i, j): splitting again nests
+    assert np.isin((sub.cell_ij // k) @ [100_003, 1], cells.cell_ij[idx] @ [100_003, 1]).all()
+    again = grids.split_cells(sub, np.arange(sub.n_cells), 2)
+    assert again.area_m2.sum() == pytest.approx(parents.area, abs=1e-9)
+
+
 @pytest.mark.parametrize("spacing_m", [0.5, 0.2, 0.07])
 def test_room_cells_tile_the_room_exactly(spacing_m: float) -> None:
     cells = grids.room_cells(ROOM, spacing_m)

@@ -98,28 +98,23 @@ def edge_claim(fl: Floor, t: FloatArray, claimed: BoolArray, doseable: BoolArray
     none = EdgeClaim(shapely.Polygon(), 0.0, 0, 0, 0.0)
     if parent.size == 0 or active.size == 0:
         return none
-    region: BaseGeometry = shapely.union_all(fl.cells.geometries(parent))
-    spacing = fl.cells.spacing_m
+    cells, split = fl.cells, parent
     got: list[BaseGeometry] = []
     tested = 0
     for _ in range(EDGE_LEVELS):
-        spacing /= EDGE_SPLIT
-        region = shapely.make_valid(region)
-        if region.is_empty or region.area <= 0:
+        sub = grids.split_cells(cells, split, EDGE_SPLIT)
+        if sub.n_cells == 0:
             break
-        sub = grids.room_cells(_polygonal(region), spacing)
         tested += sub.n_cells
-        dose = _plan_dose_ratio(fl, t, active, sub)
-        ok = dose >= 1.0
-        geoms = sub.geometries(np.arange(sub.n_cells))
+        ok = _plan_dose_ratio(fl, t, active, sub) >= 1.0
         if np.any(ok):
-            got.append(shapely.union_all(geoms[ok]))
+            got.append(shapely.union_all(sub.geometries(np.flatnonzero(ok))))
         # next level: the sub-cells not claimed next to claimed ones
         sij = sub.cell_ij
-        nxt = np.flatnonzero(~ok & _neighbours_of(sij, sij[ok]))
-        if nxt.size == 0:
+        split = np.flatnonzero(~ok & _neighbours_of(sij, sij[ok]))
+        if split.size == 0:
             break
-        region = shapely.union_all(geoms[nxt])
+        cells = sub
     claimed_geom = shapely.union_all(got) if got else shapely.Polygon()
     area = float(claimed_geom.area)
     out = EdgeClaim(claimed_geom, area, int(parent.size), tested, time.perf_counter() - t0)
@@ -127,11 +122,3 @@ def edge_claim(fl: Floor, t: FloatArray, claimed: BoolArray, doseable: BoolArray
              out.cells_split, out.subcells_tested, out.area_m2, out.seconds)
     return out
 
-
-def _polygonal(geom: BaseGeometry) -> shapely.Polygon | shapely.MultiPolygon:
-    """The polygons of ``geom`` (a union of cells may carry stray lines or points)."""
-    parts = shapely.get_parts(geom)
-    polys = [p for p in parts if isinstance(p, shapely.Polygon) and p.area > 0]
-    multi = [q for p in parts if isinstance(p, shapely.MultiPolygon) for q in p.geoms]
-    every = polys + [q for q in multi if q.area > 0]
-    return every[0] if len(every) == 1 else shapely.MultiPolygon(every)

@@ -335,6 +335,58 @@ def room_cells(
     return cells
 
 
+
+def split_cells(cells: RoomCells, idx: IntArray, k: int) -> RoomCells:
+    """The ``k x k`` sub-squares of cells ``idx``, each clipped to its cell: a full square's
+    sub-squares are full squares, a piece's are its convex intersections with them.
+
+    Sub-square ``(k i + a, k j + b)`` of square ``(i, j)`` lies on the lattice of spacing
+    ``spacing_m / k`` from the same origin, so splitting again nests. ``room_area_m2`` is the
+    split cells' area."""
+    idx = np.asarray(idx, dtype=np.int64)
+    if k < 1:
+        raise ValueError(f"k = {k}: must be at least 1")
+    x0, y0 = cells.lattice_origin_xy
+    sub = cells.spacing_m / k
+    ab = np.stack(np.meshgrid(np.arange(k), np.arange(k), indexing="ij"), axis=-1).reshape(-1, 2)
+    full = idx[idx < cells.n_full]
+    fij = (cells.full_ij[full][:, None, :] * k + ab[None, :, :]).reshape(-1, 2)
+    piece = idx[idx >= cells.n_full] - cells.n_full
+    pij = (cells.piece_ij[piece][:, None, :] * k + ab[None, :, :]).reshape(-1, 2)
+    if piece.size:
+        polys = cells.geometries(piece + cells.n_full)
+        boxes = shapely.box(x0 + pij[:, 0] * sub, y0 + pij[:, 1] * sub,
+                            x0 + (pij[:, 0] + 1) * sub, y0 + (pij[:, 1] + 1) * sub)
+        clipped = shapely.intersection(boxes, np.repeat(polys, k * k))
+        pieces, of = _convex_pieces(clipped)
+        pij = pij[of]
+    else:
+        pieces = np.empty(0, dtype=object)
+        pij = np.zeros((0, 2), dtype=np.int64)
+    corner_i = np.stack([fij[:, 0], fij[:, 0] + 1, fij[:, 0] + 1, fij[:, 0]], axis=1)
+    corner_j = np.stack([fij[:, 1], fij[:, 1], fij[:, 1] + 1, fij[:, 1] + 1], axis=1)
+    width = int(corner_j.max(initial=0)) + 2
+    uniq, inv = np.unique((corner_i * width + corner_j).ravel(), return_inverse=True)
+    lat_xy = np.stack([x0 + (uniq // width) * sub, y0 + (uniq % width) * sub], axis=1)
+    verts, nv = padded_vertices(pieces)
+    full_centre = np.stack([x0 + (fij[:, 0] + 0.5) * sub, y0 + (fij[:, 1] + 0.5) * sub], axis=1)
+    area = np.concatenate([np.full(len(fij), sub * sub), shapely.area(pieces)])
+    centres = np.concatenate([full_centre.reshape(-1, 2),
+                              shapely.get_coordinates(shapely.centroid(pieces)).reshape(-1, 2)])
+    return RoomCells(
+        spacing_m=sub,
+        lattice_origin_xy=(x0, y0),
+        full_ij=fij.astype(np.int64),
+        lattice_xy=lat_xy.reshape(-1, 2),
+        full_corners=inv.reshape(-1, 4).astype(np.int64),
+        piece_verts=verts,
+        piece_nv=nv,
+        piece_ij=pij.astype(np.int64),
+        area_m2=area,
+        centre_xy=centres,
+        room_area_m2=float(area.sum()),
+    )
+
 #: Squares per side of the tiles the room is pre-cut into before clipping squares.
 _TILE = 32
 
