@@ -26,7 +26,7 @@ def test_split_cells_tile_the_split_cells_exactly_and_nest(k: int) -> None:
     rng = np.random.default_rng(5)
     idx = np.sort(rng.choice(cells.n_cells, 120, replace=False))
     idx = np.union1d(idx, np.arange(cells.n_full, cells.n_full + 30))  # pieces for sure
-    sub = grids.split_cells(cells, idx, k)
+    sub, of = grids.split_cells(cells, idx, k)
     parents = shapely.union_all(cells.geometries(idx))
     geoms = sub.geometries(np.arange(sub.n_cells))
     assert shapely.is_valid(geoms).all()
@@ -39,8 +39,10 @@ def test_split_cells_tile_the_split_cells_exactly_and_nest(k: int) -> None:
     assert np.allclose(shapely.area(shapely.convex_hull(pieces)), shapely.area(pieces), rtol=1e-9, atol=1e-15)
     assert shapely.intersects_xy(geoms, sub.centre_xy[:, 0], sub.centre_xy[:, 1]).all()
     # sub-square (k i + a, k j + b) lies in square (i, j): splitting again nests
-    assert np.isin((sub.cell_ij // k) @ [100_003, 1], cells.cell_ij[idx] @ [100_003, 1]).all()
-    again = grids.split_cells(sub, np.arange(sub.n_cells), 2)
+    assert np.array_equal(sub.cell_ij // k, cells.cell_ij[idx[of]])
+    parent_geoms = cells.geometries(idx[of])
+    assert shapely.covers(shapely.buffer(parent_geoms, 1e-9), geoms).all()
+    again, _ = grids.split_cells(sub, np.arange(sub.n_cells), 2)
     assert again.area_m2.sum() == pytest.approx(parents.area, abs=1e-9)
 
 

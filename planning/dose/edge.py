@@ -29,7 +29,7 @@ import shapely
 from numpy.typing import NDArray
 from shapely.geometry.base import BaseGeometry
 
-from planning.dose import grids
+from planning.dose import cell_sight, grids
 from planning.dose.floor import COLUMN_BATCH, Floor
 from planning.dose.irradiance import cell_irradiance
 
@@ -71,16 +71,39 @@ def _neighbours_of(ij: IntArray, of_ij: IntArray) -> BoolArray:
     return out
 
 
-def _plan_dose_ratio(fl: Floor, t: FloatArray, active: IntArray, cells: grids.RoomCells) -> FloatArray:
-    """The plan's guaranteed dose / r on every one of ``cells`` (exact robust bound)."""
+def _plan_dose_ratio(
+    fl: Floor, t: FloatArray, active: IntArray, cells: grids.RoomCells, seen: BoolArray, anc: IntArray
+) -> FloatArray:
+    """The plan's guaranteed dose / r on every one of ``cells`` (exact robust bound).
+
+    ``seen[s, a]``: whether some point of ancestor cell ``a`` is visible from the centre of
+    stop ``active[s]``; ``anc``: each cell's ancestor. A stop whose whole disc sees a whole
+    sub-cell sees its ancestor from its centre, so each batch of stops is evaluated only on
+    the cells whose ancestor one of them sees; the other entries are 0."""
     r = fl.lamp.dose_j_m2
-    every = np.arange(cells.n_cells)
     dose = np.zeros(cells.n_cells)
     for b0 in range(0, active.size, COLUMN_BATCH):
         batch = active[b0 : b0 + COLUMN_BATCH]
-        e = cell_irradiance(*fl.sight_views(batch), cells, every, fl.lamp, position_error_m=fl.delta_m)
-        dose += t[batch] @ e / r
+        cols = np.flatnonzero(seen[b0 : b0 + COLUMN_BATCH].any(axis=0)[anc])
+        if cols.size == 0:
+            continue
+        e = cell_irradiance(*fl.sight_views(batch), cells, cols, fl.lamp, position_error_m=fl.delta_m)
+        dose[cols] += t[batch] @ e / r
     return dose
+
+
+def _seen_from_centres(fl: Floor, active: IntArray, idx: IntArray) -> BoolArray:
+    """(S, P): whether some point of room cell ``idx[p]`` is visible from the centre of stop
+    ``active[s]`` (lenient: never denies sight that exists)."""
+    verts, nv = fl.cells.vertices(idx)
+    p_n = len(idx)
+    out = np.zeros((len(active), p_n), dtype=bool)
+    for b0 in range(0, len(active), COLUMN_BATCH):
+        batch = active[b0 : b0 + COLUMN_BATCH]
+        s_n = len(batch)
+        flat = cell_sight.regions_seen(fl.views, np.repeat(batch, p_n), np.tile(verts, (s_n, 1, 1)), np.tile(nv, s_n))
+        out[b0 : b0 + s_n] = flat.reshape(s_n, p_n)
+    return out
 
 
 def edge_claim(fl: Floor, t: FloatArray, claimed: BoolArray, doseable: BoolArray) -> EdgeClaim:
@@ -98,15 +121,18 @@ def edge_claim(fl: Floor, t: FloatArray, claimed: BoolArray, doseable: BoolArray
     none = EdgeClaim(shapely.Polygon(), 0.0, 0, 0, 0.0)
     if parent.size == 0 or active.size == 0:
         return none
+    seen = _seen_from_centres(fl, active, parent)
     cells, split = fl.cells, parent
+    anc = np.arange(parent.size)  # each cell's ancestor among the parents
     got: list[BaseGeometry] = []
     tested = 0
     for _ in range(EDGE_LEVELS):
-        sub = grids.split_cells(cells, split, EDGE_SPLIT)
+        sub, of = grids.split_cells(cells, split, EDGE_SPLIT)
         if sub.n_cells == 0:
             break
+        anc = anc[of]
         tested += sub.n_cells
-        ok = _plan_dose_ratio(fl, t, active, sub) >= 1.0
+        ok = _plan_dose_ratio(fl, t, active, sub, seen, anc) >= 1.0
         if np.any(ok):
             got.append(shapely.union_all(sub.geometries(np.flatnonzero(ok))))
         # next level: the sub-cells not claimed next to claimed ones
@@ -114,7 +140,7 @@ def edge_claim(fl: Floor, t: FloatArray, claimed: BoolArray, doseable: BoolArray
         split = np.flatnonzero(~ok & _neighbours_of(sij, sij[ok]))
         if split.size == 0:
             break
-        cells = sub
+        cells, anc = sub, anc[split]
     claimed_geom = shapely.union_all(got) if got else shapely.Polygon()
     area = float(claimed_geom.area)
     out = EdgeClaim(claimed_geom, area, int(parent.size), tested, time.perf_counter() - t0)

@@ -336,9 +336,10 @@ def room_cells(
 
 
 
-def split_cells(cells: RoomCells, idx: IntArray, k: int) -> RoomCells:
+def split_cells(cells: RoomCells, idx: IntArray, k: int) -> tuple[RoomCells, IntArray]:
     """The ``k x k`` sub-squares of cells ``idx``, each clipped to its cell: a full square's
-    sub-squares are full squares, a piece's are its convex intersections with them.
+    sub-squares are full squares, a piece's are its convex intersections with them; and for
+    each sub-cell the position in ``idx`` of the cell it came from.
 
     Sub-square ``(k i + a, k j + b)`` of square ``(i, j)`` lies on the lattice of spacing
     ``spacing_m / k`` from the same origin, so splitting again nests. ``room_area_m2`` is the
@@ -349,20 +350,23 @@ def split_cells(cells: RoomCells, idx: IntArray, k: int) -> RoomCells:
     x0, y0 = cells.lattice_origin_xy
     sub = cells.spacing_m / k
     ab = np.stack(np.meshgrid(np.arange(k), np.arange(k), indexing="ij"), axis=-1).reshape(-1, 2)
-    full = idx[idx < cells.n_full]
-    fij = (cells.full_ij[full][:, None, :] * k + ab[None, :, :]).reshape(-1, 2)
-    piece = idx[idx >= cells.n_full] - cells.n_full
-    pij = (cells.piece_ij[piece][:, None, :] * k + ab[None, :, :]).reshape(-1, 2)
-    if piece.size:
-        polys = cells.geometries(piece + cells.n_full)
+    is_full = idx < cells.n_full
+    full_pos, piece_pos = np.flatnonzero(is_full), np.flatnonzero(~is_full)
+    fij = (cells.full_ij[idx[full_pos]][:, None, :] * k + ab[None, :, :]).reshape(-1, 2)
+    full_of = np.repeat(full_pos, k * k)
+    pij = (cells.piece_ij[idx[piece_pos] - cells.n_full][:, None, :] * k + ab[None, :, :]).reshape(-1, 2)
+    if piece_pos.size:
+        polys = cells.geometries(idx[piece_pos])
         boxes = shapely.box(x0 + pij[:, 0] * sub, y0 + pij[:, 1] * sub,
                             x0 + (pij[:, 0] + 1) * sub, y0 + (pij[:, 1] + 1) * sub)
         clipped = shapely.intersection(boxes, np.repeat(polys, k * k))
         pieces, of = _convex_pieces(clipped)
         pij = pij[of]
+        piece_of = np.repeat(piece_pos, k * k)[of]
     else:
         pieces = np.empty(0, dtype=object)
         pij = np.zeros((0, 2), dtype=np.int64)
+        piece_of = np.zeros(0, dtype=np.int64)
     corner_i = np.stack([fij[:, 0], fij[:, 0] + 1, fij[:, 0] + 1, fij[:, 0]], axis=1)
     corner_j = np.stack([fij[:, 1], fij[:, 1], fij[:, 1] + 1, fij[:, 1] + 1], axis=1)
     width = int(corner_j.max(initial=0)) + 2
@@ -373,7 +377,7 @@ def split_cells(cells: RoomCells, idx: IntArray, k: int) -> RoomCells:
     area = np.concatenate([np.full(len(fij), sub * sub), shapely.area(pieces)])
     centres = np.concatenate([full_centre.reshape(-1, 2),
                               shapely.get_coordinates(shapely.centroid(pieces)).reshape(-1, 2)])
-    return RoomCells(
+    split = RoomCells(
         spacing_m=sub,
         lattice_origin_xy=(x0, y0),
         full_ij=fij.astype(np.int64),
@@ -386,6 +390,7 @@ def split_cells(cells: RoomCells, idx: IntArray, k: int) -> RoomCells:
         centre_xy=centres,
         room_area_m2=float(area.sum()),
     )
+    return split, np.concatenate([full_of, piece_of]).astype(np.int64)
 
 #: Squares per side of the tiles the room is pre-cut into before clipping squares.
 _TILE = 32
