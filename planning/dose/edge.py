@@ -84,7 +84,8 @@ def _plan_dose_ratio(
     dose = np.zeros(cells.n_cells)
     for b0 in range(0, active.size, COLUMN_BATCH):
         batch = active[b0 : b0 + COLUMN_BATCH]
-        cols = np.flatnonzero(seen[b0 : b0 + COLUMN_BATCH].any(axis=0)[anc])
+        seen_by_batch: BoolArray = np.any(seen[b0 : b0 + COLUMN_BATCH], axis=0)
+        cols = np.flatnonzero(seen_by_batch[anc])
         if cols.size == 0:
             continue
         e = cell_irradiance(*fl.sight_views(batch), cells, cols, fl.lamp, position_error_m=fl.delta_m)
