@@ -32,8 +32,10 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-#: Stops whose disc views are built together (bounds temporary memory).
-_DISC_CHUNK = 8
+#: Stops whose disc views are built together. Each stop's boundary is padded to the
+#: chunk's largest, so small chunks waste less: on the HRI Lab polygon (192 stops,
+#: delta 0.15) 1.80 s CPU at 4 against 2.34 s at 8 and 3.21 s at 32, the views identical.
+_DISC_CHUNK = 4
 
 
 def reflex_vertices(room: shapely.Polygon | shapely.MultiPolygon) -> FloatArray:
