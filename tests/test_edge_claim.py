@@ -71,6 +71,7 @@ def test_the_edge_claim_changes_the_claim_not_the_plan(monkeypatch: pytest.Monke
         cells_only.claimed_coverage_pct + 100 * gained / DOOR_ROOM.area, abs=1e-9)
     # what is claimed is no longer not doseable; claim and the rest still make the room
     assert with_edge.unseen.area == pytest.approx(cells_only.unseen.area - gained, abs=1e-9)
+    assert isinstance(with_edge.unseen, (shapely.Polygon, shapely.MultiPolygon))  # what reports take
     assert with_edge.unseen_pct + with_edge.claimed_coverage_pct == pytest.approx(100.0, abs=1e-6)
     assert with_edge.stats["edge_cells_split"] > 0
 

@@ -74,7 +74,7 @@ def plan_grid_lp(
         edge = edge_claim(fl, t, floor_ok, doseable)
         if edge.area_m2 > 0:
             claimed += 100.0 * edge.area_m2 / fl.cells.room_area_m2
-            unseen = shapely.difference(unseen, edge.claimed)
+            unseen = _areal(shapely.difference(unseen, edge.claimed))
             unseen_pct = 100.0 * float(unseen.area) / fl.cells.room_area_m2
         stats.update({"edge_cells_split": edge.cells_split, "edge_subcells_tested": edge.subcells_tested,
                       "edge_claimed_m2": edge.area_m2, "edge_s": edge.seconds})
@@ -106,6 +106,15 @@ def plan_grid_lp(
         left_out=left_out,
     )
     return plan, live, gen
+
+
+def _areal(geom: BaseGeometry) -> BaseGeometry:
+    """The polygons of ``geom`` (a difference of areas can come back as a collection)."""
+    if isinstance(geom, (shapely.Polygon, shapely.MultiPolygon)):
+        return geom
+    parts = [p for p in shapely.get_parts(geom) if isinstance(p, (shapely.Polygon, shapely.MultiPolygon))]
+    polys = [q for p in parts for q in shapely.get_parts(p) if not q.is_empty]
+    return shapely.MultiPolygon(polys) if polys else shapely.Polygon()
 
 
 def _grid_rows(fl: Floor, method: str) -> Rows:
