@@ -43,6 +43,9 @@ BUILTIN: dict[str, str] = {
     "safety.sim": "drivers.sim.devices:SimSafety",
     "battery.sim": "drivers.sim.devices:SimBattery",
     "beacon.sim": "drivers.sim.devices:SimBeacon",
+    "drive.ros2": "drivers.ros2.drive:Ros2Drive",
+    "lamp.ros2": "drivers.ros2.lamp:Ros2Lamp",
+    "safety.ros2": "drivers.ros2.safety:Ros2Safety",
 }
 
 

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from tests import ros2_rig  # noqa: F401  (this session's own ROS domain, set before any rclpy context)
+
 REPO = Path(__file__).resolve().parents[1]
 FIXTURES = REPO / "sim_fixtures"
 MAPS = FIXTURES / "maps"
