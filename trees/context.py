@@ -261,6 +261,10 @@ class MissionContext:
     #: odometry (the sim, or a base whose odometry is the map frame). On hardware the
     #: runner passes the navigator's ``pose`` (odometry through its localisation).
     pose_source: Callable[[], Odometry] | None = None
+    #: Why dwell must not be credited now although the lamp is on at the stop (None: it
+    #: may be), e.g. a localisation too uncertain for the plan's position error
+    #: (:meth:`drivers.ros2.localisation.Ros2Localisation.gate`); None: no such gate.
+    credit_gate: Callable[[], str | None] | None = None
 
     def __post_init__(self) -> None:
         # repeated safe-state failures are timed on the mission clock (sim seconds in a dry run)

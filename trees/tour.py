@@ -221,6 +221,7 @@ class Dwell(py_trees.behaviour.Behaviour):
         self._lit = False
         self._init_s = -math.inf
         self._lamp_on_at: tuple[float, float] | None = None
+        self._gated: str | None = None
 
     def initialise(self) -> None:
         self.pos = self.ctx.progress.next_stop()
@@ -235,7 +236,20 @@ class Dwell(py_trees.behaviour.Behaviour):
 
     def _ok(self) -> bool:
         return self.pos is not None and self.ctx.at_stop == self.pos and lamp_confirmed_on(self.ctx) \
-            and not self.ctx.warming
+            and not self.ctx.warming and self._trusted()
+
+    def _trusted(self) -> bool:
+        """The context's credit gate (localisation good enough for the plan) allows credit;
+        each change is journalled (``credit_gate``) and noted."""
+        gate = self.ctx.credit_gate
+        reason = None if gate is None else gate()
+        if reason != self._gated:
+            now = self.ctx.clock.now()
+            self.ctx.progress.event("credit_gate", t_s=now, stop=self.pos, reason=reason, credited=reason is None)
+            self.ctx.note(f"stop {self.pos}: dwell not credited: {reason}" if reason is not None
+                          else f"stop {self.pos}: dwell credited again")
+            self._gated = reason
+        return reason is None
 
     def _credit_to(self, now: float) -> None:
         # Nothing is credited for an interval in which the lamp was switched off
