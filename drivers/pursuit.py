@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any
+from typing import Annotated, Any, Literal
 
 from pydantic import ConfigDict, Field, model_validator
 
 from drivers.errors import DriverConfigError
-from drivers.settings import Bool, PositiveFloat, Settings, Words, parse, refuse
+from drivers.settings import Bool, Expect, PositiveFloat, Settings, Words, parse, refuse
 
 
 class PursuitSettings(Settings):
@@ -22,6 +22,10 @@ class PursuitSettings(Settings):
 
     model_config = ConfigDict(frozen=True)
 
+    kind: Annotated[Literal["pursuit", "nav2"], Expect("pursuit or nav2")] = Field(
+        default="pursuit",
+        description="pursuit: pure pursuit on the drive's odometry; nav2: each leg's goal to Nav2 ([ros2] nav2_*)",
+    )
     lookahead_m: PositiveFloat = Field(default=0.4, description="pure pursuit: how far ahead on the path it steers to")
     max_speed_mps: PositiveFloat = Field(default=0.3, description="top speed")
     min_speed_mps: PositiveFloat = Field(default=0.03, description="least speed while moving (at most max_speed_mps)")

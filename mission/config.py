@@ -56,6 +56,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, PrivateAttr, ValidationInfo, model_validator
 
 from drivers.pursuit import PursuitSettings
+from drivers.ros2.settings import MAP_PREFIX, Ros2Section
 from drivers.settings import (
     Bool,
     Expect,
@@ -105,8 +106,8 @@ class MissionSection(Settings):
 class RoomSection(Settings):
     """``[room]``: exactly one of ``map`` and ``polygon``."""
 
-    map: Annotated[str, Expect("a map YAML path")] | None = Field(
-        default=None, description="an occupancy map (ROS map YAML)"
+    map: Annotated[str, Expect("a map YAML path, or ros2:TOPIC")] | None = Field(
+        default=None, description="an occupancy map (ROS map YAML), or `ros2:/map`: the map server's topic"
     )
     polygon: Annotated[str, Expect("a GeoJSON path")] | None = Field(
         default=None, description="the room as a GeoJSON polygon"
@@ -273,6 +274,8 @@ class MissionConfig(Settings):
     #: ``[sim]``: the dry-run world (keys defaulting to other sections are filled by a dry run).
     sim: SimSettings = Field(default_factory=SimSettings)
     navigator: PursuitSettings = Field(default_factory=PursuitSettings)
+    #: ``[ros2]``: read when the mission uses ROS 2 (see :attr:`uses_ros2`).
+    ros2: Ros2Section = Field(default_factory=Ros2Section)
 
     _path: Path = PrivateAttr(default_factory=lambda: Path("mission.toml"))
 
@@ -294,6 +297,12 @@ class MissionConfig(Settings):
         if self.robot.id is not None:
             return self.robot.id
         return _ROBOT_ID_BAD.sub("_", self.mission.name).strip("._-")[:64] or "robot"
+
+    @property
+    def uses_ros2(self) -> bool:
+        """A ros2 driver kind, the nav2 navigator, a room map from a topic, or ROS time."""
+        return (any(t.get("kind") == "ros2" for t in self.drivers.values()) or self.navigator.kind == "nav2"
+                or (self.room.map or "").startswith(MAP_PREFIX) or self.ros2.use_sim_time)
 
     @property
     def position_error_m(self) -> float:
@@ -336,7 +345,7 @@ def _existing(base: Path, rel: str, key: str) -> str:
 def _resolve_room(room: RoomSection, base: Path) -> None:
     if (room.map is None) == (room.polygon is None):
         raise refuse("[room]", "give exactly one of room.map and room.polygon")
-    if room.map is not None:
+    if room.map is not None and not room.map.startswith(MAP_PREFIX):  # "ros2:TOPIC": the map server's
         room.map = _existing(base, room.map, "room.map")
     if room.polygon is not None:
         room.polygon = _existing(base, room.polygon, "room.polygon")
@@ -389,11 +398,12 @@ DOCUMENTED: tuple[tuple[str, type[Settings]], ...] = (
     ("mission", MissionSection), ("room", RoomSection), ("planner", PlannerSection), ("robot", RobotSection),
     ("lamp", LampSection), ("safety", SafetySection), ("start", StartSection), ("dock", DockSection),
     ("schedule", ScheduleSettings), ("navigator", PursuitSettings), ("sim", SimSettings),
+    ("ros2", Ros2Section),
 )
 #: Tables the mission file passes on to their consumers (one README row each).
 PASSED_ON: tuple[tuple[str, str], ...] = (
     ("drivers.ROLE", "a driver per role (drive, lamp, safety, battery, beacon): `kind` = numato, lcus, roboteq,"
-                     " odrive-can, sim or an entry point of group `uvc.drivers`, and its settings"),
+                     " odrive-can, ros2, sim or an entry point of group `uvc.drivers`, and its settings"),
 )
 
 

@@ -41,8 +41,10 @@ SIM_FOOTPRINT_MARGIN_M = 0.05
 
 
 def build_drivers(cfg: MissionConfig, clock: Clock, run_dir: Path, *, dry_run: bool,
-                  room: shapely.Polygon, scenario: Path | None) -> tuple[Drivers, Any]:
-    """The drivers (not opened) and, in a dry run, the sim world."""
+                  room: shapely.Polygon, scenario: Path | None,
+                  shared: dict[str, Any] | None = None) -> tuple[Drivers, Any]:
+    """The drivers (not opened) and, in a dry run, the sim world. ``shared``: the
+    ``DriverContext.shared`` of the run (its ROS 2 runtime, for one)."""
     if dry_run:
         from drivers.sim.devices import sim_drivers
         from drivers.sim.world import SimWorld
@@ -69,7 +71,8 @@ def build_drivers(cfg: MissionConfig, clock: Clock, run_dir: Path, *, dry_run: b
             drive=d["drive"], lamp=d["lamp"], safety=d["safety"], battery=d["battery"], beacon=d["beacon"]
         )
         return drivers, world
-    context = DriverContext(clock=clock, config_file=str(cfg.path), state_dir=run_dir)
+    context = DriverContext(clock=clock, config_file=str(cfg.path), state_dir=run_dir,
+                            shared=shared if shared is not None else {})
     built: dict[str, Any] = {}
     for role in ("drive", "lamp", "safety"):
         if role not in cfg.drivers:
@@ -120,9 +123,11 @@ def safety_policy(cfg: MissionConfig, *, unattended: bool) -> SafetyPolicy:
 
 
 def make_navigator(cfg: MissionConfig, drivers: Drivers, clock: Clock, world: Any,
-                   plan: MissionPlan) -> tuple[Navigator, Callable[[], Any] | None]:
-    """The navigator that drives the plan: the sim's in a dry run (``world``), else pure
-    pursuit on the drive's odometry; and the map pose source for the dwell poses (None:
+                   plan: MissionPlan, ros2: Any = None) -> tuple[Navigator, Callable[[], Any] | None]:
+    """The navigator that drives the plan: the sim's in a dry run (``world``), else
+    ``[navigator] kind``: pure pursuit on the drive's odometry (its map transform following
+    the ROS 2 localisation when there is one) or Nav2 (``ros2``: the run's
+    :class:`mission.ros2.Ros2Parts`); and the map pose source for the dwell poses (None:
     the drive's odometry is the map pose, as the sim's is)."""
     navigator: Navigator
     pose_source: Callable[[], Any] | None = None  # the sim's odometry is its map pose
@@ -132,11 +137,25 @@ def make_navigator(cfg: MissionConfig, drivers: Drivers, clock: Clock, world: An
         navigator = SimNavigator(world, speed_mps=cfg.robot.max_speed_mps,
                                  turn_rate_radps=cfg.robot.max_turn_rate_radps)
         world.set_stops(plan.stops_xy)
+    elif cfg.navigator.kind == "nav2":
+        if ros2 is None:
+            raise ConfigError("the nav2 navigator needs the mission's ROS 2 runtime", file=cfg.path,
+                              field="navigator.kind", value="nav2")
+        from mission.ros2 import nav2_navigator
+
+        nav2 = nav2_navigator(cfg, ros2, drivers.drive, clock)
+        ros2.navigator = nav2
+        navigator, pose_source = nav2, nav2.pose
     else:
         from drivers.navigator import DiffDriveNavigator
 
-        navigator = DiffDriveNavigator(drivers.drive, clock, cfg.navigator)
-        pose_source = navigator.pose
+        pursuit = DiffDriveNavigator(drivers.drive, clock, cfg.navigator)
+        navigator, pose_source = pursuit, pursuit.pose
+        if ros2 is not None and ros2.localisation is not None:
+            from drivers.ros2.localisation import LocalisedNavigator
+
+            localised = LocalisedNavigator(pursuit, ros2.localisation)
+            navigator, pose_source = localised, localised.pose
     return navigator, pose_source
 
 

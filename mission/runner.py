@@ -154,7 +154,18 @@ class Mission:
         self.run_dir = Path(options.run_dir) if options.run_dir is not None else cfg.run_dir
         unattended = cfg.safety.unattended if options.headless else False
         self.operator = operator or Operator(unattended=unattended)
-        self.clock: Clock = SimClock() if options.dry_run else MonotonicClock()
+        #: ``DriverContext.shared`` of the run: the ROS 2 runtime its ros2 parts share
+        self.shared: dict[str, Any] = {}
+        self.ros2: Any = None  #: mission.ros2.Ros2Parts of a run on ROS 2 (not in a dry run)
+        self.clock: Clock
+        if options.dry_run:
+            self.clock = SimClock()
+        elif cfg.ros2.use_sim_time:
+            from mission.ros2 import make_clock
+
+            self.clock = make_clock(cfg, self.shared)
+        else:
+            self.clock = MonotonicClock()
         self.notes: list[str] = []
         self.lock: Any = None
         self.robot_lock: Any = None  #: the robot's lock (mission.runlock), held with ``lock``
@@ -339,13 +350,17 @@ class Mission:
         cfg = self.cfg
         if plan.room is None:
             raise RuntimeError("the mission plan has no room")
+        if not self.options.dry_run and cfg.uses_ros2:
+            from mission.ros2 import ros2_parts
+
+            self.ros2 = ros2_parts(cfg, self.clock, self.shared, room=plan.room)
         drivers, world = build_drivers(cfg, self.clock, self.run_dir, dry_run=self.options.dry_run,
-                                       room=plan.room, scenario=self.options.scenario)
+                                       room=plan.room, scenario=self.options.scenario, shared=self.shared)
         self.world = world
         restore_lamp_hours(self.lamp_hours_path, drivers.lamp)
         safety = cfg.safety
         policy = safety_policy(cfg, unattended=self.operator.unattended)
-        navigator, pose_source = make_navigator(cfg, drivers, self.clock, world, plan)
+        navigator, pose_source = make_navigator(cfg, drivers, self.clock, world, plan, ros2=self.ros2)
         start = cfg.start.pose
         dock = cfg.dock.pose
         tick_period = 1.0 / cfg.mission.tick_hz
@@ -366,6 +381,7 @@ class Mission:
             nav_retries=cfg.robot.nav_retries,
             tick_period_s=tick_period,
             pose_source=pose_source,
+            credit_gate=None if self.ros2 is None else self.ros2.credit_gate,
         )
         self.ctx = ctx
         root = create_root(ctx, max_hold_s=safety.max_hold_s)
@@ -472,6 +488,11 @@ class Mission:
             self.journal.sync()
             self._last_sync = now
             self._last_sync_wall = wall
+        if self.ros2 is not None:
+            try:  # a status, not a safety action: it must not stop the mission
+                self.ros2.publish_status(ctx, _bb_hazards())
+            except Exception:
+                log.exception("ROS 2: could not publish the status")
         if self.on_tick is not None:
             self.on_tick()
 
@@ -493,6 +514,8 @@ class Mission:
             for d in ctx.drivers.all():
                 d.open()
             ctx.drivers.safe_state()
+            if self.ros2 is not None:
+                self.ros2.open()
             # Planning leaves a large heap behind. Collect it now and keep what survives out
             # of the collector's way (gc.freeze), so that a full collection in the tick loop
             # cannot stall it past the watchdog's limit (which would switch the lamp off).
@@ -565,6 +588,8 @@ class Mission:
                     log.error("the lamp still reads ON after shutdown")
                 lamp_hours = ctx.drivers.lamp.lamp_hours
                 save_lamp_hours(self.lamp_hours_path, lamp_hours)
+                if self.ros2 is not None:
+                    self.ros2.close()  # the nav2 goal cancelled, localisation and status closed
                 for d in ctx.drivers.all():
                     d.close()
                 ctx.progress.event("run_ended", t_s=self.clock.now(), lamp_hours=lamp_hours,
@@ -613,6 +638,12 @@ class Mission:
         }
 
     def _release(self) -> None:
+        close_clock = getattr(self.clock, "close", None)  # ROS time: its /clock subscription
+        if close_clock is not None:
+            try:
+                close_clock()
+            except Exception:
+                log.warning("could not close the clock", exc_info=True)
         if self.robot_lock is not None:
             self.robot_lock.release()
             self.robot_lock = None
@@ -630,3 +661,13 @@ class Mission:
         """The lamp's commanded and read state just before the drivers closed (None while
         they are open): what snapshots report after the run (a closed driver reads unknown)."""
         return self._lamp_at_close
+
+
+def _bb_hazards() -> list[str]:
+    """The hazards the sensors behaviour found in the last tick (blackboard)."""
+    import py_trees
+
+    try:
+        return list(py_trees.blackboard.Blackboard.get("/hazards") or [])
+    except KeyError:
+        return []

@@ -23,7 +23,7 @@ from typing import Any
 
 from geometry_msgs.msg import PoseWithCovarianceStamped
 
-from drivers.base import Odometry
+from drivers.base import Navigator, NavStatus, Odometry
 from drivers.clock import Clock
 from drivers.ros2.drive import yaw_of
 from drivers.ros2.runtime import RELIABLE_QOS, Inbox, Ros2Runtime
@@ -109,3 +109,28 @@ class Ros2Localisation:
             navigator.localise(pose.x_m, pose.y_m, pose.yaw_rad)
         result: Odometry = navigator.pose()
         return result
+
+
+class LocalisedNavigator(Navigator):
+    """A :class:`~drivers.navigator.DiffDriveNavigator` (or any navigator with
+    ``localise`` and ``pose``) whose map transform follows the localisation: every
+    :meth:`start` and :meth:`update` first re-declares it from the newest fix."""
+
+    def __init__(self, inner: Any, localisation: Ros2Localisation) -> None:
+        self.inner = inner
+        self.localisation = localisation
+
+    def pose(self) -> Odometry:
+        return self.localisation.follow(self.inner)
+
+    def start(self, path_xy: Any, *, goal_heading_rad: float | None = None) -> None:
+        self.localisation.follow(self.inner)
+        self.inner.start(path_xy, goal_heading_rad=goal_heading_rad)
+
+    def update(self) -> NavStatus:
+        self.localisation.follow(self.inner)
+        status: NavStatus = self.inner.update()
+        return status
+
+    def cancel(self) -> None:
+        self.inner.cancel()

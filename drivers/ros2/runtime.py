@@ -22,14 +22,13 @@ from __future__ import annotations
 
 import logging
 import os
-import re
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Annotated, Any, Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 from drivers.clock import Clock
-from drivers.settings import Expect
+from drivers.ros2.settings import Topic as Topic  # re-exported for the driver modules
 
 #: How to get ROS 2 (said whenever it is missing).
 INSTALL_HINT = "pip install 'uvc-mission[ros2]'"
@@ -248,14 +247,3 @@ def runtime_for(shared: dict[str, Any], *, node_name: str = DEFAULT_NODE_NAME) -
     if not isinstance(runtime, Ros2Runtime):
         raise TypeError(f"DriverContext.shared[{SHARED_KEY!r}] is a {type(runtime).__name__}, not a Ros2Runtime")
     return runtime
-
-
-_TOPIC = re.compile(r"~?/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
-
-
-def _is_topic(value: str) -> bool:
-    return _TOPIC.fullmatch(value) is not None
-
-
-#: A ROS 2 topic name in a settings model (relative names resolve against the node's namespace).
-Topic = Annotated[str, Expect("a ROS 2 topic name (letters, digits, '_', '/' between parts)", _is_topic)]

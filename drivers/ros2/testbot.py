@@ -5,10 +5,10 @@ It serves, on its own rclpy context (so it can share a process with the mission'
 runtime):
 
 * ``cmd_vel`` (Twist) in, driving the sim wheels; a base watchdog stops the wheels when no
-  command came for ``cmd_vel_timeout_s`` (as diff_drive_controller's ``cmd_vel_timeout``);
+  command came for ``cmd_vel_timeout_s`` of wall time (as diff_drive_controller's ``cmd_vel_timeout``);
 * ``odom`` (Odometry) out at ``rate_hz``: the wheel odometry;
 * ``amcl_pose`` (PoseWithCovarianceStamped) out: the true pose plus a drift growing at
-  ``amcl_drift_mps`` per metre... per second of sim time, Gaussian noise ``amcl_noise_m``,
+  ``amcl_drift_mps`` metres per second of sim time, Gaussian noise ``amcl_noise_m``,
   any jump (:meth:`jump_localisation`), with covariance ``amcl_std_m ** 2``;
 * the safety inputs (Bool, ``safety/door_closed``, ``safety/motion``, ``safety/estop``) at
   ``safety_hz`` and at once on a change; ``lamp/command`` in, ``lamp/state`` out;
@@ -25,20 +25,18 @@ runtime):
 Time: the world runs on a :class:`~drivers.clock.SimClock` that a stepping thread advances
 by ``speed`` times the wall time elapsed, in steps of ``1 / rate_hz`` wall seconds.
 
-Run it alone: ``python -m drivers.ros2.testbot MISSION.toml`` (the room, start pose and
-map of the mission file; see the README's ROS section).
+Run it alone, for a mission file's room and start pose: ``python -m sim_fixtures.ros2_robot
+MISSION.toml`` (see the README's ROS section).
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 import math
 import random
 import threading
 import time
 import uuid
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -72,8 +70,8 @@ class TestBotSettings:
     speed: float = 1.0
     publish_clock: bool = False
     cmd_vel_timeout_s: float = 0.5
-    safety_hz: float = 10.0
-    amcl_hz: float = 10.0
+    safety_hz: float = 50.0
+    amcl_hz: float = 50.0
     amcl_std_m: float = 0.02
     amcl_noise_m: float = 0.0
     amcl_drift_mps: float = 0.0
@@ -196,7 +194,7 @@ class TestBot:
         with self._lock:
             self.cmd_vel.append((time.monotonic(), v, w))
             del self.cmd_vel[:-1000]
-            self._last_cmd_s = self.clock.now()
+            self._last_cmd_s = time.monotonic()
             half = 0.5 * self.world.robot.wheel_base_m
             self.world.command_wheels(v - w * half, v + w * half)
 
@@ -263,7 +261,7 @@ class TestBot:
                 with self._lock:
                     self.world.step(dt)
                     self._navigate(dt)
-                    if self.clock.now() - self._last_cmd_s > s.cmd_vel_timeout_s:
+                    if time.monotonic() - self._last_cmd_s > s.cmd_vel_timeout_s:
                         self.world.command_wheels(0.0, 0.0)  # the base's own cmd_vel watchdog
                     self._publish_all()
             except Exception:
@@ -371,38 +369,3 @@ class TestBot:
         msg.data = bool(self.world.lamp_energised)
         self._p_lamp.publish(msg)
 
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m drivers.ros2.testbot MISSION.toml [--speed S] [--nav-mode M]``."""
-    parser = argparse.ArgumentParser(prog="python -m drivers.ros2.testbot", description=__doc__.splitlines()[0])
-    parser.add_argument("mission", help="the mission TOML whose room and start pose the bot takes")
-    parser.add_argument("--speed", type=float, default=1.0, help="sim seconds per wall second (publishes /clock)")
-    parser.add_argument("--nav-mode", choices=NAV_MODES, default="succeed")
-    parser.add_argument("--duration-s", type=float, default=None, help="stop after this many wall seconds")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    from pathlib import Path
-
-    from mission.config import load_config
-    from planning.maps.loader import load_room_geojson
-
-    cfg = load_config(Path(args.mission))
-    room = load_room_geojson(cfg.room.polygon) if cfg.room.polygon is not None else None
-    pose = cfg.start.pose
-    settings = TestBotSettings(start_pose=(pose[0], pose[1], pose[2]), speed=args.speed,
-                               publish_clock=args.speed != 1.0, nav_mode=args.nav_mode)
-    bot = TestBot(settings, room=room).start()
-    log.info("test robot up (speed %g, nav %s); Ctrl-C stops it", args.speed, args.nav_mode)
-    try:
-        t0 = time.monotonic()
-        while args.duration_s is None or time.monotonic() - t0 < args.duration_s:
-            time.sleep(0.2)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        bot.stop()
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
