@@ -12,12 +12,14 @@ from pathlib import Path
 
 import shapely
 
+from drivers.ros2.settings import MAP_PREFIX
 from mission.config import MissionConfig
 from mission.errors import ConfigError
 from planning.dose.grids import GridTooLarge
 from planning.dose.lamp import LampModel
 from planning.dose.planner import PlanSettings
 from planning.errors import InputError
+from planning.maps.occupancy import OccupancyGrid
 from planning.pipeline import PlanRequest, RoomSpec, load_room, make_plan, plan_hash
 from planning.planfile import check_plan_room, plan_document, plan_from_document, read_plan, write_plan
 from planning.route.planner import MotionLimits
@@ -53,6 +55,7 @@ def plan_request(cfg: MissionConfig) -> PlanRequest:
         min_area_m2=room.min_area_m2,
         avoid_unknown=room.avoid_unknown,
         robot_radius_m=robot.radius_m,
+        grid=_ros2_map(cfg),
     )
     try:
         settings = PlanSettings(
@@ -78,6 +81,16 @@ def plan_request(cfg: MissionConfig) -> PlanRequest:
         room=spec, settings=settings, start_xy=(start[0], start[1]), limits=limits,
         audit_spacing_m=planner.audit_spacing_m,
     )
+
+
+def _ros2_map(cfg: MissionConfig) -> OccupancyGrid | None:
+    """``room.map = "ros2:TOPIC"``: the map server's map (None: the map is a file)."""
+    source = cfg.room.map
+    if source is None or not source.startswith(MAP_PREFIX):
+        return None
+    from mission.ros2 import fetch_room_grid
+
+    return fetch_room_grid(cfg, source[len(MAP_PREFIX):])
 
 
 @dataclass

@@ -47,6 +47,17 @@ def make_clock(cfg: MissionConfig, shared: dict[str, Any]) -> Any:
     return RosClock(shared_runtime(cfg, shared), wait_s=cfg.ros2.clock_timeout_s)
 
 
+def fetch_room_grid(cfg: MissionConfig, topic: str) -> Any:
+    """``[room] map = "ros2:TOPIC"``: the map server's grid, or one line naming room.map."""
+    require_ros2(cfg, "room.map")
+    from drivers.ros2.mapsource import MapError, fetch_map
+
+    try:
+        return fetch_map(topic, timeout_s=cfg.ros2.map_timeout_s, node_name=f"{cfg.ros2.node_name}_map")
+    except MapError as err:
+        raise ConfigError(str(err), file=cfg.path, field="room.map", value=f"ros2:{topic}") from None
+
+
 class DoseMap:
     """The floor dose delivered so far as a grid of ratios to the target (NaN outside the
     room): the plan's stops at their planned points, each with its credited dwell, through

@@ -73,6 +73,8 @@ class RoomSpec:
     avoid_unknown: bool = False
     robot_radius_m: float = 0.4
     max_pixels: int = DEFAULT_MAX_PIXELS
+    #: The map already loaded (e.g. received from a map server, not read from ``source``).
+    grid: OccupancyGrid | None = None
 
 
 @dataclass(frozen=True)
@@ -112,7 +114,7 @@ def load_room(spec: RoomSpec) -> LoadedRoom:
         room = room_from_polygon(polygon, source=str(source))
         grid = None
     else:
-        grid = load_map(source, max_pixels=spec.max_pixels)
+        grid = spec.grid if spec.grid is not None else load_map(source, max_pixels=spec.max_pixels)
         zone = None
         if spec.zone_path is not None:
             zone = load_room_geojson(spec.zone_path)
