@@ -8,6 +8,12 @@ flags, battery volts) and closes it. It never switches the lamp on, and it never
 the beacon; opening a lamp driver does switch its relay off (the drivers' safe state).
 Exit code 0 when every driver opened and is healthy, 5 otherwise. Sim drivers
 (``kind = "sim"``) are checked against an open-floor sim world on a sim clock.
+
+ROS 2 drivers (``kind = "ros2"``) also report their topics: per topic the publishers the
+graph knows (for a topic the driver subscribes) or the subscribers (for one it publishes:
+``cmd_vel``, the lamp command), the messages received and the age of the last one. After
+opening, the check waits up to ``--wait-s`` (default 2 s) for every subscribed topic's
+first message (discovery takes a moment) before it polls.
 """
 
 from __future__ import annotations
@@ -132,7 +138,38 @@ def _sim_clock(tables: dict[str, dict[str, Any]], shared: dict[str, Any]) -> Clo
     return sim_clock
 
 
-def check_drivers(path: Path, *, clock: Clock | None = None, shared: dict[str, Any] | None = None) -> list[DriverCheck]:
+def _topics(driver: Driver) -> dict[str, Any] | None:
+    """A ROS 2 driver's topics: publishers seen (subscribers, for a topic it publishes),
+    messages received, age of the last one (s); None for a driver without topics."""
+    topics = getattr(driver, "topics", None)
+    runtime = getattr(driver, "runtime", None)
+    if topics is None or runtime is None or not runtime.running:
+        return None
+    out: dict[str, Any] = {}
+    for topic, box in topics().items():
+        name = runtime.resolve(topic)
+        if box is None:
+            out[name] = {"direction": "out", "subscribers": runtime.subscribers_of(topic)}
+        else:
+            got = box.latest()
+            age = box.age_s()
+            out[name] = {"direction": "in", "publishers": runtime.publishers_of(topic), "messages": got.count,
+                         "last_age_s": None if age is None else round(age, 3)}
+    return out
+
+
+def _wait_for_topics(drivers: list[Driver], wait_s: float) -> None:
+    """Wait (wall clock) until every subscribed topic of the ROS 2 drivers had a message."""
+    import time
+
+    boxes = [box for d in drivers for box in (getattr(d, "topics", dict)() or {}).values() if box is not None]
+    deadline = time.monotonic() + wait_s
+    while boxes and time.monotonic() < deadline and any(box.latest().count == 0 for box in boxes):
+        time.sleep(0.02)
+
+
+def check_drivers(path: Path, *, clock: Clock | None = None, shared: dict[str, Any] | None = None,
+                  wait_s: float = 2.0) -> list[DriverCheck]:
     """Build every configured driver, then open, poll, report and close each one."""
     tables = load_driver_tables(path)
     shared = {} if shared is None else shared
@@ -142,7 +179,7 @@ def check_drivers(path: Path, *, clock: Clock | None = None, shared: dict[str, A
     built: list[tuple[str, str, Driver]] = []
     for role, table in tables.items():
         built.append((role, str(table.get("kind", "?")), create(role, table, context)))
-    results: list[DriverCheck] = []
+    results: list[DriverCheck | None] = []
     opened: list[Driver] = []
     try:
         for role, kind, driver in built:
@@ -153,13 +190,22 @@ def check_drivers(path: Path, *, clock: Clock | None = None, shared: dict[str, A
                 results.append(DriverCheck(role, kind, Health.DISCONNECTED.value, reason))
                 continue
             opened.append(driver)
+            results.append(None)
+        _wait_for_topics(opened, wait_s)
+        for i, (role, kind, driver) in enumerate(built):
+            if results[i] is not None:
+                continue
             driver.poll()
             report = driver.health()
-            results.append(DriverCheck(role, kind, report.state.value, report.reason, _values(driver), opened=True))
+            values = _values(driver)
+            topics = _topics(driver)
+            if topics is not None:
+                values["topics"] = topics
+            results[i] = DriverCheck(role, kind, report.state.value, report.reason, values, opened=True)
     finally:
         for driver in reversed(opened):
             driver.close()
-    return results
+    return [r for r in results if r is not None]
 
 
 def _fmt(value: Any) -> str:
@@ -178,7 +224,7 @@ def print_text(results: list[DriverCheck], out: TextIO) -> None:
 
 
 def run_check(args: argparse.Namespace) -> int:
-    results = check_drivers(Path(args.config))
+    results = check_drivers(Path(args.config), wait_s=args.wait_s)
     if args.json:
         doc = {"config": str(args.config), "ok": all(r.ok for r in results), "drivers": [r.as_json() for r in results]}
         json.dump(doc, sys.stdout, indent=2)
@@ -201,4 +247,6 @@ def register(subparsers: Any) -> None:
     )
     check.add_argument("config", metavar="CONFIG.toml", help="mission config with [drivers.ROLE] tables")
     check.add_argument("--json", action="store_true", help="print JSON: driver name, kind, health and the values read")
+    check.add_argument("--wait-s", type=float, default=2.0,
+                       help="ROS 2 drivers: wait this long for each topic's first message (default 2)")
     check.set_defaults(func=run_check)

@@ -61,6 +61,31 @@ def test_missing_rclpy_is_one_line_naming_the_install(monkeypatch: pytest.Monkey
     assert "pip install 'uvc-mission[ros2]'" in text
 
 
+def test_sigint_leaves_the_ros_context_up_for_the_mission_handler() -> None:
+    """SIGINT / SIGTERM are the mission's (its handler switches the lamp off over ROS): rclpy
+    must not take them and shut the context down first."""
+    import os
+    import signal
+    import time
+
+    seen: list[int] = []
+    old = signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))
+    runtime = Ros2Runtime("uvc_signals")
+    runtime.acquire()
+    try:
+        os.kill(os.getpid(), signal.SIGINT)
+        deadline = time.monotonic() + 2.0
+        while not seen and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert seen == [signal.SIGINT]
+        time.sleep(0.3)  # rclpy's own handler, were it installed, shuts contexts down from a thread
+        assert runtime._context.ok()  # still up: lamp-off and zero-twist messages can go out
+    finally:
+        signal.signal(signal.SIGINT, old)
+        runtime.release()
+    assert not runtime.running
+
+
 def test_bad_topic_is_a_one_line_config_error(context: DriverContext) -> None:
     with pytest.raises(DriverConfigError, match=r"drivers.drive.cmd_vel_topic = 'cmd vel': must be a ROS 2 topic"):
         create("drive", {"kind": "ros2", "cmd_vel_topic": "cmd vel"}, context)

@@ -41,6 +41,7 @@ try:
     import rclpy.publisher
     import rclpy.subscription
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
 except ImportError as _err:  # re-raised with the remedy; the registry makes it one line
     raise ImportError(f"ROS 2 (rclpy) is not installed: {INSTALL_HINT} ({_err})") from _err
 
@@ -157,7 +158,9 @@ class Ros2Runtime:
     def _start(self) -> None:
         prepare_environment()
         context = rclpy.Context()
-        rclpy.init(context=context)
+        # no rclpy signal handlers: SIGINT / SIGTERM stay the mission's (lamp off first), and
+        # the context must outlive them so that lamp-off and zero-twist messages still go out
+        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
         try:
             node = rclpy.node.Node(self.node_name, namespace=self.namespace, context=context)
             executor = rclpy.executors.SingleThreadedExecutor(context=context)
