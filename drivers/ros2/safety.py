@@ -11,9 +11,10 @@ stale inputs are unsafe.
 
 The e-stop is seen by the tick that follows its message (the inbox is read by
 :meth:`poll`, which the tree's sensors behaviour calls first thing in every tick, and that
-same tick switches the lamp off); ``on_estop`` hooks, run on the executor thread as the
-message arrives, let a caller wake the loop at once (the benchmark and
-:class:`~drivers.ros2.lamp.Ros2Lamp`'s users do not need it).
+same tick switches the lamp off: at the mission's 20 Hz, 49 ms at the 95th percentile
+from the e-stop message to the lamp-off message, ``benchmarks/bench_ros2.py``).
+``on_estop`` hooks, run on the executor thread as a pressed message arrives, let a caller
+act sooner than the next tick (nothing in the mission uses them yet).
 """
 
 from __future__ import annotations

@@ -124,6 +124,7 @@ class TestBot:
         self._statuses: list[GoalStatus] = []
         self._last_safety_s = -math.inf
         self._last_amcl_s = -math.inf
+        self.odom_published = 0
 
     # -- lifecycle ----------------------------------------------------------------
     def start(self) -> TestBot:
@@ -330,6 +331,7 @@ class TestBot:
         msg.twist.twist.linear.x = odo.v_mps
         msg.twist.twist.angular.z = odo.w_radps
         self._p_odom.publish(msg)
+        self.odom_published += 1
 
     def _publish_amcl(self) -> None:
         self._last_amcl_s = time.monotonic()
