@@ -44,7 +44,7 @@ def make_clock(cfg: MissionConfig, shared: dict[str, Any]) -> Any:
     require_ros2(cfg, "ros2.use_sim_time")
     from drivers.ros2.simtime import RosClock
 
-    return RosClock(shared_runtime(cfg, shared), wait_s=cfg.ros2.clock_timeout_s)
+    return RosClock(shared_runtime(cfg, shared), wait_s=cfg.ros2.clock_timeout_s, config_file=str(cfg.path))
 
 
 def fetch_room_grid(cfg: MissionConfig, topic: str) -> Any:

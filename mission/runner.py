@@ -314,6 +314,9 @@ class Mission:
                     f" set it in {self.cfg.path}, or run attended from a terminal:"
                     f" `uvc run {shlex.quote(str(self.cfg.path))} -o {shlex.quote(str(self.run_dir))}`",
                     ExitCode.REFUSED)
+            wait_ready = getattr(self.clock, "wait_ready", None)  # ROS time: /clock must be there
+            if wait_ready is not None:
+                wait_ready()
             stage("plan")
             self.prepared = prepare_plan(self.cfg, self.run_dir, log_note=self.note, progress=plan_progress)
             plan = self.prepared.mission_plan

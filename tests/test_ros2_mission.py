@@ -11,6 +11,7 @@ import os
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -84,3 +85,41 @@ def test_whole_mission_over_ros2_delivers_the_dose(tmp_path: Path) -> None:
     # the lamp ended off; the base was stopped
     assert bot.lamp_commands[-1][1] is False
     assert bot.cmd_vel[-1][1:] == (0.0, 0.0)
+
+
+def test_ros_clock_follows_the_simulators_clock() -> None:
+    from drivers.ros2.runtime import Ros2Runtime
+    from drivers.ros2.simtime import RosClock
+    from drivers.ros2.testbot import TestBot, TestBotSettings
+
+    with TestBot(TestBotSettings(speed=50.0, publish_clock=True)) as bot:
+        runtime = Ros2Runtime("uvc_clock")
+        clock = RosClock(runtime, wait_s=10.0)
+        try:
+            t0 = clock.now()
+            w0 = time.monotonic()
+            clock.sleep(10.0)  # ten ROS seconds: about 0.2 s of wall time at 50x
+            wall = time.monotonic() - w0
+            assert clock.now() - t0 >= 10.0
+            assert wall < 2.0
+            assert abs(clock.now() - bot.sim_time_s()) < 5.0
+        finally:
+            clock.close()
+        assert not runtime.running
+
+
+def test_no_clock_is_one_line_before_anything_is_planned(tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    from mission.cli import main
+
+    text = MISSION.read_text().replace("use_sim_time = true", "use_sim_time = true\nclock_timeout_s = 0.5")
+    room = MISSION.parent.parent / "maps" / "test_room.geojson"
+    text = text.replace('polygon = "../maps/test_room.geojson"', f'polygon = "{room}"')
+    mission = tmp_path / "m.toml"
+    mission.write_text(text)
+    code = main(["run", str(mission), "--headless", "-o", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert code == 3
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert "ros2.use_sim_time = True: no /clock message within 0.5 s" in err
+    assert not (tmp_path / "run" / "plan").exists()

@@ -205,3 +205,38 @@ def test_localisation_jump_mid_dwell_stops_crediting(context: DriverContext) -> 
             loc.close()
             for drv in drivers.all():
                 drv.close()
+
+
+def test_pursuit_over_cmd_vel_steers_in_the_localisation_frame(context: DriverContext) -> None:
+    """[navigator] kind = "pursuit" on a ros2 drive: pure pursuit on odometry, its map
+    transform re-declared from amcl_pose at every update. The localisation says the robot is
+    0.2 m further in x than its odometry: the goal is reached in the localisation's frame."""
+    from drivers.navigator import DiffDriveNavigator, PursuitSettings
+    from drivers.ros2.localisation import LocalisedNavigator
+
+    with _bot() as bot:
+        drive = create("drive", {"kind": "ros2"}, context)
+        loc = Ros2Localisation(context.clock, runtime_for(context.shared))
+        inner = DiffDriveNavigator(drive, context.clock,  # type: ignore[arg-type]
+                                   PursuitSettings(arrival_tolerance_m=0.03, max_speed_mps=0.3))
+        nav = LocalisedNavigator(inner, loc)
+        drive.open()
+        loc.open()
+        try:
+            bot.jump_localisation(0.2, 0.0)
+            wait_for("the offset fix", lambda: abs((loc.pose() or nav.pose()).x_m - 1.2) < 1e-6, poll=drive.poll)
+            wait_for("the bot to subscribe cmd_vel", lambda: loc.runtime.subscribers_of("cmd_vel") >= 1)
+            assert nav.pose().x_m == pytest.approx(1.2, abs=1e-3)
+            nav.start([[1.2, 1.0], [1.7, 1.0]])
+            deadline = time.monotonic() + 15.0
+            while (status := nav.update()).state is NavState.RUNNING:
+                assert time.monotonic() < deadline, f"still running: {status.reason}"
+                time.sleep(0.05)
+            assert status.state is NavState.SUCCEEDED, status.reason
+            wait_for("the base to stop", lambda: bot.world.wheel_speeds() == (0.0, 0.0))
+            true = bot.world.pose()
+            assert true.x_m == pytest.approx(1.5, abs=0.04)  # the map goal minus the localisation's offset
+            assert nav.pose().x_m == pytest.approx(1.7, abs=0.04)
+        finally:
+            loc.close()
+            drive.close()

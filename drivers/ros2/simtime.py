@@ -31,7 +31,8 @@ class RosClock:
     """The latest ``/clock`` as a :class:`~drivers.clock.Clock` (see the module doc)."""
 
     def __init__(self, runtime: Ros2Runtime, *, topic: str = "/clock", wait_s: float = 10.0,
-                 max_wall_factor: float = 2.0) -> None:
+                 max_wall_factor: float = 2.0, config_file: str | None = None) -> None:
+        self.config_file = config_file
         self.runtime = runtime
         self.topic = topic
         self.wait_s = float(wait_s)
@@ -40,6 +41,7 @@ class RosClock:
         self._t: float | None = None
         self._sub: Any = None
         self._count = 0
+        self._gave_up = False
 
     def open(self) -> None:
         if self._sub is not None:
@@ -66,15 +68,27 @@ class RosClock:
                 self._t = t
             self._cond.notify_all()
 
+    def wait_ready(self) -> None:
+        """Wait (once, up to ``wait_s`` of wall time) for the first ``/clock``; raise the
+        one-line :class:`DriverConfigError` if none came (then every :meth:`now` raises it
+        at once)."""
+        with self._cond:
+            if self._t is None and not self._gave_up:
+                self.open()
+                self._cond.wait_for(lambda: self._t is not None, timeout=self.wait_s)
+                self._gave_up = self._t is None
+            if self._t is None:
+                raise DriverConfigError(
+                    f"no {self.runtime.resolve(self.topic)} message within {self.wait_s:g} s: use_sim_time needs a"
+                    " simulator publishing it (or set ros2.use_sim_time = false)", file=self.config_file,
+                    field="ros2.use_sim_time", value=True)
+
     def now(self) -> float:
         with self._cond:
             if self._t is None:
-                self.open()
-                self._cond.wait_for(lambda: self._t is not None, timeout=self.wait_s)
+                self.wait_ready()
             if self._t is None:
-                raise DriverConfigError(
-                    f"no {self.topic} message within {self.wait_s:g} s: use_sim_time needs a simulator publishing"
-                    " it (or set ros2.use_sim_time = false)", field="ros2.use_sim_time", value=True)
+                raise RuntimeError("no ROS time")
             return self._t
 
     def sleep(self, duration_s: float) -> None:
