@@ -36,7 +36,7 @@ def shared_runtime(cfg: MissionConfig, shared: dict[str, Any]) -> Any:
     require_ros2(cfg, "[ros2]")
     from drivers.ros2.runtime import runtime_for
 
-    return runtime_for(shared, node_name=cfg.ros2.node_name)
+    return runtime_for(shared, node_name=cfg.ros2.node_name, use_sim_time=cfg.ros2.use_sim_time)
 
 
 def make_clock(cfg: MissionConfig, shared: dict[str, Any]) -> Any:

@@ -54,6 +54,7 @@ def test_whole_mission_over_ros2_delivers_the_dose(tmp_path: Path) -> None:
         env = dict(os.environ)
         proc = subprocess.run([sys.executable, "-m", "mission", "run", str(MISSION), "--headless", "-o",
                                str(run_dir)], cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
+        end_sim_s = bot.sim_time_s()
     finally:
         bot.stop()
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
@@ -76,6 +77,8 @@ def test_whole_mission_over_ros2_delivers_the_dose(tmp_path: Path) -> None:
     assert max(offsets) == pytest.approx(AMCL_OFFSET_M, abs=1e-6)
     # status out: diagnostics and the dose map reached the graph
     assert diags, "no diagnostics received"
+    stamp = diags[-1].header.stamp
+    assert 0.0 < end_sim_s - (stamp.sec + 1e-9 * stamp.nanosec) < 600.0  # stamped on ROS (sim) time
     names = [st.name for st in diags[-1].status]
     assert names == ["uvc: lamp", "uvc: hazards", "uvc: mission"]
     assert dose_maps, "no dose map received"

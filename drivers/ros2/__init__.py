@@ -8,8 +8,9 @@ and executor thread, shared by every ros2 driver through ``DriverContext.shared`
 :mod:`~drivers.ros2.localisation` (the map pose from ``amcl_pose`` and its covariance gate),
 :mod:`~drivers.ros2.nav2` (the ``nav2`` navigator), :mod:`~drivers.ros2.mapsource` (a
 room from the ``map`` topic), :mod:`~drivers.ros2.status` (diagnostics and the dose map
-out) and :mod:`~drivers.ros2.testbot` (the test robot node: the sim world behind those
-topics).
+out), :mod:`~drivers.ros2.simtime` (ROS time from ``/clock`` as the injected clock),
+:mod:`~drivers.ros2.settings` (``[ros2]`` and the topic type; no ROS import) and
+:mod:`~drivers.ros2.testbot` (the test robot node: the sim world behind those topics).
 
 Importing this package needs nothing from ROS; the modules that talk to ROS import rclpy
 at their top through :mod:`drivers.ros2.runtime`, which says how to install it when it is

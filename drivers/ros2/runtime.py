@@ -38,6 +38,7 @@ try:
     import rclpy.client
     import rclpy.executors
     import rclpy.node
+    import rclpy.parameter
     import rclpy.publisher
     import rclpy.subscription
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -116,9 +117,11 @@ class Inbox(Generic[M]):
 class Ros2Runtime:
     """One rclpy context + node + executor thread (see the module doc)."""
 
-    def __init__(self, node_name: str = DEFAULT_NODE_NAME, *, namespace: str = "") -> None:
+    def __init__(self, node_name: str = DEFAULT_NODE_NAME, *, namespace: str = "", use_sim_time: bool = False) -> None:
         self.node_name = node_name
         self.namespace = namespace
+        #: the node's own clock (message stamps: Nav2 goals, diagnostics) follows /clock
+        self.use_sim_time = use_sim_time
         self._lock = threading.Lock()
         self._users = 0
         self._context: Any = None
@@ -162,7 +165,9 @@ class Ros2Runtime:
         # the context must outlive them so that lamp-off and zero-twist messages still go out
         rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
         try:
-            node = rclpy.node.Node(self.node_name, namespace=self.namespace, context=context)
+            overrides = [rclpy.parameter.Parameter("use_sim_time", value=True)] if self.use_sim_time else []
+            node = rclpy.node.Node(self.node_name, namespace=self.namespace, context=context,
+                                   parameter_overrides=overrides)
             executor = rclpy.executors.SingleThreadedExecutor(context=context)
             executor.add_node(node)
         except BaseException:
@@ -241,11 +246,12 @@ class Ros2Runtime:
         return str(self.node.resolve_topic_name(topic))
 
 
-def runtime_for(shared: dict[str, Any], *, node_name: str = DEFAULT_NODE_NAME) -> Ros2Runtime:
+def runtime_for(shared: dict[str, Any], *, node_name: str = DEFAULT_NODE_NAME,
+                use_sim_time: bool = False) -> Ros2Runtime:
     """The process's runtime in ``shared`` (``DriverContext.shared``), made on first use."""
     runtime = shared.get(SHARED_KEY)
     if runtime is None:
-        runtime = Ros2Runtime(node_name)
+        runtime = Ros2Runtime(node_name, use_sim_time=use_sim_time)
         shared[SHARED_KEY] = runtime
     if not isinstance(runtime, Ros2Runtime):
         raise TypeError(f"DriverContext.shared[{SHARED_KEY!r}] is a {type(runtime).__name__}, not a Ros2Runtime")
