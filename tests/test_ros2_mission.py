@@ -78,7 +78,8 @@ def test_whole_mission_over_ros2_delivers_the_dose(tmp_path: Path) -> None:
     # status out: diagnostics and the dose map reached the graph
     assert diags, "no diagnostics received"
     stamp = diags[-1].header.stamp
-    assert 0.0 < end_sim_s - (stamp.sec + 1e-9 * stamp.nanosec) < 600.0  # stamped on ROS (sim) time
+    stamp_s = stamp.sec + 1e-9 * stamp.nanosec
+    assert 0.5 * end_sim_s < stamp_s < end_sim_s  # stamped on ROS (sim) time, not on the wall clock
     names = [st.name for st in diags[-1].status]
     assert names == ["uvc: lamp", "uvc: hazards", "uvc: mission"]
     assert dose_maps, "no dose map received"
