@@ -2,7 +2,8 @@
 graph: the test robot node here (sim world behind cmd_vel / odom / amcl_pose, the Nav2
 goal interface, the safety and lamp topics, /clock at 400x), the mission in its own
 process as the README's command runs it (``uvc run sim_fixtures/missions/test_room_ros2.toml
---headless``). About 40 s of wall time for 3 hours of mission time."""
+--headless``), with AMCL's covariance blowing up for a while mid-mission. About 45 s of
+wall time for 3 hours of mission time."""
 
 from __future__ import annotations
 
@@ -52,6 +53,23 @@ def test_whole_mission_over_ros2_delivers_the_dose(tmp_path: Path) -> None:
         node.create_subscription(OccupancyGridMsg, "uvc/dose_map", keep(dose_maps), LATCHED_QOS)
         run_dir = tmp_path / "run"
         env = dict(os.environ)
+        jumped = threading.Event()
+
+        def uncertain_mid_mission() -> None:
+            """Once 20 dwell poses are journalled, AMCL's covariance blows up for 0.5 s of wall
+            time (200 s of mission time), then recovers: dwell meanwhile must not be credited."""
+            journal = run_dir / "journal.jsonl"
+            deadline = time.monotonic() + 200.0
+            while time.monotonic() < deadline:
+                if journal.exists() and journal.read_text().count('"event":"pose"') >= 20:
+                    bot.jump_localisation(0.0, 0.0, std_m=0.3)
+                    jumped.set()
+                    time.sleep(0.5)
+                    bot.settings.amcl_std_m = 0.01
+                    return
+                time.sleep(0.05)
+
+        threading.Thread(target=uncertain_mid_mission, daemon=True).start()
         proc = subprocess.run([sys.executable, "-m", "mission", "run", str(MISSION), "--headless", "-o",
                                str(run_dir)], cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
         end_sim_s = bot.sim_time_s()
@@ -75,6 +93,18 @@ def test_whole_mission_over_ros2_delivers_the_dose(tmp_path: Path) -> None:
     offsets = [p["x"] - by_index[p["stop"]]["x"] for p in poses]
     assert min(offsets) == pytest.approx(AMCL_OFFSET_M, abs=1e-6)
     assert max(offsets) == pytest.approx(AMCL_OFFSET_M, abs=1e-6)
+    # the covariance gate: no credit while uncertain, the journal says so, credit again after
+    assert jumped.is_set()
+    gates = [json.loads(line) for line in (run_dir / "journal.jsonl").read_text().splitlines()
+             if '"event":"credit_gate"' in line]
+    assert [g["credited"] for g in gates][:2] == [False, True], gates[:4]
+    assert "exceeds robot.localisation_error_m 0.05 m" in gates[0]["reason"]
+    credits = [json.loads(line) for line in (run_dir / "journal.jsonl").read_text().splitlines()
+               if '"event":"credit"' in line]
+    off, on = gates[0]["t_s"], gates[1]["t_s"]
+    assert on - off > 50.0  # the uncertain spell lasted (mission seconds)
+    assert not [c for c in credits if off < c["t_s"] < on], "dwell credited while the localisation was uncertain"
+    assert [c for c in credits if c["t_s"] < off] and [c for c in credits if c["t_s"] > on]
     # status out: diagnostics and the dose map reached the graph
     assert diags, "no diagnostics received"
     stamp = diags[-1].header.stamp
