@@ -35,6 +35,8 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "mission.cmd_tree",
     "mission.cmd_drivers",
     "mission.cmd_schedule",
+    "mission.cmd_site",
+    "mission.cmd_serve",
 )
 
 
@@ -49,6 +51,8 @@ SUBCOMMAND_OF: dict[str, str] = {
     "tree": "mission.cmd_tree",
     "drivers": "mission.cmd_drivers",
     "schedule": "mission.cmd_schedule",
+    "site": "mission.cmd_site",
+    "serve": "mission.cmd_serve",
 }
 
 

@@ -1,0 +1,356 @@
+"""The robots ``uvc serve`` answers for: one :class:`RobotAgent` per robot of the site.
+
+A :class:`Fleet` owns the agents of a site (one server process, several agents); the
+fleet-manager routes (:mod:`mission.fleet_api`) and ours (:mod:`mission.uvc_api`) call
+them by robot name. An agent runs a room's mission as a headless run does
+(:class:`mission.runner.Mission` with ``headless=True``: the robot's lock, the time
+window, the unattended policy, arming with preflight, clear time and countdown, the
+previous run's resume rules), in its own thread (:class:`mission.threaded.ThreadedMission`),
+and reads position, battery and progress from the mission's snapshots.
+
+What the fleet API can ask of a robot, and nothing more: drive to a pose (a dry run's
+robot only, between missions), stop, start the ``disinfect`` activity of a room, toggle
+teleop (recorded; it changes nothing here), and our own pause, resume and abort of the
+running mission. None of these switches the lamp on: only the mission tree does, after
+its own arming (``trees/lamp.py``); a pause or an abort switch it off at the next tick.
+
+One mission at a time per server process: the mission tree's blackboard (py_trees) is
+process-wide, so two missions in one process would read each other's hazards. A second
+robot's ``disinfect`` while one runs is refused (``success: false`` with the reason);
+run one ``uvc serve`` per robot to disinfect with several robots at once.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from mission.site import SiteConfig
+
+if TYPE_CHECKING:
+    from mission.snapshot import MissionSnapshot
+    from mission.threaded import ThreadedMission
+
+log = logging.getLogger(__name__)
+
+#: The one activity this fleet performs (Open-RMF's ``perform_action`` category).
+DISINFECT = "disinfect"
+#: Operator commands our API may send to a running mission (no "arm": a headless run
+#: confirms by the mission's unattended policy, never by a request).
+COMMANDS = ("pause", "resume", "abort")
+
+#: Process-wide: at most one mission prepared or running (see the module docstring).
+_MISSION_SLOT = threading.Lock()
+_slot_holder: str | None = None
+
+
+@dataclass
+class Navigation:
+    """A dry-run drive between missions: straight to the goal at ``nav_speed_mps``."""
+
+    cmd_id: int
+    start: tuple[float, float, float]
+    goal: tuple[float, float, float]
+    t0_wall: float
+    duration_wall_s: float
+    duration_s: float
+
+    def pose_at(self, now: float) -> tuple[float, float, float]:
+        f = 1.0 if self.duration_wall_s <= 0 else min(1.0, (now - self.t0_wall) / self.duration_wall_s)
+        x = self.start[0] + f * (self.goal[0] - self.start[0])
+        y = self.start[1] + f * (self.goal[1] - self.start[1])
+        return (x, y, self.goal[2] if f >= 1.0 else self.start[2])
+
+    def remaining_s(self, now: float) -> float:
+        if self.duration_wall_s <= 0:
+            return 0.0
+        return max(0.0, self.duration_s * (1.0 - (now - self.t0_wall) / self.duration_wall_s))
+
+
+@dataclass
+class Activity:
+    """A room's mission started by ``start_activity``."""
+
+    cmd_id: int
+    room: str
+    run_dir: Path
+    controller: ThreadedMission
+    path: dict[str, Any]
+    stop_cmd_id: int | None = None
+
+
+@dataclass
+class LastRun:
+    room: str
+    cmd_id: int
+    outcome: str
+    code: int
+    run_dir: Path
+    report: dict[str, Any] | None
+
+
+class Refused(Exception):
+    """A fleet request the robot does not take (the reply's ``success: false``, ``msg``)."""
+
+
+def route_path(legs: Any, map_name: str, start: tuple[float, float, float]) -> dict[str, Any]:
+    """The route the mission drives, as Open-RMF's ``data.path``: ``{map_name, path:
+    [[x, y, yaw], ...]}``, the legs' points in order, each heading to the next."""
+    points: list[tuple[float, float]] = [(start[0], start[1])]
+    for leg in legs:
+        for x, y in leg:
+            p = (float(x), float(y))
+            if math.dist(p, points[-1]) > 1e-9:
+                points.append(p)
+    path: list[list[float]] = []
+    yaw = start[2]
+    for i, (x, y) in enumerate(points):
+        if i + 1 < len(points):
+            nx, ny = points[i + 1]
+            yaw = math.atan2(ny - y, nx - x)
+        path.append([x, y, yaw])
+    return {"map_name": map_name, "path": path}
+
+
+class RobotAgent:
+    """One robot: its pose between missions, its current command, its mission."""
+
+    def __init__(self, name: str, site: SiteConfig, *, clock: Callable[[], float] = time.monotonic) -> None:
+        self.name = name
+        self.site = site
+        self.entry = site.robots[name]
+        self.map_name = site.map_name(name)
+        self._clock = clock
+        self._lock = threading.RLock()
+        self.pose: tuple[float, float, float] = tuple(self.entry.start or (0.0, 0.0, 0.0))  # type: ignore[assignment]
+        self.battery_fraction: float | None = 1.0 if self.entry.dry_run else None
+        self.last_completed_request: int | None = None
+        self.navigation: Navigation | None = None
+        self.activity: Activity | None = None
+        self.last_run: LastRun | None = None
+        self.teleop = False
+        self._watcher: threading.Thread | None = None
+
+    # -- state ----------------------------------------------------------------------
+    def _advance(self) -> None:
+        """Finish a dry-run drive whose time has come (called under the lock)."""
+        nav = self.navigation
+        if nav is None:
+            return
+        now = self._clock()
+        self.pose = nav.pose_at(now)
+        if nav.duration_wall_s <= 0 or now - nav.t0_wall >= nav.duration_wall_s:
+            self.navigation = None
+            self.last_completed_request = nav.cmd_id
+
+    def snapshot(self) -> MissionSnapshot | None:
+        activity = self.activity
+        return None if activity is None else activity.controller.latest()
+
+    def status(self) -> dict[str, Any]:
+        """The fleet manager's per-robot status (Open-RMF's ``RobotUpdateData`` fields)."""
+        with self._lock:
+            self._advance()
+            arrival: dict[str, Any] | None = None
+            snap = self.snapshot()
+            if snap is not None:
+                self.pose = snap.pose_xy_yaw
+                if snap.battery_fraction is not None:
+                    self.battery_fraction = snap.battery_fraction
+            if self.navigation is not None:
+                arrival = {"cmd_id": self.navigation.cmd_id,
+                           "duration": self.navigation.remaining_s(self._clock())}
+            elif self.activity is not None:
+                owed = sum(s.remaining_s for s in snap.stops) if snap is not None else 0.0
+                arrival = {"cmd_id": self.activity.cmd_id, "duration": owed}
+            battery = self.battery_fraction
+            return {
+                "robot_name": self.name,
+                "map_name": self.map_name,
+                "position": {"x": self.pose[0], "y": self.pose[1], "yaw": self.pose[2]},
+                "battery": 0.0 if battery is None else round(100.0 * battery, 3),
+                "last_completed_request": self.last_completed_request,
+                "destination_arrival": arrival,
+                "replan": False,
+            }
+
+    # -- fleet commands ---------------------------------------------------------------
+    def navigate(self, cmd_id: int, map_name: str, x: float, y: float, yaw: float) -> None:
+        with self._lock:
+            self._advance()
+            if self.activity is not None:
+                raise Refused(f"{self.name} is disinfecting room {self.activity.room} (cmd_id"
+                              f" {self.activity.cmd_id}); stop it first")
+            if not self.entry.dry_run:
+                raise Refused(f"{self.name} runs on its missions' drivers: uvc serve drives a robot between rooms"
+                              " only in a dry run (robots.NAME.dry_run = true)")
+            dist = math.hypot(x - self.pose[0], y - self.pose[1])
+            duration_s = dist / self.entry.nav_speed_mps
+            speed = self.entry.speed
+            wall = 0.0 if speed is None else duration_s / speed
+            self.map_name = map_name
+            self.navigation = Navigation(cmd_id, self.pose, (x, y, yaw), self._clock(), wall, duration_s)
+            self._advance()
+            log.info("%s: navigate cmd %d to (%.3f, %.3f, %.3f) on %s", self.name, cmd_id, x, y, yaw, map_name)
+
+    def stop(self, stop_cmd_id: int | None) -> str:
+        """Stop what the robot does: a drive ends where it is; a disinfection is aborted
+        (lamp off at the next tick, then the mission docks and ends). The stop's
+        ``cmd_id`` is the last completed request once the robot has stopped."""
+        with self._lock:
+            self._advance()
+            if self.activity is not None:
+                self.activity.stop_cmd_id = stop_cmd_id
+                self.activity.controller.send("abort")
+                log.warning("%s: stop cmd %d: aborting the disinfection of %s", self.name, stop_cmd_id,
+                            self.activity.room)
+                return f"aborting the disinfection of {self.activity.room}"
+            if self.navigation is not None:
+                self.pose = self.navigation.pose_at(self._clock())
+                self.navigation = None
+            if stop_cmd_id is not None:
+                self.last_completed_request = stop_cmd_id
+            return "stopped"
+
+    def start_disinfection(self, cmd_id: int, room: str, plan_path: Callable[[str], dict[str, Any]] | None = None
+                           ) -> dict[str, Any]:
+        """Run ``room``'s mission (headless: arming and the unattended policy as ``uvc run
+        --headless``); the route it will drive. Blocks while the mission is prepared
+        (lock, plan, drivers)."""
+        global _slot_holder
+        from mission.config import load_config
+        from mission.runner import Mission, RunOptions
+        from mission.threaded import ThreadedMission
+
+        if room not in self.site.rooms:
+            raise Refused(f"unknown room label {room!r} (rooms: {', '.join(sorted(self.site.rooms))})")
+        with self._lock:
+            self._advance()
+            if self.activity is not None:
+                raise Refused(f"{self.name} is already disinfecting room {self.activity.room}")
+            if self.navigation is not None:
+                raise Refused(f"{self.name} is still driving (navigate cmd_id {self.navigation.cmd_id})")
+            if not _MISSION_SLOT.acquire(blocking=False):
+                raise Refused(f"busy: robot {_slot_holder}'s mission runs in this server (one mission at a time"
+                              " per uvc serve process: run one server per robot to disinfect in parallel)")
+            _slot_holder = self.name
+            try:
+                cfg = load_config(self.site.rooms[room].mission)
+                cfg.robot.id = self.name  # the robot's lock is the robot's, whatever the room
+                run_dir = self.site.run_dir(self.name, room)
+                mission = Mission(cfg, RunOptions(dry_run=self.entry.dry_run, headless=True, run_dir=run_dir,
+                                                  speed=self.entry.speed if self.entry.dry_run else None))
+                try:
+                    mission.prepare()
+                except BaseException:
+                    mission.shutdown()
+                    raise
+                controller = ThreadedMission(mission)
+                path = route_path(controller.static.legs, self.map_name, tuple(cfg.start.pose))  # type: ignore[arg-type]
+                self.activity = Activity(cmd_id, room, run_dir, controller, path)
+                controller.start()
+            except BaseException:
+                _slot_holder = None
+                _MISSION_SLOT.release()
+                raise
+            self._watcher = threading.Thread(target=self._watch, args=(self.activity,), daemon=True,
+                                             name=f"uvc-agent-{self.name}")
+            self._watcher.start()
+            log.info("%s: disinfect %s (cmd %d) in %s", self.name, room, cmd_id, run_dir)
+            return path
+
+    def _watch(self, activity: Activity) -> None:
+        """When the mission ends, whatever its outcome: the last completed request."""
+        global _slot_holder
+        controller = activity.controller
+        try:
+            while not controller.finished():
+                time.sleep(0.05)
+            result = controller.result
+            snap = controller.latest()
+            with self._lock:
+                if snap is not None:
+                    self.pose = snap.pose_xy_yaw
+                    if snap.battery_fraction is not None:
+                        self.battery_fraction = snap.battery_fraction
+                if result is not None:
+                    outcome, code, report = result.outcome, int(result.code), result.report
+                else:
+                    err = controller.error
+                    outcome = f"error: {type(err).__name__}: {err}" if err is not None else "unknown"
+                    code, report = 1, None
+                self.last_run = LastRun(activity.room, activity.cmd_id, outcome, code, activity.run_dir, report)
+                self.activity = None
+                self.last_completed_request = (activity.stop_cmd_id if activity.stop_cmd_id is not None
+                                               else activity.cmd_id)
+                log.info("%s: disinfection of %s ended: %s", self.name, activity.room, outcome)
+        finally:
+            controller.shutdown()
+            _slot_holder = None
+            _MISSION_SLOT.release()
+
+    def command(self, command: str) -> None:
+        """Our API's pause / resume / abort of the running mission."""
+        if command not in COMMANDS:
+            raise Refused(f"unknown command {command!r} (one of {', '.join(COMMANDS)})")
+        with self._lock:
+            if self.activity is None:
+                raise Refused(f"{self.name} runs no mission")
+            self.activity.controller.send(command)
+            log.warning("%s: operator %s through the API", self.name, command)
+
+    def wait_idle(self, timeout_s: float) -> bool:
+        """Until the running mission (if any) ended; False on timeout."""
+        watcher = self._watcher
+        if watcher is not None:
+            watcher.join(timeout_s)
+            return not watcher.is_alive()
+        return True
+
+    def shutdown(self) -> None:
+        """The server stops: the mission (if any) is shut down (lamp off, motors stopped)."""
+        activity = self.activity
+        if activity is not None:
+            activity.controller.shutdown()
+        self.wait_idle(15.0)
+
+
+class Fleet:
+    """The site's robots, by name, and the room routes for ``action_paths``."""
+
+    def __init__(self, site: SiteConfig) -> None:
+        self.site = site
+        self.agents = {name: RobotAgent(name, site) for name in site.robots}
+        self._routes: dict[str, dict[str, Any]] = {}
+        self._route_lock = threading.Lock()
+
+    def agent(self, name: str) -> RobotAgent:
+        try:
+            return self.agents[name]
+        except KeyError:
+            raise Refused(f"unknown robot {name!r} (robots: {', '.join(sorted(self.agents))})") from None
+
+    def room_route(self, room: str) -> dict[str, Any]:
+        """The route a room's mission drives (planned once, cached in RUNS_DIR/_plans/ROOM)."""
+        from mission.config import load_config
+        from mission.plan import prepare_plan
+
+        if room not in self.site.rooms:
+            raise Refused(f"unknown room label {room!r} (rooms: {', '.join(sorted(self.site.rooms))})")
+        with self._route_lock:
+            if room not in self._routes:
+                cfg = load_config(self.site.rooms[room].mission)
+                prepared = prepare_plan(cfg, self.site.runs_dir / "_plans" / room)
+                self._routes[room] = route_path(prepared.mission_plan.legs, self.site.site.map_name,
+                                                tuple(cfg.start.pose))  # type: ignore[arg-type]
+            return self._routes[room]
+
+    def shutdown(self) -> None:
+        for agent in self.agents.values():
+            agent.shutdown()
