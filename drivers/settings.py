@@ -177,6 +177,14 @@ def _item_model(annotation: Any) -> type[BaseModel] | None:
     return None
 
 
+def _value_model(annotation: Any) -> type[BaseModel] | None:
+    """The model of a table-of-models field's values (``dict[str, Model]``), else ``None``."""
+    if not _is_mapping(annotation):
+        return None
+    args = typing.get_args(annotation)
+    return _model_of(args[1]) if len(args) == 2 else None
+
+
 @dataclass
 class _Walk:
     names: list[str]
@@ -202,6 +210,12 @@ def _walk(model: type[BaseModel], loc: tuple[int | str, ...]) -> _Walk:
             walk.names.append(str(part))
             walk.path.append(part)
             walk.in_table = True
+            # a table of tables of settings (``[robots.NAME]``): on into the entry's model
+            value_model = _value_model(walk.info.annotation)
+            if value_model is not None and i + 1 < len(loc) and loc[i + 1] != "[key]":
+                current = value_model
+                walk.in_table = False
+                walk.indexed = True  # the entry itself must be a table
             continue
         if isinstance(part, int) and current is None and walk.names and walk.info is not None:
             item = _item_model(walk.info.annotation)

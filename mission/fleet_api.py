@@ -31,7 +31,7 @@ import logging
 from collections.abc import Callable
 from typing import Any
 
-from fastapi import APIRouter, Query
+from fastapi import FastAPI, Query
 from pydantic import BaseModel, ConfigDict, Field
 
 from mission.agent import DISINFECT, Fleet, Refused
@@ -83,12 +83,13 @@ def _refusal(what: str, err: Exception) -> dict[str, Any]:
     return _reply(False, msg)
 
 
-def fleet_router(fleet: Fleet) -> APIRouter:
-    router = APIRouter(tags=["Open-RMF fleet manager"])
+def add_fleet_routes(app: FastAPI, fleet: Fleet) -> None:
+    """The fleet-manager routes on ``app`` (added to it directly: its route table lists them)."""
+    tags: list[str | Any] = ["Open-RMF fleet manager"]
 
     def route(path: str, fn: Callable[..., Any], method: str) -> None:
-        router.add_api_route(PREFIX + path, fn, methods=[method])
-        router.add_api_route(PREFIX + path.rstrip("/"), fn, methods=[method], include_in_schema=False)
+        app.add_api_route(PREFIX + path, fn, methods=[method], tags=tags)
+        app.add_api_route(PREFIX + path.rstrip("/"), fn, methods=[method], tags=tags, include_in_schema=False)
 
     async def status(robot_name: str | None = None) -> dict[str, Any]:
         if robot_name is None:
@@ -156,4 +157,3 @@ def fleet_router(fleet: Fleet) -> APIRouter:
     route("/start_activity/", start_activity, "POST")
     route("/action_paths/", action_paths, "GET")
     route("/toggle_teleop/", toggle_teleop, "POST")
-    return router

@@ -19,9 +19,9 @@ from fastapi import FastAPI
 
 from mission.agent import Fleet
 from mission.auth import AuthMiddleware, Credentials
-from mission.fleet_api import fleet_router
+from mission.fleet_api import add_fleet_routes
 from mission.site import SiteConfig
-from mission.uvc_api import uvc_router
+from mission.uvc_api import add_uvc_routes
 
 log = logging.getLogger(__name__)
 
@@ -34,8 +34,8 @@ def build_app(site: SiteConfig, credentials: Credentials, fleet: Fleet | None = 
     api = FastAPI(title=f"uvc-mission fleet server ({site.site.name})", version="1",
                   description="Open-RMF demo fleet-manager API and uvc's own /uvc/v1. Every path needs"
                               " credentials (bearer token or HTTP basic). No route switches the lamp on.")
-    api.include_router(fleet_router(fleet))
-    api.include_router(uvc_router(fleet))
+    add_fleet_routes(api, fleet)
+    add_uvc_routes(api, fleet)
     return AuthMiddleware(api, credentials), api, fleet
 
 

@@ -40,8 +40,7 @@ from mission.errors import ConfigError
 _LABEL = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 _WORDS = Words(sections=True)
 
-Label = Annotated[str, Expect("1-64 letters, digits, '.', '_' or '-', starting with a letter or digit",
-                              lambda v: _LABEL.fullmatch(v) is not None)]
+LABEL_RULE = "1-64 letters, digits, '.', '_' or '-', starting with a letter or digit"
 Port = Annotated[int, Expect("a port number (0-65535; 0: any free port)", lambda v: 0 <= v <= 65535)]
 Pose = Annotated[list[float], Expect("[x, y, yaw] (metres, radians)", lambda v: len(v) == 3)]
 
@@ -89,8 +88,8 @@ class SiteConfig(Settings):
 
     site: SiteSection = Field(default_factory=SiteSection)
     api: ApiSection = Field(default_factory=ApiSection)
-    rooms: Annotated[dict[Label, RoomEntry], Expect("a table of rooms")] = Field(default_factory=dict)
-    robots: Annotated[dict[Label, RobotEntry], Expect("a table of robots")] = Field(default_factory=dict)
+    rooms: Annotated[dict[str, RoomEntry], Expect("a table of rooms")] = Field(default_factory=dict)
+    robots: Annotated[dict[str, RobotEntry], Expect("a table of robots")] = Field(default_factory=dict)
 
     _path: Path = PrivateAttr(default_factory=lambda: Path("SITE.toml"))
 
@@ -115,6 +114,10 @@ class SiteConfig(Settings):
             raise refuse("rooms", "a site needs at least one room ([rooms.LABEL] with mission = FILE)")
         if not self.robots:
             raise refuse("robots", "a site needs at least one robot ([robots.NAME])")
+        for table, names in (("rooms", self.rooms), ("robots", self.robots)):
+            for name in names:
+                if _LABEL.fullmatch(name) is None:
+                    raise refuse(f"{table}.{name}", f"a name must be {LABEL_RULE}")
         for label, room in self.rooms.items():
             path = (base / room.mission).resolve()
             if not path.is_file():

@@ -25,7 +25,7 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
-from fastapi import APIRouter, HTTPException, Query
+from fastapi import FastAPI, HTTPException, Query
 from fastapi.responses import StreamingResponse
 
 from mission.agent import Fleet, Refused, RobotAgent
@@ -131,18 +131,19 @@ async def journal_events(agent: RobotAgent, after_seq: int, follow: bool) -> Asy
         await asyncio.sleep(EVENT_POLL_S)
 
 
-def uvc_router(fleet: Fleet) -> APIRouter:
-    router = APIRouter(prefix=PREFIX, tags=["uvc"])
+def add_uvc_routes(app: FastAPI, fleet: Fleet) -> None:
+    """Our routes on ``app`` (added to it directly: its route table lists them)."""
+    tags: list[str | Any] = ["uvc"]
 
-    @router.get("/robots")
+    @app.get(PREFIX + "/robots", tags=tags)
     async def robots() -> dict[str, Any]:
         return {"robots": [progress(a) for a in fleet.agents.values()]}
 
-    @router.get("/robots/{robot}/progress")
+    @app.get(PREFIX + "/robots/{robot}/progress", tags=tags)
     async def robot_progress(robot: str) -> dict[str, Any]:
         return progress(_agent(fleet, robot))
 
-    @router.get("/robots/{robot}/report")
+    @app.get(PREFIX + "/robots/{robot}/report", tags=tags)
     def report(robot: str) -> dict[str, Any]:
         agent = _agent(fleet, robot)
         last = agent.last_run
@@ -169,9 +170,9 @@ def uvc_router(fleet: Fleet) -> APIRouter:
         return send
 
     for name in ("pause", "resume", "abort"):
-        router.add_api_route(f"/robots/{{robot}}/{name}", command(name), methods=["POST"], name=name)
+        app.add_api_route(f"{PREFIX}/robots/{{robot}}/{name}", command(name), methods=["POST"], name=name, tags=tags)
 
-    @router.get("/robots/{robot}/events", response_class=StreamingResponse)
+    @app.get(PREFIX + "/robots/{robot}/events", response_class=StreamingResponse, tags=tags)
     async def events(robot: str, after_seq: int = Query(default=-1), follow: bool = True) -> StreamingResponse:
         agent = _agent(fleet, robot)
 
@@ -181,6 +182,4 @@ def uvc_router(fleet: Fleet) -> APIRouter:
 
         return StreamingResponse(body(), media_type="text/event-stream",
                                  headers={"Cache-Control": "no-store", "X-Accel-Buffering": "no"})
-
-    return router
 
