@@ -133,6 +133,10 @@ class RobotAgent:
         self.last_completed_request: int | None = None
         self.navigation: Navigation | None = None
         self.activity: Activity | None = None
+        #: the room whose mission is being prepared (planned) for a start_activity
+        self.preparing: str | None = None
+        #: why a start being prepared must not start (a stop or an abort came meanwhile)
+        self._cancel_start: str | None = None
         self.last_run: LastRun | None = None
         self.teleop = False
         self._watcher: threading.Thread | None = None
@@ -187,6 +191,8 @@ class RobotAgent:
             if self.activity is not None:
                 raise Refused(f"{self.name} is disinfecting room {self.activity.room} (cmd_id"
                               f" {self.activity.cmd_id}); stop it first")
+            if self.preparing is not None:
+                raise Refused(f"{self.name} is preparing the disinfection of room {self.preparing}")
             if not self.entry.dry_run:
                 raise Refused(f"{self.name} runs on its missions' drivers: uvc serve drives a robot between rooms"
                               " only in a dry run (robots.NAME.dry_run = true)")
@@ -211,6 +217,8 @@ class RobotAgent:
                 log.warning("%s: stop cmd %d: aborting the disinfection of %s", self.name, stop_cmd_id,
                             self.activity.room)
                 return f"aborting the disinfection of {self.activity.room}"
+            if self.preparing is not None:
+                self._cancel_start = f"stop cmd_id {stop_cmd_id}"
             if self.navigation is not None:
                 self.pose = self.navigation.pose_at(self._clock())
                 self.navigation = None
@@ -218,11 +226,10 @@ class RobotAgent:
                 self.last_completed_request = stop_cmd_id
             return "stopped"
 
-    def start_disinfection(self, cmd_id: int, room: str, plan_path: Callable[[str], dict[str, Any]] | None = None
-                           ) -> dict[str, Any]:
+    def start_disinfection(self, cmd_id: int, room: str) -> dict[str, Any]:
         """Run ``room``'s mission (headless: arming and the unattended policy as ``uvc run
         --headless``); the route it will drive. Blocks while the mission is prepared
-        (lock, plan, drivers)."""
+        (lock, plan, drivers); a stop or an abort meanwhile cancels the start."""
         global _slot_holder
         from mission.config import load_config
         from mission.runner import Mission, RunOptions
@@ -230,40 +237,48 @@ class RobotAgent:
 
         if room not in self.site.rooms:
             raise Refused(f"unknown room label {room!r} (rooms: {', '.join(sorted(self.site.rooms))})")
-        with self._lock:
+        with self._lock:  # held briefly: status requests must not wait for a plan
             self._advance()
             if self.activity is not None:
                 raise Refused(f"{self.name} is already disinfecting room {self.activity.room}")
+            if self.preparing is not None:
+                raise Refused(f"{self.name} is already preparing the disinfection of room {self.preparing}")
             if self.navigation is not None:
                 raise Refused(f"{self.name} is still driving (navigate cmd_id {self.navigation.cmd_id})")
             if not _MISSION_SLOT.acquire(blocking=False):
                 raise Refused(f"busy: robot {_slot_holder}'s mission runs in this server (one mission at a time"
                               " per uvc serve process: run one server per robot to disinfect in parallel)")
             _slot_holder = self.name
-            try:
-                cfg = load_config(self.site.rooms[room].mission)
-                cfg.robot.id = self.name  # the robot's lock is the robot's, whatever the room
-                run_dir = self.site.run_dir(self.name, room)
-                mission = Mission(cfg, RunOptions(dry_run=self.entry.dry_run, headless=True, run_dir=run_dir,
-                                                  speed=self.entry.speed if self.entry.dry_run else None))
-                try:
-                    mission.prepare()
-                except BaseException:
+            self.preparing = room
+            self._cancel_start = None
+        try:
+            cfg = load_config(self.site.rooms[room].mission)
+            cfg.robot.id = self.name  # the robot's lock is the robot's, whatever the room
+            run_dir = self.site.run_dir(self.name, room)
+            mission = Mission(cfg, RunOptions(dry_run=self.entry.dry_run, headless=True, run_dir=run_dir,
+                                              speed=self.entry.speed if self.entry.dry_run else None))
+            mission.prepare()  # lock, window, unattended policy, previous run, plan, drivers; releases on failure
+            controller = ThreadedMission(mission)
+            path = route_path(controller.static.legs, self.map_name, tuple(cfg.start.pose))  # type: ignore[arg-type]
+            with self._lock:
+                if self._cancel_start is not None:  # never started: the lamp was never on
                     mission.shutdown()
-                    raise
-                controller = ThreadedMission(mission)
-                path = route_path(controller.static.legs, self.map_name, tuple(cfg.start.pose))  # type: ignore[arg-type]
+                    raise Refused(f"{self.name}: the disinfection of {room} was cancelled while it was prepared"
+                                  f" ({self._cancel_start})")
                 self.activity = Activity(cmd_id, room, run_dir, controller, path)
+                self.preparing = None
                 controller.start()
-            except BaseException:
-                _slot_holder = None
-                _MISSION_SLOT.release()
-                raise
-            self._watcher = threading.Thread(target=self._watch, args=(self.activity,), daemon=True,
-                                             name=f"uvc-agent-{self.name}")
-            self._watcher.start()
-            log.info("%s: disinfect %s (cmd %d) in %s", self.name, room, cmd_id, run_dir)
-            return path
+        except BaseException:
+            with self._lock:
+                self.preparing = None
+            _slot_holder = None
+            _MISSION_SLOT.release()
+            raise
+        self._watcher = threading.Thread(target=self._watch, args=(self.activity,), daemon=True,
+                                         name=f"uvc-agent-{self.name}")
+        self._watcher.start()
+        log.info("%s: disinfect %s (cmd %d) in %s", self.name, room, cmd_id, run_dir)
+        return path
 
     def _watch(self, activity: Activity) -> None:
         """When the mission ends, whatever its outcome: the last completed request."""
@@ -300,6 +315,10 @@ class RobotAgent:
         if command not in COMMANDS:
             raise Refused(f"unknown command {command!r} (one of {', '.join(COMMANDS)})")
         with self._lock:
+            if self.activity is None and self.preparing is not None and command == "abort":
+                self._cancel_start = "aborted through the API"
+                log.warning("%s: abort through the API: the start being prepared is cancelled", self.name)
+                return
             if self.activity is None:
                 raise Refused(f"{self.name} runs no mission")
             self.activity.controller.send(command)

@@ -48,8 +48,9 @@ def progress(agent: RobotAgent) -> dict[str, Any]:
     snap = agent.snapshot()
     out: dict[str, Any] = {
         "robot": agent.name,
-        "state": "disinfecting" if activity is not None else "driving" if agent.navigation is not None else "idle",
-        "room": activity.room if activity is not None else None,
+        "state": ("disinfecting" if activity is not None else "preparing" if agent.preparing is not None
+                  else "driving" if agent.navigation is not None else "idle"),
+        "room": activity.room if activity is not None else agent.preparing,
         "cmd_id": activity.cmd_id if activity is not None else None,
         "position": status["position"],
         "battery_percent": status["battery"],

@@ -35,6 +35,16 @@ def write_credentials(folder: Path, mode: int = 0o600) -> Path:
     return path
 
 
+def _attended_mission(folder: Path) -> Path:
+    """The test room with nobody to confirm it clear: a headless run refuses it."""
+    text = (MISSIONS / "test_room.toml").read_text(encoding="utf-8")
+    text = text.replace("unattended = true", "unattended = false").replace('name = "test_room"', 'name = "attended"')
+    text = text.replace('"../maps/test_room.geojson"', f'"{FIXTURES / "maps" / "test_room.geojson"}"')
+    path = folder / "attended.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
 def write_site(folder: Path, robots: str | None = None) -> Path:
     """A site of the test room (and the HRI Lab, never run) in ``folder``, runs under it."""
     path = folder / "SITE.toml"
@@ -52,6 +62,9 @@ mission = "{MISSIONS / 'test_room.toml'}"
 
 [rooms.hri_lab]
 mission = "{MISSIONS / 'hri_lab.toml'}"
+
+[rooms.attended]
+mission = "{_attended_mission(folder)}"
 """ + (robots or """
 [robots.uvc1]
 dry_run = true

@@ -6,12 +6,15 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+
+import mission.agent as agent_module
 
 from .fleet_rig import FleetClient, Running, running_server, write_site
 
@@ -147,6 +150,41 @@ def test_pause_resume_and_abort_a_running_disinfection(served: Running, rmf: Fle
         # no mission: a command is a 409, an unknown robot a 404
         assert http.post("/uvc/v1/robots/slow/pause").status_code == 409
         assert http.post("/uvc/v1/robots/nobody/abort").status_code == 404
+
+
+def test_status_answers_while_a_mission_is_prepared_and_a_stop_cancels_the_start(served: Running,
+                                                                               rmf: FleetClient) -> None:
+    replies: list[dict[str, Any]] = []
+    starter = threading.Thread(target=lambda: replies.append(
+        FleetClient(served.client()).start_activity("uvc2", 41, "disinfect", "test_room")))
+    starter.start()
+    with served.client() as http:
+        deadline = time.monotonic() + 10.0
+        while http.get("/uvc/v1/robots/uvc2/progress").json()["state"] != "preparing":
+            assert time.monotonic() < deadline and starter.is_alive(), replies
+            time.sleep(0.01)
+        # the other robots' status is not held up by the plan being made
+        t0 = time.perf_counter()
+        assert rmf.status("uvc1")["success"] is True and rmf.status("uvc2")["success"] is True
+        assert time.perf_counter() - t0 < 1.0
+        assert http.get("/uvc/v1/robots/uvc2/progress").json()["room"] == "test_room"
+        assert rmf.navigate("uvc2", 43, [1.0, 1.0, 0.0], "L1")["success"] is False
+        assert rmf.stop_running("uvc2", running_cmd_id=41, stop_cmd_id=42)["success"] is True
+        starter.join(60.0)
+        assert replies[0]["success"] is False and "cancelled while it was prepared" in replies[0]["msg"]
+        p = http.get("/uvc/v1/robots/uvc2/progress").json()
+        assert p["state"] == "idle" and p["mission"] is None and p["last_completed_request"] == 42
+    assert served.server.fleet.agents["uvc2"].activity is None
+    assert agent_module._MISSION_SLOT.acquire(blocking=False)  # released: the next start may run
+    agent_module._MISSION_SLOT.release()
+
+
+def test_a_room_nobody_can_confirm_is_refused_by_the_headless_rules(served: Running, rmf: FleetClient) -> None:
+    reply = rmf.start_activity("uvc2", 51, "disinfect", "attended")
+    assert reply["success"] is False and "a headless run needs safety.unattended = true" in reply["msg"]
+    assert served.server.fleet.agents["uvc2"].activity is None
+    assert agent_module._MISSION_SLOT.acquire(blocking=False)
+    agent_module._MISSION_SLOT.release()
 
 
 def test_unknown_robot_room_and_activity_are_refused_in_the_contract(served: Running, rmf: FleetClient) -> None:
