@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import logging
 import math
+import shutil
 import threading
 import time
 from collections.abc import Callable
@@ -44,6 +45,44 @@ DISINFECT = "disinfect"
 #: Operator commands our API may send to a running mission (no "arm": a headless run
 #: confirms by the mission's unattended policy, never by a request).
 COMMANDS = ("pause", "resume", "abort")
+
+#: How long a start_activity sent again waits for the first one's preparation (s).
+PREPARE_WAIT_S = 60.0
+_PLAN_LOCKS: dict[tuple[str, str], threading.Lock] = {}
+_PLAN_LOCKS_GUARD = threading.Lock()
+
+
+def _plan_lock(robot: str, room: str) -> threading.Lock:
+    with _PLAN_LOCKS_GUARD:
+        return _PLAN_LOCKS.setdefault((robot, room), threading.Lock())
+
+
+def shared_plan_dir(site: SiteConfig, room: str) -> Path:
+    """Where a room's plan is kept for every robot of the site: RUNS_DIR/_plans/ROOM."""
+    return site.runs_dir / "_plans" / room
+
+
+def seed_plan(site: SiteConfig, robot: str, room: str) -> bool:
+    """Copy the room's shared plan into the robot's run folder when it has none (one
+    plan per room, not per robot; the runner checks its hash against the inputs and
+    plans again if it does not match). True when it copied."""
+    source = shared_plan_dir(site, room) / "plan"
+    target = site.run_dir(robot, room) / "plan"
+    with _plan_lock("", room):
+        if (target / "plan.json").exists() or not (source / "plan.json").exists():
+            return False
+        shutil.copytree(source, target, dirs_exist_ok=True)
+    return True
+
+
+def share_plan(site: SiteConfig, robot: str, room: str) -> None:
+    """The robot's plan of the room becomes the shared one when there is none yet."""
+    source = site.run_dir(robot, room) / "plan"
+    target = shared_plan_dir(site, room) / "plan"
+    with _plan_lock("", room):
+        if (source / "plan.json").exists() and not (target / "plan.json").exists():
+            shutil.copytree(source, target, dirs_exist_ok=True)
+
 
 #: Process-wide: at most one mission prepared or running (see the module docstring).
 _MISSION_SLOT = threading.Lock()
@@ -93,6 +132,7 @@ class LastRun:
     code: int
     run_dir: Path
     report: dict[str, Any] | None
+    path: dict[str, Any] | None = None
 
 
 class Refused(Exception):
@@ -135,6 +175,8 @@ class RobotAgent:
         self.activity: Activity | None = None
         #: the room whose mission is being prepared (planned) for a start_activity
         self.preparing: str | None = None
+        self._preparing_cmd: int | None = None
+        self._prepared = threading.Condition(self._lock)
         #: why a start being prepared must not start (a stop or an abort came meanwhile)
         self._cancel_start: str | None = None
         self.last_run: LastRun | None = None
@@ -239,6 +281,9 @@ class RobotAgent:
             raise Refused(f"unknown room label {room!r} (rooms: {', '.join(sorted(self.site.rooms))})")
         with self._lock:  # held briefly: status requests must not wait for a plan
             self._advance()
+            retried = self._retry_reply(cmd_id, room)
+            if retried is not None:
+                return retried
             if self.activity is not None:
                 raise Refused(f"{self.name} is already disinfecting room {self.activity.room}")
             if self.preparing is not None:
@@ -250,6 +295,7 @@ class RobotAgent:
                               " per uvc serve process: run one server per robot to disinfect in parallel)")
             _slot_holder = self.name
             self.preparing = room
+            self._preparing_cmd = cmd_id
             self._cancel_start = None
         try:
             cfg = load_config(self.site.rooms[room].mission)
@@ -257,7 +303,10 @@ class RobotAgent:
             run_dir = self.site.run_dir(self.name, room)
             mission = Mission(cfg, RunOptions(dry_run=self.entry.dry_run, headless=True, run_dir=run_dir,
                                               speed=self.entry.speed if self.entry.dry_run else None))
-            mission.prepare()  # lock, window, unattended policy, previous run, plan, drivers; releases on failure
+            with self.fleet_plan_lock(room):  # not while the same plan is made ahead (Fleet.preplan)
+                seed_plan(self.site, self.name, room)
+                mission.prepare()  # lock, window, unattended policy, previous run, plan, drivers; releases on failure
+                share_plan(self.site, self.name, room)
             controller = ThreadedMission(mission)
             path = route_path(controller.static.legs, self.map_name, tuple(cfg.start.pose))  # type: ignore[arg-type]
             with self._lock:
@@ -266,11 +315,13 @@ class RobotAgent:
                     raise Refused(f"{self.name}: the disinfection of {room} was cancelled while it was prepared"
                                   f" ({self._cancel_start})")
                 self.activity = Activity(cmd_id, room, run_dir, controller, path)
-                self.preparing = None
+                self.preparing = self._preparing_cmd = None
+                self._prepared.notify_all()
                 controller.start()
         except BaseException:
             with self._lock:
-                self.preparing = None
+                self.preparing = self._preparing_cmd = None
+                self._prepared.notify_all()
             _slot_holder = None
             _MISSION_SLOT.release()
             raise
@@ -279,6 +330,23 @@ class RobotAgent:
         self._watcher.start()
         log.info("%s: disinfect %s (cmd %d) in %s", self.name, room, cmd_id, run_dir)
         return path
+
+    def _retry_reply(self, cmd_id: int, room: str) -> dict[str, Any] | None:
+        """The reply to a start_activity the client sends again (its reply timed out: the
+        adapter retries with the same cmd_id): the same route once the mission runs or ran;
+        while it is being prepared, it waits for that (the lock held: called under it)."""
+        if self.preparing == room and self._preparing_cmd == cmd_id:
+            self._prepared.wait_for(lambda: self._preparing_cmd != cmd_id, timeout=PREPARE_WAIT_S)
+        activity, last = self.activity, self.last_run
+        if activity is not None and activity.cmd_id == cmd_id and activity.room == room:
+            return activity.path
+        if activity is None and last is not None and last.cmd_id == cmd_id and last.room == room and last.path:
+            return last.path
+        return None
+
+    def fleet_plan_lock(self, room: str) -> Any:
+        """The lock of this robot's plan of ``room`` (shared with :meth:`Fleet.preplan`)."""
+        return _plan_lock(self.name, room)
 
     def _watch(self, activity: Activity) -> None:
         """When the mission ends, whatever its outcome: the last completed request."""
@@ -300,7 +368,8 @@ class RobotAgent:
                     err = controller.error
                     outcome = f"error: {type(err).__name__}: {err}" if err is not None else "unknown"
                     code, report = 1, None
-                self.last_run = LastRun(activity.room, activity.cmd_id, outcome, code, activity.run_dir, report)
+                self.last_run = LastRun(activity.room, activity.cmd_id, outcome, code, activity.run_dir, report,
+                                        activity.path)
                 self.activity = None
                 self.last_completed_request = (activity.stop_cmd_id if activity.stop_cmd_id is not None
                                                else activity.cmd_id)
@@ -347,6 +416,8 @@ class Fleet:
         self.site = site
         self.agents = {name: RobotAgent(name, site) for name in site.robots}
         self._routes: dict[str, dict[str, Any]] = {}
+        #: (robot, room) whose plan :meth:`preplan` made or found
+        self.preplanned: set[tuple[str, str]] = set()
         self._route_lock = threading.Lock()
 
     def agent(self, name: str) -> RobotAgent:
@@ -365,10 +436,37 @@ class Fleet:
         with self._route_lock:
             if room not in self._routes:
                 cfg = load_config(self.site.rooms[room].mission)
-                prepared = prepare_plan(cfg, self.site.runs_dir / "_plans" / room)
+                with _plan_lock("", room):  # the shared plan (see seed_plan)
+                    prepared = prepare_plan(cfg, shared_plan_dir(self.site, room))
                 self._routes[room] = route_path(prepared.mission_plan.legs, self.site.site.map_name,
                                                 tuple(cfg.start.pose))  # type: ignore[arg-type]
             return self._routes[room]
+
+    def preplan(self, stop: threading.Event | None = None) -> None:
+        """Make (or check) every robot's plan of every room ahead, in its run folder's
+        cache (a room is planned once: the other robots get a copy, :func:`seed_plan`), so
+        that a ``start_activity`` answers within the adapter's timeout (5 s) instead of
+        planning first. One plan at a time; a robot's start waits for the plan of its room
+        if that is being made."""
+        from mission.config import load_config
+        from mission.plan import prepare_plan
+
+        for room, entry in self.site.rooms.items():
+            for name in self.agents:
+                if stop is not None and stop.is_set():
+                    return
+                try:
+                    cfg = load_config(entry.mission)
+                    with _plan_lock(name, room):
+                        t0 = time.monotonic()
+                        seed_plan(self.site, name, room)
+                        prepared = prepare_plan(cfg, self.site.run_dir(name, room))
+                        share_plan(self.site, name, room)
+                    log.info("preplan: %s for %s: %s plan (%.1f s)", room, name, prepared.source,
+                             time.monotonic() - t0)
+                    self.preplanned.add((name, room))
+                except Exception as err:  # told now; the start_activity will say it again
+                    log.warning("preplan: %s for %s: %s: %s", room, name, type(err).__name__, err)
 
     def shutdown(self) -> None:
         for agent in self.agents.values():

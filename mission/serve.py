@@ -3,14 +3,16 @@
 :func:`build_app` assembles the FastAPI application of a site (a :class:`~mission.agent.Fleet`
 of robot agents, :mod:`mission.fleet_api`, :mod:`mission.uvc_api`) behind
 :class:`~mission.auth.AuthMiddleware`; :class:`Server` is uvicorn's server that also
-says where it listens (the port it bound when asked for port 0) and shuts the fleet
-down (every mission's lamp off) when it stops.
+says where it listens (the port it bound when asked for port 0), makes the rooms' plans
+ahead (``site.preplan``: :meth:`~mission.agent.Fleet.preplan`), and shuts the fleet down
+(every mission's lamp off) when it stops.
 """
 
 from __future__ import annotations
 
 import logging
 import sys
+import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -46,6 +48,7 @@ class Server(uvicorn.Server):
         super().__init__(config)
         self.fleet = fleet
         self.bound: tuple[str, int] | None = None
+        self._stop_preplan = threading.Event()
 
     async def startup(self, sockets: Sequence[Any] | None = None) -> None:
         await super().startup(sockets=list(sockets) if sockets is not None else None)
@@ -55,9 +58,13 @@ class Server(uvicorn.Server):
                 self.bound = (host, port)
                 scheme = "https" if self.config.ssl_certfile else "http"
                 print(f"uvc serve: listening on {scheme}://{host}:{port}", file=sys.stderr, flush=True)
+                if self.fleet.site.site.preplan:
+                    threading.Thread(target=self.fleet.preplan, args=(self._stop_preplan,), daemon=True,
+                                     name="uvc-preplan").start()
                 return
 
     async def shutdown(self, sockets: Sequence[Any] | None = None) -> None:
+        self._stop_preplan.set()
         try:
             await super().shutdown(sockets=list(sockets) if sockets is not None else None)
         finally:

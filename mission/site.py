@@ -53,6 +53,9 @@ class SiteSection(Settings):
     runs_dir: NonEmptyStr = Field(
         default="runs", description="run folders: RUNS_DIR/ROBOT/ROOM (relative to the site file)"
     )
+    preplan: Bool = Field(
+        default=True, description="uvc serve makes every robot's plan of every room when it starts (cached)"
+    )
 
 
 class ApiSection(Settings):

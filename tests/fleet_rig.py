@@ -45,27 +45,29 @@ def _attended_mission(folder: Path) -> Path:
     return path
 
 
-def write_site(folder: Path, robots: str | None = None) -> Path:
-    """A site of the test room (and the HRI Lab, never run) in ``folder``, runs under it."""
+def write_site(folder: Path, robots: str | None = None, *, preplan: bool = False, rooms: str | None = None) -> Path:
+    """A site of the test room (the HRI Lab and a room nobody can confirm, never run) in
+    ``folder``, runs under it; no plans made ahead unless ``preplan`` (the HRI Lab's takes long)."""
     path = folder / "SITE.toml"
     path.write_text(
         f"""
 [site]
 name = "test_site"
 runs_dir = "runs"
+preplan = {"true" if preplan else "false"}
 
 [api]
 credentials = "credentials.toml"
 
 [rooms.test_room]
 mission = "{MISSIONS / 'test_room.toml'}"
-
+""" + (rooms if rooms is not None else f"""
 [rooms.hri_lab]
 mission = "{MISSIONS / 'hri_lab.toml'}"
 
 [rooms.attended]
 mission = "{_attended_mission(folder)}"
-""" + (robots or """
+""") + (robots or """
 [robots.uvc1]
 dry_run = true
 start = [1.0, 1.0, 0.0]

@@ -6,15 +6,18 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 
 import mission.agent as agent_module
+from mission.agent import shared_plan_dir
 
 from .fleet_rig import FleetClient, Running, running_server, write_site
 
@@ -187,6 +190,26 @@ def test_a_room_nobody_can_confirm_is_refused_by_the_headless_rules(served: Runn
     agent_module._MISSION_SLOT.release()
 
 
+def test_a_start_activity_sent_again_after_a_timeout_gets_the_same_route(served: Running,
+                                                                        rmf: FleetClient) -> None:
+    # the adapter's client gives up after 5 s and sends the same cmd_id again ("retry");
+    # here the plan must be made (a second or more), the client waits 0.3 s
+    for plan in (served.site.run_dir("uvc2", "test_room") / "plan", shared_plan_dir(served.site, "test_room") / "plan"):
+        shutil.rmtree(plan, ignore_errors=True)
+    with served.client() as impatient, pytest.raises(httpx.ReadTimeout):
+        impatient.post("/open-rmf/rmf_demos_fm/start_activity?robot_name=uvc2&cmd_id=61",
+                       json={"activity": "disinfect", "label": "test_room"}, timeout=0.3)
+    again = rmf.start_activity("uvc2", 61, "disinfect", "test_room")  # waits for the first one's preparation
+    assert again["success"] is True, again
+    assert rmf.start_activity("uvc2", 61, "disinfect", "test_room") == again
+    other = rmf.start_activity("uvc2", 62, "disinfect", "test_room")
+    assert other["success"] is False and "already disinfecting" in other["msg"]
+    rmf.wait_completed("uvc2", 61, timeout_s=90.0)
+    assert rmf.start_activity("uvc2", 61, "disinfect", "test_room") == again  # it ran: the same answer
+    runs = served.server.fleet.agents["uvc2"].last_run
+    assert runs is not None and runs.cmd_id == 61 and runs.outcome == "complete"
+
+
 def test_unknown_robot_room_and_activity_are_refused_in_the_contract(served: Running, rmf: FleetClient) -> None:
     # the reference fleet manager answers 200 with success false (its client retries HTTP errors)
     assert rmf.status("nobody") == {"success": False, "msg": rmf.status("nobody")["msg"], "data": {}}
@@ -207,7 +230,6 @@ def test_unknown_robot_room_and_activity_are_refused_in_the_contract(served: Run
     assert rmf.status("uvc2")["data"]["last_completed_request"] != 3
     with served.client() as http:
         assert http.get("/uvc/v1/robots/nobody/progress").status_code == 404
-        assert http.get("/uvc/v1/robots/uvc2/report").status_code == 404  # no run yet
 
 
 @pytest.mark.parametrize(("method", "url", "body", "loc"), [
@@ -250,7 +272,35 @@ def test_uvc_v1_lists_the_robots_and_serves_its_openapi(served: Running) -> None
         assert "/open-rmf/rmf_demos_fm/start_activity/" in spec["paths"]
 
 
-def test_the_site_s_run_folders_hold_each_robot_s_run(served: Running) -> None:
+def test_the_site_s_run_folders_hold_each_robot_s_run_and_one_plan_per_room(served: Running) -> None:
     runs = Path(served.site.site.runs_dir)
     assert (runs / "uvc1" / "test_room" / "report.json").is_file()
     assert (runs / "uvc1" / "test_room" / "journal.jsonl").is_file()
+    shared = json.loads((runs / "_plans" / "test_room" / "plan" / "plan.json").read_text())
+    for robot in ("uvc1", "slow"):
+        mine = json.loads((runs / robot / "test_room" / "plan" / "plan.json").read_text())
+        assert mine["plan_hash"] == shared["plan_hash"]
+    reports = [json.loads((runs / robot / "test_room" / "report.json").read_text()) for robot in ("uvc1", "slow")]
+    assert [r["plan_source"] for r in reports] == ["planned", "cache"]  # the second robot took the first's plan
+
+
+def test_uvc_serve_makes_the_rooms_plans_ahead(tmp_path: Path) -> None:
+    site = write_site(tmp_path, rooms="", robots="[robots.uvc9]\ndry_run = true\nstart = [1.0, 1.0, 0.0]\n",
+                      preplan=True)
+    with running_server(site) as running:
+        fleet = running.server.fleet
+        deadline = time.monotonic() + 60.0
+        while ("uvc9", "test_room") not in fleet.preplanned:
+            assert time.monotonic() < deadline, "the test room was not planned ahead"
+            time.sleep(0.1)
+        assert (tmp_path / "runs" / "uvc9" / "test_room" / "plan" / "plan.json").is_file()
+        with running.client() as http:
+            rmf = FleetClient(http)
+            assert http.get("/uvc/v1/robots/uvc9/report").status_code == 404  # no run yet
+            t0 = time.perf_counter()
+            assert rmf.start_activity("uvc9", 1, "disinfect", "test_room")["success"] is True
+            started_s = time.perf_counter() - t0
+            rmf.wait_completed("uvc9", 1, timeout_s=90.0)
+            report = http.get("/uvc/v1/robots/uvc9/report").json()
+    assert report["plan_source"] == "cache"  # the start took the plan made ahead
+    assert started_s < 5.0  # within the adapter's timeout (planning alone took about that)
