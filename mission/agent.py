@@ -43,8 +43,9 @@ log = logging.getLogger(__name__)
 #: The one activity this fleet performs (Open-RMF's ``perform_action`` category).
 DISINFECT = "disinfect"
 #: Operator commands our API may send to a running mission (no "arm": a headless run
-#: confirms by the mission's unattended policy, never by a request).
-COMMANDS = ("pause", "resume", "abort")
+#: confirms by the mission's unattended policy, never by a request; "skip" leaves the
+#: current stop to the compensation pass).
+COMMANDS = ("pause", "resume", "abort", "skip")
 
 #: How long a start_activity sent again waits for the first one's preparation (s).
 PREPARE_WAIT_S = 60.0
@@ -133,6 +134,8 @@ class LastRun:
     run_dir: Path
     report: dict[str, Any] | None
     path: dict[str, Any] | None = None
+    static: Any = None  #: the run's MissionStatic
+    snapshot: Any = None  #: its last MissionSnapshot
 
 
 class Refused(Exception):
@@ -198,6 +201,16 @@ class RobotAgent:
     def snapshot(self) -> MissionSnapshot | None:
         activity = self.activity
         return None if activity is None else activity.controller.latest()
+
+    def view(self) -> tuple[Any, MissionSnapshot | None]:
+        """The running (else the last) mission's static view and latest snapshot, for a
+        remote console; ``(None, None)`` before any."""
+        activity, last = self.activity, self.last_run
+        if activity is not None:
+            return activity.controller.static, activity.controller.latest()
+        if last is not None:
+            return last.static, last.snapshot
+        return None, None
 
     def status(self) -> dict[str, Any]:
         """The fleet manager's per-robot status (Open-RMF's ``RobotUpdateData`` fields)."""
@@ -369,7 +382,7 @@ class RobotAgent:
                     outcome = f"error: {type(err).__name__}: {err}" if err is not None else "unknown"
                     code, report = 1, None
                 self.last_run = LastRun(activity.room, activity.cmd_id, outcome, code, activity.run_dir, report,
-                                        activity.path)
+                                        activity.path, controller.static, snap)
                 self.activity = None
                 self.last_completed_request = (activity.stop_cmd_id if activity.stop_cmd_id is not None
                                                else activity.cmd_id)

@@ -116,7 +116,55 @@ def logging_off_the_terminal(run_dir: str) -> Iterator[None]:
             root.addHandler(h)
 
 
+def run_remote_console(args: argparse.Namespace) -> int:
+    """``uvc console --remote URL --robot NAME --credentials FILE``: the console over the
+    API (:class:`mission.remote.RemoteController`). Quitting it leaves the mission running
+    on the server; its exit code is the mission's outcome's once it ended, else 0."""
+    local = [flag for flag, on in (("MISSION.toml", args.mission), ("--dry-run", args.dry_run),
+                                   ("--speed", args.speed is not None), ("--scenario", args.scenario is not None),
+                                   ("--resume", args.resume), ("--ack-unclean", args.ack_unclean),
+                                   ("-o", args.run_dir is not None)) if on]
+    if local:
+        raise CliError(f"--remote takes no {', '.join(local)}: the server runs the mission", ExitCode.USAGE)
+    if args.robot is None or args.credentials is None:
+        raise CliError("--remote needs --robot NAME and --credentials FILE", ExitCode.USAGE)
+    terminal = sys.__stderr__
+    if not (sys.stdin.isatty() and terminal is not None and terminal.isatty()):
+        raise CliError("uvc console needs a terminal", ExitCode.USAGE)
+    from mission.auth import load_credentials
+    from mission.remote import RemoteController, RemoteError
+
+    credentials = load_credentials(args.credentials)
+    try:
+        controller = RemoteController(args.remote, args.robot, credentials)
+    except RemoteError as err:
+        raise CliError(str(err), ExitCode.DRIVER) from err
+    from mission.console import create_app
+
+    app = create_app(controller)
+    try:
+        with logging_off_the_terminal(""):
+            app.run()
+    finally:
+        controller.shutdown()
+    snap = controller.latest()
+    if snap is not None:
+        print(f"uvc console: {controller.static.name} on {args.robot}: {snap.outcome or 'still running on the server'}"
+              f" at t={snap.t_s:.0f} s, lamp {snap.lamp_state}", file=sys.stderr)
+    if snap is None or snap.outcome is None:
+        return 0
+    from mission.runner import exit_code_for
+
+    return int(exit_code_for(snap.outcome))
+
+
 def run_console(args: argparse.Namespace) -> int:
+    if args.remote is not None:
+        return run_remote_console(args)
+    if args.mission is None:
+        raise CliError("uvc console needs MISSION.toml (or --remote URL)", ExitCode.USAGE)
+    if args.robot is not None or args.credentials is not None:
+        raise CliError("--robot and --credentials go with --remote", ExitCode.USAGE)
     if (args.speed is not None or args.scenario is not None) and not args.dry_run:
         raise CliError("--speed and --scenario need --dry-run (a real robot runs in real time)", ExitCode.USAGE)
     terminal = sys.__stderr__  # where Textual draws
@@ -198,7 +246,12 @@ def register(subparsers: Any) -> None:
         description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("mission", metavar="MISSION.toml", help="the mission config")
+    parser.add_argument("mission", metavar="MISSION.toml", nargs="?", help="the mission config (not with --remote)")
+    parser.add_argument("--remote", metavar="URL",
+                        help="the console of a robot served by `uvc serve` at URL (with --robot and --credentials)")
+    parser.add_argument("--robot", help="with --remote: the robot's name in the site file")
+    parser.add_argument("--credentials", type=Path,
+                        help="with --remote: a credentials file as uvc serve's (token, or user and password)")
     parser.add_argument("--dry-run", action="store_true", help="sim drivers and the sim clock")
     parser.add_argument("--speed", type=_speed, default=None, metavar="N",
                         help="with --dry-run: run the sim clock N times faster than real time")

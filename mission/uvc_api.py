@@ -5,10 +5,13 @@
   dwell delivered and still owed (the dose is delivered as dwell at the planned stops),
   the lamp (commanded and read), hazards, pause, the outcome;
 * ``GET /uvc/v1/robots/{robot}/report``: the report of the robot's last run (``report.json``);
-* ``POST /uvc/v1/robots/{robot}/pause`` | ``resume`` | ``abort``: operator commands to
-  the running mission. Abort is always taken; resume re-arms under the mission's own
-  rules (preflight, clear time, the unattended policy's confirmation, countdown), as
-  the console's ``r`` does. There is no command that arms or switches the lamp on;
+* ``GET /uvc/v1/robots/{robot}/mission``: the running (else last) mission's static view
+  and latest snapshot (:mod:`mission.snapshot`), what ``uvc console --remote`` shows;
+* ``POST /uvc/v1/robots/{robot}/pause`` | ``resume`` | ``abort`` | ``skip``: operator
+  commands to the running mission (skip leaves the current stop to the compensation
+  pass). Abort is always taken; resume re-arms under the mission's own rules
+  (preflight, clear time, the unattended policy's confirmation, countdown), as the
+  console's ``r`` does. There is no command that arms or switches the lamp on;
 * ``GET /uvc/v1/robots/{robot}/events[?after_seq=N&follow=false]``: the journal of the
   robot's current (else last) run as server-sent events (``id`` the line's ``seq``,
   ``event`` its event name, ``data`` the JSON line); it follows new runs until the
@@ -20,6 +23,7 @@ An unknown robot is a 404, a command with no mission running a 409.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -170,7 +174,16 @@ def add_uvc_routes(app: FastAPI, fleet: Fleet) -> None:
         send.__name__ = name
         return send
 
-    for name in ("pause", "resume", "abort"):
+    @app.get(PREFIX + "/robots/{robot}/mission", tags=tags)
+    async def mission_view(robot: str) -> dict[str, Any]:
+        """The running (else last) mission's static view and latest snapshot, as the
+        console shows them (``uvc console --remote``)."""
+        static, snap = _agent(fleet, robot).view()
+        if static is None:
+            raise HTTPException(status_code=404, detail=f"{robot} has run no mission yet")
+        return {"static": dataclasses.asdict(static), "snapshot": None if snap is None else dataclasses.asdict(snap)}
+
+    for name in ("pause", "resume", "abort", "skip"):
         app.add_api_route(f"{PREFIX}/robots/{{robot}}/{name}", command(name), methods=["POST"], name=name, tags=tags)
 
     @app.get(PREFIX + "/robots/{robot}/events", response_class=StreamingResponse, tags=tags)

@@ -51,6 +51,7 @@ EXPECTED = {
     ("GET", "/uvc/v1/robots"), ("GET", "/uvc/v1/robots/uvc1/progress"), ("GET", "/uvc/v1/robots/uvc1/report"),
     ("GET", "/uvc/v1/robots/uvc1/events"), ("POST", "/uvc/v1/robots/uvc1/pause"),
     ("POST", "/uvc/v1/robots/uvc1/resume"), ("POST", "/uvc/v1/robots/uvc1/abort"),
+    ("POST", "/uvc/v1/robots/uvc1/skip"), ("GET", "/uvc/v1/robots/uvc1/mission"),
     ("GET", "/openapi.json"), ("GET", "/docs"), ("GET", "/docs/oauth2-redirect"), ("GET", "/redoc"),
 }
 
