@@ -58,6 +58,35 @@ def _plan_lock(robot: str, room: str) -> threading.Lock:
         return _PLAN_LOCKS.setdefault((robot, room), threading.Lock())
 
 
+class _RunLog:
+    """``RUN_DIR/run.log`` while the robot's mission runs, as ``uvc run`` writes it (the
+    process's INFO lines: one mission at a time per process); the terminal keeps its level,
+    and the logging levels are put back when the run ends."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.handler = logging.FileHandler(run_dir / "run.log")
+        self.handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        self.handler.setLevel(logging.INFO)
+        root = logging.getLogger()
+        self.root_level = root.level
+        self.terminal: list[logging.Handler] = []
+        root.addHandler(self.handler)
+        if root.level > logging.INFO:
+            for h in root.handlers:
+                if type(h) is logging.StreamHandler and h.level == logging.NOTSET:
+                    h.setLevel(root.level)
+                    self.terminal.append(h)
+            root.setLevel(logging.INFO)
+
+    def close(self) -> None:
+        root = logging.getLogger()
+        root.removeHandler(self.handler)
+        self.handler.close()
+        root.setLevel(self.root_level)
+        for h in self.terminal:
+            h.setLevel(logging.NOTSET)
+
+
 def shared_plan_dir(site: SiteConfig, room: str) -> Path:
     """Where a room's plan is kept for every robot of the site: RUNS_DIR/_plans/ROOM."""
     return site.runs_dir / "_plans" / room
@@ -185,6 +214,7 @@ class RobotAgent:
         self.last_run: LastRun | None = None
         self.teleop = False
         self._watcher: threading.Thread | None = None
+        self._run_log: _RunLog | None = None
 
     # -- state ----------------------------------------------------------------------
     def _advance(self) -> None:
@@ -316,6 +346,8 @@ class RobotAgent:
             run_dir = self.site.run_dir(self.name, room)
             mission = Mission(cfg, RunOptions(dry_run=self.entry.dry_run, headless=True, run_dir=run_dir,
                                               speed=self.entry.speed if self.entry.dry_run else None))
+            run_dir.mkdir(parents=True, exist_ok=True)
+            self._run_log = _RunLog(run_dir)
             with self.fleet_plan_lock(room):  # not while the same plan is made ahead (Fleet.preplan)
                 seed_plan(self.site, self.name, room)
                 mission.prepare()  # lock, window, unattended policy, previous run, plan, drivers; releases on failure
@@ -332,6 +364,7 @@ class RobotAgent:
                 self._prepared.notify_all()
                 controller.start()
         except BaseException:
+            self._close_run_log()
             with self._lock:
                 self.preparing = self._preparing_cmd = None
                 self._prepared.notify_all()
@@ -343,6 +376,11 @@ class RobotAgent:
         self._watcher.start()
         log.info("%s: disinfect %s (cmd %d) in %s", self.name, room, cmd_id, run_dir)
         return path
+
+    def _close_run_log(self) -> None:
+        run_log, self._run_log = self._run_log, None
+        if run_log is not None:
+            run_log.close()
 
     def _retry_reply(self, cmd_id: int, room: str) -> dict[str, Any] | None:
         """The reply to a start_activity the client sends again (its reply timed out: the
@@ -389,6 +427,7 @@ class RobotAgent:
                 log.info("%s: disinfection of %s ended: %s", self.name, activity.room, outcome)
         finally:
             controller.shutdown()
+            self._close_run_log()
             _slot_holder = None
             _MISSION_SLOT.release()
 

@@ -125,7 +125,7 @@ class AuthMiddleware:
         self.credentials = credentials
 
     async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
-        if scope["type"] != "http":
+        if scope["type"] not in ("http", "websocket"):  # lifespan
             await self.app(scope, receive, send)
             return
         header = None
@@ -138,7 +138,10 @@ class AuthMiddleware:
             await self.app(scope, receive, send)
             return
         client = scope.get("client") or ("?", 0)
-        log.warning("401 %s %s from %s: %s", scope.get("method"), scope.get("path"), client[0], why)
+        log.warning("401 %s %s from %s: %s", scope.get("method", "WEBSOCKET"), scope.get("path"), client[0], why)
+        if scope["type"] == "websocket":  # no websocket routes; refused all the same
+            await send({"type": "websocket.close", "code": 1008})
+            return
         body = json.dumps({"success": False, "msg": "unauthorized", "detail": "unauthorized"}).encode()
         await send({"type": "http.response.start", "status": 401, "headers": [
             (b"content-type", b"application/json"),

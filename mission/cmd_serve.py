@@ -7,7 +7,10 @@ robot (:mod:`mission.agent`). It binds the site's ``api.host`` (default loopback
 port; the line ``uvc serve: listening on URL`` names it). The credentials file (the
 site's ``api.credentials`` or ``--credentials``) must exist and be private to its owner:
 otherwise ``uvc serve`` refuses to start (one line, exit 3). ``--ssl-certfile`` and
-``--ssl-keyfile`` are uvicorn's TLS options. SIGINT / SIGTERM stop the server: every
+``--ssl-keyfile`` are uvicorn's TLS options. Once it listens, it makes every room's plan
+for every robot (``site.preplan``, default true; a room is planned once and copied to
+each robot's run folder), so a ``start_activity`` answers within Open-RMF's 5 s timeout.
+Each run writes ``RUN_DIR/run.log`` (RUNS_DIR/ROBOT/ROOM) as ``uvc run`` does. SIGINT / SIGTERM stop the server: every
 running mission is shut down (lamp off, motors stopped, journal closed), exit 130 with
 ``uvc: interrupted by SIGTERM``, as for any command.
 """

@@ -32,6 +32,7 @@ from collections.abc import Callable
 from typing import Any
 
 from fastapi import FastAPI, Query
+from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from mission.agent import DISINFECT, Fleet, Refused
@@ -91,17 +92,18 @@ def add_fleet_routes(app: FastAPI, fleet: Fleet) -> None:
         app.add_api_route(PREFIX + path, fn, methods=[method], tags=tags)
         app.add_api_route(PREFIX + path.rstrip("/"), fn, methods=[method], tags=tags, include_in_schema=False)
 
-    async def status(robot_name: str | None = None) -> dict[str, Any]:
+    async def status(robot_name: str | None = None) -> JSONResponse:
+        # polled at 10 Hz by every adapter: plain JSON, past FastAPI's response encoding
         if robot_name is None:
             robots = [agent.status() for agent in fleet.agents.values()]
             out = _reply(True, data={"all_robots": robots})
             out["all_robots"] = robots
-            return out
+            return JSONResponse(out)
         try:
             agent = fleet.agent(robot_name)
         except Refused as err:
-            return _reply(False, str(err), data={})
-        return _reply(True, data=agent.status())
+            return JSONResponse(_reply(False, str(err), data={}))
+        return JSONResponse(_reply(True, data=agent.status()))
 
     def navigate(body: NavigateRequest, robot_name: str = Query(), cmd_id: int = Query()) -> dict[str, Any]:
         d = body.destination

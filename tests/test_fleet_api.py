@@ -276,6 +276,8 @@ def test_the_site_s_run_folders_hold_each_robot_s_run_and_one_plan_per_room(serv
     runs = Path(served.site.site.runs_dir)
     assert (runs / "uvc1" / "test_room" / "report.json").is_file()
     assert (runs / "uvc1" / "test_room" / "journal.jsonl").is_file()
+    log = (runs / "uvc1" / "test_room" / "run.log").read_text()
+    assert "uvc1: disinfect test_room (cmd 21)" in log and "disinfection of test_room ended: complete" in log
     shared = json.loads((runs / "_plans" / "test_room" / "plan" / "plan.json").read_text())
     for robot in ("uvc1", "slow"):
         mine = json.loads((runs / robot / "test_room" / "plan" / "plan.json").read_text())
