@@ -169,8 +169,8 @@ def check_site(site: SiteConfig, credentials: Path | None = None) -> list[str]:
             lines.append(f"warning: room {label}: safety.unattended is false in {room.mission}:"
                          " a disinfect request from the fleet will be refused (nobody there confirms)")
     for name, robot in site.robots.items():
-        lines.append(f"robot {name}: {'dry run' if robot.dry_run else 'the missions drivers'},"
-                     f" map {site.map_name(name)}")
+        drivers = "dry run" if robot.dry_run else "the missions' drivers"
+        lines.append(f"robot {name}: {drivers}, map {site.map_name(name)}")
     cred_file = credentials or (Path(site.api.credentials) if site.api.credentials else None)
     if cred_file is None:
         raise ConfigError("no credentials file: set api.credentials or give --credentials", file=site.path,

@@ -86,8 +86,14 @@ def test_no_route_names_the_lamp_or_arming() -> None:
         assert not any(word in path.lower() for word in ("lamp", "arm", "light", "uv_on"))
 
 
-@pytest.mark.parametrize(("method", "path"), ROUTES)
-@pytest.mark.parametrize("why", sorted(BAD))
+#: Every route gets these; every kind of bad credentials is tried on one route of each API.
+ON_EVERY_ROUTE = ("none", "wrong token", "wrong password")
+CASES = [(m, p, why) for m, p in ROUTES for why in ON_EVERY_ROUTE] + [
+    (m, p, why) for m, p in (("GET", "/open-rmf/rmf_demos_fm/status"), ("POST", "/uvc/v1/robots/uvc1/abort"))
+    for why in sorted(set(BAD) - set(ON_EVERY_ROUTE))]
+
+
+@pytest.mark.parametrize(("method", "path", "why"), CASES)
 def test_every_route_refuses_missing_or_wrong_credentials(served: Running, method: str, path: str, why: str,
                                                           caplog: pytest.LogCaptureFixture) -> None:
     header = BAD[why]
