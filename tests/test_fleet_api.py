@@ -204,10 +204,11 @@ def test_a_start_activity_sent_again_after_a_timeout_gets_the_same_route(served:
     assert rmf.start_activity("uvc2", 61, "disinfect", "test_room") == again
     other = rmf.start_activity("uvc2", 62, "disinfect", "test_room")
     assert other["success"] is False and "already disinfecting" in other["msg"]
+    assert rmf.http.post("/uvc/v1/robots/uvc2/abort").status_code == 200  # (a whole run is tested above)
     rmf.wait_completed("uvc2", 61, timeout_s=90.0)
     assert rmf.start_activity("uvc2", 61, "disinfect", "test_room") == again  # it ran: the same answer
     runs = served.server.fleet.agents["uvc2"].last_run
-    assert runs is not None and runs.cmd_id == 61 and runs.outcome == "complete"
+    assert runs is not None and runs.cmd_id == 61 and runs.outcome.startswith("aborted")
 
 
 def test_unknown_robot_room_and_activity_are_refused_in_the_contract(served: Running, rmf: FleetClient) -> None:
@@ -302,6 +303,7 @@ def test_uvc_serve_makes_the_rooms_plans_ahead(tmp_path: Path) -> None:
             t0 = time.perf_counter()
             assert rmf.start_activity("uvc9", 1, "disinfect", "test_room")["success"] is True
             started_s = time.perf_counter() - t0
+            assert http.post("/uvc/v1/robots/uvc9/abort").status_code == 200
             rmf.wait_completed("uvc9", 1, timeout_s=90.0)
             report = http.get("/uvc/v1/robots/uvc9/report").json()
     assert report["plan_source"] == "cache"  # the start took the plan made ahead
