@@ -250,6 +250,11 @@ class SyntheticMap:
     #: Each room's free interior in map metres (door passages and corridors excluded).
     room_polygons: tuple[Polygon, ...]
     negate: bool = False
+    #: Image order: ``i + 1`` on the free cells of ``room_polygons[i]``, 0 elsewhere
+    #: (corridors, door passages, islands, walls).
+    room_labels: NDArray[np.int32] | None = field(default=None, repr=False)
+    #: Image order: ``i + 1`` on the cells of the islands (furniture) of room ``i``.
+    island_labels: NDArray[np.int32] | None = field(default=None, repr=False)
 
     @property
     def height_px(self) -> int:
@@ -384,6 +389,18 @@ def _finish(
         return orient(affine_transform(poly, affine), sign=1.0)
 
     free_polygon = to_world(_polygon_px(plan.free_rects(), plan.islands()))
+    room_labels = np.zeros(shape, dtype=np.int32)
+    island_labels = np.zeros(shape, dtype=np.int32)
+    for i, room in enumerate(plan.rooms):
+        for rect in room.rects:
+            room_labels[rect.slices] = i + 1
+        for island in room.islands:
+            if isinstance(island, Rect):
+                island_labels[island.slices] = i + 1
+            else:
+                box, inside = island.cells()
+                island_labels[box.slices][inside] = i + 1
+    room_labels[island_labels > 0] = 0
     rooms = tuple(to_world(_polygon_px(room.rects, room.islands)) for room in plan.rooms)
     a, b, d, e, xoff, yoff = affine
     seeds = tuple(
@@ -399,6 +416,8 @@ def _finish(
         free_polygon=free_polygon,
         seeds_xy=seeds,
         room_polygons=rooms,
+        room_labels=room_labels,
+        island_labels=island_labels,
     )
 
 
@@ -756,14 +775,17 @@ def floor_map(
     *,
     noisy: bool = True,
     origin: Sequence[float] | None = None,
+    furniture_share: float = 0.33,
+    kind: str = "floor",
 ) -> SyntheticMap:
     """A whole floor filling the map: bands of rooms on both sides of corridors.
 
     Horizontal corridors (1.8-2.4 m) each have a row of rooms (4-7 m deep, 3-8 m wide)
     on either side, every room with one door onto its corridor; a spine corridor on
     the left joins all corridors, so the free region is one connected polygon. About
-    a third of the rooms hold one or two islands. ``origin`` defaults to the map's
-    centre at (0, 0), as GMapping writes it.
+    a third of the rooms (``furniture_share``) hold one or two islands. ``origin``
+    defaults to the map's centre at (0, 0), as GMapping writes it. ``room_polygons`` and
+    ``room_labels`` are the rooms alone (corridors and door passages are no room).
     """
     res = _check_resolution(resolution_m)
     margin = _px(1.0, res)
@@ -797,7 +819,7 @@ def floor_map(
             door = min(_uniform_px(rng, *_DOOR_WIDTH_M, res), w - 2 * door_margin)
             d0 = int(rng.integers(c + door_margin, c + w - door_margin - door + 1))
             passages.append(Rect(door_row[0], door_row[1], d0, d0 + door))
-            if rng.random() < 0.33:
+            if rng.random() < furniture_share:
                 _place_islands(room, int(rng.integers(1, 3)), res, rng)
             rooms.append(room)
             c += w + wall
@@ -824,7 +846,23 @@ def floor_map(
         row = end + wall
 
     plan = _Plan(int(height_px), int(width_px), rooms, passages)
-    return _finish("floor", seed, plan, res, pose, rng if noisy else None)
+    return _finish(kind, seed, plan, res, pose, rng if noisy else None)
+
+
+#: The office floor of the room-segmentation benchmark: 38 x 38 m (about 1,200 m^2 of
+#: floor inside the margin), 20-30 rooms.
+OFFICE_FLOOR_SIDE_M = 38.0
+
+
+def office_floor(seed: int = 0, *, resolution_m: float = 0.05, noisy: bool = True) -> SyntheticMap:
+    """A GMapping-like scan of an office floor of about 1,200 m^2: rooms 3-8 m wide and
+    4-7 m deep along corridors 1.8-2.4 m wide, one door 0.8-1.2 m wide each, two rooms in
+    three furnished (1-2 boxes or pillars each); :func:`floor_map` at 38 x 38 m.
+    ``room_polygons`` / ``room_labels`` are the generator's rooms (the ground truth of a
+    room segmentation), ``island_labels`` each room's furniture."""
+    res = _check_resolution(resolution_m)
+    side = int(round(OFFICE_FLOOR_SIDE_M / res))
+    return floor_map(side, side, res, seed, noisy=noisy, furniture_share=0.67, kind="office_floor")
 
 
 # ------------------------------------------------------------------ fixtures

@@ -175,3 +175,50 @@ def _scale_bar(canvas: NDArray[np.uint8], px_per_m: float, thickness: int) -> No
         cv2.line(canvas, (x, y0 - 6), (x, y0), TEXT_BGR, thickness)
     label = f"{length_m:g} m"
     cv2.putText(canvas, label, (x0, y0 - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, TEXT_BGR, 1, cv2.LINE_AA)
+
+
+#: Room fills of ``rooms.png`` (BGR), used in turn.
+ROOM_COLOURS_BGR = (
+    (180, 119, 31), (14, 127, 255), (44, 160, 44), (40, 39, 214), (189, 103, 148),
+    (75, 86, 140), (194, 119, 227), (34, 189, 188), (207, 190, 23), (127, 127, 127),
+)
+ROOMS_ALPHA = 0.4
+
+
+def render_rooms(
+    path: str | Path,
+    grid: OccupancyGrid,
+    rooms: list[tuple[str, shapely.Polygon, tuple[float, float]]],
+    *,
+    margin_m: float = 1.0,
+) -> tuple[int, int]:
+    """Draw labelled rooms ``(label, polygon, label point)`` (map metres) on the map to
+    the PNG ``path``, each filled in its own colour; returns the picture's (width, height)."""
+    if not rooms:
+        raise InputError("no room to draw", file=Path(path))
+    extent = shapely.box(*shapely.union_all([p for _, p, _ in rooms]).bounds)
+    canvas, to_canvas, px_per_m = _grid_canvas(grid, extent, margin_m)
+    overlay = canvas.copy()
+    for i, (_, polygon, _) in enumerate(rooms):
+        for part in shapely.get_parts(polygon):
+            if isinstance(part, shapely.Polygon):
+                _fill(overlay, part, to_canvas, ROOM_COLOURS_BGR[i % len(ROOM_COLOURS_BGR)])
+    canvas = cast(NDArray[np.uint8], cv2.addWeighted(overlay, ROOMS_ALPHA, canvas, 1.0 - ROOMS_ALPHA, 0.0))
+    thickness = max(1, int(round(min(canvas.shape[:2]) / 500)))
+    for i, (_, polygon, _) in enumerate(rooms):
+        for part in shapely.get_parts(polygon):
+            if isinstance(part, shapely.Polygon):
+                _polyline(canvas, np.asarray(part.exterior.coords), to_canvas,
+                          ROOM_COLOURS_BGR[i % len(ROOM_COLOURS_BGR)], thickness)
+    scale = max(0.4, min(1.0, min(canvas.shape[:2]) / 1500))
+    for label, _, xy in rooms:
+        centre = to_canvas(np.array([xy], dtype=np.float64))[0]
+        (w, h), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+        org = (int(round(centre[0] - w / 2)), int(round(centre[1] + h / 2)))
+        cv2.putText(canvas, label, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 3, cv2.LINE_AA)
+        cv2.putText(canvas, label, org, cv2.FONT_HERSHEY_SIMPLEX, scale, TEXT_BGR, 1, cv2.LINE_AA)
+    _scale_bar(canvas, px_per_m, thickness)
+    out = Path(path)
+    if not cv2.imwrite(str(out), canvas):
+        raise InputError("cannot write the picture", file=out)
+    return int(canvas.shape[1]), int(canvas.shape[0])

@@ -1,0 +1,649 @@
+"""Room segmentation: a floor's free space split into rooms, and the rooms file.
+
+After Bormann et al., "Room Segmentation: Survey, Implementation, and Analysis" (ICRA
+2016) and their ipa_room_segmentation; the code here is our own. :func:`segment_rooms`:
+
+1. **Free space.** The free cells after the closing of :func:`planning.maps.extract.close_free`
+   (so scan noise is gone); then every *island* (a 4-connected group of non-free cells that
+   does not touch the map edge nor the wall around the floor, of at most
+   ``furniture_max_m2``: furniture, pillars, specks) is filled, so furniture never splits a
+   room nor makes a narrow passage the methods could take for a door. Islands are given
+   back at the end: a room's floor area counts free cells only.
+2. **Seeds** (room cores), on the Euclidean distance transform D of that filled free space
+   (D > t is the free space eroded by a disc of radius t):
+
+   * ``morphological``: the free space is eroded step by step (one cell of radius a step)
+     up to a radius just over ``door_width_m / 2``: a door (any passage at most that
+     wide) closes and the regions it joined separate. Every region that vanishes during
+     the erosion is kept as a seed as it was just before it vanished (a narrow room or a
+     closet keeps its own seed); what is left at the last step are the other seeds.
+   * ``distance``: ipa's distance-transform method: the threshold t is chosen that gives
+     the most regions of D > t of at least ``min_room_area_m2 / 4``; those regions are the
+     seeds (no door width needed; on floors with wide doorways it finds them too).
+
+3. **Growing back** (wavefront): a watershed of the filled free space from the seeds on
+   -D (fronts meet at the narrowest place between two seeds: the door), then
+   **slivers**: a piece of a room cut off from its seed, or a room under
+   ``min_room_area_m2`` of floor, never stays a room of its own; it is merged into the
+   neighbour it shares the longest edge with (reported in :attr:`Segmentation.merged`);
+   free cells no seed reached become rooms of their own when large enough.
+4. **Rooms**: labelled ``room_01``, ``room_02``, ... in a deterministic order (from the top
+   left of the map image), each an exact pixel-edge polygon in map metres (furniture
+   inside it; islands larger than ``furniture_max_m2`` stay holes), its floor area, its
+   centroid and a label point well inside it. :attr:`Segmentation.doors` lists each
+   pair of touching rooms and the width of their shared edge.
+
+The rooms file (``rooms.geojson``)
+----------------------------------
+A GeoJSON FeatureCollection in map metres, one Feature per room::
+
+    {"type": "FeatureCollection", "features": [
+      {"type": "Feature",
+       "properties": {"label": "room_01", "area_m2": 23.41, "method": "morphological"},
+       "geometry": {"type": "Polygon", "coordinates": [[[x, y], ...]]}}, ...]}
+
+Only ``label`` (a non-empty string) and the geometry (Polygon or MultiPolygon) are read;
+``area_m2`` (the polygon's area) and ``method`` are information. It is meant to be edited
+by hand: to **merge** two rooms give them the same label (or union their polygons into
+one Feature); to **split** a room draw two Features with their own labels and geometry;
+to drop a room delete its Feature. Rooms must not overlap. A room polygon is used as a
+*zone*: the room planned is the map's free cells inside it (:func:`room_for_seed`,
+``--rooms FILE``), so a polygon may run into the walls around it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, cast
+
+import cv2
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from scipy import ndimage
+from shapely import affinity
+from shapely.geometry import mapping, shape
+from shapely.geometry.base import BaseGeometry
+
+from planning.errors import InputError, RoomError, ZoneError
+from planning.maps.extract import Room, close_free, extract_room
+from planning.maps.occupancy import OccupancyGrid
+from planning.maps.outline import mask_polygons
+
+log = logging.getLogger(__name__)
+
+METHODS = ("morphological", "distance")
+#: Room polygons of a rooms file may overlap by this much (m^2) before it is refused.
+OVERLAP_TOLERANCE_M2 = 1e-6
+
+
+@dataclass(frozen=True)
+class SegmentedRoom:
+    """One room of a segmentation, in map metres."""
+
+    label: str
+    polygon: shapely.Polygon  #: its cells (furniture inside it included)
+    floor_area_m2: float  #: its free cells
+    centroid_xy: tuple[float, float]
+    label_xy: tuple[float, float]  #: the point of the room farthest from its walls
+
+    @property
+    def area_m2(self) -> float:
+        return float(self.polygon.area)
+
+
+@dataclass(frozen=True)
+class Door:
+    """Two touching rooms and their shared edge (the cut between them)."""
+
+    rooms: tuple[str, str]
+    width_m: float
+    xy: tuple[float, float]  #: the middle of the shared edge's cells
+
+
+@dataclass(frozen=True)
+class Merge:
+    """A sliver merged into a room: a room too small, or a piece cut off from its room."""
+
+    area_m2: float
+    into: str
+    xy: tuple[float, float]
+    reason: str
+
+
+@dataclass(frozen=True, eq=False)
+class Segmentation:
+    rooms: list[SegmentedRoom]
+    doors: list[Door]
+    merged: list[Merge]
+    method: str
+    #: image-order label of every cell: 0 none, i + 1 for ``rooms[i]`` (filled free space)
+    labels: NDArray[np.int32] = field(repr=False)
+    #: the filled free space segmented (closed free cells and the islands filled)
+    free_filled: NDArray[np.bool_] = field(repr=False)
+    islands_filled: int = 0
+    seeds: int = 0
+    threshold_m: float = 0.0  #: the erosion radius where the seeds were taken
+    parameters: dict[str, float] = field(default_factory=dict)
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+    def room(self, label: str) -> SegmentedRoom:
+        for r in self.rooms:
+            if r.label == label:
+                return r
+        raise KeyError(label)
+
+
+@dataclass(frozen=True)
+class RoomZone:
+    """A room of a rooms file: its label and geometry (map metres)."""
+
+    label: str
+    geometry: shapely.Polygon | shapely.MultiPolygon
+
+    @property
+    def area_m2(self) -> float:
+        return float(self.geometry.area)
+
+
+# -- segmentation -----------------------------------------------------------------------
+
+
+def segment_rooms(
+    grid: OccupancyGrid,
+    *,
+    method: str = "morphological",
+    door_width_m: float = 1.2,
+    min_room_area_m2: float = 1.0,
+    furniture_max_m2: float = 4.0,
+    closing_radius_m: float = 0.1,
+) -> Segmentation:
+    """The rooms of ``grid``'s free space (module docstring). Deterministic."""
+    source = str(grid.source) if grid.source is not None else None
+    _check(method, door_width_m, min_room_area_m2, furniture_max_m2, closing_radius_m)
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+    res = grid.resolution_m
+    cell_m2 = grid.cell_area_m2
+    free = close_free(grid, closing_radius_m)
+    if not free.any():
+        raise ZoneError("the map has no free cell (after closing)", file=source)
+    filled, n_islands = _fill_islands(free, math.floor(furniture_max_m2 / cell_m2))
+    # work on the free cells' bounding box and a margin of 2 non-free cells
+    rows, cols = np.nonzero(filled)
+    r0, r1 = max(0, int(rows.min()) - 2), min(grid.height, int(rows.max()) + 3)
+    c0, c1 = max(0, int(cols.min()) - 2), min(grid.width, int(cols.max()) + 3)
+    window = np.pad(filled[r0:r1, c0:c1], 1)
+    dist = cast(NDArray[np.float32], cv2.distanceTransform(window.view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE))
+    timings["free_s"] = time.perf_counter() - t0
+    min_cells = min_room_area_m2 / cell_m2
+    if method == "morphological":
+        radius_px = door_width_m / (2 * res) + 1.0
+        seeds, n_seeds = _morphological_seeds(dist, radius_px)
+        threshold_px = radius_px
+    else:
+        seeds, n_seeds, threshold_px = _distance_seeds(dist, max(1.0, min_cells / 4))
+    timings["seeds_s"] = time.perf_counter() - t0 - sum(timings.values())
+    if n_seeds == 0:
+        raise ZoneError(
+            f"no room core is left: every free area is narrower than about {door_width_m:g} m "
+            "(the door width); use a smaller door width",
+            file=source, field="door_width_m", value=door_width_m,
+        )
+    grown = _grow(seeds, window)
+    labels_win, merged_cells = _clean(grown, window, free[r0:r1, c0:c1], min_cells)
+    timings["grow_s"] = time.perf_counter() - t0 - sum(timings.values())
+    labels = np.zeros(grid.shape, dtype=np.int32)
+    labels[r0:r1, c0:c1] = labels_win[1:-1, 1:-1]
+    labels = _renumber(labels)
+    rooms = _rooms(grid, labels, free)
+    names = [r.label for r in rooms]
+    merged = [
+        Merge(area_m2=cells * cell_m2, into=names[into - 1], xy=_cell_xy(grid, r0 + row - 1, c0 + col - 1),
+              reason=reason)
+        for cells, into, row, col, reason in _map_merges(merged_cells, labels_win, labels, r0, c0)
+    ]
+    doors = _doors(grid, labels, names)
+    timings["rooms_s"] = time.perf_counter() - t0 - sum(timings.values())
+    for m in merged:
+        log.info("sliver of %.3f m^2 at (%.2f, %.2f) merged into %s (%s)", m.area_m2, *m.xy, m.into, m.reason)
+    return Segmentation(
+        rooms=rooms,
+        doors=doors,
+        merged=merged,
+        method=method,
+        labels=labels,
+        free_filled=filled,
+        islands_filled=n_islands,
+        seeds=n_seeds,
+        threshold_m=threshold_px * res,
+        parameters={
+            "door_width_m": door_width_m,
+            "min_room_area_m2": min_room_area_m2,
+            "furniture_max_m2": furniture_max_m2,
+            "closing_radius_m": closing_radius_m,
+        },
+        timings_s=timings,
+    )
+
+
+def _check(method: str, door_width_m: float, min_room_area_m2: float, furniture_max_m2: float,
+           closing_radius_m: float) -> None:
+    if method not in METHODS:
+        raise InputError(f"must be one of {', '.join(METHODS)}", field="method", value=method)
+    for name, value in (("door_width_m", door_width_m), ("min_room_area_m2", min_room_area_m2)):
+        if not (math.isfinite(value) and value > 0):
+            raise InputError("must be a positive number", field=name, value=value)
+    for name, value in (("furniture_max_m2", furniture_max_m2), ("closing_radius_m", closing_radius_m)):
+        if not (math.isfinite(value) and value >= 0):
+            raise InputError("must be a number >= 0", field=name, value=value)
+
+
+def _fill_islands(free: NDArray[np.bool_], max_cells: int) -> tuple[NDArray[np.bool_], int]:
+    """``free`` with every island of at most ``max_cells`` non-free cells made free.
+
+    An island is a 4-connected group of non-free cells that does not touch the map edge
+    (the walls around a floor touch the unknown outside, which touches the edge)."""
+    nonfree = np.pad(~free, 1, constant_values=True)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(nonfree.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    if n <= 2:
+        return free.copy(), 0
+    areas = stats[:, cv2.CC_STAT_AREA].astype(np.int64)
+    areas[0] = -1
+    outside = int(lab[0, 0])  # the padding: the map edge and all that touches it
+    island = (areas <= max_cells) & (areas > 0)
+    island[outside] = False
+    filled = free | island[lab[1:-1, 1:-1]]
+    return filled, int(island.sum())
+
+
+def _morphological_seeds(dist: NDArray[np.float32], radius_px: float) -> tuple[NDArray[np.int32], int]:
+    """Erosion step by step up to ``radius_px``: regions vanishing on the way are seeds as
+    they were one step before; the regions of the last step are the others."""
+    seeds = np.zeros(dist.shape, dtype=np.int32)
+    count = 0
+    steps = np.arange(1.0, radius_px, 1.0).tolist() + [radius_px]
+    for i, t in enumerate(steps):
+        n, lab = cv2.connectedComponents((dist > t).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+        if n <= 1:
+            break
+        last = i == len(steps) - 1
+        if last:
+            keep = np.ones(n, dtype=bool)
+        else:
+            peak = ndimage.maximum(dist, lab, index=np.arange(n))
+            keep = np.asarray(peak) <= steps[i + 1]  # nothing of it is left at the next step
+        keep[0] = False
+        if not keep.any():
+            continue
+        ids = np.zeros(n, dtype=np.int32)
+        ids[keep] = count + 1 + np.arange(int(keep.sum()), dtype=np.int32)
+        new = ids[lab]
+        seeds = np.where(new > 0, new, seeds)
+        count += int(keep.sum())
+    return seeds, count
+
+
+def _distance_seeds(dist: NDArray[np.float32], min_cells: float) -> tuple[NDArray[np.int32], int, float]:
+    """ipa's distance method: the threshold with the most regions of at least
+    ``min_cells`` (the lowest of equals); its regions are the seeds."""
+    best: tuple[int, float] = (0, 1.0)
+    top = float(dist.max())
+    for t in np.arange(1.0, top, 1.0):
+        n, _, stats, _ = cv2.connectedComponentsWithStats((dist > t).view(np.uint8), connectivity=4,
+                                                         ltype=cv2.CV_32S)
+        count = int((stats[1:, cv2.CC_STAT_AREA] >= min_cells).sum())
+        if count > best[0]:
+            best = (count, float(t))
+    if best[0] == 0:
+        return np.zeros(dist.shape, dtype=np.int32), 0, 0.0
+    t = best[1]
+    n, lab, stats, _ = cv2.connectedComponentsWithStats((dist > t).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    keep = stats[:, cv2.CC_STAT_AREA] >= min_cells
+    keep[0] = False
+    ids = np.zeros(n, dtype=np.int32)
+    ids[keep] = 1 + np.arange(int(keep.sum()), dtype=np.int32)
+    return ids[lab], int(keep.sum()), t
+
+
+#: the 4-neighbourhood
+_CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], dtype=np.uint8)
+
+
+def _grow(seeds: NDArray[np.int32], free: NDArray[np.bool_]) -> NDArray[np.int32]:
+    """Every free cell labelled by a wavefront from the seeds: one ring of 4-neighbours a
+    step, a cell reached by two fronts at once taking the larger label (deterministic);
+    fronts from seeds eroded alike meet halfway through a door. Free cells of a part of
+    the floor no seed lies in, and non-free cells, are 0."""
+    if int(seeds.max()) > np.iinfo(np.uint16).max:
+        raise InputError("too many room seeds (more than 65535)", field="seeds", value=int(seeds.max()))
+    labels = np.where(free, seeds, 0).astype(np.uint16)
+    todo = free & (labels == 0)
+    while todo.any():
+        spread = cast(NDArray[np.uint16], cv2.dilate(labels, _CROSS))
+        reached = todo & (spread > 0)
+        if not reached.any():
+            break  # the rest lies in parts of the floor no seed is in
+        labels[reached] = spread[reached]
+        todo &= ~reached
+    return labels.astype(np.int32)
+
+
+def _adjacency(labels: NDArray[np.int32]) -> NDArray[np.int64]:
+    """Rows ``(a, b, count)``: 4-adjacent cell pairs with labels a != b, both > 0 (a < b)."""
+    pairs = [
+        np.stack([labels[:, :-1].ravel(), labels[:, 1:].ravel()]),
+        np.stack([labels[:-1, :].ravel(), labels[1:, :].ravel()]),
+    ]
+    p = np.concatenate(pairs, axis=1).astype(np.int64)
+    p = p[:, (p[0] != p[1]) & (p[0] > 0) & (p[1] > 0)]
+    if p.shape[1] == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    p.sort(axis=0)
+    uniq, counts = np.unique(p, axis=1, return_counts=True)
+    return np.column_stack([uniq.T, counts])
+
+
+def _clean(
+    grown: NDArray[np.int32], filled: NDArray[np.bool_], free: NDArray[np.bool_], min_cells: float
+) -> tuple[NDArray[np.int32], list[tuple[int, int, int, int, str]]]:
+    """Each room one 4-connected piece of at least ``min_cells`` free cells: pieces cut off
+    from their room and rooms too small are merged into the neighbour sharing the longest
+    edge, smallest first. Free cells no seed reached (label 0 in ``filled``) are pieces too.
+    Returns the labels and the merges ``(cells, into label, row, col, reason)``."""
+    free_pad = np.pad(free, 1)
+    # split every label into its 4-connected pieces; the largest piece keeps the room
+    pieces = np.zeros(grown.shape, dtype=np.int32)
+    owner: list[int] = [0]
+    reasons: list[str] = [""]
+    base = 0
+    for lab in range(0, int(grown.max()) + 1):
+        mask = (grown == lab) & filled
+        if not mask.any():
+            continue
+        n, comp, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+        pieces[mask] = comp[mask] + base
+        main = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA])) if lab > 0 else -1
+        for k in range(1, n):
+            owner.append(lab if k == main else 0)
+            reasons.append("" if k == main else ("reached by no room" if lab == 0 else "cut off from its room"))
+        base += n - 1
+    n_pieces = base
+    floor = np.bincount(pieces[free_pad], minlength=n_pieces + 1).astype(np.int64)
+    size = np.bincount(pieces.ravel(), minlength=n_pieces + 1).astype(np.int64)
+    # a piece is its own room when it holds a seed's room and is large enough, or when no
+    # room reached it and it is large enough
+    is_room = np.array([owner[i] > 0 or (reasons[i] == "reached by no room") for i in range(n_pieces + 1)])
+    is_room &= floor >= min_cells
+    is_room[0] = False
+    parent = np.arange(n_pieces + 1)
+    for i in range(1, n_pieces + 1):
+        if not is_room[i] and owner[i] > 0:
+            reasons[i] = "under the minimum room area"
+    merges: list[tuple[int, int, int, int, str]] = []
+    adj = _adjacency(pieces)
+    # merge non-rooms, smallest first, into the neighbour (by then resolved) sharing most edge
+    order = sorted((int(size[i]), i) for i in range(1, n_pieces + 1) if not is_room[i])
+    for _, i in order:
+        def root(j: int) -> int:
+            while parent[j] != j:
+                j = int(parent[j])
+            return j
+
+        rows = adj[(adj[:, 0] == i) | (adj[:, 1] == i)]
+        if len(rows) == 0:
+            continue  # an isolated sliver: dropped (no room to merge it into)
+        other = np.where(rows[:, 0] == i, rows[:, 1], rows[:, 0])
+        roots = np.array([root(int(o)) for o in other])
+        valid = roots != i
+        if not valid.any():
+            continue
+        totals: dict[int, int] = {}
+        for r, c in zip(roots[valid].tolist(), rows[valid, 2].tolist(), strict=True):
+            totals[r] = totals.get(r, 0) + c
+        target = max(sorted(totals), key=lambda r: totals[r])
+        parent[i] = target
+        cells = np.argwhere(pieces == i)
+        mid = cells[len(cells) // 2]
+        merges.append((int(floor[i]), target, int(mid[0]), int(mid[1]), reasons[i]))
+    roots_all = np.array([0] + [_find(parent, j) for j in range(1, n_pieces + 1)])
+    kept = roots_all.copy()
+    # pieces whose root is not a room (isolated slivers) are dropped
+    kept[~is_room[roots_all]] = 0
+    out = kept[pieces].astype(np.int32)
+    # merges named by the piece they went into (resolved to its final root)
+    merges = [(c, int(roots_all[t]), r, col, why) for c, t, r, col, why in merges if is_room[roots_all[t]]]
+    return out, merges
+
+
+def _find(parent: NDArray[np.int64], j: int) -> int:
+    while parent[j] != j:
+        j = int(parent[j])
+    return j
+
+
+def _renumber(labels: NDArray[np.int32]) -> NDArray[np.int32]:
+    """Labels 1..n in the order of each room's first cell in the image (row by row)."""
+    flat = labels.ravel()
+    ids, first = np.unique(flat, return_index=True)
+    keep = ids > 0
+    ids, first = ids[keep], first[keep]
+    order = ids[np.argsort(first, kind="stable")]
+    lut = np.zeros(int(flat.max()) + 1, dtype=np.int32)
+    lut[order] = 1 + np.arange(len(order), dtype=np.int32)
+    return lut[labels]
+
+
+def _map_merges(
+    merges: list[tuple[int, int, int, int, str]], window_labels: NDArray[np.int32], labels: NDArray[np.int32],
+    r0: int, c0: int,
+) -> list[tuple[int, int, int, int, str]]:
+    """The merges with the window's piece ids turned into the final room numbers."""
+    out = []
+    for cells, into, row, col, why in merges:
+        hits = labels[r0:r0 + window_labels.shape[0] - 2, c0:c0 + window_labels.shape[1] - 2][
+            window_labels[1:-1, 1:-1] == into]
+        if hits.size:
+            out.append((cells, int(hits[0]), row, col, why))
+    return out
+
+
+def _cell_xy(grid: OccupancyGrid, row: int, col: int) -> tuple[float, float]:
+    x, y = grid.cell_to_world(row, col)
+    return float(x), float(y)
+
+
+def room_label_name(index: int, count: int) -> str:
+    return f"room_{index + 1:0{max(2, len(str(count)))}d}"
+
+
+def _rooms(grid: OccupancyGrid, labels: NDArray[np.int32], free: NDArray[np.bool_]) -> list[SegmentedRoom]:
+    n = int(labels.max())
+    affine = grid.pixel_to_world_affine()
+    floor = np.bincount(labels[free], minlength=n + 1)
+    objects = ndimage.find_objects(labels)
+    out: list[SegmentedRoom] = []
+    for i in range(1, n + 1):
+        sl = objects[i - 1]
+        assert sl is not None  # renumbered: every label 1..n has cells
+        mask = labels[sl] == i
+        polys = mask_polygons(mask, (sl[1].start, sl[0].start))
+        poly_px = max(polys.geoms, key=lambda p: p.area)  # one piece (cleaned), kept safe
+        polygon = cast(shapely.Polygon, affinity.affine_transform(poly_px, affine))
+        inner = cv2.distanceTransform(np.pad(mask, 1).view(np.uint8), cv2.DIST_L2, 3)[1:-1, 1:-1]
+        pr, pc = np.unravel_index(int(np.argmax(inner)), inner.shape)
+        c = polygon.centroid
+        out.append(SegmentedRoom(
+            label=room_label_name(i - 1, n),
+            polygon=polygon,
+            floor_area_m2=float(floor[i]) * grid.cell_area_m2,
+            centroid_xy=(float(c.x), float(c.y)),
+            label_xy=_cell_xy(grid, sl[0].start + int(pr), sl[1].start + int(pc)),
+        ))
+    return out
+
+
+def _doors(grid: OccupancyGrid, labels: NDArray[np.int32], names: list[str]) -> list[Door]:
+    """Each pair of touching rooms, the length of their shared edge and its middle."""
+    adj = _adjacency(labels)
+    doors: list[Door] = []
+    for a, b, count in adj.tolist():
+        # the cells of a next to b (4-neighbours): their middle
+        near_b = cv2.dilate((labels == b).view(np.uint8), np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8))
+        rows, cols = np.nonzero((labels == a) & near_b.astype(bool))
+        doors.append(Door(
+            rooms=(names[a - 1], names[b - 1]),
+            width_m=float(count) * grid.resolution_m,
+            xy=_cell_xy(grid, int(np.median(rows)), int(np.median(cols))),
+        ))
+    return doors
+
+
+# -- the rooms file ---------------------------------------------------------------------
+
+
+def rooms_feature_collection(seg: Segmentation) -> dict[str, Any]:
+    """The segmentation as a rooms file (module docstring)."""
+    features = [
+        {
+            "type": "Feature",
+            "properties": {
+                "label": r.label,
+                "area_m2": round(r.area_m2, 4),
+                "floor_area_m2": round(r.floor_area_m2, 4),
+                "method": seg.method,
+            },
+            "geometry": mapping(r.polygon),
+        }
+        for r in seg.rooms
+    ]
+    return {"type": "FeatureCollection", "features": features}
+
+
+def write_rooms_geojson(path: str | Path, seg: Segmentation) -> None:
+    out = Path(path)
+    try:
+        out.write_text(json.dumps(rooms_feature_collection(seg)) + "\n", encoding="utf-8")
+    except OSError as err:
+        raise InputError(f"cannot write: {err.strerror}", file=out) from err
+
+
+def load_rooms_geojson(path: str | Path) -> list[RoomZone]:
+    """The rooms of a rooms file, Features of one label merged (union), in file order.
+
+    Raises :class:`RoomError` (one line: file, field, value) for anything else than a
+    FeatureCollection of labelled valid polygons that do not overlap."""
+    file = Path(path)
+    try:
+        doc = json.loads(file.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise RoomError("no such file", file=file) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise RoomError(f"cannot read: {err}", file=file) from err
+    except json.JSONDecodeError as err:
+        raise RoomError(f"not valid JSON at line {err.lineno} column {err.colno}: {err.msg}", file=file) from err
+    if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection":
+        kind = doc.get("type") if isinstance(doc, dict) else type(doc).__name__
+        raise RoomError("a rooms file must be a GeoJSON FeatureCollection", file=file, field="type", value=kind)
+    features = doc.get("features")
+    if not isinstance(features, list) or not features:
+        raise RoomError("must be a non-empty list of rooms", file=file, field="features", value=features)
+    parts: dict[str, list[BaseGeometry]] = {}
+    for i, feature in enumerate(features):
+        where = f"features[{i}]"
+        if not isinstance(feature, dict) or feature.get("type") != "Feature":
+            raise RoomError("not a GeoJSON Feature", file=file, field=where)
+        props = feature.get("properties")
+        label = props.get("label") if isinstance(props, dict) else None
+        if not isinstance(label, str) or not label.strip():
+            raise RoomError("every room needs a label (a non-empty string)", file=file,
+                            field=f"{where}.properties.label", value=label)
+        parts.setdefault(label.strip(), []).append(_feature_geometry(feature.get("geometry"), file, where))
+    zones: list[RoomZone] = []
+    for label, geoms in parts.items():
+        geom = shapely.union_all(geoms) if len(geoms) > 1 else geoms[0]
+        geom = shapely.make_valid(geom) if not geom.is_valid else geom
+        polys = [p for p in shapely.get_parts(geom) if isinstance(p, shapely.Polygon) and p.area > 0]
+        union: shapely.Polygon | shapely.MultiPolygon = polys[0] if len(polys) == 1 else shapely.MultiPolygon(polys)
+        zones.append(RoomZone(label=label, geometry=union))
+    _check_overlaps(zones, file)
+    return zones
+
+
+def _feature_geometry(geom: Any, file: Path, where: str) -> shapely.Polygon | shapely.MultiPolygon:
+    field_name = f"{where}.geometry"
+    if not isinstance(geom, dict):
+        raise RoomError("missing geometry", file=file, field=field_name)
+    kind = geom.get("type")
+    if kind not in ("Polygon", "MultiPolygon"):
+        raise RoomError("must be a Polygon or MultiPolygon", file=file, field=f"{field_name}.type", value=kind)
+    try:
+        shp = shape(geom)
+    except Exception as err:  # shapely raises several types for malformed coordinates
+        raise RoomError(f"malformed coordinates: {err}", file=file, field=f"{field_name}.coordinates") from err
+    coords = shapely.get_coordinates(shp)
+    if coords.size == 0 or not np.isfinite(coords).all():
+        raise RoomError("coordinates must be finite numbers (and some)", file=file, field=f"{field_name}.coordinates")
+    if not shp.is_valid:
+        raise RoomError(f"invalid polygon: {shapely.is_valid_reason(shp)}", file=file,
+                        field=f"{field_name}.coordinates")
+    if not shp.area > 0:
+        raise RoomError("has zero area", file=file, field=field_name)
+    return cast(shapely.Polygon | shapely.MultiPolygon, shp)
+
+
+def _check_overlaps(zones: Sequence[RoomZone], file: Path) -> None:
+    geoms = np.array([z.geometry for z in zones], dtype=object)
+    tree = shapely.STRtree(geoms)
+    a, b = tree.query(geoms, predicate="intersects")
+    pick = a < b
+    for i, j in zip(a[pick].tolist(), b[pick].tolist(), strict=True):
+        overlap = float(shapely.intersection(geoms[i], geoms[j]).area)
+        if overlap > OVERLAP_TOLERANCE_M2:
+            raise RoomError(
+                f"rooms {zones[i].label!r} and {zones[j].label!r} overlap by {overlap:.3f} m^2; "
+                "give them one label to merge them, or cut one",
+                file=file, field="features",
+            )
+
+
+def zones_of(seg: Segmentation) -> list[RoomZone]:
+    return [RoomZone(label=r.label, geometry=r.polygon) for r in seg.rooms]
+
+
+def room_for_seed(
+    grid: OccupancyGrid,
+    seed_xy: tuple[float, float],
+    zones: Sequence[RoomZone],
+    *,
+    rooms_source: str,
+    **extract_kwargs: Any,
+) -> Room:
+    """The room holding ``seed_xy``: the map's free cells inside that room's polygon
+    (:func:`planning.maps.extract.extract_room` with the polygon as its zone).
+    :attr:`Room.selection` names the room and where it came from."""
+    point = shapely.Point(seed_xy)
+    hits = [z for z in zones if z.geometry.covers(point)]
+    if not hits:
+        near = min(zones, key=lambda z: z.geometry.distance(point))
+        raise ZoneError(
+            f"no room of {rooms_source} holds the seed (nearest: {near.label}, "
+            f"{near.geometry.distance(point):.2f} m away)",
+            field="seed", value=seed_xy,
+        )
+    zone = hits[0]
+    geom = zone.geometry
+    if isinstance(geom, shapely.MultiPolygon):
+        part = [p for p in geom.geoms if p.covers(point)][0]
+    else:
+        part = geom
+    room = extract_room(grid, zone=part, zone_file=rooms_source, **extract_kwargs)
+    selection = f"room {zone.label} of {rooms_source} ({zone.area_m2:.2f} m^2), holding seed ({seed_xy[0]:g}, " \
+                f"{seed_xy[1]:g}); {room.selection}"
+    return replace(room, selection=selection, seed_xy=(float(seed_xy[0]), float(seed_xy[1])))
