@@ -3,7 +3,13 @@
 ``uvc map inspect MAP.yaml|ROOM.geojson [--seed X,Y | --zone F] [--tolerance-m T] -o DIR``
 prints a summary (source, selection, area, vertices, holes, fidelity, reachable area and
 components, warnings) and writes ``DIR/room.geojson``, ``DIR/reachable.geojson`` and
-``DIR/room.png``.
+``DIR/room.png``. With ``--rooms FILE`` (a rooms file) or ``--rooms auto`` (segmented
+now) the seed selects the room holding it, and the summary names it.
+
+``uvc map rooms FLOOR.yaml -o DIR [--method morphological|distance] [--door-width-m W]``
+splits a floor into rooms (:mod:`planning.maps.rooms`), writes ``DIR/rooms.geojson``
+and ``DIR/rooms.png`` and prints a table: label, area, floor area, centroid; then the
+doors found and the slivers merged.
 """
 
 from __future__ import annotations
@@ -22,7 +28,16 @@ from planning.errors import InputError
 from planning.maps.extract import Reachable, Room, extract_room, polygon_vertex_count, room_from_polygon, room_reachable
 from planning.maps.loader import DEFAULT_MAX_PIXELS, load_map, load_room_geojson
 from planning.maps.occupancy import OccupancyGrid
-from planning.maps.render import render_room
+from planning.maps.render import render_room, render_rooms
+from planning.maps.rooms import (
+    METHODS,
+    Segmentation,
+    load_rooms_geojson,
+    room_for_seed,
+    room_zones,
+    segment_rooms,
+    write_rooms_geojson,
+)
 from planning.maps.simplify import SIMPLIFY_MODES
 
 log = logging.getLogger(__name__)
@@ -59,8 +74,38 @@ def register(subparsers: Any) -> None:
         "--max-pixels", default=str(DEFAULT_MAX_PIXELS), metavar="N",
         help=f"refuse larger images (default {DEFAULT_MAX_PIXELS})",
     )
+    inspect.add_argument(
+        "--rooms", metavar="FILE|auto",
+        help="with --seed: the room of this rooms file (uvc map rooms) holding the seed; auto: segment the map now",
+    )
     inspect.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the three files")
     inspect.set_defaults(func=run_inspect)
+
+    rooms = sub.add_parser(
+        "rooms",
+        help="split a floor map into rooms (rooms.geojson, rooms.png)",
+        description=(
+            "Split a ROS map_server floor map into rooms (doors and narrow passages cut); write rooms.geojson "
+            "(labelled polygons in map metres, editable by hand) and rooms.png to the output folder and print "
+            "the rooms."
+        ),
+    )
+    rooms.add_argument("source", metavar="FLOOR.yaml", help="the floor map")
+    rooms.add_argument("--method", default="morphological", metavar="|".join(METHODS),
+                       help="morphological (default: erosion to the door width) or distance (ipa's threshold)")
+    rooms.add_argument("--door-width-m", default="1.2", metavar="W",
+                       help="passages up to this wide are cut as doors (morphological; default 1.2)")
+    rooms.add_argument("--min-room-area-m2", default="1.0", metavar="A",
+                       help="smaller pieces are merged into a neighbour (default 1.0)")
+    rooms.add_argument("--furniture-max-m2", default="4.0", metavar="A",
+                       help="obstacles up to this large inside a room are furniture (default 4.0)")
+    rooms.add_argument("--closing-m", default="0.1", metavar="R", help="closing radius (default 0.1)")
+    rooms.add_argument(
+        "--max-pixels", default=str(DEFAULT_MAX_PIXELS), metavar="N",
+        help=f"refuse larger images (default {DEFAULT_MAX_PIXELS})",
+    )
+    rooms.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for rooms.geojson and rooms.png")
+    rooms.set_defaults(func=run_rooms)
 
 
 # -- argument parsing (one-line errors, exit code 3) -----------------------------------
@@ -117,20 +162,27 @@ def run_inspect(args: argparse.Namespace) -> int:
     source = Path(args.source)
     suffix = source.suffix.lower()
     grid: OccupancyGrid | None = None
+    rooms_arg: str | None = getattr(args, "rooms", None)
+    if rooms_arg is not None:
+        if seed is None:
+            raise InputError("needs --seed X,Y (the room holding it is taken)", field="--rooms", value=rooms_arg)
+        if args.zone is not None:
+            raise InputError("give one of them, not both", field="--rooms/--zone", value=f"{rooms_arg} / {args.zone}")
     if suffix in MAP_SUFFIXES:
         grid = load_map(source, max_pixels=max_pixels)
-        zone = load_room_geojson(args.zone) if args.zone is not None else None
-        room = extract_room(
-            grid,
-            seed_xy=seed,
-            zone=zone,
-            zone_file=args.zone,
-            closing_radius_m=closing_m,
-            min_area_m2=min_area_m2,
-            simplify=args.simplify,
-            tolerance_m=tolerance_m,
-        )
+        extract_kwargs: dict[str, Any] = {
+            "closing_radius_m": closing_m, "min_area_m2": min_area_m2, "simplify": args.simplify,
+            "tolerance_m": tolerance_m,
+        }
+        if rooms_arg is not None and seed is not None:
+            zones, rooms_source = room_zones(grid, rooms_arg, closing_m)
+            room = room_for_seed(grid, seed, zones, rooms_source=rooms_source, **extract_kwargs)
+        else:
+            zone = load_room_geojson(args.zone) if args.zone is not None else None
+            room = extract_room(grid, seed_xy=seed, zone=zone, zone_file=args.zone, **extract_kwargs)
     elif suffix in ROOM_SUFFIXES:
+        if rooms_arg is not None:
+            raise InputError("--rooms needs a map; the room polygon is used as is", file=source, field="--rooms")
         if args.zone is not None:
             raise InputError("--zone needs a map; the room polygon is used as is", file=source, field="--zone")
         room = room_from_polygon(load_room_geojson(source, seed_xy=seed), source=str(source))
@@ -153,6 +205,57 @@ def run_inspect(args: argparse.Namespace) -> int:
     print(summary(room, reachable, source=source, grid=grid))
     print(f"wrote:      {room_file}, {reach_file}, {png_file}")
     return ExitCode.OK
+
+
+def run_rooms(args: argparse.Namespace) -> int:
+    if args.method not in METHODS:
+        raise InputError(f"must be one of {', '.join(METHODS)}", field="--method", value=args.method)
+    door_m = _number(args.door_width_m, "--door-width-m", positive=True)
+    min_room_m2 = _number(args.min_room_area_m2, "--min-room-area-m2", positive=True)
+    furniture_m2 = _number(args.furniture_max_m2, "--furniture-max-m2", minimum=0.0)
+    closing_m = _number(args.closing_m, "--closing-m", minimum=0.0)
+    max_pixels = _count(args.max_pixels, "--max-pixels")
+    source = Path(args.source)
+    if source.suffix.lower() not in MAP_SUFFIXES:
+        raise InputError(f"expected a map (.yaml), not {source.suffix or 'no suffix'}", file=source)
+    grid = load_map(source, max_pixels=max_pixels)
+    seg = segment_rooms(grid, method=args.method, door_width_m=door_m, min_room_area_m2=min_room_m2,
+                        furniture_max_m2=furniture_m2, closing_radius_m=closing_m)
+    out = Path(args.output)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(f"cannot create the folder: {err.strerror}", file=out, field="--output") from err
+    rooms_file, png_file = out / "rooms.geojson", out / "rooms.png"
+    write_rooms_geojson(rooms_file, seg)
+    render_rooms(png_file, grid, [(r.label, r.polygon, r.label_xy) for r in seg.rooms])
+    print(rooms_table(seg, source=source, grid=grid))
+    print(f"wrote:      {rooms_file}, {png_file}")
+    return ExitCode.OK
+
+
+def rooms_table(seg: Segmentation, *, source: Path, grid: OccupancyGrid) -> str:
+    p = seg.parameters
+    lines = [
+        f"source:     {source} ({grid.width} x {grid.height} px at {grid.resolution_m:g} m)",
+        f"method:     {seg.method} (door width {p['door_width_m']:g} m, seeds at {seg.threshold_m:.2f} m from walls, "
+        f"{seg.seeds} seed(s); {seg.islands_filled} island(s) up to {p['furniture_max_m2']:g} m^2 kept as furniture)",
+        f"rooms:      {len(seg.rooms)}, {sum(r.floor_area_m2 for r in seg.rooms):.2f} m^2 of floor",
+        "",
+        f"{'label':<10} {'area m^2':>9} {'floor m^2':>10} {'centroid x':>11} {'centroid y':>11}",
+    ]
+    for r in seg.rooms:
+        lines.append(
+            f"{r.label:<10} {r.area_m2:>9.2f} {r.floor_area_m2:>10.2f} {r.centroid_xy[0]:>11.2f} {r.centroid_xy[1]:>11.2f}"
+        )
+    lines.append("")
+    for d in seg.doors:
+        lines.append(f"door:       {d.rooms[0]} - {d.rooms[1]}, {d.width_m:.2f} m at ({d.xy[0]:.2f}, {d.xy[1]:.2f})")
+    for m in seg.merged:
+        lines.append(
+            f"sliver:     {m.area_m2:.3f} m^2 at ({m.xy[0]:.2f}, {m.xy[1]:.2f}) merged into {m.into} ({m.reason})"
+        )
+    return "\n".join(lines)
 
 
 def _write_json(path: Path, doc: dict[str, Any]) -> None:

@@ -849,15 +849,15 @@ def floor_map(
     return _finish(kind, seed, plan, res, pose, rng if noisy else None)
 
 
-#: The office floor of the room-segmentation benchmark: 38 x 38 m (about 1,200 m^2 of
-#: floor inside the margin), 20-30 rooms.
-OFFICE_FLOOR_SIDE_M = 38.0
+#: The office floor of the room-segmentation benchmark: 37 x 37 m (1,369 m^2, of which
+#: about 1,150 m^2 free), 20-30 rooms.
+OFFICE_FLOOR_SIDE_M = 37.0
 
 
 def office_floor(seed: int = 0, *, resolution_m: float = 0.05, noisy: bool = True) -> SyntheticMap:
-    """A GMapping-like scan of an office floor of about 1,200 m^2: rooms 3-8 m wide and
+    """A GMapping-like scan of an office floor of 1,369 m^2 (about 1,150 m^2 free): rooms 3-8 m wide and
     4-7 m deep along corridors 1.8-2.4 m wide, one door 0.8-1.2 m wide each, two rooms in
-    three furnished (1-2 boxes or pillars each); :func:`floor_map` at 38 x 38 m.
+    three furnished (1-2 boxes or pillars each); :func:`floor_map` at 37 x 37 m.
     ``room_polygons`` / ``room_labels`` are the generator's rooms (the ground truth of a
     room segmentation), ``island_labels`` each room's furniture."""
     res = _check_resolution(resolution_m)

@@ -490,16 +490,18 @@ def _rooms(grid: OccupancyGrid, labels: NDArray[np.int32], free: NDArray[np.bool
 
 
 def _doors(grid: OccupancyGrid, labels: NDArray[np.int32], names: list[str]) -> list[Door]:
-    """Each pair of touching rooms, the length of their shared edge and its middle."""
+    """Each pair of touching rooms, the width of their cut (the longer side of the box
+    around the cells of one next to the other: a staircase cut is not longer) and its
+    middle."""
     adj = _adjacency(labels)
     doors: list[Door] = []
-    for a, b, count in adj.tolist():
+    for a, b, _ in adj.tolist():
         # the cells of a next to b (4-neighbours): their middle
         near_b = cv2.dilate((labels == b).view(np.uint8), np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8))
         rows, cols = np.nonzero((labels == a) & near_b.astype(bool))
         doors.append(Door(
             rooms=(names[a - 1], names[b - 1]),
-            width_m=float(count) * grid.resolution_m,
+            width_m=float(max(np.ptp(rows), np.ptp(cols)) + 1) * grid.resolution_m,
             xy=_cell_xy(grid, int(np.median(rows)), int(np.median(cols))),
         ))
     return doors
@@ -617,6 +619,15 @@ def zones_of(seg: Segmentation) -> list[RoomZone]:
     return [RoomZone(label=r.label, geometry=r.polygon) for r in seg.rooms]
 
 
+def room_zones(grid: OccupancyGrid, rooms: str | Path, closing_radius_m: float = 0.1) -> tuple[list[RoomZone], str]:
+    """The rooms of ``--rooms``: a rooms file, or ``"auto"`` (``grid`` segmented now with
+    the defaults of :func:`segment_rooms`); and how to name where they came from."""
+    if str(rooms) == "auto":
+        seg = segment_rooms(grid, closing_radius_m=closing_radius_m)
+        return zones_of(seg), f"the automatic segmentation ({seg.method}, {len(seg.rooms)} rooms)"
+    return load_rooms_geojson(rooms), str(rooms)
+
+
 def room_for_seed(
     grid: OccupancyGrid,
     seed_xy: tuple[float, float],
@@ -644,6 +655,9 @@ def room_for_seed(
     else:
         part = geom
     room = extract_room(grid, zone=part, zone_file=rooms_source, **extract_kwargs)
-    selection = f"room {zone.label} of {rooms_source} ({zone.area_m2:.2f} m^2), holding seed ({seed_xy[0]:g}, " \
-                f"{seed_xy[1]:g}); {room.selection}"
+    rest = room.selection.removeprefix(f"zone {rooms_source}").strip()  # e.g. "(largest of 2 free parts ...)"
+    selection = (
+        f"room {zone.label} of {rooms_source} ({zone.area_m2:.2f} m^2), holding the seed "
+        f"({seed_xy[0]:g}, {seed_xy[1]:g})" + (f"; its free cells {rest}" if rest else "")
+    )
     return replace(room, selection=selection, seed_xy=(float(seed_xy[0]), float(seed_xy[1])))
