@@ -88,7 +88,7 @@ def main() -> int:
                                  capture_output=True, text=True).stdout
             r = json.loads(out.strip().splitlines()[-1])
 
-            def fmt(key: str, spec: str) -> str:
+            def fmt(key: str, spec: str, r: dict[str, object] = r) -> str:
                 v = r.get(key)
                 return "-" if v is None else format(v, spec)
 

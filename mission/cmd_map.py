@@ -32,7 +32,6 @@ from planning.maps.render import render_room, render_rooms
 from planning.maps.rooms import (
     METHODS,
     Segmentation,
-    load_rooms_geojson,
     room_for_seed,
     room_zones,
     segment_rooms,
@@ -246,7 +245,8 @@ def rooms_table(seg: Segmentation, *, source: Path, grid: OccupancyGrid) -> str:
     ]
     for r in seg.rooms:
         lines.append(
-            f"{r.label:<10} {r.area_m2:>9.2f} {r.floor_area_m2:>10.2f} {r.centroid_xy[0]:>11.2f} {r.centroid_xy[1]:>11.2f}"
+            f"{r.label:<10} {r.area_m2:>9.2f} {r.floor_area_m2:>10.2f} "
+            f"{r.centroid_xy[0]:>11.2f} {r.centroid_xy[1]:>11.2f}"
         )
     lines.append("")
     for d in seg.doors:

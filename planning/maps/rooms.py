@@ -251,7 +251,9 @@ def _fill_islands(free: NDArray[np.bool_], max_cells: int) -> tuple[NDArray[np.b
     An island is a 4-connected group of non-free cells that does not touch the map edge
     (the walls around a floor touch the unknown outside, which touches the edge)."""
     nonfree = np.pad(~free, 1, constant_values=True)
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(nonfree.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    n, lab_mat, stats, _ = cv2.connectedComponentsWithStats(nonfree.view(np.uint8), connectivity=4,
+                                                            ltype=cv2.CV_32S)
+    lab = cast(NDArray[np.int32], lab_mat)  # ltype=CV_32S
     if n <= 2:
         return free.copy(), 0
     areas = stats[:, cv2.CC_STAT_AREA].astype(np.int64)
@@ -304,7 +306,9 @@ def _distance_seeds(dist: NDArray[np.float32], min_cells: float) -> tuple[NDArra
     if best[0] == 0:
         return np.zeros(dist.shape, dtype=np.int32), 0, 0.0
     t = best[1]
-    n, lab, stats, _ = cv2.connectedComponentsWithStats((dist > t).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    n, lab_mat, stats, _ = cv2.connectedComponentsWithStats((dist > t).view(np.uint8), connectivity=4,
+                                                            ltype=cv2.CV_32S)
+    lab = cast(NDArray[np.int32], lab_mat)  # ltype=CV_32S
     keep = stats[:, cv2.CC_STAT_AREA] >= min_cells
     keep[0] = False
     ids = np.zeros(n, dtype=np.int32)
@@ -475,7 +479,7 @@ def _rooms(grid: OccupancyGrid, labels: NDArray[np.int32], free: NDArray[np.bool
         mask = labels[sl] == i
         polys = mask_polygons(mask, (sl[1].start, sl[0].start))
         poly_px = max(polys.geoms, key=lambda p: p.area)  # one piece (cleaned), kept safe
-        polygon = cast(shapely.Polygon, affinity.affine_transform(poly_px, affine))
+        polygon = affinity.affine_transform(poly_px, affine)
         inner = cv2.distanceTransform(np.pad(mask, 1).view(np.uint8), cv2.DIST_L2, 3)[1:-1, 1:-1]
         pr, pc = np.unravel_index(int(np.argmax(inner)), inner.shape)
         c = polygon.centroid
