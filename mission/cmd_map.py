@@ -252,9 +252,8 @@ def rooms_table(seg: Segmentation, *, source: Path, grid: OccupancyGrid) -> str:
     for d in seg.doors:
         lines.append(f"door:       {d.rooms[0]} - {d.rooms[1]}, {d.width_m:.2f} m at ({d.xy[0]:.2f}, {d.xy[1]:.2f})")
     for m in seg.merged:
-        lines.append(
-            f"sliver:     {m.area_m2:.3f} m^2 at ({m.xy[0]:.2f}, {m.xy[1]:.2f}) merged into {m.into} ({m.reason})"
-        )
+        where = f"merged into {m.into} ({m.reason})" if m.into else f"dropped ({m.reason})"
+        lines.append(f"sliver:     {m.area_m2:.3f} m^2 of floor at ({m.xy[0]:.2f}, {m.xy[1]:.2f}) {where}")
     return "\n".join(lines)
 
 

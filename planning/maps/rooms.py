@@ -109,9 +109,10 @@ class Door:
 
 @dataclass(frozen=True)
 class Merge:
-    """A sliver merged into a room: a room too small, or a piece cut off from its room."""
+    """A sliver merged into a room: a room too small, or a piece cut off from its room
+    (``into`` empty: a piece with no room next to it, dropped)."""
 
-    area_m2: float
+    area_m2: float  #: its free cells
     into: str
     xy: tuple[float, float]
     reason: str
@@ -205,14 +206,14 @@ def segment_rooms(
     rooms = _rooms(grid, labels, free)
     names = [r.label for r in rooms]
     merged = [
-        Merge(area_m2=cells * cell_m2, into=names[into - 1], xy=_cell_xy(grid, r0 + row - 1, c0 + col - 1),
-              reason=reason)
+        Merge(area_m2=cells * cell_m2, into=names[into - 1] if into else "",
+              xy=_cell_xy(grid, r0 + row - 1, c0 + col - 1), reason=reason)
         for cells, into, row, col, reason in _map_merges(merged_cells, labels_win, labels, r0, c0)
     ]
     doors = _doors(grid, labels, names)
     timings["rooms_s"] = time.perf_counter() - t0 - sum(timings.values())
     for m in merged:
-        log.info("sliver of %.3f m^2 at (%.2f, %.2f) merged into %s (%s)", m.area_m2, *m.xy, m.into, m.reason)
+        log.info("sliver of %.3f m^2 at (%.2f, %.2f) merged into %s (%s)", m.area_m2, *m.xy, m.into or "-", m.reason)
     return Segmentation(
         rooms=rooms,
         doors=doors,
@@ -278,9 +279,8 @@ def _morphological_seeds(dist: NDArray[np.float32], radius_px: float) -> tuple[N
         last = i == len(steps) - 1
         if last:
             keep = np.ones(n, dtype=bool)
-        else:
-            peak = ndimage.maximum(dist, lab, index=np.arange(n))
-            keep = np.asarray(peak) <= steps[i + 1]  # nothing of it is left at the next step
+        else:  # nothing of it is left at the next step
+            keep = np.bincount(lab[dist > steps[i + 1]], minlength=n) == 0
         keep[0] = False
         if not keep.any():
             continue
@@ -354,76 +354,80 @@ def _adjacency(labels: NDArray[np.int32]) -> NDArray[np.int64]:
     return np.column_stack([uniq.T, counts])
 
 
-def _clean(
-    grown: NDArray[np.int32], filled: NDArray[np.bool_], free: NDArray[np.bool_], min_cells: float
-) -> tuple[NDArray[np.int32], list[tuple[int, int, int, int, str]]]:
-    """Each room one 4-connected piece of at least ``min_cells`` free cells: pieces cut off
-    from their room and rooms too small are merged into the neighbour sharing the longest
-    edge, smallest first. Free cells no seed reached (label 0 in ``filled``) are pieces too.
-    Returns the labels and the merges ``(cells, into label, row, col, reason)``."""
-    free_pad = np.pad(free, 1)
-    # split every label into its 4-connected pieces; the largest piece keeps the room
+def _pieces(grown: NDArray[np.int32], filled: NDArray[np.bool_]) -> tuple[NDArray[np.int32], list[int], list[str]]:
+    """Every label split into its 4-connected pieces (each label's bounding box only);
+    the largest piece of a label is its room (``owner``), the others are cut off. Free
+    cells no seed reached (label 0) are pieces owned by no room."""
     pieces = np.zeros(grown.shape, dtype=np.int32)
     owner: list[int] = [0]
     reasons: list[str] = [""]
     base = 0
-    for lab in range(0, int(grown.max()) + 1):
-        mask = (grown == lab) & filled
-        if not mask.any():
+    unreached = filled & (grown == 0)
+    boxes: list[tuple[int, tuple[slice, ...] | None]] = [(0, (slice(None), slice(None)) if unreached.any() else None)]
+    boxes += list(enumerate(ndimage.find_objects(grown), start=1))
+    for lab, sl in boxes:
+        if sl is None:
             continue
+        mask = (grown[sl] == lab) & filled[sl]
         n, comp, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
-        pieces[mask] = comp[mask] + base
+        if n <= 1:
+            continue
+        pieces[sl][mask] = comp[mask] + base
         main = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA])) if lab > 0 else -1
         for k in range(1, n):
             owner.append(lab if k == main else 0)
             reasons.append("" if k == main else ("reached by no room" if lab == 0 else "cut off from its room"))
         base += n - 1
-    n_pieces = base
+    return pieces, owner, reasons
+
+
+def _clean(
+    grown: NDArray[np.int32], filled: NDArray[np.bool_], free: NDArray[np.bool_], min_cells: float
+) -> tuple[NDArray[np.int32], list[tuple[int, int, int, int, str]]]:
+    """Each room one 4-connected piece of at least ``min_cells`` free cells: pieces cut off
+    from their room and rooms too small are merged into the neighbour sharing the longest
+    edge, smallest first; free cells no seed reached are a room when large enough, else
+    merged too. A piece with no neighbour to merge into is dropped (into label 0).
+    Returns the labels (of the pieces kept) and the merges ``(cells, into, row, col,
+    reason)``, ``into`` a kept piece or 0 for a dropped one."""
+    pieces, owner, reasons = _pieces(grown, filled)
+    n_pieces = len(owner) - 1
+    free_pad = np.pad(free, 1)
     floor = np.bincount(pieces[free_pad], minlength=n_pieces + 1).astype(np.int64)
     size = np.bincount(pieces.ravel(), minlength=n_pieces + 1).astype(np.int64)
-    # a piece is its own room when it holds a seed's room and is large enough, or when no
-    # room reached it and it is large enough
-    is_room = np.array([owner[i] > 0 or (reasons[i] == "reached by no room") for i in range(n_pieces + 1)])
-    is_room &= floor >= min_cells
+    own = np.array(owner) > 0
+    unreached = np.array([r == "reached by no room" for r in reasons])
+    is_room = (own | unreached) & (floor >= min_cells)
     is_room[0] = False
+    for i in np.nonzero(own & ~is_room)[0].tolist():
+        reasons[i] = "under the minimum room area"
     parent = np.arange(n_pieces + 1)
-    for i in range(1, n_pieces + 1):
-        if not is_room[i] and owner[i] > 0:
-            reasons[i] = "under the minimum room area"
-    merges: list[tuple[int, int, int, int, str]] = []
     adj = _adjacency(pieces)
-    # merge non-rooms, smallest first, into the neighbour (by then resolved) sharing most edge
-    order = sorted((int(size[i]), i) for i in range(1, n_pieces + 1) if not is_room[i])
-    for _, i in order:
-        def root(j: int) -> int:
-            while parent[j] != j:
-                j = int(parent[j])
-            return j
-
+    boxes = ndimage.find_objects(pieces)
+    merges: list[tuple[int, int, int, int, str]] = []
+    # merge non-rooms, smallest first, into the neighbour (as merged so far) sharing most edge
+    for i in sorted(np.nonzero(~is_room)[0][1:].tolist(), key=lambda j: (int(size[j]), j)):
         rows = adj[(adj[:, 0] == i) | (adj[:, 1] == i)]
-        if len(rows) == 0:
-            continue  # an isolated sliver: dropped (no room to merge it into)
         other = np.where(rows[:, 0] == i, rows[:, 1], rows[:, 0])
-        roots = np.array([root(int(o)) for o in other])
+        roots = np.array([_find(parent, int(o)) for o in other.tolist()], dtype=np.int64)
         valid = roots != i
+        sl = boxes[i - 1]
+        assert sl is not None  # every piece has cells
+        cells = np.argwhere(pieces[sl] == i)
+        mid = cells[len(cells) // 2] + np.array([sl[0].start, sl[1].start])
         if not valid.any():
+            merges.append((int(floor[i]), 0, int(mid[0]), int(mid[1]), "no room next to it: dropped"))
             continue
-        totals: dict[int, int] = {}
-        for r, c in zip(roots[valid].tolist(), rows[valid, 2].tolist(), strict=True):
-            totals[r] = totals.get(r, 0) + c
-        target = max(sorted(totals), key=lambda r: totals[r])
+        totals = np.bincount(roots[valid], weights=rows[valid, 2], minlength=n_pieces + 1)
+        target = int(np.argmax(totals))  # the lowest of equals
         parent[i] = target
-        cells = np.argwhere(pieces == i)
-        mid = cells[len(cells) // 2]
         merges.append((int(floor[i]), target, int(mid[0]), int(mid[1]), reasons[i]))
-    roots_all = np.array([0] + [_find(parent, j) for j in range(1, n_pieces + 1)])
-    kept = roots_all.copy()
-    # pieces whose root is not a room (isolated slivers) are dropped
-    kept[~is_room[roots_all]] = 0
+    roots_all = np.array([0] + [_find(parent, j) for j in range(1, n_pieces + 1)], dtype=np.int64)
+    kept = np.where(is_room[roots_all], roots_all, 0)
     out = kept[pieces].astype(np.int32)
-    # merges named by the piece they went into (resolved to its final root)
-    merges = [(c, int(roots_all[t]), r, col, why) for c, t, r, col, why in merges if is_room[roots_all[t]]]
-    return out, merges
+    resolved = [(c, int(kept[t]) if t else 0, r, col, why if kept[t] or not t else "no room next to it: dropped")
+                for c, t, r, col, why in merges]
+    return out, resolved
 
 
 def _find(parent: NDArray[np.int64], j: int) -> int:
@@ -448,14 +452,15 @@ def _map_merges(
     merges: list[tuple[int, int, int, int, str]], window_labels: NDArray[np.int32], labels: NDArray[np.int32],
     r0: int, c0: int,
 ) -> list[tuple[int, int, int, int, str]]:
-    """The merges with the window's piece ids turned into the final room numbers."""
-    out = []
-    for cells, into, row, col, why in merges:
-        hits = labels[r0:r0 + window_labels.shape[0] - 2, c0:c0 + window_labels.shape[1] - 2][
-            window_labels[1:-1, 1:-1] == into]
-        if hits.size:
-            out.append((cells, int(hits[0]), row, col, why))
-    return out
+    """The merges with the window's piece ids turned into the final room numbers (0: dropped)."""
+    if not merges:
+        return []
+    inner = window_labels[1:-1, 1:-1]
+    ids, first = np.unique(inner.ravel(), return_index=True)
+    rows, cols = np.unravel_index(first, inner.shape)
+    final = {int(i): int(labels[r0 + r, c0 + c]) for i, r, c in zip(ids.tolist(), rows.tolist(), cols.tolist(),
+                                                                   strict=True)}
+    return [(cells, final.get(into, 0) if into else 0, row, col, why) for cells, into, row, col, why in merges]
 
 
 def _cell_xy(grid: OccupancyGrid, row: int, col: int) -> tuple[float, float]:
@@ -498,15 +503,22 @@ def _doors(grid: OccupancyGrid, labels: NDArray[np.int32], names: list[str]) -> 
     around the cells of one next to the other: a staircase cut is not longer) and its
     middle."""
     adj = _adjacency(labels)
+    boxes = ndimage.find_objects(labels)
     doors: list[Door] = []
     for a, b, _ in adj.tolist():
-        # the cells of a next to b (4-neighbours): their middle
-        near_b = cv2.dilate((labels == b).view(np.uint8), np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8))
-        rows, cols = np.nonzero((labels == a) & near_b.astype(bool))
+        sa, sb = boxes[a - 1], boxes[b - 1]
+        assert sa is not None and sb is not None
+        r0 = max(0, max(sa[0].start, sb[0].start) - 1)
+        r1 = min(labels.shape[0], min(sa[0].stop, sb[0].stop) + 1)
+        c0 = max(0, max(sa[1].start, sb[1].start) - 1)
+        c1 = min(labels.shape[1], min(sa[1].stop, sb[1].stop) + 1)
+        win = labels[r0:r1, c0:c1]
+        near_b = cv2.dilate((win == b).view(np.uint8), _CROSS).astype(bool)
+        rows, cols = np.nonzero((win == a) & near_b)
         doors.append(Door(
             rooms=(names[a - 1], names[b - 1]),
             width_m=float(max(np.ptp(rows), np.ptp(cols)) + 1) * grid.resolution_m,
-            xy=_cell_xy(grid, int(np.median(rows)), int(np.median(cols))),
+            xy=_cell_xy(grid, r0 + int(np.median(rows)), c0 + int(np.median(cols))),
         ))
     return doors
 
