@@ -6,7 +6,7 @@ components, warnings) and writes ``DIR/room.geojson``, ``DIR/reachable.geojson``
 ``DIR/room.png``. With ``--rooms FILE`` (a rooms file) or ``--rooms auto`` (segmented
 now) the seed selects the room holding it, and the summary names it.
 
-``uvc map rooms FLOOR.yaml -o DIR [--method morphological|distance] [--door-width-m W]``
+``uvc map rooms FLOOR.yaml -o DIR [--method morphological|distance|voronoi] [--door-width-m W]``
 splits a floor into rooms (:mod:`planning.maps.rooms`), writes ``DIR/rooms.geojson``
 and ``DIR/rooms.png`` and prints a table: label, area, floor area, centroid; then the
 doors found and the slivers merged.
@@ -91,9 +91,10 @@ def register(subparsers: Any) -> None:
     )
     rooms.add_argument("source", metavar="FLOOR.yaml", help="the floor map")
     rooms.add_argument("--method", default="morphological", metavar="|".join(METHODS),
-                       help="morphological (default: erosion to the door width) or distance (ipa's threshold)")
+                       help="morphological (default: erosion to the door width), distance (ipa's threshold) or voronoi "
+                       "(cuts at the Voronoi graph's narrowest points)")
     rooms.add_argument("--door-width-m", default="1.2", metavar="W",
-                       help="passages up to this wide are cut as doors (morphological; default 1.2)")
+                       help="passages up to this wide are cut as doors (morphological, voronoi; default 1.2)")
     rooms.add_argument("--min-room-area-m2", default="1.0", metavar="A",
                        help="smaller pieces are merged into a neighbour (default 1.0)")
     rooms.add_argument("--furniture-max-m2", default="4.0", metavar="A",
@@ -233,12 +234,21 @@ def run_rooms(args: argparse.Namespace) -> int:
     return ExitCode.OK
 
 
+def _method_note(seg: Segmentation) -> str:
+    door = seg.parameters["door_width_m"]
+    if seg.method == "morphological":
+        return f"door width {door:g} m: {seg.seeds} seed(s) eroded up to {seg.threshold_m:.2f} m"
+    if seg.method == "distance":
+        return f"{seg.seeds} seed(s) at the threshold {seg.threshold_m:.2f} m from walls"
+    return f"door width {door:g} m: {seg.seeds} region(s) between the Voronoi cuts"
+
+
 def rooms_table(seg: Segmentation, *, source: Path, grid: OccupancyGrid) -> str:
     p = seg.parameters
     lines = [
         f"source:     {source} ({grid.width} x {grid.height} px at {grid.resolution_m:g} m)",
-        f"method:     {seg.method} (door width {p['door_width_m']:g} m, seeds at {seg.threshold_m:.2f} m from walls, "
-        f"{seg.seeds} seed(s); {seg.islands_filled} island(s) up to {p['furniture_max_m2']:g} m^2 kept as furniture)",
+        f"method:     {seg.method} ({_method_note(seg)}; {seg.islands_filled} island(s) up to "
+        f"{p['furniture_max_m2']:g} m^2 kept as furniture)",
         f"rooms:      {len(seg.rooms)}, {sum(r.floor_area_m2 for r in seg.rooms):.2f} m^2 of floor",
         "",
         f"{'label':<10} {'area m^2':>9} {'floor m^2':>10} {'centroid x':>11} {'centroid y':>11}",

@@ -29,23 +29,24 @@ def two(tmp_path: Path) -> tuple[syn.SyntheticMap, Path]:
     return m, m.write(tmp_path, "two")
 
 
+@pytest.mark.parametrize("method", ["morphological", "voronoi"])
 def test_rooms_writes_both_files_and_a_table(
-    two: tuple[syn.SyntheticMap, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    method: str, two: tuple[syn.SyntheticMap, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     m, floor = two
-    code, out, err = run(["map", "rooms", str(floor), "-o", str(tmp_path / "out")], capsys)
+    code, out, err = run(["map", "rooms", str(floor), "--method", method, "-o", str(tmp_path / "out")], capsys)
     assert code == ExitCode.OK, err
     doc = json.loads((tmp_path / "out" / "rooms.geojson").read_text())
     assert doc["type"] == "FeatureCollection"
     props = [f["properties"] for f in doc["features"]]
     assert [p["label"] for p in props] == ["room_01", "room_02"]
-    assert all(p["method"] == "morphological" for p in props)
+    assert all(p["method"] == method for p in props)
     for f in doc["features"]:
         poly = shape(f["geometry"])
         assert poly.is_valid and f["properties"]["area_m2"] == pytest.approx(poly.area, abs=1e-3)
     png = cv2.imread(str(tmp_path / "out" / "rooms.png"))
     assert png is not None and png.shape[0] > 100
-    for key in ("method:     morphological", "rooms:      2", "room_01", "room_02", "door:       room_01 - room_02",
+    for key in (f"method:     {method}", "rooms:      2", "room_01", "room_02", "door:       room_01 - room_02",
                 "wrote:"):
         assert key in out
     # one table row per room: label, area, floor area, centroid
@@ -128,7 +129,7 @@ def test_a_bad_rooms_file_is_one_line_and_exit_3(
 @pytest.mark.parametrize(
     "extra, needle",
     [
-        (["--method", "voodoo"], "--method = 'voodoo': must be one of morphological, distance"),
+        (["--method", "voodoo"], "--method = 'voodoo': must be one of morphological, distance, voronoi"),
         (["--door-width-m", "-1"], "--door-width-m = '-1': must be a positive number"),
     ],
 )

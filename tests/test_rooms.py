@@ -53,7 +53,7 @@ def label_at(grid: OccupancyGrid, labels: NDArray[np.int32], xy: tuple[float, fl
 # -- two rooms and a door ---------------------------------------------------------------
 
 
-@pytest.mark.parametrize("method", ["morphological", "distance"])
+@pytest.mark.parametrize("method", ["morphological", "distance", "voronoi"])
 @pytest.mark.parametrize("seed", [4, 11])
 def test_two_rooms_are_cut_at_their_door(method: str, seed: int, tmp_path: Path) -> None:
     m = syn.two_rooms(seed)
@@ -106,9 +106,10 @@ def test_the_office_floor_is_the_benchmark_floor(office: tuple[syn.SyntheticMap,
     assert m.island_labels is not None and int(m.island_labels.max()) >= 10
 
 
-def test_office_floor_rooms_match_the_generator(office: tuple[syn.SyntheticMap, OccupancyGrid]) -> None:
+@pytest.mark.parametrize("method", ["morphological", "voronoi"])
+def test_office_floor_rooms_match_the_generator(method: str, office: tuple[syn.SyntheticMap, OccupancyGrid]) -> None:
     m, grid = office
-    seg = segment_rooms(grid, method="morphological")
+    seg = segment_rooms(grid, method=method)
     assert m.room_labels is not None
     iou = room_iou(m.room_labels, seg.labels, m.free_mask)
     best = iou.max(axis=1)
@@ -121,9 +122,10 @@ def test_office_floor_rooms_match_the_generator(office: tuple[syn.SyntheticMap, 
     assert len(m.room_polygons) <= len(seg.rooms) <= len(m.room_polygons) + 3
 
 
-def test_furniture_stays_inside_its_room(office: tuple[syn.SyntheticMap, OccupancyGrid]) -> None:
+@pytest.mark.parametrize("method", ["morphological", "voronoi"])
+def test_furniture_stays_inside_its_room(method: str, office: tuple[syn.SyntheticMap, OccupancyGrid]) -> None:
     m, grid = office
-    seg = segment_rooms(grid)
+    seg = segment_rooms(grid, method=method)
     assert m.room_labels is not None and m.island_labels is not None
     iou = room_iou(m.room_labels, seg.labels, m.free_mask)
     match = iou.argmax(axis=1) + 1  # generator room i + 1 -> segmented room

@@ -20,6 +20,13 @@ After Bormann et al., "Room Segmentation: Survey, Implementation, and Analysis" 
    * ``distance``: ipa's distance-transform method: the threshold t is chosen that gives
      the most regions of D > t of at least ``min_room_area_m2 / 4``; those regions are the
      seeds (no door width needed; on floors with wide doorways it finds them too).
+   * ``voronoi``: ipa's Voronoi method: the generalized Voronoi graph of the free space
+     (cells whose nearest wall points lie far apart on two sides); its *critical points*
+     (the narrowest of its cells between opposite walls within :data:`VORONOI_WINDOW_PX`,
+     at most ``door_width_m / 2`` from the walls, their two nearest wall points at least
+     :data:`VORONOI_MIN_ANGLE_DEG` apart as seen from them) are doors, cut along the
+     *critical line* joining those two wall points; the regions between the cuts are the
+     seeds.
 
 3. **Growing back** (wavefront): a watershed of the filled free space from the seeds on
    -D (fronts meet at the narrowest place between two seeds: the door), then
@@ -78,7 +85,11 @@ from planning.maps.outline import mask_polygons
 
 log = logging.getLogger(__name__)
 
-METHODS = ("morphological", "distance")
+METHODS = ("morphological", "distance", "voronoi")
+#: A Voronoi door: the angle at its critical point between its two nearest wall points ...
+VORONOI_MIN_ANGLE_DEG = 150.0
+#: ... and the half side (cells) of the window it is the narrowest point of the graph in
+VORONOI_WINDOW_PX = 12
 #: Room polygons of a rooms file may overlap by this much (m^2) before it is refused.
 OVERLAP_TOLERANCE_M2 = 1e-6
 
@@ -188,8 +199,11 @@ def segment_rooms(
         radius_px = door_width_m / (2 * res) + 1.0
         seeds, n_seeds = _morphological_seeds(dist, radius_px)
         threshold_px = radius_px
-    else:
+    elif method == "distance":
         seeds, n_seeds, threshold_px = _distance_seeds(dist, max(1.0, min_cells / 4))
+    else:
+        seeds, n_seeds = _voronoi_seeds(window, dist, door_width_m / (2 * res) + 0.5)
+        threshold_px = 0.0
     timings["seeds_s"] = time.perf_counter() - t0 - sum(timings.values())
     if n_seeds == 0:
         raise ZoneError(
@@ -314,6 +328,60 @@ def _distance_seeds(dist: NDArray[np.float32], min_cells: float) -> tuple[NDArra
     ids = np.zeros(n, dtype=np.int32)
     ids[keep] = 1 + np.arange(int(keep.sum()), dtype=np.int32)
     return ids[lab], int(keep.sum()), t
+
+
+def _voronoi_seeds(
+    free: NDArray[np.bool_], dist: NDArray[np.float32], half_door_px: float
+) -> tuple[NDArray[np.int32], int]:
+    """ipa's Voronoi method: the free space cut at its *critical points*, the points of its
+    generalized Voronoi graph (cells whose nearest wall points lie far apart on two sides)
+    that are the narrowest within a door width among its cells between opposite walls
+    (branches into corners left out), at most ``half_door_px`` from
+    the walls, with their two nearest wall points on opposite sides (at least
+    :data:`VORONOI_MIN_ANGLE_DEG` apart); the cut (a *critical line*) joins those two wall
+    points. The free regions between the cuts are the seeds (cut cells join a neighbour
+    when grown)."""
+    _, feat = ndimage.distance_transform_edt(free, return_indices=True)
+    fr, fc = feat[0].astype(np.float32), feat[1].astype(np.float32)
+    h, w = free.shape
+    rows, cols = np.mgrid[0:h, 0:w].astype(np.float32)
+    best_sep = np.zeros((h, w), dtype=np.float32)
+    other_r, other_c = fr.copy(), fc.copy()
+    for dr, dc in ((0, 1), (1, 0), (0, -1), (-1, 0)):
+        qr = np.roll(fr, (-dr, -dc), axis=(0, 1))
+        qc = np.roll(fc, (-dr, -dc), axis=(0, 1))
+        q_free = np.roll(free, (-dr, -dc), axis=(0, 1))
+        sep = np.hypot(fr - qr, fc - qc) * (free & q_free)
+        better = sep > best_sep
+        best_sep = np.where(better, sep, best_sep)
+        other_r, other_c = np.where(better, qr, other_r), np.where(better, qc, other_c)
+    gvd = free & (best_sep >= np.maximum(2.0, dist))
+    # the two nearest wall points on opposite sides of the cell
+    ar, ac = fr - rows, fc - cols
+    br, bc = other_r - rows, other_c - cols
+    cos = (ar * br + ac * bc) / np.maximum(np.hypot(ar, ac) * np.hypot(br, bc), 1e-6)
+    opposite = cos <= math.cos(math.radians(VORONOI_MIN_ANGLE_DEG))
+    # narrowest among the graph's cells between opposite walls (not the branches into corners)
+    on_graph = np.where(gvd & opposite, dist, np.float32(np.inf))
+    k = 2 * int(math.ceil(min(half_door_px, VORONOI_WINDOW_PX))) + 1
+    lowest = ndimage.minimum_filter(on_graph, size=k, mode="constant", cval=np.inf)
+    critical = (dist <= half_door_px) & (dist >= 1.0) & (on_graph <= lowest)
+    # one critical point per touching group: the narrowest (then the first)
+    n, groups = cv2.connectedComponents(critical.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+    cuts = np.zeros((h, w), dtype=np.uint8)
+    if n > 1:
+        cr, cc = np.nonzero(critical)
+        g = groups[cr, cc]
+        order = np.lexsort((cc, cr, dist[cr, cc], g))
+        first = order[np.unique(g[order], return_index=True)[1]]
+        for i in first.tolist():
+            r, c = int(cr[i]), int(cc[i])
+            p1 = (int(fc[r, c]), int(fr[r, c]))
+            p2 = (int(other_c[r, c]), int(other_r[r, c]))
+            cv2.line(cuts, p1, p2, 1, 1, cv2.LINE_8)
+    parts = free & (cuts == 0)
+    count, seeds = cv2.connectedComponents(parts.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    return cast(NDArray[np.int32], seeds), int(count - 1)
 
 
 #: the 4-neighbourhood
