@@ -32,6 +32,7 @@ from planning.maps.render import render_room, render_rooms
 from planning.maps.rooms import (
     METHODS,
     Segmentation,
+    room_by_label,
     room_for_seed,
     room_zones,
     segment_rooms,
@@ -77,6 +78,8 @@ def register(subparsers: Any) -> None:
         "--rooms", metavar="FILE|auto",
         help="with --seed: the room of this rooms file (uvc map rooms) holding the seed; auto: segment the map now",
     )
+    inspect.add_argument("--room", metavar="LABEL",
+                         help="with --rooms FILE: the room of this label (instead of --seed)")
     inspect.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the three files")
     inspect.set_defaults(func=run_inspect)
 
@@ -163,9 +166,13 @@ def run_inspect(args: argparse.Namespace) -> int:
     suffix = source.suffix.lower()
     grid: OccupancyGrid | None = None
     rooms_arg: str | None = getattr(args, "rooms", None)
+    label: str | None = getattr(args, "room", None)
+    if label is not None and rooms_arg is None:
+        raise InputError("needs --rooms FILE (the rooms the label names)", field="--room", value=label)
     if rooms_arg is not None:
-        if seed is None:
-            raise InputError("needs --seed X,Y (the room holding it is taken)", field="--rooms", value=rooms_arg)
+        if (seed is None) == (label is None):
+            raise InputError("needs --seed X,Y (the room holding it is taken) or --room LABEL, one of them",
+                             field="--rooms", value=rooms_arg)
         if args.zone is not None:
             raise InputError("give one of them, not both", field="--rooms/--zone", value=f"{rooms_arg} / {args.zone}")
     if suffix in MAP_SUFFIXES:
@@ -174,9 +181,13 @@ def run_inspect(args: argparse.Namespace) -> int:
             "closing_radius_m": closing_m, "min_area_m2": min_area_m2, "simplify": args.simplify,
             "tolerance_m": tolerance_m,
         }
-        if rooms_arg is not None and seed is not None:
+        if rooms_arg is not None:
             zones, rooms_source = room_zones(grid, rooms_arg, closing_m)
-            room = room_for_seed(grid, seed, zones, rooms_source=rooms_source, **extract_kwargs)
+            if label is not None:
+                room = room_by_label(grid, label, zones, rooms_source=rooms_source, **extract_kwargs)
+            else:
+                assert seed is not None  # checked above
+                room = room_for_seed(grid, seed, zones, rooms_source=rooms_source, **extract_kwargs)
         else:
             zone = load_room_geojson(args.zone) if args.zone is not None else None
             room = extract_room(grid, seed_xy=seed, zone=zone, zone_file=args.zone, **extract_kwargs)
@@ -227,7 +238,7 @@ def run_rooms(args: argparse.Namespace) -> int:
     except OSError as err:
         raise InputError(f"cannot create the folder: {err.strerror}", file=out, field="--output") from err
     rooms_file, png_file = out / "rooms.geojson", out / "rooms.png"
-    write_rooms_geojson(rooms_file, seg)
+    write_rooms_geojson(rooms_file, seg, map_source=str(source))
     render_rooms(png_file, grid, [(r.label, r.polygon, r.label_xy) for r in seg.rooms])
     print(rooms_table(seg, source=source, grid=grid))
     print(f"wrote:      {rooms_file}, {png_file}")

@@ -49,7 +49,7 @@ from planning.errors import GeometryError, InputError
 from planning.maps.extract import Reachable, Room, extract_room, room_from_polygon, room_reachable
 from planning.maps.loader import DEFAULT_MAX_PIXELS, load_map, load_room_geojson
 from planning.maps.occupancy import OccupancyGrid
-from planning.maps.rooms import room_for_seed, room_zones
+from planning.maps.rooms import room_by_label, room_for_seed, room_zones
 from planning.route.planner import MotionLimits, Route, plan_route
 
 log = logging.getLogger(__name__)
@@ -74,9 +74,12 @@ class RoomSpec:
     avoid_unknown: bool = False
     robot_radius_m: float = 0.4
     max_pixels: int = DEFAULT_MAX_PIXELS
-    #: with ``seed_xy``, the room holding the seed: a rooms file (:mod:`planning.maps.rooms`)
-    #: or ``"auto"`` (the map segmented with the defaults); None: the seed's whole free region
+    #: with ``seed_xy`` (or ``room_label``), the room holding the seed (or so labelled): a rooms
+    #: file (:mod:`planning.maps.rooms`) or ``"auto"`` (the map segmented with the defaults);
+    #: None: the seed's whole free region
     rooms: str | None = None
+    #: with ``rooms``: the room of this label (how a floor's rooms are planned one by one)
+    room_label: str | None = None
 
 
 @dataclass(frozen=True)
@@ -109,8 +112,13 @@ def is_geojson(path: Path) -> bool:
 
 def load_room(spec: RoomSpec) -> LoadedRoom:
     source = Path(spec.source)
-    if spec.rooms is not None and (spec.seed_xy is None or spec.zone_path is not None or is_geojson(source)):
-        raise InputError("a rooms file needs a map and a seed, and no zone", field="rooms", value=spec.rooms)
+    if spec.rooms is not None and (
+        (spec.seed_xy is None) == (spec.room_label is None) or spec.zone_path is not None or is_geojson(source)
+    ):
+        raise InputError("a rooms file needs a map and a seed or a room label (one), and no zone", field="rooms",
+                         value=spec.rooms)
+    if spec.room_label is not None and spec.rooms is None:
+        raise InputError("a room label needs a rooms file", field="room_label", value=spec.room_label)
     if is_geojson(source):
         if spec.zone_path is not None:
             raise InputError("a zone applies to maps, not to a room polygon", field="--zone", value=str(spec.zone_path))
@@ -126,9 +134,13 @@ def load_room(spec: RoomSpec) -> LoadedRoom:
             "closing_radius_m": spec.closing_radius_m, "min_area_m2": spec.min_area_m2, "simplify": spec.simplify,
             "tolerance_m": spec.tolerance_m,
         }
-        if spec.rooms is not None and spec.seed_xy is not None:
+        if spec.rooms is not None:
             zones, rooms_source = room_zones(grid, spec.rooms, spec.closing_radius_m)
-            room = room_for_seed(grid, spec.seed_xy, zones, rooms_source=rooms_source, **extract_kwargs)
+            if spec.room_label is not None:
+                room = room_by_label(grid, spec.room_label, zones, rooms_source=rooms_source, **extract_kwargs)
+            else:
+                assert spec.seed_xy is not None  # checked above
+                room = room_for_seed(grid, spec.seed_xy, zones, rooms_source=rooms_source, **extract_kwargs)
         else:
             room = extract_room(
                 grid,

@@ -8,12 +8,14 @@ from pathlib import Path
 
 import cv2
 import pytest
-from shapely.geometry import shape
+from shapely.geometry import mapping, shape
 
 import sim_fixtures.synthetic as syn
 from mission.cli import main
 from mission.exitcodes import ExitCode
+from planning.errors import InputError
 from planning.maps.loader import load_map
+from planning.maps.rooms import load_rooms_geojson, room_by_label, room_for_seed
 from planning.pipeline import RoomSpec, load_room
 
 
@@ -141,3 +143,55 @@ def test_bad_rooms_options_are_one_line(
     code, out, err = run(["map", "rooms", str(floor), *extra, "-o", str(tmp_path / "o")], capsys)
     assert code == ExitCode.INPUT and err.count("\n") == 1 and needle in err
     assert not (tmp_path / "o" / "rooms.geojson").exists()
+
+
+def test_a_room_by_its_label_for_planning_room_by_room(
+    two: tuple[syn.SyntheticMap, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    m, floor = two
+    run(["map", "rooms", str(floor), "-o", str(tmp_path / "r")], capsys)
+    rooms_file = tmp_path / "r" / "rooms.geojson"
+    doc = json.loads(rooms_file.read_text())
+    assert doc["uvc_rooms"]["map"] == str(floor) and doc["uvc_rooms"]["method"] == "morphological"
+    areas = []
+    for feature in doc["features"]:
+        label = feature["properties"]["label"]
+        loaded = load_room(RoomSpec(source=floor, rooms=str(rooms_file), room_label=label))
+        assert f"room {label} of" in loaded.room.selection and "by its label" in loaded.room.selection
+        assert loaded.room.exact.area == pytest.approx(feature["properties"]["floor_area_m2"], abs=1e-6)
+        areas.append(loaded.room.exact.area)
+    # the rooms planned one by one hold every free cell of the floor once
+    grid = load_map(floor)
+    assert sum(areas) == pytest.approx(float(grid.free.sum()) * grid.cell_area_m2, rel=1e-3)
+    code, out, err = run(["map", "inspect", str(floor), "--rooms", str(rooms_file), "--room", "room_02",
+                          "-o", str(tmp_path / "o")], capsys)
+    assert code == ExitCode.OK, err
+    assert "selection:  room room_02 of" in out and "by its label" in out
+    code, out, err = run(["map", "inspect", str(floor), "--rooms", str(rooms_file), "--room", "lobby",
+                          "-o", str(tmp_path / "o2")], capsys)
+    assert code == ExitCode.INPUT and err.count("\n") == 1
+    assert "room = 'lobby': no room of" in err and "(it has room_01, room_02)" in err
+    with pytest.raises(InputError, match="a room label needs a rooms file"):
+        load_room(RoomSpec(source=floor, room_label="room_01"))
+    with pytest.raises(InputError, match="a seed or a room label .one."):
+        load_room(RoomSpec(source=floor, rooms=str(rooms_file)))
+
+
+def test_a_room_in_two_parts_takes_the_part_of_the_seed(
+    two: tuple[syn.SyntheticMap, Path], tmp_path: Path
+) -> None:
+    m, floor = two
+    grid = load_map(floor)
+    a, b = m.room_polygons  # the generator's rooms, apart (the door passage between them)
+    path = tmp_path / "r.geojson"
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {"label": "pair"}, "geometry": mapping(a)},
+        {"type": "Feature", "properties": {"label": "pair"}, "geometry": mapping(b)}]}))
+    zones = load_rooms_geojson(path)
+    assert len(zones) == 1 and zones[0].geometry.geom_type == "MultiPolygon"
+    for poly, xy in zip((a, b), m.seeds_xy, strict=True):
+        room = room_for_seed(grid, xy, zones, rooms_source=str(path))
+        assert room.exact.area == pytest.approx(poly.area, rel=0.01)
+    whole = room_by_label(grid, "pair", zones, rooms_source=str(path))
+    assert whole.exact.area == pytest.approx(max(a.area, b.area), rel=0.01)
+    assert "largest of 2 free parts" in whole.selection

@@ -73,7 +73,7 @@ class Room:
     tolerance_m: float = 0.0
     source: str = ""
     seed_xy: tuple[float, float] | None = None
-    zone: shapely.Polygon | None = None
+    zone: shapely.Polygon | shapely.MultiPolygon | None = None
     specks_filled: int = 0
     specks_area_m2: float = 0.0
     closing_radius_m: float = 0.0
@@ -119,7 +119,7 @@ def extract_room(
     grid: OccupancyGrid,
     *,
     seed_xy: tuple[float, float] | None = None,
-    zone: shapely.Polygon | None = None,
+    zone: shapely.Polygon | shapely.MultiPolygon | None = None,
     zone_file: str | None = None,
     closing_radius_m: float = 0.1,
     min_area_m2: float = 0.1,
@@ -206,7 +206,8 @@ def _closed_free(
 
 def _select_region(
     grid: OccupancyGrid, free_closed: NDArray[np.bool_], seed_xy: tuple[float, float] | None,
-    zone: shapely.Polygon | None, zone_file: str | None, closing_radius_m: float, min_area_m2: float,
+    zone: shapely.Polygon | shapely.MultiPolygon | None, zone_file: str | None, closing_radius_m: float,
+    min_area_m2: float,
     min_cells: float,
 ) -> tuple[NDArray[np.bool_], tuple[int, int], str]:
     """The selected region of the closed free cells: its mask, the mask's offset in the
@@ -399,12 +400,13 @@ def _select_default(
 def _select_zone(
     grid: OccupancyGrid,
     free_closed: NDArray[np.bool_],
-    zone: shapely.Polygon,
+    zone: shapely.Polygon | shapely.MultiPolygon,
     zone_file: str | None,
     min_cells: float,
 ) -> tuple[NDArray[np.bool_], tuple[int, int], str]:
     name = zone_file or "(zone polygon)"
-    if not isinstance(zone, shapely.Polygon) or zone.is_empty or not zone.is_valid or not zone.area > 0:
+    if (not isinstance(zone, (shapely.Polygon, shapely.MultiPolygon)) or zone.is_empty or not zone.is_valid
+            or not zone.area > 0):
         reason = shapely.is_valid_reason(zone) if isinstance(zone, shapely.Geometry) else type(zone).__name__
         raise ZoneError(f"the zone must be one valid polygon with an area ({reason})", file=zone_file, field="zone")
     inv = _world_to_pixel_affine(grid)

@@ -50,12 +50,16 @@ A GeoJSON FeatureCollection in map metres, one Feature per room::
        "geometry": {"type": "Polygon", "coordinates": [[[x, y], ...]]}}, ...]}
 
 Only ``label`` (a non-empty string) and the geometry (Polygon or MultiPolygon) are read;
-``area_m2`` (the polygon's area) and ``method`` are information. It is meant to be edited
+``area_m2`` (the polygon's area), ``floor_area_m2`` (its free cells), ``method`` and the
+collection's ``uvc_rooms`` (the map, method and parameters that made it) are information. It is meant to be edited
 by hand: to **merge** two rooms give them the same label (or union their polygons into
 one Feature); to **split** a room draw two Features with their own labels and geometry;
 to drop a room delete its Feature. Rooms must not overlap. A room polygon is used as a
 *zone*: the room planned is the map's free cells inside it (:func:`room_for_seed`,
-``--rooms FILE``), so a polygon may run into the walls around it.
+``--rooms FILE --seed X,Y``; :func:`room_by_label`, ``--rooms FILE --room LABEL``, how a
+floor is planned room by room: ``RoomSpec(source=FLOOR, rooms=FILE, room_label=...)``),
+so a polygon may run into the walls around it; a room in several parts is planned on its
+largest free part (or the part holding the seed).
 """
 
 from __future__ import annotations
@@ -594,8 +598,9 @@ def _doors(grid: OccupancyGrid, labels: NDArray[np.int32], names: list[str]) -> 
 # -- the rooms file ---------------------------------------------------------------------
 
 
-def rooms_feature_collection(seg: Segmentation) -> dict[str, Any]:
-    """The segmentation as a rooms file (module docstring)."""
+def rooms_feature_collection(seg: Segmentation, *, map_source: str | None = None) -> dict[str, Any]:
+    """The segmentation as a rooms file (module docstring); ``uvc_rooms`` (a foreign member,
+    information only) says which map, method and parameters made it."""
     features = [
         {
             "type": "Feature",
@@ -609,13 +614,14 @@ def rooms_feature_collection(seg: Segmentation) -> dict[str, Any]:
         }
         for r in seg.rooms
     ]
-    return {"type": "FeatureCollection", "features": features}
+    made = {"map": map_source, "method": seg.method, "parameters": dict(seg.parameters)}
+    return {"type": "FeatureCollection", "uvc_rooms": made, "features": features}
 
 
-def write_rooms_geojson(path: str | Path, seg: Segmentation) -> None:
+def write_rooms_geojson(path: str | Path, seg: Segmentation, *, map_source: str | None = None) -> None:
     out = Path(path)
     try:
-        out.write_text(json.dumps(rooms_feature_collection(seg)) + "\n", encoding="utf-8")
+        out.write_text(json.dumps(rooms_feature_collection(seg, map_source=map_source)) + "\n", encoding="utf-8")
     except OSError as err:
         raise InputError(f"cannot write: {err.strerror}", file=out) from err
 
@@ -721,8 +727,9 @@ def room_for_seed(
     **extract_kwargs: Any,
 ) -> Room:
     """The room holding ``seed_xy``: the map's free cells inside that room's polygon
-    (:func:`planning.maps.extract.extract_room` with the polygon as its zone).
-    :attr:`Room.selection` names the room and where it came from."""
+    (:func:`planning.maps.extract.extract_room` with the polygon as its zone; of a room
+    in several parts, the part holding the seed). :attr:`Room.selection` names the room
+    and where it came from."""
     point = shapely.Point(seed_xy)
     hits = [z for z in zones if z.geometry.covers(point)]
     if not hits:
@@ -734,14 +741,28 @@ def room_for_seed(
         )
     zone = hits[0]
     geom = zone.geometry
-    if isinstance(geom, shapely.MultiPolygon):
-        part = [p for p in geom.geoms if p.covers(point)][0]
-    else:
-        part = geom
+    part = [p for p in geom.geoms if p.covers(point)][0] if isinstance(geom, shapely.MultiPolygon) else geom
     room = extract_room(grid, zone=part, zone_file=rooms_source, **extract_kwargs)
+    why = f"holding the seed ({seed_xy[0]:g}, {seed_xy[1]:g})"
+    return replace(_name_room(room, zone, rooms_source, why), seed_xy=(float(seed_xy[0]), float(seed_xy[1])))
+
+
+def room_by_label(
+    grid: OccupancyGrid, label: str, zones: Sequence[RoomZone], *, rooms_source: str, **extract_kwargs: Any
+) -> Room:
+    """The room labelled ``label``: the map's free cells inside its polygon (the largest
+    free part of it). How a floor's rooms are planned one by one from a rooms file."""
+    for zone in zones:
+        if zone.label == label:
+            room = extract_room(grid, zone=zone.geometry, zone_file=rooms_source, **extract_kwargs)
+            return _name_room(room, zone, rooms_source, "by its label")
+    known = ", ".join(z.label for z in zones[:12]) + (", ..." if len(zones) > 12 else "")
+    raise ZoneError(f"no room of {rooms_source} has this label (it has {known})", field="room", value=label)
+
+
+def _name_room(room: Room, zone: RoomZone, rooms_source: str, why: str) -> Room:
     rest = room.selection.removeprefix(f"zone {rooms_source}").strip()  # e.g. "(largest of 2 free parts ...)"
-    selection = (
-        f"room {zone.label} of {rooms_source} ({zone.area_m2:.2f} m^2), holding the seed "
-        f"({seed_xy[0]:g}, {seed_xy[1]:g})" + (f"; its free cells {rest}" if rest else "")
+    selection = f"room {zone.label} of {rooms_source} ({zone.area_m2:.2f} m^2), {why}" + (
+        f"; its free cells {rest}" if rest else ""
     )
-    return replace(room, selection=selection, seed_xy=(float(seed_xy[0]), float(seed_xy[1])))
+    return replace(room, selection=selection)
