@@ -7,8 +7,9 @@ generator's, mean IoU of each generator room with its best segmented room (on th
 true free cells), the share of generator rooms matched at IoU >= 0.9, time and peak
 RSS. Each run is a fresh Python process, so its peak RSS is its own.
 
-    python benchmarks/bench_rooms.py            # seeds 0-3, both methods
+    python benchmarks/bench_rooms.py            # seeds 0-3, every method
     python benchmarks/bench_rooms.py --quick    # seed 0
+    python benchmarks/bench_rooms.py --large    # also the 4000 x 4000 px floor (200 x 200 m, ~980 rooms)
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ def one(case: str, method: str) -> dict[str, object]:
         row: dict[str, object] = {"rooms": len(seg.rooms), "truth": None, "mean_iou": None, "share_09": None}
     else:
         seed = int(case.split("_")[-1])
-        m = syn.office_floor(seed)
+        m = syn.floor_map(4000, 4000, 0.05, seed) if case.startswith("large") else syn.office_floor(seed)
         with tempfile.TemporaryDirectory() as tmp:
             grid = load_map(m.write(tmp, "office"))
         t0 = time.perf_counter()
@@ -73,19 +74,20 @@ def one(case: str, method: str) -> dict[str, object]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="seed 0 only")
+    parser.add_argument("--large", action="store_true", help="also the 4000 x 4000 px floor_map (seed 0)")
     parser.add_argument("--child", nargs=2, metavar=("CASE", "METHOD"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         print(json.dumps(one(*args.child)))
         return 0
     seeds = [0] if args.quick else [0, 1, 2, 3]
-    cases = [f"office_floor_{s}" for s in seeds] + ["small_house"]
+    cases = [f"office_floor_{s}" for s in seeds] + ["small_house"] + (["large_floor_0"] if args.large else [])
     print(f"{'case':<16} {'method':<14} {'rooms':>5} {'truth':>5} {'mean IoU':>9} {'min IoU':>8} "
           f"{'>=0.9':>6} {'time s':>7} {'peak RSS MiB':>12}")
     for case in cases:
         for method in METHODS:
             out = subprocess.run([sys.executable, __file__, "--child", case, method], check=True,
-                                 capture_output=True, text=True).stdout
+                                 capture_output=True, text=True).stdout  # fmt: skip
             r = json.loads(out.strip().splitlines()[-1])
 
             def fmt(key: str, spec: str, r: dict[str, object] = r) -> str:
