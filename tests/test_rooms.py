@@ -6,9 +6,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import shapely
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 import sim_fixtures.synthetic as syn
@@ -90,6 +93,28 @@ def test_segmentation_is_deterministic(tmp_path: Path) -> None:
     assert first == sorted(first)
 
 
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), method=st.sampled_from(["morphological", "distance", "voronoi"]),
+       noisy=st.booleans())
+def test_every_free_cell_is_in_one_connected_room_of_at_least_the_minimum(seed: int, method: str, noisy: bool) -> None:
+    m = syn.floor_map(400, 400, 0.05, seed, noisy=noisy)
+    grid = OccupancyGrid(free=m.image == syn.FREE, occupied=m.image == syn.OCCUPIED, unknown=m.image == syn.UNKNOWN,
+                         resolution_m=m.resolution_m)
+    seg = segment_rooms(grid, method=method, min_room_area_m2=1.0)
+    free = close_free(grid, 0.1)
+    dropped = sum(x.area_m2 for x in seg.merged if not x.into)
+    # every free cell (after the closing) in a room, but dropped isolated slivers
+    assert float((free & (seg.labels == 0)).sum()) * grid.cell_area_m2 == pytest.approx(dropped, abs=1e-9)
+    assert not (seg.labels[~(free | seg.free_filled)] > 0).any()
+    assert sorted(np.unique(seg.labels[seg.labels > 0]).tolist()) == list(range(1, len(seg.rooms) + 1))
+    for i, room in enumerate(seg.rooms, start=1):
+        assert room.floor_area_m2 >= 1.0
+        n, _ = cv2.connectedComponents((seg.labels == i).view(np.uint8), connectivity=4)
+        assert n == 2, room.label
+        assert room.polygon.is_valid
+        assert room.polygon.area == pytest.approx(float((seg.labels == i).sum()) * grid.cell_area_m2)
+
+
 # -- the synthetic office floor ---------------------------------------------------------
 
 
@@ -163,6 +188,11 @@ def test_small_house_west_room_is_cut_at_its_wide_doorway() -> None:
     assert all(r.floor_area_m2 > 40 for r in seg.rooms)
     # with the default door width (1.2 m) nothing is cut: the doorways are 2-3 m wide
     assert len(segment_rooms(grid, method="morphological").rooms) == 1
+    # the Voronoi method finds the same rooms when told the doors are 3.5 m wide (and nooks
+    # under 4 m^2 are no rooms)
+    vor = segment_rooms(grid, method="voronoi", door_width_m=3.5, min_room_area_m2=4.0)
+    w, mid, e = (label_at(grid, vor.labels, xy) for xy in (HOUSE_WEST, HOUSE_MIDDLE, HOUSE_EAST))
+    assert len(vor.rooms) == 2 and w != mid and mid == e
 
 
 def test_small_house_split_by_hand_gives_three_rooms(tmp_path: Path) -> None:
