@@ -245,6 +245,16 @@ def test_a_sliver_never_forms_its_own_room_and_is_reported() -> None:
     merge = seg.merged[0]
     assert merge.into == "room_01" and 0.2 < merge.area_m2 < 1.0
     assert abs(merge.xy[0] - nook_xy[0]) < 0.7 and abs(merge.xy[1] - nook_xy[1]) < 0.7
+    # a free pocket walled off from every room is dropped, and reported
+    pocket = grid.free.copy()
+    pocket[112:118, 20:30] = True  # 0.15 m^2 behind the south wall (rows 110-111 stay occupied)
+    walled = OccupancyGrid(free=pocket, occupied=~pocket, unknown=np.zeros_like(pocket), resolution_m=0.05)
+    seg_walled = segment_rooms(walled, min_room_area_m2=1.0)
+    lost = [x for x in seg_walled.merged if not x.into]
+    assert len(seg_walled.rooms) == 1 and len(lost) == 1
+    pocket_m2 = float(close_free(walled, 0.1)[112:118, 20:30].sum()) * 0.05**2  # corners rounded
+    assert lost[0].reason == "no room next to it" and lost[0].area_m2 == pytest.approx(pocket_m2)
+    assert 0.1 < pocket_m2 <= 0.15
     # a nook large enough to matter is a room of its own
     seg_small = segment_rooms(grid, min_room_area_m2=0.1)
     assert len(seg_small.rooms) == 2 and not seg_small.merged

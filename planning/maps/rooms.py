@@ -488,7 +488,7 @@ def _clean(
         cells = np.argwhere(pieces[sl] == i)
         mid = cells[len(cells) // 2] + np.array([sl[0].start, sl[1].start])
         if not valid.any():
-            merges.append((int(floor[i]), 0, int(mid[0]), int(mid[1]), "no room next to it: dropped"))
+            merges.append((int(floor[i]), 0, int(mid[0]), int(mid[1]), "no room next to it"))
             continue
         totals = np.bincount(roots[valid], weights=rows[valid, 2], minlength=n_pieces + 1)
         target = int(np.argmax(totals))  # the lowest of equals
@@ -497,7 +497,8 @@ def _clean(
     roots_all = np.array([0] + [_find(parent, j) for j in range(1, n_pieces + 1)], dtype=np.int64)
     kept = np.where(is_room[roots_all], roots_all, 0)
     out = kept[pieces].astype(np.int32)
-    resolved = [(c, int(kept[t]) if t else 0, r, col, why if kept[t] or not t else "no room next to it: dropped")
+    lonely = "joined a piece with no room next to it"
+    resolved = [(c, int(kept[t]) if t else 0, r, col, why if kept[t] or not t else lonely)
                 for c, t, r, col, why in merges]
     return out, resolved
 
