@@ -255,6 +255,8 @@ def test_a_sliver_never_forms_its_own_room_and_is_reported() -> None:
     pocket_m2 = float(close_free(walled, 0.1)[112:118, 20:30].sum()) * 0.05**2  # corners rounded
     assert lost[0].reason == "no room next to it" and lost[0].area_m2 == pytest.approx(pocket_m2)
     assert 0.1 < pocket_m2 <= 0.15
+    with pytest.raises(ZoneError, match="min_room_area_m2 = 100.0: no free area of at least 100 m"):
+        segment_rooms(grid, min_room_area_m2=100.0)
     # a nook large enough to matter is a room of its own
     seg_small = segment_rooms(grid, min_room_area_m2=0.1)
     assert len(seg_small.rooms) == 2 and not seg_small.merged

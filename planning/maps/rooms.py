@@ -214,6 +214,9 @@ def segment_rooms(
             f"no room core is left: every free area is narrower than about {door_width_m:g} m "
             "(the door width); use a smaller door width",
             file=source, field="door_width_m", value=door_width_m,
+        ) if method == "morphological" else ZoneError(
+            f"no free area holds a room core of {min_room_area_m2 / 4:g} m^2", file=source,
+            field="min_room_area_m2", value=min_room_area_m2,
         )
     grown = _grow(seeds, window)
     labels_win, merged_cells = _clean(grown, window, free[r0:r1, c0:c1], min_cells)
@@ -222,6 +225,9 @@ def segment_rooms(
     labels[r0:r1, c0:c1] = labels_win[1:-1, 1:-1]
     labels = _renumber(labels)
     rooms = _rooms(grid, labels, free)
+    if not rooms:
+        raise ZoneError(f"no free area of at least {min_room_area_m2:g} m^2 (the minimum room area)", file=source,
+                        field="min_room_area_m2", value=min_room_area_m2)
     names = [r.label for r in rooms]
     merged = [
         Merge(area_m2=cells * cell_m2, into=names[into - 1] if into else "",
