@@ -131,7 +131,7 @@ def test_the_office_floor_is_the_benchmark_floor(office: tuple[syn.SyntheticMap,
     assert m.island_labels is not None and int(m.island_labels.max()) >= 10
 
 
-@pytest.mark.parametrize("method", ["morphological", "voronoi"])
+@pytest.mark.parametrize("method", ["morphological", "voronoi", "distance"])
 def test_office_floor_rooms_match_the_generator(method: str, office: tuple[syn.SyntheticMap, OccupancyGrid]) -> None:
     m, grid = office
     seg = segment_rooms(grid, method=method)

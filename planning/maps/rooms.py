@@ -19,7 +19,9 @@ After Bormann et al., "Room Segmentation: Survey, Implementation, and Analysis" 
      closet keeps its own seed); what is left at the last step are the other seeds.
    * ``distance``: ipa's distance-transform method: the threshold t is chosen that gives
      the most regions of D > t of at least ``min_room_area_m2 / 4``; those regions are the
-     seeds (no door width needed; on floors with wide doorways it finds them too).
+     seeds (no door width needed; on floors with wide doorways it finds them too), grown
+     back level by level of D (:func:`_grow_by_levels`) so that a corridor gone at that
+     threshold is still flooded from its own seed, not from the rooms' behind their doors.
    * ``voronoi``: ipa's Voronoi method: the generalized Voronoi graph of the free space
      (cells whose nearest wall points lie far apart on two sides); its *critical points*
      (the narrowest of its cells between opposite walls within :data:`VORONOI_WINDOW_PX`,
@@ -28,8 +30,9 @@ After Bormann et al., "Room Segmentation: Survey, Implementation, and Analysis" 
      *critical line* joining those two wall points; the regions between the cuts are the
      seeds.
 
-3. **Growing back** (wavefront): a watershed of the filled free space from the seeds on
-   -D (fronts meet at the narrowest place between two seeds: the door), then
+3. **Growing back** (wavefront, :func:`_grow`): the seeds spread over the filled free space
+   one ring of cells a step (fronts from seeds eroded alike meet in the door; ``distance``
+   grows level by level of D, a marker watershed), then
    **slivers**: a piece of a room cut off from its seed, or a room under
    ``min_room_area_m2`` of floor, never stays a room of its own; it is merged into the
    neighbour it shares the longest edge with (reported in :attr:`Segmentation.merged`);
@@ -218,7 +221,7 @@ def segment_rooms(
             f"no free area holds a room core of {min_room_area_m2 / 4:g} m^2", file=source,
             field="min_room_area_m2", value=min_room_area_m2,
         )
-    grown = _grow(seeds, window)
+    grown = _grow_by_levels(seeds, dist, window, threshold_px) if method == "distance" else _grow(seeds, window)
     labels_win, merged_cells = _clean(grown, window, free[r0:r1, c0:c1], min_cells)
     timings["grow_s"] = time.perf_counter() - t0 - sum(timings.values())
     labels = np.zeros(grid.shape, dtype=np.int32)
@@ -415,6 +418,18 @@ def _grow(seeds: NDArray[np.int32], free: NDArray[np.bool_]) -> NDArray[np.int32
         labels[reached] = spread[reached]
         todo &= ~reached
     return labels.astype(np.int32)
+
+
+def _grow_by_levels(seeds: NDArray[np.int32], dist: NDArray[np.float32], free: NDArray[np.bool_],
+                    top_px: float) -> NDArray[np.int32]:
+    """A flooding from the seeds by levels of the distance to the walls: from ``top_px``
+    down one cell at a time, the wavefront of :func:`_grow` runs in the cells farther from
+    the walls than the level, so a seed claims its part of the floor down to where it
+    narrows before seeds behind a narrower door do (a marker watershed on -distance)."""
+    labels = seeds.copy()
+    for level in np.arange(math.floor(top_px), -1.0, -1.0).tolist():
+        labels = _grow(labels, free & (dist > level))
+    return labels
 
 
 def _adjacency(labels: NDArray[np.int32]) -> NDArray[np.int64]:
