@@ -87,7 +87,7 @@ def main() -> int:
     for case in cases:
         for method in METHODS:
             out = subprocess.run([sys.executable, __file__, "--child", case, method], check=True,
-                                 capture_output=True, text=True).stdout  # fmt: skip
+                                 capture_output=True, text=True).stdout
             r = json.loads(out.strip().splitlines()[-1])
 
             def fmt(key: str, spec: str, r: dict[str, object] = r) -> str:
