@@ -425,11 +425,42 @@ def _grow_by_levels(seeds: NDArray[np.int32], dist: NDArray[np.float32], free: N
     """A flooding from the seeds by levels of the distance to the walls: from ``top_px``
     down one cell at a time, the wavefront of :func:`_grow` runs in the cells farther from
     the walls than the level, so a seed claims its part of the floor down to where it
-    narrows before seeds behind a narrower door do (a marker watershed on -distance)."""
-    labels = seeds.copy()
+    narrows before seeds behind a narrower door do (a marker watershed on -distance).
+
+    At each level the new cells are grouped (4-connected): a group next to one room only
+    is that room's at once; only groups next to several run the wavefront (the result is
+    the wavefront's)."""
+    if int(seeds.max()) > np.iinfo(np.uint16).max:
+        raise InputError("too many room seeds (more than 65535)", field="seeds", value=int(seeds.max()))
+    labels = np.where(free, seeds, 0).astype(np.uint16)
+    big = np.uint16(np.iinfo(np.uint16).max)
     for level in np.arange(math.floor(top_px), -1.0, -1.0).tolist():
-        labels = _grow(labels, free & (dist > level))
-    return labels
+        todo = free & (dist > level) & (labels == 0)
+        if not todo.any():
+            continue
+        n, groups = cv2.connectedComponents(todo.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+        hi = cast(NDArray[np.uint16], cv2.dilate(labels, _CROSS))
+        lo = cast(NDArray[np.uint16], cv2.erode(np.where(labels > 0, labels, big).astype(np.uint16), _CROSS))
+        edge = todo & (hi > 0)
+        g = groups[edge]
+        most = np.zeros(n, dtype=np.int64)
+        least = np.full(n, int(big), dtype=np.int64)
+        np.maximum.at(most, g, hi[edge].astype(np.int64))
+        np.minimum.at(least, g, lo[edge].astype(np.int64))
+        single = (most > 0) & (most == least)
+        single[0] = False
+        take = todo & single[groups]
+        labels[take] = most[groups[take]].astype(np.uint16)
+        several = (most > 0) & (most != least)
+        several[0] = False
+        if several.any():
+            rest = todo & several[groups]
+            rows, cols = np.nonzero(rest)
+            sl = (slice(max(0, int(rows.min()) - 1), int(rows.max()) + 2),
+                  slice(max(0, int(cols.min()) - 1), int(cols.max()) + 2))
+            window = labels[sl]
+            window[...] = _grow(window.astype(np.int32), window.astype(bool) | rest[sl]).astype(np.uint16)
+    return labels.astype(np.int32)
 
 
 def _adjacency(labels: NDArray[np.int32]) -> NDArray[np.int64]:
