@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 from shapely.geometry import mapping, shape
 
@@ -15,6 +16,7 @@ from mission.cli import main
 from mission.exitcodes import ExitCode
 from planning.errors import InputError
 from planning.maps.loader import load_map
+from planning.maps.render import ROOM_COLOURS_BGR
 from planning.maps.rooms import load_rooms_geojson, room_by_label, room_for_seed
 from planning.pipeline import RoomSpec, load_room
 
@@ -48,6 +50,10 @@ def test_rooms_writes_both_files_and_a_table(
         assert poly.is_valid and f["properties"]["area_m2"] == pytest.approx(poly.area, abs=1e-3)
     png = cv2.imread(str(tmp_path / "out" / "rooms.png"))
     assert png is not None and png.shape[0] > 100
+    # each room outlined in its own colour (the map is drawn in greys)
+    for colour in ROOM_COLOURS_BGR[:2]:
+        assert np.any(np.all(png == colour, axis=2))
+    assert not np.any(np.all(png == ROOM_COLOURS_BGR[2], axis=2))  # no third room
     for key in (f"method:     {method}", "rooms:      2", "room_01", "room_02", "door:       room_01 - room_02",
                 "wrote:"):
         assert key in out
