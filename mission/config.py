@@ -365,23 +365,28 @@ def _check_position_error(cfg: MissionConfig) -> None:
         raise refuse("planner.position_error_m", f"must be below robot.radius_m ({radius:g} m){how}", delta)
 
 
-def load_config(path: str | Path) -> MissionConfig:
-    file = Path(path)
+def read_toml(file: Path, expected: str) -> dict[str, Any]:
+    """The TOML document in ``file``; :class:`ConfigError` (one line) when it cannot be read
+    or parsed (``expected`` names what the file should be, e.g. "a mission TOML file")."""
     try:
         raw = file.read_bytes()
     except FileNotFoundError:
         raise ConfigError("no such file", file=file) from None
     except IsADirectoryError:
-        raise ConfigError("is a directory, expected a mission TOML file", file=file) from None
+        raise ConfigError(f"is a directory, expected {expected}", file=file) from None
     except OSError as err:
         raise ConfigError(f"cannot read: {err}", file=file) from err
     try:
-        doc = tomllib.loads(raw.decode("utf-8"))
+        return tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError as err:
         raise ConfigError(f"not UTF-8 text: {err}", file=file) from err
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"not valid TOML: {err}", file=file) from err
-    return parse_config(doc, file)
+
+
+def load_config(path: str | Path) -> MissionConfig:
+    file = Path(path)
+    return parse_config(read_toml(file, "a mission TOML file"), file)
 
 
 def parse_config(doc: Mapping[str, Any], file: Path) -> MissionConfig:

@@ -28,13 +28,13 @@ mission file and the credentials file (``uvc site check``).
 from __future__ import annotations
 
 import re
-import tomllib
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 from pydantic import Field, PrivateAttr, ValidationInfo, model_validator
 
 from drivers.settings import Bool, Expect, NonEmptyStr, PositiveFloat, Settings, Words, parse, refuse
+from mission.config import read_toml
 from mission.errors import ConfigError
 
 _LABEL = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
@@ -135,20 +135,7 @@ class SiteConfig(Settings):
 def load_site(path: str | Path) -> SiteConfig:
     """``path`` read and validated (:class:`ConfigError`, one line, on any problem)."""
     file = Path(path)
-    try:
-        raw = file.read_bytes()
-    except FileNotFoundError:
-        raise ConfigError("no such file", file=file) from None
-    except IsADirectoryError:
-        raise ConfigError("is a directory, expected a SITE.toml file", file=file) from None
-    except OSError as err:
-        raise ConfigError(f"cannot read: {err}", file=file) from err
-    try:
-        doc: dict[str, Any] = tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError as err:
-        raise ConfigError(f"not UTF-8 text: {err}", file=file) from err
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"not valid TOML: {err}", file=file) from err
+    doc = read_toml(file, "a SITE.toml file")
     site = parse(SiteConfig, doc, error=ConfigError, file=file, words=_WORDS, context={"base": file.parent})
     site._path = file
     return site

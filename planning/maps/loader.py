@@ -439,14 +439,17 @@ def _geojson_polygons(doc: Any, file: Path) -> list[Polygon]:
         for i, feature in enumerate(features):
             if not isinstance(feature, dict) or feature.get("type") != "Feature":
                 raise RoomError("not a GeoJSON Feature", file=file, field=f"features[{i}]")
-            out.extend(_geometry_polygons(feature.get("geometry"), file, f"features[{i}].geometry"))
+            out.extend(geojson_polygons(feature.get("geometry"), file, f"features[{i}].geometry"))
         return out
     if kind == "Feature":
-        return _geometry_polygons(doc.get("geometry"), file, "geometry")
-    return _geometry_polygons(doc, file, "geometry")
+        return geojson_polygons(doc.get("geometry"), file, "geometry")
+    return geojson_polygons(doc, file, "geometry")
 
 
-def _geometry_polygons(geom: Any, file: Path, field: str) -> list[Polygon]:
+def geojson_polygons(geom: Any, file: Path, field: str) -> list[Polygon]:
+    """The polygons of a GeoJSON ``Polygon`` or ``MultiPolygon`` object ``geom`` (the value of
+    ``field`` in ``file``), each valid, finite and of positive area; else a :class:`RoomError`
+    naming the file, the field and the value."""
     if not isinstance(geom, dict):
         raise RoomError("missing geometry", file=file, field=field)
     kind = geom.get("type")

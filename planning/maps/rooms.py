@@ -82,11 +82,12 @@ import shapely
 from numpy.typing import NDArray
 from scipy import ndimage
 from shapely import affinity
-from shapely.geometry import mapping, shape
+from shapely.geometry import mapping
 from shapely.geometry.base import BaseGeometry
 
 from planning.errors import InputError, RoomError, ZoneError
 from planning.maps.extract import Room, close_free, extract_room
+from planning.maps.loader import geojson_polygons
 from planning.maps.occupancy import OccupancyGrid
 from planning.maps.outline import mask_polygons
 
@@ -722,25 +723,8 @@ def load_rooms_geojson(path: str | Path) -> list[RoomZone]:
 
 
 def _feature_geometry(geom: Any, file: Path, where: str) -> shapely.Polygon | shapely.MultiPolygon:
-    field_name = f"{where}.geometry"
-    if not isinstance(geom, dict):
-        raise RoomError("missing geometry", file=file, field=field_name)
-    kind = geom.get("type")
-    if kind not in ("Polygon", "MultiPolygon"):
-        raise RoomError("must be a Polygon or MultiPolygon", file=file, field=f"{field_name}.type", value=kind)
-    try:
-        shp = shape(geom)
-    except Exception as err:  # shapely raises several types for malformed coordinates
-        raise RoomError(f"malformed coordinates: {err}", file=file, field=f"{field_name}.coordinates") from err
-    coords = shapely.get_coordinates(shp)
-    if coords.size == 0 or not np.isfinite(coords).all():
-        raise RoomError("coordinates must be finite numbers (and some)", file=file, field=f"{field_name}.coordinates")
-    if not shp.is_valid:
-        raise RoomError(f"invalid polygon: {shapely.is_valid_reason(shp)}", file=file,
-                        field=f"{field_name}.coordinates")
-    if not shp.area > 0:
-        raise RoomError("has zero area", file=file, field=field_name)
-    return cast(shapely.Polygon | shapely.MultiPolygon, shp)
+    parts = geojson_polygons(geom, file, f"{where}.geometry")
+    return parts[0] if len(parts) == 1 else shapely.MultiPolygon(parts)
 
 
 def _check_overlaps(zones: Sequence[RoomZone], file: Path) -> None:
