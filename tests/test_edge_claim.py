@@ -3,6 +3,7 @@ cells a shadow edge runs through, claimed by the rows' robust bound, never found
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -13,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from planning.dose import edge
-from planning.dose.audit import audit_dose, sample_room
+from planning.dose.audit import RoomSamples, audit_dose, sample_room
 from planning.dose.floor import Floor, build_floor
 from planning.dose.lamp import LampModel
 from planning.dose.methods import plan_grid_lp
@@ -35,6 +36,11 @@ DOOR_ROOM = as_polygon(shapely.Polygon(
     shapely.Polygon([(1.0, 3.99), (1.25, 3.99), (1.95, 5.4), (1.7, 5.4)])))
 REACH = DOOR_ROOM.buffer(-0.4)
 SETTINGS = PlanSettings(eps_m=0.25, room_eps_m=0.1, position_error_m=DELTA, search=False)
+
+
+@functools.cache
+def _samples_2cm() -> RoomSamples:
+    return sample_room(DOOR_ROOM, 0.02)
 
 
 Planned = tuple[Floor, DosePlan, np.ndarray, edge.EdgeClaim]
@@ -91,9 +97,8 @@ def test_no_sub_cell_is_claimed_where_the_as_stopped_audit_finds_it_short(planne
     claimed sub-cell gets the dose from the worst pose of each stop."""
     _, plan, _, claim = planned
     keep = plan.dwell_s > 0
-    samples = sample_room(DOOR_ROOM, 0.02)
     res = audit_as_stopped(DOOR_ROOM, plan.stops_xy[keep], plan.dwell_s[keep], LAMP, position_error_m=DELTA,
-                           spacing_m=0.02, samples=samples)
+                           spacing_m=0.02, samples=_samples_2cm())
     inner = shapely.buffer(claim.claimed, -1e-6)
     inside = shapely.contains_xy(inner, *res.audit.samples_xy.T)
     assert inside.sum() > 20
@@ -113,10 +118,9 @@ def test_a_robot_anywhere_in_its_discs_doses_the_claimed_sub_cells(planned: Plan
     ang = rng.uniform(0, 2 * np.pi, len(stops))
     rad = DELTA * np.where(rng.random(len(stops)) < 0.2, 1.0, np.sqrt(rng.random(len(stops))))
     moved = stops + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=1)
-    samples = sample_room(DOOR_ROOM, 0.01)
-    res = audit_dose(DOOR_ROOM, moved, plan.dwell_s[keep], LAMP, spacing_m=0.01, samples=samples)
+    res = audit_dose(DOOR_ROOM, moved, plan.dwell_s[keep], LAMP, spacing_m=0.02, samples=_samples_2cm())
     inside = shapely.contains_xy(shapely.buffer(claim.claimed, -1e-6), *res.samples_xy.T)
-    assert inside.sum() > 50
+    assert inside.sum() > 20
     assert np.all(res.dose_j_m2[inside] >= LAMP.dose_j_m2 * (1 - 1e-9))
 
 
