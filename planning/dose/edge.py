@@ -8,14 +8,19 @@ area of that band: one cell wide (2.5 cm), about a point of the free area on the
 ``hri_lab`` scan, where the independent as-stopped audit finds the samples dosed.
 
 :func:`edge_claim` takes the plan as it is (its stops and dwell do not change) and
-splits each not-doseable cell next to a claimed one into ``split x split`` sub-cells,
-clipped to the cell. A sub-cell is claimed when the plan's guaranteed dose on it, the
-same robust bound as the rows' (:func:`planning.dose.irradiance.cell_irradiance`: worst
-distance, incidence and shadow over the whole disc and the whole sub-cell, sight from the
-whole disc to the whole sub-cell), reaches the dose with no tolerance. So what the claim
-gains is guaranteed exactly as the rows are; the rest of the band stays not doseable.
-The split repeats once more on the not-claimed sub-cells next to claimed ones
-(:data:`EDGE_LEVELS`), which follows an edge that is not parallel to the cells.
+splits each not-doseable cell next to a claimed one into :data:`EDGE_SPLIT` x
+:data:`EDGE_SPLIT` sub-cells, clipped to the cell (:func:`planning.dose.grids.split_cells`).
+A sub-cell is claimed when the plan's guaranteed dose on it reaches the dose with no
+tolerance, by the same robust bound as the rows'
+(:func:`planning.dose.irradiance.cell_irradiance`: worst distance, incidence and shadow
+over the whole disc and the whole sub-cell, sight from the whole disc to the whole
+sub-cell). So what the claim gains is guaranteed exactly as the rows are; the rest of
+the band stays not doseable.
+The split repeats on the not-claimed sub-cells next to claimed ones, :data:`EDGE_LEVELS`
+times in all, which follows an edge that is not parallel to the cells. On the ``hri_lab``
+and ``tenbenham`` scans this brings the claim to 0.20 and 0.22 points below the as-stopped
+audit (from 1.09 and 0.96); most of the rest lies within 6.25 mm of the edge, at the 2 cm
+audit's own resolution.
 """
 
 from __future__ import annotations
@@ -41,7 +46,8 @@ BoolArray = NDArray[np.bool_]
 
 #: Sub-cells per side of a split cell.
 EDGE_SPLIT = 2
-#: Times the split is applied (2 x 2 twice: 2.5 cm cells down to 6.25 mm at the edge).
+#: Times the split is applied (2 x 2 four times: 2.5 cm cells down to 1.6 mm at the edge; a
+#: fifth level gained 0.02 points on the scans at twice the cost).
 EDGE_LEVELS = 4
 
 
