@@ -401,15 +401,7 @@ def load_room_geojson(path: str | Path, *, seed_xy: tuple[float, float] | None =
     without a seed several polygons are an error (no silent choice).
     """
     file = Path(path)
-    try:
-        doc = json.loads(file.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise RoomError("no such file", file=file) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise RoomError(f"cannot read: {err}", file=file) from err
-    except json.JSONDecodeError as err:
-        raise RoomError(f"not valid JSON at line {err.lineno} column {err.colno}: {err.msg}", file=file) from err
-    polygons = _geojson_polygons(doc, file)
+    polygons = _geojson_polygons(read_json(file), file)
     if not polygons:
         raise RoomError("holds no Polygon", file=file, field="geometry")
     if len(polygons) > 1:
@@ -444,6 +436,19 @@ def _geojson_polygons(doc: Any, file: Path) -> list[Polygon]:
     if kind == "Feature":
         return geojson_polygons(doc.get("geometry"), file, "geometry")
     return geojson_polygons(doc, file, "geometry")
+
+
+def read_json(file: Path) -> Any:
+    """The JSON document in ``file`` (a room or rooms file); :class:`RoomError` (one line)
+    when it cannot be read or parsed."""
+    try:
+        return json.loads(file.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise RoomError("no such file", file=file) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise RoomError(f"cannot read: {err}", file=file) from err
+    except json.JSONDecodeError as err:
+        raise RoomError(f"not valid JSON at line {err.lineno} column {err.colno}: {err.msg}", file=file) from err
 
 
 def geojson_polygons(geom: Any, file: Path, field: str) -> list[Polygon]:

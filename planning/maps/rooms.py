@@ -87,7 +87,7 @@ from shapely.geometry.base import BaseGeometry
 
 from planning.errors import InputError, RoomError, ZoneError
 from planning.maps.extract import Room, close_free, extract_room
-from planning.maps.loader import geojson_polygons
+from planning.maps.loader import geojson_polygons, read_json
 from planning.maps.occupancy import OccupancyGrid
 from planning.maps.outline import mask_polygons
 
@@ -686,14 +686,7 @@ def load_rooms_geojson(path: str | Path) -> list[RoomZone]:
     Raises :class:`RoomError` (one line: file, field, value) for anything else than a
     FeatureCollection of labelled valid polygons that do not overlap."""
     file = Path(path)
-    try:
-        doc = json.loads(file.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise RoomError("no such file", file=file) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise RoomError(f"cannot read: {err}", file=file) from err
-    except json.JSONDecodeError as err:
-        raise RoomError(f"not valid JSON at line {err.lineno} column {err.colno}: {err.msg}", file=file) from err
+    doc = read_json(file)
     if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection":
         kind = doc.get("type") if isinstance(doc, dict) else type(doc).__name__
         raise RoomError("a rooms file must be a GeoJSON FeatureCollection", file=file, field="type", value=kind)
