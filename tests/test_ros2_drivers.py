@@ -218,8 +218,8 @@ def test_silent_odometry_turns_the_lamp_off(bot: TestBot, context: DriverContext
         drivers.lamp.on()
         wait_for("the lamp lit", lambda: drivers.lamp.state() is LampState.ON, poll=drivers.lamp.poll)
         bot.silenced.add("odom")
-        wait_for("a hazard", lambda: bool(_tick(sensors)))
-        assert any("odometry on odom stale" in h for h in sensors.bb.hazards)
+        # waited for by name: on a loaded machine another input may go stale first
+        wait_for("the odometry hazard", lambda: any("odometry on odom stale" in h for h in _tick(sensors)))
         assert drivers.lamp.commanded() is LampState.OFF
         wait_for("lamp off at the lamp node", lambda: bot.lamp_commands[-1][1] is False)
     finally:
