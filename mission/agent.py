@@ -5,8 +5,20 @@ fleet-manager routes (:mod:`mission.fleet_api`) and ours (:mod:`mission.uvc_api`
 them by robot name. An agent runs a room's mission as a headless run does
 (:class:`mission.runner.Mission` with ``headless=True``: the robot's lock, the time
 window, the unattended policy, arming with preflight, clear time and countdown, the
-previous run's resume rules), in its own thread (:class:`mission.threaded.ThreadedMission`),
-and reads position, battery and progress from the mission's snapshots.
+previous run's resume rules), in a child process of its own
+(:class:`mission.robot_process.ProcessMission`), and reads position, battery and
+progress from the last snapshot the child sent.
+
+Several robots disinfect at once: each mission is its own process, so its py_trees
+blackboard, its logging (``RUN_DIR/run.log`` holds exactly its run's lines; WARNING+
+reach the server's log prefixed with the robot's name), its signal handlers and a
+crash are the robot's alone. The server keeps the API and, per robot, the proxy of
+its running mission. When the server stops, every child ends its mission (lamp off,
+motors stopped); when the server dies, every child notices within
+:data:`mission.robot_process.PARENT_POLL_S` and stops its mission the same way; when a
+child dies, the robot's mission ends here with an error outcome and the robot can
+start again (its locks were the dead process's, released by the kernel; the journal's
+resume rules apply, as after any crash).
 
 What the fleet API can ask of a robot, and nothing more: drive to a pose (a dry run's
 robot only, between missions), stop, start the ``disinfect`` activity of a room, toggle
@@ -14,10 +26,9 @@ teleop (recorded; it changes nothing here), and our own pause, resume and abort 
 running mission. None of these switches the lamp on: only the mission tree does, after
 its own arming (``trees/lamp.py``); a pause or an abort switch it off at the next tick.
 
-One mission at a time per server process: the mission tree's blackboard (py_trees) is
-process-wide, so two missions in one process would read each other's hazards. A second
-robot's ``disinfect`` while one runs is refused (``success: false`` with the reason);
-run one ``uvc serve`` per robot to disinfect with several robots at once.
+Plans: the server process holds the robot's plan lock of the room (:meth:`Fleet.preplan`
+takes the same one) for as long as the child prepares the mission, and copies the
+room's shared plan in and out around it (:func:`seed_plan`, :func:`share_plan`).
 """
 
 from __future__ import annotations
@@ -35,8 +46,8 @@ from typing import TYPE_CHECKING, Any
 from mission.site import SiteConfig
 
 if TYPE_CHECKING:
+    from mission.robot_process import ProcessMission
     from mission.snapshot import MissionSnapshot
-    from mission.threaded import ThreadedMission
 
 log = logging.getLogger(__name__)
 
@@ -56,35 +67,6 @@ _PLAN_LOCKS_GUARD = threading.Lock()
 def _plan_lock(robot: str, room: str) -> threading.Lock:
     with _PLAN_LOCKS_GUARD:
         return _PLAN_LOCKS.setdefault((robot, room), threading.Lock())
-
-
-class _RunLog:
-    """``RUN_DIR/run.log`` while the robot's mission runs, as ``uvc run`` writes it (the
-    process's INFO lines: one mission at a time per process); the terminal keeps its level,
-    and the logging levels are put back when the run ends."""
-
-    def __init__(self, run_dir: Path) -> None:
-        self.handler = logging.FileHandler(run_dir / "run.log")
-        self.handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-        self.handler.setLevel(logging.INFO)
-        root = logging.getLogger()
-        self.root_level = root.level
-        self.terminal: list[logging.Handler] = []
-        root.addHandler(self.handler)
-        if root.level > logging.INFO:
-            for h in root.handlers:
-                if type(h) is logging.StreamHandler and h.level == logging.NOTSET:
-                    h.setLevel(root.level)
-                    self.terminal.append(h)
-            root.setLevel(logging.INFO)
-
-    def close(self) -> None:
-        root = logging.getLogger()
-        root.removeHandler(self.handler)
-        self.handler.close()
-        root.setLevel(self.root_level)
-        for h in self.terminal:
-            h.setLevel(logging.NOTSET)
 
 
 def shared_plan_dir(site: SiteConfig, room: str) -> Path:
@@ -112,11 +94,6 @@ def share_plan(site: SiteConfig, robot: str, room: str) -> None:
     with _plan_lock("", room):
         if (source / "plan.json").exists() and not (target / "plan.json").exists():
             shutil.copytree(source, target, dirs_exist_ok=True)
-
-
-#: Process-wide: at most one mission prepared or running (see the module docstring).
-_MISSION_SLOT = threading.Lock()
-_slot_holder: str | None = None
 
 
 @dataclass
@@ -149,7 +126,7 @@ class Activity:
     cmd_id: int
     room: str
     run_dir: Path
-    controller: ThreadedMission
+    controller: ProcessMission
     path: dict[str, Any]
     stop_cmd_id: int | None = None
 
@@ -214,7 +191,10 @@ class RobotAgent:
         self.last_run: LastRun | None = None
         self.teleop = False
         self._watcher: threading.Thread | None = None
-        self._run_log: _RunLog | None = None
+        #: a dry run's scripted scenario for this robot's missions (robots.NAME.scenario)
+        self.scenario: str | None = self.entry.scenario
+        #: the child sends every tick's time and lamp (benchmarks/bench_fleet_api.py)
+        self.tick_probe = False
 
     # -- state ----------------------------------------------------------------------
     def _advance(self) -> None:
@@ -313,12 +293,13 @@ class RobotAgent:
 
     def start_disinfection(self, cmd_id: int, room: str) -> dict[str, Any]:
         """Run ``room``'s mission (headless: arming and the unattended policy as ``uvc run
-        --headless``); the route it will drive. Blocks while the mission is prepared
-        (lock, plan, drivers); a stop or an abort meanwhile cancels the start."""
-        global _slot_holder
+        --headless``) in a child process; the route it will drive. Blocks while the child
+        prepares the mission (lock, plan, drivers); a stop or an abort meanwhile cancels
+        the start."""
+        import os
+
         from mission.config import load_config
-        from mission.runner import Mission, RunOptions
-        from mission.threaded import ThreadedMission
+        from mission.robot_process import ChildFailed, MissionSpec, ProcessMission
 
         if room not in self.site.rooms:
             raise Refused(f"unknown room label {room!r} (rooms: {', '.join(sorted(self.site.rooms))})")
@@ -333,30 +314,33 @@ class RobotAgent:
                 raise Refused(f"{self.name} is already preparing the disinfection of room {self.preparing}")
             if self.navigation is not None:
                 raise Refused(f"{self.name} is still driving (navigate cmd_id {self.navigation.cmd_id})")
-            if not _MISSION_SLOT.acquire(blocking=False):
-                raise Refused(f"busy: robot {_slot_holder}'s mission runs in this server (one mission at a time"
-                              " per uvc serve process: run one server per robot to disinfect in parallel)")
-            _slot_holder = self.name
             self.preparing = room
             self._preparing_cmd = cmd_id
             self._cancel_start = None
         try:
-            cfg = load_config(self.site.rooms[room].mission)
-            cfg.robot.id = self.name  # the robot's lock is the robot's, whatever the room
+            mission_file = self.site.rooms[room].mission
+            cfg = load_config(mission_file)  # a bad mission file: the reply's one line, no child
             run_dir = self.site.run_dir(self.name, room)
-            mission = Mission(cfg, RunOptions(dry_run=self.entry.dry_run, headless=True, run_dir=run_dir,
-                                              speed=self.entry.speed if self.entry.dry_run else None))
             run_dir.mkdir(parents=True, exist_ok=True)
-            self._run_log = _RunLog(run_dir)
+            spec = MissionSpec(robot=self.name, room=room, cmd_id=cmd_id, mission_file=mission_file,
+                               run_dir=str(run_dir), dry_run=self.entry.dry_run,
+                               speed=self.entry.speed if self.entry.dry_run else None,
+                               scenario=self.scenario if self.entry.dry_run else None,
+                               parent_pid=os.getpid(), tick_probe=self.tick_probe)
+            controller = ProcessMission(spec)
             with self.fleet_plan_lock(room):  # not while the same plan is made ahead (Fleet.preplan)
                 seed_plan(self.site, self.name, room)
-                mission.prepare()  # lock, window, unattended policy, previous run, plan, drivers; releases on failure
+                try:
+                    controller.prepare()  # the child: lock, window, policy, previous run, plan, drivers
+                except ChildFailed as err:
+                    raise Refused(str(err)) from None
                 share_plan(self.site, self.name, room)
-            controller = ThreadedMission(mission)
+            if controller.static is None:
+                raise RuntimeError("the mission process sent no static view")
             path = route_path(controller.static.legs, self.map_name, tuple(cfg.start.pose))  # type: ignore[arg-type]
             with self._lock:
                 if self._cancel_start is not None:  # never started: the lamp was never on
-                    mission.shutdown()
+                    controller.cancel()
                     raise Refused(f"{self.name}: the disinfection of {room} was cancelled while it was prepared"
                                   f" ({self._cancel_start})")
                 self.activity = Activity(cmd_id, room, run_dir, controller, path)
@@ -364,23 +348,16 @@ class RobotAgent:
                 self._prepared.notify_all()
                 controller.start()
         except BaseException:
-            self._close_run_log()
             with self._lock:
                 self.preparing = self._preparing_cmd = None
                 self._prepared.notify_all()
-            _slot_holder = None
-            _MISSION_SLOT.release()
             raise
         self._watcher = threading.Thread(target=self._watch, args=(self.activity,), daemon=True,
                                          name=f"uvc-agent-{self.name}")
         self._watcher.start()
-        log.info("%s: disinfect %s (cmd %d) in %s", self.name, room, cmd_id, run_dir)
+        log.info("%s: disinfect %s (cmd %d) in %s (mission process pid %s)", self.name, room, cmd_id, run_dir,
+                 controller.child_pid)
         return path
-
-    def _close_run_log(self) -> None:
-        run_log, self._run_log = self._run_log, None
-        if run_log is not None:
-            run_log.close()
 
     def _retry_reply(self, cmd_id: int, room: str) -> dict[str, Any] | None:
         """The reply to a start_activity the client sends again (its reply timed out: the
@@ -400,12 +377,11 @@ class RobotAgent:
         return _plan_lock(self.name, room)
 
     def _watch(self, activity: Activity) -> None:
-        """When the mission ends, whatever its outcome: the last completed request."""
-        global _slot_holder
+        """When the mission ends, whatever its outcome (the child's death included): the
+        last completed request, the last run."""
         controller = activity.controller
         try:
-            while not controller.finished():
-                time.sleep(0.05)
+            controller.wait()
             result = controller.result
             snap = controller.latest()
             with self._lock:
@@ -424,12 +400,10 @@ class RobotAgent:
                 self.activity = None
                 self.last_completed_request = (activity.stop_cmd_id if activity.stop_cmd_id is not None
                                                else activity.cmd_id)
-                log.info("%s: disinfection of %s ended: %s", self.name, activity.room, outcome)
+                log.log(logging.INFO if result is not None else logging.ERROR,
+                        "%s: disinfection of %s ended: %s", self.name, activity.room, outcome)
         finally:
             controller.shutdown()
-            self._close_run_log()
-            _slot_holder = None
-            _MISSION_SLOT.release()
 
     def command(self, command: str) -> None:
         """Our API's pause / resume / abort of the running mission."""
@@ -453,8 +427,20 @@ class RobotAgent:
             return not watcher.is_alive()
         return True
 
+    def request_shutdown(self) -> None:
+        """The server stops: the running mission is told to end (lamp off, motors stopped
+        in its process, at once); a start being prepared is cancelled. Returns at once."""
+        with self._lock:
+            if self.preparing is not None:
+                self._cancel_start = "the server stops"
+            activity = self.activity
+        if activity is not None:
+            activity.controller.request_shutdown()
+
     def shutdown(self) -> None:
-        """The server stops: the mission (if any) is shut down (lamp off, motors stopped)."""
+        """The server stops: the mission (if any) is shut down (lamp off, motors stopped)
+        and its process has ended."""
+        self.request_shutdown()
         activity = self.activity
         if activity is not None:
             activity.controller.shutdown()
@@ -521,5 +507,8 @@ class Fleet:
                     log.warning("preplan: %s for %s: %s: %s", room, name, type(err).__name__, err)
 
     def shutdown(self) -> None:
+        """Every robot's mission ends (told all at once, then waited for)."""
+        for agent in self.agents.values():
+            agent.request_shutdown()
         for agent in self.agents.values():
             agent.shutdown()

@@ -196,6 +196,8 @@ class Mission:
             rebuild_report=self._rebuild_report)
         #: The signal (SIGINT / SIGTERM) that stopped the loop, if one did.
         self._signal: int | None = None
+        #: Why :meth:`request_stop` stopped the loop, when it was given a cause.
+        self._stop_cause: str | None = None
 
     # -- start-up ---------------------------------------------------------------
     def note(self, text: str) -> None:
@@ -440,11 +442,34 @@ class Mission:
         except Exception:
             log.exception("could not journal the signal")
 
-    def request_stop(self) -> None:
-        """Ask the loop to end (lamp off first); safe from any thread."""
-        if self.ctx is not None:
-            self.ctx.drivers.safe_state()
+    def request_stop(self, cause: str | None = None) -> None:
+        """Ask the loop to end (lamp off first); safe from any thread. With ``cause`` (why
+        nobody supervises the run any more, e.g. its server process is gone) the stop is
+        journalled as an interruption with that cause, as a signal's is, and the outcome
+        says it."""
+        ctx = self.ctx
+        if cause is not None and self._stop_cause is None:
+            self._stop_cause = cause
+            if ctx is not None and ctx.lamp_lost is None:
+                ctx.lamp_lost = cause  # before the lamp goes off: not taken for a watchdog trip
+        if ctx is not None:
+            ctx.drivers.safe_state()
         self._stop.set()
+
+    def _journal_stop_cause(self, cause: str) -> None:
+        """A stop with a cause (:meth:`request_stop`) in the journal; a dwell or hold it
+        cut short is an interruption with that cause."""
+        ctx = self.ctx
+        if ctx is None:
+            return
+        now = self.clock.now()
+        progress = ctx.progress
+        try:
+            progress.event("stop_requested", t_s=now, cause=cause, phase=progress.phase, stop=ctx.at_stop)
+            if progress.outcome is None and progress.phase not in ("start", "finished"):
+                progress.interrupt(cause, now, ctx.at_stop)
+        except Exception:
+            log.exception("could not journal the stop")
 
     def _next_event_s(self) -> float | None:
         """When the sim world next needs a step (a dry run lands a tick there)."""
@@ -553,6 +578,8 @@ class Mission:
             try:
                 if self._signal is not None:
                     self._journal_signal(self._signal)
+                elif self._stop_cause is not None:
+                    self._journal_stop_cause(self._stop_cause)
                 self.shutdown(error=error)
             finally:
                 # restored after the shutdown: a second signal meanwhile must not unwind it
@@ -561,8 +588,10 @@ class Mission:
                 if self._signal is not None:
                     interrupt.clear()  # the solves of whatever this process does next may run
         outcome = ctx.progress.outcome or (
-            Outcome.INTERRUPTED.text() if self._signal is None
-            else Outcome.INTERRUPTED.text(f"by {interrupt.signal_name(self._signal)}", sep=" "))
+            Outcome.INTERRUPTED.text(f"by {interrupt.signal_name(self._signal)}", sep=" ")
+            if self._signal is not None
+            else Outcome.INTERRUPTED.text() if self._stop_cause is None
+            else Outcome.INTERRUPTED.text(self._stop_cause))
         code = exit_code_for(ctx.progress.outcome)
         return RunResult(outcome=self.report["outcome"] if self.report else outcome,
                          code=exit_code_for(self.report["outcome"]) if self.report else code,

@@ -19,6 +19,7 @@ server's settings::
     [robots.uvc1]
     dry_run = true                   # sim drivers and clock (false: the mission's drivers)
     start = [1.0, 1.0, 0.0]          # where it is before its first mission
+    scenario = "scenarios/door.toml" # dry run only: scripted sim events in its missions
 
 Every bad key or value is one line naming the file, the key and the value (exit 3), as
 for a mission file (:mod:`drivers.settings`). :func:`check_site` also loads every room's
@@ -84,6 +85,10 @@ class RobotEntry(Settings):
     start: Pose | None = Field(default=None, description="[x, y, yaw] before the first mission (unset: [0, 0, 0])")
     map_name: NonEmptyStr | None = Field(default=None, description="its map name (unset: site.map_name)")
     nav_speed_mps: PositiveFloat = Field(default=0.3, description="dry run: speed of a navigate request (m/s)")
+    scenario: NonEmptyStr | None = Field(
+        default=None, description="dry run: a scenario file scripting its sim world in every mission it runs"
+                                  " (sim_fixtures/scenarios/README.md; relative to the site file)"
+    )
 
 
 class SiteConfig(Settings):
@@ -126,6 +131,16 @@ class SiteConfig(Settings):
             if not path.is_file():
                 raise refuse(f"rooms.{label}.mission", f"no such file: {path}", room.mission)
             room.mission = str(path)
+        for name, robot in self.robots.items():
+            if robot.scenario is None:
+                continue
+            if not robot.dry_run:
+                raise refuse(f"robots.{name}.scenario", "a scenario scripts a dry run's sim world: it needs"
+                             " dry_run = true", robot.scenario)
+            path = (base / robot.scenario).resolve()
+            if not path.is_file():
+                raise refuse(f"robots.{name}.scenario", f"no such file: {path}", robot.scenario)
+            robot.scenario = str(path)
         self.site.runs_dir = str((base / self.site.runs_dir).resolve())
         if self.api.credentials is not None:
             self.api.credentials = str((base / self.api.credentials).resolve())
@@ -157,7 +172,12 @@ def check_site(site: SiteConfig, credentials: Path | None = None) -> list[str]:
                          " a disinfect request from the fleet will be refused (nobody there confirms)")
     for name, robot in site.robots.items():
         drivers = "dry run" if robot.dry_run else "the missions' drivers"
-        lines.append(f"robot {name}: {drivers}, map {site.map_name(name)}")
+        scenario = ""
+        if robot.scenario is not None:
+            from drivers.sim.scenario import load_scenario
+
+            scenario = f", scenario {load_scenario(Path(robot.scenario)).name}"
+        lines.append(f"robot {name}: {drivers}, map {site.map_name(name)}{scenario}")
     cred_file = credentials or (Path(site.api.credentials) if site.api.credentials else None)
     if cred_file is None:
         raise ConfigError("no credentials file: set api.credentials or give --credentials", file=site.path,

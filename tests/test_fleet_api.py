@@ -16,7 +16,6 @@ from typing import Any
 import httpx
 import pytest
 
-import mission.agent as agent_module
 from mission.agent import shared_plan_dir
 
 from .fleet_rig import FleetClient, Running, running_server, write_site
@@ -92,9 +91,6 @@ def test_disinfect_the_test_room_in_a_dry_run_to_its_end(served: Running, rmf: F
     assert path["map_name"] == "L1"
     assert path["path"][0][:2] == [1.0, 1.0]  # the mission's start pose
     assert len(path["path"]) > 10 and all(len(p) == 3 and all(math.isfinite(v) for v in p) for p in path["path"])
-    # one mission at a time per server process: another robot is refused, with the reason
-    other = rmf.start_activity("uvc2", 5, "disinfect", "test_room")
-    assert other["success"] is False and "one mission at a time" in other["msg"]
     # the robot takes no drive while it disinfects
     busy = rmf.navigate("uvc1", 22, [2.0, 2.0, 0.0], "L1")
     assert busy["success"] is False and "disinfecting" in busy["msg"]
@@ -178,16 +174,13 @@ def test_status_answers_while_a_mission_is_prepared_and_a_stop_cancels_the_start
         p = http.get("/uvc/v1/robots/uvc2/progress").json()
         assert p["state"] == "idle" and p["mission"] is None and p["last_completed_request"] == 42
     assert served.server.fleet.agents["uvc2"].activity is None
-    assert agent_module._MISSION_SLOT.acquire(blocking=False)  # released: the next start may run
-    agent_module._MISSION_SLOT.release()
+    assert served.server.fleet.agents["uvc2"].last_run is None  # it never ran
 
 
 def test_a_room_nobody_can_confirm_is_refused_by_the_headless_rules(served: Running, rmf: FleetClient) -> None:
     reply = rmf.start_activity("uvc2", 51, "disinfect", "attended")
     assert reply["success"] is False and "a headless run needs safety.unattended = true" in reply["msg"]
     assert served.server.fleet.agents["uvc2"].activity is None
-    assert agent_module._MISSION_SLOT.acquire(blocking=False)
-    agent_module._MISSION_SLOT.release()
 
 
 def test_a_start_activity_sent_again_after_a_timeout_gets_the_same_route(served: Running,
