@@ -40,7 +40,7 @@ import os
 import signal
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
@@ -58,6 +58,15 @@ PARENT_POLL_S = 0.2
 #: How long :meth:`ProcessMission.shutdown` waits for the child to end its run, before
 #: SIGTERM (the child's mission handler: lamp off) and then SIGKILL (s).
 SHUTDOWN_WAIT_S = 15.0
+#: How the robots' processes start. ``forkserver``: a fork server process, started once
+#: (:func:`warm`) from a fresh interpreter that imported :data:`PRELOAD` and nothing else
+#: (it never runs a mission, never opens a socket), forks each robot's process; a start
+#: then takes no import time (about 2 s on this machine's 2 cores), which keeps a
+#: ``start_activity`` within the adapter's 5 s. The fresh state of ``spawn`` without its
+#: cost.
+START_METHOD = "forkserver"
+#: What the fork server imports before it forks a robot's process.
+PRELOAD = ["mission.runner", "mission.threaded", "mission.config", "mission.robot_process"]
 #: The format of the child's ``run.log`` lines (as ``uvc run`` writes them).
 RUN_LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 
@@ -75,6 +84,10 @@ class MissionSpec:
     speed: float | None
     scenario: str | None
     parent_pid: int
+    #: the server's environment and working directory when the mission starts (a fork
+    #: server's children would otherwise have those of the fork server's start)
+    env: dict[str, str] = field(default_factory=lambda: dict(os.environ))
+    cwd: str = field(default_factory=os.getcwd)
     publish_hz: float = 10.0
     #: send a ``tick`` message (wall time, lamp commanded on) after every tick (benchmarks)
     tick_probe: bool = False
@@ -87,6 +100,23 @@ class ChildFailed(Exception):
         super().__init__(f"{kind}: {text}")
         self.kind = kind
         self.text = text
+
+
+def _context() -> Any:
+    ctx = multiprocessing.get_context(START_METHOD)
+    if START_METHOD == "forkserver":
+        ctx.set_forkserver_preload(PRELOAD)
+    return ctx
+
+
+def warm() -> None:
+    """Start the fork server now (it imports :data:`PRELOAD` once), so that the first
+    ``start_activity`` does not wait for it (``uvc serve`` calls it when it listens)."""
+    if START_METHOD == "forkserver":
+        from multiprocessing import forkserver
+
+        _context()
+        forkserver.ensure_running()
 
 
 # ------------------------------------------------------------------------- child side
@@ -138,8 +168,15 @@ def _child_logging(run_dir: Path, outbox: _Outbox) -> None:
     root.setLevel(logging.INFO)
 
 
-def _server_gone(conn: Connection, parent_pid: int) -> bool:
-    return conn.closed or os.getppid() != parent_pid
+def _server_alive(pid: int) -> bool:
+    """The server process is still there (its pipe's end of file says so first)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process now has the pid: ours is gone
+        return False
+    return True
 
 
 def _wait_go(conn: Connection, parent_pid: int) -> str:
@@ -152,7 +189,7 @@ def _wait_go(conn: Connection, parent_pid: int) -> str:
                     return str(msg[0])
                 if msg and msg[0] == "shutdown":
                     return "cancel"
-            elif os.getppid() != parent_pid:
+            elif not _server_alive(parent_pid):
                 return "cancel"
         except (EOFError, OSError):
             return "cancel"
@@ -172,7 +209,7 @@ def _reader(conn: Connection, mission: Any, parent_pid: int) -> None:
                     log.warning("the server stops: ending the mission (lamp off, motors stopped)")
                     mission.request_stop(f"uvc serve (pid {parent_pid}) stopped")
                     return
-            elif os.getppid() != parent_pid:
+            elif not _server_alive(parent_pid):
                 gone = f"uvc serve (pid {parent_pid}) is gone"
         except (EOFError, OSError):
             gone = f"uvc serve (pid {parent_pid}) is gone"
@@ -186,6 +223,9 @@ def child_main(conn: Connection, spec: MissionSpec) -> None:
     from mission.runner import Mission, RunOptions
     from mission.threaded import mission_snapshot, mission_static
 
+    os.environ.clear()
+    os.environ.update(spec.env)
+    os.chdir(spec.cwd)
     outbox = _Outbox(conn)
     run_dir = Path(spec.run_dir)
     _child_logging(run_dir, outbox)
@@ -272,7 +312,7 @@ class ProcessMission:
 
     # -- start-up -------------------------------------------------------------------
     def prepare(self) -> None:
-        ctx = multiprocessing.get_context("spawn")
+        ctx = _context()
         parent, child = ctx.Pipe(duplex=True)
         proc = ctx.Process(target=child_main, args=(child, self.spec), daemon=True,
                            name=f"uvc-mission-{self.spec.robot}")

@@ -19,6 +19,7 @@ from typing import Any
 import uvicorn
 from fastapi import FastAPI
 
+from mission import robot_process
 from mission.agent import Fleet
 from mission.auth import AuthMiddleware, Credentials
 from mission.fleet_api import add_fleet_routes
@@ -58,6 +59,7 @@ class Server(uvicorn.Server):
                 self.bound = (host, port)
                 scheme = "https" if self.config.ssl_certfile else "http"
                 print(f"uvc serve: listening on {scheme}://{host}:{port}", file=sys.stderr, flush=True)
+                threading.Thread(target=robot_process.warm, daemon=True, name="uvc-forkserver").start()
                 if self.fleet.site.site.preplan:
                     threading.Thread(target=self.fleet.preplan, args=(self._stop_preplan,), daemon=True,
                                      name="uvc-preplan").start()

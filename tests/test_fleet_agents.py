@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -21,7 +22,9 @@ from typing import Any
 import httpx
 import pytest
 
+from mission.config import load_config
 from mission.errors import ConfigError
+from mission.plan import prepare_plan
 from mission.site import load_site
 
 from .conftest import FIXTURES, REPO
@@ -44,13 +47,24 @@ def _robots(*entries: tuple[str, float | None, Path | None]) -> str:
 LOW_DOSE = {"warmup_s = 5.0": "warmup_s = 5.0\ndose_j_m2 = 100.0"}
 
 
-def _tiny_site(folder: Path, robots: str) -> Path:
-    """A site of two tiny rooms (3 x 2 m each: planned and run in a few seconds), ``tiny``
-    and ``tiny_b``, and ``robots``."""
+@pytest.fixture(scope="module")
+def tiny_plan(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny room's plan, made once for this module's sites (a plan is checked by its
+    hash of the inputs, not their paths: each site's rooms take it as their shared plan)."""
+    folder = tmp_path_factory.mktemp("tiny_plan")
+    prepare_plan(load_config(tiny_mission(folder, replace=LOW_DOSE)), folder / "run")
+    assert (folder / "run" / "plan" / "plan.json").is_file()
+    return folder / "run" / "plan"
+
+
+def _tiny_site(folder: Path, robots: str, plan: Path) -> Path:
+    """A site of two tiny rooms (3 x 2 m each: run in a few seconds), ``tiny`` and
+    ``tiny_b``, their shared plan ``plan``, and ``robots``."""
     rooms = ""
     for label in ("tiny", "tiny_b"):
         mission = tiny_mission(folder / label, replace=LOW_DOSE)
         rooms += f'\n[rooms.{label}]\nmission = "{mission}"\n'
+        shutil.copytree(plan, folder / "runs" / "_plans" / label / "plan")
     return write_site(folder, rooms=rooms, robots=robots)
 
 
@@ -125,9 +139,9 @@ def _lamp_off_at_the_end(journal: list[dict[str, Any]]) -> None:
 
 # ----------------------------------------------------------------- two robots at once
 @pytest.fixture(scope="module")
-def two(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Running]:
+def two(tmp_path_factory: pytest.TempPathFactory, tiny_plan: Path) -> Iterator[Running]:
     folder = tmp_path_factory.mktemp("two")
-    site = _tiny_site(folder, _robots(("door", 100.0, _door_scenario(folder)), ("calm", 100.0, None)))
+    site = _tiny_site(folder, _robots(("door", 100.0, _door_scenario(folder)), ("calm", 100.0, None)), tiny_plan)
     with running_server(site) as running:
         yield running
 
@@ -150,12 +164,15 @@ def test_two_robots_disinfect_two_rooms_at_the_same_time_with_independent_hazard
             p = progress("door")
             return p if p["mission"] is not None and "door open" in p["mission"]["hazards"] else None
 
-        # the door opens in one robot's room only: its lamp goes off, the other's stays on
+        # the door opens in one robot's room only: its lamp goes off, not the other's
         seen = _until("the door robot held by its open door", held, timeout_s=30.0)
-        calm = progress("calm")
         assert seen["mission"]["lamp"]["commanded"] == "off"
-        assert calm["state"] == "disinfecting" and calm["mission"]["hazards"] == [], calm
-        assert calm["mission"]["lamp"]["commanded"] == "on", calm
+        calm_seen = []
+        while held() is not None:
+            calm = progress("calm")
+            assert calm["mission"] is None or "door open" not in calm["mission"]["hazards"], calm["mission"]
+            calm_seen.append(None if calm["mission"] is None else calm["mission"]["lamp"]["commanded"])
+        assert "on" in calm_seen, calm_seen
         rmf.wait_completed("door", 101, timeout_s=60.0)
         rmf.wait_completed("calm", 202, timeout_s=60.0)
         reports = {n: http.get(f"/uvc/v1/robots/{n}/report").json() for n in ("door", "calm")}
@@ -166,6 +183,7 @@ def test_two_robots_disinfect_two_rooms_at_the_same_time_with_independent_hazard
         assert last is not None and last.cmd_id == cmd and last.outcome == "complete", last
         assert (runs / name / rooms[name] / "report.json").is_file()
         assert reports[name]["outcome"] == "complete" and reports[name]["audit"]["audited_coverage_pct"] >= 99.9
+        assert reports[name]["plan_source"] == "cache"  # the module's plan, taken as the room's shared plan
         assert last.snapshot is not None and last.snapshot.lamp_state == "off"  # the driver's last reading
     door, calm_j = _journal(runs / "door" / "tiny_b"), _journal(runs / "calm" / "tiny")
     assert [e["pid"] for e in door if e["event"] == "run_started"] == [pids["door"]]
@@ -178,6 +196,10 @@ def test_two_robots_disinfect_two_rooms_at_the_same_time_with_independent_hazard
     assert [e["cause"] for e in door if e["event"] == "interrupted"] == ["door open"]
     assert "sim_event" not in _names(calm_j) and "interrupted" not in _names(calm_j)
     assert reports["door"]["interruptions"][0]["cause"] == "door open" and reports["calm"]["interruptions"] == []
+    # while the door robot's lamp was off for its open door, the other robot was dosing
+    held_from = next(e["wall"] for e in door if e["event"] == "interrupted")
+    held_to = next(e["wall"] for e in door if e["event"] == "interruption_cleared")
+    assert any(held_from <= e["wall"] <= held_to for e in calm_j if e["event"] == "credit")
     # each run.log holds its own process's lines only
     door_log = (runs / "door" / "tiny_b" / "run.log").read_text()
     calm_log = (runs / "calm" / "tiny" / "run.log").read_text()
@@ -205,8 +227,9 @@ def test_the_two_robots_warnings_reach_the_server_s_log_with_their_names(two: Ru
 
 
 # ---------------------------------------------------------------- the crash paths
-def test_a_robot_s_process_killed_ends_its_mission_with_an_error_and_frees_the_robot(tmp_path: Path) -> None:
-    site = _tiny_site(tmp_path, _robots(("k1", 100.0, None), ("k2", 100.0, None)))
+def test_a_robot_s_process_killed_ends_its_mission_with_an_error_and_frees_the_robot(tmp_path: Path,
+                                                                                    tiny_plan: Path) -> None:
+    site = _tiny_site(tmp_path, _robots(("k1", 100.0, None), ("k2", 100.0, None)), tiny_plan)
     with running_server(site) as running, running.client() as http:
         rmf = FleetClient(http)
         fleet = running.server.fleet
@@ -238,8 +261,8 @@ def test_a_robot_s_process_killed_ends_its_mission_with_an_error_and_frees_the_r
     assert "resume" in started[1]  # resumed the killed run under the unattended resume policy
 
 
-def test_a_server_shutdown_ends_every_mission_lamp_off(tmp_path: Path) -> None:
-    site = _tiny_site(tmp_path, _robots(("s1", 10.0, None), ("s2", 10.0, None)))
+def test_a_server_shutdown_ends_every_mission_lamp_off(tmp_path: Path, tiny_plan: Path) -> None:
+    site = _tiny_site(tmp_path, _robots(("s1", 10.0, None), ("s2", 10.0, None)), tiny_plan)
     with running_server(site) as running, running.client() as http:
         rmf = FleetClient(http)
         fleet = running.server.fleet
@@ -285,9 +308,10 @@ def _child_pids(runs: Path, names: tuple[str, str]) -> list[int]:
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
-def test_uvc_serve_stopped_by_a_signal_ends_every_mission_lamp_off(tmp_path: Path, signum: int) -> None:
+def test_uvc_serve_stopped_by_a_signal_ends_every_mission_lamp_off(tmp_path: Path, tiny_plan: Path,
+                                                                   signum: int) -> None:
     names = ("t1", "t2")
-    proc, url = _serve(_tiny_site(tmp_path, _robots(*((n, 10.0, None) for n in names))))
+    proc, url = _serve(_tiny_site(tmp_path, _robots(*((n, 10.0, None) for n in names)), tiny_plan))
     try:
         _start_two_lamps_on(url, names)
         pids = _child_pids(tmp_path / "runs", names)
@@ -307,9 +331,9 @@ def test_uvc_serve_stopped_by_a_signal_ends_every_mission_lamp_off(tmp_path: Pat
         assert _names(journal)[-2:] == ["run_ended", "journal_closed"]
 
 
-def test_uvc_serve_killed_each_robot_s_process_stops_its_mission_lamp_off(tmp_path: Path) -> None:
+def test_uvc_serve_killed_each_robot_s_process_stops_its_mission_lamp_off(tmp_path: Path, tiny_plan: Path) -> None:
     names = ("g1", "g2")
-    proc, url = _serve(_tiny_site(tmp_path, _robots(*((n, 10.0, None) for n in names))))
+    proc, url = _serve(_tiny_site(tmp_path, _robots(*((n, 10.0, None) for n in names)), tiny_plan))
     pids: list[int] = []
     try:
         _start_two_lamps_on(url, names)
