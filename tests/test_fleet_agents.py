@@ -6,6 +6,7 @@ server shutdown), checked in the runs' journals and the lamp driver's last readi
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
@@ -264,11 +265,10 @@ def test_a_robot_s_process_killed_ends_its_mission_with_an_error_and_frees_the_r
 def test_a_server_shutdown_ends_every_mission_lamp_off(tmp_path: Path, tiny_plan: Path) -> None:
     site = _tiny_site(tmp_path, _robots(("s1", 10.0, None), ("s2", 10.0, None)), tiny_plan)
     with running_server(site) as running, running.client() as http:
-        rmf = FleetClient(http)
         fleet = running.server.fleet
         _start(http, [("s1", 1, "tiny"), ("s2", 2, "tiny")])
         for name in ("s1", "s2"):
-            _until(f"{name}'s lamp on", lambda n=name: _lamp_on(http, n), 20.0)
+            _until(f"{name}'s lamp on", functools.partial(_lamp_on, http, name), 20.0)
         pids = [fleet.agents[n].activity.controller.child_pid for n in ("s1", "s2")]  # type: ignore[union-attr]
         t0 = time.monotonic()
         fleet.shutdown()
@@ -300,7 +300,7 @@ def _start_two_lamps_on(url: str, names: tuple[str, str]) -> None:
     with httpx.Client(base_url=url, auth=(USER, PASSWORD), timeout=30.0) as http:
         _start(http, [(name, cmd, "tiny") for cmd, name in enumerate(names)])
         for name in names:
-            _until(f"{name}'s lamp on", lambda n=name: _lamp_on(http, n), 20.0)
+            _until(f"{name}'s lamp on", functools.partial(_lamp_on, http, name), 20.0)
 
 
 def _child_pids(runs: Path, names: tuple[str, str]) -> list[int]:
@@ -327,7 +327,8 @@ def test_uvc_serve_stopped_by_a_signal_ends_every_mission_lamp_off(tmp_path: Pat
         assert not _alive(pid)
         journal = _journal(tmp_path / "runs" / name / "tiny")
         _lamp_off_at_the_end(journal)
-        assert [e["cause"] for e in journal if e["event"] == "stop_requested"] == [f"uvc serve (pid {proc.pid}) stopped"]
+        causes = [e["cause"] for e in journal if e["event"] == "stop_requested"]
+        assert causes == [f"uvc serve (pid {proc.pid}) stopped"]
         assert _names(journal)[-2:] == ["run_ended", "journal_closed"]
 
 
