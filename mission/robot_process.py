@@ -109,14 +109,19 @@ def _context() -> Any:
     return ctx
 
 
-def warm() -> None:
-    """Start the fork server now (it imports :data:`PRELOAD` once), so that the first
-    ``start_activity`` does not wait for it (``uvc serve`` calls it when it listens)."""
-    if START_METHOD == "forkserver":
-        from multiprocessing import forkserver
+def _ready() -> None:
+    """The process :func:`warm` forks: it does nothing."""
 
-        _context()
-        forkserver.ensure_running()
+
+def warm() -> None:
+    """Start the fork server now and wait until it imported :data:`PRELOAD` (a first
+    process forked from it ends), so that a ``start_activity`` does not wait for it, and
+    a server stopped right after it listens is not held up by its imports (``uvc serve``
+    calls it before it listens)."""
+    if START_METHOD == "forkserver":
+        proc = _context().Process(target=_ready, name="uvc-forkserver-ready")
+        proc.start()
+        proc.join()
 
 
 # ------------------------------------------------------------------------- child side

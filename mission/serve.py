@@ -3,13 +3,15 @@
 :func:`build_app` assembles the FastAPI application of a site (a :class:`~mission.agent.Fleet`
 of robot agents, :mod:`mission.fleet_api`, :mod:`mission.uvc_api`) behind
 :class:`~mission.auth.AuthMiddleware`; :class:`Server` is uvicorn's server that also
-says where it listens (the port it bound when asked for port 0), makes the rooms' plans
+says where it listens (the port it bound when asked for port 0; it listens once the
+robots' fork server, :func:`mission.robot_process.warm`, is up), makes the rooms' plans
 ahead (``site.preplan``: :meth:`~mission.agent.Fleet.preplan`), and shuts the fleet down
 (every mission's lamp off) when it stops.
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import sys
 import threading
@@ -52,6 +54,9 @@ class Server(uvicorn.Server):
         self._stop_preplan = threading.Event()
 
     async def startup(self, sockets: Sequence[Any] | None = None) -> None:
+        # the robots' fork server first (its imports take a few seconds once): the server
+        # listens when a start_activity can start at once
+        await asyncio.get_running_loop().run_in_executor(None, robot_process.warm)
         await super().startup(sockets=list(sockets) if sockets is not None else None)
         for server in self.servers:
             for sock in server.sockets:
@@ -59,7 +64,6 @@ class Server(uvicorn.Server):
                 self.bound = (host, port)
                 scheme = "https" if self.config.ssl_certfile else "http"
                 print(f"uvc serve: listening on {scheme}://{host}:{port}", file=sys.stderr, flush=True)
-                threading.Thread(target=robot_process.warm, daemon=True, name="uvc-forkserver").start()
                 if self.fleet.site.site.preplan:
                     threading.Thread(target=self.fleet.preplan, args=(self._stop_preplan,), daemon=True,
                                      name="uvc-preplan").start()
