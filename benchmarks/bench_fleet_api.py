@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import base64
+import bisect
 import http.client
 import json
 import multiprocessing as mp
@@ -151,11 +152,12 @@ class Probe:
         return bool(ticks and ticks[-1][1])
 
     def lamp_off_after(self, t0: float) -> float | None:
-        """The time of the first tick at or after ``t0`` with the lamp commanded off."""
-        for t, on in reversed(self.controller.ticks):
-            if t < t0:
-                return None
-            if not on and all(not o for tt, o in self.controller.ticks if t0 <= tt <= t):
+        """The time of the first tick at or after ``t0`` after which the lamp read
+        commanded off (None: none yet)."""
+        ticks = self.controller.ticks
+        first = bisect.bisect_left(ticks, (t0, False))
+        for t, on in ticks[first:]:
+            if not on:
                 return float(t)
         return None
 

@@ -10,9 +10,12 @@ otherwise ``uvc serve`` refuses to start (one line, exit 3). ``--ssl-certfile`` 
 ``--ssl-keyfile`` are uvicorn's TLS options. Once it listens, it makes every room's plan
 for every robot (``site.preplan``, default true; a room is planned once and copied to
 each robot's run folder), so a ``start_activity`` answers within Open-RMF's 5 s timeout.
-Each run writes ``RUN_DIR/run.log`` (RUNS_DIR/ROBOT/ROOM) as ``uvc run`` does. SIGINT / SIGTERM stop the server: every
-running mission is shut down (lamp off, motors stopped, journal closed), exit 130 with
-``uvc: interrupted by SIGTERM``, as for any command.
+Each robot's mission runs in a process of its own (:mod:`mission.robot_process`), so
+several robots disinfect at once; each run writes ``RUN_DIR/run.log`` (RUNS_DIR/ROBOT/ROOM)
+as ``uvc run`` does. SIGINT / SIGTERM stop the server: every running mission is shut down
+(lamp off, motors stopped, journal closed), exit 130 with ``uvc: interrupted by SIGTERM``,
+as for any command; if the server is killed, each mission's process stops its mission
+itself within a fraction of a second.
 """
 
 from __future__ import annotations

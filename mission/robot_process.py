@@ -40,6 +40,7 @@ import os
 import signal
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -126,21 +127,59 @@ def warm() -> None:
 
 # ------------------------------------------------------------------------- child side
 class _Outbox:
-    """The child's end of the pipe, shared by the mission loop, logging and the reader."""
+    """The child's end of the pipe, written by a thread of its own: the mission loop, the
+    log handler and the reader hand it messages and return at once, so the mission never
+    waits on the server (a server too busy to read, or stopped, fills the pipe of this
+    thread, not the loop's tick). Snapshots: latest wins (one slot, sent before the queued
+    messages)."""
 
     def __init__(self, conn: Connection) -> None:
         self.conn = conn
-        self._lock = threading.Lock()
+        self._cv = threading.Condition()
+        self._queue: deque[tuple[Any, ...]] = deque()
+        self._snapshot: MissionSnapshot | None = None
+        self._busy = False
         self.closed = False
+        threading.Thread(target=self._run, daemon=True, name="uvc-server-outbox").start()
 
     def send(self, *msg: Any) -> None:
-        with self._lock:
-            if self.closed:
-                return
+        with self._cv:
+            self._queue.append(msg)
+            self._cv.notify_all()
+
+    def snapshot(self, snap: MissionSnapshot) -> None:
+        with self._cv:
+            self._snapshot = snap
+            self._cv.notify_all()
+
+    def flush(self, timeout_s: float = 10.0) -> None:
+        """Until everything handed over was sent (or the server is gone)."""
+        with self._cv:
+            self._cv.wait_for(lambda: self.closed or not (self._queue or self._snapshot is not None or self._busy),
+                              timeout=timeout_s)
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                self._cv.wait_for(lambda: bool(self._queue) or self._snapshot is not None)
+                snap, self._snapshot = self._snapshot, None
+                batch = list(self._queue)
+                self._queue.clear()
+                self._busy = True
             try:
-                self.conn.send(msg)
+                if snap is not None:
+                    self.conn.send(("snapshot", snap))
+                for msg in batch:
+                    self.conn.send(msg)
             except (OSError, EOFError, ValueError):  # the server is gone: the reader stops the run
-                self.closed = True
+                with self._cv:
+                    self.closed = True
+                    self._busy = False
+                    self._cv.notify_all()
+                return
+            with self._cv:
+                self._busy = False
+                self._cv.notify_all()
 
 
 class _ForwardHandler(logging.Handler):
@@ -246,6 +285,7 @@ def child_main(conn: Connection, spec: MissionSpec) -> None:
         log.info("%s: the disinfection of %s was not prepared: %s: %s", spec.robot, spec.room,
                  type(err).__name__, err)
         outbox.send("failed", type(err).__name__, str(err))
+        outbox.flush()
         return
     outbox.send("prepared", static, os.getpid())
     if _wait_go(conn, spec.parent_pid) != "run":
@@ -253,6 +293,7 @@ def child_main(conn: Connection, spec: MissionSpec) -> None:
                  spec.robot, spec.room)
         mission.shutdown()
         outbox.send("cancelled")
+        outbox.flush()
         return
     log.info("%s: disinfect %s (cmd %d) in %s (pid %d)", spec.robot, spec.room, spec.cmd_id, run_dir, os.getpid())
     period = 1.0 / spec.publish_hz
@@ -266,7 +307,7 @@ def child_main(conn: Connection, spec: MissionSpec) -> None:
             return
         state["last"] = now
         state["seq"] += 1
-        outbox.send("snapshot", mission_snapshot(mission, int(state["seq"])))
+        outbox.snapshot(mission_snapshot(mission, int(state["seq"])))
 
     mission.on_tick = publish
     threading.Thread(target=_reader, args=(conn, mission, spec.parent_pid), daemon=True,
@@ -277,10 +318,12 @@ def child_main(conn: Connection, spec: MissionSpec) -> None:
         log.exception("%s: the mission loop failed", spec.robot)
         _last_snapshot(publish)
         outbox.send("error", type(err).__name__, str(err))
+        outbox.flush()
         return
     _last_snapshot(publish)
     log.info("%s: disinfection of %s ended: %s", spec.robot, spec.room, result.outcome)
     outbox.send("result", result.outcome, int(result.code), result.report)
+    outbox.flush()
 
 
 def _last_snapshot(publish: Any) -> None:
