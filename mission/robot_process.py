@@ -1,13 +1,15 @@
 """A robot's mission in its own process, and the server's proxy of it.
 
 ``uvc serve`` answers for several robots at once; each robot's mission runs in a child
-process of its own (:mod:`multiprocessing`, ``spawn`` context), so that what is
-process-wide in a mission stays the robot's: the py_trees blackboard (one mission's
-hazards are never another's), the root logger (the run's ``run.log`` holds exactly its
-own lines), the signal handlers :meth:`mission.runner.Mission.run` installs, and a crash.
-``spawn`` starts a fresh interpreter (nothing of the server's threads, locks or sockets
-is inherited, as ``fork`` would); the pickled messages are the snapshot dataclasses of
-:mod:`mission.snapshot`, sent as they are.
+process of its own (:mod:`multiprocessing`), so that what is process-wide in a mission
+stays the robot's: the py_trees blackboard (one mission's hazards are never another's),
+the root logger (the run's ``run.log`` holds exactly its own lines), the signal handlers
+:meth:`mission.runner.Mission.run` installs, and a crash. The processes are forked by
+``multiprocessing``'s fork server (:data:`START_METHOD`), itself a fresh interpreter that
+imported the mission's modules and nothing else: nothing of the server's threads, locks
+or sockets is inherited (as a ``fork`` of the server would), and a start costs no import
+time (as a ``spawn`` would). The messages are the snapshot dataclasses of
+:mod:`mission.snapshot`, pickled over a :func:`multiprocessing.Pipe` as they are.
 
 The child (:func:`child_main`) prepares the mission (:meth:`Mission.prepare`: the
 robot's lock, the time window, the unattended policy, the previous run, the plan, the

@@ -23,13 +23,14 @@ from typing import Any
 import httpx
 import pytest
 
+from drivers.sim.scenario import ScenarioError
 from mission.config import load_config
 from mission.errors import ConfigError
 from mission.plan import prepare_plan
-from mission.site import load_site
+from mission.site import check_site, load_site
 
 from .conftest import FIXTURES, REPO
-from .fleet_rig import PASSWORD, USER, FleetClient, Running, running_server, write_site
+from .fleet_rig import PASSWORD, USER, FleetClient, Running, running_server, write_credentials, write_site
 from .test_nights_startup import tiny_mission
 
 DOOR = FIXTURES / "scenarios" / "door_open_mid_dwell.toml"
@@ -385,7 +386,13 @@ def test_a_robot_s_scenario_is_a_dry_run_file(tmp_path: Path) -> None:
     (tmp_path / "s" / "door.toml").write_text(DOOR.read_text())
     path = tmp_path / "SITE.toml"
     path.write_text(base + '[robots.a]\ndry_run = true\nscenario = "s/door.toml"\n')
-    assert load_site(path).robots["a"].scenario == str(tmp_path / "s" / "door.toml")
+    site = load_site(path)
+    assert site.robots["a"].scenario == str(tmp_path / "s" / "door.toml")
+    # uvc site check reads it as a scenario (a bad one is its one line)
+    assert "robot a: dry run, map L1, scenario door opens mid-dwell" in check_site(site, write_credentials(tmp_path))
+    (tmp_path / "s" / "door.toml").write_text('[[event]]\nat_s = -1\nkind = "door_open"\n')
+    with pytest.raises(ScenarioError, match="event\\[0\\]"):
+        check_site(load_site(path), write_credentials(tmp_path))
 
 
 def _refusal(folder: Path, text: str) -> ConfigError:
