@@ -228,6 +228,31 @@ def test_the_two_robots_warnings_reach_the_server_s_log_with_their_names(two: Ru
         assert last is not None and last.outcome.startswith("aborted") and last.code == 11
 
 
+def test_a_start_waits_for_the_robot_s_plan_lock_of_the_room_before_its_process_prepares(two: Running) -> None:
+    # the lock Fleet.preplan holds while it makes the plan: the robot's process prepares
+    # (and plans) only once the server has it
+    agent = two.server.fleet.agents["calm"]
+    journal = Path(two.site.site.runs_dir) / "calm" / "tiny_b" / "journal.jsonl"
+    assert not journal.exists()
+    replies: list[dict[str, Any]] = []
+    with two.client() as http:
+        with agent.fleet_plan_lock("tiny_b"):
+            def start() -> None:
+                with two.client() as own:
+                    replies.append(FleetClient(own).start_activity("calm", 301, "disinfect", "tiny_b"))
+
+            starter = threading.Thread(target=start)
+            starter.start()
+            _until("preparing", lambda: http.get("/uvc/v1/robots/calm/progress").json()["state"] == "preparing", 5.0)
+            time.sleep(0.5)
+            assert not replies and not journal.exists()  # held: no mission process prepares
+        starter.join(30.0)
+        assert replies and replies[0]["success"] is True, replies
+        assert http.post("/uvc/v1/robots/calm/abort").status_code == 200
+        FleetClient(http).wait_completed("calm", 301, timeout_s=30.0)
+    assert journal.exists()
+
+
 # ---------------------------------------------------------------- the crash paths
 def test_a_robot_s_process_killed_ends_its_mission_with_an_error_and_frees_the_robot(tmp_path: Path,
                                                                                     tiny_plan: Path) -> None:
