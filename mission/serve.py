@@ -3,13 +3,15 @@
 :func:`build_app` assembles the FastAPI application of a site (a :class:`~mission.agent.Fleet`
 of robot agents, :mod:`mission.fleet_api`, :mod:`mission.uvc_api`) behind
 :class:`~mission.auth.AuthMiddleware`; :class:`Server` is uvicorn's server that also
-says where it listens (the port it bound when asked for port 0), makes the rooms' plans
+says where it listens (the port it bound when asked for port 0; it listens once the
+robots' fork server, :func:`mission.robot_process.warm`, is up), makes the rooms' plans
 ahead (``site.preplan``: :meth:`~mission.agent.Fleet.preplan`), and shuts the fleet down
 (every mission's lamp off) when it stops.
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import sys
 import threading
@@ -19,6 +21,7 @@ from typing import Any
 import uvicorn
 from fastapi import FastAPI
 
+from mission import robot_process
 from mission.agent import Fleet
 from mission.auth import AuthMiddleware, Credentials
 from mission.fleet_api import add_fleet_routes
@@ -51,6 +54,9 @@ class Server(uvicorn.Server):
         self._stop_preplan = threading.Event()
 
     async def startup(self, sockets: Sequence[Any] | None = None) -> None:
+        # the robots' fork server first (its imports take a few seconds once): the server
+        # listens when a start_activity can start at once
+        await asyncio.get_running_loop().run_in_executor(None, robot_process.warm)
         await super().startup(sockets=list(sockets) if sockets is not None else None)
         for server in self.servers:
             for sock in server.sockets:
