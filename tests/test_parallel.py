@@ -138,28 +138,3 @@ def test_an_audit_on_two_threads_is_the_audit_on_one() -> None:
     assert 0 < one.coverage_pct < 100
     assert np.array_equal(one.dose_j_m2, two.dose_j_m2)
     assert one.coverage_pct == two.coverage_pct
-
-
-def test_a_forked_child_plans_on_its_own_pool() -> None:
-    """The parent's pool threads do not survive a fork: a child that used the inherited
-    pool would wait forever. It makes its own and its blocks run."""
-    import multiprocessing
-
-    parallel.set_threads(2)
-    parallel.run_blocks(range(4), lambda s: None)  # the parent's pool exists
-    ctx = multiprocessing.get_context("fork")
-    with ctx.Pool(1) as pool:
-        got = pool.apply_async(_blocks_in_child).get(timeout=30)
-    assert got == [0, 1, 2, 3]
-
-
-def _blocks_in_child() -> list[int]:
-    seen: list[int] = []
-    guard = threading.Lock()
-
-    def block(s: int) -> None:
-        with guard:
-            seen.append(s)
-
-    parallel.run_blocks(range(4), block)
-    return sorted(seen)

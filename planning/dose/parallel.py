@@ -11,8 +11,7 @@ The number of threads is the CPUs this process may run on (``os.sched_getaffinit
 unless :func:`set_threads` or the environment variable ``UVC_PLAN_THREADS`` says otherwise;
 1 runs every block in the calling thread. A block loop started inside a block (the
 visibility code called by the irradiance code) runs in its thread, so the pool never waits
-on itself. A forked child (a process pool's worker, a robot's mission process) starts
-without the parent's pool and makes its own.
+on itself.
 """
 
 from __future__ import annotations
@@ -77,18 +76,6 @@ def _executor(n: int) -> ThreadPoolExecutor:
             _pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="uvc-plan")
             _pool_size = n
         return _pool
-
-
-def _forget_pool_in_child() -> None:
-    """A forked child has none of its parent's threads: the pool it inherited would never
-    run a block, so the child makes its own."""
-    global _pool, _pool_size, _lock
-    _pool, _pool_size = None, 0
-    _lock = threading.Lock()
-
-
-if hasattr(os, "register_at_fork"):
-    os.register_at_fork(after_in_child=_forget_pool_in_child)
 
 
 def _marked(fn: Callable[[int], None], start: int) -> None:
