@@ -41,7 +41,6 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 
-from planning.dose import parallel
 from planning.dose.lamp import LampModel
 from planning.dose.vispoly import visibility_polygon
 from planning.errors import InputError
@@ -538,29 +537,15 @@ def _delivered_dose(
     sx, sy = samples.xy[:, 0], samples.xy[:, 1]
     dose = np.zeros(samples.n_samples)
     lit = np.flatnonzero(dwell > 0)
-    # Stops' doses computed on the planner's threads a batch at a time, added in stop order
-    # (so the sums, and the audit, do not depend on the threads).
-    batch = 4 * parallel.threads()
-    for b0 in range(0, len(lit), batch):
-        part = lit[b0 : b0 + batch]
-        got: list[tuple[NDArray[np.int64], NDArray[np.float64]] | None] = [None] * len(part)
-
-        def one(j: int, part: NDArray[np.int64] = part,
-                got: list[tuple[NDArray[np.int64], NDArray[np.float64]] | None] = got) -> None:
-            k = int(part[j])
-            p = (float(stops[k, 0]), float(stops[k, 1]))
-            try:
-                vis = visibility_polygon(room, p)
-            except InputError as err:
-                raise InputError(err.reason, field=f"stops_xy[{k}]", value=p) from err
-            seen = np.flatnonzero(visible_samples(samples, vis))
-            d = np.hypot(sx[seen] - p[0], sy[seen] - p[1])
-            got[j] = (seen, dwell[k] * lamp.floor_irradiance_w_m2(d))
-
-        parallel.run_blocks(range(len(part)), one)
-        for item in got:
-            if item is not None:
-                dose[item[0]] += item[1]
+    for k in lit:
+        p = (float(stops[k, 0]), float(stops[k, 1]))
+        try:
+            vis = visibility_polygon(room, p)
+        except InputError as err:
+            raise InputError(err.reason, field=f"stops_xy[{k}]", value=p) from err
+        seen = np.flatnonzero(visible_samples(samples, vis))
+        d = np.hypot(sx[seen] - p[0], sy[seen] - p[1])
+        dose[seen] += dwell[k] * lamp.floor_irradiance_w_m2(d)
     return dose, lit
 
 

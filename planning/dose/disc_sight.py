@@ -13,7 +13,6 @@ import shapely
 from numpy.typing import ArrayLike, NDArray
 from shapely.geometry.base import BaseGeometry
 
-from planning.dose import parallel
 from planning.dose.cell_sight import critical_between
 from planning.dose.sight import (
     ANGLE_TOL,
@@ -102,20 +101,12 @@ def disc_views(views: ViewSet, radius_m: float, reflex_xy: ArrayLike, *, which: 
     if views.disc_radius_m != 0:
         raise ValueError("disc_views needs the origins' own views")
     w = np.asarray(reflex_xy, dtype=np.float64).reshape(-1, 2)
-    chunks = list(range(0, len(idx), _DISC_CHUNK))
-    parts: list[Part | None] = [None] * len(chunks)
-    per_task = max(1, -(-len(chunks) // (4 * parallel.threads())))  # a few tasks per thread
-
-    def task(first: int) -> None:
-        for k in range(first, min(first + per_task, len(chunks))):
-            c = chunks[k]
-            parts[k] = _disc_view_chunk(views, idx[c : c + _DISC_CHUNK], w, float(radius_m))
-
-    parallel.run_blocks(range(0, len(chunks), per_task), task)
-    done = [p for p in parts if p is not None]
-    if not done:
+    parts = [
+        _disc_view_chunk(views, idx[c : c + _DISC_CHUNK], w, float(radius_m)) for c in range(0, len(idx), _DISC_CHUNK)
+    ]
+    if not parts:
         raise ValueError("disc_views needs at least one viewpoint")
-    return join_parts(done, views.origin_xy[idx].copy(), disc_radius_m=float(radius_m))
+    return join_parts(parts, views.origin_xy[idx].copy(), disc_radius_m=float(radius_m))
 
 
 def _disc_view_chunk(views: ViewSet, ids: IntArray, w: FloatArray, radius_m: float) -> Part:

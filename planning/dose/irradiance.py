@@ -15,7 +15,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from planning.dose import cell_sight, grids, parallel, sight
+from planning.dose import cell_sight, grids, sight
 from planning.dose.lamp import LampModel
 
 FloatArray = NDArray[np.float64]
@@ -67,9 +67,8 @@ def cell_irradiance(
         lxy = cells.lattice_xy[uniq]
         centre = cells.centre_xy[fc]
         half = 0.5 * cells.spacing_m
-        step = _step(len(vi), PAIR_BLOCK // (4 * max(len(uniq), len(fc))))
-
-        def full_block(s0: int) -> None:
+        step = max(1, PAIR_BLOCK // (4 * max(len(uniq), len(fc))))
+        for s0 in range(0, len(vi), step):
             vv = vi[s0 : s0 + step]
             ox = views.origin_xy[vv, 0][:, None]
             oy = views.origin_xy[vv, 1][:, None]
@@ -80,8 +79,6 @@ def cell_irradiance(
             ok &= dmin >= rs
             si, ci = np.nonzero(ok)
             out[s0 + si, fpos[ci]] = lamp.floor_irradiance_w_m2(dmax[si, ci] + delta)
-
-        parallel.run_blocks(range(0, len(vi), step), full_block)
     if ppos.size:
         verts, nv = cells.vertices(cidx[ppos])
         _generic_cell_block(
@@ -116,9 +113,8 @@ def cell_irradiance_bound(
     piece = cidx >= cells.n_full
     inner = cells.centre_xy[cidx]
     half = np.where(piece, 0.0, 0.5 * cells.spacing_m)[None, :]
-    step = _step(len(vi), PAIR_BLOCK // len(cidx))
-
-    def bound_block(s0: int) -> None:
+    step = max(1, PAIR_BLOCK // len(cidx))
+    for s0 in range(0, len(vi), step):
         vv = vi[s0 : s0 + step]
         ox = views.origin_xy[vv, 0][:, None]
         oy = views.origin_xy[vv, 1][:, None]
@@ -129,20 +125,7 @@ def cell_irradiance_bound(
         seen = sight.points_visible(views, vv[:, None], inner[None, :, 0], inner[None, :, 1], strict=False)
         ok = seen & (dmin >= rs)
         out[s0 : s0 + len(vv)] = np.where(ok, lamp.floor_irradiance_w_m2(dfar + delta), 0.0)
-
-    parallel.run_blocks(range(0, len(vi), step), bound_block)
     return out
-
-
-def _step(n_stops: int, per_block: int) -> int:
-    """Stops per block: ``per_block`` (at least one), fewer when that leaves a thread of
-    :mod:`.parallel` without a block. Every entry depends only on its own pair, so the
-    blocks' size never changes a value."""
-    step = max(1, per_block)
-    n_threads = parallel.threads()
-    if n_threads > 1 and n_stops > 1:
-        step = min(step, -(-n_stops // n_threads))
-    return step
 
 
 def _check_disc(views: sight.ViewSet, position_error_m: float) -> float:
@@ -184,48 +167,39 @@ def _generic_cell_block(
     distance and incidence.
     """
     n = len(nv)
-    step = _step(len(vi), PAIR_BLOCK // max(1, n))
+    step = max(1, PAIR_BLOCK // max(1, n))
     k = verts.shape[1]
     rs = lamp.shadow_radius_m + delta
-    parallel.run_blocks(range(0, len(vi), step), lambda s0: _generic_block(
-        views, vi[s0 : s0 + step], s0, verts, nv, inner_xy, lamp, out, cols, value, delta, k, rs))
-
-
-def _generic_block(
-    views: sight.ViewSet, vv: IntArray, s0: int, verts: FloatArray, nv: IntArray, inner_xy: FloatArray,
-    lamp: LampModel, out: FloatArray, cols: IntArray, value: Callable[..., FloatArray], delta: float, k: int,
-    rs: float,
-) -> None:
-    """One block of :func:`_generic_cell_block`: the stops ``vv``, rows ``s0`` on of ``out``."""
-    n = len(nv)
-    seen = sight.points_visible(views, vv[:, None], inner_xy[None, :, 0], inner_xy[None, :, 1]).ravel()
-    pair = np.flatnonzero(seen)
-    pv = vv[pair // n]
-    pc = pair % n
-    ox, oy = views.origin_xy[pv, 0], views.origin_xy[pv, 1]
-    # Shadow: cheap accept when the inner point is far enough, exact distance otherwise.
-    d_in = np.hypot(inner_xy[pc, 0] - ox, inner_xy[pc, 1] - oy)
-    rad = np.sqrt(((verts[pc] - inner_xy[pc][:, None, :]) ** 2).sum(axis=2).max(axis=1))
-    near = d_in - rad < rs
-    okd = ~near
-    if np.any(near):
-        nn = np.flatnonzero(near)
-        dmin, _ = cell_sight.polygon_distances(ox[nn], oy[nn], verts[pc[nn]], nv[pc[nn]])
-        okd[nn] = dmin >= rs
-    cand = np.flatnonzero(okd)
-    if cand.size == 0:
-        return
-    vis = cell_sight.cells_visible(views, pv[cand], verts[pc[cand]], nv[pc[cand]])
-    good = cand[vis]
-    if good.size == 0:
-        return
-    # farthest vertex of each pair
-    rel = verts[pc[good]] - np.stack([ox[good], oy[good]], axis=1)[:, None, :]
-    d2 = np.where(np.arange(k)[None, :] < nv[pc[good]][:, None], (rel * rel).sum(axis=2), -1.0)
-    j = d2.argmax(axis=1)
-    far_xy = verts[pc[good], j]
-    val = value(lamp, ox[good], oy[good], far_xy, np.sqrt(d2[np.arange(len(good)), j]), pc[good], delta)
-    out[s0 + pair[good] // n, cols[pc[good]]] = val
+    for s0 in range(0, len(vi), step):
+        vv = vi[s0 : s0 + step]
+        seen = sight.points_visible(views, vv[:, None], inner_xy[None, :, 0], inner_xy[None, :, 1]).ravel()
+        pair = np.flatnonzero(seen)
+        pv = vv[pair // n]
+        pc = pair % n
+        ox, oy = views.origin_xy[pv, 0], views.origin_xy[pv, 1]
+        # Shadow: cheap accept when the inner point is far enough, exact distance otherwise.
+        d_in = np.hypot(inner_xy[pc, 0] - ox, inner_xy[pc, 1] - oy)
+        rad = np.sqrt(((verts[pc] - inner_xy[pc][:, None, :]) ** 2).sum(axis=2).max(axis=1))
+        near = d_in - rad < rs
+        okd = ~near
+        if np.any(near):
+            nn = np.flatnonzero(near)
+            dmin, _ = cell_sight.polygon_distances(ox[nn], oy[nn], verts[pc[nn]], nv[pc[nn]])
+            okd[nn] = dmin >= rs
+        cand = np.flatnonzero(okd)
+        if cand.size == 0:
+            continue
+        vis = cell_sight.cells_visible(views, pv[cand], verts[pc[cand]], nv[pc[cand]])
+        good = cand[vis]
+        if good.size == 0:
+            continue
+        # farthest vertex of each pair
+        rel = verts[pc[good]] - np.stack([ox[good], oy[good]], axis=1)[:, None, :]
+        d2 = np.where(np.arange(k)[None, :] < nv[pc[good]][:, None], (rel * rel).sum(axis=2), -1.0)
+        j = d2.argmax(axis=1)
+        far_xy = verts[pc[good], j]
+        val = value(lamp, ox[good], oy[good], far_xy, np.sqrt(d2[np.arange(len(good)), j]), pc[good], delta)
+        out[s0 + pair[good] // n, cols[pc[good]]] = val
 
 
 def wall_irradiance(
@@ -287,17 +261,14 @@ def point_irradiance(
     """Floor irradiance at points ``pts`` (P, 2) from views ``vi``: (S, P), strict sight."""
     vi = np.asarray(vi, dtype=np.int64)
     out = np.zeros((len(vi), len(pts)))
-    step = _step(len(vi), PAIR_BLOCK // max(1, len(pts)))
-
-    def point_block(s0: int) -> None:
+    step = max(1, PAIR_BLOCK // max(1, len(pts)))
+    for s0 in range(0, len(vi), step):
         vv = vi[s0 : s0 + step]
         ox = views.origin_xy[vv, 0][:, None]
         oy = views.origin_xy[vv, 1][:, None]
         d = np.hypot(pts[None, :, 0] - ox, pts[None, :, 1] - oy)
         vis = sight.points_visible(views, vv[:, None], pts[None, :, 0], pts[None, :, 1], ray=ray)
         out[s0 : s0 + len(vv)] = np.where(vis, lamp.floor_irradiance_w_m2(d), 0.0)
-
-    parallel.run_blocks(range(0, len(vi), step), point_block)
     return out
 
 
@@ -331,9 +302,8 @@ def region_irradiance(
     verts, nv = regions.verts[gidx], regions.nv[gidx]
     delta = float(position_error_m)
     rs = lamp.shadow_radius_m + delta
-    step = _step(len(vi), PAIR_BLOCK // n)
-
-    def region_block(r0: int) -> None:
+    step = max(1, PAIR_BLOCK // n)
+    for r0 in range(0, len(vi), step):
         vv = vi[r0 : r0 + step]
         pv = np.repeat(vv, n)
         pc = np.tile(np.arange(n), len(vv))
@@ -341,7 +311,7 @@ def region_irradiance(
         dmin, dmax = cell_sight.polygon_distances(ox, oy, verts[pc], nv[pc])
         cand = np.flatnonzero(dmax >= rs)
         if cand.size == 0:
-            return
+            continue
         seen = cell_sight.regions_seen(views, pv[cand], verts[pc[cand]], nv[pc[cand]])
         if delta > 0:
             for e in _DISC_OFFSETS * delta:
@@ -352,8 +322,6 @@ def region_irradiance(
                 seen[idx] = cell_sight.regions_seen(views, pv[c], verts[pc[c]] + e, nv[pc[c]])
         good = cand[seen]
         out[r0 + good // n, pc[good]] = lamp.floor_irradiance_w_m2(np.maximum(dmin[good], rs) + delta)
-
-    parallel.run_blocks(range(0, len(vi), step), region_block)
     return out
 
 
