@@ -276,20 +276,27 @@ class RobotAgent:
         ``cmd_id`` is the last completed request once the robot has stopped."""
         with self._lock:
             self._advance()
-            if self.activity is not None:
-                self.activity.stop_cmd_id = stop_cmd_id
-                self.activity.controller.send("abort")
-                log.warning("%s: stop cmd %d: aborting the disinfection of %s", self.name, stop_cmd_id,
-                            self.activity.room)
-                return f"aborting the disinfection of {self.activity.room}"
-            if self.preparing is not None:
-                self._cancel_start = f"stop cmd_id {stop_cmd_id}"
-            if self.navigation is not None:
-                self.pose = self.navigation.pose_at(self._clock())
-                self.navigation = None
-            if stop_cmd_id is not None:
-                self.last_completed_request = stop_cmd_id
-            return "stopped"
+            activity = self.activity
+            if activity is not None:
+                activity.stop_cmd_id = stop_cmd_id
+            else:
+                self._stop_idle(stop_cmd_id)
+                return "stopped"
+        # sent outside the lock: a status request never waits on the child's pipe
+        activity.controller.send("abort")
+        log.warning("%s: stop cmd %d: aborting the disinfection of %s", self.name, stop_cmd_id, activity.room)
+        return f"aborting the disinfection of {activity.room}"
+
+    def _stop_idle(self, stop_cmd_id: int | None) -> None:
+        """A stop while no mission runs (called under the lock): a start being prepared is
+        cancelled, a drive ends where it is."""
+        if self.preparing is not None:
+            self._cancel_start = f"stop cmd_id {stop_cmd_id}"
+        if self.navigation is not None:
+            self.pose = self.navigation.pose_at(self._clock())
+            self.navigation = None
+        if stop_cmd_id is not None:
+            self.last_completed_request = stop_cmd_id
 
     def start_disinfection(self, cmd_id: int, room: str) -> dict[str, Any]:
         """Run ``room``'s mission (headless: arming and the unattended policy as ``uvc run
@@ -317,6 +324,7 @@ class RobotAgent:
             self.preparing = room
             self._preparing_cmd = cmd_id
             self._cancel_start = None
+        controller: ProcessMission | None = None
         try:
             mission_file = self.site.rooms[room].mission
             cfg = load_config(mission_file)  # a bad mission file: the reply's one line, no child
@@ -339,15 +347,21 @@ class RobotAgent:
                 raise RuntimeError("the mission process sent no static view")
             path = route_path(controller.static.legs, self.map_name, tuple(cfg.start.pose))  # type: ignore[arg-type]
             with self._lock:
-                if self._cancel_start is not None:  # never started: the lamp was never on
-                    controller.cancel()
-                    raise Refused(f"{self.name}: the disinfection of {room} was cancelled while it was prepared"
-                                  f" ({self._cancel_start})")
-                self.activity = Activity(cmd_id, room, run_dir, controller, path)
-                self.preparing = self._preparing_cmd = None
-                self._prepared.notify_all()
-                controller.start()
+                cancelled = self._cancel_start
+                if cancelled is None:
+                    self.activity = Activity(cmd_id, room, run_dir, controller, path)
+                    self.preparing = self._preparing_cmd = None
+                    self._prepared.notify_all()
+                    controller.start()
+            if cancelled is not None:  # never started: the lamp was never on (the handler cancels it)
+                raise Refused(f"{self.name}: the disinfection of {room} was cancelled while it was prepared"
+                              f" ({cancelled})")
         except BaseException:
+            # A prepared child that will not run is cancelled (outside the lock: it waits for
+            # the child), so it releases the robot's locks and exits.
+            if controller is not None and controller.static is not None and (
+                    self.activity is None or self.activity.controller is not controller):
+                controller.cancel()
             with self._lock:
                 self.preparing = self._preparing_cmd = None
                 self._prepared.notify_all()
@@ -416,8 +430,9 @@ class RobotAgent:
                 return
             if self.activity is None:
                 raise Refused(f"{self.name} runs no mission")
-            self.activity.controller.send(command)
-            log.warning("%s: operator %s through the API", self.name, command)
+            controller = self.activity.controller
+        controller.send(command)  # outside the lock: a status request never waits on the child's pipe
+        log.warning("%s: operator %s through the API", self.name, command)
 
     def wait_idle(self, timeout_s: float) -> bool:
         """Until the running mission (if any) ended; False on timeout."""
@@ -506,9 +521,13 @@ class Fleet:
                 except Exception as err:  # told now; the start_activity will say it again
                     log.warning("preplan: %s for %s: %s: %s", room, name, type(err).__name__, err)
 
-    def shutdown(self) -> None:
-        """Every robot's mission ends (told all at once, then waited for)."""
+    def request_shutdown(self) -> None:
+        """Every robot's mission told to end (lamp off, motors stopped); returns at once."""
         for agent in self.agents.values():
             agent.request_shutdown()
+
+    def shutdown(self) -> None:
+        """Every robot's mission ends (told all at once, then waited for)."""
+        self.request_shutdown()
         for agent in self.agents.values():
             agent.shutdown()

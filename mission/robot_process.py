@@ -249,8 +249,12 @@ def _reader(conn: Connection, mission: Any, parent_pid: int) -> None:
             if conn.poll(PARENT_POLL_S):
                 msg = conn.recv()
                 if msg[0] == "cmd":
-                    mission.operator.send(str(msg[1]))
-                    log.warning("operator %s through the API", msg[1])
+                    try:
+                        mission.operator.send(str(msg[1]))
+                    except Exception as exc:  # a command it cannot take: said, the link kept
+                        log.error("operator %s through the API refused: %s", msg[1], exc)
+                    else:
+                        log.warning("operator %s through the API", msg[1])
                 elif msg[0] == "shutdown":
                     log.warning("the server stops: ending the mission (lamp off, motors stopped)")
                     mission.request_stop(f"uvc serve (pid {parent_pid}) stopped")
@@ -259,6 +263,8 @@ def _reader(conn: Connection, mission: Any, parent_pid: int) -> None:
                 gone = f"uvc serve (pid {parent_pid}) is gone"
         except (EOFError, OSError):
             gone = f"uvc serve (pid {parent_pid}) is gone"
+        except Exception as exc:  # noqa: BLE001 - a link it cannot read is a link it cannot trust
+            gone = f"the link to uvc serve (pid {parent_pid}) failed ({type(exc).__name__}: {exc})"
     log.error("%s: stopping the mission (lamp off, motors stopped)", gone)
     mission.request_stop(gone)
 
@@ -413,7 +419,8 @@ class ProcessMission:
 
     def request_shutdown(self) -> None:
         """Tell the child to end its mission (lamp off, motors stopped); returns at once."""
-        if not self._done.is_set():
+        proc = self._proc
+        if not self._done.is_set() or (proc is not None and proc.is_alive()):
             self._send("shutdown")
 
     def shutdown(self) -> None:
@@ -423,7 +430,7 @@ class ProcessMission:
         proc = self._proc
         if proc is None:
             return
-        if not self._done.is_set():
+        if not self._done.is_set() or proc.is_alive():  # alive: told, whatever the reader saw
             self._send("shutdown")
             self._done.wait(SHUTDOWN_WAIT_S)
         self._join(SHUTDOWN_WAIT_S)
@@ -452,20 +459,16 @@ class ProcessMission:
                     msg = conn.recv()
                 except (EOFError, OSError):
                     break
-                kind = msg[0]
-                if kind == "snapshot":
-                    self._latest = msg[1]
-                elif kind == "tick":
-                    self.ticks.append((msg[1], msg[2]))
-                elif kind == "log":
-                    self._log(msg[1], msg[2])
-                elif kind == "result":
-                    self.result = RunResult(outcome=msg[1], code=ExitCode(msg[2]), run_dir=Path(self.spec.run_dir),
-                                            report=msg[3])
-                elif kind == "error":
-                    self.error = RuntimeError(f"{msg[1]}: {msg[2]}")
-                elif kind == "cancelled":
-                    pass
+                except Exception as exc:  # noqa: BLE001 - a stream it cannot read: end the mission
+                    log.error("robot %s: unreadable message from the mission process (%s: %s): ending it",
+                              self.spec.robot, type(exc).__name__, exc)
+                    self._send("shutdown")
+                    break
+                try:
+                    self._take(msg)
+                except Exception as exc:  # noqa: BLE001 - one bad message: said, the stream kept
+                    log.error("robot %s: a message the server cannot use (%s: %s)", self.spec.robot,
+                              type(exc).__name__, exc)
             proc = self._proc
             if proc is not None:
                 proc.join(5.0)
@@ -475,6 +478,23 @@ class ProcessMission:
                 log.error("robot %s: %s", self.spec.robot, self.error)
         finally:
             self._done.set()
+
+    def _take(self, msg: Any) -> None:
+        """One message of the running child."""
+        kind = msg[0]
+        if kind == "snapshot":
+            self._latest = msg[1]
+        elif kind == "tick":
+            self.ticks.append((msg[1], msg[2]))
+        elif kind == "log":
+            self._log(msg[1], msg[2])
+        elif kind == "result":
+            self.result = RunResult(outcome=msg[1], code=ExitCode(msg[2]), run_dir=Path(self.spec.run_dir),
+                                    report=msg[3])
+        elif kind == "error":
+            self.error = RuntimeError(f"{msg[1]}: {msg[2]}")
+        elif kind == "cancelled":
+            pass
 
     def _join(self, timeout_s: float) -> None:
         proc = self._proc

@@ -44,6 +44,11 @@ def build_app(site: SiteConfig, credentials: Credentials, fleet: Fleet | None = 
     return AuthMiddleware(api, credentials), api, fleet
 
 
+#: How long a stopping server waits for open requests (an event stream never ends by
+#: itself) before it cancels them (s). The missions were told to end before.
+GRACEFUL_SHUTDOWN_S = 5
+
+
 class Server(uvicorn.Server):
     """uvicorn's server, saying where it listens and stopping the fleet's missions at the end."""
 
@@ -71,6 +76,9 @@ class Server(uvicorn.Server):
 
     async def shutdown(self, sockets: Sequence[Any] | None = None) -> None:
         self._stop_preplan.set()
+        # every robot's mission told to end (lamp off) before uvicorn drains its connections
+        # (an event stream or a start being prepared can hold the drain up to its timeout)
+        self.fleet.request_shutdown()
         try:
             await super().shutdown(sockets=list(sockets) if sockets is not None else None)
         finally:
@@ -85,5 +93,6 @@ def make_server(site: SiteConfig, credentials: Credentials, *, host: str, port: 
         log.warning("uvc serve binds %s: reachable from other machines%s", host,
                     "" if ssl_certfile else " over plain HTTP (credentials in clear; see --ssl-certfile)")
     config = uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False,
-                            ssl_certfile=ssl_certfile, ssl_keyfile=ssl_keyfile, lifespan="off")
+                            ssl_certfile=ssl_certfile, ssl_keyfile=ssl_keyfile, lifespan="off",
+                            timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
     return Server(config, fleet)

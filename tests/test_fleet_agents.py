@@ -313,6 +313,36 @@ def test_a_server_shutdown_ends_every_mission_lamp_off(tmp_path: Path, tiny_plan
         assert _names(journal)[-2:] == ["run_ended", "journal_closed"]
 
 
+def test_a_start_that_fails_after_its_process_prepared_cancels_that_process(
+        tmp_path: Path, tiny_plan: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The child prepared the mission (it holds the robot's locks); the server then fails
+    (here: sharing the plan). The child is cancelled, so the robot can start again."""
+    import mission.agent as agent_module
+
+    site = _tiny_site(tmp_path, _robots(("f1", 100.0, None)), tiny_plan)
+    real = agent_module.share_plan
+    calls: list[str] = []
+
+    def failing_once(site_: Any, robot: str, room: str) -> None:
+        calls.append(robot)
+        if len(calls) == 1:
+            raise OSError("disk full")
+        real(site_, robot, room)
+
+    monkeypatch.setattr(agent_module, "share_plan", failing_once)
+    with running_server(site) as running, running.client() as http:
+        rmf = FleetClient(http)
+        first = rmf.start_activity("f1", 1, "disinfect", "tiny")
+        assert first["success"] is False and "disk full" in first["msg"], first
+        assert running.server.fleet.agents["f1"].activity is None
+        again = rmf.start_activity("f1", 2, "disinfect", "tiny")
+        assert again["success"] is True, again
+        rmf.wait_completed("f1", 2, timeout_s=60.0)
+        last = running.server.fleet.agents["f1"].last_run
+        assert last is not None and last.outcome == "complete"
+    assert calls == ["f1", "f1"]
+
+
 def _serve(site: Path) -> tuple[subprocess.Popen[str], str]:
     proc = subprocess.Popen([sys.executable, "-m", "mission", "serve", str(site), "--port", "0"], cwd=REPO,
                             stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
@@ -356,6 +386,33 @@ def test_uvc_serve_stopped_by_a_signal_ends_every_mission_lamp_off(tmp_path: Pat
         causes = [e["cause"] for e in journal if e["event"] == "stop_requested"]
         assert causes == [f"uvc serve (pid {proc.pid}) stopped"]
         assert _names(journal)[-2:] == ["run_ended", "journal_closed"]
+
+
+def test_uvc_serve_stopped_with_an_event_stream_open_turns_the_lamps_off_at_once(tmp_path: Path,
+                                                                                  tiny_plan: Path) -> None:
+    """An event stream that follows the journal never ends by itself, so uvicorn's drain
+    waits for it (up to its timeout): the missions are told to end before that wait."""
+    names = ("e1", "e2")
+    proc, url = _serve(_tiny_site(tmp_path, _robots(*((n, 10.0, None) for n in names)), tiny_plan))
+    try:
+        _start_two_lamps_on(url, names)
+        with httpx.Client(base_url=url, auth=(USER, PASSWORD), timeout=30.0) as http, \
+                http.stream("GET", "/uvc/v1/robots/e1/events", params={"follow": "true"}) as stream:
+            assert stream.status_code == 200
+            lines = stream.iter_lines()
+            assert next(lines)  # the stream is open and serving
+            stopped_at = time.time()
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(30) == 130
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    for name in names:
+        journal = _journal(tmp_path / "runs" / name / "tiny")
+        _lamp_off_at_the_end(journal)
+        lamp_off = [e for e in journal if e["event"] == "lamp_off"][-1]
+        assert 0.0 < lamp_off["wall"] - stopped_at < 2.0, lamp_off["wall"] - stopped_at
 
 
 def test_uvc_serve_killed_each_robot_s_process_stops_its_mission_lamp_off(tmp_path: Path, tiny_plan: Path) -> None:
