@@ -24,6 +24,15 @@ stands within that distance of the planned point.
 by side, with each plan's ratio to the lower bound and what robustness costs in dwell;
 with ``-o DIR`` each row's files go to ``DIR/METHOD/`` (``DIR/delta0/`` for delta=0).
 
+With ``--rooms FILE|auto`` (a rooms file of ``uvc map rooms``, or the map segmented now)
+and ``--seed X,Y`` or ``--room LABEL``, the room planned is that room of the floor. With
+``--rooms`` alone every room of the floor is planned, in parallel (``--jobs N`` workers
+of a local process pool, default the CPU count; or on a Ray cluster, ``--ray ADDRESS``):
+each into ``DIR/LABEL/``, a room whose saved plan has the same hash is not planned again
+(cached), and ``DIR/floor.json`` and ``DIR/floor.png`` sum the floor up; a table of the
+rooms goes to stdout (:mod:`mission.plan_floor`). A room that fails is a row with its
+error, the others are planned; the exit code is then 4.
+
 Coordinates are map-frame metres; a negative one needs the ``=`` form
 (``--start=-1.5,2``). Bad input (files, fields, values, X,Y pairs) is one line on
 stderr and exit code 3; a planning failure (nothing reachable, nothing to dose, solver)
@@ -225,6 +234,8 @@ def request_from_args(args: argparse.Namespace) -> PlanRequest:
         tolerance_m=parse_positive(args.tolerance_m, "--tolerance-m"),
         simplify=args.simplify,
         robot_radius_m=robot_radius_m,
+        rooms=args.rooms,
+        room_label=args.room,
     )
     settings = PlanSettings(
         method=method,
@@ -300,6 +311,14 @@ def run_plan(args: argparse.Namespace) -> int:
         raise CliError("plan: -o DIR is required (where the plan files go)", ExitCode.USAGE)
     request = request_from_args(args)
     out = Path(args.out)
+    if is_floor(args):
+        _prepare_out_dir(out)
+        from mission.plan_floor import run_floor
+
+        return run_floor(args, request, out)
+    if args.jobs is not None or args.ray is not None:
+        raise CliError("plan: --jobs and --ray plan every room of a floor: give --rooms without --seed or --room",
+                       ExitCode.USAGE)
     _prepare_out_dir(out)
     progress = StageProgress(sys.stderr)
     try:
@@ -315,7 +334,15 @@ def run_plan(args: argparse.Namespace) -> int:
     return ExitCode.OK
 
 
+def is_floor(args: argparse.Namespace) -> bool:
+    """``--rooms`` with neither ``--seed`` nor ``--room``: every room of the floor."""
+    return args.rooms is not None and args.seed is None and args.room is None
+
+
 def run_compare(args: argparse.Namespace) -> int:
+    if is_floor(args):
+        raise CliError("plan: --compare plans one room; give --room LABEL or --seed X,Y with --rooms",
+                       ExitCode.USAGE)
     if args.method is not None:
         raise CliError("plan: --compare runs naive, pessimistic and lower-bound; give no --method", ExitCode.USAGE)
     base = request_from_args(args)
@@ -384,6 +411,11 @@ def register(subparsers: Any) -> None:
     pick = parser.add_argument_group("room")
     pick.add_argument("--seed", metavar="X,Y", help="a point of the room to plan (map metres)")
     pick.add_argument("--zone", metavar="F", help="GeoJSON polygon selecting the room on a map")
+    pick.add_argument("--rooms", metavar="FILE|auto",
+                      help="the floor's rooms (a rooms file of uvc map rooms, or auto: the map segmented now); with"
+                           " --seed or --room one room of them, else every room of the floor (DIR/LABEL/ each,"
+                           " DIR/floor.json, DIR/floor.png)")
+    pick.add_argument("--room", metavar="LABEL", help="with --rooms: the room of this label")
     pick.add_argument("--robot-radius-m", metavar="R", default=str(_SPEC.robot_radius_m),
                       help="the robot's radius: stops and paths keep this far from walls"
                            f" (default {_SPEC.robot_radius_m:g})")
@@ -425,6 +457,12 @@ def register(subparsers: Any) -> None:
     dose.add_argument("--compare", action="store_true",
                       help="plan naive, pessimistic, pessimistic at position error 0 (delta=0) and lower-bound on"
                            " the same grids; print them side by side")
+    floor = parser.add_argument_group("floor (--rooms without --seed or --room)")
+    floor.add_argument("--jobs", metavar="N", help="rooms planned at once on the local process pool"
+                                                    " (default: the CPU count)")
+    floor.add_argument("--ray", metavar="ADDRESS",
+                       help="plan the rooms on a Ray cluster: HOST:PORT, ray://HOST:PORT, auto, or local (start one"
+                            " here with --jobs CPUs); needs the cluster extra: pip install 'uvc-mission[cluster]'")
     route = parser.add_argument_group("route")
     route.add_argument("--start", metavar="X,Y",
                        help="where the robot starts (default: a point of the reachable region)")

@@ -33,7 +33,7 @@ import json
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,7 +49,7 @@ from planning.errors import GeometryError, InputError
 from planning.maps.extract import Reachable, Room, extract_room, room_from_polygon, room_reachable
 from planning.maps.loader import DEFAULT_MAX_PIXELS, load_map, load_room_geojson
 from planning.maps.occupancy import OccupancyGrid
-from planning.maps.rooms import room_by_label, room_for_seed, room_zones
+from planning.maps.rooms import RoomZone, room_by_label, room_for_seed, room_zones
 from planning.route.planner import MotionLimits, Route, plan_route
 
 log = logging.getLogger(__name__)
@@ -132,14 +132,11 @@ def load_room(spec: RoomSpec) -> LoadedRoom:
         zone = None
         if spec.zone_path is not None:
             zone = load_room_geojson(spec.zone_path)
-        extract_kwargs: dict[str, Any] = {
-            "closing_radius_m": spec.closing_radius_m, "min_area_m2": spec.min_area_m2, "simplify": spec.simplify,
-            "tolerance_m": spec.tolerance_m,
-        }
+        extract_kwargs = _extract_kwargs(spec)
         if spec.rooms is not None:
             zones, rooms_source = room_zones(grid, spec.rooms, spec.closing_radius_m)
             if spec.room_label is not None:
-                room = room_by_label(grid, spec.room_label, zones, rooms_source=rooms_source, **extract_kwargs)
+                return load_room_of_zones(spec, grid, zones, rooms_source)
             else:
                 assert spec.seed_xy is not None  # checked above
                 room = room_for_seed(grid, spec.seed_xy, zones, rooms_source=rooms_source, **extract_kwargs)
@@ -151,6 +148,23 @@ def load_room(spec: RoomSpec) -> LoadedRoom:
                 zone_file=None if spec.zone_path is None else str(spec.zone_path),
                 **extract_kwargs,
             )
+    reachable = room_reachable(room, robot_radius_m=spec.robot_radius_m, avoid_unknown=spec.avoid_unknown)
+    return LoadedRoom(room=room, reachable=reachable, grid=grid)
+
+
+def _extract_kwargs(spec: RoomSpec) -> dict[str, Any]:
+    return {"closing_radius_m": spec.closing_radius_m, "min_area_m2": spec.min_area_m2, "simplify": spec.simplify,
+            "tolerance_m": spec.tolerance_m}
+
+
+def load_room_of_zones(spec: RoomSpec, grid: OccupancyGrid, zones: Sequence[RoomZone], rooms_source: str) -> LoadedRoom:
+    """The room ``spec.room_label`` of ``zones`` (a rooms file's rooms, already read or
+    segmented) on ``grid``, as :func:`load_room` loads it from ``spec.rooms``: the same
+    geometry, so the same plan hash. How a floor's rooms are loaded without reading the
+    rooms file (or segmenting the map) once per room."""
+    if spec.room_label is None:
+        raise InputError("a room of a rooms file is picked by its label", field="room_label", value=None)
+    room = room_by_label(grid, spec.room_label, zones, rooms_source=rooms_source, **_extract_kwargs(spec))
     reachable = room_reachable(room, robot_radius_m=spec.robot_radius_m, avoid_unknown=spec.avoid_unknown)
     return LoadedRoom(room=room, reachable=reachable, grid=grid)
 
@@ -238,6 +252,21 @@ def plan_hash(request: PlanRequest, room: shapely.Polygon, start_xy: tuple[float
     return h.hexdigest()[:16]
 
 
+def plan_identity(
+    request: PlanRequest, loaded: LoadedRoom
+) -> tuple[shapely.Polygon, tuple[float, float], bool, str]:
+    """What :func:`make_plan` plans in, before it plans: the reachable component, the
+    start (given, or the component's representative point), whether that start is a
+    default, and the plan's :func:`plan_hash`. A saved plan of this hash is this plan
+    (how a floor plan knows a room's plan is already made)."""
+    region, start_default = _component_for(loaded.reachable, request.start_xy)
+    start_xy = request.start_xy
+    if start_xy is None:
+        p = region.representative_point()
+        start_xy = (float(p.x), float(p.y))
+    return region, start_xy, start_default, plan_hash(request, loaded.polygon, start_xy)
+
+
 def make_plan(request: PlanRequest, *, progress: Progress | None = None,
               loaded: LoadedRoom | None = None) -> PlanResult:
     timings: dict[str, float] = {}
@@ -249,13 +278,8 @@ def make_plan(request: PlanRequest, *, progress: Progress | None = None,
         if progress is not None:
             progress("room", 1.0)
     timings["room_s"] = time.perf_counter() - t0
-    region, start_default = _component_for(loaded.reachable, request.start_xy)
+    region, start_xy, start_default, digest = plan_identity(request, loaded)
     others = [c for c in loaded.reachable.components if c is not region]
-    start_xy = request.start_xy
-    if start_xy is None:
-        p = region.representative_point()
-        start_xy = (float(p.x), float(p.y))
-    digest = plan_hash(request, loaded.polygon, start_xy)
 
     t1 = time.perf_counter()
     dose = plan_dose(loaded.polygon, region, request.settings, progress=progress)

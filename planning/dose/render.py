@@ -109,7 +109,7 @@ def dose_png_layout(
     )
 
 
-def _colour(ratio: NDArray[np.float64]) -> NDArray[np.uint8]:
+def ratio_colours(ratio: NDArray[np.float64]) -> NDArray[np.uint8]:
     """BGR colours (n, 3) for dose ratios (finite)."""
     level = np.clip(ratio / RATIO_MAX, 0.0, 1.0)
     lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8).reshape(-1, 1), cv2.COLORMAP_VIRIDIS)
@@ -147,7 +147,7 @@ def _heat_map(img: NDArray[np.uint8], lay: DoseFigureLayout, audit: AuditResult)
     y0, x0 = lay.map_y_px, lay.map_x_px
     sub = img[y0 : y0 + lay.map_h_px, x0 : x0 + lay.map_w_px]
     flat = sub.reshape(-1, 3)
-    flat[lit] = _colour(ratio[lit])
+    flat[lit] = ratio_colours(ratio[lit])
     sub[...] = flat.reshape(sub.shape)
 
 
@@ -187,7 +187,7 @@ def _legend(
     _text(img, f"dose / threshold ({lamp.dose_j_m2:g} J/m^2)", x0, y)
     bar_top, bar_h, bar_w = y + 12, 220, 22
     levels = np.linspace(RATIO_MAX, 0.0, bar_h)
-    colours = _colour(levels)
+    colours = ratio_colours(levels)
     img[bar_top : bar_top + bar_h, x0 : x0 + bar_w] = colours[:, None, :]
     cv2.rectangle(img, (x0, bar_top), (x0 + bar_w, bar_top + bar_h), _BLACK, 1)
     for tick in np.arange(0.0, RATIO_MAX + 1e-9, 0.5):
@@ -198,7 +198,7 @@ def _legend(
             label += "  = dose"
         _text(img, label, x0 + bar_w + 9, ty + 4, 0.4)
     y = bar_top + bar_h + 26
-    tint = tuple(int(c) for c in _colour(np.array([0.5]))[0])
+    tint = tuple(int(c) for c in ratio_colours(np.array([0.5]))[0])
     cv2.rectangle(img, (x0, y - 10), (x0 + 18, y + 2), tint, -1)
     cv2.rectangle(img, (x0, y - 10), (x0 + 18, y + 2), _RED, 1)
     _text(img, f"under-dosed ({audit.under_dosed_area_m2:.3f} m^2)", x0 + 26, y)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
 
@@ -21,6 +22,7 @@ import shapely
 from numpy.typing import NDArray
 from shapely.geometry.base import BaseGeometry
 
+from planning.dose.audit import RasterTransform
 from planning.drawing import nice_length_m
 from planning.errors import InputError
 from planning.maps.occupancy import OccupancyGrid
@@ -222,3 +224,108 @@ def render_rooms(
     if not cv2.imwrite(str(out), canvas):
         raise InputError("cannot write the picture", file=out)
     return int(canvas.shape[1]), int(canvas.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class FloorRoom:
+    """A room of ``floor.png``: its label and geometry (map metres) and, when it was
+    planned, the audit's dose ratio raster (NaN outside the room), the stops and their
+    dwell; a room without a raster is drawn as failed (hatched grey)."""
+
+    label: str
+    geometry: BaseGeometry
+    ratio: NDArray[np.float64] | None = None
+    transform: RasterTransform | None = None
+    stops_xy: NDArray[np.float64] | None = None
+    dwell_s: NDArray[np.float64] | None = None
+
+
+#: ``floor.png``'s failed rooms (BGR).
+FAILED_BGR = (150, 150, 150)
+LEGEND_H_PX = 56
+
+
+def _canvas_to_world(grid: OccupancyGrid, to_canvas: Transform, shape: tuple[int, int]) -> NDArray[np.float64]:
+    """Map metres of every canvas pixel's centre, shape ``(h * w, 2)`` (``to_canvas`` is
+    affine: it is inverted from three points)."""
+    ref = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    c = to_canvas(ref)
+    m = np.column_stack([c[1] - c[0], c[2] - c[0]])  # canvas = c0 + m @ world
+    inv = np.linalg.inv(m)
+    h, w = shape
+    v, u = np.mgrid[0:h, 0:w]
+    px = np.column_stack([u.ravel() + 0.5, v.ravel() + 0.5]) - c[0]
+    out: NDArray[np.float64] = px @ inv.T
+    return out
+
+
+def render_floor_dose(path: str | Path, grid: OccupancyGrid, rooms: list[FloorRoom], *, margin_m: float = 1.0) -> None:
+    """``floor.png``: the floor map with every planned room's audited dose (the colours of
+    ``dose.png``: dose / threshold, red under 1), its stops as white dots sized by dwell,
+    every room's outline and label, failed rooms hatched grey, a colour bar and a scale
+    bar. ``path`` is written by OpenCV (its suffix must be ``.png``)."""
+    from planning.dose.render import RATIO_MAX, ratio_colours
+
+    if not rooms:
+        raise InputError("no room to draw", file=Path(path))
+    extent = shapely.box(*shapely.union_all([r.geometry for r in rooms]).bounds)
+    canvas, to_canvas, px_per_m = _grid_canvas(grid, extent, margin_m)
+    h, w = canvas.shape[:2]
+    world = _canvas_to_world(grid, to_canvas, (h, w))
+    flat = canvas.reshape(-1, 3)
+    for room in rooms:
+        if room.ratio is None or room.transform is None:
+            continue
+        t = room.transform
+        xmin, ymin, xmax, ymax = t.bounds_m()
+        inside = np.flatnonzero((world[:, 0] >= xmin) & (world[:, 0] < xmax) & (world[:, 1] >= ymin)
+                                & (world[:, 1] < ymax))
+        row, col = t.cell_of(world[inside, 0], world[inside, 1])
+        ok = (row >= 0) & (row < t.n_rows) & (col >= 0) & (col < t.n_cols)
+        ratio = room.ratio[row[ok], col[ok]]
+        lit = np.isfinite(ratio)
+        flat[inside[ok][lit]] = ratio_colours(ratio[lit])
+    canvas = flat.reshape(h, w, 3)
+    thickness = max(1, int(round(min(h, w) / 500)))
+    for room in rooms:
+        for part in shapely.get_parts(room.geometry):
+            if not isinstance(part, shapely.Polygon):
+                continue
+            if room.ratio is None:
+                _fill(canvas, part, to_canvas, FAILED_BGR)
+            _polyline(canvas, np.asarray(part.exterior.coords), to_canvas, TEXT_BGR, thickness)
+    for room in rooms:
+        if room.stops_xy is None or room.dwell_s is None or len(room.stops_xy) == 0:
+            continue
+        centres = to_canvas(room.stops_xy)
+        top = float(room.dwell_s.max()) or 1.0
+        for (cx, cy), dwell in zip(centres, room.dwell_s, strict=True):
+            r = int(round(2 + 4 * math.sqrt(max(float(dwell), 0.0) / top)))
+            cv2.circle(canvas, (int(cx), int(cy)), r, (255, 255, 255), -1, cv2.LINE_AA)
+            cv2.circle(canvas, (int(cx), int(cy)), r, TEXT_BGR, 1, cv2.LINE_AA)
+    scale = max(0.4, min(1.0, min(h, w) / 1500))
+    for room in rooms:
+        point = room.geometry.representative_point()
+        text = room.label + (" (failed)" if room.ratio is None else "")
+        centre = to_canvas(np.array([[point.x, point.y]], dtype=np.float64))[0]
+        (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+        org = (int(round(centre[0] - tw / 2)), int(round(centre[1] + th / 2)))
+        cv2.putText(canvas, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 3, cv2.LINE_AA)
+        cv2.putText(canvas, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, TEXT_BGR, 1, cv2.LINE_AA)
+    _scale_bar(canvas, px_per_m, thickness)
+    # the colour bar under the map: dose / threshold from 0 to RATIO_MAX
+    legend = np.full((LEGEND_H_PX, w, 3), 255, dtype=np.uint8)
+    bar_w = max(100, min(w - 40, 400))
+    levels = np.linspace(0.0, RATIO_MAX, bar_w)
+    legend[10:26, 20 : 20 + bar_w] = ratio_colours(levels)[None, :, :]
+    for value in (0.0, 1.0, 2.0, RATIO_MAX):
+        x = 20 + int(round(value / RATIO_MAX * (bar_w - 1)))
+        cv2.line(legend, (x, 26), (x, 31), TEXT_BGR, 1)
+        cv2.putText(legend, f"{value:g}", (x - 4, 45), cv2.FONT_HERSHEY_SIMPLEX, 0.4, TEXT_BGR, 1, cv2.LINE_AA)
+    cv2.putText(legend, "dose / threshold (audited; red: under 1)", (min(w - 10, 30 + bar_w), 22),
+                cv2.FONT_HERSHEY_SIMPLEX, 0.45, TEXT_BGR, 1, cv2.LINE_AA)
+    picture = np.vstack([canvas, legend])
+    out = Path(path)
+    if not cv2.imwrite(str(out), picture):
+        raise InputError("cannot write the picture", file=out)
+    log.info("wrote %s (%d x %d px)", out, picture.shape[1], picture.shape[0])
