@@ -1,0 +1,464 @@
+"""``uvc plan FLOOR.yaml --rooms FILE -o DIR``: every room of a floor planned in parallel.
+
+A small floor made here (three 3 x 2.5 m rooms in a row joined by doors, and a closet
+0.6 m wide that no robot of radius 0.4 m can enter), written as a map_server map with
+its rooms file; the real command run in-process (and, for the interrupts, as a
+subprocess) on the real process pool and on a real local Ray cluster, at coarse grids."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+import mission.cli as cli
+from mission.exitcodes import ExitCode
+from mission.plan_floor import FloorProgress, floor_table
+from planning.floorplan import DOSE_RASTER, RoomRow, saved_hash, write_room_folder
+from tests.conftest import REPO
+
+RES_M = 0.05
+#: Coarse grids, stops as points: each room plans in about a second.
+COARSE = ["--eps-m", "0.5", "--room-eps-m", "0.2", "--audit-spacing-m", "0.05", "--position-error-m", "0"]
+#: Free rectangles (x0, y0, x1, y1) in map metres; walls 0.15 m between them.
+ROOMS_M = {
+    "room_a": (0.3, 0.3, 3.3, 2.8),
+    "room_b": (3.45, 0.3, 6.45, 2.8),
+    "room_c": (6.6, 0.3, 9.6, 2.8),
+}
+CLOSET_M = (9.75, 0.3, 10.35, 2.8)
+DOORS_M = [(3.3, 1.0, 3.45, 2.0), (6.45, 1.0, 6.6, 2.0), (9.6, 1.0, 9.75, 2.0)]
+#: The rooms file's zones: each room with half the walls around it.
+ZONES_M = {
+    "room_a": (0.1, 0.1, 3.375, 3.0),
+    "room_b": (3.375, 0.1, 6.525, 3.0),
+    "room_c": (6.525, 0.1, 9.675, 3.0),
+    "closet": (9.675, 0.1, 10.5, 3.0),
+}
+WIDTH_M, HEIGHT_M = 10.65, 3.1
+PLAN_FILES = ("plan.json", "waypoints.csv", "dose.png", "route.png", DOSE_RASTER)
+
+
+def write_floor(folder: Path, *, block_m: tuple[float, float, float, float] | None = None) -> Path:
+    """The floor as ``floor.pgm`` + ``floor.yaml`` in ``folder`` (``block_m``: an
+    occupied box, furniture); returns the YAML's path."""
+    folder.mkdir(parents=True, exist_ok=True)
+    h, w = int(round(HEIGHT_M / RES_M)), int(round(WIDTH_M / RES_M))
+    img = np.zeros((h, w), dtype=np.uint8)  # occupied
+
+    def paint(box: tuple[float, float, float, float], value: int) -> None:
+        x0, y0, x1, y1 = (int(round(v / RES_M)) for v in box)
+        img[h - y1 : h - y0, x0:x1] = value
+
+    for box in [*ROOMS_M.values(), CLOSET_M, *DOORS_M]:
+        paint(box, 254)
+    if block_m is not None:
+        paint(block_m, 0)
+    (folder / "floor.pgm").write_bytes(f"P5\n{w} {h}\n255\n".encode("ascii") + img.tobytes())
+    yaml = folder / "floor.yaml"
+    yaml.write_text("image: floor.pgm\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\nnegate: 0\n"
+                    "occupied_thresh: 0.65\nfree_thresh: 0.196\nmode: trinary\n", encoding="utf-8")
+    return yaml
+
+
+def write_rooms(path: Path, labels: list[str]) -> Path:
+    features = []
+    for label in labels:
+        x0, y0, x1, y1 = ZONES_M[label]
+        ring = [[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]
+        features.append({"type": "Feature", "properties": {"label": label},
+                         "geometry": {"type": "Polygon", "coordinates": [ring]}})
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": features}), encoding="utf-8")
+    return path
+
+
+@dataclass
+class Run:
+    code: int
+    out: str
+    err: str
+
+
+def run_uvc(argv: list[str]) -> Run:
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(cli, "SUBCOMMAND_MODULES", ("mission.cmd_plan",))
+        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+            code = cli.main(argv)
+    return Run(int(code), stdout.getvalue(), stderr.getvalue())
+
+
+def table_rows(out: str) -> dict[str, list[str]]:
+    """The floor table's rows by room (and ``total``), split on blanks."""
+    lines = out.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("room ") and "audited %" in line)
+    rows: dict[str, list[str]] = {}
+    for line in lines[start + 1 :]:
+        parts = line.split()
+        rows[parts[0]] = parts
+        if parts[0] == "total":
+            break
+    return rows
+
+
+def plan_doc(folder: Path) -> dict[str, Any]:
+    doc: dict[str, Any] = json.loads((folder / "plan.json").read_text())
+    return doc
+
+
+def error_line(run: Run) -> str:
+    errors = [line for line in run.err.splitlines() if line.startswith("uvc:")]
+    assert len(errors) == 1, run.err
+    assert run.err.endswith(errors[0] + "\n"), run.err
+    return errors[0]
+
+
+@dataclass
+class Floor:
+    map_yaml: Path
+    rooms: Path
+    out: Path
+    run: Run
+
+
+@pytest.fixture(scope="module")
+def floor(tmp_path_factory: pytest.TempPathFactory) -> Floor:
+    """The three rooms planned on a pool of two workers."""
+    base = tmp_path_factory.mktemp("floor")
+    map_yaml = write_floor(base / "map")
+    rooms = write_rooms(base / "rooms.geojson", ["room_a", "room_b", "room_c"])
+    out = base / "plan"
+    run = run_uvc(["plan", str(map_yaml), "--rooms", str(rooms), *COARSE, "--jobs", "2", "-o", str(out)])
+    assert run.code == 0, run.err
+    return Floor(map_yaml, rooms, out, run)
+
+
+# ---------------------------------------------------------------- files and table
+def test_every_room_gets_its_files_and_the_floor_its_summary(floor: Floor) -> None:
+    for label in ROOMS_M:
+        folder = floor.out / label
+        for name in PLAN_FILES:
+            assert (folder / name).is_file() and (folder / name).stat().st_size > 0, (label, name)
+        doc = plan_doc(folder)
+        assert doc["summary"]["stops"] > 0 and doc["summary"]["audited_coverage_pct"] > 99.0
+        # each room is its own zone's free cells: about 3 x 2.5 m (and half the doors)
+        assert 7.4 < doc["summary"]["room_area_m2"] < 7.8, label
+    assert not [p.name for p in floor.out.iterdir() if p.name.startswith(".")]  # no partial folder left
+    summary = json.loads((floor.out / "floor.json").read_text())
+    assert summary["format"] == "uvc-floor/1"
+    assert [r["label"] for r in summary["rooms"]] == list(ROOMS_M)
+    assert all(r["status"] == "planned" for r in summary["rooms"])
+    for r in summary["rooms"]:
+        doc = plan_doc(floor.out / r["label"])
+        assert r["plan_hash"] == doc["plan_hash"] and r["dwell_s"] == doc["summary"]["dwell_s"]
+    total = summary["total"]
+    assert total["planned"] == 3 and total["failed"] == 0
+    assert total["dwell_s"] == pytest.approx(sum(r["dwell_s"] for r in summary["rooms"]))
+    picture = cv2.imread(str(floor.out / "floor.png"))
+    assert picture is not None and picture.shape[1] > 200
+
+
+def test_floor_png_shows_each_rooms_dose(floor: Floor) -> None:
+    """Each room's middle has the dose colours (not the map's greys); the wall below it
+    stays grey. The picture is the whole map (the rooms' bounds and 1 m, clipped to the
+    map), the colour bar under it."""
+    picture = cv2.imread(str(floor.out / "floor.png"))
+    assert picture is not None
+    grey = (np.abs(picture.astype(int) - picture.mean(axis=2, keepdims=True)) < 8).all(axis=2)
+    px_per_m = picture.shape[1] / WIDTH_M
+    assert picture.shape[0] - 56 == pytest.approx(HEIGHT_M * px_per_m, abs=1)
+
+    def at(x: float, y: float) -> tuple[int, int]:
+        return int(round((HEIGHT_M - y) * px_per_m)), int(round(x * px_per_m))
+
+    for x0, y0, x1, y1 in ROOMS_M.values():
+        r, c = at(0.5 * (x0 + x1), 0.5 * (y0 + y1))
+        assert grey[r - 8 : r + 8, c - 20 : c + 20].mean() < 0.5, (x0, y0)
+        r, c = at(0.5 * (x0 + x1), 0.12)  # the outer wall
+        assert grey[r - 2 : r + 2, c - 20 : c + 20].all(), (x0, y0)
+
+
+def test_table_has_a_row_per_room_and_a_total(floor: Floor) -> None:
+    rows = table_rows(floor.run.out)
+    assert list(rows) == [*ROOMS_M, "total"]
+    for label in ROOMS_M:
+        doc = plan_doc(floor.out / label)
+        r = rows[label]
+        assert float(r[1]) == pytest.approx(doc["summary"]["room_area_m2"], abs=0.01)
+        assert int(r[2]) == doc["summary"]["stops"]
+        assert float(r[3].replace(",", "")) == pytest.approx(doc["summary"]["dwell_s"], abs=0.5)
+        assert r[-1] == "planned"
+    assert rows["total"][-6:] == ["3", "planned,", "0", "cached,", "0", "failed"]
+    # not a tty: one line per finished room on stderr, no bars
+    done = [line for line in floor.run.err.splitlines() if line.startswith("room_")]
+    assert sorted(line.split(":")[0] for line in done) == sorted(ROOMS_M)
+    assert "[" not in floor.run.err
+
+
+def test_floor_plan_equals_each_room_planned_alone(floor: Floor, tmp_path: Path) -> None:
+    label = "room_b"
+    out = tmp_path / "alone"
+    run = run_uvc(["plan", str(floor.map_yaml), "--rooms", str(floor.rooms), "--room", label, *COARSE,
+                   "-o", str(out)])
+    assert run.code == 0, run.err
+    alone, in_floor = plan_doc(out), plan_doc(floor.out / label)
+    assert alone["plan_hash"] == in_floor["plan_hash"]
+    assert alone["summary"]["dwell_s"] == in_floor["summary"]["dwell_s"]
+    assert alone["waypoints"] == in_floor["waypoints"]
+
+
+# ---------------------------------------------------------------- the cache
+def test_replanning_plans_only_the_room_whose_map_changed(floor: Floor, tmp_path: Path) -> None:
+    out = tmp_path / "plan"
+    shutil.copytree(floor.out, out)
+    before = {label: plan_doc(out / label)["plan_hash"] for label in ROOMS_M}
+    again = run_uvc(["plan", str(floor.map_yaml), "--rooms", str(floor.rooms), *COARSE, "-o", str(out)])
+    assert again.code == 0, again.err
+    assert [r[-1] for k, r in table_rows(again.out).items() if k != "total"] == ["cached"] * 3
+    assert {label: plan_doc(out / label)["plan_hash"] for label in ROOMS_M} == before
+
+    # a table in room_b: its map changed, the other rooms' did not
+    changed = write_floor(tmp_path / "map2", block_m=(4.5, 1.2, 5.0, 1.7))
+    third = run_uvc(["plan", str(changed), "--rooms", str(floor.rooms), *COARSE, "-o", str(out)])
+    assert third.code == 0, third.err
+    status = {k: r[-1] for k, r in table_rows(third.out).items() if k != "total"}
+    assert status == {"room_a": "cached", "room_b": "planned", "room_c": "cached"}
+    after = {label: plan_doc(out / label)["plan_hash"] for label in ROOMS_M}
+    assert after["room_b"] != before["room_b"]
+    assert after["room_a"] == before["room_a"] and after["room_c"] == before["room_c"]
+    assert plan_doc(out / "room_b")["summary"]["room_area_m2"] < plan_doc(floor.out / "room_b")["summary"][
+        "room_area_m2"] - 0.2  # the table's 0.25 m^2 is no floor any more
+    summary = json.loads((out / "floor.json").read_text())
+    assert [r["status"] for r in summary["rooms"]] == ["cached", "planned", "cached"]
+
+
+def test_a_changed_setting_replans_every_room(floor: Floor, tmp_path: Path) -> None:
+    out = tmp_path / "plan"
+    shutil.copytree(floor.out, out)
+    coarser = [*COARSE[:-1], "0.05"]  # position error 0.05 m instead of 0
+    run = run_uvc(["plan", str(floor.map_yaml), "--rooms", str(floor.rooms), *coarser, "-o", str(out)])
+    assert run.code == 0, run.err
+    assert [r[-1] for k, r in table_rows(run.out).items() if k != "total"] == ["planned"] * 3
+
+
+def test_an_incomplete_room_folder_is_planned_again(floor: Floor, tmp_path: Path) -> None:
+    out = tmp_path / "plan"
+    shutil.copytree(floor.out, out)
+    (out / "room_c" / DOSE_RASTER).unlink()
+    assert saved_hash(out / "room_c") is None and saved_hash(out / "room_a") is not None
+    run = run_uvc(["plan", str(floor.map_yaml), "--rooms", str(floor.rooms), *COARSE, "-o", str(out)])
+    assert run.code == 0, run.err
+    status = {k: r[-1] for k, r in table_rows(run.out).items() if k != "total"}
+    assert status == {"room_a": "cached", "room_b": "cached", "room_c": "planned"}
+
+
+# ---------------------------------------------------------------- failures and bad input
+def test_a_failing_room_is_a_row_and_the_others_are_planned(floor: Floor, tmp_path: Path) -> None:
+    rooms = write_rooms(tmp_path / "rooms.geojson", ["room_a", "closet"])
+    out = tmp_path / "plan"
+    (out / "closet").mkdir(parents=True)
+    (out / "closet" / "plan.json").write_text("{}")  # a stale folder: removed
+    run = run_uvc(["plan", str(floor.map_yaml), "--rooms", str(rooms), *COARSE, "-o", str(out)])
+    assert run.code == ExitCode.PLANNING, run.err
+    rows = table_rows(run.out)
+    assert rows["room_a"][-1] == "planned"
+    closet = " ".join(rows["closet"])
+    assert "failed:" in closet and "reachable" in closet, closet
+    assert (out / "room_a" / "plan.json").is_file() and not (out / "closet").exists()
+    summary = json.loads((out / "floor.json").read_text())
+    assert [r["status"] for r in summary["rooms"]] == ["planned", "failed"]
+    assert summary["rooms"][1]["error"] and summary["total"]["failed"] == 1
+    assert cv2.imread(str(out / "floor.png")) is not None
+    assert any(line.startswith("closet: failed") for line in run.err.splitlines())
+
+
+@pytest.mark.parametrize(
+    ("extra", "expected"),
+    [
+        (["--rooms", "nowhere.geojson"], "nowhere.geojson"),
+        (["--jobs", "0"], "--jobs = '0': must be at least 1"),
+        (["--start", "1,1"], "--start/--end: each room of a floor starts at its own default point"),
+        (["--ray", "127.0.0.1:1"], "--ray = '127.0.0.1:1': no Ray cluster answers there"),
+        (["--ray", "nohost"], "--ray = 'nohost': expected local, auto, HOST:PORT"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_3(floor: Floor, tmp_path: Path, extra: list[str], expected: str) -> None:
+    argv = ["plan", str(floor.map_yaml), *COARSE, "-o", str(tmp_path / "o")]
+    if "--rooms" not in extra:
+        argv += ["--rooms", str(floor.rooms)]
+    run = run_uvc([*argv, *extra])
+    assert run.code == ExitCode.INPUT, run.err
+    assert expected in error_line(run)
+    assert not (tmp_path / "o" / "room_a").exists()
+
+
+def test_a_label_that_is_no_folder_name_is_refused(floor: Floor, tmp_path: Path) -> None:
+    rooms = tmp_path / "rooms.geojson"
+    doc = json.loads(floor.rooms.read_text())
+    doc["features"][0]["properties"]["label"] = "../escape"
+    rooms.write_text(json.dumps(doc))
+    run = run_uvc(["plan", str(floor.map_yaml), "--rooms", str(rooms), *COARSE, "-o", str(tmp_path / "o")])
+    assert run.code == ExitCode.INPUT
+    assert f"{rooms}: label = '../escape': a room label names its folder" in error_line(run)
+
+
+def test_jobs_and_ray_need_the_floor_form(floor: Floor, tmp_path: Path) -> None:
+    run = run_uvc(["plan", str(floor.map_yaml), "--rooms", str(floor.rooms), "--room", "room_a", "--jobs", "2",
+                   *COARSE, "-o", str(tmp_path / "o")])
+    assert run.code == ExitCode.USAGE
+    assert "--jobs and --ray plan every room of a floor" in error_line(run)
+
+
+# ---------------------------------------------------------------- Ray
+def test_ray_plans_the_same_floor_as_the_pool(floor: Floor, tmp_path: Path) -> None:
+    import ray  # the test extra installs it (the cluster extra)
+
+    out = tmp_path / "ray"
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        run = run_uvc(["plan", str(floor.map_yaml), "--rooms", str(floor.rooms), *COARSE, "--ray", "local",
+                       "-o", str(out)])
+    finally:
+        ray.shutdown()
+    assert run.code == 0, run.err
+    assert "on a ray (local)" in run.out
+    for label in ROOMS_M:
+        by_ray, by_pool = plan_doc(out / label), plan_doc(floor.out / label)
+        assert by_ray["plan_hash"] == by_pool["plan_hash"], label
+        assert by_ray["summary"]["stops"] == by_pool["summary"]["stops"]
+        assert by_ray["summary"]["dwell_s"] == by_pool["summary"]["dwell_s"]
+        assert by_ray["waypoints"] == by_pool["waypoints"]
+    assert [r[-1] for k, r in table_rows(run.out).items() if k != "total"] == ["planned"] * 3
+
+
+# ---------------------------------------------------------------- interrupts
+def _descendants(pid: int) -> set[int]:
+    out: set[int] = set()
+    todo = [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            for tid in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{tid}/children") as fh:
+                    kids = {int(c) for c in fh.read().split()}
+                    todo.extend(kids - out)
+                    out |= kids
+        except OSError:
+            continue
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(") ")[1][0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("how", ["SIGINT to the process group (Ctrl-C)", "SIGTERM to the command"])
+def test_an_interrupt_stops_the_floor_plan_cleanly(floor: Floor, tmp_path: Path, how: str) -> None:
+    """While both workers plan (fine grids: tens of seconds a room), the signal ends the
+    command with 130 within seconds, its workers gone and no partial room folder."""
+    out = tmp_path / "plan"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mission.cli", "plan", str(floor.map_yaml), "--rooms", str(floor.rooms),
+         "--eps-m", "0.2", "--room-eps-m", "0.05", "--jobs", "2", "-o", str(out)],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )
+    try:
+        deadline = time.monotonic() + 30
+        workers: set[int] = set()
+        while time.monotonic() < deadline and len(workers) < 2:
+            time.sleep(0.2)
+            workers = {p for p in _descendants(proc.pid) if _alive(p)}
+        assert len(workers) >= 2, "the pool's workers never started"
+        time.sleep(1.5)  # into the rooms' solves
+        assert proc.poll() is None
+        t0 = time.monotonic()
+        if how.startswith("SIGINT"):
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=20)
+        took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == ExitCode.INTERRUPTED, err
+    assert err.splitlines()[-1].startswith("uvc: interrupted by SIG"), err
+    assert took < 10, took
+    time.sleep(0.5)
+    assert not [p for p in workers if _alive(p)], "workers left running"
+    leftovers = [p.name for p in out.iterdir()] if out.exists() else []
+    assert not [n for n in leftovers if n.startswith(".")], leftovers
+    for name in leftovers:  # a room finished before the signal is whole
+        if (out / name).is_dir():
+            assert saved_hash(out / name) is not None, name
+
+
+def test_a_room_folder_is_replaced_whole(tmp_path: Path) -> None:
+    (tmp_path / "room_a").mkdir()
+    (tmp_path / "room_a" / "old.txt").write_text("old")
+    write_room_folder(tmp_path, "room_a", {"plan.json": b"{}", DOSE_RASTER: b"x"})
+    assert sorted(p.name for p in (tmp_path / "room_a").iterdir()) == [DOSE_RASTER, "plan.json"]
+    assert [p.name for p in tmp_path.iterdir()] == ["room_a"]
+
+
+# ---------------------------------------------------------------- progress display
+def test_progress_on_a_tty_draws_a_bar_per_running_room() -> None:
+    stream = io.StringIO()
+    now = [0.0]
+    progress = FloorProgress(stream, tty=True, min_interval_s=0.0, clock=lambda: now[0])
+    progress.start(["room_a", "room_b"])
+    progress.progress("room_a", "pessimistic", 0.5)
+    now[0] = 2.0
+    progress.progress("room_b", "room", 0.0)
+    text = stream.getvalue()
+    assert "room_a       pessimistic [##########----------]  50%     2.0 s" in text
+    assert "0/2 rooms done" in text
+    progress.done(RoomRow("room_a", "planned", "h", 7.5, stops=12, dwell_s=345.0, job_s=3.25))
+    progress.close()
+    text = stream.getvalue()
+    assert "room_a: planned in 3.2 s (12 stops, 345 s dwell)\n" in text
+    assert "1/2 rooms done" in text
+    assert "\x1b[" in text  # redrawn in place
+    assert text.endswith("\x1b[J")  # closed: the block cleared, the finished lines stay
+
+
+def test_progress_off_a_tty_is_one_line_per_room() -> None:
+    stream = io.StringIO()
+    progress = FloorProgress(stream, tty=False)
+    progress.start(["room_a", "closet"])
+    progress.progress("room_a", "pessimistic", 0.5)
+    progress.done(RoomRow("room_a", "cached", "h", 7.5, stops=12, dwell_s=1345.0))
+    progress.done(RoomRow("closet", "failed", None, float("nan"), error="nothing reachable", job_s=0.5))
+    progress.close()
+    assert stream.getvalue() == ("room_a: cached (12 stops, 1,345 s dwell)\n"
+                                 "closet: failed after 0.5 s: nothing reachable\n")
+
+
+def test_floor_table_totals_weight_coverage_by_area() -> None:
+    rows = [RoomRow("a", "planned", "h", 10.0, stops=3, dwell_s=100.0, coverage_pct=100.0,
+                    audited_coverage_pct=99.0, solve_s=1.0),
+            RoomRow("b", "cached", "h", 30.0, stops=5, dwell_s=300.0, coverage_pct=100.0,
+                    audited_coverage_pct=95.0, solve_s=2.0),
+            RoomRow("c", "failed", None, float("nan"), error="boom")]
+    lines = floor_table(rows)
+    assert lines[-1].split() == ["total", "40.00", "8", "400", "100.00", "96.00", "3.0", "1", "planned,", "1",
+                                 "cached,", "1", "failed"]
+    assert lines[3].split()[-2:] == ["failed:", "boom"] and lines[3].split()[1] == "-"
