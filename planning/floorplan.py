@@ -23,7 +23,7 @@ start) and whose :data:`DOSE_RASTER` is there is not planned again: the job retu
 A changed map, rooms file or setting changes the hash of the rooms it touches only.
 
 Progress: a worker reports ``(label, stage, fraction)`` through a queue (a
-:mod:`multiprocessing` queue for the pool, a ``ray.util.queue.Queue`` for Ray), at most
+:mod:`multiprocessing` ``SimpleQueue`` for the pool, a ``ray.util.queue.Queue`` for Ray), at most
 every :data:`REPORT_INTERVAL_S` per stage and at every change of stage; the parent
 passes them to ``on_progress`` while it waits, and every finished room to ``on_done``.
 
@@ -45,7 +45,6 @@ import json
 import logging
 import math
 import os
-import queue
 import re
 import shutil
 import signal
@@ -333,7 +332,9 @@ def _run_pool(grid: OccupancyGrid, jobs: Sequence[RoomJob], workers: int, on_pro
     import multiprocessing
 
     ctx = multiprocessing.get_context()
-    news = ctx.Queue()
+    # a SimpleQueue's put writes to its pipe before it returns: a room's last report is
+    # there before its result, so the drain after a finished job gets it
+    news = ctx.SimpleQueue()
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_pool_worker,
                                initargs=(grid, news))
     try:
@@ -357,7 +358,6 @@ def _run_pool(grid: OccupancyGrid, jobs: Sequence[RoomJob], workers: int, on_pro
         raise
     finally:
         news.close()
-        news.cancel_join_thread()
 
 
 def _terminate_pool(pool: ProcessPoolExecutor) -> None:
@@ -375,11 +375,8 @@ def _terminate_pool(pool: ProcessPoolExecutor) -> None:
 
 
 def _drain(news: Any, on_progress: ProgressEvent | None) -> None:
-    while True:
-        try:
-            label, stage, fraction = news.get_nowait()
-        except queue.Empty:
-            return
+    while not news.empty():
+        label, stage, fraction = news.get()
         if on_progress is not None:
             on_progress(label, stage, fraction)
 
@@ -406,6 +403,7 @@ def _run_ray(grid: OccupancyGrid, jobs: Sequence[RoomJob], address: str, cpus: i
     check_ray_address(address)
     try:
         import ray
+        from ray.util.queue import Empty as RayEmpty
         from ray.util.queue import Queue as RayQueue
     except ImportError:
         raise InputError("Ray is not installed: pip install 'uvc-mission[cluster]'", field="--ray",
@@ -427,7 +425,7 @@ def _run_ray(grid: OccupancyGrid, jobs: Sequence[RoomJob], address: str, cpus: i
         task = ray.remote(num_cpus=1)(_ray_job)
         refs = {task.remote(j, grid_ref, news): j for j in jobs}
         while refs:
-            _drain_ray(news, on_progress)
+            _drain_ray(news, RayEmpty, on_progress)
             done, _ = ray.wait(list(refs), num_returns=1, timeout=POLL_S)
             for ref in done:
                 job = refs.pop(ref)
@@ -437,7 +435,7 @@ def _run_ray(grid: OccupancyGrid, jobs: Sequence[RoomJob], address: str, cpus: i
                     log.info("room %s: ray task failed", job.label, exc_info=True)
                     outcome = RoomOutcome(job.label, "failed", None,
                                           error=f"worker failed: {type(err).__name__}: {' '.join(str(err).split())}")
-                _drain_ray(news, on_progress)
+                _drain_ray(news, RayEmpty, on_progress)
                 finished(outcome)
     except BaseException:
         for ref in refs:
@@ -451,11 +449,11 @@ def _run_ray(grid: OccupancyGrid, jobs: Sequence[RoomJob], address: str, cpus: i
             ray.shutdown()
 
 
-def _drain_ray(news: Any, on_progress: ProgressEvent | None) -> None:
-    while not news.empty():
+def _drain_ray(news: Any, empty: type[Exception], on_progress: ProgressEvent | None) -> None:
+    while True:
         try:
             label, stage, fraction = news.get_nowait()
-        except Exception:  # ray.util.queue.Empty
+        except empty:
             return
         if on_progress is not None:
             on_progress(label, stage, fraction)

@@ -16,7 +16,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 
 import mission.cli as cli
+import mission.plan_floor as plan_floor
 from mission.exitcodes import ExitCode
 from mission.plan_floor import FloorProgress, floor_table
 from planning.floorplan import DOSE_RASTER, RoomRow, saved_hash, write_room_folder
@@ -90,15 +91,37 @@ class Run:
     code: int
     out: str
     err: str
+    #: every (label, stage, fraction) the workers reported, as the progress display got them
+    events: list[tuple[str, str, float]] = field(default_factory=list)
 
 
 def run_uvc(argv: list[str]) -> Run:
+    """``uvc ARGV`` in-process; the floor progress display's events recorded (the real
+    display, given the workers' news through the real queue)."""
     stdout, stderr = io.StringIO(), io.StringIO()
+    events: list[tuple[str, str, float]] = []
+
+    class Recording(plan_floor.FloorProgress):
+        def progress(self, label: str, stage: str, fraction: float) -> None:
+            events.append((label, stage, fraction))
+            super().progress(label, stage, fraction)
+
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(cli, "SUBCOMMAND_MODULES", ("mission.cmd_plan",))
+        mp.setattr(plan_floor, "FloorProgress", Recording)
         with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
             code = cli.main(argv)
-    return Run(int(code), stdout.getvalue(), stderr.getvalue())
+    return Run(int(code), stdout.getvalue(), stderr.getvalue(), events)
+
+
+def assert_progress_of_every_room(run: Run, labels: list[str]) -> None:
+    """Each room's worker reported its stages through the queue, from the room to the
+    written files."""
+    for label in labels:
+        stages = [stage for lab, stage, _ in run.events if lab == label]
+        assert stages[0] == "room" and stages[-1] == "write", (label, stages)
+        assert {"route", "audit"} <= set(stages), (label, stages)
+        assert (label, "write", 1.0) in run.events
 
 
 def table_rows(out: str) -> dict[str, list[str]]:
@@ -169,6 +192,7 @@ def test_every_room_gets_its_files_and_the_floor_its_summary(floor: Floor) -> No
     assert total["dwell_s"] == pytest.approx(sum(r["dwell_s"] for r in summary["rooms"]))
     picture = cv2.imread(str(floor.out / "floor.png"))
     assert picture is not None and picture.shape[1] > 200
+    assert_progress_of_every_room(floor.run, list(ROOMS_M))
 
 
 def test_floor_png_shows_each_rooms_dose(floor: Floor) -> None:
@@ -218,6 +242,16 @@ def test_floor_plan_equals_each_room_planned_alone(floor: Floor, tmp_path: Path)
     assert alone["plan_hash"] == in_floor["plan_hash"]
     assert alone["summary"]["dwell_s"] == in_floor["summary"]["dwell_s"]
     assert alone["waypoints"] == in_floor["waypoints"]
+
+
+def test_one_room_of_the_rooms_file_by_a_seed(floor: Floor, tmp_path: Path) -> None:
+    """``--rooms F --seed X,Y``: the room holding the seed, the same plan as by its label."""
+    out = tmp_path / "seed"
+    run = run_uvc(["plan", str(floor.map_yaml), "--rooms", str(floor.rooms), "--seed", "8.0,1.5", *COARSE,
+                   "-o", str(out)])
+    assert run.code == 0, run.err
+    assert plan_doc(out)["plan_hash"] == plan_doc(floor.out / "room_c")["plan_hash"]
+    assert not (out / "floor.json").exists()
 
 
 # ---------------------------------------------------------------- the cache
@@ -342,6 +376,17 @@ def test_ray_plans_the_same_floor_as_the_pool(floor: Floor, tmp_path: Path) -> N
         assert by_ray["summary"]["dwell_s"] == by_pool["summary"]["dwell_s"]
         assert by_ray["waypoints"] == by_pool["waypoints"]
     assert [r[-1] for k, r in table_rows(run.out).items() if k != "total"] == ["planned"] * 3
+    assert_progress_of_every_room(run, list(ROOMS_M))  # through the Ray queue
+
+
+def test_without_ray_the_ray_form_says_to_install_the_cluster_extra(floor: Floor, tmp_path: Path,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    for name in ("ray", "ray.util", "ray.util.queue"):
+        monkeypatch.setitem(sys.modules, name, None)  # import ray raises ImportError, as when not installed
+    run = run_uvc(["plan", str(floor.map_yaml), "--rooms", str(floor.rooms), *COARSE, "--ray", "local",
+                   "-o", str(tmp_path / "o")])
+    assert run.code == ExitCode.INPUT
+    assert "--ray = 'local': Ray is not installed: pip install 'uvc-mission[cluster]'" in error_line(run)
 
 
 # ---------------------------------------------------------------- interrupts
