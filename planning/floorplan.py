@@ -18,7 +18,7 @@ renames), so ``DIR/LABEL/`` is always one whole plan, whatever stops the run.
 
 **Cache.** A room whose ``DIR/LABEL/plan.json`` carries the hash the job computes for
 it (:func:`planning.pipeline.plan_identity`: the room's geometry, the settings, the
-start) and whose :data:`DOSE_RASTER` is there is not planned again: the job returns
+start) and, if audited, whose :data:`DOSE_RASTER` is there is not planned again: the job returns
 "cached" after extracting the room, and the row is read from the saved ``plan.json``.
 A changed map, rooms file or setting changes the hash of the rooms it touches only.
 
@@ -271,13 +271,16 @@ def floor_jobs(base: PlanRequest, out_dir: Path) -> tuple[OccupancyGrid, list[Ro
 
 def saved_hash(folder: Path) -> str | None:
     """The plan hash of ``folder/plan.json`` when the folder holds a floor room's whole
-    plan (its :data:`DOSE_RASTER` too), else None."""
+    plan (an audited plan's :data:`DOSE_RASTER` too), else None."""
     try:
         doc = json.loads((folder / "plan.json").read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError):
         return None
-    digest = doc.get("plan_hash") if isinstance(doc, dict) else None
-    if not isinstance(digest, str) or not (folder / DOSE_RASTER).is_file():
+    if not isinstance(doc, dict) or not isinstance(doc.get("summary"), dict):
+        return None
+    digest = doc.get("plan_hash")
+    audited = doc["summary"].get("audited_coverage_pct") is not None
+    if not isinstance(digest, str) or (audited and not (folder / DOSE_RASTER).is_file()):
         return None
     return digest
 
@@ -573,15 +576,18 @@ def _render_picture(path: Path, grid: OccupancyGrid, out_dir: Path, rows: Sequen
     rooms: list[FloorRoom] = []
     for row in rows:
         if row.status == "failed":
-            rooms.append(FloorRoom(row.label, zones[row.label].geometry))
+            rooms.append(FloorRoom(row.label, zones[row.label].geometry, failed=True))
             continue
         folder = out_dir / row.label
         doc = json.loads((folder / "plan.json").read_text(encoding="utf-8"))
+        stops = np.array([[w["x"], w["y"]] for w in doc["waypoints"]], dtype=np.float64).reshape(-1, 2)
+        dwell = np.array([w["dwell_s"] for w in doc["waypoints"]], dtype=np.float64)
+        if not (folder / DOSE_RASTER).is_file():  # not audited (--no-audit, a lower bound)
+            rooms.append(FloorRoom(row.label, shape(doc["room"]), stops_xy=stops, dwell_s=dwell))
+            continue
         with np.load(folder / DOSE_RASTER) as npz:
             ratio = np.asarray(npz["ratio"], dtype=np.float64)
             x0, y_top, spacing, n_rows, n_cols = (float(v) for v in npz["transform"])
-        stops = np.array([[w["x"], w["y"]] for w in doc["waypoints"]], dtype=np.float64).reshape(-1, 2)
-        dwell = np.array([w["dwell_s"] for w in doc["waypoints"]], dtype=np.float64)
         rooms.append(FloorRoom(row.label, shape(doc["room"]), ratio,
                                RasterTransform(x0, y_top, spacing, int(n_rows), int(n_cols)), stops, dwell))
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.png")

@@ -299,6 +299,22 @@ def test_an_incomplete_room_folder_is_planned_again(floor: Floor, tmp_path: Path
     assert status == {"room_a": "cached", "room_b": "cached", "room_c": "planned"}
 
 
+def test_an_unaudited_floor_is_planned_drawn_and_cached(floor: Floor, tmp_path: Path) -> None:
+    """``--no-audit``: no dose raster (nor dose.png); the picture still has every room, and
+    a second run finds every room cached."""
+    out = tmp_path / "plan"
+    argv = ["plan", str(floor.map_yaml), "--rooms", str(floor.rooms), *COARSE, "--no-audit", "-o", str(out)]
+    first = run_uvc(argv)
+    assert first.code == 0, first.err
+    assert not (out / "room_a" / DOSE_RASTER).exists() and not (out / "room_a" / "dose.png").exists()
+    assert cv2.imread(str(out / "floor.png")) is not None
+    rows = table_rows(first.out)
+    assert rows["room_a"][5] == "-" and rows["room_a"][-1] == "planned"  # no audited coverage
+    second = run_uvc(argv)
+    assert second.code == 0, second.err
+    assert [r[-1] for k, r in table_rows(second.out).items() if k != "total"] == ["cached"] * 3
+
+
 # ---------------------------------------------------------------- failures and bad input
 def test_a_failing_room_is_a_row_and_the_others_are_planned(floor: Floor, tmp_path: Path) -> None:
     rooms = write_rooms(tmp_path / "rooms.geojson", ["room_a", "closet"])

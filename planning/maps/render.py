@@ -229,8 +229,8 @@ def render_rooms(
 @dataclass(frozen=True, eq=False)
 class FloorRoom:
     """A room of ``floor.png``: its label and geometry (map metres) and, when it was
-    planned, the audit's dose ratio raster (NaN outside the room), the stops and their
-    dwell; a room without a raster is drawn as failed (hatched grey)."""
+    planned, the stops and their dwell and, when audited, the audit's dose ratio raster
+    (NaN outside the room); a failed room is filled grey."""
 
     label: str
     geometry: BaseGeometry
@@ -238,6 +238,7 @@ class FloorRoom:
     transform: RasterTransform | None = None
     stops_xy: NDArray[np.float64] | None = None
     dwell_s: NDArray[np.float64] | None = None
+    failed: bool = False
 
 
 #: ``floor.png``'s failed rooms (BGR).
@@ -262,7 +263,8 @@ def _canvas_to_world(grid: OccupancyGrid, to_canvas: Transform, shape: tuple[int
 def render_floor_dose(path: str | Path, grid: OccupancyGrid, rooms: list[FloorRoom], *, margin_m: float = 1.0) -> None:
     """``floor.png``: the floor map with every planned room's audited dose (the colours of
     ``dose.png``: dose / threshold, red under 1), its stops as white dots sized by dwell,
-    every room's outline and label, failed rooms hatched grey, a colour bar and a scale
+    every room's outline and label (a room planned without an audit keeps the map's greys),
+    failed rooms filled grey, a colour bar and a scale
     bar. ``path`` is written by OpenCV (its suffix must be ``.png``)."""
     from planning.dose.render import RATIO_MAX, ratio_colours
 
@@ -291,7 +293,7 @@ def render_floor_dose(path: str | Path, grid: OccupancyGrid, rooms: list[FloorRo
         for part in shapely.get_parts(room.geometry):
             if not isinstance(part, shapely.Polygon):
                 continue
-            if room.ratio is None:
+            if room.failed:
                 _fill(canvas, part, to_canvas, FAILED_BGR)
             _polyline(canvas, np.asarray(part.exterior.coords), to_canvas, TEXT_BGR, thickness)
     for room in rooms:
@@ -306,7 +308,7 @@ def render_floor_dose(path: str | Path, grid: OccupancyGrid, rooms: list[FloorRo
     scale = max(0.4, min(1.0, min(h, w) / 1500))
     for room in rooms:
         point = room.geometry.representative_point()
-        text = room.label + (" (failed)" if room.ratio is None else "")
+        text = room.label + (" (failed)" if room.failed else " (not audited)" if room.ratio is None else "")
         centre = to_canvas(np.array([[point.x, point.y]], dtype=np.float64))[0]
         (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
         org = (int(round(centre[0] - tw / 2)), int(round(centre[1] + th / 2)))
