@@ -34,7 +34,8 @@ it) terminates the workers (pool) or cancels the tasks (Ray), removes the partia
 being written, and propagates. Workers ignore SIGINT (a terminal's Ctrl-C reaches the
 whole process group; the parent decides).
 
-``DIR/floor.json`` (format ``uvc-floor/1``, written atomically) lists every room's
+``DIR/floor.json`` (format ``uvc-floor/1``, written atomically when every room is done;
+an earlier run's is removed when a run starts) lists every room's
 outcome and the totals; ``DIR/floor.png`` (:func:`planning.maps.render.render_floor_dose`)
 is the floor map with every planned room's audited dose, its stops and its label.
 """
@@ -305,6 +306,9 @@ def plan_floor(
     out_dir.mkdir(parents=True, exist_ok=True)
     _remove_leftovers(out_dir)
     grid, room_jobs = floor_jobs(base, out_dir)
+    files = {"floor": out_dir / "floor.json", "picture": out_dir / "floor.png"}
+    for path in files.values():  # an earlier run's summary is not this run's (if it is stopped)
+        path.unlink(missing_ok=True)
     workers = max(1, min(jobs or os.cpu_count() or 1, len(room_jobs)))
     rows: dict[str, RoomRow] = {}
     if on_start is not None:
@@ -324,7 +328,6 @@ def plan_floor(
         _run_ray(grid, room_jobs, ray_address, jobs, on_progress, finished)
     ordered = [rows[j.label] for j in room_jobs]
     wall_s = time.perf_counter() - t0
-    files = {"floor": out_dir / "floor.json", "picture": out_dir / "floor.png"}
     write_json_atomic(files["floor"], floor_document(ordered, base, wall_s, executor), indent=1)
     _render_picture(files["picture"], grid, out_dir, ordered, {j.label: j.zone for j in room_jobs})
     return FloorResult(ordered, wall_s, files, executor)

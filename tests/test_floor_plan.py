@@ -466,6 +466,7 @@ def test_an_interrupt_stops_the_floor_plan_cleanly(floor: Floor, tmp_path: Path,
     time.sleep(0.5)
     assert not [p for p in workers if _alive(p)], "workers left running"
     leftovers = [p.name for p in out.iterdir()] if out.exists() else []
+    assert "floor.json" not in leftovers  # the floor is not planned: no summary claims it
     assert not [n for n in leftovers if n.startswith(".")], leftovers
     for name in leftovers:  # a room finished before the signal is whole
         if (out / name).is_dir():
