@@ -374,6 +374,8 @@ def test_jobs_and_ray_need_the_floor_form(floor: Floor, tmp_path: Path) -> None:
 
 # ---------------------------------------------------------------- Ray
 def test_ray_plans_the_same_floor_as_the_pool(floor: Floor, tmp_path: Path) -> None:
+    """On a real local Ray cluster of 2 CPUs (its start-up and its workers' imports take
+    most of this test's 15-20 s): the same plans, float for float, as the pool's."""
     import ray  # the test extra installs it (the cluster extra)
 
     out = tmp_path / "ray"
