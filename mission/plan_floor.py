@@ -131,6 +131,34 @@ def floor_table(rows: Sequence[RoomRow]) -> list[str]:
     return lines
 
 
+#: A cell whose dwell (by the LP duals) is at least this share of the floor's is named
+#: under the floor table.
+FLOOR_DEAREST_SHARE = 0.10
+
+
+def dearest_lines(rows: Sequence[RoomRow]) -> list[str]:
+    """The cells that carry a large share of the whole floor's dwell (each room's dearest
+    cell, by the LP duals, when it holds at least :data:`FLOOR_DEAREST_SHARE` of the
+    floor's dwell), dearest first: a nook seen whole only from a few far stops can make a
+    floor's night, and ``--max-cell-dwell-s`` is the user's way to trade it."""
+    ok = [r for r in rows if r.status != "failed" and r.dearest is not None]
+    total = sum(r.dwell_s or 0.0 for r in rows if r.status != "failed")
+    if total <= 0:
+        return []
+    cells = sorted(((float(r.dearest["dwell_s"]), r) for r in ok if r.dearest is not None), key=lambda c: -c[0])
+    out = []
+    for dwell_s, r in cells:
+        if dwell_s < FLOOR_DEAREST_SHARE * total or r.dearest is None:
+            break
+        c = r.dearest
+        what = f"{1e4 * float(c['area_m2']):.1f} cm^2" if c.get("kind") == "floor" else "wall piece"
+        out.append(f"dearest cell: {r.label} ({float(c['x']):.2f}, {float(c['y']):.2f}), {what}:"
+                   f" {100 * dwell_s / total:.0f} % of the floor's dwell ({dwell_s:,.0f} s by the LP duals);"
+                   f" dosed whole from {c['stops_seeing']} of {c['candidate_stops']} candidate stops"
+                   " (--max-cell-dwell-s S leaves such cells out of the plan, reported)")
+    return out
+
+
 def parse_jobs(text: str | None) -> int | None:
     if text is None:
         return None
@@ -159,7 +187,7 @@ def run_floor(args: argparse.Namespace, request: PlanRequest, out: Path) -> int:
         progress.close()
     print(f"floor {request.room.source}: {len(result.rows)} rooms of {request.room.rooms},"
           f" on a {result.executor}, {result.wall_s:.1f} s")
-    for line in floor_table(result.rows):
+    for line in floor_table(result.rows) + dearest_lines(result.rows):
         print(line)
     print("wrote")
     for name, path in result.files.items():

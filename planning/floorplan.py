@@ -133,6 +133,9 @@ class RoomRow:
     solve_s: float | None = None
     job_s: float = 0.0
     error: str | None = None
+    #: the room's dearest cell (``summary.dearest_cells[0]`` of its plan.json: place, area,
+    #: share of the room's dwell by the LP duals, the stops that dose it whole), if any
+    dearest: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {k: _finite(v) for k, v in self.__dict__.items()}
@@ -534,6 +537,7 @@ def _settle(out_dir: Path, outcome: RoomOutcome) -> RoomRow:
         label=outcome.label, status=outcome.status, plan_hash=outcome.plan_hash, area_m2=float(s["room_area_m2"]),
         stops=int(s["stops"]), dwell_s=float(s["dwell_s"]), coverage_pct=s.get("coverage_pct"),
         audited_coverage_pct=s.get("audited_coverage_pct"), solve_s=s.get("solve_s"), job_s=outcome.job_s,
+        dearest=(s.get("dearest_cells") or [None])[0],
     )
 
 

@@ -27,7 +27,7 @@ import pytest
 import mission.cli as cli
 import mission.plan_floor as plan_floor
 from mission.exitcodes import ExitCode
-from mission.plan_floor import FloorProgress, floor_table
+from mission.plan_floor import FloorProgress, dearest_lines, floor_table
 from planning.floorplan import DOSE_RASTER, RoomRow, saved_hash, write_room_folder
 from tests.conftest import REPO
 
@@ -526,3 +526,22 @@ def test_floor_table_totals_weight_coverage_by_area() -> None:
     assert lines[-1].split() == ["total", "40.00", "8", "400", "100.00", "96.00", "3.0", "1", "planned,", "1",
                                  "cached,", "1", "failed"]
     assert lines[3].split()[-2:] == ["failed:", "boom"] and lines[3].split()[1] == "-"
+
+
+def test_the_cells_that_make_the_floor_s_dwell_are_named_under_the_table() -> None:
+    """A room's dearest cell is named when it carries at least a tenth of the whole floor's
+    dwell; the others are not."""
+    def cell(dwell_s: float, x: float) -> dict[str, Any]:
+        return {"x": x, "y": 2.0, "kind": "floor", "area_m2": 0.005, "dwell_share": 0.5, "dwell_s": dwell_s,
+                "stops_seeing": 15, "candidate_stops": 1484}
+
+    rows = [RoomRow("corridor", "planned", "h", 200.0, stops=300, dwell_s=1_000_000.0, dearest=cell(600_000.0, 23.8)),
+            RoomRow("office", "cached", "h", 30.0, stops=50, dwell_s=20_000.0, dearest=cell(9_000.0, 1.0)),
+            RoomRow("closet", "failed", None, float("nan"), error="nothing reachable")]
+    lines = dearest_lines(rows)
+    assert len(lines) == 1
+    assert lines[0].startswith("dearest cell: corridor (23.80, 2.00), 50.0 cm^2: 59 % of the floor's dwell")
+    assert "15 of 1484 candidate stops" in lines[0] and "--max-cell-dwell-s" in lines[0]
+    assert dearest_lines(rows[1:]) == ["dearest cell: office (1.00, 2.00), 50.0 cm^2: 45 % of the floor's dwell"
+                                       " (9,000 s by the LP duals); dosed whole from 15 of 1484 candidate stops"
+                                       " (--max-cell-dwell-s S leaves such cells out of the plan, reported)"]
