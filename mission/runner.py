@@ -429,18 +429,22 @@ class Mission:
     def _journal_signal(self, signum: int) -> None:
         """The signal in the journal with its real cause; a dwell or hold it cut short is
         an interruption with that cause (ended with the run, at shutdown)."""
+        self._journal_interruption("signal", signal_cause(signum), signal=interrupt.signal_name(signum))
+
+    def _journal_interruption(self, event: str, why: str, **fields: Any) -> None:
+        """``event`` (with ``fields``, the phase and the stop) in the journal; a dwell or hold
+        it cut short is an interruption caused by ``why``. Never raises (logged instead)."""
         ctx = self.ctx
         if ctx is None:
             return
         now = self.clock.now()
         progress = ctx.progress
         try:
-            progress.event("signal", t_s=now, signal=interrupt.signal_name(signum), phase=progress.phase,
-                           stop=ctx.at_stop)
+            progress.event(event, t_s=now, **fields, phase=progress.phase, stop=ctx.at_stop)
             if progress.outcome is None and progress.phase not in ("start", "finished"):
-                progress.interrupt(signal_cause(signum), now, ctx.at_stop)
+                progress.interrupt(why, now, ctx.at_stop)
         except Exception:
-            log.exception("could not journal the signal")
+            log.exception("could not journal the %s", event)
 
     def request_stop(self, cause: str | None = None) -> None:
         """Ask the loop to end (lamp off first); safe from any thread. With ``cause`` (why
@@ -459,17 +463,7 @@ class Mission:
     def _journal_stop_cause(self, cause: str) -> None:
         """A stop with a cause (:meth:`request_stop`) in the journal; a dwell or hold it
         cut short is an interruption with that cause."""
-        ctx = self.ctx
-        if ctx is None:
-            return
-        now = self.clock.now()
-        progress = ctx.progress
-        try:
-            progress.event("stop_requested", t_s=now, cause=cause, phase=progress.phase, stop=ctx.at_stop)
-            if progress.outcome is None and progress.phase not in ("start", "finished"):
-                progress.interrupt(cause, now, ctx.at_stop)
-        except Exception:
-            log.exception("could not journal the stop")
+        self._journal_interruption("stop_requested", cause, cause=cause)
 
     def _next_event_s(self) -> float | None:
         """When the sim world next needs a step (a dry run lands a tick there)."""
