@@ -93,6 +93,12 @@ _SPEC = RoomSpec(source=Path("."))
 
 
 # ------------------------------------------------------------------ progress on stderr
+def progress_bar(fraction: float, width: int) -> str:
+    """``[###---]  50%``: a bar of ``width`` characters for ``fraction`` (0 to 1) done."""
+    filled = int(round(fraction * width))
+    return f"[{'#' * filled}{'-' * (width - filled)}] {100 * fraction:3.0f}%"
+
+
 class StageProgress:
     """Progress of the planning stages, for the ``progress`` callback of :func:`make_plan`.
 
@@ -150,9 +156,7 @@ class StageProgress:
         return now
 
     def _line(self, now: float) -> str:
-        filled = int(round(self._fraction * self.width))
-        bar = "#" * filled + "-" * (self.width - filled)
-        return f"{self.prefix}{self._stage:<12} [{bar}] {100 * self._fraction:3.0f}% {now - self._started:7.1f} s"
+        return f"{self.prefix}{self._stage:<12} {progress_bar(self._fraction, self.width)} {now - self._started:7.1f} s"
 
     def _draw(self, now: float) -> None:
         line = self._line(now)

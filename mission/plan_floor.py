@@ -17,6 +17,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TextIO
 
+from mission.cmd_plan import progress_bar
 from mission.errors import CliError
 from mission.exitcodes import ExitCode
 from planning.errors import InputError
@@ -83,9 +84,7 @@ class FloorProgress:
         self._clear()
         lines = []
         for label, (stage, fraction, started) in self._running.items():
-            filled = int(round(fraction * self.width))
-            bar = "#" * filled + "-" * (self.width - filled)
-            lines.append(f"  {label:<12} {stage:<10} [{bar}] {100 * fraction:3.0f}% {now - started:7.1f} s")
+            lines.append(f"  {label:<12} {stage:<10} {progress_bar(fraction, self.width)} {now - started:7.1f} s")
         total = "?" if self.total is None else str(self.total)
         lines.append(f"  {self._done}/{total} rooms done")
         self.stream.write("".join(line + "\n" for line in lines))
@@ -141,18 +140,15 @@ def dearest_lines(rows: Sequence[RoomRow]) -> list[str]:
     cell, by the LP duals, when it holds at least :data:`FLOOR_DEAREST_SHARE` of the
     floor's dwell), dearest first: a nook seen whole only from a few far stops can make a
     floor's night, and ``--max-cell-dwell-s`` is the user's way to trade it."""
-    ok = [r for r in rows if r.status != "failed" and r.dearest is not None]
     total = sum(r.dwell_s or 0.0 for r in rows if r.status != "failed")
-    if total <= 0:
-        return []
-    cells = sorted(((float(r.dearest["dwell_s"]), r) for r in ok if r.dearest is not None), key=lambda c: -c[0])
+    cells = sorted(((float(r.dearest["dwell_s"]), r.label, r.dearest) for r in rows
+                    if r.status != "failed" and r.dearest is not None), key=lambda c: -c[0])
     out = []
-    for dwell_s, r in cells:
-        if dwell_s < FLOOR_DEAREST_SHARE * total or r.dearest is None:
+    for dwell_s, label, c in cells:
+        if total <= 0 or dwell_s < FLOOR_DEAREST_SHARE * total:
             break
-        c = r.dearest
         what = f"{1e4 * float(c['area_m2']):.1f} cm^2" if c.get("kind") == "floor" else "wall piece"
-        out.append(f"dearest cell: {r.label} ({float(c['x']):.2f}, {float(c['y']):.2f}), {what}:"
+        out.append(f"dearest cell: {label} ({float(c['x']):.2f}, {float(c['y']):.2f}), {what}:"
                    f" {100 * dwell_s / total:.0f} % of the floor's dwell ({dwell_s:,.0f} s by the LP duals);"
                    f" dosed whole from {c['stops_seeing']} of {c['candidate_stops']} candidate stops"
                    " (--max-cell-dwell-s S leaves such cells out of the plan, reported)")
