@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from itertools import pairwise
 from pathlib import Path
 
 import pytest
@@ -204,3 +205,38 @@ def test_importing_the_journal_loads_nothing_of_the_planner(module: str) -> None
                           env={**os.environ, "PYTHONPATH": str(repo)}, check=False)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "[]", f"import {module} loaded {proc.stdout.strip()}"
+
+
+def test_a_stops_document_follows_every_change_of_the_stop() -> None:
+    """StopProgress.to_json keeps its document while the stop is unchanged (the state file
+    is rewritten at every durable event); every kind of change must still show."""
+    from trees.progress import PoseRecord
+
+    stop = StopProgress(index=3, x_m=1.0, y_m=2.0, planned_s=60.0)
+
+    def fresh() -> dict[str, object]:  # what the document must say, made anew
+        return StopProgress._document(stop)
+
+    seen = [stop.to_json()]
+    assert seen[-1] == fresh()
+    rec = PoseRecord(t_s=1.0, x_m=1.01, y_m=2.0, yaw_rad=0.0, delivered_s=0.0, why="lamp_on")
+    stop.poses.append(rec)  # poses are appended in place
+    seen.append(stop.to_json())
+    stop.delivered_s = 12.5
+    seen.append(stop.to_json())
+    stop.status = StopStatus.DONE
+    seen.append(stop.to_json())
+    stop.attempts, stop.reason = 2, "blocked"
+    seen.append(stop.to_json())
+    # a new list of the same length (a recovery adopts another progress's poses)
+    stop.poses = [PoseRecord(t_s=2.0, x_m=1.2, y_m=2.1, yaw_rad=0.5, delivered_s=3.0, why="moved")]
+    seen.append(stop.to_json())
+    stop.compensation, stop.planned_s = True, 90.0
+    seen.append(stop.to_json())
+    assert seen[-1] == fresh()
+    assert all(a != b for a, b in pairwise(seen)), "a change of the stop did not reach its document"
+    # what a caller does with the document does not change the next one
+    doc = stop.to_json()
+    doc["delivered_s"] = -1.0
+    doc["poses"].append({"bogus": True})
+    assert stop.to_json() == fresh()

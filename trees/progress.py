@@ -122,6 +122,9 @@ class StopProgress:
     compensation: bool = False  # added by the compensation pass
     #: The robot's map pose during the dwell, journalled (see :class:`PoseRecord`).
     poses: list[PoseRecord] = field(default_factory=list)
+    #: :meth:`to_json`'s last document and what it was made from (see there)
+    _json: tuple[tuple[Any, ...], list[PoseRecord], int, dict[str, Any]] | None = field(
+        default=None, init=False, repr=False, compare=False)
 
     @property
     def remaining_s(self) -> float:
@@ -161,6 +164,24 @@ class StopProgress:
         return max((math.hypot(p.x_m - self.x_m, p.y_m - self.y_m) for p in self.dwell_poses()), default=0.0)
 
     def to_json(self) -> dict[str, Any]:
+        """The stop as the state file and the journal hold it (a new dict each call).
+
+        The state file holds every stop and is rewritten at each durable event, several
+        times per stop: rebuilding every stop's pose list each time made a 677-stop dry run
+        spend 37 s of its 98 s here. So the document is kept while the stop is unchanged:
+        its fields are the same and its pose list is the same list, no longer (poses are
+        only appended to it, and a :class:`PoseRecord` is frozen)."""
+        key = (self.index, self.x_m, self.y_m, self.planned_s, self.delivered_s, self.status, self.attempts,
+               self.reason, self.compensation)
+        kept = self._json
+        if kept is not None and kept[0] == key and kept[1] is self.poses and kept[2] == len(self.poses):
+            doc = kept[3]
+        else:
+            doc = self._document()
+            self._json = (key, self.poses, len(self.poses), doc)
+        return {**doc, "poses": list(doc["poses"])}
+
+    def _document(self) -> dict[str, Any]:
         return {
             "index": self.index,
             "x": self.x_m,

@@ -63,6 +63,11 @@ log = logging.getLogger(__name__)
 
 #: Stops handled per block when summing the delivered dose (bounds memory).
 STOP_BLOCK = 16
+#: A cell needs dose when its need exceeds this share of the threshold (below: round-off).
+NEED_MIN = 1e-9
+#: The faulty stops' shortfall below which a cell cannot need dose (a share of the
+#: threshold, half of NEED_MIN: the need exceeds the shortfall by round-off at most).
+NEED_SLACK = 0.5 * NEED_MIN
 #: Extra dwell below this is LP round-off (seconds).
 MIN_EXTRA_S = 1e-6
 #: Bisection steps on the cost threshold when the cover LP exceeds the budget.
@@ -195,18 +200,19 @@ def _fit_budget(
 
 def delivered_dose(
     room: shapely.Polygon, cells: grids.RoomCells, stops_xy: NDArray[np.float64], dwell_s: NDArray[np.float64],
-    lamp: LampModel,
+    lamp: LampModel, rows: NDArray[np.int64] | None = None,
 ) -> NDArray[np.float64]:
-    """Guaranteed dose (J/m^2) of every cell from ``dwell_s`` seconds at ``stops_xy``."""
-    dose = np.zeros(cells.n_cells)
+    """Guaranteed dose (J/m^2) from ``dwell_s`` seconds at ``stops_xy`` of every cell, or
+    of the cells ``rows`` (in that order) when given."""
+    rows = np.arange(cells.n_cells) if rows is None else np.asarray(rows, dtype=np.int64)
+    dose = np.zeros(rows.size)
     lit = np.flatnonzero(np.asarray(dwell_s) > 0)
-    if lit.size == 0:
+    if lit.size == 0 or rows.size == 0:
         return dose
     views = sight.build_views(sight.Boundary.from_polygon(room), np.asarray(stops_xy)[lit])
-    all_cells = np.arange(cells.n_cells)
     for s0 in range(0, lit.size, STOP_BLOCK):
         vi = np.arange(s0, min(lit.size, s0 + STOP_BLOCK))
-        e = cell_irradiance(views, vi, cells, all_cells, lamp)
+        e = cell_irradiance(views, vi, cells, rows, lamp)
         dose += np.asarray(dwell_s)[lit[vi]] @ e
     return dose
 
@@ -217,13 +223,21 @@ def compensation_stops(room: shapely.Polygon, **kw: Any) -> list[tuple[float, fl
     return plan_compensation(room, **kw).stops
 
 
-def _need(room: shapely.Polygon, cells: grids.RoomCells, boundary: sight.Boundary, have: NDArray[np.float64],
+def _need(room: shapely.Polygon, cells: grids.RoomCells, boundary: sight.Boundary,
+          delivered_xy: NDArray[np.float64], delivered_s: NDArray[np.float64],
           faulty: NDArray[np.float64], lamp: LampModel, faulty_planned_s: NDArray[np.float64] | None,
           faulty_pose_xy: NDArray[np.float64] | None, faulty_pose_s: NDArray[np.float64] | None,
-          ) -> NDArray[np.float64]:
-    """The dose each room cell still needs (J/m^2) after the ``have`` delivered: what the
-    faulty stops failed to deliver when their planned dwell is given, else everything
-    short on the cells they see (see :func:`plan_compensation`)."""
+          ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """The cells that may still need dose after the dwell delivered at ``delivered_xy``
+    (``delivered_s`` seconds at each), and the dose each needs (J/m^2): what the faulty
+    stops failed to deliver when their planned dwell is given, else everything short on
+    the cells they see (see :func:`plan_compensation`).
+
+    The need is positive only where the faulty stops' planned dose exceeds what they
+    delivered (or, without their planned dwell, where they see the cell), so the
+    delivered dose of every stop, the costly sum, is taken on those cells alone (the
+    faulty stops' own doses, on every cell, are few stops' worth). Elsewhere the need is
+    at most ``NEED_SLACK * r`` below the threshold :func:`plan_compensation` applies."""
     r = lamp.dose_j_m2
     if faulty_planned_s is not None:
         planned_s = np.asarray(faulty_planned_s, dtype=np.float64).reshape(-1)
@@ -231,17 +245,18 @@ def _need(room: shapely.Polygon, cells: grids.RoomCells, boundary: sight.Boundar
             raise ValueError(f"faulty_planned_s has {len(planned_s)} values for {len(faulty)} faulty stops")
         theirs = np.zeros(cells.n_cells) if faulty_pose_xy is None else delivered_dose(
             room, cells, np.asarray(faulty_pose_xy).reshape(-1, 2), np.asarray(faulty_pose_s), lamp)
-        counted_on = have - theirs + delivered_dose(room, cells, faulty, planned_s, lamp)
-        need = np.minimum(r, counted_on) - have
-    else:
-        need = r - have
-        fviews = sight.build_views(boundary, faulty)
-        seen = np.zeros(cells.n_cells, dtype=bool)
-        for s0 in range(0, len(faulty), STOP_BLOCK):
-            vi = np.arange(s0, min(len(faulty), s0 + STOP_BLOCK))
-            seen |= (cell_irradiance(fviews, vi, cells, np.arange(cells.n_cells), lamp) > 0).any(axis=0)
-        need[~seen] = 0.0
-    return need
+        planned = delivered_dose(room, cells, faulty, planned_s, lamp)
+        # need = min(r, have - theirs + planned) - have <= planned - theirs (+ round-off)
+        cand = np.flatnonzero(planned - theirs > NEED_SLACK * r)
+        have = delivered_dose(room, cells, delivered_xy, delivered_s, lamp, rows=cand)
+        return cand, np.minimum(r, have - theirs[cand] + planned[cand]) - have
+    fviews = sight.build_views(boundary, faulty)
+    seen = np.zeros(cells.n_cells, dtype=bool)
+    for s0 in range(0, len(faulty), STOP_BLOCK):
+        vi = np.arange(s0, min(len(faulty), s0 + STOP_BLOCK))
+        seen |= (cell_irradiance(fviews, vi, cells, np.arange(cells.n_cells), lamp) > 0).any(axis=0)
+    cand = np.flatnonzero(seen)
+    return cand, r - delivered_dose(room, cells, delivered_xy, delivered_s, lamp, rows=cand)
 
 
 def _reached_irradiance(room: shapely.Polygon, cells: grids.RoomCells, boundary: sight.Boundary,
@@ -304,10 +319,12 @@ def plan_compensation(
         return result
     r = lamp.dose_j_m2
     cells = grids.room_cells(room, room_eps_m)
-    have = delivered_dose(room, cells, np.asarray(delivered_xy).reshape(-1, 2), np.asarray(delivered_s), lamp)
     boundary = sight.Boundary.from_polygon(room)
-    need = _need(room, cells, boundary, have, faulty, lamp, faulty_planned_s, faulty_pose_xy, faulty_pose_s)
-    short = np.flatnonzero(need > 1e-9 * r)
+    cand, need_c = _need(room, cells, boundary, np.asarray(delivered_xy).reshape(-1, 2), np.asarray(delivered_s),
+                         faulty, lamp, faulty_planned_s, faulty_pose_xy, faulty_pose_s)
+    need = np.zeros(cells.n_cells)
+    need[cand] = need_c
+    short = np.flatnonzero(need > NEED_MIN * r)
     if short.size == 0:
         log.info("compensation: the faulty stops left nothing short")
         return result
