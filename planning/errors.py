@@ -8,7 +8,7 @@ and an exit code (see the README), never a traceback.
 
 from __future__ import annotations
 
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import Any
 
 _UNSET: Any = object()
@@ -71,8 +71,16 @@ class GeometryError(PlanningError):
     """A geometric operation produced no usable result (e.g. nothing reachable)."""
 
 
-def _short_repr(value: Any, limit: int = 80) -> str:
+#: An error line shows a value's repr up to this many characters (a text, such as a
+#: path, up to TEXT_LIMIT), longer ones cut in the middle: a path keeps its file name.
+VALUE_LIMIT = 80
+TEXT_LIMIT = 240
+
+
+def _short_repr(value: Any) -> str:
     text = repr(value)
+    limit = TEXT_LIMIT if isinstance(value, (str, PurePath)) else VALUE_LIMIT
     if len(text) > limit:
-        text = text[: limit - 3] + "..."
+        keep = limit - 3
+        text = text[: keep // 2] + "..." + text[len(text) - (keep - keep // 2) :]
     return text

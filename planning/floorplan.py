@@ -372,7 +372,12 @@ def _run_pool(grid: OccupancyGrid, jobs: Sequence[RoomJob], workers: int, on_pro
 def _terminate_pool(pool: ProcessPoolExecutor) -> None:
     """Stop a pool now: pending jobs cancelled, running workers terminated (SIGTERM,
     then SIGKILL after a second) and reaped."""
-    processes = list(getattr(pool, "_processes", {}).values())  # no public handle on 3.11
+    terminate = getattr(pool, "terminate_workers", None)  # Python 3.14
+    if terminate is not None:
+        terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+        return
+    processes = list(getattr(pool, "_processes", {}).values())  # no public handle before 3.14
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in processes:
         proc.terminate()
@@ -420,10 +425,8 @@ def _run_ray(grid: OccupancyGrid, jobs: Sequence[RoomJob], address: str, cpus: i
     started = not ray.is_initialized()
     if started:
         try:
-            if address == "local":
-                ray.init(num_cpus=cpus or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False)
-            else:
-                ray.init(address=address, log_to_driver=False)
+            with _signal_handlers_kept():
+                _ray_init(ray, address, cpus)
         except Exception as err:
             raise InputError(f"cannot join the Ray cluster: {type(err).__name__}: {' '.join(str(err).split())}",
                              field="--ray", value=address) from None
@@ -456,6 +459,34 @@ def _run_ray(grid: OccupancyGrid, jobs: Sequence[RoomJob], address: str, cpus: i
     finally:
         if started:
             ray.shutdown()
+
+
+def _ray_init(ray: Any, address: str, cpus: int | None) -> None:
+    if address == "local":
+        # address "local": a new cluster of this process's own, even when `ray start` left
+        # one running on this machine (with no address Ray would join that one)
+        ray.init(address="local", num_cpus=cpus or os.cpu_count() or 1, include_dashboard=False,
+                 log_to_driver=False)
+    else:
+        ray.init(address=address, log_to_driver=False)
+
+
+@contextmanager
+def _signal_handlers_kept() -> Iterator[None]:
+    """The Python handlers of SIGINT and SIGTERM put back after the block: ``ray.init``
+    installs its core worker's own SIGTERM handler, which logs and exits with 1, so a
+    SIGTERM would leave the tasks running and the partial folder behind instead of
+    stopping the plan (tasks cancelled, the cluster it started shut down, exit 130)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in saved.items():
+            if handler is not None:
+                signal.signal(sig, handler)
 
 
 def _drain_ray(news: Any, empty: type[Exception], on_progress: ProgressEvent | None) -> None:

@@ -13,9 +13,12 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -373,6 +376,9 @@ def test_jobs_and_ray_need_the_floor_form(floor: Floor, tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------- Ray
+# (one xdist group: a cluster that `ray start` left running is what ray.init joins when
+# given no address, so the Ray tests run one after another)
+@pytest.mark.xdist_group("ray")
 def test_ray_plans_the_same_floor_as_the_pool(floor: Floor, tmp_path: Path) -> None:
     """On a real local Ray cluster of 2 CPUs (its start-up and its workers' imports take
     most of this test's 15-20 s): the same plans, float for float, as the pool's."""
@@ -395,6 +401,149 @@ def test_ray_plans_the_same_floor_as_the_pool(floor: Floor, tmp_path: Path) -> N
         assert by_ray["waypoints"] == by_pool["waypoints"]
     assert [r[-1] for k, r in table_rows(run.out).items() if k != "total"] == ["planned"] * 3
     assert_progress_of_every_room(run, list(ROOMS_M))  # through the Ray queue
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            return fh.read().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
+def _all_gone(pids: set[int], within_s: float) -> set[int]:
+    """The processes of ``pids`` still alive after up to ``within_s`` seconds."""
+    deadline = time.monotonic() + within_s
+    alive = {p for p in pids if _alive(p)}
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.2)
+        alive = {p for p in alive if _alive(p)}
+    return alive
+
+
+@pytest.fixture
+def ray_head() -> Iterator[str]:
+    """A Ray cluster as an operator starts one on a machine of the site: ``ray start
+    --head`` (2 CPUs, in the foreground with ``--block``, its own session, so that ending
+    it ends exactly its processes; ``ray stop`` would stop every cluster of this user);
+    yields its address ``127.0.0.1:PORT``."""
+    port = _free_port()
+    head = subprocess.Popen(
+        [str(Path(sys.executable).with_name("ray")), "start", "--head", f"--port={port}", "--num-cpus=2",
+         "--include-dashboard=false", "--disable-usage-stats", "--block"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+        env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"},
+    )
+    lines: list[str] = []
+    up = threading.Event()
+
+    def read() -> None:
+        assert head.stdout is not None
+        for line in head.stdout:
+            lines.append(line)
+            if "Ray runtime started" in line:
+                up.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        assert up.wait(90), "ray start --head did not come up:\n" + "".join(lines[-20:])
+        yield f"127.0.0.1:{port}"
+    finally:
+        cluster = _descendants(head.pid) | {head.pid}
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(head.pid, signal.SIGTERM)
+        try:
+            head.wait(30)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)
+            head.wait()
+        left = _all_gone(cluster, 15)
+        for pid in left:  # never leave a cluster behind for the next test
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.xdist_group("ray")
+def test_ray_joins_a_cluster_started_with_ray_start_by_its_address(floor: Floor, ray_head: str,
+                                                                   tmp_path: Path) -> None:
+    """``--ray HOST:PORT`` joins a running cluster (not a local one of its own), plans every
+    room there, the same plans as the pool's, and leaves the cluster running."""
+    out = tmp_path / "ray"
+    run = run_uvc(["plan", str(floor.map_yaml), "--rooms", str(floor.rooms), *COARSE, "--ray", ray_head,
+                   "-o", str(out)])
+    assert run.code == 0, run.err
+    assert f"on a ray ({ray_head})" in run.out
+    for label in ROOMS_M:
+        by_ray, by_pool = plan_doc(out / label), plan_doc(floor.out / label)
+        assert by_ray["plan_hash"] == by_pool["plan_hash"], label
+        assert by_ray["waypoints"] == by_pool["waypoints"], label
+    assert_progress_of_every_room(run, list(ROOMS_M))
+    import ray
+
+    assert not ray.is_initialized()  # the command let go of the cluster it joined
+    # ... and the cluster is still there for the next client
+    ray.init(address=ray_head, log_to_driver=False)
+    try:
+        assert ray.cluster_resources().get("CPU") == 2.0
+    finally:
+        ray.shutdown()
+
+
+@pytest.mark.xdist_group("ray")
+@pytest.mark.parametrize("how", ["SIGINT to the process group (Ctrl-C)", "SIGTERM to the command"])
+def test_an_interrupt_stops_a_ray_floor_plan_cleanly(floor: Floor, tmp_path: Path, how: str) -> None:
+    """``--ray local``, stopped while two Ray tasks plan rooms (fine grids): exit 130 within
+    seconds, the tasks cancelled and the cluster the command started gone with every one
+    of its processes, no partial room folder and no floor summary."""
+    out = tmp_path / "plan"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mission.cli", "plan", str(floor.map_yaml), "--rooms", str(floor.rooms),
+         "--eps-m", "0.2", "--room-eps-m", "0.05", "--ray", "local", "--jobs", "2", "-o", str(out)],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"},
+    )
+    seen: set[int] = set()
+    try:
+        deadline = time.monotonic() + 90
+        tasks: set[int] = set()
+        while time.monotonic() < deadline and len(tasks) < 2:
+            time.sleep(0.2)
+            seen |= _descendants(proc.pid)
+            tasks = {p for p in seen if _alive(p) and "_ray_job" in _cmdline(p)}
+            assert proc.poll() is None, proc.communicate()[1]
+        assert len(tasks) >= 2, "two Ray tasks never ran: " + ", ".join(sorted({_cmdline(p)[:40] for p in seen}))
+        time.sleep(1.5)  # into the rooms' solves
+        seen |= _descendants(proc.pid)
+        assert proc.poll() is None
+        t0 = time.monotonic()
+        if how.startswith("SIGINT"):
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+        took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == ExitCode.INTERRUPTED, err
+    assert err.splitlines()[-1].startswith("uvc: interrupted by SIG"), err
+    assert took < 20, took
+    left = _all_gone(seen, 15)
+    assert not left, "Ray processes left running: " + "; ".join(_cmdline(p)[:60] for p in left)
+    leftovers = [p.name for p in out.iterdir()] if out.exists() else []
+    assert "floor.json" not in leftovers
+    assert not [n for n in leftovers if n.startswith(".")], leftovers
+    for name in leftovers:  # a room finished before the signal is whole
+        if (out / name).is_dir():
+            assert saved_hash(out / name) is not None, name
 
 
 def test_without_ray_the_ray_form_says_to_install_the_cluster_extra(floor: Floor, tmp_path: Path,

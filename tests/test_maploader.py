@@ -464,3 +464,18 @@ def test_geojson_not_json(tmp_path: Path) -> None:
     path.write_text("{ not json")
     with pytest.raises(RoomError, match="not valid JSON at line 1"):
         load_room_geojson(path)
+
+
+def test_an_error_line_shows_a_long_path_whole_and_cuts_other_long_values_in_the_middle() -> None:
+    from planning.errors import TEXT_LIMIT, VALUE_LIMIT, InputError
+
+    path = "/srv/uvc/sites/st-marys-hospital/ward-3b/night-rounds/missions/isolation-room-12/maps/room.yaml"
+    assert len(path) > VALUE_LIMIT
+    line = str(InputError("cannot be read", file=path, field="image", value=path))
+    assert f"'{path}'" in line  # a path up to TEXT_LIMIT, whole
+    long_text = "a" * (2 * TEXT_LIMIT) + "/the_file.yaml"
+    shown = str(InputError("bad", field="x", value=long_text))
+    assert "a...a" in shown and "/the_file.yaml'" in shown and len(shown) < TEXT_LIMIT + 40  # cut in the middle
+    numbers = list(range(1000))
+    shown = str(InputError("bad", field="x", value=numbers))
+    assert "[0, 1, 2" in shown and "998, 999]" in shown and len(shown) < VALUE_LIMIT + 40
