@@ -12,7 +12,18 @@ import os
 import time
 from collections.abc import Callable
 
-os.environ["ROS_DOMAIN_ID"] = os.environ.get("UVC_TEST_ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
+
+def _session_domain() -> int:
+    """10..99 from the pid; the workers of one pytest-xdist run (gw0, gw1, ...) get
+    distinct ones, from their parent's pid and their own number."""
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    if count > 1 and worker.startswith("gw") and worker[2:].isdigit() and count <= 90:
+        return 10 + (os.getppid() % (90 // count)) * count + int(worker[2:])
+    return 10 + os.getpid() % 90
+
+
+os.environ["ROS_DOMAIN_ID"] = os.environ.get("UVC_TEST_ROS_DOMAIN_ID", str(_session_domain()))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ["ROS_LOCALHOST_ONLY"] = "1"  # the older spelling, for older rmw layers
 

@@ -16,6 +16,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -376,16 +377,15 @@ def test_jobs_and_ray_need_the_floor_form(floor: Floor, tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------- Ray
-# (one xdist group: a cluster that `ray start` left running is what ray.init joins when
-# given no address, so the Ray tests run one after another)
-@pytest.mark.xdist_group("ray")
 def test_ray_plans_the_same_floor_as_the_pool(floor: Floor, tmp_path: Path) -> None:
     """On a real local Ray cluster of 2 CPUs (its start-up and its workers' imports take
     most of this test's 15-20 s): the same plans, float for float, as the pool's."""
     import ray  # the test extra installs it (the cluster extra)
 
     out = tmp_path / "ray"
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    # address "local": a cluster of its own (with no address, ray.init joins the one a
+    # `ray start` on this machine last left, as the next test's fixture does)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         run = run_uvc(["plan", str(floor.map_yaml), "--rooms", str(floor.rooms), *COARSE, "--ray", "local",
                        "-o", str(out)])
@@ -427,13 +427,19 @@ def _all_gone(pids: set[int], within_s: float) -> set[int]:
     return alive
 
 
+#: where `ray start` notes the address of the cluster it started last (what ray.init joins
+#: when given no address)
+RAY_CURRENT_CLUSTER = Path(tempfile.gettempdir()) / "ray" / "ray_current_cluster"
+
+
 @pytest.fixture
 def ray_head() -> Iterator[str]:
     """A Ray cluster as an operator starts one on a machine of the site: ``ray start
-    --head`` (2 CPUs, in the foreground with ``--block``, its own session, so that ending
-    it ends exactly its processes; ``ray stop`` would stop every cluster of this user);
-    yields its address ``127.0.0.1:PORT``."""
+    --head`` (2 CPUs, in the foreground with ``--block``, so that interrupting it ends
+    exactly its processes; ``ray stop`` would stop every cluster of this user); yields its
+    address ``127.0.0.1:PORT``. The note of the last cluster started is put back as it was."""
     port = _free_port()
+    note = RAY_CURRENT_CLUSTER.read_bytes() if RAY_CURRENT_CLUSTER.exists() else None
     head = subprocess.Popen(
         [str(Path(sys.executable).with_name("ray")), "start", "--head", f"--port={port}", "--num-cpus=2",
          "--include-dashboard=false", "--disable-usage-stats", "--block"],
@@ -457,8 +463,7 @@ def ray_head() -> Iterator[str]:
         yield f"127.0.0.1:{port}"
     finally:
         cluster = _descendants(head.pid) | {head.pid}
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(head.pid, signal.SIGTERM)
+        head.send_signal(signal.SIGINT)  # `ray start --block` then stops what it started (2 s here)
         try:
             head.wait(30)
         except subprocess.TimeoutExpired:
@@ -468,9 +473,12 @@ def ray_head() -> Iterator[str]:
         for pid in left:  # never leave a cluster behind for the next test
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
+        if note is None:
+            RAY_CURRENT_CLUSTER.unlink(missing_ok=True)
+        else:
+            RAY_CURRENT_CLUSTER.write_bytes(note)
 
 
-@pytest.mark.xdist_group("ray")
 def test_ray_joins_a_cluster_started_with_ray_start_by_its_address(floor: Floor, ray_head: str,
                                                                    tmp_path: Path) -> None:
     """``--ray HOST:PORT`` joins a running cluster (not a local one of its own), plans every
@@ -496,7 +504,6 @@ def test_ray_joins_a_cluster_started_with_ray_start_by_its_address(floor: Floor,
         ray.shutdown()
 
 
-@pytest.mark.xdist_group("ray")
 @pytest.mark.parametrize("how", ["SIGINT to the process group (Ctrl-C)", "SIGTERM to the command"])
 def test_an_interrupt_stops_a_ray_floor_plan_cleanly(floor: Floor, tmp_path: Path, how: str) -> None:
     """``--ray local``, stopped while two Ray tasks plan rooms (fine grids): exit 130 within

@@ -63,7 +63,9 @@ def night_mission(folder: Path, *, policy: str = "resume") -> Path:
     """The tiny mission with a scenario file (``tonight.toml``, empty: nothing happens)
     and the given ``safety.unattended_resume``."""
     mission = tiny_mission(folder, replace={'unattended_resume = "resume"': f'unattended_resume = "{policy}"'})
-    mission.write_text(mission.read_text() + '\n[sim]\nscenario = "tonight.toml"\n')
+    # the robot's lock beside the mission: cron's environment has no UVC_LOCK_DIR, and a
+    # night of another test (another worker) or a real run of this machine must not make it busy
+    mission.write_text(mission.read_text() + '\n[sim]\nscenario = "tonight.toml"\n\n[robot]\nlock_dir = "locks"\n')
     (folder / "tonight.toml").write_text("")
     return mission
 
