@@ -435,9 +435,9 @@ RAY_CURRENT_CLUSTER = Path(tempfile.gettempdir()) / "ray" / "ray_current_cluster
 @pytest.fixture
 def ray_head() -> Iterator[str]:
     """A Ray cluster as an operator starts one on a machine of the site: ``ray start
-    --head`` (2 CPUs, in the foreground with ``--block``, so that interrupting it ends
-    exactly its processes; ``ray stop`` would stop every cluster of this user); yields its
-    address ``127.0.0.1:PORT``. The note of the last cluster started is put back as it was."""
+    --head`` (2 CPUs, in the foreground with ``--block``, so that its processes are known:
+    they are stopped at the end; ``ray stop`` would stop every cluster of this user); yields
+    its address ``127.0.0.1:PORT``. The note of the last cluster started is put back as it was."""
     port = _free_port()
     note = RAY_CURRENT_CLUSTER.read_bytes() if RAY_CURRENT_CLUSTER.exists() else None
     head = subprocess.Popen(
@@ -462,17 +462,15 @@ def ray_head() -> Iterator[str]:
         assert up.wait(90), "ray start --head did not come up:\n" + "".join(lines[-20:])
         yield f"127.0.0.1:{port}"
     finally:
+        # as `ray stop --force` does, for this cluster's processes only (SIGINT to `ray start
+        # --block` took 30 s to end it once a client had used it; its GCS server and agents
+        # outlive a SIGTERM by more than 10 s)
         cluster = _descendants(head.pid) | {head.pid}
-        head.send_signal(signal.SIGINT)  # `ray start --block` then stops what it started (2 s here)
-        try:
-            head.wait(30)
-        except subprocess.TimeoutExpired:
-            os.killpg(head.pid, signal.SIGKILL)
-            head.wait()
-        left = _all_gone(cluster, 15)
-        for pid in left:  # never leave a cluster behind for the next test
+        for pid in cluster:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
+        assert not _all_gone(cluster, 10), "the ray start cluster outlived SIGKILL"
+        head.wait(10)
         if note is None:
             RAY_CURRENT_CLUSTER.unlink(missing_ok=True)
         else:
