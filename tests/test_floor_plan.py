@@ -527,28 +527,12 @@ def test_an_interrupt_stops_a_ray_floor_plan_cleanly(floor: Floor, tmp_path: Pat
         time.sleep(1.5)  # into the rooms' solves
         seen |= _descendants(proc.pid)
         assert proc.poll() is None
-        t0 = time.monotonic()
-        if how.startswith("SIGINT"):
-            os.killpg(proc.pid, signal.SIGINT)
-        else:
-            proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
-        took = time.monotonic() - t0
+        err, took = _interrupt(proc, how, 60)
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == ExitCode.INTERRUPTED, err
-    assert err.splitlines()[-1].startswith("uvc: interrupted by SIG"), err
-    assert took < 20, took
+        _kill_if_running(proc)
+    _assert_stopped_cleanly(proc, err, took, 20, out)
     left = _all_gone(seen, 15)
     assert not left, "Ray processes left running: " + "; ".join(_cmdline(p)[:60] for p in left)
-    leftovers = [p.name for p in out.iterdir()] if out.exists() else []
-    assert "floor.json" not in leftovers
-    assert not [n for n in leftovers if n.startswith(".")], leftovers
-    for name in leftovers:  # a room finished before the signal is whole
-        if (out / name).is_dir():
-            assert saved_hash(out / name) is not None, name
 
 
 def test_without_ray_the_ray_form_says_to_install_the_cluster_extra(floor: Floor, tmp_path: Path,
@@ -586,6 +570,38 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _interrupt(proc: subprocess.Popen[str], how: str, timeout_s: float) -> tuple[str, float]:
+    """The signal ``how`` names (SIGINT to the process group, as Ctrl-C sends it; else
+    SIGTERM to the command); returns the command's stderr and the seconds it took to end."""
+    t0 = time.monotonic()
+    if how.startswith("SIGINT"):
+        os.killpg(proc.pid, signal.SIGINT)
+    else:
+        proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=timeout_s)
+    return err, time.monotonic() - t0
+
+
+def _kill_if_running(proc: subprocess.Popen[str]) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
+def _assert_stopped_cleanly(proc: subprocess.Popen[str], err: str, took_s: float, limit_s: float, out: Path) -> None:
+    """Exit 130 with the interrupt's one line, within ``limit_s``; no floor summary, no
+    partial folder, and every room folder left a whole plan."""
+    assert proc.returncode == ExitCode.INTERRUPTED, err
+    assert err.splitlines()[-1].startswith("uvc: interrupted by SIG"), err
+    assert took_s < limit_s, took_s
+    leftovers = [p.name for p in out.iterdir()] if out.exists() else []
+    assert "floor.json" not in leftovers  # the floor is not planned: no summary claims it
+    assert not [n for n in leftovers if n.startswith(".")], leftovers
+    for name in leftovers:  # a room finished before the signal is whole
+        if (out / name).is_dir():
+            assert saved_hash(out / name) is not None, name
+
+
 @pytest.mark.parametrize("how", ["SIGINT to the process group (Ctrl-C)", "SIGTERM to the command"])
 def test_an_interrupt_stops_the_floor_plan_cleanly(floor: Floor, tmp_path: Path, how: str) -> None:
     """While both workers plan (fine grids: tens of seconds a room), the signal ends the
@@ -605,28 +621,11 @@ def test_an_interrupt_stops_the_floor_plan_cleanly(floor: Floor, tmp_path: Path,
         assert len(workers) >= 2, "the pool's workers never started"
         time.sleep(1.5)  # into the rooms' solves
         assert proc.poll() is None
-        t0 = time.monotonic()
-        if how.startswith("SIGINT"):
-            os.killpg(proc.pid, signal.SIGINT)
-        else:
-            proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=20)
-        took = time.monotonic() - t0
+        err, took = _interrupt(proc, how, 20)
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == ExitCode.INTERRUPTED, err
-    assert err.splitlines()[-1].startswith("uvc: interrupted by SIG"), err
-    assert took < 10, took
-    time.sleep(0.5)
-    assert not [p for p in workers if _alive(p)], "workers left running"
-    leftovers = [p.name for p in out.iterdir()] if out.exists() else []
-    assert "floor.json" not in leftovers  # the floor is not planned: no summary claims it
-    assert not [n for n in leftovers if n.startswith(".")], leftovers
-    for name in leftovers:  # a room finished before the signal is whole
-        if (out / name).is_dir():
-            assert saved_hash(out / name) is not None, name
+        _kill_if_running(proc)
+    _assert_stopped_cleanly(proc, err, took, 10, out)
+    assert not _all_gone(workers, 0.5), "workers left running"
 
 
 def test_a_room_folder_is_replaced_whole(tmp_path: Path) -> None:
