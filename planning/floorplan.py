@@ -372,12 +372,7 @@ def _run_pool(grid: OccupancyGrid, jobs: Sequence[RoomJob], workers: int, on_pro
 def _terminate_pool(pool: ProcessPoolExecutor) -> None:
     """Stop a pool now: pending jobs cancelled, running workers terminated (SIGTERM,
     then SIGKILL after a second) and reaped."""
-    terminate = getattr(pool, "terminate_workers", None)  # Python 3.14
-    if terminate is not None:
-        terminate()
-        pool.shutdown(wait=True, cancel_futures=True)
-        return
-    processes = list(getattr(pool, "_processes", {}).values())  # no public handle before 3.14
+    processes = list(getattr(pool, "_processes", {}).values())  # no public handle on 3.11
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in processes:
         proc.terminate()
@@ -427,9 +422,18 @@ def _run_ray(grid: OccupancyGrid, jobs: Sequence[RoomJob], address: str, cpus: i
         try:
             with _signal_handlers_kept():
                 _ray_init(ray, address, cpus)
+        except SystemExit as err:
+            # Ray's own SIGTERM handler (in place while init runs) raised it: a SIGTERM
+            # during start-up stops the plan like any other (what init started is shut down)
+            _ray_shutdown(ray)
+            raise interrupt.Interrupted(signal.SIGTERM) from err
         except Exception as err:
+            _ray_shutdown(ray)
             raise InputError(f"cannot join the Ray cluster: {type(err).__name__}: {' '.join(str(err).split())}",
                              field="--ray", value=address) from None
+        except BaseException:  # an interrupt (SIGINT, the command's SIGTERM) during start-up
+            _ray_shutdown(ray)
+            raise
     refs: dict[Any, RoomJob] = {}
     try:
         news = RayQueue()
@@ -459,6 +463,16 @@ def _run_ray(grid: OccupancyGrid, jobs: Sequence[RoomJob], address: str, cpus: i
     finally:
         if started:
             ray.shutdown()
+
+
+def _ray_shutdown(ray: Any) -> None:
+    """``ray.shutdown`` after a start-up that did not finish (it stops what ``init`` had
+    started; a failure to is logged, the start-up's own error is the one told)."""
+    try:
+        with _signal_handlers_kept():
+            ray.shutdown()
+    except Exception:
+        log.debug("ray.shutdown after a failed start-up failed", exc_info=True)
 
 
 def _ray_init(ray: Any, address: str, cpus: int | None) -> None:

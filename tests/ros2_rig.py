@@ -19,7 +19,7 @@ def _session_domain() -> int:
     count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
     worker = os.environ.get("PYTEST_XDIST_WORKER", "")
     if count > 1 and worker.startswith("gw") and worker[2:].isdigit() and count <= 90:
-        return 10 + (os.getppid() % (90 // count)) * count + int(worker[2:])
+        return 10 + (os.getppid() % (90 // count)) * count + int(worker[2:]) % count  # a restarted gw2: 0
     return 10 + os.getpid() % 90
 
 

@@ -438,10 +438,11 @@ def ray_head() -> Iterator[str]:
     --head`` (2 CPUs, in the foreground with ``--block``, so that its processes are known:
     they are stopped at the end; ``ray stop`` would stop every cluster of this user); yields
     its address ``127.0.0.1:PORT``. The note of the last cluster started is put back as it was."""
-    port = _free_port()
+    port, agent_port = _free_port(), _free_port()  # (no Ray client server: ray[client] is not installed)
     note = RAY_CURRENT_CLUSTER.read_bytes() if RAY_CURRENT_CLUSTER.exists() else None
     head = subprocess.Popen(
         [str(Path(sys.executable).with_name("ray")), "start", "--head", f"--port={port}", "--num-cpus=2",
+         f"--dashboard-agent-listen-port={agent_port}",
          "--include-dashboard=false", "--disable-usage-stats", "--block"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
         env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"},
@@ -466,15 +467,18 @@ def ray_head() -> Iterator[str]:
         # --block` took 30 s to end it once a client had used it; its GCS server and agents
         # outlive a SIGTERM by more than 10 s)
         cluster = _descendants(head.pid) | {head.pid}
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(head.pid, signal.SIGKILL)  # its session: also what was reparented away
         for pid in cluster:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
-        assert not _all_gone(cluster, 10), "the ray start cluster outlived SIGKILL"
+        left = _all_gone(cluster, 10)
         head.wait(10)
         if note is None:
             RAY_CURRENT_CLUSTER.unlink(missing_ok=True)
         else:
             RAY_CURRENT_CLUSTER.write_bytes(note)
+        assert not left, "the ray start cluster outlived SIGKILL"
 
 
 def test_ray_joins_a_cluster_started_with_ray_start_by_its_address(floor: Floor, ray_head: str,
@@ -502,11 +506,17 @@ def test_ray_joins_a_cluster_started_with_ray_start_by_its_address(floor: Floor,
         ray.shutdown()
 
 
-@pytest.mark.parametrize("how", ["SIGINT to the process group (Ctrl-C)", "SIGTERM to the command"])
+RAY_INTERRUPTS = ["SIGINT to the process group (Ctrl-C)", "SIGTERM to the command",
+                  "SIGTERM to the command while Ray starts"]
+
+
+@pytest.mark.parametrize("how", RAY_INTERRUPTS)
 def test_an_interrupt_stops_a_ray_floor_plan_cleanly(floor: Floor, tmp_path: Path, how: str) -> None:
-    """``--ray local``, stopped while two Ray tasks plan rooms (fine grids): exit 130 within
-    seconds, the tasks cancelled and the cluster the command started gone with every one
-    of its processes, no partial room folder and no floor summary."""
+    """``--ray local``, stopped while two Ray tasks plan rooms (fine grids), or while the
+    cluster it starts comes up (its GCS server running, ``ray.init`` not returned: Ray's
+    own SIGTERM handler is in place then): exit 130 within seconds, the tasks cancelled and
+    the cluster the command started gone with every one of its processes, no partial room
+    folder and no floor summary."""
     out = tmp_path / "plan"
     proc = subprocess.Popen(
         [sys.executable, "-m", "mission.cli", "plan", str(floor.map_yaml), "--rooms", str(floor.rooms),
@@ -514,25 +524,30 @@ def test_an_interrupt_stops_a_ray_floor_plan_cleanly(floor: Floor, tmp_path: Pat
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
         env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"},
     )
+    starting = how.endswith("while Ray starts")
     seen: set[int] = set()
     try:
         deadline = time.monotonic() + 90
-        tasks: set[int] = set()
-        while time.monotonic() < deadline and len(tasks) < 2:
-            time.sleep(0.2)
+        ready: set[int] = set()
+        while time.monotonic() < deadline and len(ready) < (1 if starting else 2):
+            time.sleep(0.05 if starting else 0.2)
             seen |= _descendants(proc.pid)
-            tasks = {p for p in seen if _alive(p) and "_ray_job" in _cmdline(p)}
+            ready = {p for p in seen if _alive(p) and ("gcs_server" if starting else "_ray_job") in _cmdline(p)}
             assert proc.poll() is None, proc.communicate()[1]
-        assert len(tasks) >= 2, "two Ray tasks never ran: " + ", ".join(sorted({_cmdline(p)[:40] for p in seen}))
-        time.sleep(1.5)  # into the rooms' solves
+        assert ready, "Ray never got there: " + ", ".join(sorted({_cmdline(p)[:40] for p in seen}))
+        if not starting:
+            time.sleep(1.5)  # into the rooms' solves
         seen |= _descendants(proc.pid)
         assert proc.poll() is None
         err, took = _interrupt(proc, how, 60)
     finally:
         _kill_if_running(proc)
+        left = _all_gone(seen, 15)
+        for pid in left:  # whatever the verdict, nothing is left burning the machine's CPUs
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+    assert not left, "Ray processes left running: " + "; ".join(str(p) for p in left)
     _assert_stopped_cleanly(proc, err, took, 20, out)
-    left = _all_gone(seen, 15)
-    assert not left, "Ray processes left running: " + "; ".join(_cmdline(p)[:60] for p in left)
 
 
 def test_without_ray_the_ray_form_says_to_install_the_cluster_extra(floor: Floor, tmp_path: Path,

@@ -215,7 +215,7 @@ def test_a_stops_document_follows_every_change_of_the_stop() -> None:
     stop = StopProgress(index=3, x_m=1.0, y_m=2.0, planned_s=60.0)
 
     def fresh() -> dict[str, object]:  # what the document must say, made anew
-        return StopProgress._document(stop)
+        return StopProgress._document(stop, stop.poses)
 
     seen = [stop.to_json()]
     assert seen[-1] == fresh()
@@ -233,10 +233,15 @@ def test_a_stops_document_follows_every_change_of_the_stop() -> None:
     seen.append(stop.to_json())
     stop.compensation, stop.planned_s = True, 90.0
     seen.append(stop.to_json())
+    # the last record replaced in place (nothing does this today; the document still follows)
+    stop.poses.pop()
+    stop.poses.append(PoseRecord(t_s=3.0, x_m=1.3, y_m=2.2, yaw_rad=0.5, delivered_s=4.0, why="end"))
+    seen.append(stop.to_json())
     assert seen[-1] == fresh()
     assert all(a != b for a, b in pairwise(seen)), "a change of the stop did not reach its document"
     # what a caller does with the document does not change the next one
     doc = stop.to_json()
     doc["delivered_s"] = -1.0
     doc["poses"].append({"bogus": True})
+    doc["poses"][0]["x"] = 99.0
     assert stop.to_json() == fresh()

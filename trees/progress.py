@@ -169,19 +169,22 @@ class StopProgress:
         The state file holds every stop and is rewritten at each durable event, several
         times per stop: rebuilding every stop's pose list each time made a 677-stop dry run
         spend 37 s of its 98 s here. So the document is kept while the stop is unchanged:
-        its fields are the same and its pose list is the same list, no longer (poses are
-        only appended to it, and a :class:`PoseRecord` is frozen)."""
+        its fields are the same and its pose list is the same list with the same length and
+        last record (poses are only appended to it, and a :class:`PoseRecord` is frozen).
+        The copy returned shares nothing with the kept one."""
+        poses = self.poses
+        n = len(poses)  # first: a pose appended meanwhile (another thread) is not in this document
         key = (self.index, self.x_m, self.y_m, self.planned_s, self.delivered_s, self.status, self.attempts,
-               self.reason, self.compensation)
+               self.reason, self.compensation, poses[n - 1] if n else None)
         kept = self._json
-        if kept is not None and kept[0] == key and kept[1] is self.poses and kept[2] == len(self.poses):
+        if kept is not None and kept[0] == key and kept[1] is poses and kept[2] == n:
             doc = kept[3]
         else:
-            doc = self._document()
-            self._json = (key, self.poses, len(self.poses), doc)
-        return {**doc, "poses": list(doc["poses"])}
+            doc = self._document(poses[:n])
+            self._json = (key, poses, n, doc)
+        return {**doc, "poses": [dict(p) for p in doc["poses"]]}
 
-    def _document(self) -> dict[str, Any]:
+    def _document(self, poses: list[PoseRecord]) -> dict[str, Any]:
         return {
             "index": self.index,
             "x": self.x_m,
@@ -192,7 +195,7 @@ class StopProgress:
             "attempts": self.attempts,
             "reason": self.reason,
             "compensation": self.compensation,
-            "poses": [p.to_json() for p in self.poses],
+            "poses": [p.to_json() for p in poses],
         }
 
     @classmethod
