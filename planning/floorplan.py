@@ -422,18 +422,16 @@ def _run_ray(grid: OccupancyGrid, jobs: Sequence[RoomJob], address: str, cpus: i
         try:
             with _signal_handlers_kept():
                 _ray_init(ray, address, cpus)
-        except SystemExit as err:
-            # Ray's own SIGTERM handler (in place while init runs) raised it: a SIGTERM
-            # during start-up stops the plan like any other (what init started is shut down)
+        except BaseException as err:  # whatever stopped the start-up: what init started is shut down
             _ray_shutdown(ray)
-            raise interrupt.Interrupted(signal.SIGTERM) from err
-        except Exception as err:
-            _ray_shutdown(ray)
-            raise InputError(f"cannot join the Ray cluster: {type(err).__name__}: {' '.join(str(err).split())}",
-                             field="--ray", value=address) from None
-        except BaseException:  # an interrupt (SIGINT, the command's SIGTERM) during start-up
-            _ray_shutdown(ray)
-            raise
+            if isinstance(err, SystemExit):
+                # Ray's own SIGTERM handler (in place while init runs) raised it: a SIGTERM
+                # during start-up stops the plan like any other
+                raise interrupt.Interrupted(signal.SIGTERM) from err
+            if isinstance(err, Exception):
+                raise InputError(f"cannot join the Ray cluster: {type(err).__name__}: {' '.join(str(err).split())}",
+                                 field="--ray", value=address) from None
+            raise  # an interrupt (SIGINT, the command's SIGTERM)
     refs: dict[Any, RoomJob] = {}
     try:
         news = RayQueue()
@@ -488,7 +486,8 @@ def _ray_init(ray: Any, address: str, cpus: int | None) -> None:
 @contextmanager
 def _signal_handlers_kept() -> Iterator[None]:
     """The Python handlers of SIGINT and SIGTERM put back after the block: ``ray.init``
-    installs its core worker's own SIGTERM handler, which logs and exits with 1, so a
+    installs its own SIGTERM handlers (one in Python that raises SystemExit while it runs,
+    then its core worker's, which logs and exits with 1), so a
     SIGTERM would leave the tasks running and the partial folder behind instead of
     stopping the plan (tasks cancelled, the cluster it started shut down, exit 130)."""
     if threading.current_thread() is not threading.main_thread():

@@ -409,24 +409,6 @@ def _free_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def _cmdline(pid: int) -> str:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as fh:
-            return fh.read().replace(b"\0", b" ").decode(errors="replace")
-    except OSError:
-        return ""
-
-
-def _all_gone(pids: set[int], within_s: float) -> set[int]:
-    """The processes of ``pids`` still alive after up to ``within_s`` seconds."""
-    deadline = time.monotonic() + within_s
-    alive = {p for p in pids if _alive(p)}
-    while alive and time.monotonic() < deadline:
-        time.sleep(0.2)
-        alive = {p for p in alive if _alive(p)}
-    return alive
-
-
 #: where `ray start` notes the address of the cluster it started last (what ray.init joins
 #: when given no address)
 RAY_CURRENT_CLUSTER = Path(tempfile.gettempdir()) / "ray" / "ray_current_cluster"
@@ -583,6 +565,24 @@ def _alive(pid: int) -> bool:
             return fh.read().split(") ")[1][0] != "Z"
     except OSError:
         return False
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            return fh.read().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
+def _all_gone(pids: set[int], within_s: float) -> set[int]:
+    """The processes of ``pids`` still alive after up to ``within_s`` seconds."""
+    deadline = time.monotonic() + within_s
+    alive = {p for p in pids if _alive(p)}
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.2)
+        alive = {p for p in alive if _alive(p)}
+    return alive
 
 
 def _interrupt(proc: subprocess.Popen[str], how: str, timeout_s: float) -> tuple[str, float]:
