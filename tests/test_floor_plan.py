@@ -378,29 +378,27 @@ def test_jobs_and_ray_need_the_floor_form(floor: Floor, tmp_path: Path) -> None:
 
 # ---------------------------------------------------------------- Ray
 def test_ray_plans_the_same_floor_as_the_pool(floor: Floor, tmp_path: Path) -> None:
-    """On a real local Ray cluster of 2 CPUs (its start-up and its workers' imports take
-    most of this test's 15-20 s): the same plans, float for float, as the pool's."""
-    import ray  # the test extra installs it (the cluster extra)
-
+    """``--ray local``: a real local Ray cluster of 2 CPUs started by the command (its
+    start-up and its workers' imports take most of this test's 15-20 s): the same plans,
+    float for float, as the pool's. The command runs as a process of its own: a Ray
+    cluster started in this process would make it a process-group leader with Ray's
+    reaper in its group (a SIGTERM to the group once took an xdist worker down)."""
     out = tmp_path / "ray"
-    # address "local": a cluster of its own (with no address, ray.init joins the one a
-    # `ray start` on this machine last left, as the next test's fixture does)
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
-        run = run_uvc(["plan", str(floor.map_yaml), "--rooms", str(floor.rooms), *COARSE, "--ray", "local",
-                       "-o", str(out)])
-    finally:
-        ray.shutdown()
-    assert run.code == 0, run.err
-    assert "on a ray (local)" in run.out
+    done = subprocess.run(
+        [sys.executable, "-m", "mission.cli", "plan", str(floor.map_yaml), "--rooms", str(floor.rooms), *COARSE,
+         "--ray", "local", "--jobs", "2", "-o", str(out)],
+        cwd=REPO, capture_output=True, text=True, timeout=300, start_new_session=True,
+        env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"},
+    )
+    assert done.returncode == 0, done.stderr
+    assert "on a ray (local)" in done.stdout
     for label in ROOMS_M:
         by_ray, by_pool = plan_doc(out / label), plan_doc(floor.out / label)
         assert by_ray["plan_hash"] == by_pool["plan_hash"], label
         assert by_ray["summary"]["stops"] == by_pool["summary"]["stops"]
         assert by_ray["summary"]["dwell_s"] == by_pool["summary"]["dwell_s"]
         assert by_ray["waypoints"] == by_pool["waypoints"]
-    assert [r[-1] for k, r in table_rows(run.out).items() if k != "total"] == ["planned"] * 3
-    assert_progress_of_every_room(run, list(ROOMS_M))  # through the Ray queue
+    assert [r[-1] for k, r in table_rows(done.stdout).items() if k != "total"] == ["planned"] * 3
 
 
 def _free_port() -> int:
@@ -466,7 +464,8 @@ def ray_head() -> Iterator[str]:
 def test_ray_joins_a_cluster_started_with_ray_start_by_its_address(floor: Floor, ray_head: str,
                                                                    tmp_path: Path) -> None:
     """``--ray HOST:PORT`` joins a running cluster (not a local one of its own), plans every
-    room there, the same plans as the pool's, and leaves the cluster running."""
+    room there, the same plans as the pool's, every room's progress through the Ray queue,
+    and leaves the cluster running. In this process: joining starts no Ray process here."""
     out = tmp_path / "ray"
     run = run_uvc(["plan", str(floor.map_yaml), "--rooms", str(floor.rooms), *COARSE, "--ray", ray_head,
                    "-o", str(out)])
