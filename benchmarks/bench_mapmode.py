@@ -7,12 +7,14 @@ the free cells' exact outline, every non-free cell a hole) and its map-mode audi
 
 * ``claim %``: the plan's guaranteed share of the free cells;
 * ``free %``: ``audited_free_coverage_pct``, the independent audit over every free
-  cell of the region, sight blocked by the scan's non-free cells (2 cm samples);
+  cell of the region, sight blocked by the scan's non-free cells (2 cm samples;
+  ``--audit-spacing-m``);
 * ``doseable %``: the audit over the free cells some candidate stop can dose;
 * ``stopped %`` / ``st.dose %``: the as-stopped audit (:mod:`planning.dose.robust_audit`:
   the robot anywhere within the position error of each stop, worst of 33 poses per stop)
   over the free cells and over the doseable ones; ``--no-as-stopped`` skips it (it takes
-  ~30x the point audit's time);
+  ~30x the point audit's time); ``gap``: ``stopped %`` minus ``claim %`` (the claim's
+  margin below the robot as it really stops);
 * ``not doseable``: the rest (m^2 and % of the free area) and its largest part;
 * ``beyond``: free cells outside the simplified outline (m^2) and the share dosed;
 * ``plan s``: the dose planner's time; ``total s``: room, plan, route and audit.
@@ -27,6 +29,7 @@ of a mission: arrival tolerance 0.1 m + localisation error 0.05 m) is passed to 
 
     python benchmarks/bench_mapmode.py [--noisy 101,202,303] [--outline] [--position-error-m 0.15]
                                        [--max-cell-dwell-s 7200] [--rooms hri_lab,tenbenham]
+                                       [--audit-spacing-m 0.01] [--no-as-stopped]
 """
 
 from __future__ import annotations
@@ -87,24 +90,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-cell-dwell-s", type=float, default=None)
     ap.add_argument("--rooms", default=None, help="only these rooms (comma-separated names as printed)")
     ap.add_argument("--no-as-stopped", action="store_true", help="skip the as-stopped audit")
+    ap.add_argument("--audit-spacing-m", type=float, default=0.02, help="audit sample spacing (both audits)")
     args = ap.parse_args(argv)
     noisy = [int(s) for s in args.noisy.split(",") if s.strip()]
     settings = PlanSettings(position_error_m=args.position_error_m, max_cell_dwell_s=args.max_cell_dwell_s)
     only = None if args.rooms is None else {r.strip() for r in args.rooms.split(",")}
     head = (f"{'room':<16} {'free m2':>8} {'dwell s':>11} {'stops':>5} {'claim %':>8} {'free %':>7} "
-            f"{'doseable %':>10} {'stopped %':>9} {'st.dose %':>9} {'as-st s':>7}"
+            f"{'doseable %':>10} {'stopped %':>9} {'gap':>6} {'st.dose %':>9} {'as-st s':>7}"
             f" {'not doseable':>16} {'largest part':>24} {'beyond':>16} {'left out m2':>11}"
             f" {'plan s':>7} {'total s':>7}")
     cap = args.max_cell_dwell_s if args.max_cell_dwell_s is not None else "none"
     print(f"position error {args.position_error_m:g} m, room cells {settings.room_eps_m:g} m,"
-          f" stops {settings.eps_m:g} m, audit 2 cm, max cell dwell {cap}")
+          f" stops {settings.eps_m:g} m, audit {100 * args.audit_spacing_m:g} cm, max cell dwell {cap}")
     print(head)
     with tempfile.TemporaryDirectory() as tmp:
         for name, spec in cases(Path(tmp), noisy):
             if only is not None and name not in only:
                 continue
             t0 = time.perf_counter()
-            result = make_plan(PlanRequest(room=spec, settings=settings, as_stopped_audit=not args.no_as_stopped))
+            result = make_plan(PlanRequest(room=spec, settings=settings, as_stopped_audit=not args.no_as_stopped,
+                                           audit_spacing_m=args.audit_spacing_m))
             total_s = time.perf_counter() - t0
             s = summary(result)
             parts = s["not_doseable_parts"] or []
@@ -116,11 +121,12 @@ def main(argv: list[str] | None = None) -> int:
             st = s["audited_as_stopped_coverage_pct"]
             st_d = s["audited_doseable_as_stopped_coverage_pct"]
             stopped = ("-" if st is None else f"{st:.2f}", "-" if st_d is None else f"{st_d:.3f}",
-                       f"{result.timings_s.get('as_stopped_audit_s', 0.0):.1f}")
+                       f"{result.timings_s.get('as_stopped_audit_s', 0.0):.1f}",
+                       "-" if st is None else f"{st - s['coverage_pct']:.3f}")
             print(f"{name:<16} {s['room_area_m2']:>8.2f} {s['dwell_s']:>11,.0f} {s['stops']:>5}"
                   f" {s['coverage_pct']:>8.2f}"
                   f" {s['audited_free_coverage_pct']:>7.2f} {s['audited_doseable_coverage_pct']:>10.3f}"
-                  f" {stopped[0]:>9} {stopped[1]:>9} {stopped[2]:>7} {nd:>16}"
+                  f" {stopped[0]:>9} {stopped[3]:>6} {stopped[1]:>9} {stopped[2]:>7} {nd:>16}"
                   f" {largest:>24} {beyond:>16} {s.get('left_out_area_m2', 0.0):>11.3f}"
                   f" {result.timings_s['dose_s']:>7.1f} {total_s:>7.1f}", flush=True)
             if args.outline:

@@ -208,6 +208,52 @@ def test_generation_reaches_the_optimum_of_the_full_lp(search: bool) -> None:
     assert plan.total_dwell_s == pytest.approx(best.objective, rel=1e-6)
 
 
+def test_an_open_room_takes_one_new_row_per_square_and_keeps_the_optimum(monkeypatch: pytest.MonkeyPatch) -> None:
+    # In an open room every stop doses nearly every row (a dense LP): each round takes at
+    # most one new room-cell row per SPREAD_M square, so the LP holds fewer rows, and the
+    # generation still ends at the optimum of the LP over every doseable row.
+    from planning.dose import generation
+
+    settings = dataclasses.replace(SMALL_SETTINGS, search=False)
+    room = shapely.box(0, 0, 4, 3)
+    picked: list[np.ndarray] = []
+    dense: list[bool] = []
+    select = generation.Generation._select
+
+    def spy(self: generation.Generation, short: np.ndarray, dose: np.ndarray) -> np.ndarray:
+        dense.append(self._dense())
+        out = select(self, short, dose)
+        picked.append(out)
+        return out
+
+    monkeypatch.setattr(generation.Generation, "_select", spy)
+    dense_share = generation.DENSE_ROWS
+
+    def plan() -> tuple[float, int, float]:
+        fl = build_floor(room, room.buffer(-0.4), settings, None)
+        p, doseable, gen = plan_grid_lp(fl, settings, None, method="pessimistic")
+        rows = np.flatnonzero(doseable)
+        full = fl.block(np.arange(fl.n_stops), rows).T / settings.lamp.dose_j_m2
+        assert (full > 0).mean() > dense_share  # the room is open
+        return p.total_dwell_s, gen.rows_used, cover_lp.solve_cover_lp(full).objective
+
+    spread_s, spread_rows, best = plan()
+    assert spread_s == pytest.approx(best, rel=1e-6)
+    assert dense and all(dense) and len(picked) >= 2
+    k = int(round(generation.SPREAD_M / settings.room_eps_m))
+    fl = build_floor(room, room.buffer(-0.4), settings, None)
+    for rows in picked:
+        sq = fl.cells.cell_ij[rows] // k
+        assert len(np.unique(sq, axis=0)) == len(rows)  # one per square
+    # Every short row a candidate (the LP never counts as dense): the same optimum, more rows.
+    monkeypatch.setattr(generation, "DENSE_ROWS", 1.01)
+    dense.clear()
+    all_s, all_rows, _ = plan()
+    assert not any(dense)
+    assert all_s == pytest.approx(best, rel=1e-6)
+    assert spread_rows < all_rows
+
+
 def test_point_and_bnb_plans() -> None:
     reach = SMALL.buffer(-0.4)
     point = plan_dose(SMALL, reach, PlanSettings(method="point", eps_m=0.25, room_eps_m=0.1))

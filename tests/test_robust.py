@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from shapely.geometry.base import BaseGeometry
 
-from planning.dose import cell_sight, disc_sight, grids, irradiance, sight
+from planning.dose import cell_sight, disc_sight, generation, grids, irradiance, sight
 from planning.dose.audit import audit_dose
 from planning.dose.lamp import LampModel
 from planning.dose.planner import PlanSettings, plan_dose
@@ -239,8 +239,12 @@ def test_reflex_vertices_survive_repeated_points() -> None:
     ) == [(1.0, 1.0), (1.0, 2.0), (2.0, 1.0), (2.0, 2.0)]
 
 
-def test_delta_zero_reproduces_the_plans_from_before() -> None:
-    # Figures from the planner before position errors existed (commit ad4b7e7).
+def test_delta_zero_reproduces_the_plans_from_before(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Figures from the planner before position errors existed (commit ad4b7e7), which took
+    # every short row as a candidate in every LP: SMALL's LP is dense (an open L with one
+    # pillar), where rows are now spread (generation.DENSE_ROWS), which changes the rows the
+    # search starts from; here every LP counts as sparse, as then.
+    monkeypatch.setattr(generation, "DENSE_ROWS", math.inf)
     reach = SMALL.buffer(-0.4)
     pess = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1))
     assert pess.total_dwell_s == pytest.approx(2897.0746807575088, rel=1e-12)

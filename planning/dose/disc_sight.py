@@ -201,6 +201,8 @@ def _crossing_envelope(
             t = ((qx - px) * sy - (qy - py) * sx) / den
             u = ((qx - px) * ry - (qy - py) * rx) / den
         hit = np.isfinite(t) & np.isfinite(u) & (t > 0) & (t < 1) & (u > 0) & (u < 1)
+        # parallel pairs (den = 0, t not finite) are no hits; their point is never used
+        t = np.where(hit, t, 0.0)
         cx, cy = px + t * rx, py + t * ry
         hit &= np.hypot(cx, cy) <= reach_m[v] * (1 + 1e-9) + DIST_TOL_M
         # strictly inside the interval's angular range

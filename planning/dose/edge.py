@@ -18,9 +18,9 @@ sub-cell). So what the claim gains is guaranteed exactly as the rows are; the re
 the band stays not doseable.
 The split repeats on the not-claimed sub-cells next to claimed ones, :data:`EDGE_LEVELS`
 times in all, which follows an edge that is not parallel to the cells. On the ``hri_lab``
-and ``tenbenham`` scans this brings the claim to 0.20 and 0.22 points below the as-stopped
-audit (from 1.09 and 0.96); most of the rest lies within 6.25 mm of the edge, at the 2 cm
-audit's own resolution.
+and ``tenbenham`` scans this brings the claim to 0.17 and 0.19 points below the as-stopped
+audit at 1 cm samples (0.18 and 0.21 at the default 2 cm samples, from 1.09 and 0.96 with
+whole cells; 2 cm samples which see the edge band 0.01-0.02 points wider than 1 cm ones do).
 """
 
 from __future__ import annotations
@@ -46,9 +46,10 @@ BoolArray = NDArray[np.bool_]
 
 #: Sub-cells per side of a split cell.
 EDGE_SPLIT = 2
-#: Times the split is applied (2 x 2 four times: 2.5 cm cells down to 1.6 mm at the edge; a
-#: fifth level gained 0.02 points on the scans at twice the cost).
-EDGE_LEVELS = 4
+#: Times the split is applied (2 x 2 five times: 2.5 cm cells down to 0.8 mm at the edge). The
+#: fifth level gains 0.015 and 0.010 points on the ``hri_lab`` and ``tenbenham`` scans and
+#: doubles the edge claim's time (1.6 s -> 3.2 s and 1.5 s -> 2.9 s).
+EDGE_LEVELS = 5
 
 
 @dataclass(frozen=True)

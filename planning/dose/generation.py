@@ -40,6 +40,12 @@ DROP_SLACK = 0.02
 SEARCH_MIN_GAIN = 1e-3
 #: A stop enters the LP when its reduced cost is below minus this.
 PRICING_TOL = 1e-9
+#: An LP whose rows are dosed (by the pricing bounds) from at least this share of the
+#: candidate stops is *dense*: an open room, where every stop sees most of the floor.
+DENSE_ROWS = 0.6
+#: A dense LP takes at most one new room-cell row per square of this side (m) each round,
+#: the least dosed of the square's short rows.
+SPREAD_M = 0.3
 
 
 @dataclass
@@ -214,6 +220,8 @@ class Generation:
         self.search = search
         #: the rows that must be met (the doseable ones)
         self.cand: IntArray = np.flatnonzero(doseable)
+        #: each room cell's lattice square (for :meth:`_select`)
+        self.cell_ij: IntArray = stops.cells.cell_ij
         #: the rows to add at the next round's start
         self.new: IntArray = np.asarray(start, dtype=np.int64)
         #: which rows are in the LP, and the LP's rows in its order
@@ -268,10 +276,42 @@ class Generation:
                 self.searching = True
                 self.new = np.zeros(0, dtype=np.int64)
                 continue
-            order = np.argsort(dose[short], kind="stable")
-            self.new = short[order[: self.settings.rows_per_round]]
+            self.new = self._select(short, dose)
             self._drop_slack_rows(lp)
         return self._out_of_rounds()
+
+    def _select(self, short: IntArray, dose: FloatArray) -> IntArray:
+        """The short rows to add next: the ``rows_per_round`` with the least dose; in a
+        dense LP (:meth:`_dense`) only the least dosed room cell of each ``SPREAD_M``
+        square is a candidate (wall rows all are).
+
+        Why: in an open room every row has an entry for nearly every stop, so the LP's
+        time grows with its rows, and the dose of a plan varies slowly over the floor:
+        the short cells of one square are met by the same stops, and the least dosed
+        of them stands for the rest (those still short come back in a later round; the
+        plan is only returned once none is). On the empty 52.6 m^2 rectangle the rows
+        converge with 1,395 rows in the LP instead of 9,784, and the same dwell. Where
+        walls cut sight (the HRI Lab: a quarter of the stops dose a row) every short
+        row is a candidate, as before."""
+        n = self.stops.cells.n_cells
+        if self._dense():
+            cell = short[short < n]
+            k = max(1, int(round(SPREAD_M / self.stops.cells.spacing_m)))
+            ij = self.cell_ij[cell] // k
+            code = ij[:, 0] * 1_000_003 + ij[:, 1]
+            order = np.argsort(dose[cell], kind="stable")
+            _, first = np.unique(code[order], return_index=True)  # the least dosed of each square
+            short = np.concatenate([cell[order[first]], short[short >= n]])
+        order = np.argsort(dose[short], kind="stable")
+        out: IntArray = short[order[: self.settings.rows_per_round]]
+        return out
+
+    def _dense(self) -> bool:
+        """Whether the LP's rows so far are dosed, by the pricing bounds, from at least
+        ``DENSE_ROWS`` of the candidate stops on average."""
+        if self.a_pr.size == 0:
+            return False
+        return float(np.count_nonzero(self.a_pr)) >= DENSE_ROWS * self.a_pr.size
 
     def _add_rows(self) -> IntArray:
         """The new rows into the LP (in the pricing matrix: bounds, exact for the LP's
