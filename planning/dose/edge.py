@@ -18,9 +18,9 @@ sub-cell). So what the claim gains is guaranteed exactly as the rows are; the re
 the band stays not doseable.
 The split repeats on the not-claimed sub-cells next to claimed ones, :data:`EDGE_LEVELS`
 times in all, which follows an edge that is not parallel to the cells. On the ``hri_lab``
-and ``tenbenham`` scans this brings the claim to 0.17 and 0.19 points below the as-stopped
-audit at 1 cm samples (0.18 and 0.21 at the default 2 cm samples, from 1.09 and 0.96 with
-whole cells; 2 cm samples which see the edge band 0.01-0.02 points wider than 1 cm ones do).
+and ``tenbenham`` scans this brings the claim to 0.18 and 0.21 points below the as-stopped
+audit with its default 2 cm samples (from 1.09 and 0.96 with whole cells), and to 0.17 and
+0.19 with 1 cm samples: the finer audit finds the edge band 0.01-0.02 points wider.
 """
 
 from __future__ import annotations

@@ -290,15 +290,16 @@ class Generation:
         the short cells of one square are met by the same stops, and the least dosed
         of them stands for the rest (those still short come back in a later round; the
         plan is only returned once none is). On the empty 52.6 m^2 rectangle the rows
-        converge with 1,395 rows in the LP instead of 9,784, and the same dwell. Where
-        walls cut sight (the HRI Lab: a quarter of the stops dose a row) every short
+        converge with 1,305 rows in the LP instead of 5,916, and the same dwell. Where
+        walls cut sight (the HRI Lab: about 30 % of the stops dose a row) every short
         row is a candidate, as before."""
         n = self.stops.cells.n_cells
         if self._dense():
             cell = short[short < n]
             k = max(1, int(round(SPREAD_M / self.stops.cells.spacing_m)))
             ij = self.cell_ij[cell] // k
-            code = ij[:, 0] * 1_000_003 + ij[:, 1]
+            ij = ij - ij.min(axis=0, initial=0)
+            code = ij[:, 0] * (int(ij[:, 1].max(initial=0)) + 1) + ij[:, 1]
             order = np.argsort(dose[cell], kind="stable")
             _, first = np.unique(code[order], return_index=True)  # the least dosed of each square
             short = np.concatenate([cell[order[first]], short[short >= n]])
