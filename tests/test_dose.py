@@ -220,10 +220,18 @@ def test_an_open_room_takes_one_new_row_per_square_and_keeps_the_optimum(monkeyp
     dense: list[bool] = []
     select = generation.Generation._select
 
+    least: list[bool] = []
+
     def spy(self: generation.Generation, short: np.ndarray, dose: np.ndarray) -> np.ndarray:
         dense.append(self._dense())
         out = select(self, short, dose)
         picked.append(out)
+        # each row taken is the least dosed short row of its square
+        k = int(round(generation.SPREAD_M / self.stops.cells.spacing_m))
+        sq_short = self.stops.cells.cell_ij[short] // k
+        for r in out:
+            same = np.all(sq_short == self.stops.cells.cell_ij[r] // k, axis=1)
+            least.append(bool(dose[r] == dose[short[same]].min()))
         return out
 
     monkeypatch.setattr(generation.Generation, "_select", spy)
@@ -240,6 +248,7 @@ def test_an_open_room_takes_one_new_row_per_square_and_keeps_the_optimum(monkeyp
     spread_s, spread_rows, best = plan()
     assert spread_s == pytest.approx(best, rel=1e-6)
     assert dense and all(dense) and len(picked) >= 2
+    assert least and all(least)
     k = int(round(generation.SPREAD_M / settings.room_eps_m))
     fl = build_floor(room, room.buffer(-0.4), settings, None)
     for rows in picked:

@@ -256,6 +256,12 @@ def test_delta_zero_reproduces_the_plans_from_before(monkeypatch: pytest.MonkeyP
     walls = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1, walls=True))
     assert walls.total_dwell_s == pytest.approx(4591.0797745231375, rel=1e-12)
     assert pess.stats["position_error_m"] == 0.0
+    # Today's default (rows spread in SMALL's dense LP): the search starts from other rows
+    # and ends 0.06 % higher here (without the search both end at the same optimum).
+    monkeypatch.undo()  # generation.DENSE_ROWS as shipped
+    spread = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1))
+    assert spread.total_dwell_s == pytest.approx(2898.8098219527674, rel=1e-12)
+    assert len(spread.stops_xy) == 172
 
 
 def test_robust_plan_survives_moved_stops_and_stays_above_its_lower_bound() -> None:

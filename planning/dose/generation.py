@@ -289,10 +289,10 @@ class Generation:
         time grows with its rows, and the dose of a plan varies slowly over the floor:
         the short cells of one square are met by the same stops, and the least dosed
         of them stands for the rest (those still short come back in a later round; the
-        plan is only returned once none is). On the empty 52.6 m^2 rectangle the rows
-        converge with 1,305 rows in the LP instead of 5,916, and the same dwell. Where
-        walls cut sight (the HRI Lab: about 30 % of the stops dose a row) every short
-        row is a candidate, as before."""
+        plan is only returned once none is). On the empty 52.6 m^2 rectangle (position
+        error 0.15 m) the rows converge with 1,305 rows in the LP instead of 5,916, the same
+        dwell, in 18 rounds instead of 10. Where walls cut sight (the HRI Lab: about 30 %
+        of the stops dose a row) every short row is a candidate, as before."""
         n = self.stops.cells.n_cells
         if self._dense():
             cell = short[short < n]
