@@ -216,21 +216,19 @@ def test_an_open_room_takes_one_new_row_per_square_and_keeps_the_optimum(monkeyp
 
     settings = dataclasses.replace(SMALL_SETTINGS, search=False)
     room = shapely.box(0, 0, 4, 3)
-    picked: list[np.ndarray] = []
     dense: list[bool] = []
-    select = generation.Generation._select
-
+    one_per_square: list[bool] = []
     least: list[bool] = []
+    select = generation.Generation._select
 
     def spy(self: generation.Generation, short: np.ndarray, dose: np.ndarray) -> np.ndarray:
         dense.append(self._dense())
         out = select(self, short, dose)
-        picked.append(out)
-        # each row taken is the least dosed short row of its square
         k = int(round(generation.SPREAD_M / self.stops.cells.spacing_m))
-        sq_short = self.stops.cells.cell_ij[short] // k
-        for r in out:
-            same = np.all(sq_short == self.stops.cells.cell_ij[r] // k, axis=1)
+        ij = self.stops.cells.cell_ij
+        one_per_square.append(len(np.unique(ij[out] // k, axis=0)) == len(out))
+        for r in out:  # each row taken is the least dosed short row of its square
+            same = np.all(ij[short] // k == ij[r] // k, axis=1)
             least.append(bool(dose[r] == dose[short[same]].min()))
         return out
 
@@ -247,13 +245,9 @@ def test_an_open_room_takes_one_new_row_per_square_and_keeps_the_optimum(monkeyp
 
     spread_s, spread_rows, best = plan()
     assert spread_s == pytest.approx(best, rel=1e-6)
-    assert dense and all(dense) and len(picked) >= 2
+    assert dense and all(dense) and len(one_per_square) >= 2
+    assert all(one_per_square)
     assert least and all(least)
-    k = int(round(generation.SPREAD_M / settings.room_eps_m))
-    fl = build_floor(room, room.buffer(-0.4), settings, None)
-    for rows in picked:
-        sq = fl.cells.cell_ij[rows] // k
-        assert len(np.unique(sq, axis=0)) == len(rows)  # one per square
     # Every short row a candidate (the LP never counts as dense): the same optimum, more rows.
     monkeypatch.setattr(generation, "DENSE_ROWS", 1.01)
     dense.clear()
