@@ -248,6 +248,7 @@ def request_from_args(args: argparse.Namespace) -> PlanRequest:
         lamp=LampModel(robot_radius_m=robot_radius_m),
         walls=bool(args.walls),
         search=not args.no_search,
+        open_room=not args.no_open_room,
         lb_eps_m=max(_DEFAULTS.lb_eps_m, lb_min_eps_m),
         lb_min_eps_m=lb_min_eps_m,
         position_error_m=parse_position_error(args.position_error_m, robot_radius_m),
@@ -442,6 +443,10 @@ def register(subparsers: Any) -> None:
     dose.add_argument("--no-search", action="store_true",
                       help="stops on the --eps-m lattice only: no search for better stops on a lattice four times"
                            " finer (faster, more dwell)")
+    dose.add_argument("--no-open-room", action="store_true",
+                      help="plan an open room (nearly every stop doses nearly every cell) like any other: every"
+                           " --eps-m lattice stop and the search, not the lattice at twice --eps-m with stops along"
+                           " the reachable boundary (much slower; a few %% less dwell)")
     dose.add_argument("--position-error-m", metavar="D", default=f"{DEFAULT_POSITION_ERROR_M:g}",
                       help=f"how far from a planned stop the robot may dwell: the dose holds anywhere within it"
                            f" (default {DEFAULT_POSITION_ERROR_M:g} = arrival tolerance + localisation error;"

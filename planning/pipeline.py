@@ -351,6 +351,9 @@ def summary(result: PlanResult) -> dict[str, Any]:
         "unreachable_pct": d.unseen_pct,
         "lower_bound_s": d.lower_bound_s,
         "search_eps_m": search_eps_m(result),
+        "open_room": bool(result.dose.stats.get("open_room", False)),
+        "open_lattice_m": result.dose.stats.get("open_lattice_m"),
+        "ring_spacing_m": result.dose.stats.get("ring_spacing_m"),
         "is_bound": d.is_bound,
         "solve_s": d.solve_s,
         "room_area_m2": float(result.loaded.polygon.area),
@@ -425,8 +428,11 @@ def position_error_used_m(result: PlanResult) -> float:
 
 
 def search_eps_m(result: PlanResult) -> float | None:
-    """Spacing of the lattice the plan searched for better stops (None if it did not)."""
-    return result.request.settings.search_spacing_m if result.dose.method == "pessimistic" else None
+    """Spacing of the lattice the plan searched for better stops (None if it did not: not
+    pessimistic, or an open room, planned without the search)."""
+    if result.dose.method != "pessimistic" or result.dose.stats.get("open_room", False):
+        return None
+    return result.request.settings.search_spacing_m
 
 
 def finite_or_none(value: float | None) -> float | None:

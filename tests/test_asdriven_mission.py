@@ -144,12 +144,13 @@ def test_a_localisation_jump_outside_the_disc_is_audited_there_flagged_and_compe
 @pytest.fixture(scope="module")
 def exact_mission(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """The test room planned for a robot that stops exactly on its points (position error
-    0, no sim arrival error): no slack, so a stop that dwelt elsewhere leaves cells short."""
+    0, no sim arrival error, an arrival tolerance below the stops' spacing along the walls):
+    no slack, so a stop that dwelt elsewhere leaves cells short."""
     folder = tmp_path_factory.mktemp("exact")
     room_file = json.dumps(str(FIXTURES / "maps" / "test_room.geojson"))
     text = MISSION.read_text().replace('"../maps/test_room.geojson"', room_file)
     text = text.replace("[planner]\n", "[planner]\nposition_error_m = 0.0\n")
-    text += "\n[sim]\narrival_error_m = 0.0\n"
+    text += "\n[sim]\narrival_error_m = 0.0\n\n[robot]\narrival_tolerance_m = 0.01\n"
     cfg = folder / "exact.toml"
     cfg.write_text(text)
     run = folder / "plan_once"

@@ -638,15 +638,25 @@ def test_a_cell_that_forces_most_of_the_dwell_is_named_in_the_summary_and_plan_j
     top = load_doc(run)["summary"]["dearest_cells"][0]
     assert top["y"] > 6.4 and top["dwell_share"] > 0.3
     assert f"({top['x']:.3f}, {top['y']:.3f})" in line
-    # Without the search for better stops: lattice stops only, more dwell, and the
-    # plan says how it was made.
-    lattice_out = tmp_path / "slot-lattice"
+    # The room is open: planned on the coarser lattice and the ring, without the search,
+    # and the summary says so.
+    assert load_doc(run)["summary"]["open_room"] is True and load_doc(run)["summary"]["search_eps_m"] is None
+    assert "open room: stops every 0.4 m and every 0.1 m along the reachable boundary" in run.out
+    # Planned like any other room (--no-open-room): with the search, and without it
+    # (lattice stops only, more dwell); each plan says how it was made.
+    searched_out, lattice_out = tmp_path / "slot-searched", tmp_path / "slot-lattice"
+    searched = run_uvc(
+        ["plan", str(room), "--room-eps-m", "0.05", "--no-audit", "--no-open-room", *POINT, "-o", str(searched_out)],
+        searched_out,
+    )
     lattice = run_uvc(
-        ["plan", str(room), "--room-eps-m", "0.05", "--no-audit", "--no-search", *POINT, "-o", str(lattice_out)],
+        ["plan", str(room), "--room-eps-m", "0.05", "--no-audit", "--no-open-room", "--no-search", *POINT,
+         "-o", str(lattice_out)],
         lattice_out,
     )
-    assert lattice.code == 0, lattice.err
-    with_search, without = load_doc(run), load_doc(lattice)
+    assert searched.code == 0 and lattice.code == 0, searched.err + lattice.err
+    with_search, without = load_doc(searched), load_doc(lattice)
+    assert with_search["summary"]["open_room"] is False and with_search["parameters"]["open_room"] is False
     assert with_search["parameters"]["search"] is True and without["parameters"]["search"] is False
     assert with_search["summary"]["search_eps_m"] == 0.05 and without["summary"]["search_eps_m"] is None
     assert "searched every" not in lattice.out

@@ -29,6 +29,8 @@ SMALL = shapely.Polygon(
     holes=[[(1.0, 1.0), (1.4, 1.0), (1.4, 1.4), (1.0, 1.4)]],
 )
 SMALL_SETTINGS = PlanSettings(eps_m=0.25, room_eps_m=0.1, refine_levels=0)
+#: SMALL is open (its LP is dense): the search's tests keep every lattice point and the search
+SEARCH_SETTINGS = dataclasses.replace(SMALL_SETTINGS, open_room=False)
 
 
 def _hri(maps_dir: Path) -> shapely.Polygon:
@@ -55,7 +57,7 @@ def test_corner_dwell_through_the_lp(method: str) -> None:
     # The only candidate stop is the centre: the LP must dwell exactly until the corners
     # (the farthest points of the corner cells) have the dose.
     only_centre = shapely.box(-0.05, -0.05, 0.05, 0.05)
-    settings = PlanSettings(method=method, eps_m=1.0, room_eps_m=0.05, refine_levels=0)
+    settings = PlanSettings(method=method, eps_m=1.0, room_eps_m=0.05, refine_levels=0, open_room=False)
     plan = plan_dose(SQUARE, only_centre, settings)
     assert np.allclose(plan.stops_xy, [[0, 0]])
     if method == "pessimistic":
@@ -92,12 +94,15 @@ def _reference_cell_dose(room: BaseGeometry, plan: DosePlan, cell: shapely.Polyg
     return total
 
 
-def test_pessimistic_never_over_claims() -> None:
+@pytest.mark.parametrize("open_room", [True, False], ids=["open-room-candidates", "lattice-and-search"])
+def test_pessimistic_never_over_claims(open_room: bool) -> None:
     from planning.dose import grids
 
     lamp = SMALL_SETTINGS.lamp
     reach = SMALL.buffer(-0.4)
-    plan = plan_dose(SMALL, reach, SMALL_SETTINGS)
+    plan = plan_dose(SMALL, reach, SMALL_SETTINGS if open_room else SEARCH_SETTINGS)
+    assert plan.stats["open_room"] is open_room
+    assert (plan.stats["n_ring_stops"] > 0) is open_room and (plan.stats["search_passes"] > 0) is not open_room
     cells = grids.room_cells(SMALL, SMALL_SETTINGS.room_eps_m, COARSE_M)
     geoms = cells.geometries(np.arange(cells.n_cells))
     unseen = plan.unseen.buffer(1e-9)
@@ -151,11 +156,12 @@ def test_the_search_finds_better_stops_off_the_lattice() -> None:
     # The plan with search keeps every stop of the lattice plan as a candidate, so it can
     # only be cheaper; its stops off the lattice come from the finer search lattice and
     # lie in the reachable region. (test_pessimistic_never_over_claims checks the
-    # guarantee of a plan with search: SMALL_SETTINGS searches, as the default does.)
+    # guarantee of a plan with search: SEARCH_SETTINGS searches, as the default does
+    # where the room is not open.)
     reach = SMALL.buffer(-0.4)
-    lattice = plan_dose(SMALL, reach, dataclasses.replace(SMALL_SETTINGS, search=False))
-    searched = plan_dose(SMALL, reach, SMALL_SETTINGS)
-    assert SMALL_SETTINGS.search and lattice.stats["n_search_stops"] == 0
+    lattice = plan_dose(SMALL, reach, dataclasses.replace(SEARCH_SETTINGS, search=False))
+    searched = plan_dose(SMALL, reach, SEARCH_SETTINGS)
+    assert SEARCH_SETTINGS.search and lattice.stats["n_search_stops"] == 0
     assert searched.stats["search_passes"] >= 1 and searched.stats["n_search_stops"] > 0
     assert searched.total_dwell_s < lattice.total_dwell_s * (1 - 1e-3)
     assert searched.claimed_coverage_pct == pytest.approx(lattice.claimed_coverage_pct)
@@ -165,7 +171,7 @@ def test_the_search_finds_better_stops_off_the_lattice() -> None:
     fine = np.isclose(np.round(xy / 0.0625) * 0.0625, xy, atol=1e-9).all(axis=1)
     assert np.any(~on_lattice & fine)
     # A search as fine as the lattice has nothing to add.
-    same = plan_dose(SMALL, reach, dataclasses.replace(SMALL_SETTINGS, search_eps_m=0.25))
+    same = plan_dose(SMALL, reach, dataclasses.replace(SEARCH_SETTINGS, search_eps_m=0.25))
     assert same.stats["n_search_stops"] == 0
     assert same.total_dwell_s == pytest.approx(lattice.total_dwell_s, rel=1e-9)
 
@@ -174,8 +180,8 @@ def test_the_search_never_turns_a_converged_plan_into_a_failure() -> None:
     # With just the rounds the lattice plan needs, the rows the search's stops leave
     # short cannot all be added: the plan from before the search is kept, not an error.
     reach = SMALL.buffer(-0.4)
-    lattice = plan_dose(SMALL, reach, dataclasses.replace(SMALL_SETTINGS, search=False))
-    tight = dataclasses.replace(SMALL_SETTINGS, max_rounds=lattice.iterations)
+    lattice = plan_dose(SMALL, reach, dataclasses.replace(SEARCH_SETTINGS, search=False))
+    tight = dataclasses.replace(SEARCH_SETTINGS, max_rounds=lattice.iterations)
     plan = plan_dose(SMALL, reach, tight)
     assert plan.total_dwell_s <= lattice.total_dwell_s * (1 + 1e-9)
     assert plan.stats["search_passes"] >= 1
@@ -185,7 +191,7 @@ def test_the_search_also_serves_wall_rows() -> None:
     # With --walls most of the dual weight sits on wall pieces: the search scores them
     # too (with the wall's incidence), so it still finds better stops.
     reach = SMALL.buffer(-0.4)
-    walls = dataclasses.replace(SMALL_SETTINGS, walls=True)
+    walls = dataclasses.replace(SEARCH_SETTINGS, walls=True)
     lattice = plan_dose(SMALL, reach, dataclasses.replace(walls, search=False))
     searched = plan_dose(SMALL, reach, walls)
     assert searched.stats["n_search_stops"] > 0
@@ -193,17 +199,25 @@ def test_the_search_also_serves_wall_rows() -> None:
     assert searched.stats["wall_coverage_pct"] == pytest.approx(lattice.stats["wall_coverage_pct"])
 
 
-@pytest.mark.parametrize("search", [False, True])
-def test_generation_reaches_the_optimum_of_the_full_lp(search: bool) -> None:
+@pytest.mark.parametrize(("search", "open_room"), [(False, False), (True, False), (False, True)])
+def test_generation_reaches_the_optimum_of_the_full_lp(search: bool, open_room: bool) -> None:
     # Constraint and column generation (rows added lazily, columns priced through bounds
     # and exact prefixes, search stops proposed on the way) must end at the optimum of
-    # the LP over every doseable row and every candidate stop it ended with.
-    settings = dataclasses.replace(SMALL_SETTINGS, search=search)
+    # the LP over every doseable row and every candidate stop it could take: every one it
+    # ended with, or in an open room those left after thinning (and the ring's).
+    settings = dataclasses.replace(SMALL_SETTINGS, search=search, open_room=open_room)
     fl = build_floor(SMALL, SMALL.buffer(-0.4), settings, None)
-    plan, doseable, _ = plan_grid_lp(fl, settings, None, method="pessimistic")
+    plan, doseable, gen = plan_grid_lp(fl, settings, None, method="pessimistic")
+    assert gen.open_room is open_room and gen.priced.size == fl.n_stops
+    cols = np.flatnonzero(gen.priced)
+    if open_room:
+        assert fl.n_ring > 0 and cols.size < fl.n_stops
+        assert gen.priced[fl.n_lattice :].all()  # the ring is priced whole
+    else:
+        assert cols.size == fl.n_stops
     rows = np.flatnonzero(doseable)
-    full = fl.block(np.arange(fl.n_stops), rows).T / settings.lamp.dose_j_m2
-    assert full.shape == (rows.size, fl.n_stops) and rows.size > 1000
+    full = fl.block(cols, rows).T / settings.lamp.dose_j_m2
+    assert full.shape == (rows.size, cols.size) and rows.size > 1000
     best = cover_lp.solve_cover_lp(full)
     assert plan.total_dwell_s == pytest.approx(best.objective, rel=1e-6)
 
@@ -214,7 +228,7 @@ def test_an_open_room_takes_one_new_row_per_square_and_keeps_the_optimum(monkeyp
     # generation still ends at the optimum of the LP over every doseable row.
     from planning.dose import generation
 
-    settings = dataclasses.replace(SMALL_SETTINGS, search=False)
+    settings = dataclasses.replace(SMALL_SETTINGS, search=False, open_room=False)  # the same candidates twice
     room = shapely.box(0, 0, 4, 3)
     dense: list[bool] = []
     one_per_square: list[bool] = []
@@ -414,10 +428,11 @@ def test_the_dearest_cell_is_the_one_only_a_far_stop_can_dose() -> None:
     slot is seen whole only from stops nearly in line with it, from afar. The duals (which
     add up to the total dwell) name the slot's end as the cell that costs most."""
     room = shapely.union(shapely.box(0, 0, 4, 4), shapely.box(1.9, 4.0, 2.1, 6.5)).buffer(0)
-    # Lattice stops only: the search would find stops more nearly in line with the slot,
-    # and spread the cost (the CLI test of this room plans with the default search).
+    # Lattice stops only (nor an open room's ring): the search would find stops more
+    # nearly in line with the slot, and spread the cost (the CLI test plans this room
+    # with the default settings, as an open room).
     reach = room.intersection(shapely.box(0, 0, 4, 4)).buffer(-0.4)
-    plan = plan_dose(room, reach, PlanSettings(room_eps_m=0.05, search=False))
+    plan = plan_dose(room, reach, PlanSettings(room_eps_m=0.05, search=False, open_room=False))
     dearest = plan.stats["dearest_cells"]
     assert 1 <= len(dearest) <= 3
     top = dearest[0]

@@ -262,6 +262,9 @@ def test_a_robot_s_process_killed_ends_its_mission_with_an_error_and_frees_the_r
         fleet = running.server.fleet
         _start(http, [("k1", 7, "tiny"), ("k2", 8, "tiny")])
         _until("k1's lamp on", lambda: _lamp_on(http, "k1"), timeout_s=20.0)
+        # killed once some dose is journalled (else there is nothing to resume)
+        k1_journal = tmp_path / "runs" / "k1" / "tiny" / "journal.jsonl"
+        _until("k1's first credited dwell", lambda: '"event":"credit"' in k1_journal.read_text(), timeout_s=20.0)
         activity = fleet.agents["k1"].activity
         assert activity is not None and activity.controller.child_pid is not None
         pid = activity.controller.child_pid

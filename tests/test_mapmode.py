@@ -155,6 +155,10 @@ def test_the_speck_casts_a_shadow_and_the_plan_doses_it_from_another_side(map_pl
         behind = shapely.difference(visibility_polygon(result.loaded.outline, p), visibility_polygon(with_speck, p))
         shapely.prepare(behind)
         shadowed |= shapely.contains(behind, pts)
+    # Samples on the room's own edges (a notch of the closing at a corner) are lit only
+    # by rays grazing the wall: both visibility polygons hold them on their boundary, so
+    # they can come out as "behind the speck" and unlit; they are not the speck's shadow.
+    shadowed &= shapely.distance(result.loaded.polygon.boundary, pts) > 1e-9
     # the speck hides floor from the stops (the lamp's view of the scan, not the outline's)
     assert shadowed.sum() > 20
     # those cells are dosed all the same: by stops on the other side of the speck

@@ -180,7 +180,7 @@ def _jump(journal: Journal, report: dict[str, Any]) -> None:
 
 def _blocked(journal: Journal, report: dict[str, Any]) -> None:
     _sim(journal, "block")
-    assert 1 in report["skipped_stops"]
+    assert 76 in report["skipped_stops"]
     assert any(e["event"] == "compensation_planned" for e in journal)
     assert report["not_dosed"]["area_m2"] == pytest.approx(report["audit"]["under_dosed_area_m2"])
 
@@ -219,9 +219,12 @@ def test_shipped_scenario_fires_on_the_test_room(name: str, tmp_path: Path, plan
 
 def test_an_event_that_never_fires_is_reported_and_strict_refuses(tmp_path: Path, plan_cache: Path,
                                                                    capsys: pytest.CaptureFixture[str]) -> None:
-    # the old shipped trigger: 30 s into stop 1's dwell, which is 2.4 s in the test room
+    # 30 s into the dwell of a stop that dwells less (the old shipped trigger, at stop 1)
+    plan = json.loads((plan_cache / "plan.json").read_text())
+    dwell = [plan["waypoints"][i]["dwell_s"] for i in plan["route"]["order"]]
+    pos = next(k for k in range(1, len(dwell)) if dwell[k] < 30.0)
     scen = tmp_path / "late.toml"
-    scen.write_text('[[event]]\nat_stop = 1\nafter_dwell_s = 30.0\nkind = "door_open"\nduration_s = 20.0\n')
+    scen.write_text(f'[[event]]\nat_stop = {pos}\nafter_dwell_s = 30.0\nkind = "door_open"\nduration_s = 20.0\n')
     (tmp_path / "a").mkdir()
     code, report, journal = _run(tmp_path / "a", plan_cache, "--scenario", str(scen))
     assert code == ExitCode.OK and report is not None

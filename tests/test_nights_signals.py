@@ -90,9 +90,10 @@ def test_a_signal_mid_dwell_is_journalled_as_itself_and_the_run_resumes(tmp_path
 
 
 def test_sigterm_while_the_run_plans_exits_130_within_2_s(tmp_path: Path) -> None:
-    """A run that must plan first (the test room at the default grids: tens of seconds,
-    most of it in HiGHS); SIGTERM after its planning started."""
-    mission = write_mission(tmp_path / "m.toml", {"planner": {"eps_m": None, "room_eps_m": None}})
+    """A run that must plan first (the HRI Lab mission at the default grids: about a
+    minute, most of it in HiGHS; the test room is an open room and plans in seconds);
+    SIGTERM after its planning started."""
+    mission = write_mission(tmp_path / "m.toml", source=MAPS.parent / "missions" / "hri_lab.toml")
     run_dir = tmp_path / "run"
     proc = spawn("run", str(mission), "--dry-run", "--headless", "-o", str(run_dir))
     try:

@@ -7,6 +7,7 @@ sampling of disc x cell with the slow, exact segment-visibility reference.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -256,19 +257,31 @@ def test_delta_zero_reproduces_the_plans_from_before(monkeypatch: pytest.MonkeyP
     walls = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1, walls=True))
     assert walls.total_dwell_s == pytest.approx(4591.0797745231375, rel=1e-12)
     assert pess.stats["position_error_m"] == 0.0
-    # Today's default (rows spread in SMALL's dense LP): the search starts from other rows
-    # and ends 0.06 % higher here (without the search both end at the same optimum).
+    assert not pess.stats["open_room"]
+    # With the lattice kept (open_room=False) and rows spread in SMALL's dense LP: the
+    # search starts from other rows and ends 0.06 % higher here (without the search both
+    # end at the same optimum).
     monkeypatch.undo()  # generation.DENSE_ROWS as shipped
-    spread = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1))
+    spread = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1, open_room=False))
     assert spread.total_dwell_s == pytest.approx(2898.8098219527674, rel=1e-12)
     assert len(spread.stops_xy) == 172
+    # Today's default: SMALL is an open room, priced on the 0.5 m lattice and a ring of
+    # candidates along the reachable boundary, without the search: 2.6 % more dwell from
+    # half the stops.
+    today = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1))
+    assert today.stats["open_room"] and today.stats["n_ring_stops"] == 122
+    assert today.total_dwell_s == pytest.approx(2973.3558853415075, rel=1e-12)
+    assert len(today.stops_xy) == 84
 
 
 def test_robust_plan_survives_moved_stops_and_stays_above_its_lower_bound() -> None:
     reach = DOOR_ROOM.buffer(-0.4)
     delta = 0.15
     base = PlanSettings(eps_m=0.25, room_eps_m=0.1)
-    exact = plan_dose(DOOR_ROOM, reach, base)
+    # The exact plan as planned without the open-room candidates (open_room=False: every
+    # lattice point and the search), which moved stops cost more than 0.05 points; the
+    # robust one as by default.
+    exact = plan_dose(DOOR_ROOM, reach, dataclasses.replace(base, open_room=False))
     robust = plan_dose(DOOR_ROOM, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1, position_error_m=delta))
     lb = plan_dose(DOOR_ROOM, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1, method="lower-bound",
                                                   lb_eps_m=0.25, lb_min_eps_m=0.125, position_error_m=delta))

@@ -8,6 +8,7 @@ wall time for 3 hours of mission time."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -80,7 +81,7 @@ def test_whole_mission_over_ros2_delivers_the_dose(tmp_path: Path) -> None:
     assert report["outcome"] == "complete"
     assert report["dry_run"] is False
     stops = report["stops"]
-    assert len(stops) > 100
+    assert len(stops) > 50  # enough for the uncertainty event (after 20 dwell poses) to fall mid-mission
     assert all(s["status"] == "done" for s in stops)
     assert sum(s["delivered_s"] for s in stops) == pytest.approx(sum(s["planned_s"] for s in stops), rel=1e-9)
     assert "outcome: complete" in proc.stdout
@@ -89,8 +90,13 @@ def test_whole_mission_over_ros2_delivers_the_dose(tmp_path: Path) -> None:
     poses = [json.loads(line) for line in (run_dir / "journal.jsonl").read_text().splitlines()
              if '"event":"pose"' in line]
     assert len(poses) >= len(stops)
+    # (a stop within the arrival tolerance of the one before is reached without moving:
+    # its dwell poses are where the robot already was; only the others are checked)
     by_index = {i: s for i, s in enumerate(stops)}
-    offsets = [p["x"] - by_index[p["stop"]]["x"] for p in poses]
+    driven = {i for i in range(1, len(stops))
+              if math.hypot(stops[i]["x"] - stops[i - 1]["x"], stops[i]["y"] - stops[i - 1]["y"]) > 0.2}
+    assert len(driven) > len(stops) / 2
+    offsets = [p["x"] - by_index[p["stop"]]["x"] for p in poses if p["stop"] in driven]
     assert min(offsets) == pytest.approx(AMCL_OFFSET_M, abs=1e-6)
     assert max(offsets) == pytest.approx(AMCL_OFFSET_M, abs=1e-6)
     # the covariance gate: no credit while uncertain, the journal says so, credit again after

@@ -159,11 +159,15 @@ def test_safety_driver_silent(tmp_path: Path, run_dir: Path) -> None:
 
 
 def test_unreachable_stop_is_skipped_and_reported(tmp_path: Path, run_dir: Path) -> None:
-    scen = scenario(tmp_path, '[[event]]\nat_s = 0.0\nkind = "block"\nstop = 1\nradius_m = 0.3\nname = "cart"\n')
+    # The stop with the most dwell is blocked: the rest of the plan cannot stand in for it
+    # (a short stop's dose can be made up by the driving and its neighbours' overlap).
+    dwell = [w["dwell_s"] for w in plan_stops(run_dir)]
+    pos = max(range(1, len(dwell)), key=lambda k: dwell[k])
+    scen = scenario(tmp_path, f'[[event]]\nat_s = 0.0\nkind = "block"\nstop = {pos}\nradius_m = 0.3\nname = "cart"\n')
     code, report = run(run_dir, "--scenario", str(scen))
     assert report is not None
-    assert 1 in report["skipped_stops"]
-    skipped = report["stops"][1]
+    assert pos in report["skipped_stops"]
+    skipped = report["stops"][pos]
     assert skipped["status"] == "skipped" and "unreachable" in skipped["reason"]
     assert code == ExitCode.PARTIAL and report["outcome"].startswith("partial")
     assert_exact_dose(report)

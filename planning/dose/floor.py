@@ -44,6 +44,10 @@ NUDGE_M = 1e-6
 #: Stops whose columns the plan's row check computes in one call (it loops over stops
 #: otherwise, each call paying the sight set-up again).
 COLUMN_BATCH = 32
+#: Ring candidates (:meth:`Floor.add_ring`) lie this far inside the reachable region (m):
+#: its boundary has no clearance to spare (where it rounds a corner it is a polygon whose
+#: chords pass up to half a millimetre closer to the corner than the robot radius).
+RING_INSET_M = 0.01
 
 
 @dataclass
@@ -74,6 +78,7 @@ class Floor:
     row_view: IntArray | None = None  # each row's view in row_views (-1: none yet)
     n_searched: int = 0  # candidate stops the search added
     n_lattice: int = 0  # the first candidates: the eps_m lattice
+    n_ring: int = 0  # candidates added along the reachable region's boundary (add_ring)
     delta_m: float = 0.0  # position error: each stop is the disc of this radius
     n_too_close: int = 0  # candidates left out: their disc would not fit in the room
     dviews: sight.ViewSet | None = None  # what each stop's whole disc sees, built on demand
@@ -140,6 +145,49 @@ class Floor:
         if not fresh:
             return np.zeros(0, dtype=np.int64)
         return self._add_stops(xy[fresh], hh[fresh], refined=False)
+
+    def add_ring(self, spacing_m: float) -> IntArray:
+        """Candidates along the reachable region's boundary, moved ``RING_INSET_M`` inside
+        (:func:`grids.ring_points`: the corners, and at least ``spacing_m`` apart between
+        them); those not yet candidates are added, their indices returned.
+
+        A stop on that boundary is as close to the walls as the robot can come: the
+        cells along the walls and in the corners, the dearest ones of an open room, are
+        dosed best from there, and the lattice reaches it only where it happens to fall."""
+        inner = shapely.buffer(self.reachable, -RING_INSET_M, join_style="mitre")
+        if inner.is_empty:
+            return np.zeros(0, dtype=np.int64)
+        xy = grids.ring_points(inner, spacing_m)
+        xy = xy[shapely.intersects_xy(self.reachable, xy[:, 0], xy[:, 1])]
+
+        # Dedupe to the micrometre (lattice points on the ring), not by the search's key:
+        # the ring is the same whatever the search lattice.
+        def code(p: FloatArray) -> NDArray[np.complex128]:  # exact while |x| < 9e9 m
+            r = np.rint(p / 1e-6)
+            return r[:, 0] + 1j * r[:, 1]
+
+        q = code(xy)
+        _, first = np.unique(q, return_index=True)
+        fresh = np.sort(first)
+        fresh = fresh[~np.isin(q[fresh], code(self.stops))]
+        if fresh.size == 0:
+            return np.zeros(0, dtype=np.int64)
+        self.known.update(self._key(xy[fresh]))
+        born = self._add_stops(xy[fresh], np.full(len(fresh), spacing_m), refined=True)
+        self.n_ring += born.size
+        return born
+
+    def coarse_lattice(self, stride: int) -> BoolArray:
+        """Which candidates are on the sub-lattice of every ``stride``-th lattice point in
+        both directions (the stops after the lattice are not)."""
+        out = np.zeros(self.n_stops, dtype=bool)
+        lat = self.stops[: self.n_lattice]
+        if lat.size == 0:
+            return out
+        eps = float(self.spacing_m[: self.n_lattice].max())
+        ij = np.rint((lat - lat.min(axis=0)) / eps).astype(np.int64)
+        out[: self.n_lattice] = (ij[:, 0] % stride == 0) & (ij[:, 1] % stride == 0)
+        return out
 
     def _add_stops(self, xy: FloatArray, spacing_m: FloatArray, *, refined: bool) -> IntArray:
         fit = disc_fits(self.room, xy, self.delta_m)

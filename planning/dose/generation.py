@@ -46,6 +46,19 @@ DENSE_ROWS = 0.6
 #: A dense LP takes at most one new room-cell row per square of this side (m) each round,
 #: the least dosed of the square's short rows.
 SPREAD_M = 0.3
+#: In an open room (a dense LP from its first rows) only every ``OPEN_STRIDE``-th lattice
+#: point in each direction is priced, and candidates are added along the reachable
+#: region's boundary every ``OPEN_RING_SHARE`` of the lattice spacing
+#: (:meth:`Generation._open_room`).
+OPEN_STRIDE = 2
+OPEN_RING_SHARE = 0.5
+
+
+def ring_spacing_m(eps_m: float, delta_m: float) -> float:
+    """Spacing of an open room's ring candidates: ``OPEN_RING_SHARE`` of the lattice
+    spacing, but no closer than the position error (stops closer than that are the same
+    stop to a robot that arrives within its tolerance: it would not move between them)."""
+    return max(eps_m * OPEN_RING_SHARE, delta_m)
 
 
 @dataclass
@@ -158,6 +171,10 @@ class GenResult:
     cold_restarts: int = 0  # re-solves HiGHS had to start from scratch
     search_s: float = 0.0  # time spent proposing stops from the search lattice
     search_passes: int = 0
+    open_room: bool = False  # the candidates were thinned (Generation._open_room)
+    #: the candidates the LP could take: all but the lattice points an open room leaves out
+    #: (unless one entered as a witness); the plan is the LP's optimum over these
+    priced: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
 def generate(
@@ -235,6 +252,10 @@ class Generation:
         self.ex_len: IntArray = np.zeros(stops.n_stops, dtype=np.int64)
         #: which stops are columns of the LP
         self.col_in: BoolArray = np.zeros(stops.n_stops, dtype=bool)
+        #: candidates never priced (lattice points an open room does without)
+        self.dormant: BoolArray = np.zeros(stops.n_stops, dtype=bool)
+        #: whether the first rows made the LP dense (None: not decided yet)
+        self.open_room: bool | None = None
         self.model = CoverLP()
         #: the model's columns (stops), in its order
         self.lp_cols: IntArray = np.zeros(0, dtype=np.int64)
@@ -266,7 +287,7 @@ class Generation:
                 result = GenResult(
                     t, dose, rnd, len(self.lp_rows), self.lp_s, self.eval_s, lp.objective, self.rows_s, self.solves,
                     self.rows.columns(), self.lp_rows, lp.duals, self.exact_pairs, self.model.cold_restarts,
-                    self.search_s, self.search_passes,
+                    self.search_s, self.search_passes, bool(self.open_room), ~self.dormant | self.col_in,
                 )
                 if not self.search or self.searching or self.search_over:
                     return result
@@ -331,9 +352,43 @@ class Generation:
         self.model.add_rows(block[:, self.lp_cols])
         # every row can be met: rows no stop of the LP doses get their witness
         open_rows = ~(block[:, self.col_in] > 0).any(axis=1)
+        if self.open_room is None:
+            self._open_room()
         enter = np.unique(self.witness[new[open_rows]])
         self._exact(enter)
         return enter
+
+    def _open_room(self) -> None:
+        """Decide, from the first rows, whether the room is open (:meth:`_dense`); if so,
+        thin the candidates: the lattice at ``OPEN_STRIDE`` times its spacing, a ring of
+        candidates along the reachable region's boundary (:func:`ring_spacing_m`), and
+        no search.
+
+        Why: in an open room every stop doses nearly every row, so the LP's time grows
+        fast with the candidates. On the empty 52.6 m^2 rectangle (position error 0.15 m,
+        this machine): the 0.2 m lattice (1,040 stops) converges in 66 s at 7,885 s of
+        dwell, and the search after it had not ended after 20 min (at 7,678 s); the 0.4 m
+        lattice alone takes 3.3 s for 8,350 s. What the coarse lattice loses is at the
+        walls: it reaches the boundary of the reachable region only where it happens to
+        fall, and the cells along the walls and in the corners are the dearest. With the
+        ring (0.15 m) the 0.4 m lattice gives 7,957 s in about 10 s. The witnesses of new
+        rows may still be any candidate, so every LP stays feasible; every row is still
+        met (the guarantee and the audit are unchanged); ``settings.open_room = False``
+        plans such a room like any other."""
+        self.open_room = self.settings.open_room and self._dense()
+        if not self.open_room:
+            return
+        eps = float(self.stops.spacing_m[: self.stops.n_lattice].max(initial=0.0))
+        self.dormant = ~self.stops.coarse_lattice(OPEN_STRIDE)
+        self.dormant[self.stops.n_lattice :] = False
+        self.search = False
+        born = self.stops.add_ring(ring_spacing_m(eps, self.stops.delta_m)) if eps > 0 else np.zeros(0, dtype=np.int64)
+        if born.size:
+            self._grow(born)
+        log.info(
+            "%s: an open room (dense LP): %d of %d lattice stops priced, %d along the boundary",
+            self.stage, int(np.count_nonzero(~self.dormant[: self.stops.n_lattice])), self.stops.n_lattice, born.size,
+        )
 
     def _solve(self, enter: IntArray) -> LPResult:
         """Column generation: the stops ``enter`` into the LP, solve, price, until no stop
@@ -400,12 +455,13 @@ class Generation:
         self.rows_s += time.perf_counter() - t1
         self.ex_len = np.concatenate([self.ex_len, np.zeros(born.size, dtype=np.int64)])
         self.col_in = np.concatenate([self.col_in, np.zeros(born.size, dtype=bool)])
+        self.dormant = np.concatenate([self.dormant, np.zeros(born.size, dtype=bool)])
 
     def _entering(self, lp: LPResult) -> IntArray:
         """Stops outside the LP with a negative exact reduced cost (exact columns are
         computed for the most promising first, as many as needed)."""
         red_pr = 1.0 - lp.duals @ self.a_pr
-        maybe = np.flatnonzero((red_pr < -PRICING_TOL) & ~self.col_in)
+        maybe = np.flatnonzero((red_pr < -PRICING_TOL) & ~self.col_in & ~self.dormant)
         maybe = maybe[np.argsort(red_pr[maybe], kind="stable")]
         batch = max(100, self.stops.n_stops // 5)
         for b0 in range(0, maybe.size, batch):

@@ -492,6 +492,38 @@ def stop_points(
     return np.stack([x[inside], y[inside]], axis=1)
 
 
+#: A ring vertex turning by more than this (degrees) is a corner, always a ring point.
+RING_CORNER_DEG = 30.0
+
+
+def ring_points(region: BaseGeometry, spacing_m: float) -> FloatArray:
+    """Points along the boundary of ``region`` (every ring, holes included), (n, 2): each
+    corner (a vertex turning by more than ``RING_CORNER_DEG``), and between two corners
+    points at equal steps of at least ``spacing_m`` (none where they are closer than
+    that); a ring without corners gets equal steps from its first vertex."""
+    out: list[FloatArray] = []
+    for ring in shapely.get_parts(shapely.boundary(region)):  # loop over rings, vectorized along each
+        xy = shapely.get_coordinates(ring)[:-1]  # closed: the last vertex repeats the first
+        if len(xy) < 2:
+            continue
+        seg = np.roll(xy, -1, axis=0) - xy
+        seg_len = np.hypot(seg[:, 0], seg[:, 1])
+        at = np.concatenate([[0.0], np.cumsum(seg_len)[:-1]])  # distance of each vertex along the ring
+        length = float(seg_len.sum())
+        before = np.roll(seg, 1, axis=0)
+        turn = np.abs(np.arctan2(before[:, 0] * seg[:, 1] - before[:, 1] * seg[:, 0],
+                                 (before * seg).sum(axis=1)))
+        corner_at = at[turn > np.radians(RING_CORNER_DEG)]
+        if corner_at.size == 0:
+            corner_at = at[:1]
+        gap = np.diff(np.concatenate([corner_at, [corner_at[0] + length]]))
+        n = np.maximum(1, np.floor(gap / spacing_m + 1e-9).astype(np.int64))
+        k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+        d = np.repeat(corner_at, n) + k * np.repeat(gap / n, n)
+        out.append(shapely.get_coordinates(shapely.line_interpolate_point(ring, np.mod(d, length))))
+    return np.concatenate(out) if out else np.zeros((0, 2))
+
+
 @dataclass(frozen=True)
 class StopCells:
     """A cover of the reachable region by squares (centre, half side) clipped to it.

@@ -22,7 +22,15 @@ from planning.dose.cover_lp import InfeasibleError
 from planning.dose.coverage import area_parts
 from planning.dose.edge import edge_claim
 from planning.dose.floor import Floor, unseen_cells
-from planning.dose.generation import GenResult, Rows, doseable_rows, generate, start_rows
+from planning.dose.generation import (
+    OPEN_STRIDE,
+    GenResult,
+    Rows,
+    doseable_rows,
+    generate,
+    ring_spacing_m,
+    start_rows,
+)
 from planning.dose.irradiance import PAIR_BLOCK, point_irradiance
 from planning.dose.plan_types import DosePlan, PlanSettings, Progress, Region
 
@@ -172,6 +180,7 @@ def _grid_stats(
 ) -> dict[str, Any]:
     """A grid plan's statistics: its grids, its LP and where the time went."""
     n_cells = fl.cells.n_cells
+    lattice_m = float(fl.spacing_m[: fl.n_lattice].max(initial=0.0))
     return {
         "n_room_cells": n_cells,
         "n_full_cells": fl.cells.n_full,
@@ -194,6 +203,11 @@ def _grid_stats(
         "search_s": gen.search_s,
         "search_passes": gen.search_passes,
         "n_search_stops": fl.n_searched,
+        "open_room": gen.open_room,
+        "open_lattice_m": lattice_m * OPEN_STRIDE if gen.open_room else None,
+        "ring_spacing_m": ring_spacing_m(lattice_m, fl.delta_m) if gen.open_room else None,
+        "n_ring_stops": fl.n_ring,
+        "priced_stops": int(np.count_nonzero(gen.priced)),
         "coarse_columns": len(fl.coarse_cols),
         "tolerance_scale": scale,
         "cell_area_error_m2": abs(float(fl.cells.area_m2.sum()) - fl.cells.room_area_m2),

@@ -41,7 +41,12 @@ class PlanSettings:
     ``search``: once the rows have converged, also look for better stops on a lattice
     of ``search_eps_m`` (default ``eps_m / 4``) over the whole reachable region, at most
     ``search_batch`` new candidates per pass (see :meth:`.floor.Floor.search`);
-    ``max_rounds``: constraint-generation rounds before giving up; ``rows_per_round``:
+    ``open_room``: when the first rows of the LP show an open room (nearly every stop
+    doses nearly every cell), price only every other lattice point each way and add
+    candidates along the reachable region's boundary (every half lattice spacing, no
+    closer than ``position_error_m``), without the search (see
+    :meth:`.generation.Generation._open_room`); False keeps the lattice (and the search)
+    as in any other room. ``max_rounds``: constraint-generation rounds before giving up; ``rows_per_round``:
     rows added per round at most; ``violation_tol``: relative dose shortfall tolerated
     before a row counts as violated; ``bnb_gap``: relative gap at which branch and bound
     stops; ``bnb_max_triangles``: its budget of triangles evaluated;
@@ -88,6 +93,7 @@ class PlanSettings:
     search: bool = True
     search_eps_m: float | None = None
     search_batch: int = 200
+    open_room: bool = True
     seed: int = 0
     position_error_m: float = 0.0
     max_cell_dwell_s: float | None = None
