@@ -14,18 +14,26 @@ Rows per room (each in a fresh Python process, so that its peak RSS is its own):
 ``coarse``       pessimistic with both grids at 0.2 m (the search as by default)
 ``lattice``      the same with stops on the 0.2 m lattice only (``search = False``): the
                  configuration of the authors' planner
+``all-lattice``  pessimistic with ``open_room = False``: an open room planned like any
+                 other (every lattice stop and the search; not a default row: slow)
 
-Rooms: ``hri_polygon`` (the paper's HRI Lab polygon), the ``hri_lab`` and ``tenbenham``
+The ``open`` column says whether the plan took an open room's candidates (the lattice at
+0.4 m and a ring along the reachable boundary, no search; ``PlanSettings.open_room``).
+
+Rooms (default): ``hri_polygon`` (the paper's HRI Lab polygon), the ``hri_lab`` and ``tenbenham``
 maps (largest free region), and the ``small_house`` map's three rooms. The rooms of
 small_house open into each other through doorways 2-3 m wide, so a seed selects the
 whole house; each room is selected with a zone rectangle along its walls (coordinates
 read off the map: the dividing walls at x = -2.5 m and x = 4.75 m). ``small_house``
-(the whole house, by the seed 0,0) is available with ``--rooms``.
+(the whole house, by the seed 0,0) is available with ``--rooms``, as are the synthetic
+maps' rooms (``rectangle``, ``l_shape``, ``furniture``, ``noisy_room``: largest free
+region; ``--rooms synthetic`` for all four).
 
     python benchmarks/bench_plan.py                               # every row, default rooms
     python benchmarks/bench_plan.py --rooms hri_polygon           # the paper's room only
     python benchmarks/bench_plan.py --rows naive,coarse --rooms hri_polygon,tenbenham
     python benchmarks/bench_plan.py --json results.json           # also save the rows
+    python benchmarks/bench_plan.py --rooms synthetic --rows pessimistic   # the synthetic rooms
 """
 
 from __future__ import annotations
@@ -72,7 +80,14 @@ ROOMS: dict[str, BenchRoom] = {
     ),
     "small_house_right": BenchRoom(MAPS / "small_house.yaml", zone_box=(4.75, -5.8, 9.8, 3.5), note="zone: right room"),
     "small_house": BenchRoom(MAPS / "small_house.yaml", seed_xy=(0.0, 0.0), note="seed 0,0: the whole house"),
+    # the synthetic maps (sim_fixtures/maps/synthetic): open rooms, furniture, a noisy scan
+    "rectangle": BenchRoom(MAPS / "synthetic" / "rectangle.yaml", note="synthetic: an empty 52.6 m^2 rectangle"),
+    "l_shape": BenchRoom(MAPS / "synthetic" / "l_shape.yaml", note="synthetic: an L, 29 m^2"),
+    "furniture": BenchRoom(MAPS / "synthetic" / "furniture.yaml", note="synthetic: a furnished room, 32.9 m^2"),
+    "noisy_room": BenchRoom(MAPS / "synthetic" / "noisy_room.yaml", note="synthetic: a noisy scan, 59.9 m^2"),
 }
+#: the synthetic rooms (``--rooms synthetic``)
+SYNTHETIC_ROOMS = ("rectangle", "l_shape", "furniture", "noisy_room")
 DEFAULT_ROOMS = ("hri_polygon", "hri_lab", "tenbenham", "small_house_left", "small_house_middle", "small_house_right")
 
 DEFAULTS = PlanSettings()
@@ -88,6 +103,8 @@ ROWS: dict[str, dict[str, Any]] = {
                     "lb_time_budget_s": 3600.0, "position_error_m": DELTA_M},
     "coarse": {"method": "pessimistic", "eps_m": 0.2, "room_eps_m": 0.2},
     "lattice": {"method": "pessimistic", "eps_m": 0.2, "room_eps_m": 0.2, "search": False},
+    "all-lattice": {"method": "pessimistic", "eps_m": DEFAULTS.eps_m, "room_eps_m": DEFAULTS.room_eps_m,
+                    "position_error_m": DELTA_M, "open_room": False},
 }
 
 
@@ -134,6 +151,7 @@ def run_one(room_name: str, row: str, audit_spacing_m: float, lb_min_eps_m: floa
         "room_area_m2": s["room_area_m2"],
         "lb_min_eps_m": result.request.settings.lb_min_eps_m if s["method"] == "lower-bound" else None,
         "position_error_m": result.dose.stats.get("position_error_m"),
+        "open_room": bool(result.dose.stats.get("open_room", False)),
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "stats": {k: v for k, v in result.dose.stats.items() if isinstance(v, (int, float, bool, str))},
     }
@@ -163,8 +181,8 @@ def _f(value: Any, spec: str) -> str:
 
 
 def print_table(results: list[dict[str, Any]]) -> None:
-    head = ("room", "row", "eps m", "room eps m", "delta m", "stops", "dwell s", "claimed %", "audited %", "solve s",
-            "total s", "peak RSS MiB")
+    head = ("room", "row", "eps m", "room eps m", "delta m", "open", "stops", "dwell s", "claimed %", "audited %",
+            "solve s", "total s", "peak RSS MiB")
     table = [head]
     for r in results:
         if "error" in r:
@@ -177,6 +195,7 @@ def print_table(results: list[dict[str, Any]]) -> None:
             "-" if r["method"] == "naive" else f"{r['eps_m']:g}",
             "-" if r["method"] == "naive" else f"{r['room_eps_m']:g}",
             _f(r.get("position_error_m"), "g"),
+            "-" if r["method"] in ("naive", "lower-bound") else ("yes" if r.get("open_room") else "no"),
             "-" if r["method"] == "lower-bound" else str(r["stops"]),
             _f(r["dwell_s"], ",.0f"), _f(r["claimed_pct"], ".2f"), _f(r["audited_pct"], ".2f"),
             _f(r["solve_s"], ".2f"), _f(r["total_s"], ".2f"), _f(r["peak_rss_mib"], ",.0f"),
@@ -192,7 +211,7 @@ def print_table(results: list[dict[str, Any]]) -> None:
     for room in dict.fromkeys(r["room"] for r in results):
         lb = by.get((room, "lower-bound"))
         parts = []
-        for row in ("pessimistic", "delta0", "coarse", "lattice", "naive"):
+        for row in ("pessimistic", "all-lattice", "delta0", "coarse", "lattice", "naive"):
             r = by.get((room, row))
             if lb is None or r is None or not lb["dwell_s"] > 0:
                 continue
@@ -203,7 +222,7 @@ def print_table(results: list[dict[str, Any]]) -> None:
             parts.append(
                 f"robustness costs {p['dwell_s'] - d0['dwell_s']:,.0f} s (x {p['dwell_s'] / d0['dwell_s']:.3f})"
             )
-        for row in ("naive", "pessimistic", "delta0", "coarse", "lattice"):
+        for row in ("naive", "pessimistic", "all-lattice", "delta0", "coarse", "lattice"):
             r = by.get((room, row))
             if r is not None and r["audited_pct"] is not None and r["audited_pct"] < r["claimed_pct"] - 0.2:
                 parts.append(f"AUDIT BELOW CLAIM ({row}: {r['audited_pct']:.2f} < {r['claimed_pct']:.2f})")
@@ -213,8 +232,10 @@ def print_table(results: list[dict[str, Any]]) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--rooms", default=",".join(DEFAULT_ROOMS), help=f"comma list of {', '.join(ROOMS)}")
-    parser.add_argument("--rows", default=",".join(ROWS), help=f"comma list of {', '.join(ROWS)}")
+    parser.add_argument("--rooms", default=",".join(DEFAULT_ROOMS),
+                        help=f"comma list of {', '.join(ROOMS)}, or synthetic (the four synthetic rooms)")
+    parser.add_argument("--rows", default=",".join(r for r in ROWS if r != "all-lattice"),
+                        help=f"comma list of {', '.join(ROWS)} (default: all but all-lattice)")
     parser.add_argument("--audit-spacing-m", type=float, default=0.02)
     parser.add_argument("--lb-min-eps-m", type=float, default=None,
                         help=f"finest stop cell of the lower bound (default {DEFAULTS.lb_min_eps_m:g});"
@@ -227,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         logging.basicConfig(level=logging.WARNING)
         print(json.dumps(run_one(args.worker[0], args.worker[1], args.audit_spacing_m, args.lb_min_eps_m)))
         return 0
-    rooms = [r for r in args.rooms.split(",") if r]
+    rooms = [x for r in args.rooms.split(",") if r for x in (SYNTHETIC_ROOMS if r == "synthetic" else (r,))]
     rows = [r for r in args.rows.split(",") if r]
     for name, known in ((rooms, ROOMS), (rows, ROWS)):
         bad = [n for n in name if n not in known]

@@ -445,8 +445,8 @@ def register(subparsers: Any) -> None:
                            " finer (faster, more dwell)")
     dose.add_argument("--no-open-room", action="store_true",
                       help="plan an open room (nearly every stop doses nearly every cell) like any other: every"
-                           " --eps-m lattice stop and the search, not the lattice at twice --eps-m with stops along"
-                           " the reachable boundary (much slower; a few %% less dwell)")
+                           " --eps-m lattice stop and the whole search, not the lattice at twice --eps-m, stops along"
+                           " the reachable boundary and a bounded search (much slower)")
     dose.add_argument("--position-error-m", metavar="D", default=f"{DEFAULT_POSITION_ERROR_M:g}",
                       help=f"how far from a planned stop the robot may dwell: the dose holds anywhere within it"
                            f" (default {DEFAULT_POSITION_ERROR_M:g} = arrival tolerance + localisation error;"

@@ -33,10 +33,10 @@ def _hours(seconds: float) -> str:
 def _method_text(s: dict[str, Any]) -> str:
     if s["method"] == "naive":
         return "naive (one stop, dwell until its farthest visible point has the dose)"
+    searched = "" if s.get("search_eps_m") is None else f", searched every {s['search_eps_m']:g} m"
     if s.get("open_room"):
         return (f"{s['method']} (open room: stops every {s['open_lattice_m']:g} m and every {s['ring_spacing_m']:g} m"
-                f" along the reachable boundary, room cells {s['room_eps_m']:g} m)")
-    searched = "" if s.get("search_eps_m") is None else f", searched every {s['search_eps_m']:g} m"
+                f" along the reachable boundary{searched}, room cells {s['room_eps_m']:g} m)")
     return f"{s['method']} (stops every {s['eps_m']:g} m{searched}, room cells {s['room_eps_m']:g} m)"
 
 

@@ -428,11 +428,8 @@ def position_error_used_m(result: PlanResult) -> float:
 
 
 def search_eps_m(result: PlanResult) -> float | None:
-    """Spacing of the lattice the plan searched for better stops (None if it did not: not
-    pessimistic, or an open room, planned without the search)."""
-    if result.dose.method != "pessimistic" or result.dose.stats.get("open_room", False):
-        return None
-    return result.request.settings.search_spacing_m
+    """Spacing of the lattice the plan searched for better stops (None if it did not)."""
+    return result.request.settings.search_spacing_m if result.dose.method == "pessimistic" else None
 
 
 def finite_or_none(value: float | None) -> float | None:

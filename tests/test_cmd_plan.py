@@ -638,10 +638,10 @@ def test_a_cell_that_forces_most_of_the_dwell_is_named_in_the_summary_and_plan_j
     top = load_doc(run)["summary"]["dearest_cells"][0]
     assert top["y"] > 6.4 and top["dwell_share"] > 0.3
     assert f"({top['x']:.3f}, {top['y']:.3f})" in line
-    # The room is open: planned on the coarser lattice and the ring, without the search,
+    # The room is open: planned on the coarser lattice and the ring (and a bounded search),
     # and the summary says so.
-    assert load_doc(run)["summary"]["open_room"] is True and load_doc(run)["summary"]["search_eps_m"] is None
-    assert "open room: stops every 0.4 m and every 0.1 m along the reachable boundary" in run.out
+    assert load_doc(run)["summary"]["open_room"] is True and load_doc(run)["summary"]["search_eps_m"] == 0.05
+    assert "open room: stops every 0.4 m and every 0.1 m along the reachable boundary, searched every 0.05 m" in run.out
     # Planned like any other room (--no-open-room): with the search, and without it
     # (lattice stops only, more dwell); each plan says how it was made.
     searched_out, lattice_out = tmp_path / "slot-searched", tmp_path / "slot-lattice"

@@ -102,7 +102,7 @@ def test_pessimistic_never_over_claims(open_room: bool) -> None:
     reach = SMALL.buffer(-0.4)
     plan = plan_dose(SMALL, reach, SMALL_SETTINGS if open_room else SEARCH_SETTINGS)
     assert plan.stats["open_room"] is open_room
-    assert (plan.stats["n_ring_stops"] > 0) is open_room and (plan.stats["search_passes"] > 0) is not open_room
+    assert (plan.stats["n_ring_stops"] > 0) is open_room and plan.stats["search_passes"] > 0
     cells = grids.room_cells(SMALL, SMALL_SETTINGS.room_eps_m, COARSE_M)
     geoms = cells.geometries(np.arange(cells.n_cells))
     unseen = plan.unseen.buffer(1e-9)

@@ -247,9 +247,26 @@ def test_unreachable_components_outside_points_and_snapping() -> None:
     assert graph.outside.tolist() == [False, False, False, True, False]
     assert graph.snapped.tolist() == [False, False, False, False, True]
     assert d[0, 4] == pytest.approx(math.hypot(2, 0.5), abs=1e-6)
-    assert graph.path(0, 4)[-1].tolist() == pytest.approx([3.0, 1.5], abs=1e-12)
+    # (snapped onto the boundary, then clearance_m inside it, as every point on it is)
+    assert graph.path(0, 4)[-1].tolist() == pytest.approx([3.0 - graph.clearance_m, 1.5], abs=1e-12)
     with pytest.raises(GeometryError, match="no path in the region from point 0 to point 2"):
         graph.path(0, 2)
+
+
+def test_points_on_a_straight_edge_reach_round_its_reflex_end() -> None:
+    # A stop lattice falls on an axis-aligned boundary: a point on the edge x = 1 that ends
+    # at the reflex corner (1, 1) must reach the other arm round that corner (it was cut
+    # off from the corner's node, which lies clearance_m off the corner, along its edge).
+    region = as_polygon(shapely.union(box(0, 0, 4, 1), box(0, 0, 1, 4)))
+    graph = GeodesicGraph(region)
+    on_edge = [[1.0, 3.0], [1.0, 1.5], [0.5, 4.0]]
+    d = graph.distances([*on_edge, [3.0, 0.5]])
+    assert np.all(np.isfinite(d))
+    assert d[0, 3] == pytest.approx(2.0 + math.hypot(2.0, 0.5), abs=1e-5)
+    assert d[1, 3] == pytest.approx(0.5 + math.hypot(2.0, 0.5), abs=1e-5)
+    assert d[2, 3] == pytest.approx(math.hypot(0.5, 3.0) + math.hypot(2.0, 0.5), abs=1e-5)
+    path = graph.path(0, 3)
+    assert len(path) == 3 and path[1].tolist() == pytest.approx([1.0, 1.0], abs=1e-5)
 
 
 def test_no_reflex_vertex_convex_room() -> None:

@@ -266,12 +266,11 @@ def test_delta_zero_reproduces_the_plans_from_before(monkeypatch: pytest.MonkeyP
     assert spread.total_dwell_s == pytest.approx(2898.8098219527674, rel=1e-12)
     assert len(spread.stops_xy) == 172
     # Today's default: SMALL is an open room, priced on the 0.5 m lattice and a ring of
-    # candidates along the reachable boundary, without the search: 2.6 % more dwell from
-    # half the stops.
+    # candidates along the reachable boundary, with a bounded search: 0.4 % less dwell.
     today = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1))
     assert today.stats["open_room"] and today.stats["n_ring_stops"] == 122
-    assert today.total_dwell_s == pytest.approx(2973.3558853415075, rel=1e-12)
-    assert len(today.stops_xy) == 84
+    assert today.total_dwell_s == pytest.approx(2888.3580779384883, rel=1e-12)
+    assert len(today.stops_xy) == 193
 
 
 def test_robust_plan_survives_moved_stops_and_stays_above_its_lower_bound() -> None:

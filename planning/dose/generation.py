@@ -52,6 +52,9 @@ SPREAD_M = 0.3
 #: (:meth:`Generation._open_room`).
 OPEN_STRIDE = 2
 OPEN_RING_SHARE = 0.5
+#: An open room's search ends once its candidates times the LP's rows (when it starts)
+#: reach this: each one prices into every row of a dense LP.
+OPEN_SEARCH_PAIRS = 250_000
 
 
 def ring_spacing_m(eps_m: float, delta_m: float) -> float:
@@ -256,6 +259,9 @@ class Generation:
         self.dormant: BoolArray = np.zeros(stops.n_stops, dtype=bool)
         #: whether the first rows made the LP dense (None: not decided yet)
         self.open_room: bool | None = None
+        #: an open room's search ends when the floor holds this many search candidates
+        #: (set when it starts, from OPEN_SEARCH_PAIRS)
+        self.search_budget: int | None = None
         self.model = CoverLP()
         #: the model's columns (stops), in its order
         self.lp_cols: IntArray = np.zeros(0, dtype=np.int64)
@@ -360,28 +366,31 @@ class Generation:
 
     def _open_room(self) -> None:
         """Decide, from the first rows, whether the room is open (:meth:`_dense`); if so,
-        thin the candidates: the lattice at ``OPEN_STRIDE`` times its spacing, a ring of
-        candidates along the reachable region's boundary (:func:`ring_spacing_m`), and
-        no search.
+        thin the candidates: the lattice at ``OPEN_STRIDE`` times its spacing and a ring
+        of candidates along the reachable region's boundary (:func:`ring_spacing_m`); the
+        search after the rows converge proposes at most ``OPEN_SEARCH_PAIRS`` / (LP rows)
+        candidates.
 
         Why: in an open room every stop doses nearly every row, so the LP's time grows
         fast with the candidates. On the empty 52.6 m^2 rectangle (position error 0.15 m,
         this machine): the 0.2 m lattice (1,040 stops) converges in 66 s at 7,885 s of
-        dwell, and the search after it had not ended after 20 min (at 7,678 s); the 0.4 m
-        lattice alone takes 3.3 s for 8,350 s. What the coarse lattice loses is at the
-        walls: it reaches the boundary of the reachable region only where it happens to
-        fall, and the cells along the walls and in the corners are the dearest. With the
-        ring (0.15 m) the 0.4 m lattice gives 7,957 s in about 10 s. The witnesses of new
-        rows may still be any candidate, so every LP stays feasible; every row is still
-        met (the guarantee and the audit are unchanged); ``settings.open_room = False``
-        plans such a room like any other."""
+        dwell, and the search after it, which adds some 2,000 candidates, had not ended
+        after 20 min (at 7,678 s); the 0.4 m lattice alone takes 3.3 s for 8,350 s. What
+        the coarse lattice loses is at the walls: it reaches the boundary of the reachable
+        region only where it happens to fall, and the cells along the walls and in the
+        corners are the dearest. With the ring (0.15 m) the 0.4 m lattice gives 7,957 s in
+        about 12 s, and the bounded search (400 candidates) 7,853 s. Where a few nooks
+        carry the dwell the search is what matters (the synthetic noisy room: 20,621 s
+        without it, 15,912 s with it). The witnesses of new rows may still be any
+        candidate, so every LP stays feasible; every row is still met (the guarantee and
+        the audit are unchanged); ``settings.open_room = False`` plans such a room like
+        any other."""
         self.open_room = self.settings.open_room and self._dense()
         if not self.open_room:
             return
         eps = float(self.stops.spacing_m[: self.stops.n_lattice].max(initial=0.0))
         self.dormant = ~self.stops.coarse_lattice(OPEN_STRIDE)
         self.dormant[self.stops.n_lattice :] = False
-        self.search = False
         born = self.stops.add_ring(ring_spacing_m(eps, self.stops.delta_m)) if eps > 0 else np.zeros(0, dtype=np.int64)
         if born.size:
             self._grow(born)
@@ -415,8 +424,16 @@ class Generation:
             self.searching, self.search_over = False, True
             return np.zeros(0, dtype=np.int64)
         self.search_ref = lp.objective
+        batch = self.settings.search_batch
+        if self.open_room:  # the search's candidates price into a dense LP: at most a budget of them
+            if self.search_budget is None:
+                self.search_budget = self.stops.n_searched + OPEN_SEARCH_PAIRS // max(1, len(self.lp_rows))
+            batch = min(batch, self.search_budget - self.stops.n_searched)
+            if batch <= 0:
+                self.searching, self.search_over = False, True
+                return np.zeros(0, dtype=np.int64)
         t1 = time.perf_counter()
-        born = self.stops.search(self.lp_rows, lp.duals, self.settings.search_batch)
+        born = self.stops.search(self.lp_rows, lp.duals, batch)
         self.search_s += time.perf_counter() - t1
         self.search_passes += 1
         if born.size == 0:

@@ -44,9 +44,8 @@ class PlanSettings:
     ``open_room``: when the first rows of the LP show an open room (nearly every stop
     doses nearly every cell), price only every other lattice point each way and add
     candidates along the reachable region's boundary (every half lattice spacing, no
-    closer than ``position_error_m``), without the search (see
-    :meth:`.generation.Generation._open_room`); False keeps the lattice (and the search)
-    as in any other room. ``max_rounds``: constraint-generation rounds before giving up; ``rows_per_round``:
+    closer than ``position_error_m``), and bound the search's candidates (see
+    :meth:`.generation.Generation._open_room`); False plans it as any other room. ``max_rounds``: constraint-generation rounds before giving up; ``rows_per_round``:
     rows added per round at most; ``violation_tol``: relative dose shortfall tolerated
     before a row counts as violated; ``bnb_gap``: relative gap at which branch and bound
     stops; ``bnb_max_triangles``: its budget of triangles evaluated;

@@ -38,6 +38,7 @@ import shapely
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
+from shapely.geometry.base import BaseGeometry
 
 from planning.errors import GeometryError, InputError, PlanningError, RoomError
 from planning.route.visibility import CHUNK_PAIRS, Region, SegmentVisibility, cross
@@ -105,6 +106,8 @@ class GeodesicGraph:
         self._init_nodes()
         self._rr_i, self._rr_j = self._reflex_edges()
         self._query: FloatArray | None = None
+        self._boundary_line = shapely.boundary(region)
+        self._inner: BaseGeometry | None = None  # the region shrunk by clearance_m, made when needed
         log.debug(
             "visibility graph: %d edges on the boundary, %d reflex nodes, %d node-node edges",
             len(self._boundary.a),
@@ -275,7 +278,29 @@ class GeodesicGraph:
                 log.info(
                     "%d point(s) outside the region, unreachable: %s", len(far), far.tolist()
                 )
+        self._off_boundary(query, np.flatnonzero(inside | snapped))
         return query, snapped, inside | snapped
+
+    def _off_boundary(self, query: FloatArray, idx: NDArray[np.int64]) -> None:
+        """Move the points ``query[idx]`` closer than ``clearance_m`` to the boundary onto
+        the region shrunk by ``clearance_m``, as the reflex nodes are (in place).
+
+        A point on an edge sees along that edge only at the visibility test's tolerance:
+        a stop of a lattice that falls on a straight boundary (an axis-aligned wall) could
+        otherwise be cut off from the reflex node at the end of its own edge."""
+        if self.clearance_m <= 0 or len(idx) == 0:
+            return
+        geoms = cast(NDArray[np.object_], shapely.points(query[idx]))  # an array of points in
+        near = idx[shapely.distance(self._boundary_line, geoms) < self.clearance_m]
+        if len(near) == 0:
+            return
+        if self._inner is None:
+            self._inner = shapely.buffer(self.region, -self.clearance_m, join_style="mitre")
+        pts = cast(NDArray[np.object_], shapely.points(query[near]))
+        onto = shapely.get_coordinates(shapely.shortest_line(pts, self._inner))[1::2]
+        moved = np.hypot(*(onto - query[near]).T)
+        ok = np.isfinite(moved) & (moved <= 2.0 * self.clearance_m)  # not across a slit
+        query[near[ok]] = onto[ok]
 
     def _query_reflex_edges(
         self, query: FloatArray, vq: NDArray[np.int64]
