@@ -18,7 +18,7 @@ Rows per room (each in a fresh Python process, so that its peak RSS is its own):
                  other (every lattice stop and the search; not a default row: slow)
 
 The ``open`` column says whether the plan took an open room's candidates (the lattice at
-0.4 m and a ring along the reachable boundary, no search; ``PlanSettings.open_room``).
+0.4 m, a ring along the reachable boundary and a bounded search; ``PlanSettings.open_room``).
 
 Rooms (default): ``hri_polygon`` (the paper's HRI Lab polygon), the ``hri_lab`` and ``tenbenham``
 maps (largest free region), and the ``small_house`` map's three rooms. The rooms of

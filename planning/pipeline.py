@@ -428,8 +428,11 @@ def position_error_used_m(result: PlanResult) -> float:
 
 
 def search_eps_m(result: PlanResult) -> float | None:
-    """Spacing of the lattice the plan searched for better stops (None if it did not)."""
-    return result.request.settings.search_spacing_m if result.dose.method == "pessimistic" else None
+    """Spacing of the lattice the plan searched for better stops (None if it did not: not
+    pessimistic, or no pass ran, as in an open room whose search budget was nil)."""
+    if result.dose.method != "pessimistic" or result.dose.stats.get("search_passes", 1) == 0:
+        return None
+    return result.request.settings.search_spacing_m
 
 
 def finite_or_none(value: float | None) -> float | None:

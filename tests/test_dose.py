@@ -199,7 +199,7 @@ def test_the_search_also_serves_wall_rows() -> None:
     assert searched.stats["wall_coverage_pct"] == pytest.approx(lattice.stats["wall_coverage_pct"])
 
 
-@pytest.mark.parametrize(("search", "open_room"), [(False, False), (True, False), (False, True)])
+@pytest.mark.parametrize(("search", "open_room"), [(False, False), (True, False), (False, True), (True, True)])
 def test_generation_reaches_the_optimum_of_the_full_lp(search: bool, open_room: bool) -> None:
     # Constraint and column generation (rows added lazily, columns priced through bounds
     # and exact prefixes, search stops proposed on the way) must end at the optimum of

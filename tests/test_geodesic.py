@@ -269,6 +269,20 @@ def test_points_on_a_straight_edge_reach_round_its_reflex_end() -> None:
     assert len(path) == 3 and path[1].tolist() == pytest.approx([1.0, 1.0], abs=1e-5)
 
 
+def test_points_near_the_boundary_stay_in_their_part_of_the_region() -> None:
+    # Moving a point clearance_m inside never takes it across a gap into another part
+    # (two boxes 0.5 mm apart, clearance 1 mm), nor fails where no point is that far
+    # inside (a strip 1 mm wide).
+    two = shapely.MultiPolygon([box(0, 0, 1, 1), box(1.0005, 0, 2, 1)])
+    graph = GeodesicGraph(two, clearance_m=1e-3)
+    d = graph.distances([[1.0, 0.5], [0.5, 0.5], [1.0005, 0.5], [1.5, 0.5]])
+    assert d[0, 1] == pytest.approx(0.5, abs=3e-3) and d[2, 3] == pytest.approx(0.4995, abs=3e-3)
+    assert math.isinf(d[0, 2]) and math.isinf(d[0, 3]) and math.isinf(d[1, 2])
+    thin = GeodesicGraph(box(0, 0, 2, 0.001), clearance_m=1e-3)
+    d = thin.distances([[0.5, 0.0005], [1.5, 0.0005]])
+    assert d[0, 1] == pytest.approx(1.0, abs=1e-6)
+
+
 def test_no_reflex_vertex_convex_room() -> None:
     graph = GeodesicGraph(box(0, 0, 5, 5))
     assert len(graph.node_xy) == 0

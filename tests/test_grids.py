@@ -137,3 +137,29 @@ def test_clipping_leaves_no_zero_area_slivers_as_cells() -> None:
     assert cells.n_cells > cells.n_full
     assert cells.area_m2.min() > grids.MIN_PIECE_AREA_M2
     assert abs(cells.area_m2.sum() - room.area) < 1e-9
+
+
+def test_ring_points_keep_every_corner_and_their_spacing_between_corners() -> None:
+    # A 4 x 3 m box with a 1 x 1 m hole, one vertex given twice (it must not hide the
+    # corner), and a step 5 cm deep on one side (two corners closer than the spacing).
+    outer = [(0, 0), (4, 0), (4, 0), (4, 3), (2.05, 3), (2.05, 2.95), (2, 2.95), (2, 3), (0, 3)]
+    region = shapely.Polygon(outer, holes=[[(1.5, 1), (2.5, 1), (2.5, 2), (1.5, 2)]])
+    pts = grids.ring_points(region, 0.3)
+    corners = [(0, 0), (4, 0), (4, 3), (0, 3), (2.05, 3), (2.05, 2.95), (2, 2.95), (2, 3),
+               (1.5, 1), (2.5, 1), (2.5, 2), (1.5, 2)]
+    for c in corners:
+        assert np.min(np.hypot(*(pts - np.array(c)).T)) < 1e-9, c
+    assert shapely.intersects_xy(region.boundary.buffer(1e-9), pts[:, 0], pts[:, 1]).all()
+    # consecutive points along the 4 m bottom edge: equal steps of at least 0.3 m
+    bottom = np.sort(pts[np.abs(pts[:, 1]) < 1e-9, 0])
+    steps = np.diff(bottom)
+    assert bottom[0] == pytest.approx(0) and bottom[-1] == pytest.approx(4)
+    assert steps.min() >= 0.3 - 1e-9 and np.ptp(steps) < 1e-9
+    # around the hole (4 m, 4 corners 1 m apart): 3 steps of 1/3 m per side
+    hole = pts[shapely.intersects_xy(shapely.box(1.5, 1, 2.5, 2).boundary.buffer(1e-9), pts[:, 0], pts[:, 1])]
+    assert len(hole) == 12
+    # a circle (no corner): equal steps from its first vertex, at least the spacing
+    circle = grids.ring_points(shapely.Point(0, 0).buffer(1.0, quad_segs=32), 0.3)
+    gaps = np.hypot(*(np.roll(circle, -1, axis=0) - circle).T)
+    assert len(circle) == int(np.floor(shapely.Point(0, 0).buffer(1.0, quad_segs=32).length / 0.3))
+    assert gaps.min() >= 0.29

@@ -180,7 +180,9 @@ def _jump(journal: Journal, report: dict[str, Any]) -> None:
 
 def _blocked(journal: Journal, report: dict[str, Any]) -> None:
     _sim(journal, "block")
-    assert 76 in report["skipped_stops"]
+    assert 39 in report["skipped_stops"]
+    planned = [s["planned_s"] for s in report["stops"] if not s.get("compensation")]
+    assert max(range(len(planned)), key=planned.__getitem__) == 39  # the fixture blocks the longest stop
     assert any(e["event"] == "compensation_planned" for e in journal)
     assert report["not_dosed"]["area_m2"] == pytest.approx(report["audit"]["under_dosed_area_m2"])
 

@@ -268,8 +268,8 @@ def test_delta_zero_reproduces_the_plans_from_before(monkeypatch: pytest.MonkeyP
     # Today's default: SMALL is an open room, priced on the 0.5 m lattice and a ring of
     # candidates along the reachable boundary, with a bounded search: 0.4 % less dwell.
     today = plan_dose(SMALL, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1))
-    assert today.stats["open_room"] and today.stats["n_ring_stops"] == 122
-    assert today.total_dwell_s == pytest.approx(2888.3580779384883, rel=1e-12)
+    assert today.stats["open_room"] and today.stats["n_ring_stops"] == 119
+    assert today.total_dwell_s == pytest.approx(2888.358077938585, rel=1e-12)
     assert len(today.stops_xy) == 193
 
 
@@ -277,9 +277,10 @@ def test_robust_plan_survives_moved_stops_and_stays_above_its_lower_bound() -> N
     reach = DOOR_ROOM.buffer(-0.4)
     delta = 0.15
     base = PlanSettings(eps_m=0.25, room_eps_m=0.1)
-    # The exact plan as planned without the open-room candidates (open_room=False: every
-    # lattice point and the search), which moved stops cost more than 0.05 points; the
-    # robust one as by default.
+    # The exact plan is made with open_room=False (every lattice point and the whole
+    # search): there, moving its stops costs it more than 0.05 points of coverage. The
+    # default exact plan (an open room's candidates) happens to lose less here, so it
+    # would not show the contrast. The robust plan is made with the defaults.
     exact = plan_dose(DOOR_ROOM, reach, dataclasses.replace(base, open_room=False))
     robust = plan_dose(DOOR_ROOM, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1, position_error_m=delta))
     lb = plan_dose(DOOR_ROOM, reach, PlanSettings(eps_m=0.25, room_eps_m=0.1, method="lower-bound",

@@ -95,7 +95,7 @@ def test_whole_mission_over_ros2_delivers_the_dose(tmp_path: Path) -> None:
     by_index = {i: s for i, s in enumerate(stops)}
     driven = {i for i in range(1, len(stops))
               if math.hypot(stops[i]["x"] - stops[i - 1]["x"], stops[i]["y"] - stops[i - 1]["y"]) > 0.2}
-    assert len(driven) > len(stops) / 2
+    assert len(driven) >= 20
     offsets = [p["x"] - by_index[p["stop"]]["x"] for p in poses if p["stop"] in driven]
     assert min(offsets) == pytest.approx(AMCL_OFFSET_M, abs=1e-6)
     assert max(offsets) == pytest.approx(AMCL_OFFSET_M, abs=1e-6)

@@ -50,7 +50,7 @@ def test_shipped_fixture_contents() -> None:
     door = load_scenario(SCENARIOS / "door_open_mid_dwell.toml").events[0]
     assert (door.kind, door.trigger, door.duration_s) == ("door_open", Trigger(at_stop=1, at_dwell_frac=0.5), 20.0)
     block = load_scenario(SCENARIOS / "unreachable_stop.toml").events[0]
-    assert (block.kind, block.stop, block.radius_m, block.name, block.trigger.at_s) == ("block", 76, 0.3, "cart", 0.0)
+    assert (block.kind, block.stop, block.radius_m, block.name, block.trigger.at_s) == ("block", 39, 0.3, "cart", 0.0)
     silent = load_scenario(SCENARIOS / "driver_silent.toml").events[0]
     assert (silent.kind, silent.role, silent.duration_s) == ("driver_silent", "safety", 5.0)
     motion = load_scenario(SCENARIOS / "motion_in_countdown.toml").events[0]

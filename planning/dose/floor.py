@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 from shapely.geometry.base import BaseGeometry
 
 from planning.dose import disc_sight, grids, sight
@@ -48,6 +49,9 @@ COLUMN_BATCH = 32
 #: its boundary has no clearance to spare (where it rounds a corner it is a polygon whose
 #: chords pass up to half a millimetre closer to the corner than the robot radius).
 RING_INSET_M = 0.01
+#: A ring candidate closer than this share of the ring's spacing to another candidate is
+#: left out.
+RING_MIN_GAP_SHARE = 0.5
 
 
 @dataclass
@@ -79,6 +83,7 @@ class Floor:
     n_searched: int = 0  # candidate stops the search added
     n_lattice: int = 0  # the first candidates: the eps_m lattice
     n_ring: int = 0  # candidates added along the reachable region's boundary (add_ring)
+    open_room: bool | None = None  # decided by the first generation on this floor
     delta_m: float = 0.0  # position error: each stop is the disc of this radius
     n_too_close: int = 0  # candidates left out: their disc would not fit in the room
     dviews: sight.ViewSet | None = None  # what each stop's whole disc sees, built on demand
@@ -115,8 +120,15 @@ class Floor:
     def n_stops(self) -> int:
         return len(self.stops)
 
+    @property
+    def lattice_m(self) -> float:
+        """The spacing of the first candidates' lattice (``eps_m``; ring candidates carry
+        their own spacing, which may be larger)."""
+        lattice = self.spacing_m[: self.n_lattice] if self.n_lattice else self.spacing_m
+        return float(lattice.max())
+
     def _key(self, xy: FloatArray) -> list[tuple[int, int]]:
-        quantum = float(self.spacing_m.max()) / 2**self.refine_levels
+        quantum = self.lattice_m / 2**self.refine_levels
         if self.search_m is not None:
             quantum = min(quantum, self.search_m)
         q = np.round(xy / (quantum / 2)).astype(np.int64)
@@ -125,7 +137,7 @@ class Floor:
     def refine(self, active: IntArray) -> IntArray:
         """Add the half-spacing lattice neighbours of the ``active`` stops (in the reachable
         region, not yet candidates); returns their indices."""
-        base = float(self.spacing_m.max())
+        base = self.lattice_m
         todo = active[~self.refined[active] & (self.spacing_m[active] > base / 2**self.refine_levels * 1.5)]
         self.refined[todo] = True
         if todo.size == 0:
@@ -146,10 +158,12 @@ class Floor:
             return np.zeros(0, dtype=np.int64)
         return self._add_stops(xy[fresh], hh[fresh], refined=False)
 
-    def add_ring(self, spacing_m: float) -> IntArray:
+    def add_ring(self, spacing_m: float, others: IntArray) -> IntArray:
         """Candidates along the reachable region's boundary, moved ``RING_INSET_M`` inside
         (:func:`grids.ring_points`: the corners, and at least ``spacing_m`` apart between
-        them); those not yet candidates are added, their indices returned.
+        them), each at least ``RING_MIN_GAP_SHARE * spacing_m`` from the candidates
+        ``others`` (the ring already there among them); they are added, their indices
+        returned.
 
         A stop on that boundary is as close to the walls as the robot can come: the
         cells along the walls and in the corners, the dearest ones of an open room, are
@@ -159,21 +173,15 @@ class Floor:
             return np.zeros(0, dtype=np.int64)
         xy = grids.ring_points(inner, spacing_m)
         xy = xy[shapely.intersects_xy(self.reachable, xy[:, 0], xy[:, 1])]
-
-        # Dedupe to the micrometre (lattice points on the ring), not by the search's key:
-        # the ring is the same whatever the search lattice.
-        def code(p: FloatArray) -> NDArray[np.complex128]:  # exact while |x| < 9e9 m
-            r = np.rint(p / 1e-6)
-            return r[:, 0] + 1j * r[:, 1]
-
-        q = code(xy)
-        _, first = np.unique(q, return_index=True)
-        fresh = np.sort(first)
-        fresh = fresh[~np.isin(q[fresh], code(self.stops))]
-        if fresh.size == 0:
+        # Not next to a candidate already there (a lattice point near the boundary): two
+        # stops that close are one stop to a robot that arrives within its tolerance.
+        if len(xy) and len(others):
+            gap, _ = cKDTree(self.stops[others]).query(xy)
+            xy = xy[gap >= RING_MIN_GAP_SHARE * spacing_m]
+        if len(xy) == 0:
             return np.zeros(0, dtype=np.int64)
-        self.known.update(self._key(xy[fresh]))
-        born = self._add_stops(xy[fresh], np.full(len(fresh), spacing_m), refined=True)
+        self.known.update(self._key(xy))
+        born = self._add_stops(xy, np.full(len(xy), spacing_m), refined=True)
         self.n_ring += born.size
         return born
 
@@ -184,8 +192,7 @@ class Floor:
         lat = self.stops[: self.n_lattice]
         if lat.size == 0:
             return out
-        eps = float(self.spacing_m[: self.n_lattice].max())
-        ij = np.rint((lat - lat.min(axis=0)) / eps).astype(np.int64)
+        ij = np.rint((lat - lat.min(axis=0)) / self.lattice_m).astype(np.int64)
         out[: self.n_lattice] = (ij[:, 0] % stride == 0) & (ij[:, 1] % stride == 0)
         return out
 

@@ -205,7 +205,8 @@ def generate(
     uses get candidate neighbours on a lattice of half their spacing (down to
     ``eps_m / 2**refine_levels``), which are priced in the same way. With ``search``,
     once no row is violated, passes of the search for better stops, until a pass gains
-    less than ``SEARCH_MIN_GAIN``.
+    less than ``SEARCH_MIN_GAIN`` (in an open room also until its budget of candidates is
+    spent; see :meth:`Generation._open_room`, which also thins the candidates there).
     """
     return Generation(
         rows, stops, doseable, witness, start, settings, progress, stage, refine=refine, search=search
@@ -385,13 +386,16 @@ class Generation:
         candidate, so every LP stays feasible; every row is still met (the guarantee and
         the audit are unchanged); ``settings.open_room = False`` plans such a room like
         any other."""
-        self.open_room = self.settings.open_room and self._dense()
+        if self.stops.open_room is None:  # once per floor (a later generation on it keeps it)
+            self.stops.open_room = self.settings.open_room and self._dense()
+        self.open_room = self.stops.open_room
         if not self.open_room:
             return
-        eps = float(self.stops.spacing_m[: self.stops.n_lattice].max(initial=0.0))
+        eps = self.stops.lattice_m
         self.dormant = ~self.stops.coarse_lattice(OPEN_STRIDE)
         self.dormant[self.stops.n_lattice :] = False
-        born = self.stops.add_ring(ring_spacing_m(eps, self.stops.delta_m)) if eps > 0 else np.zeros(0, dtype=np.int64)
+        ring_m = ring_spacing_m(eps, self.stops.delta_m)
+        born = self.stops.add_ring(ring_m, np.flatnonzero(~self.dormant)) if eps > 0 else np.zeros(0, dtype=np.int64)
         if born.size:
             self._grow(born)
         log.info(

@@ -499,11 +499,14 @@ RING_CORNER_DEG = 30.0
 def ring_points(region: BaseGeometry, spacing_m: float) -> FloatArray:
     """Points along the boundary of ``region`` (every ring, holes included), (n, 2): each
     corner (a vertex turning by more than ``RING_CORNER_DEG``), and between two corners
-    points at equal steps of at least ``spacing_m`` (none where they are closer than
-    that); a ring without corners gets equal steps from its first vertex."""
+    points at equal steps of at least ``spacing_m`` along the ring (none where the corners
+    are closer than that, which two corners, or points of two rings, may be); a ring
+    without corners gets equal steps from its first vertex."""
     out: list[FloatArray] = []
     for ring in shapely.get_parts(shapely.boundary(region)):  # loop over rings, vectorized along each
         xy = shapely.get_coordinates(ring)[:-1]  # closed: the last vertex repeats the first
+        step = np.roll(xy, -1, axis=0) - xy
+        xy = xy[np.hypot(step[:, 0], step[:, 1]) > 1e-12]  # a repeated vertex would hide a corner
         if len(xy) < 2:
             continue
         seg = np.roll(xy, -1, axis=0) - xy

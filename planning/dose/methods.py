@@ -180,7 +180,7 @@ def _grid_stats(
 ) -> dict[str, Any]:
     """A grid plan's statistics: its grids, its LP and where the time went."""
     n_cells = fl.cells.n_cells
-    lattice_m = float(fl.spacing_m[: fl.n_lattice].max(initial=0.0))
+    lattice_m = fl.lattice_m
     return {
         "n_room_cells": n_cells,
         "n_full_cells": fl.cells.n_full,

@@ -45,7 +45,8 @@ class PlanSettings:
     doses nearly every cell), price only every other lattice point each way and add
     candidates along the reachable region's boundary (every half lattice spacing, no
     closer than ``position_error_m``), and bound the search's candidates (see
-    :meth:`.generation.Generation._open_room`); False plans it as any other room. ``max_rounds``: constraint-generation rounds before giving up; ``rows_per_round``:
+    :meth:`.generation.Generation._open_room`); False plans it as any other room.
+    ``max_rounds``: constraint-generation rounds before giving up; ``rows_per_round``:
     rows added per round at most; ``violation_tol``: relative dose shortfall tolerated
     before a row counts as violated; ``bnb_gap``: relative gap at which branch and bound
     stops; ``bnb_max_triangles``: its budget of triangles evaluated;
@@ -115,8 +116,9 @@ class PlanSettings:
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
                 raise InputError("must be a positive integer", field=name, value=value)
-        if not isinstance(self.search, bool):
-            raise InputError("must be true or false", field="search", value=self.search)
+        for flag in ("search", "open_room"):
+            if not isinstance(getattr(self, flag), bool):
+                raise InputError("must be true or false", field=flag, value=getattr(self, flag))
         if self.search_eps_m is not None and not (
             isinstance(self.search_eps_m, (int, float)) and not isinstance(self.search_eps_m, bool)
             and math.isfinite(self.search_eps_m) and 0 < self.search_eps_m <= self.eps_m

@@ -47,7 +47,10 @@ are priced like the others, pass after pass, until a pass gains less than
 ``SEARCH_MIN_GAIN``. On the HRI Lab (room cells 0.025 m) that takes the plan from
 40,715 s (lattice stops only) to 33,669 s. (``refine_levels`` adds half-spacing
 neighbours of the stops in use instead: a local search, which misses a better place
-away from the stops in use.)
+away from the stops in use.) An *open room*, whose first rows are dosed from nearly
+every stop, is priced on the lattice at twice ``eps_m`` with candidates along the
+reachable region's boundary, and its search is bounded
+(:meth:`.generation.Generation._open_room`, ``PlanSettings.open_room``).
 
 Evaluating every 2.5 cm cell under the plan is the expensive step; it is certified in
 bulk with coarse cells (``COARSE_M``) that nest the fine ones: a stop that wholly sees

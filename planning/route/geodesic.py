@@ -296,10 +296,14 @@ class GeodesicGraph:
             return
         if self._inner is None:
             self._inner = shapely.buffer(self.region, -self.clearance_m, join_style="mitre")
+        if self._inner.is_empty:  # nowhere clearance_m inside: the points stay where they are
+            return
         pts = cast(NDArray[np.object_], shapely.points(query[near]))
         onto = shapely.get_coordinates(shapely.shortest_line(pts, self._inner))[1::2]
         moved = np.hypot(*(onto - query[near]).T)
-        ok = np.isfinite(moved) & (moved <= 2.0 * self.clearance_m)  # not across a slit
+        mid = 0.5 * (onto + query[near])
+        # a short move (not across a slit) that stays in the region (not into another part)
+        ok = (moved <= 2.0 * self.clearance_m) & shapely.intersects_xy(self.region, mid[:, 0], mid[:, 1])
         query[near[ok]] = onto[ok]
 
     def _query_reflex_edges(
@@ -340,8 +344,9 @@ class GeodesicGraph:
     def path(self, i: int, j: int) -> FloatArray:
         """(m, 2) polyline of a shortest path from point ``i`` to point ``j``.
 
-        Points are those of the last :meth:`distances` call (snapped ones moved). A
-        path from a point to itself is that point twice.
+        Points are those of the last :meth:`distances` call (snapped ones moved, and
+        those within ``clearance_m`` of the boundary moved that far inside it, by at most
+        twice that). A path from a point to itself is that point twice.
         """
         if self._query is None:
             raise PlanningError("path() needs a distances() call first")
