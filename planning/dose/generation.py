@@ -54,7 +54,7 @@ OPEN_STRIDE = 2
 OPEN_RING_SHARE = 0.5
 #: An open room's search ends once its candidates times the LP's rows (when it starts)
 #: reach this: each one prices into every row of a dense LP.
-OPEN_SEARCH_PAIRS = 250_000
+OPEN_SEARCH_PAIRS = 150_000
 
 
 def ring_spacing_m(eps_m: float, delta_m: float) -> float:
@@ -380,9 +380,10 @@ class Generation:
         the coarse lattice loses is at the walls: it reaches the boundary of the reachable
         region only where it happens to fall, and the cells along the walls and in the
         corners are the dearest. With the ring (0.15 m) the 0.4 m lattice gives 7,957 s in
-        about 12 s, and the bounded search (400 candidates) 7,853 s. Where a few nooks
-        carry the dwell the search is what matters (the synthetic noisy room: 20,621 s
-        without it, 15,912 s with it). The witnesses of new rows may still be any
+        about 12 s, and with the bounded search (240 candidates) 7,885 s in 27 s. Where a
+        few nooks carry the dwell the search is what matters (the synthetic noisy room:
+        20,621 s without it, 16,098 s with it, 15,911 s with a budget of 250,000; the
+        l-shaped room then took 62 s instead of 19 s). The witnesses of new rows may still be any
         candidate, so every LP stays feasible; every row is still met (the guarantee and
         the audit are unchanged); ``settings.open_room = False`` plans such a room like
         any other."""
