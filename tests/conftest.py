@@ -34,3 +34,27 @@ def robot_lock_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
         os.environ.pop("UVC_LOCK_DIR", None)
     else:
         os.environ["UVC_LOCK_DIR"] = previous
+
+
+#: How long a test's stop request (planning.interrupt) may take to be withdrawn after it.
+STOP_UNWIND_S = 5.0
+
+
+@pytest.fixture(autouse=True)
+def no_stop_request_left() -> Iterator[None]:
+    """No test leaves the process-wide stop request (:mod:`planning.interrupt`) set: every
+    later solve in this worker would end with ``Interrupted`` (a ``KeyboardInterrupt``,
+    which takes the whole pytest worker down with the tests it still had). A preparation
+    stopped at a test's end withdraws it when its thread ends, which may be just after
+    the test: it is given ``STOP_UNWIND_S``; one still set then fails the test that left it."""
+    import time
+
+    from planning import interrupt
+
+    yield
+    deadline = time.monotonic() + STOP_UNWIND_S
+    while interrupt.stop_requested() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    if interrupt.stop_requested():
+        interrupt.clear()
+        pytest.fail(f"the test left planning.interrupt's stop request set for more than {STOP_UNWIND_S:g} s")
