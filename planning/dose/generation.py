@@ -392,11 +392,10 @@ class Generation:
         self.open_room = self.stops.open_room
         if not self.open_room:
             return
-        eps = self.stops.lattice_m
         self.dormant = ~self.stops.coarse_lattice(OPEN_STRIDE)
         self.dormant[self.stops.n_lattice :] = False
-        ring_m = ring_spacing_m(eps, self.stops.delta_m)
-        born = self.stops.add_ring(ring_m, np.flatnonzero(~self.dormant)) if eps > 0 else np.zeros(0, dtype=np.int64)
+        ring_m = ring_spacing_m(self.stops.lattice_m, self.stops.delta_m)
+        born = self.stops.add_ring(ring_m, np.flatnonzero(~self.dormant))
         if born.size:
             self._grow(born)
         log.info(

@@ -291,15 +291,15 @@ class GeodesicGraph:
         if self.clearance_m <= 0 or len(idx) == 0:
             return
         geoms = cast(NDArray[np.object_], shapely.points(query[idx]))  # an array of points in
-        near = idx[shapely.distance(self._boundary_line, geoms) < self.clearance_m]
+        close = shapely.distance(self._boundary_line, geoms) < self.clearance_m
+        near = idx[close]
         if len(near) == 0:
             return
         if self._inner is None:
             self._inner = shapely.buffer(self.region, -self.clearance_m, join_style="mitre")
         if self._inner.is_empty:  # nowhere clearance_m inside: the points stay where they are
             return
-        pts = cast(NDArray[np.object_], shapely.points(query[near]))
-        onto = shapely.get_coordinates(shapely.shortest_line(pts, self._inner))[1::2]
+        onto = shapely.get_coordinates(shapely.shortest_line(geoms[close], self._inner))[1::2]
         moved = np.hypot(*(onto - query[near]).T)
         mid = 0.5 * (onto + query[near])
         # a short move (not across a slit) that stays in the region (not into another part)
