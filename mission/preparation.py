@@ -10,7 +10,9 @@ Stopping (the operator quits, SIGTERM, the terminal closes): :meth:`Preparation.
 asks the ``prepare`` callable to end. It sees the request at its next step or planner
 progress report (:meth:`Preparation.stage` and :meth:`Preparation.progress` raise
 :class:`planning.interrupt.Interrupted`), and a HiGHS solve running meanwhile is cancelled
-through :func:`planning.interrupt.request_stop`. What the callable took on the way is its
+through the preparation's own :class:`planning.interrupt.StopToken` (the worker runs in its
+:func:`~planning.interrupt.scope`): the solves of any other thread, and of whatever this
+process plans after it, go on whether or not this worker has unwound yet. What the callable took on the way is its
 to release (the runner releases its locks when a start-up step raises); a controller it
 returns after the stop, nobody will run: it is shut down here (locks released, drivers
 closed). The lamp is never switched on before the console starts the controller.
@@ -88,7 +90,8 @@ class Preparation:
         self._done = threading.Event()
         self._stop = threading.Event()
         self._stop_signal: int | None = None
-        self._stop_requested_globally = False
+        #: stops the worker's solves (and only its own)
+        self._token = interrupt.StopToken()
         self._result: MissionController | None = None
         self._taken = False
         #: what ``prepare`` raised (its own failure, or ``Interrupted`` after a stop)
@@ -134,11 +137,10 @@ class Preparation:
                 self.error = interrupt.Interrupted(signum)
                 self._finish_locked()
             elif self._thread is not None and not self._done.is_set():
-                if not self._stop_requested_globally:
+                if not self._token.requested:
                     log.info("preparation: stop requested%s",
                              f" ({interrupt.signal_name(signum)})" if signum is not None else "")
-                    interrupt.request_stop(signum)  # a HiGHS solve on this thread ends too
-                    self._stop_requested_globally = True
+                    self._token.request(signum)  # a HiGHS solve on the worker ends too
             elif self._result is not None and not self._taken:
                 discard, self._result = self._result, None
         if discard is not None:
@@ -215,16 +217,14 @@ class Preparation:
             self._end_current_locked(now)
         self._t_end = now
         self._seq += 1
-        if self._stop_requested_globally:
-            interrupt.clear()  # the stop was this preparation's: later solves may run
-            self._stop_requested_globally = False
         self._done.set()
 
     def _body(self) -> None:
         result: MissionController | None = None
         error: BaseException | None = None
         try:
-            result = self._prepare(self)
+            with interrupt.scope(self._token):
+                result = self._prepare(self)
         except BaseException as err:  # handed to the UI, which ends and reports it
             error = err
             if isinstance(err, KeyboardInterrupt):

@@ -420,8 +420,9 @@ def lock_is_free(run_dir: Path) -> bool:
 
 @pytest.fixture
 def no_stop_left_behind() -> Iterator[None]:
-    """A preparation asks every solve of the process to stop while it stops: it must
-    clear that request when it ended, or the next plan made here would be cancelled."""
+    """A preparation's stop is its own (a :class:`planning.interrupt.StopToken`): it must
+    never leave the process-wide stop request set, or the next plan made here would be
+    cancelled."""
     yield
     assert not interrupt.stop_requested()
     interrupt.clear()
@@ -552,6 +553,39 @@ def test_a_controller_finished_after_the_stop_is_shut_down_by_the_preparation(
     prep3.stop()
     prep3.start()
     assert prep3.done() and isinstance(prep3.error, interrupt.Interrupted)
+
+
+def test_a_stopped_preparation_still_unwinding_stops_no_other_solve(no_stop_left_behind: None) -> None:
+    """The operator quit while the preparation is in a step that looks at no stop request
+    (it unwinds only when that step ends): a plan made meanwhile on another thread (the
+    next preparation, a server's next request) solves to its end, and so does one after
+    the stopped preparation has ended."""
+    import numpy as np
+
+    from planning.dose.cover_lp import solve_cover_lp
+
+    go = threading.Event()
+    in_step = threading.Event()
+
+    def prepare(prep: Preparation) -> MissionController:
+        prep.stage("plan")
+        in_step.set()
+        go.wait(10.0)  # numpy work between two progress reports
+        prep.progress("doseable", 0.5)  # sees the stop
+        pytest.fail("went on after the stop")
+
+    a = np.eye(30) + np.roll(np.eye(30), 1, axis=1) * 0.5
+    prep = Preparation(prepare)
+    prep.start()
+    assert in_step.wait(5.0)
+    prep.stop(signal.SIGTERM)
+    assert prep.stopping and not prep.done()
+    lp = solve_cover_lp(a)  # this thread: not the preparation's work
+    assert lp.objective == pytest.approx(20.0)
+    go.set()
+    assert prep.wait(5.0)
+    assert isinstance(prep.error, interrupt.Interrupted) and prep.error.signum == signal.SIGTERM
+    assert solve_cover_lp(a).objective == pytest.approx(20.0)
 
 
 def test_preparation_view_times_the_steps() -> None:
