@@ -205,6 +205,19 @@ def parse_positive(text: str, option: str) -> float:
     return value
 
 
+def _parse_edge_levels(text: str, option: str = "--audit-edge-levels") -> int:
+    """A whole number from 0 to the audit's limit; one-line :class:`InputError`."""
+    from planning.dose.audit import MAX_EDGE_LEVELS
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise InputError("expected a whole number", field=option, value=text) from None
+    if not 0 <= value <= MAX_EDGE_LEVELS:
+        raise InputError(f"must be from 0 to {MAX_EDGE_LEVELS}", field=option, value=text)
+    return value
+
+
 def parse_position_error(text: str, robot_radius_m: float, option: str = "--position-error-m") -> float:
     """A finite number >= 0 and below the robot radius; one-line :class:`InputError`."""
     try:
@@ -265,6 +278,7 @@ def request_from_args(args: argparse.Namespace) -> PlanRequest:
         closed=bool(args.closed),
         limits=replace(_LIMITS, max_speed_mps=parse_positive(args.max_speed_mps, "--max-speed-mps")),
         audit_spacing_m=parse_positive(args.audit_spacing_m, "--audit-spacing-m"),
+        audit_edge_levels=_parse_edge_levels(args.audit_edge_levels),
         audit=not args.no_audit,
         as_stopped_audit=bool(args.as_stopped_audit),
     )
@@ -459,6 +473,9 @@ def register(subparsers: Any) -> None:
                            " quarter of this machine's memory); checked before anything is allocated")
     dose.add_argument("--audit-spacing-m", metavar="S", default=str(PlanRequest(room=_SPEC).audit_spacing_m),
                       help="audit sample spacing (default 0.02)")
+    dose.add_argument("--audit-edge-levels", metavar="N", default=str(PlanRequest(room=_SPEC).audit_edge_levels),
+                      help="times the audit cuts its cells in four where the dose crosses the threshold (default 2:"
+                           " 2 cm cells down to 5 mm along that edge; 0: none)")
     dose.add_argument("--no-audit", action="store_true", help="skip the independent audit (and dose.png)")
     dose.add_argument("--as-stopped-audit", action="store_true",
                       help="also audit the plan for a robot that stops anywhere within --position-error-m of each"

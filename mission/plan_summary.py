@@ -100,7 +100,9 @@ def audit_rows(result: PlanResult, s: dict[str, Any]) -> list[tuple[str, str]]:
             f"{a.coverage_pct:.2f} %" + (" of the free cells, sight blocked by the scan's occupied and unknown"
                                          " cells" if result.loaded.is_map else "")
             + f" (min dose ratio {a.min_ratio:.3f}, 1st percentile {a.p1_ratio:.3f},"
-            f" {100 * a.spacing_m:g} cm samples)",
+            f" {100 * a.spacing_m:g} cm samples"
+            + (f", {1000 * a.finest_spacing_m:g} mm along the dose edge"
+               if a.finest_spacing_m is not None and a.finest_spacing_m < a.spacing_m else "") + ")",
         ))
         if s["audited_doseable_coverage_pct"] is not None:
             rows.append((

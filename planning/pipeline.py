@@ -42,6 +42,7 @@ import numpy as np
 import shapely
 
 from planning.dose.audit import AuditResult, audit_dose, sample_room
+from planning.dose.audit_edges import DEFAULT_EDGE_LEVELS
 from planning.dose.coverage import CoverageBreakdown, coverage_breakdown
 from planning.dose.planner import DosePlan, PlanSettings, plan_dose
 from planning.dose.robust_audit import AsStoppedAudit, as_stopped_summary, audit_as_stopped
@@ -178,6 +179,8 @@ class PlanRequest:
     closed: bool = False
     limits: MotionLimits = field(default_factory=MotionLimits)
     audit_spacing_m: float = 0.02
+    #: times the audit cuts its cells along the dose edge in four (:mod:`planning.dose.audit_edges`)
+    audit_edge_levels: int = DEFAULT_EDGE_LEVELS
     audit: bool = True
     route: bool = True
     #: also audit the plan for a robot stopping anywhere within its position error
@@ -315,7 +318,7 @@ def make_plan(request: PlanRequest, *, progress: Progress | None = None,
             progress("audit", 0.0)
         samples = sample_room(loaded.polygon, request.audit_spacing_m)
         audit = audit_dose(loaded.polygon, stops, dwell, request.settings.lamp, spacing_m=request.audit_spacing_m,
-                           samples=samples)
+                           samples=samples, edge_levels=request.audit_edge_levels)
         unseen = dose.unseen if isinstance(dose.unseen, (shapely.Polygon, shapely.MultiPolygon)) else None
         breakdown = coverage_breakdown(
             audit, not_doseable=unseen, outline=loaded.outline if loaded.is_map else None, reachable=region
@@ -325,7 +328,8 @@ def make_plan(request: PlanRequest, *, progress: Progress | None = None,
         if request.as_stopped_audit and delta > 0:
             t4 = time.perf_counter()
             as_stopped = audit_as_stopped(loaded.polygon, stops, dwell, request.settings.lamp, position_error_m=delta,
-                                          spacing_m=request.audit_spacing_m, samples=samples)
+                                          spacing_m=request.audit_spacing_m, samples=samples,
+                                          edge_levels=request.audit_edge_levels)
             as_breakdown = coverage_breakdown(as_stopped.audit, not_doseable=unseen)
             timings["as_stopped_audit_s"] = time.perf_counter() - t4
         if progress is not None:
@@ -348,6 +352,8 @@ def summary(result: PlanResult) -> dict[str, Any]:
         "audited_coverage_pct": None if result.audit is None else result.audit.coverage_pct,
         "audit_min_dose_ratio": None if result.audit is None else result.audit.min_ratio,
         "audit_spacing_m": None if result.audit is None else result.audit.spacing_m,
+        "audit_edge_levels": None if result.audit is None else result.audit.edge_levels,
+        "audit_finest_spacing_m": None if result.audit is None else result.audit.finest_spacing_m,
         "unreachable_pct": d.unseen_pct,
         "lower_bound_s": d.lower_bound_s,
         "search_eps_m": search_eps_m(result),

@@ -27,6 +27,11 @@ What is measured, precisely:
   at most the area of the cells that the dose contour crosses (in practice far less,
   the errors on either side of the contour cancel). Walls are not audited, only the
   floor.
+* With ``edge_levels`` (:mod:`planning.dose.audit_edges`) the cells along that contour
+  are cut in four, sampled and dosed the same way, ``edge_levels`` times; the samples
+  of the result (``samples_xy``, ``dose_j_m2``, ``sample_area_m2``) are then the cells
+  not cut and the pieces cut from the others, and every figure but the raster and the
+  under-dosed outline (drawn at ``spacing_m``) is taken over them.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import shapely
@@ -45,6 +51,9 @@ from planning.dose.lamp import LampModel
 from planning.dose.vispoly import visibility_polygon
 from planning.errors import InputError
 
+if TYPE_CHECKING:
+    from planning.dose.audit_edges import EdgeRefinement
+
 log = logging.getLogger(__name__)
 
 #: Samples within this relative margin below the threshold still count as dosed.
@@ -53,6 +62,8 @@ DOSE_REL_TOL = 1e-9
 MIN_RATIO_AREA_M2 = 1e-9
 #: Refuse grids with more cells than this (memory: ~100 bytes per cell).
 MAX_CELLS = 30_000_000
+#: At most this many refinements of the cells along the dose edge (2 cm -> 0.3 mm).
+MAX_EDGE_LEVELS = 6
 
 
 @dataclass(frozen=True)
@@ -137,6 +148,11 @@ class AuditResult:
     coverage_pct_with_extra: float | None = None
     min_ratio_with_extra: float | None = None
     p1_ratio_with_extra: float | None = None
+    #: times the cells along the dose edge were cut in four (:mod:`planning.dose.audit_edges`;
+    #: 0: none), the cells cut at each level and the finest cell sampled (m)
+    edge_levels: int = 0
+    edge_cells_refined: tuple[int, ...] = ()
+    finest_spacing_m: float | None = None
 
 
 # -- sampling -------------------------------------------------------------------------
@@ -412,9 +428,10 @@ def visible_samples(samples: RoomSamples, vis: shapely.Polygon) -> NDArray[np.bo
     against ``shapely.contains_xy`` over all samples.
     """
     out = np.empty(samples.n_samples, dtype=bool)
-    parity = scanline_parity(vis, samples.transform)
     n_int = samples.n_interior
-    out[:n_int] = parity[samples.grid_flat[:n_int]] == 1
+    if n_int:
+        parity = scanline_parity(vis, samples.transform)
+        out[:n_int] = parity[samples.grid_flat[:n_int]] == 1
     shapely.prepare(vis)
     out[n_int:] = shapely.contains_xy(vis, samples.xy[n_int:, 0], samples.xy[n_int:, 1])
     return out
@@ -429,6 +446,7 @@ def audit_dose(
     spacing_m: float = 0.02,
     extra_dose_j_m2: ArrayLike | Callable[[NDArray[np.float64]], ArrayLike] | None = None,
     samples: RoomSamples | None = None,
+    edge_levels: int = 0,
 ) -> AuditResult:
     """Audit the floor dose a plan delivers (see the module docstring).
 
@@ -439,12 +457,18 @@ def audit_dose(
     an array with one value per sample (take the points from :func:`sample_room`
     and pass those ``samples`` too) or a function of the (n, 2) sample points.
     ``samples`` reuses a previous :func:`sample_room` of the same room and spacing.
+    ``edge_levels``: times the cells along the dose edge are cut in four (module
+    docstring; not with ``extra_dose_j_m2``, whose values are per sample).
 
     Raises :class:`~planning.errors.InputError` naming the bad field and value.
     """
     t_start = time.perf_counter()
     room = validate_room(room)
     stops, dwell = validate_plan(stops_xy, dwell_s)
+    levels = check_edge_levels(edge_levels)
+    if levels and extra_dose_j_m2 is not None:
+        raise InputError("must be 0 when extra_dose_j_m2 is given (its values are per sample)",
+                         field="edge_levels", value=edge_levels)
     samples = _samples_for(room, spacing_m, samples)
     outside = np.flatnonzero(~shapely.contains_xy(room, stops[:, 0], stops[:, 1]))
     if len(outside):
@@ -452,16 +476,19 @@ def audit_dose(
         raise InputError(
             "lies outside the room", field=f"stops_xy[{first}]", value=tuple(stops[first].tolist())
         )
-    dose, lit = _delivered_dose(room, samples, stops, dwell, lamp)
+    vis: dict[int, shapely.Polygon] = {}  # the stops' visibility polygons, for the refinement
+    dose, lit = _delivered_dose(room, samples, stops, dwell, lamp, vis)
 
     threshold = lamp.dose_j_m2
     ratio = dose / threshold
     room_area = float(room.area)
-    coverage_pct, min_ratio, p1_ratio = ratio_stats(ratio, samples.area_m2, room_area)
     under = ratio < 1.0 - DOSE_REL_TOL
     under_geom = under_dosed_geometry(samples, under)
-
     raster = _min_ratio_raster(samples, ratio)
+    leaves = edge_samples(samples, dose, threshold, lambda s: _delivered_dose(room, s, stops, dwell, lamp, vis)[0],
+                          levels)
+    coverage_pct, min_ratio, p1_ratio = ratio_stats(leaves.dose_j_m2 / threshold, leaves.area_m2, room_area)
+    leaf_under = leaves.dose_j_m2 / threshold < 1.0 - DOSE_REL_TOL
 
     extra = None
     cov_x = min_x = p1_x = None
@@ -485,12 +512,12 @@ def audit_dose(
         min_ratio=min_ratio,
         p1_ratio=p1_ratio,
         under_dosed=under_geom,
-        under_dosed_area_m2=float(samples.area_m2[under].sum()),
+        under_dosed_area_m2=float(leaves.area_m2[leaf_under].sum()),
         room_area_m2=room_area,
-        samples_xy=samples.xy,
-        dose_j_m2=dose,
-        sample_area_m2=samples.area_m2,
-        n_samples=samples.n_samples,
+        samples_xy=leaves.xy,
+        dose_j_m2=leaves.dose_j_m2,
+        sample_area_m2=leaves.area_m2,
+        n_samples=len(leaves.area_m2),
         n_stops_lit=int(len(lit)),
         total_dwell_s=float(dwell.sum()),
         audit_s=audit_s,
@@ -501,7 +528,28 @@ def audit_dose(
         coverage_pct_with_extra=cov_x,
         min_ratio_with_extra=min_x,
         p1_ratio_with_extra=p1_x,
+        edge_levels=levels,
+        edge_cells_refined=leaves.cells_refined,
+        finest_spacing_m=leaves.finest_spacing_m,
     )
+
+
+def check_edge_levels(edge_levels: object) -> int:
+    """``edge_levels`` as a whole number >= 0, or :class:`InputError`."""
+    if isinstance(edge_levels, bool) or not isinstance(edge_levels, int) or not 0 <= edge_levels <= MAX_EDGE_LEVELS:
+        raise InputError(f"must be a whole number from 0 to {MAX_EDGE_LEVELS}", field="edge_levels", value=edge_levels)
+    return edge_levels
+
+
+def edge_samples(
+    samples: RoomSamples, dose: NDArray[np.float64], threshold: float,
+    dose_of: Callable[[RoomSamples], NDArray[np.float64]], levels: int,
+) -> EdgeRefinement:
+    """The audit's samples refined ``levels`` times along the dose edge (all of them
+    as they are when ``levels`` is 0)."""
+    from planning.dose.audit_edges import refine_dose_edges
+
+    return refine_dose_edges(samples, dose, threshold, dose_of, levels=levels)
 
 
 def _min_ratio_raster(samples: RoomSamples, ratio: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -530,19 +578,23 @@ def _samples_for(room: shapely.Polygon, spacing_m: float, samples: RoomSamples |
 
 def _delivered_dose(
     room: shapely.Polygon, samples: RoomSamples, stops: NDArray[np.float64], dwell: NDArray[np.float64],
-    lamp: LampModel,
+    lamp: LampModel, vis_of: dict[int, shapely.Polygon] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """The dose (J/m^2) at every sample from the stops with positive dwell (exact
-    visibility polygons), and those stops' indices."""
+    visibility polygons, kept in ``vis_of`` by stop when given), and those stops' indices."""
     sx, sy = samples.xy[:, 0], samples.xy[:, 1]
     dose = np.zeros(samples.n_samples)
     lit = np.flatnonzero(dwell > 0)
     for k in lit:
         p = (float(stops[k, 0]), float(stops[k, 1]))
-        try:
-            vis = visibility_polygon(room, p)
-        except InputError as err:
-            raise InputError(err.reason, field=f"stops_xy[{k}]", value=p) from err
+        vis = None if vis_of is None else vis_of.get(int(k))
+        if vis is None:
+            try:
+                vis = visibility_polygon(room, p)
+            except InputError as err:
+                raise InputError(err.reason, field=f"stops_xy[{k}]", value=p) from err
+            if vis_of is not None:
+                vis_of[int(k)] = vis
         seen = np.flatnonzero(visible_samples(samples, vis))
         d = np.hypot(sx[seen] - p[0], sy[seen] - p[1])
         dose[seen] += dwell[k] * lamp.floor_irradiance_w_m2(d)

@@ -71,6 +71,8 @@ from planning.dose.audit import (
     DOSE_REL_TOL,
     AuditResult,
     RoomSamples,
+    check_edge_levels,
+    edge_samples,
     ratio_stats,
     sample_room,
     scanline_parity,
@@ -165,8 +167,11 @@ def as_stopped_dose(
     *,
     position_error_m: float,
     ring_poses: int = DEFAULT_RING_POSES,
+    vis_of: dict[tuple[int, int], shapely.Polygon | None] | None = None,
 ) -> tuple[NDArray[np.float64], int]:
-    """Dose (J/m^2) per sample of the worst sampled poses, and the poses skipped.
+    """Dose (J/m^2) per sample of the worst sampled poses, and the poses skipped (the
+    poses' visibility polygons kept in ``vis_of`` by (stop, pose) when given; None: a
+    pose left out).
 
     Per stop: the samples the planned point sees (the point audit's rule); with
     ``position_error_m = 0`` their dose exactly as the point audit takes it. Else the
@@ -183,10 +188,14 @@ def as_stopped_dose(
     for k in np.flatnonzero(dwell > 0):
         poses = stop_poses((float(stops[k, 0]), float(stops[k, 1])), position_error_m, ring_poses)
         p = (float(poses[0, 0]), float(poses[0, 1]))
-        try:
-            vis = visibility_polygon(room, p)
-        except InputError as err:
-            raise InputError(err.reason, field=f"stops_xy[{k}]", value=p) from err
+        vis = None if vis_of is None else vis_of.get((int(k), 0))
+        if vis is None:
+            try:
+                vis = visibility_polygon(room, p)
+            except InputError as err:
+                raise InputError(err.reason, field=f"stops_xy[{k}]", value=p) from err
+            if vis_of is not None:
+                vis_of[(int(k), 0)] = vis
         seen = np.flatnonzero(_seen_subset(samples, vis, np.arange(samples.n_samples)))
         e = lamp.floor_irradiance_w_m2(np.hypot(sx[seen] - p[0], sy[seen] - p[1]))
         if len(poses) == 1:  # delta = 0: the point audit's dose
@@ -208,11 +217,20 @@ def as_stopped_dose(
             if len(live) == 0:
                 break
             q = (float(poses[j, 0]), float(poses[j, 1]))
-            try:
-                vis = visibility_polygon(room, q)
-            except InputError:
+            key = (int(k), j)
+            if vis_of is not None and key in vis_of:
+                pose_vis = vis_of[key]
+            else:
+                try:
+                    pose_vis = visibility_polygon(room, q)
+                except InputError:
+                    pose_vis = None
+                if vis_of is not None:
+                    vis_of[key] = pose_vis
+            if pose_vis is None:
                 skipped += 1  # not a pose the robot can take (its distance still counts)
                 continue
+            vis = pose_vis
             keep = _seen_subset(samples, vis, live)
             live, e_live = live[keep], e_live[keep]
         dose[live] += dwell[k] * e_live
@@ -231,12 +249,13 @@ def audit_as_stopped(
     ring_poses: int = DEFAULT_RING_POSES,
     spacing_m: float = 0.02,
     samples: RoomSamples | None = None,
+    edge_levels: int = 0,
 ) -> AsStoppedAudit:
     """Audit the dose a plan delivers to a robot that dwells anywhere within
     ``position_error_m`` of each stop (module docstring): the worst of ``1 +
     ring_poses`` poses per stop, per sample. The rest as
     :func:`~planning.dose.audit.audit_dose` (same samples, same rules, same result
-    type; no extra dose).
+    type, the same ``edge_levels``; no extra dose).
 
     Raises :class:`~planning.errors.InputError` naming the bad field and value.
     """
@@ -244,6 +263,7 @@ def audit_as_stopped(
     room = validate_room(room)
     stops, dwell = validate_plan(stops_xy, dwell_s)
     delta, ring = _check_params(position_error_m, ring_poses)
+    levels = check_edge_levels(edge_levels)
     if samples is None:
         samples = sample_room(room, spacing_m)
     elif samples.room is not room and not samples.room.equals(room):
@@ -256,13 +276,21 @@ def audit_as_stopped(
     if len(outside):
         first = int(outside[0])
         raise InputError("lies outside the room", field=f"stops_xy[{first}]", value=tuple(stops[first].tolist()))
-    dose, skipped = as_stopped_dose(room, stops, dwell, lamp, samples, position_error_m=delta, ring_poses=ring)
+    vis: dict[tuple[int, int], shapely.Polygon | None] = {}  # for the refinement
+    dose, skipped = as_stopped_dose(room, stops, dwell, lamp, samples, position_error_m=delta, ring_poses=ring,
+                                    vis_of=vis if levels else None)
 
     threshold = lamp.dose_j_m2
     ratio = dose / threshold
     room_area = float(room.area)
-    coverage_pct, min_ratio, p1_ratio = ratio_stats(ratio, samples.area_m2, room_area)
     under = ratio < 1.0 - DOSE_REL_TOL
+    leaves = edge_samples(
+        samples, dose, threshold,
+        lambda s: as_stopped_dose(room, stops, dwell, lamp, s, position_error_m=delta, ring_poses=ring, vis_of=vis)[0],
+        levels,
+    )
+    coverage_pct, min_ratio, p1_ratio = ratio_stats(leaves.dose_j_m2 / threshold, leaves.area_m2, room_area)
+    leaf_under = leaves.dose_j_m2 / threshold < 1.0 - DOSE_REL_TOL
     t = samples.transform
     raster = np.full((t.n_rows, t.n_cols), np.inf)
     np.minimum.at(raster, (samples.row, samples.col), ratio)
@@ -279,18 +307,21 @@ def audit_as_stopped(
         min_ratio=min_ratio,
         p1_ratio=p1_ratio,
         under_dosed=under_dosed_geometry(samples, under),
-        under_dosed_area_m2=float(samples.area_m2[under].sum()),
+        under_dosed_area_m2=float(leaves.area_m2[leaf_under].sum()),
         room_area_m2=room_area,
-        samples_xy=samples.xy,
-        dose_j_m2=dose,
-        sample_area_m2=samples.area_m2,
-        n_samples=samples.n_samples,
+        samples_xy=leaves.xy,
+        dose_j_m2=leaves.dose_j_m2,
+        sample_area_m2=leaves.area_m2,
+        n_samples=len(leaves.area_m2),
         n_stops_lit=lit,
         total_dwell_s=float(dwell.sum()),
         audit_s=audit_s,
         raster=raster,
         raster_transform=t,
         threshold_j_m2=threshold,
+        edge_levels=levels,
+        edge_cells_refined=leaves.cells_refined,
+        finest_spacing_m=leaves.finest_spacing_m,
     )
     return AsStoppedAudit(
         audit=result,
