@@ -7,8 +7,9 @@ the free cells' exact outline, every non-free cell a hole) and its map-mode audi
 
 * ``claim %``: the plan's guaranteed share of the free cells;
 * ``free %``: ``audited_free_coverage_pct``, the independent audit over every free
-  cell of the region, sight blocked by the scan's non-free cells (2 cm samples;
-  ``--audit-spacing-m``);
+  cell of the region, sight blocked by the scan's non-free cells (2 cm samples,
+  refined twice along the dose edge: :mod:`planning.dose.audit_edges`;
+  ``--audit-spacing-m``, ``--audit-edge-levels``);
 * ``doseable %``: the audit over the free cells some candidate stop can dose;
 * ``stopped %`` / ``st.dose %``: the as-stopped audit (:mod:`planning.dose.robust_audit`:
   the robot anywhere within the position error of each stop, worst of 33 poses per stop)
@@ -29,7 +30,8 @@ of a mission: arrival tolerance 0.1 m + localisation error 0.05 m) is passed to 
 
     python benchmarks/bench_mapmode.py [--noisy 101,202,303] [--outline] [--position-error-m 0.15]
                                        [--max-cell-dwell-s 7200] [--rooms hri_lab,tenbenham]
-                                       [--audit-spacing-m 0.01] [--no-as-stopped]
+                                       [--audit-spacing-m 0.01] [--audit-edge-levels 2]
+                                       [--no-as-stopped]
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from planning.dose.audit import audit_dose  # noqa: E402
+from planning.dose.audit_edges import DEFAULT_EDGE_LEVELS  # noqa: E402
 from planning.dose.coverage import coverage_breakdown  # noqa: E402
 from planning.dose.planner import PlanSettings, plan_dose  # noqa: E402
 from planning.maps.extract import reachable_region  # noqa: E402
@@ -91,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rooms", default=None, help="only these rooms (comma-separated names as printed)")
     ap.add_argument("--no-as-stopped", action="store_true", help="skip the as-stopped audit")
     ap.add_argument("--audit-spacing-m", type=float, default=0.02, help="audit sample spacing (both audits)")
+    ap.add_argument("--audit-edge-levels", type=int, default=DEFAULT_EDGE_LEVELS,
+                    help="times both audits cut their cells in four along the dose edge (default 2; 0: none)")
     args = ap.parse_args(argv)
     noisy = [int(s) for s in args.noisy.split(",") if s.strip()]
     settings = PlanSettings(position_error_m=args.position_error_m, max_cell_dwell_s=args.max_cell_dwell_s)
@@ -101,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
             f" {'plan s':>7} {'total s':>7}")
     cap = args.max_cell_dwell_s if args.max_cell_dwell_s is not None else "none"
     print(f"position error {args.position_error_m:g} m, room cells {settings.room_eps_m:g} m,"
-          f" stops {settings.eps_m:g} m, audit {100 * args.audit_spacing_m:g} cm, max cell dwell {cap}")
+          f" stops {settings.eps_m:g} m, audit {100 * args.audit_spacing_m:g} cm refined {args.audit_edge_levels}"
+          f" times along the dose edge, max cell dwell {cap}")
     print(head)
     with tempfile.TemporaryDirectory() as tmp:
         for name, spec in cases(Path(tmp), noisy):
@@ -109,7 +115,8 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             t0 = time.perf_counter()
             result = make_plan(PlanRequest(room=spec, settings=settings, as_stopped_audit=not args.no_as_stopped,
-                                           audit_spacing_m=args.audit_spacing_m))
+                                           audit_spacing_m=args.audit_spacing_m,
+                                           audit_edge_levels=args.audit_edge_levels))
             total_s = time.perf_counter() - t0
             s = summary(result)
             parts = s["not_doseable_parts"] or []
