@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -153,13 +154,43 @@ def test_the_plans_audit_is_refined_by_default_and_says_so() -> None:
     from planning.pipeline import PlanRequest, RoomSpec, make_plan, summary
 
     src = Path(__file__).resolve().parents[1] / "sim_fixtures" / "maps" / "test_room.geojson"
-    settings = PlanSettings(eps_m=0.4, room_eps_m=0.1)
+    settings = PlanSettings(eps_m=0.4, room_eps_m=0.1, position_error_m=0.1)
     req = PlanRequest(room=RoomSpec(source=src), settings=settings, route=False)
-    result = make_plan(req)
+    result = make_plan(dataclasses.replace(req, as_stopped_audit=True))
     assert result.audit is not None and result.audit.edge_levels == DEFAULT_EDGE_LEVELS == 2
+    assert result.as_stopped is not None and result.as_stopped.audit.edge_levels == 2
     s = summary(result)
     assert s["audit_edge_levels"] == 2
-    assert s["audit_finest_spacing_m"] in (0.02, 0.01, 0.005)
-    plain = make_plan(PlanRequest(room=RoomSpec(source=src), settings=settings, route=False, audit_edge_levels=0))
-    assert plain.audit is not None and plain.audit.n_samples <= result.audit.n_samples
+    refined = result.audit.edge_cells_refined
+    assert len(refined) >= 1 and s["audit_finest_spacing_m"] == 0.02 / 2 ** sum(1 for n in refined if n)
+    plain = make_plan(dataclasses.replace(req, audit_edge_levels=0))
+    assert plain.audit is not None and plain.audit.edge_cells_refined == ()
     assert summary(plain)["audit_finest_spacing_m"] == 0.02
+    assert result.audit.n_samples > plain.audit.n_samples or refined[0] == 0
+
+
+def test_refinement_at_shadow_edges_in_a_room_with_a_pillar_and_a_cut_corner() -> None:
+    """Shadow lines of a pillar and clipped cells along a slanted wall: refined twice,
+    the 2 cm audit agrees with the uniform 5 mm audit of the same plan far better than
+    unrefined, point and as-stopped alike."""
+    outer = shapely.Polygon([(0.0, 0.0), (5.1, 0.0), (5.1, 2.9), (3.7, 4.2), (0.0, 4.2)])
+    room = outer.difference(shapely.box(2.0, 1.6, 2.5, 2.1))
+    assert isinstance(room, shapely.Polygon) and len(room.interiors) == 1
+    stops = np.array([[1.0, 1.0], [4.0, 3.0]])
+    dwell = np.array([_dwell_for_radius(1.9), _dwell_for_radius(1.4)])
+    base = audit_dose(room, stops, dwell, LAMP, spacing_m=0.02)
+    ref = audit_dose(room, stops, dwell, LAMP, spacing_m=0.02, edge_levels=2)
+    fine = audit_dose(room, stops, dwell, LAMP, spacing_m=0.005)
+    assert ref.edge_cells_refined[0] > 0 and ref.sample_area_m2.sum() == pytest.approx(room.area, rel=1e-9)
+    assert abs(base.coverage_pct - fine.coverage_pct) > 0.01
+    assert abs(ref.coverage_pct - fine.coverage_pct) < 0.25 * abs(base.coverage_pct - fine.coverage_pct)
+    kw = dict(position_error_m=0.1)
+    st0 = audit_as_stopped(room, stops, dwell, LAMP, spacing_m=0.02, **kw)  # type: ignore[arg-type]
+    st2 = audit_as_stopped(room, stops, dwell, LAMP, spacing_m=0.02, edge_levels=2, **kw)  # type: ignore[arg-type]
+    stf = audit_as_stopped(room, stops, dwell, LAMP, spacing_m=0.005, **kw)  # type: ignore[arg-type]
+    assert abs(st2.coverage_pct - stf.coverage_pct) < 0.25 * abs(st0.coverage_pct - stf.coverage_pct)
+
+
+def test_edge_levels_may_be_a_numpy_integer() -> None:
+    a = audit_dose(ROOM, STOP, np.array([100.0]), LAMP, edge_levels=np.int64(1))  # type: ignore[arg-type]
+    assert a.edge_levels == 1 and isinstance(a.edge_levels, int)

@@ -52,10 +52,14 @@ def test_a_token_stops_the_solve_of_its_own_thread_and_no_other() -> None:
 
     def work(k: int) -> None:
         call, cancel = _blocking(releases[k], cancels[k])
-        with interrupt.scope(tokens[k]):
+
+        def held() -> str:
             started[k].set()
+            return call()
+
+        with interrupt.scope(tokens[k]):
             try:
-                out[k] = interrupt.run_interruptible(call, cancel, name=f"held-{k}")
+                out[k] = interrupt.run_interruptible(held, cancel, name=f"held-{k}")
             except interrupt.Interrupted as err:
                 out[k] = err
 
@@ -63,8 +67,7 @@ def test_a_token_stops_the_solve_of_its_own_thread_and_no_other() -> None:
     for t in threads:
         t.start()
     for s in started:
-        assert s.wait(5.0)
-    time.sleep(0.2)
+        assert s.wait(5.0)  # both in their solve
     t0 = time.monotonic()
     tokens[0].request(15)
     threads[0].join(5.0)
@@ -119,20 +122,24 @@ def test_a_nested_scope_is_stopped_by_the_outer_token_and_not_the_reverse() -> N
 
 def test_the_process_wide_stop_still_reaches_every_scope() -> None:
     """SIGINT / SIGTERM ask the whole process to stop: a solve under a token ends too."""
-    release, cancelled = threading.Event(), threading.Event()
+    release, cancelled, waiting = threading.Event(), threading.Event(), threading.Event()
     call, cancel = _blocking(release, cancelled)
     out: list[object] = []
+
+    def held() -> str:
+        waiting.set()
+        return call()
 
     def work() -> None:
         with interrupt.scope(interrupt.StopToken()):
             try:
-                out.append(interrupt.run_interruptible(call, cancel))
+                out.append(interrupt.run_interruptible(held, cancel))
             except interrupt.Interrupted as err:
                 out.append(err)
 
     t = threading.Thread(target=work)
     t.start()
-    time.sleep(0.2)
+    assert waiting.wait(5.0)  # in the solve, not before it
     try:
         interrupt.request_stop(2)
         t.join(5.0)

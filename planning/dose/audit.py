@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import logging
 import math
+import numbers
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -536,9 +537,10 @@ def audit_dose(
 
 def check_edge_levels(edge_levels: object) -> int:
     """``edge_levels`` as a whole number >= 0, or :class:`InputError`."""
-    if isinstance(edge_levels, bool) or not isinstance(edge_levels, int) or not 0 <= edge_levels <= MAX_EDGE_LEVELS:
+    if isinstance(edge_levels, bool) or not isinstance(edge_levels, numbers.Integral) \
+            or not 0 <= int(edge_levels) <= MAX_EDGE_LEVELS:
         raise InputError(f"must be a whole number from 0 to {MAX_EDGE_LEVELS}", field="edge_levels", value=edge_levels)
-    return edge_levels
+    return int(edge_levels)
 
 
 def edge_samples(

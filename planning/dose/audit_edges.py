@@ -16,10 +16,16 @@ crosses, weighed by its area), and dosed by the same rule as the audit's; this r
 the new cells ``levels`` times (2: 2 cm cells down to 5 mm along the dose edge). Where the
 whole floor is dosed nothing is refined. Nothing here knows the plan: the cells to refine
 come from the audit's own dose.
+
+From the second level on, the new cells are compared with each other only: where the
+edge leaves the refined band (a quarter of the other kind beside a cell that was not
+cut, because it agreed with the whole cell next to it) that cell stays as it is. The
+error this leaves is bounded by those cells' area and has no sign.
 """
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -58,14 +64,14 @@ def refine_dose_edges(
     """The samples of ``samples`` with dose ``dose_j_m2``, the cells along the dose edge
     cut ``levels`` times (module docstring). ``dose_of`` doses new samples by the
     audit's rule (they are all given as pieces: ``n_interior = 0``)."""
-    if isinstance(levels, bool) or not isinstance(levels, int) or levels < 0:
+    if isinstance(levels, bool) or not isinstance(levels, numbers.Integral) or levels < 0:
         raise ValueError(f"levels must be a whole number >= 0, not {levels!r}")
     xy_out: list[FloatArray] = []
     area_out: list[FloatArray] = []
     dose_out: list[FloatArray] = []
     refined: list[int] = []
     cur, dose = samples, np.asarray(dose_j_m2, dtype=np.float64)
-    for _ in range(levels):
+    for _ in range(int(levels)):
         cut = _edge_samples(cur, dose >= threshold_j_m2 * (1.0 - DOSE_REL_TOL))
         keep = ~cut
         xy_out.append(cur.xy[keep])
@@ -92,18 +98,23 @@ def refine_dose_edges(
 
 def _edge_samples(samples: RoomSamples, dosed: BoolArray) -> BoolArray:
     """The samples of cells whose samples disagree, or that have a 4-neighbour cell
-    (with samples) of the other kind."""
+    (with samples) of the other kind. Sparse over the cells that have samples (memory
+    grows with the samples, not with the raster, which doubles in size each level)."""
     if samples.n_samples == 0:
         return np.zeros(0, dtype=bool)
-    r0, c0 = int(samples.row.min()), int(samples.col.min())
-    r, c = samples.row - r0, samples.col - c0
-    status = np.zeros((int(r.max()) + 3, int(c.max()) + 3), dtype=np.uint8)  # a margin of one cell
-    np.bitwise_or.at(status, (r + 1, c + 1), np.where(dosed, 1, 2).astype(np.uint8))
+    width = np.int64(samples.transform.n_cols + 2)
+    key = (samples.row + 1) * width + (samples.col + 1)  # a margin: neighbour keys never wrap
+    order = np.argsort(key, kind="stable")
+    cells, first = np.unique(key[order], return_index=True)
+    bits = np.where(dosed, 1, 2).astype(np.uint8)[order]
+    status = np.bitwise_or.reduceat(bits, first)
     edge = status == 3
-    inner = status[1:-1, 1:-1]
-    for nb in (status[:-2, 1:-1], status[2:, 1:-1], status[1:-1, :-2], status[1:-1, 2:]):
-        edge[1:-1, 1:-1] |= (inner != 0) & (nb != 0) & (nb != inner)
-    out: BoolArray = edge[r + 1, c + 1]
+    for step in (-width, width, np.int64(-1), np.int64(1)):
+        nb = cells + step
+        at = np.minimum(np.searchsorted(cells, nb), len(cells) - 1)
+        found = cells[at] == nb
+        edge |= found & (status[at] != status)
+    out: BoolArray = edge[np.searchsorted(cells, key)]
     return out
 
 

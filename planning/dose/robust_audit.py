@@ -168,6 +168,7 @@ def as_stopped_dose(
     position_error_m: float,
     ring_poses: int = DEFAULT_RING_POSES,
     vis_of: dict[tuple[int, int], shapely.Polygon | None] | None = None,
+    warn: bool = True,
 ) -> tuple[NDArray[np.float64], int]:
     """Dose (J/m^2) per sample of the worst sampled poses, and the poses skipped (the
     poses' visibility polygons kept in ``vis_of`` by (stop, pose) when given; None: a
@@ -234,7 +235,7 @@ def as_stopped_dose(
             keep = _seen_subset(samples, vis, live)
             live, e_live = live[keep], e_live[keep]
         dose[live] += dwell[k] * e_live
-    if skipped:
+    if skipped and warn:
         log.warning("as-stopped audit: %d pose(s) outside the room or on a wall left out", skipped)
     return dose, skipped
 
@@ -286,7 +287,8 @@ def audit_as_stopped(
     under = ratio < 1.0 - DOSE_REL_TOL
     leaves = edge_samples(
         samples, dose, threshold,
-        lambda s: as_stopped_dose(room, stops, dwell, lamp, s, position_error_m=delta, ring_poses=ring, vis_of=vis)[0],
+        lambda s: as_stopped_dose(room, stops, dwell, lamp, s, position_error_m=delta, ring_poses=ring, vis_of=vis,
+                                  warn=False)[0],
         levels,
     )
     coverage_pct, min_ratio, p1_ratio = ratio_stats(leaves.dose_j_m2 / threshold, leaves.area_m2, room_area)
