@@ -29,6 +29,7 @@ from shapely.geometry.base import BaseGeometry
 
 from planning.atomicfile import write_json_atomic
 from planning.dose.audit import DOSE_REL_TOL, MIN_RATIO_AREA_M2, AuditResult, audit_dose, sample_room
+from planning.dose.audit_edges import DEFAULT_EDGE_LEVELS
 from planning.dose.lamp import LampModel
 from planning.dose.render import render_dose_png
 from planning.errors import InputError
@@ -196,19 +197,22 @@ def write_report(
     sim_time_s: float,
     wall_time_s: float,
     audit_spacing_m: float = 0.02,
+    audit_edge_levels: int = DEFAULT_EDGE_LEVELS,
     position_error_m: float | None = None,
     not_doseable: BaseGeometry | None = None,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Audit the delivered dose at the dwell poses and write ``report.json``
+    """Audit the delivered dose at the dwell poses (refined ``audit_edge_levels`` times
+    along the dose edge, :mod:`planning.dose.audit_edges`) and write ``report.json``
     (atomically) and ``dose.png``. ``position_error_m``: the radius of each stop's disc
     (None: no stop is flagged)."""
     planned_xy = np.array([[s.x_m, s.y_m] for s in progress.stops], dtype=np.float64).reshape(-1, 2)
     delivered = np.array([s.delivered_s for s in progress.stops], dtype=np.float64)
     points = dwell_points(progress, room)
     t0 = time.perf_counter()
-    samples = sample_room(room, audit_spacing_m)
-    audit = audit_dose(room, points.xy, points.dwell_s, lamp, spacing_m=audit_spacing_m, samples=samples)
+    audit = audit_dose(room, points.xy, points.dwell_s, lamp, spacing_m=audit_spacing_m,
+                       samples=sample_room(room, audit_spacing_m), edge_levels=audit_edge_levels)
+    samples = audit.samples  # refined along the dose edge: every other dose below at these points
     audit_s = time.perf_counter() - t0
     try:
         at_planned: Any = audit_dose(room, planned_xy, delivered, lamp, spacing_m=audit_spacing_m, samples=samples)
@@ -318,6 +322,8 @@ def _audit_entry(audit: AuditResult, audit_s: float, points: DwellPoints,
     under = audit.under_dosed
     return {
         "spacing_m": audit.spacing_m,
+        "edge_levels": audit.edge_levels,
+        "finest_spacing_m": audit.finest_spacing_m,
         "audited_coverage_pct": audit.coverage_pct,
         "min_dose_ratio": audit.min_ratio,
         "p1_dose_ratio": audit.p1_ratio,

@@ -71,6 +71,27 @@ def test_refinement_brings_the_coverage_to_the_exact_area(radius_m: float) -> No
     assert a3.under_dosed_area_m2 == pytest.approx(ROOM.area * (1 - a3.coverage_pct / 100.0), rel=1e-9)
 
 
+def test_the_refined_samples_carry_every_figure_and_dose_again_alike() -> None:
+    """The refined audit's samples are a RoomSamples of the audit's raster: the
+    under-dosed outline has the under-dosed area, the raster holds each cell's least
+    ratio, and dosing the same samples again (as the run report doses what skipped
+    stops would have given) gives the same dose at the same points."""
+    outer = shapely.Polygon([(0.0, 0.0), (5.1, 0.0), (5.1, 2.9), (3.7, 4.2), (0.0, 4.2)])
+    room = outer.difference(shapely.box(2.0, 1.6, 2.5, 2.1))
+    assert isinstance(room, shapely.Polygon)
+    stops = np.array([[1.0, 1.0], [4.0, 3.0]])
+    dwell = np.array([_dwell_for_radius(1.9), _dwell_for_radius(1.4)])
+    a = audit_dose(room, stops, dwell, LAMP, spacing_m=0.02, edge_levels=2)
+    assert a.samples is not None and a.samples.n_samples == a.n_samples
+    assert a.under_dosed.area == pytest.approx(a.under_dosed_area_m2, rel=1e-9)
+    again = audit_dose(room, stops, dwell, LAMP, spacing_m=0.02, samples=a.samples)
+    assert np.array_equal(again.dose_j_m2, a.dose_j_m2) and again.coverage_pct == a.coverage_pct
+    assert np.nanmin(a.raster) <= a.min_ratio + 1e-12  # each cell's least ratio
+    base = audit_dose(room, stops, dwell, LAMP, spacing_m=0.02)
+    assert a.raster.shape == base.raster.shape
+    assert np.array_equal(np.isnan(a.raster), np.isnan(base.raster))
+
+
 def test_a_floor_dosed_everywhere_is_not_refined() -> None:
     room = shapely.box(2.0, 1.5, 4.0, 3.5)
     stops = np.array([[2.5, 2.0], [3.5, 3.0]])
@@ -96,8 +117,8 @@ def test_refinement_uses_only_the_audits_own_dose() -> None:
     ref = refine_dose_edges(samples, dose, 1.0, dose_of, levels=2)
     rows = len(np.unique(samples.row))
     assert ref.cells_refined[0] == 2 * rows  # the two columns of cells either side of the edge
-    assert ref.area_m2.sum() == pytest.approx(ROOM.area)
-    dosed = float(ref.area_m2[ref.dose_j_m2 >= 1.0].sum())
+    assert ref.samples.area_m2.sum() == pytest.approx(ROOM.area)
+    dosed = float(ref.samples.area_m2[ref.dose_j_m2 >= 1.0].sum())
     assert abs(dosed - 2.005 * 5.0) <= 5.0 * 0.005  # within a band of the finest cell
     assert abs(float(samples.area_m2[dose >= 1.0].sum()) - 2.005 * 5.0) > abs(dosed - 2.005 * 5.0)
     assert called == [8 * rows, sum(ref.cells_refined[1:]) * 4]

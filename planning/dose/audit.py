@@ -29,9 +29,9 @@ What is measured, precisely:
   floor.
 * With ``edge_levels`` (:mod:`planning.dose.audit_edges`) the cells along that contour
   are cut in four, sampled and dosed the same way, ``edge_levels`` times; the samples
-  of the result (``samples_xy``, ``dose_j_m2``, ``sample_area_m2``) are then the cells
-  not cut and the pieces cut from the others, and every figure but the raster and the
-  under-dosed outline (drawn at ``spacing_m``) is taken over them.
+  of the result (``samples``, ``samples_xy``, ``dose_j_m2``, ``sample_area_m2``) are
+  then the cells not cut and the pieces cut from the others, and every figure is taken
+  over them (the raster still has one value per ``spacing_m`` cell: its least).
 """
 
 from __future__ import annotations
@@ -154,6 +154,9 @@ class AuditResult:
     edge_levels: int = 0
     edge_cells_refined: tuple[int, ...] = ()
     finest_spacing_m: float | None = None
+    #: the samples every figure is over (those of :func:`sample_room`, or refined): pass
+    #: them as ``samples`` to dose something else at the same points
+    samples: RoomSamples | None = field(default=None, repr=False)
 
 
 # -- sampling -------------------------------------------------------------------------
@@ -483,13 +486,14 @@ def audit_dose(
     threshold = lamp.dose_j_m2
     ratio = dose / threshold
     room_area = float(room.area)
+    refined = edge_samples(samples, dose, threshold, lambda s: _delivered_dose(room, s, stops, dwell, lamp, vis)[0],
+                           levels)
+    samples, dose = refined.samples, refined.dose_j_m2
+    ratio = dose / threshold
+    coverage_pct, min_ratio, p1_ratio = ratio_stats(ratio, samples.area_m2, room_area)
     under = ratio < 1.0 - DOSE_REL_TOL
     under_geom = under_dosed_geometry(samples, under)
     raster = _min_ratio_raster(samples, ratio)
-    leaves = edge_samples(samples, dose, threshold, lambda s: _delivered_dose(room, s, stops, dwell, lamp, vis)[0],
-                          levels)
-    coverage_pct, min_ratio, p1_ratio = ratio_stats(leaves.dose_j_m2 / threshold, leaves.area_m2, room_area)
-    leaf_under = leaves.dose_j_m2 / threshold < 1.0 - DOSE_REL_TOL
 
     extra = None
     cov_x = min_x = p1_x = None
@@ -513,12 +517,12 @@ def audit_dose(
         min_ratio=min_ratio,
         p1_ratio=p1_ratio,
         under_dosed=under_geom,
-        under_dosed_area_m2=float(leaves.area_m2[leaf_under].sum()),
+        under_dosed_area_m2=float(samples.area_m2[under].sum()),
         room_area_m2=room_area,
-        samples_xy=leaves.xy,
-        dose_j_m2=leaves.dose_j_m2,
-        sample_area_m2=leaves.area_m2,
-        n_samples=len(leaves.area_m2),
+        samples_xy=samples.xy,
+        dose_j_m2=dose,
+        sample_area_m2=samples.area_m2,
+        n_samples=samples.n_samples,
         n_stops_lit=int(len(lit)),
         total_dwell_s=float(dwell.sum()),
         audit_s=audit_s,
@@ -530,8 +534,9 @@ def audit_dose(
         min_ratio_with_extra=min_x,
         p1_ratio_with_extra=p1_x,
         edge_levels=levels,
-        edge_cells_refined=leaves.cells_refined,
-        finest_spacing_m=leaves.finest_spacing_m,
+        edge_cells_refined=refined.cells_refined,
+        finest_spacing_m=refined.finest_spacing_m,
+        samples=samples,
     )
 
 

@@ -45,11 +45,17 @@ DEFAULT_EDGE_LEVELS = 2
 
 @dataclass(frozen=True, eq=False)
 class EdgeRefinement:
-    """The audit's samples after refinement: every sample that was not refined, and the
-    samples of the cells cut in its place (their weights sum to the room's area)."""
+    """The audit's samples after refinement (:attr:`samples`, their weights summing to the
+    room's area) and their dose.
 
-    xy: FloatArray = field(repr=False)
-    area_m2: FloatArray = field(repr=False)
+    :attr:`samples` is a :class:`~planning.dose.audit.RoomSamples` on the audit's own
+    raster and spacing: the whole cells not cut come first, as they were (dosed by scan
+    conversion); every other sample (a clipped piece not cut, a quarter) after them, with
+    its geometry in ``pieces``, dosed by ``contains_xy``, and ``row`` / ``col`` the audit
+    cell it lies in. So every figure of the audit (coverage, the under-dosed outline, the
+    raster) and any other dose at the same samples comes from it unchanged."""
+
+    samples: RoomSamples
     dose_j_m2: FloatArray = field(repr=False)
     #: cells cut in four at each level
     cells_refined: tuple[int, ...]
@@ -66,34 +72,69 @@ def refine_dose_edges(
     audit's rule (they are all given as pieces: ``n_interior = 0``)."""
     if isinstance(levels, bool) or not isinstance(levels, numbers.Integral) or levels < 0:
         raise ValueError(f"levels must be a whole number >= 0, not {levels!r}")
-    xy_out: list[FloatArray] = []
-    area_out: list[FloatArray] = []
-    dose_out: list[FloatArray] = []
+    dose = np.asarray(dose_j_m2, dtype=np.float64)
+    if levels == 0:
+        return EdgeRefinement(samples, dose, (), samples.spacing_m)
+    kept: list[tuple[RoomSamples, BoolArray, FloatArray, int]] = []  # (level's samples, kept, dose, level)
     refined: list[int] = []
-    cur, dose = samples, np.asarray(dose_j_m2, dtype=np.float64)
-    for _ in range(int(levels)):
+    cur = samples
+    for level in range(int(levels)):
         cut = _edge_samples(cur, dose >= threshold_j_m2 * (1.0 - DOSE_REL_TOL))
-        keep = ~cut
-        xy_out.append(cur.xy[keep])
-        area_out.append(cur.area_m2[keep])
-        dose_out.append(dose[keep])
+        kept.append((cur, ~cut, dose, level))
+        refined.append(int(np.unique(cur.row[cut] * (cur.transform.n_cols + 1) + cur.col[cut]).size))
         if not np.any(cut):
-            refined.append(0)
-            cur, dose = _empty_like(cur), np.zeros(0)
             break
         cells = np.unique(np.stack([cur.row[cut], cur.col[cut]], axis=1), axis=0)
-        whole = _whole_cells(cur, cells)
-        refined.append(len(cells))
-        cur = _children(cur, cells, whole)
+        cur = _children(cur, cells, _whole_cells(cur, cells))
         dose = np.asarray(dose_of(cur), dtype=np.float64) if cur.n_samples else np.zeros(0)
-    xy_out.append(cur.xy)
-    area_out.append(cur.area_m2)
-    dose_out.append(dose)
+    else:
+        kept.append((cur, np.ones(cur.n_samples, dtype=bool), dose, int(levels)))
     finest = samples.spacing_m / 2 ** sum(1 for n in refined if n)
-    return EdgeRefinement(
-        xy=np.concatenate(xy_out), area_m2=np.concatenate(area_out), dose_j_m2=np.concatenate(dose_out),
-        cells_refined=tuple(refined), finest_spacing_m=finest,
+    leaves, leaf_dose = _leaves(samples, kept)
+    return EdgeRefinement(leaves, leaf_dose, tuple(refined), finest)
+
+
+def _leaves(
+    base: RoomSamples, kept: list[tuple[RoomSamples, BoolArray, FloatArray, int]]
+) -> tuple[RoomSamples, FloatArray]:
+    """The kept samples of every level as one :class:`RoomSamples` on ``base``'s raster
+    (see :class:`EdgeRefinement`), and their dose."""
+    b, b_keep, b_dose, _ = kept[0]
+    whole = b_keep & ~b.is_boundary
+    whole[b.n_interior :] = False  # interior cells come first in an audit's samples
+    rest: list[tuple[RoomSamples, BoolArray, FloatArray, int]] = [(b, b_keep & ~whole, b_dose, 0), *kept[1:]]
+    xy = [b.xy[whole]] + [s.xy[k] for s, k, _, _ in rest]
+    area = [b.area_m2[whole]] + [s.area_m2[k] for s, k, _, _ in rest]
+    dose = [b_dose[whole]] + [d[k] for _, k, d, _ in rest]
+    row = [b.row[whole]] + [s.row[k] >> lv for s, k, _, lv in rest]
+    col = [b.col[whole]] + [s.col[k] >> lv for s, k, _, lv in rest]
+    pieces = [b.pieces[whole]] + [_geometries(s, k) for s, k, _, _ in rest]
+    n_int = int(np.count_nonzero(whole))
+    n = n_int + sum(int(np.count_nonzero(k)) for _, k, _, _ in rest)
+    is_boundary = np.ones(n, dtype=bool)
+    is_boundary[:n_int] = False
+    grid_flat = np.zeros(n, dtype=np.int64)
+    grid_flat[:n_int] = b.grid_flat[whole]
+    leaves = RoomSamples(
+        room=base.room, spacing_m=base.spacing_m, xy=np.concatenate(xy), area_m2=np.concatenate(area),
+        row=np.concatenate(row).astype(np.int64), col=np.concatenate(col).astype(np.int64), is_boundary=is_boundary,
+        pieces=np.concatenate(pieces), transform=base.transform, n_interior=n_int, grid_flat=grid_flat,
     )
+    return leaves, np.concatenate(dose)
+
+
+def _geometries(samples: RoomSamples, keep: BoolArray) -> NDArray[np.object_]:
+    """The cell or piece of each kept sample (a whole cell's square made when it has none)."""
+    out: NDArray[np.object_] = samples.pieces[keep].copy()
+    missing = np.flatnonzero([g is None for g in out])
+    if missing.size:
+        t = samples.transform
+        s = t.spacing_m
+        idx = np.flatnonzero(keep)[missing]
+        x0 = t.x0_m + samples.col[idx] * s
+        y1 = t.y_top_m - samples.row[idx] * s
+        out[missing] = shapely.box(x0, y1 - s, x0 + s, y1)
+    return out
 
 
 def _edge_samples(samples: RoomSamples, dosed: BoolArray) -> BoolArray:
@@ -167,13 +208,4 @@ def _children(samples: RoomSamples, cells: IntArray, whole: BoolArray) -> RoomSa
         room=samples.room, spacing_m=s2, xy=xy, area_m2=area, row=rc[:, 0], col=rc[:, 1],
         is_boundary=is_boundary, pieces=pieces, transform=t2, n_interior=0,
         grid_flat=np.zeros(len(area), dtype=np.int64),
-    )
-
-
-def _empty_like(samples: RoomSamples) -> RoomSamples:
-    z = np.zeros(0, dtype=np.int64)
-    return RoomSamples(
-        room=samples.room, spacing_m=samples.spacing_m, xy=np.zeros((0, 2)), area_m2=np.zeros(0), row=z, col=z,
-        is_boundary=np.zeros(0, dtype=bool), pieces=np.empty(0, dtype=object), transform=samples.transform,
-        n_interior=0, grid_flat=z,
     )

@@ -282,17 +282,17 @@ def audit_as_stopped(
                                     vis_of=vis if levels else None)
 
     threshold = lamp.dose_j_m2
-    ratio = dose / threshold
     room_area = float(room.area)
-    under = ratio < 1.0 - DOSE_REL_TOL
-    leaves = edge_samples(
+    refined = edge_samples(
         samples, dose, threshold,
         lambda s: as_stopped_dose(room, stops, dwell, lamp, s, position_error_m=delta, ring_poses=ring, vis_of=vis,
                                   warn=False)[0],
         levels,
     )
-    coverage_pct, min_ratio, p1_ratio = ratio_stats(leaves.dose_j_m2 / threshold, leaves.area_m2, room_area)
-    leaf_under = leaves.dose_j_m2 / threshold < 1.0 - DOSE_REL_TOL
+    samples, dose = refined.samples, refined.dose_j_m2
+    ratio = dose / threshold
+    coverage_pct, min_ratio, p1_ratio = ratio_stats(ratio, samples.area_m2, room_area)
+    under = ratio < 1.0 - DOSE_REL_TOL
     t = samples.transform
     raster = np.full((t.n_rows, t.n_cols), np.inf)
     np.minimum.at(raster, (samples.row, samples.col), ratio)
@@ -309,12 +309,12 @@ def audit_as_stopped(
         min_ratio=min_ratio,
         p1_ratio=p1_ratio,
         under_dosed=under_dosed_geometry(samples, under),
-        under_dosed_area_m2=float(leaves.area_m2[leaf_under].sum()),
+        under_dosed_area_m2=float(samples.area_m2[under].sum()),
         room_area_m2=room_area,
-        samples_xy=leaves.xy,
-        dose_j_m2=leaves.dose_j_m2,
-        sample_area_m2=leaves.area_m2,
-        n_samples=len(leaves.area_m2),
+        samples_xy=samples.xy,
+        dose_j_m2=dose,
+        sample_area_m2=samples.area_m2,
+        n_samples=samples.n_samples,
         n_stops_lit=lit,
         total_dwell_s=float(dwell.sum()),
         audit_s=audit_s,
@@ -322,8 +322,9 @@ def audit_as_stopped(
         raster_transform=t,
         threshold_j_m2=threshold,
         edge_levels=levels,
-        edge_cells_refined=leaves.cells_refined,
-        finest_spacing_m=leaves.finest_spacing_m,
+        edge_cells_refined=refined.cells_refined,
+        finest_spacing_m=refined.finest_spacing_m,
+        samples=samples,
     )
     return AsStoppedAudit(
         audit=result,
