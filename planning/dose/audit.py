@@ -42,7 +42,7 @@ import numbers
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 import numpy as np
 import shapely
@@ -56,6 +56,8 @@ if TYPE_CHECKING:
     from planning.dose.audit_edges import EdgeRefinement
 
 log = logging.getLogger(__name__)
+
+K = TypeVar("K")
 
 #: Samples within this relative margin below the threshold still count as dosed.
 DOSE_REL_TOL = 1e-9
@@ -583,6 +585,23 @@ def _samples_for(room: shapely.Polygon, spacing_m: float, samples: RoomSamples |
     return samples
 
 
+def stop_visibility(room: shapely.Polygon, p: tuple[float, float], stop: int, cache: dict[K, Any] | None,
+                    key: K) -> shapely.Polygon:
+    """The exact visibility polygon from ``p`` (of stop ``stop``, named in the error),
+    taken from and kept in ``cache[key]`` when a cache is given."""
+    if cache is not None:
+        vis = cache.get(key)
+        if vis is not None:
+            return cast(shapely.Polygon, vis)
+    try:
+        vis = visibility_polygon(room, p)
+    except InputError as err:
+        raise InputError(err.reason, field=f"stops_xy[{stop}]", value=p) from err
+    if cache is not None:
+        cache[key] = vis
+    return vis
+
+
 def _delivered_dose(
     room: shapely.Polygon, samples: RoomSamples, stops: NDArray[np.float64], dwell: NDArray[np.float64],
     lamp: LampModel, vis_of: dict[int, shapely.Polygon] | None = None,
@@ -594,14 +613,7 @@ def _delivered_dose(
     lit = np.flatnonzero(dwell > 0)
     for k in lit:
         p = (float(stops[k, 0]), float(stops[k, 1]))
-        vis = None if vis_of is None else vis_of.get(int(k))
-        if vis is None:
-            try:
-                vis = visibility_polygon(room, p)
-            except InputError as err:
-                raise InputError(err.reason, field=f"stops_xy[{k}]", value=p) from err
-            if vis_of is not None:
-                vis_of[int(k)] = vis
+        vis = stop_visibility(room, p, int(k), vis_of, int(k))
         seen = np.flatnonzero(visible_samples(samples, vis))
         d = np.hypot(sx[seen] - p[0], sy[seen] - p[1])
         dose[seen] += dwell[k] * lamp.floor_irradiance_w_m2(d)

@@ -76,6 +76,7 @@ from planning.dose.audit import (
     ratio_stats,
     sample_room,
     scanline_parity,
+    stop_visibility,
     under_dosed_geometry,
     validate_plan,
     validate_room,
@@ -189,14 +190,7 @@ def as_stopped_dose(
     for k in np.flatnonzero(dwell > 0):
         poses = stop_poses((float(stops[k, 0]), float(stops[k, 1])), position_error_m, ring_poses)
         p = (float(poses[0, 0]), float(poses[0, 1]))
-        vis = None if vis_of is None else vis_of.get((int(k), 0))
-        if vis is None:
-            try:
-                vis = visibility_polygon(room, p)
-            except InputError as err:
-                raise InputError(err.reason, field=f"stops_xy[{k}]", value=p) from err
-            if vis_of is not None:
-                vis_of[(int(k), 0)] = vis
+        vis = stop_visibility(room, p, int(k), vis_of, (int(k), 0))
         seen = np.flatnonzero(_seen_subset(samples, vis, np.arange(samples.n_samples)))
         e = lamp.floor_irradiance_w_m2(np.hypot(sx[seen] - p[0], sy[seen] - p[1]))
         if len(poses) == 1:  # delta = 0: the point audit's dose
