@@ -144,6 +144,9 @@ class PlannerSection(Settings):
     eps_m: PositiveFloat = Field(default=0.2, description="stop lattice spacing (m)")
     room_eps_m: PositiveFloat = Field(default=0.025, description="room cell spacing (m)")
     audit_spacing_m: PositiveFloat = Field(default=0.02, description="spacing of the dose audit's sample points (m)")
+    audit_edge_levels: Annotated[int, Expect("a whole number from 0 to 6", lambda v: 0 <= v <= 6)] = Field(
+        default=2, description="times the audits cut their cells in four where the dose crosses the threshold"
+    )
     walls: Bool = Field(default=False, description="also dose the lowest wall points")
     plan: Annotated[str, Expect("a saved plan.json path")] | None = Field(
         default=None, description="run this saved plan (`uvc plan`) instead of planning"

@@ -79,7 +79,7 @@ def plan_request(cfg: MissionConfig) -> PlanRequest:
     )
     return PlanRequest(
         room=spec, settings=settings, start_xy=(start[0], start[1]), limits=limits,
-        audit_spacing_m=planner.audit_spacing_m,
+        audit_spacing_m=planner.audit_spacing_m, audit_edge_levels=planner.audit_edge_levels,
     )
 
 

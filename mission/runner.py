@@ -284,6 +284,7 @@ class Mission:
                 dest, progress, room=plan.room, lamp=lamp_model(self.cfg),
                 planned_coverage_pct=self.prepared.planned_coverage_pct, sim_time_s=0.0, wall_time_s=0.0,
                 audit_spacing_m=self.cfg.planner.audit_spacing_m,
+                audit_edge_levels=self.cfg.planner.audit_edge_levels,
                 position_error_m=self.cfg.position_error_m,
                 extra={"sim_time_s": None, "wall_time_s": None, "dry_run": self.options.dry_run,
                        "rebuilt": "the run was stopped before it wrote this report; rebuilt from its journal"
@@ -639,6 +640,7 @@ class Mission:
                 sim_time_s=self.clock.now() - self._sim0,
                 wall_time_s=time.monotonic() - self._wall0,
                 audit_spacing_m=self.cfg.planner.audit_spacing_m,
+                audit_edge_levels=self.cfg.planner.audit_edge_levels,
                 position_error_m=self.cfg.position_error_m,
                 not_doseable=plan.not_doseable,
                 extra={"dry_run": self.options.dry_run, "plan_source": self.prepared.source,

@@ -59,6 +59,9 @@ def test_int_accepted_for_float(tmp_path: Path) -> None:
         ("[safety]\nbattery_low_fraction = 0.5\n", "safety.battery_low_fraction = 0.5"),
         ("[robot]\nradius_m = nan\n", "robot.radius_m = nan"),
         ("[planner]\nplan = \"missing.json\"\n", "planner.plan = 'missing.json': file not found"),
+        ("[planner]\naudit_edge_levels = 9\n", "planner.audit_edge_levels = 9: must be a whole number from 0 to 6"),
+        ("[planner]\naudit_edge_levels = -1\n", "planner.audit_edge_levels = -1"),
+        ("[planner]\naudit_edge_levels = 1.5\n", "planner.audit_edge_levels = 1.5"),
     ],
 )
 def test_bad_values_are_one_line(tmp_path: Path, extra: str, needle: str) -> None:
@@ -286,3 +289,14 @@ def test_markdown_command_prints_the_table() -> None:
                           cwd=repo, timeout=60, check=False)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout == _readme_block()
+
+
+def test_audit_edge_levels_take_what_the_audit_takes(tmp_path: Path) -> None:
+    """The config's bound on planner.audit_edge_levels is the audit's own (MAX_EDGE_LEVELS)."""
+    from planning.dose.audit import MAX_EDGE_LEVELS
+
+    cfg = load_config(write(tmp_path, BASE + f"\n[planner]\naudit_edge_levels = {MAX_EDGE_LEVELS}\n"))
+    assert cfg.planner.audit_edge_levels == MAX_EDGE_LEVELS
+    with pytest.raises(ConfigError):
+        load_config(write(tmp_path, BASE + f"\n[planner]\naudit_edge_levels = {MAX_EDGE_LEVELS + 1}\n"))
+    assert load_config(write(tmp_path, BASE)).planner.audit_edge_levels == 2

@@ -93,12 +93,29 @@ def test_nominal(run_dir: Path) -> None:
     assert report["interruptions"] == [] and report["skipped_stops"] == []
     assert report["delivered_dwell_s"] == pytest.approx(report["planned_dwell_s"])
     assert report["audit"]["audited_coverage_pct"] >= report["planned_coverage_pct"] - 0.2
+    assert report["audit"]["edge_levels"] == 2  # planner.audit_edge_levels' default
+    assert report["audit"]["finest_spacing_m"] in (0.05, 0.025, 0.0125)
     assert (run_dir / "dose.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert_exact_dose(report)
     events = [e["event"] for e in journal(run_dir)]
     # arming in order before the lamp: confirmation, countdown (armed), then lamp on
     assert events.index("confirmed") < events.index("armed") < events.index("lamp_on")
     assert events[-1] == "journal_closed"
+
+
+def test_the_report_audit_follows_planner_audit_edge_levels(tmp_path: Path) -> None:
+    """planner.audit_edge_levels = 0: the report's audit (and the plan's) is not refined."""
+    text = MISSION.read_text().replace("[planner]\n", "[planner]\naudit_edge_levels = 0\n", 1)
+    text = text.replace('"../maps/', f'"{FIXTURES / "maps"}/').replace('"../../out/', f'"{tmp_path}/out/')
+    mission = tmp_path / "mission.toml"
+    mission.write_text(text)
+    run = tmp_path / "run"
+    code = main(["run", str(mission), "--dry-run", "--headless", "-o", str(run)])
+    assert code == ExitCode.OK
+    report = json.loads((run / "report.json").read_text())
+    assert report["audit"]["edge_levels"] == 0 and report["audit"]["finest_spacing_m"] == 0.05
+    plan = json.loads((run / "plan" / "plan.json").read_text())
+    assert plan["summary"]["audit_edge_levels"] == 0
 
 
 def test_door_opens_mid_dwell(tmp_path: Path, run_dir: Path) -> None:
