@@ -12,10 +12,11 @@ progress report (:meth:`Preparation.stage` and :meth:`Preparation.progress` rais
 :class:`planning.interrupt.Interrupted`), and a HiGHS solve running meanwhile is cancelled
 through the preparation's own :class:`planning.interrupt.StopToken` (the worker runs in its
 :func:`~planning.interrupt.scope`): the solves of any other thread, and of whatever this
-process plans after it, go on whether or not this worker has unwound yet. What the callable took on the way is its
-to release (the runner releases its locks when a start-up step raises); a controller it
-returns after the stop, nobody will run: it is shut down here (locks released, drivers
-closed). The lamp is never switched on before the console starts the controller.
+process plans after it, go on whether or not this worker has unwound yet. What the
+callable took on the way is its to release (the runner releases its locks when a start-up
+step raises); a controller it returns after the stop, nobody will run: it is shut down
+here (locks released, drivers closed). The lamp is never switched on before the console
+starts the controller.
 
 The thread is a daemon thread, not a Textual thread worker: those run on asyncio's default
 executor, which ``asyncio.run`` joins at the end of ``App.run``, so a solve that cannot be
