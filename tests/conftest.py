@@ -44,9 +44,11 @@ STOP_UNWIND_S = 5.0
 def no_stop_request_left() -> Iterator[None]:
     """No test leaves the process-wide stop request (:mod:`planning.interrupt`) set: every
     later solve in this worker would end with ``Interrupted`` (a ``KeyboardInterrupt``,
-    which takes the whole pytest worker down with the tests it still had). A preparation
-    stopped at a test's end withdraws it when its thread ends, which may be just after
-    the test: it is given ``STOP_UNWIND_S``; one still set then fails the test that left it."""
+    which takes the whole pytest worker down with the tests it still had). Only the
+    signal handlers (the command line's, the mission loop's) set it, and each withdraws
+    it as it unwinds (a console's preparation stops through a token of its own); an
+    unwinding that ends just after its test is given ``STOP_UNWIND_S``, and a request
+    still set then fails the test that left it."""
     import time
 
     from planning import interrupt

@@ -486,7 +486,6 @@ def audit_dose(
     dose, lit = _delivered_dose(room, samples, stops, dwell, lamp, vis)
 
     threshold = lamp.dose_j_m2
-    ratio = dose / threshold
     room_area = float(room.area)
     refined = edge_samples(samples, dose, threshold, lambda s: _delivered_dose(room, s, stops, dwell, lamp, vis)[0],
                            levels)

@@ -25,7 +25,6 @@ error this leaves is bounded by those cells' area and has no sign.
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -33,7 +32,7 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 
-from planning.dose.audit import DOSE_REL_TOL, RasterTransform, RoomSamples
+from planning.dose.audit import DOSE_REL_TOL, RasterTransform, RoomSamples, check_edge_levels
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -70,25 +69,24 @@ def refine_dose_edges(
     """The samples of ``samples`` with dose ``dose_j_m2``, the cells along the dose edge
     cut ``levels`` times (module docstring). ``dose_of`` doses new samples by the
     audit's rule (they are all given as pieces: ``n_interior = 0``)."""
-    if isinstance(levels, bool) or not isinstance(levels, numbers.Integral) or levels < 0:
-        raise ValueError(f"levels must be a whole number >= 0, not {levels!r}")
+    levels = check_edge_levels(levels)
     dose = np.asarray(dose_j_m2, dtype=np.float64)
     if levels == 0:
         return EdgeRefinement(samples, dose, (), samples.spacing_m)
     kept: list[tuple[RoomSamples, BoolArray, FloatArray, int]] = []  # (level's samples, kept, dose, level)
     refined: list[int] = []
     cur = samples
-    for level in range(int(levels)):
+    for level in range(levels):
         cut = _edge_samples(cur, dose >= threshold_j_m2 * (1.0 - DOSE_REL_TOL))
         kept.append((cur, ~cut, dose, level))
-        refined.append(int(np.unique(cur.row[cut] * (cur.transform.n_cols + 1) + cur.col[cut]).size))
-        if not np.any(cut):
-            break
         cells = np.unique(np.stack([cur.row[cut], cur.col[cut]], axis=1), axis=0)
+        refined.append(len(cells))
+        if not len(cells):
+            break
         cur = _children(cur, cells, _whole_cells(cur, cells))
         dose = np.asarray(dose_of(cur), dtype=np.float64) if cur.n_samples else np.zeros(0)
     else:
-        kept.append((cur, np.ones(cur.n_samples, dtype=bool), dose, int(levels)))
+        kept.append((cur, np.ones(cur.n_samples, dtype=bool), dose, levels))
     finest = samples.spacing_m / 2 ** sum(1 for n in refined if n)
     leaves, leaf_dose = _leaves(samples, kept)
     return EdgeRefinement(leaves, leaf_dose, tuple(refined), finest)
@@ -108,7 +106,7 @@ def _leaves(
     dose = [b_dose[whole]] + [d[k] for _, k, d, _ in rest]
     row = [b.row[whole]] + [s.row[k] >> lv for s, k, _, lv in rest]
     col = [b.col[whole]] + [s.col[k] >> lv for s, k, _, lv in rest]
-    pieces = [b.pieces[whole]] + [_geometries(s, k) for s, k, _, _ in rest]
+    pieces = [b.pieces[whole]] + [s.pieces[k] for s, k, _, _ in rest]  # every sample after the whole cells has one
     n_int = int(np.count_nonzero(whole))
     n = n_int + sum(int(np.count_nonzero(k)) for _, k, _, _ in rest)
     is_boundary = np.ones(n, dtype=bool)
@@ -121,20 +119,6 @@ def _leaves(
         pieces=np.concatenate(pieces), transform=base.transform, n_interior=n_int, grid_flat=grid_flat,
     )
     return leaves, np.concatenate(dose)
-
-
-def _geometries(samples: RoomSamples, keep: BoolArray) -> NDArray[np.object_]:
-    """The cell or piece of each kept sample (a whole cell's square made when it has none)."""
-    out: NDArray[np.object_] = samples.pieces[keep].copy()
-    missing = np.flatnonzero([g is None for g in out])
-    if missing.size:
-        t = samples.transform
-        s = t.spacing_m
-        idx = np.flatnonzero(keep)[missing]
-        x0 = t.x0_m + samples.col[idx] * s
-        y1 = t.y_top_m - samples.row[idx] * s
-        out[missing] = shapely.box(x0, y1 - s, x0 + s, y1)
-    return out
 
 
 def _edge_samples(samples: RoomSamples, dosed: BoolArray) -> BoolArray:

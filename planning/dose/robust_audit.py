@@ -225,8 +225,7 @@ def as_stopped_dose(
             if pose_vis is None:
                 skipped += 1  # not a pose the robot can take (its distance still counts)
                 continue
-            vis = pose_vis
-            keep = _seen_subset(samples, vis, live)
+            keep = _seen_subset(samples, pose_vis, live)
             live, e_live = live[keep], e_live[keep]
         dose[live] += dwell[k] * e_live
     if skipped and warn:
