@@ -34,6 +34,15 @@ region; ``--rooms synthetic`` for all four).
     python benchmarks/bench_plan.py --rows naive,coarse --rooms hri_polygon,tenbenham
     python benchmarks/bench_plan.py --json results.json           # also save the rows
     python benchmarks/bench_plan.py --rooms synthetic --rows pessimistic   # the synthetic rooms
+    python benchmarks/bench_plan.py --rooms hri_polygon --rows pessimistic --repeat 3
+
+This machine's speed varies from hour to hour (the same plan of the same commit has taken
+49 s one day and 67-82 s another), so each run first times a fixed reference workload
+(``ref s``: numpy sorting, searching and elementwise work on fixed data, the kind the
+planner does, in the same process just before the plan): a run's times are comparable
+with another's only together with their ``ref s``. ``--repeat N`` runs every row N times
+(the rows in turn, so that a slow hour hits them alike) and prints the median run with
+the range of the total times and the reference's.
 """
 
 from __future__ import annotations
@@ -108,6 +117,22 @@ ROWS: dict[str, dict[str, Any]] = {
 }
 
 
+def reference_s() -> float:
+    """Seconds this process takes for a fixed workload (numpy sorting, searching and
+    elementwise arithmetic on 2 million fixed numbers): the machine's speed at the time
+    of a run, printed beside its figures."""
+    import numpy as np
+
+    x = np.random.default_rng(0).random(2_000_000)
+    t0 = time.perf_counter()
+    for _ in range(2):
+        s = np.sort(x)
+        np.searchsorted(s, x[:500_000])
+        np.hypot(x, x[::-1]).sum()
+        np.unique(np.round(x * 1e4))
+    return time.perf_counter() - t0
+
+
 def _zone_file(box: tuple[float, float, float, float], folder: Path) -> Path:
     x0, y0, x1, y1 = box
     path = folder / f"zone_{x0:g}_{y0:g}_{x1:g}_{y1:g}.geojson"
@@ -129,6 +154,7 @@ def run_one(room_name: str, row: str, audit_spacing_m: float, lb_min_eps_m: floa
         zone = None if room.zone_box is None else _zone_file(room.zone_box, Path(tmp))
         spec = RoomSpec(source=room.source, seed_xy=room.seed_xy, zone_path=zone)
         request = PlanRequest(room=spec, settings=PlanSettings(**options), audit_spacing_m=audit_spacing_m)
+        ref_s = reference_s()
         t0 = time.perf_counter()
         result = make_plan(request)
         wall_s = time.perf_counter() - t0
@@ -147,6 +173,7 @@ def run_one(room_name: str, row: str, audit_spacing_m: float, lb_min_eps_m: floa
         "unreachable_pct": s["unreachable_pct"],
         "solve_s": s["solve_s"],
         "total_s": wall_s,
+        "ref_s": ref_s,
         "mission_s": s.get("mission_s"),
         "room_area_m2": s["room_area_m2"],
         "lb_min_eps_m": result.request.settings.lb_min_eps_m if s["method"] == "lower-bound" else None,
@@ -180,9 +207,36 @@ def _f(value: Any, spec: str) -> str:
     return "-" if value is None else f"{value:{spec}}"
 
 
+def _total(r: dict[str, Any]) -> str:
+    """The total time, and with repeats its range (``median (min-max)``)."""
+    runs = r.get("runs", [])
+    if len(runs) < 2:
+        return _f(r["total_s"], ".2f")
+    totals = [x["total_s"] for x in runs]
+    return f"{r['total_s']:.2f} ({min(totals):.1f}-{max(totals):.1f})"
+
+
+def _ref(r: dict[str, Any]) -> str:
+    runs = r.get("runs", [])
+    if len(runs) < 2:
+        return _f(r.get("ref_s"), ".2f")
+    refs = [x["ref_s"] for x in runs]
+    return f"{r['ref_s']:.2f} ({min(refs):.2f}-{max(refs):.2f})"
+
+
+def median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """One row from repeated runs of it: the run of median total time (the lower middle
+    of an even count), with every run under ``runs``; the first error if any run failed."""
+    failed = [r for r in runs if "error" in r]
+    if failed:
+        return failed[0]
+    ordered = sorted(runs, key=lambda r: r["total_s"])
+    return {**ordered[(len(ordered) - 1) // 2], "runs": runs}
+
+
 def print_table(results: list[dict[str, Any]]) -> None:
     head = ("room", "row", "eps m", "room eps m", "delta m", "open", "stops", "dwell s", "claimed %", "audited %",
-            "solve s", "total s", "peak RSS MiB")
+            "solve s", "total s", "peak RSS MiB", "ref s")
     table = [head]
     for r in results:
         if "error" in r:
@@ -198,7 +252,7 @@ def print_table(results: list[dict[str, Any]]) -> None:
             "-" if r["method"] in ("naive", "lower-bound") else ("yes" if r.get("open_room") else "no"),
             "-" if r["method"] == "lower-bound" else str(r["stops"]),
             _f(r["dwell_s"], ",.0f"), _f(r["claimed_pct"], ".2f"), _f(r["audited_pct"], ".2f"),
-            _f(r["solve_s"], ".2f"), _f(r["total_s"], ".2f"), _f(r["peak_rss_mib"], ",.0f"),
+            _f(r["solve_s"], ".2f"), _total(r), _f(r["peak_rss_mib"], ",.0f"), _ref(r),
         ))
     widths = [max(len(t[i]) for t in table) for i in range(len(head))]
     for t in table:
@@ -230,6 +284,13 @@ def print_table(results: list[dict[str, Any]]) -> None:
             print(f"{room}: " + "; ".join(parts))
 
 
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, not {value}")
+    return value
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rooms", default=",".join(DEFAULT_ROOMS),
@@ -241,6 +302,8 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"finest stop cell of the lower bound (default {DEFAULTS.lb_min_eps_m:g});"
                              " coarser is faster, weaker")
     parser.add_argument("--timeout-s", type=float, default=4000.0, help="per row")
+    parser.add_argument("--repeat", type=_positive_int, default=1, metavar="N",
+                        help="run every row N times (in turn) and print the median run (default 1)")
     parser.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     parser.add_argument("--worker", nargs=2, metavar=("ROOM", "ROW"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -257,13 +320,14 @@ def main(argv: list[str] | None = None) -> int:
     load = os.getloadavg()
     print(f"# bench_plan: {os.cpu_count()} CPUs, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} at start;"
           f" audit every {100 * args.audit_spacing_m:g} cm", flush=True)
-    results: list[dict[str, Any]] = []
-    for room in rooms:
-        for row in rows:
+    runs: dict[tuple[str, str], list[dict[str, Any]]] = {(room, row): [] for room in rooms for row in rows}
+    for k in range(args.repeat):
+        for (room, row), done in runs.items():
             r = _run_in_subprocess(room, row, args.audit_spacing_m, args.timeout_s, args.lb_min_eps_m)
-            results.append(r)
-            status = r.get("error") or f"{r['dwell_s']:,.0f} s, {r['total_s']:.1f} s total"
-            print(f"# {room} {row}: {status}", file=sys.stderr, flush=True)
+            done.append(r)
+            status = r.get("error") or f"{r['dwell_s']:,.0f} s, {r['total_s']:.1f} s total (ref {r['ref_s']:.2f} s)"
+            print(f"# {room} {row} run {k + 1}/{args.repeat}: {status}", file=sys.stderr, flush=True)
+    results = [median_run(done) for done in runs.values()]
     load = os.getloadavg()
     print(f"# load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} at the end")
     print_table(results)
