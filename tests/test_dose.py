@@ -152,6 +152,39 @@ def test_a_lower_bound_out_of_time_stops_inside_its_round_and_stays_a_bound() ->
     assert 0 < cut.lower_bound_s <= full.lower_bound_s * (1 + 1e-9)
 
 
+def test_the_lower_bound_drops_split_cells_from_its_lp_and_keeps_its_solves(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Deleting the retired (split) cells' columns once nonbasic keeps every solve warm
+    and the same: the same bound after the same solves, from a smaller LP."""
+    from planning.dose import lower_bound
+
+    reach = SMALL.buffer(-0.4)
+    settings = PlanSettings(method="lower-bound", eps_m=0.25, room_eps_m=0.1, lb_eps_m=0.5, lb_min_eps_m=0.125)
+    purged = plan_dose(SMALL, reach, settings)
+    monkeypatch.setattr(lower_bound, "PURGE_RETIRED", False)
+    kept = plan_dose(SMALL, reach, settings)
+    assert purged.lower_bound_s == pytest.approx(kept.lower_bound_s, rel=1e-9)
+    assert purged.stats["lp_solves"] == kept.stats["lp_solves"]
+    assert purged.stats["lp_cold_restarts"] == kept.stats["lp_cold_restarts"] == 0
+    assert purged.stats["lp_columns"] < kept.stats["lp_columns"]
+
+
+def test_delete_cols_refuses_a_basic_column() -> None:
+    from planning.dose.cover_lp import CoverLP
+
+    lp = CoverLP()
+    lp.add_rows(np.zeros((2, 0)))
+    lp.add_cols(np.array([[1.0, 2.0, 0.5], [1.0, 2.0, 0.5]]))
+    lp.solve()
+    basic = lp.basic_cols()
+    assert basic.tolist() == [False, True, False]  # the cheapest column covers both rows
+    with pytest.raises(ValueError, match="basic column"):
+        lp.delete_cols(np.array([1]))
+    lp.delete_cols(np.array([0, 2]))
+    assert lp.n_cols == 1
+    res = lp.solve()
+    assert res.objective == pytest.approx(0.5)
+
+
 def test_the_search_finds_better_stops_off_the_lattice() -> None:
     # The plan with search keeps every stop of the lattice plan as a candidate, so it can
     # only be cheaper; its stops off the lattice come from the finer search lattice and

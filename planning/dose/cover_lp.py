@@ -25,6 +25,7 @@ log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
 #: LP rows or columns, dense or sparse
 Matrix = FloatArray | scipy.sparse.csr_matrix | scipy.sparse.csc_matrix
 
@@ -161,6 +162,23 @@ class CoverLP:
             return
         n = len(idx)
         self.h.changeColsBounds(n, np.asarray(idx, dtype=np.int32), np.zeros(n), np.zeros(n))
+
+    def basic_cols(self) -> BoolArray:
+        """Which columns are basic in the last solve's basis."""
+        status = self.h.getBasis().col_status
+        return np.fromiter((c == highspy.HighsBasisStatus.kBasic for c in status), dtype=bool, count=len(status))
+
+    def delete_cols(self, idx: IntArray) -> None:
+        """Delete columns ``idx``, which must be nonbasic (:meth:`basic_cols`): HiGHS keeps
+        the basis then, and the next solve starts from it (deleting a basic column would
+        throw the basis away)."""
+        if len(idx) == 0:
+            return
+        idx = np.asarray(idx, dtype=np.int32)
+        if self.n_cols and self.basic_cols()[idx].any():
+            raise ValueError("delete_cols: a basic column would discard the basis")
+        self.h.deleteCols(len(idx), idx)
+        self.n_cols -= len(idx)
 
     def delete_rows(self, idx: IntArray) -> None:
         if len(idx) == 0:

@@ -36,6 +36,9 @@ BoolArray = NDArray[np.bool_]
 PRICING_TOL = 1e-9
 #: Stop cells priced in at most per solve.
 ENTER_MAX = 500
+#: Delete the split cells' columns from the LP once they are no longer basic
+#: (:meth:`LowerBound._purge_retired`).
+PURGE_RETIRED = True
 
 
 def plan_lower_bound(
@@ -211,6 +214,8 @@ class LowerBound:
     def _solve_with(self, enter: IntArray) -> LPResult:
         """The cells ``enter`` into the LP, then solve; the LP with the live cells' dwell
         (in :attr:`sel`'s order)."""
+        if PURGE_RETIRED and self.lp is not None:
+            self._purge_retired()
         self.col_in[enter] = True
         self.model.add_cols(self.a_all[:, enter])
         self.lp_cols = np.concatenate([self.lp_cols, enter])
@@ -220,6 +225,25 @@ class LowerBound:
         self.sel = self.lp_cols[self.lp_cols >= 0]
         self.lp = dataclasses.replace(lp, t=lp.t[self.lp_cols >= 0])  # the live cells' dwell, in sel's order
         return self.lp
+
+    def _purge_retired(self) -> None:
+        """Delete from the LP the retired columns (split cells, fixed at zero) that the
+        last solve's basis no longer holds.
+
+        Why: a split retires the cells in use, which are basic, so they stay in the model
+        until a solve has moved them out of the basis; kept for good, they made up about
+        40 % of the HRI Lab bound's columns, and each simplex iteration pays for every
+        column. Deleting nonbasic columns keeps the basis (the next solve is as warm): the
+        solves and the bound are the same as without it (on the HRI Lab polygon, delta
+        0.15, a 240 s budget: the same 38 solves and objectives, 3,056 columns at the
+        end instead of 5,093, the LP's time 60 s instead of 72 s, one run each)."""
+        retired = self.lp_cols < 0
+        if not retired.any():
+            return
+        gone = retired & ~self.model.basic_cols()
+        if gone.any():
+            self.model.delete_cols(np.flatnonzero(gone))
+            self.lp_cols = self.lp_cols[~gone]
 
     def _split_used(self, lp: LPResult) -> IntArray | None:
         """Split the cells the LP uses that are above the finest size; returns the children
@@ -309,6 +333,7 @@ class LowerBound:
                 "lp_s": self.lp_s,
                 "lp_solves": self.solves,
                 "lp_cold_restarts": self.model.cold_restarts,
+                "lp_columns": self.model.n_cols,
                 "pessimistic_s": pessimistic_s,
                 "pessimistic_dwell_s": pess.total_dwell_s,
                 "row_generation_converged": self.converged,
