@@ -119,15 +119,16 @@ ROWS: dict[str, dict[str, Any]] = {
 
 def reference_s() -> float:
     """Seconds this process takes for a fixed workload (numpy sorting, searching and
-    elementwise arithmetic on 2 million fixed numbers): the machine's speed at the time
-    of a run, printed beside its figures."""
+    elementwise arithmetic on 250,000 fixed numbers, 16 times): the machine's speed at
+    the time of a run, printed beside its figures. Small arrays, so that it does not
+    raise the run's peak RSS (about 10 MiB)."""
     import numpy as np
 
-    x = np.random.default_rng(0).random(2_000_000)
+    x = np.random.default_rng(0).random(250_000)
     t0 = time.perf_counter()
-    for _ in range(2):
+    for _ in range(16):
         s = np.sort(x)
-        np.searchsorted(s, x[:500_000])
+        np.searchsorted(s, x[:62_500])
         np.hypot(x, x[::-1]).sum()
         np.unique(np.round(x * 1e4))
     return time.perf_counter() - t0
@@ -208,15 +209,18 @@ def _f(value: Any, spec: str) -> str:
 
 
 def _total(r: dict[str, Any]) -> str:
-    """The total time, and with repeats its range (``median (min-max)``)."""
+    """The total time of the run shown (the median run), and with repeats the range over
+    the runs: ``shown (min-max)``."""
     runs = r.get("runs", [])
     if len(runs) < 2:
         return _f(r["total_s"], ".2f")
     totals = [x["total_s"] for x in runs]
-    return f"{r['total_s']:.2f} ({min(totals):.1f}-{max(totals):.1f})"
+    return f"{r['total_s']:.2f} ({min(totals):.2f}-{max(totals):.2f})"
 
 
 def _ref(r: dict[str, Any]) -> str:
+    """The reference time of the run shown (the median run by total time, not the median
+    reference), and with repeats the range over the runs: ``shown (min-max)``."""
     runs = r.get("runs", [])
     if len(runs) < 2:
         return _f(r.get("ref_s"), ".2f")
@@ -226,12 +230,14 @@ def _ref(r: dict[str, Any]) -> str:
 
 def median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """One row from repeated runs of it: the run of median total time (the lower middle
-    of an even count), with every run under ``runs``; the first error if any run failed."""
+    of an even count), with every run under ``runs`` when there are several; the first
+    error if any run failed."""
     failed = [r for r in runs if "error" in r]
     if failed:
         return failed[0]
     ordered = sorted(runs, key=lambda r: r["total_s"])
-    return {**ordered[(len(ordered) - 1) // 2], "runs": runs}
+    middle = ordered[(len(ordered) - 1) // 2]
+    return {**middle, "runs": runs} if len(runs) > 1 else middle
 
 
 def print_table(results: list[dict[str, Any]]) -> None:
@@ -240,7 +246,7 @@ def print_table(results: list[dict[str, Any]]) -> None:
     table = [head]
     for r in results:
         if "error" in r:
-            table.append((r["room"], r["row"], *["-"] * (len(head) - 3), "failed"))
+            table.append((r["room"], r["row"], *["-"] * (len(head) - 4), "failed", "-"))
             continue
         default_cells = r.get("lb_min_eps_m") in (None, DEFAULTS.lb_min_eps_m)
         label = r["row"] if default_cells else f"{r['row']} (cells {r['lb_min_eps_m']:g})"
@@ -304,7 +310,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timeout-s", type=float, default=4000.0, help="per row")
     parser.add_argument("--repeat", type=_positive_int, default=1, metavar="N",
                         help="run every row N times (in turn) and print the median run (default 1)")
-    parser.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
+    parser.add_argument("--json", metavar="FILE",
+                        help="also write the rows as JSON (with --repeat, each row's runs under 'runs')")
     parser.add_argument("--worker", nargs=2, metavar=("ROOM", "ROW"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker:
@@ -320,14 +327,15 @@ def main(argv: list[str] | None = None) -> int:
     load = os.getloadavg()
     print(f"# bench_plan: {os.cpu_count()} CPUs, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} at start;"
           f" audit every {100 * args.audit_spacing_m:g} cm", flush=True)
-    runs: dict[tuple[str, str], list[dict[str, Any]]] = {(room, row): [] for room in rooms for row in rows}
+    pairs = [(room, row) for room in rooms for row in rows]
+    runs: list[list[dict[str, Any]]] = [[] for _ in pairs]
     for k in range(args.repeat):
-        for (room, row), done in runs.items():
+        for (room, row), done in zip(pairs, runs, strict=True):
             r = _run_in_subprocess(room, row, args.audit_spacing_m, args.timeout_s, args.lb_min_eps_m)
             done.append(r)
             status = r.get("error") or f"{r['dwell_s']:,.0f} s, {r['total_s']:.1f} s total (ref {r['ref_s']:.2f} s)"
             print(f"# {room} {row} run {k + 1}/{args.repeat}: {status}", file=sys.stderr, flush=True)
-    results = [median_run(done) for done in runs.values()]
+    results = [median_run(done) for done in runs]
     load = os.getloadavg()
     print(f"# load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} at the end")
     print_table(results)

@@ -166,6 +166,8 @@ def test_the_lower_bound_drops_split_cells_from_its_lp_and_keeps_its_solves(monk
     assert purged.stats["lp_solves"] == kept.stats["lp_solves"]
     assert purged.stats["lp_cold_restarts"] == kept.stats["lp_cold_restarts"] == 0
     assert purged.stats["lp_columns"] < kept.stats["lp_columns"]
+    # as warm: every solve cold, or basic columns deleted, takes 1.4-2 times the iterations
+    assert purged.stats["lp_iterations"] <= 1.02 * kept.stats["lp_iterations"]
 
 
 def test_delete_cols_refuses_a_basic_column() -> None:
@@ -179,10 +181,16 @@ def test_delete_cols_refuses_a_basic_column() -> None:
     assert basic.tolist() == [False, True, False]  # the cheapest column covers both rows
     with pytest.raises(ValueError, match="basic column"):
         lp.delete_cols(np.array([1]))
-    lp.delete_cols(np.array([0, 2]))
-    assert lp.n_cols == 1
+    with pytest.raises(ValueError, match="distinct"):
+        lp.delete_cols(np.array([0, 0]))
+    with pytest.raises(ValueError, match="distinct"):
+        lp.delete_cols(np.array([-1]))
+    done = lp.iterations
+    lp.delete_cols(np.array([2, 0]))  # any order
+    assert lp.n_cols == 1 == lp.h.getNumCol()
     res = lp.solve()
     assert res.objective == pytest.approx(0.5)
+    assert lp.h.getBasis().valid and lp.iterations == done  # the basis kept: no iteration
 
 
 def test_the_search_finds_better_stops_off_the_lattice() -> None:

@@ -98,6 +98,15 @@ def _highs_sparse(m: scipy.sparse.csr_matrix | scipy.sparse.csc_matrix) -> tuple
     return m.nnz, m.indptr[:-1].astype(np.int32), m.indices.astype(np.int32), m.data.astype(np.float64)
 
 
+def _distinct_indices(idx: IntArray, n: int, what: str) -> NDArray[np.int32]:
+    """``idx`` sorted, as HiGHS's delete calls take them; a repeated index or one
+    outside ``[0, n)`` is refused (HiGHS would refuse the whole call)."""
+    out = np.sort(np.asarray(idx, dtype=np.int64).reshape(-1))
+    if out.size and (out[0] < 0 or out[-1] >= n or np.any(out[1:] == out[:-1])):
+        raise ValueError(f"{what}: indices must be distinct and in [0, {n})")
+    return out.astype(np.int32)
+
+
 class CoverLP:
     """The cover LP ``minimize sum t  s.t.  A t >= 1, t >= 0`` kept in one HiGHS instance
     while constraint and column generation change it, so that every re-solve starts from
@@ -117,6 +126,8 @@ class CoverLP:
         self.n_rows = 0
         self.n_cols = 0
         self.cold_restarts = 0
+        #: simplex iterations over every solve (a warm re-solve takes few)
+        self.iterations = 0
         # a solve can be stopped (SIGINT / SIGTERM): see _run and planning.interrupt
         self._cancel = False
         self.h.cbSimplexInterrupt.subscribe(self._interrupt_event)
@@ -172,19 +183,22 @@ class CoverLP:
         """Delete columns ``idx``, which must be nonbasic (:meth:`basic_cols`): HiGHS keeps
         the basis then, and the next solve starts from it (deleting a basic column would
         throw the basis away)."""
-        if len(idx) == 0:
+        cols = _distinct_indices(idx, self.n_cols, "delete_cols")
+        if cols.size == 0:
             return
-        idx = np.asarray(idx, dtype=np.int32)
-        if self.n_cols and self.basic_cols()[idx].any():
+        if self.basic_cols()[cols].any():
             raise ValueError("delete_cols: a basic column would discard the basis")
-        self.h.deleteCols(len(idx), idx)
-        self.n_cols -= len(idx)
+        if self.h.deleteCols(len(cols), cols) != highspy.HighsStatus.kOk:
+            raise SolverError("cover LP: HiGHS refused to delete columns")
+        self.n_cols -= len(cols)
 
     def delete_rows(self, idx: IntArray) -> None:
-        if len(idx) == 0:
+        rows = _distinct_indices(idx, self.n_rows, "delete_rows")
+        if rows.size == 0:
             return
-        self.h.deleteRows(len(idx), np.asarray(idx, dtype=np.int32))
-        self.n_rows -= len(idx)
+        if self.h.deleteRows(len(rows), rows) != highspy.HighsStatus.kOk:
+            raise SolverError("cover LP: HiGHS refused to delete rows")
+        self.n_rows -= len(rows)
 
     def solve(self) -> LPResult:
         """Solve from the last basis. Raises :class:`InfeasibleError` when HiGHS proves
@@ -193,6 +207,7 @@ class CoverLP:
             raise InfeasibleError(f"cover LP with {self.n_rows} rows and {self.n_cols} columns")
         t0 = time.perf_counter()
         self._run()
+        self.iterations += int(self.h.getInfo().simplex_iteration_count)
         status = self.h.getModelStatus()
         if status not in (highspy.HighsModelStatus.kOptimal, highspy.HighsModelStatus.kInfeasible):
             # A basis HiGHS could not use (seen when basic columns had been deleted, which
@@ -202,6 +217,7 @@ class CoverLP:
             )
             self.h.clearSolver()
             self._run()
+            self.iterations += int(self.h.getInfo().simplex_iteration_count)
             status = self.h.getModelStatus()
             self.cold_restarts += 1
         dt = time.perf_counter() - t0

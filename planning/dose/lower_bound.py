@@ -262,8 +262,9 @@ class LowerBound:
                 position_error_m=self.delta,
             ) / self.r]
         )
-        # The split cells leave the LP, fixed at zero rather than deleted (HiGHS cannot
-        # warm-start after basic columns are deleted); the others are renumbered.
+        # The split cells leave the LP, fixed at zero: they are basic now, and HiGHS cannot
+        # warm-start after basic columns are deleted (_purge_retired deletes them once a
+        # solve has made them nonbasic); the others are renumbered.
         live = self.lp_cols >= 0
         gone = live & ~keep[np.maximum(self.lp_cols, 0)]
         self.model.retire_cols(np.flatnonzero(gone))
@@ -334,6 +335,7 @@ class LowerBound:
                 "lp_solves": self.solves,
                 "lp_cold_restarts": self.model.cold_restarts,
                 "lp_columns": self.model.n_cols,
+                "lp_iterations": self.model.iterations,
                 "pessimistic_s": pessimistic_s,
                 "pessimistic_dwell_s": pess.total_dwell_s,
                 "row_generation_converged": self.converged,
