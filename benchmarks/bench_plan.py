@@ -37,7 +37,7 @@ region; ``--rooms synthetic`` for all four).
     python benchmarks/bench_plan.py --rooms hri_polygon --rows pessimistic --repeat 3
 
 This machine's speed varies from hour to hour (the same plan of the same commit has taken
-49 s one day and 67-82 s another), so each run first times a fixed reference workload
+42.5 s in one hour and 65-72 s in another of the same night), so each run first times a fixed reference workload
 (``ref s``: numpy sorting, searching and elementwise work on fixed data, the kind the
 planner does, in the same process just before the plan): a run's times are comparable
 with another's only together with their ``ref s``. ``--repeat N`` runs every row N times
