@@ -64,6 +64,7 @@ from mission.hardware import (
     safety_policy,
     save_lamp_hours,
 )
+from mission.heldlog import emit_held, held
 from mission.journal import Journal
 from mission.plan import PreparedPlan, lamp_model, prepare_plan
 from mission.previous import PreviousRun, StartFlags
@@ -196,6 +197,8 @@ class Mission:
             rebuild_report=self._rebuild_report)
         #: The signal (SIGINT / SIGTERM) that stopped the loop, if one did.
         self._signal: int | None = None
+        #: log records of the signal handler's work, written once it has returned
+        self._held_records: list[tuple[logging.Handler, logging.LogRecord]] = []
         #: Why :meth:`request_stop` stopped the loop, when it was given a cause.
         self._stop_cause: str | None = None
 
@@ -419,7 +422,11 @@ class Mission:
                 # run mid-tick) must not take it for a watchdog trip or a device reset.
                 if ctx.lamp_lost is None:
                     ctx.lamp_lost = signal_cause(signum)
-                ctx.drivers.safe_state()  # at once, before the loop notices
+                # at once, before the loop notices; what the drivers log meanwhile is held
+                # and written after the loop (the signal may have come mid-write of a log
+                # line: writing from here would re-enter that stream)
+                with held(self._held_records):
+                    ctx.drivers.safe_state()
             interrupt.request_stop(signum)  # a compensation solve on its worker thread ends too
             self._stop.set()
 
@@ -571,6 +578,7 @@ class Mission:
             raise
         finally:
             try:
+                emit_held(self._held_records)
                 if self._signal is not None:
                     self._journal_signal(self._signal)
                 elif self._stop_cause is not None:
