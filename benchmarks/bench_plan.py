@@ -208,24 +208,14 @@ def _f(value: Any, spec: str) -> str:
     return "-" if value is None else f"{value:{spec}}"
 
 
-def _total(r: dict[str, Any]) -> str:
-    """The total time of the run shown (the median run), and with repeats the range over
-    the runs: ``shown (min-max)``."""
+def _with_range(r: dict[str, Any], key: str) -> str:
+    """``r[key]`` of the run shown (the median run by total time), and with repeats the
+    range of ``key`` over the runs: ``shown (min-max)``."""
     runs = r.get("runs", [])
     if len(runs) < 2:
-        return _f(r["total_s"], ".2f")
-    totals = [x["total_s"] for x in runs]
-    return f"{r['total_s']:.2f} ({min(totals):.2f}-{max(totals):.2f})"
-
-
-def _ref(r: dict[str, Any]) -> str:
-    """The reference time of the run shown (the median run by total time, not the median
-    reference), and with repeats the range over the runs: ``shown (min-max)``."""
-    runs = r.get("runs", [])
-    if len(runs) < 2:
-        return _f(r.get("ref_s"), ".2f")
-    refs = [x["ref_s"] for x in runs]
-    return f"{r['ref_s']:.2f} ({min(refs):.2f}-{max(refs):.2f})"
+        return _f(r.get(key), ".2f")
+    values = [x[key] for x in runs]
+    return f"{r[key]:.2f} ({min(values):.2f}-{max(values):.2f})"
 
 
 def median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -258,7 +248,7 @@ def print_table(results: list[dict[str, Any]]) -> None:
             "-" if r["method"] in ("naive", "lower-bound") else ("yes" if r.get("open_room") else "no"),
             "-" if r["method"] == "lower-bound" else str(r["stops"]),
             _f(r["dwell_s"], ",.0f"), _f(r["claimed_pct"], ".2f"), _f(r["audited_pct"], ".2f"),
-            _f(r["solve_s"], ".2f"), _total(r), _f(r["peak_rss_mib"], ",.0f"), _ref(r),
+            _f(r["solve_s"], ".2f"), _with_range(r, "total_s"), _f(r["peak_rss_mib"], ",.0f"), _with_range(r, "ref_s"),
         ))
     widths = [max(len(t[i]) for t in table) for i in range(len(head))]
     for t in table:

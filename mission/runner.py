@@ -588,6 +588,7 @@ class Mission:
                 # restored after the shutdown: a second signal meanwhile must not unwind it
                 for sig, prev in old_signals:
                     signal.signal(sig, prev)
+                emit_held(self._held_records)  # what a signal during the shutdown held
                 if self._signal is not None:
                     interrupt.clear()  # the solves of whatever this process does next may run
         outcome = ctx.progress.outcome or (
